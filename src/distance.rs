@@ -1,0 +1,847 @@
+//! Stage: the signed distance field (DF) on the sparse tree.
+//!
+//! Two sources feed it: a triangle mesh ([`MeshDistance`]) and an analytic
+//! field (a builtin solid, [`field_sdf`]). Both produce an OpenVDB-style
+//! narrow-band level set: voxels with |d| < W·h are active and hold the
+//! signed distance (negative inside); every other voxel and tile holds
+//! ±W·h, the sign telling inside from outside.
+//!
+//! Work is cut into lower-node tiles (128³ voxels), processed in parallel and
+//! assembled in a fixed order, so the tree does not depend on the thread
+//! count.
+//!
+//! **Mesh distance is exact.** Triangles are binned to tiles and then to
+//! leaves by their bounding boxes grown by W·h, so every triangle within W·h
+//! of a voxel is tested against it with the exact point–triangle distance
+//! ([`crate::geom::closest_point_on_triangle`]); no per-voxel BVH walk is
+//! needed in the band. The BVH (obvhs) serves point queries away from the
+//! band (sign of empty regions) and exact closest-point queries for later
+//! stages.
+//!
+//! **Sign.** For closed, consistently oriented manifold meshes: the
+//! angle-weighted pseudo-normal of the closest feature (Bærentzen & Aanæs,
+//! *Signed distance computation using the angle weighted pseudonormal*, IEEE
+//! TVCG 11(3), 2005). For open or imperfect meshes: the generalized winding
+//! number w(p) = Σ Ω_f(p) / 4π (Jacobson, Kavan, Sorkine-Hornung, SIGGRAPH
+//! 2013), inside when w > ½, evaluated hierarchically over the BVH with a
+//! dipole far field (Barill et al., *Fast Winding Numbers for Soups and
+//! Clouds*, SIGGRAPH 2018).
+//!
+//! Sign away from the band needs one query per connected empty region of a
+//! tile: a segment between two voxels that are both farther than W·h ≥ h
+//! from the surface cannot cross it, so the sign is constant over 6-connected
+//! runs of such voxels.
+
+use std::collections::{HashMap, VecDeque};
+use std::time::Duration;
+
+use glam::{DVec3, Vec3, Vec3A};
+use obvhs::bvh2::Bvh2;
+use obvhs::BvhBuildParams;
+use rayon::prelude::*;
+
+use crate::geom::{closest_point_on_triangle, Aabb, Feature};
+use crate::progress::Progress;
+use crate::tree::{
+    align, leaf_offset, lower_slot, BitMask, Coord, Leaf, LowerNode, Tree, LEAF_DIM, LEAF_VOXELS, LOWER_SLOTS, LOWER_SPAN,
+};
+
+/// How the inside of a mesh is decided.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SignMode {
+    /// Pseudo-normals when the mesh is closed and manifold, winding numbers otherwise.
+    Auto,
+    /// Angle-weighted pseudo-normals (exact for closed, oriented manifolds).
+    PseudoNormal,
+    /// Generalized winding number (robust to holes and soups).
+    Winding,
+}
+
+impl std::fmt::Display for SignMode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            SignMode::Auto => "auto",
+            SignMode::PseudoNormal => "pseudonormal",
+            SignMode::Winding => "winding",
+        })
+    }
+}
+
+/// The voxel lattice a field is sampled on: voxel `(i, j, k)` is the world
+/// point `(i, j, k) · voxel_size`; `min..=max` is the index box of the domain.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GridSpec {
+    /// Voxel edge in world units.
+    pub voxel_size: f64,
+    /// Smallest index of the domain (inclusive).
+    pub min: Coord,
+    /// Largest index of the domain (inclusive).
+    pub max: Coord,
+}
+
+impl GridSpec {
+    /// The lattice covering `bounds` padded by `pad` voxels, with voxel size `h`.
+    pub fn with_voxel_size(bounds: Aabb, h: f64, pad: i32) -> Self {
+        let lo = (bounds.min / h).floor();
+        let hi = (bounds.max / h).ceil();
+        GridSpec {
+            voxel_size: h,
+            min: [lo.x as i32 - pad, lo.y as i32 - pad, lo.z as i32 - pad],
+            max: [hi.x as i32 + pad, hi.y as i32 + pad, hi.z as i32 + pad],
+        }
+    }
+
+    /// The lattice with `n` voxels along the longest side of `bounds`.
+    pub fn with_resolution(bounds: Aabb, n: u32, pad: i32) -> Self {
+        let longest = bounds.size().max_element();
+        Self::with_voxel_size(bounds, longest / n as f64, pad)
+    }
+
+    /// World position of voxel `c`.
+    #[inline]
+    pub fn world(&self, c: Coord) -> DVec3 {
+        DVec3::new(c[0] as f64, c[1] as f64, c[2] as f64) * self.voxel_size
+    }
+
+    /// Origins of the lower-node tiles (128³) that overlap the domain, in
+    /// ascending order.
+    pub fn tiles(&self) -> Vec<Coord> {
+        let lo = align(self.min, LOWER_SPAN);
+        let hi = align(self.max, LOWER_SPAN);
+        let mut v = Vec::new();
+        for x in (lo[0]..=hi[0]).step_by(LOWER_SPAN as usize) {
+            for y in (lo[1]..=hi[1]).step_by(LOWER_SPAN as usize) {
+                for z in (lo[2]..=hi[2]).step_by(LOWER_SPAN as usize) {
+                    v.push([x, y, z]);
+                }
+            }
+        }
+        v
+    }
+
+    /// Number of voxels in the domain box.
+    pub fn voxel_count(&self) -> u64 {
+        (0..3).map(|a| (self.max[a] - self.min[a] + 1) as u64).product()
+    }
+}
+
+/// Figures from one distance computation.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct SdfStats {
+    /// Tiles (128³) processed.
+    pub tiles: u64,
+    /// Leaves created.
+    pub leaves: u64,
+    /// Active (band) voxels.
+    pub active_voxels: u64,
+    /// Exact point–triangle (or field) evaluations.
+    pub evaluations: u64,
+    /// Point queries for the sign of empty regions.
+    pub sign_queries: u64,
+}
+
+impl std::ops::AddAssign for SdfStats {
+    fn add_assign(&mut self, o: Self) {
+        self.tiles += o.tiles;
+        self.leaves += o.leaves;
+        self.active_voxels += o.active_voxels;
+        self.evaluations += o.evaluations;
+        self.sign_queries += o.sign_queries;
+    }
+}
+
+/// The closest point of a mesh to a query point.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Hit {
+    /// Squared distance.
+    pub distance2: f64,
+    /// Closest point on the surface.
+    pub point: DVec3,
+    /// Index of the triangle it lies on.
+    pub triangle: u32,
+    /// Feature of that triangle it lies on.
+    pub feature: Feature,
+}
+
+/// Per-node data for the hierarchical winding number.
+#[derive(Clone, Copy, Debug)]
+struct WindingNode {
+    /// Σ area-weighted normals (½ (b−a)×(c−a)) of the node's triangles.
+    normal: DVec3,
+    /// Area-weighted centroid of the node's triangles.
+    center: DVec3,
+    /// Radius about `center` of a ball holding the node's triangles.
+    radius: f64,
+}
+
+/// Far-field criterion of the winding-number tree: a node is approximated
+/// by its dipole when the query is farther than `BETA` radii from it.
+const BETA: f64 = 2.5;
+
+/// A mesh prepared for exact distance and sign queries.
+pub struct MeshDistance {
+    tris: Vec<[DVec3; 3]>,
+    face_normal: Vec<DVec3>,
+    edge_normal: Vec<[DVec3; 3]>,
+    vertex_normal: Vec<[DVec3; 3]>,
+    bvh: Bvh2,
+    node_box: Vec<Aabb>,
+    winding: Vec<WindingNode>,
+    sign: SignMode,
+    bounds: Aabb,
+}
+
+impl MeshDistance {
+    /// Prepares `triangles` over `vertices` (degenerate triangles should have
+    /// been dropped by mesh input). `closed` says whether the mesh is a
+    /// closed, consistently oriented manifold; it decides [`SignMode::Auto`].
+    pub fn new(vertices: &[DVec3], triangles: &[[u32; 3]], sign: SignMode, closed: bool) -> Self {
+        let tris: Vec<[DVec3; 3]> = triangles
+            .iter()
+            .map(|t| [vertices[t[0] as usize], vertices[t[1] as usize], vertices[t[2] as usize]])
+            .collect();
+        let face_normal: Vec<DVec3> =
+            tris.iter().map(|[a, b, c]| (*b - *a).cross(*c - *a).normalize_or_zero()).collect();
+
+        // Angle-weighted vertex normals and edge normals (sum of the faces'
+        // normals), shared through vertex indices.
+        let mut vsum = vec![DVec3::ZERO; vertices.len()];
+        let mut esum: HashMap<(u32, u32), DVec3> = HashMap::with_capacity(triangles.len() * 2);
+        for (t, ids) in triangles.iter().enumerate() {
+            let p = &tris[t];
+            let n = face_normal[t];
+            for i in 0..3 {
+                let a = p[i];
+                let e1 = (p[(i + 1) % 3] - a).normalize_or_zero();
+                let e2 = (p[(i + 2) % 3] - a).normalize_or_zero();
+                let angle = e1.dot(e2).clamp(-1.0, 1.0).acos();
+                vsum[ids[i] as usize] += n * angle;
+                let (u, v) = (ids[i], ids[(i + 1) % 3]);
+                *esum.entry((u.min(v), u.max(v))).or_insert(DVec3::ZERO) += n;
+            }
+        }
+        let edge_normal = triangles
+            .iter()
+            .map(|ids| {
+                std::array::from_fn(|i| {
+                    let (u, v) = (ids[i], ids[(i + 1) % 3]);
+                    esum[&(u.min(v), u.max(v))]
+                })
+            })
+            .collect();
+        let vertex_normal =
+            triangles.iter().map(|ids| std::array::from_fn(|i| vsum[ids[i] as usize])).collect();
+
+        // BVH over f32 boxes rounded outwards, so they contain the f64 triangles.
+        let boxes: Vec<obvhs::aabb::Aabb> = tris
+            .iter()
+            .map(|t| {
+                let b = Aabb::from_points(t.iter().copied());
+                obvhs::aabb::Aabb::new(round_down(b.min), round_up(b.max))
+            })
+            .collect();
+        let mut build_time = Duration::ZERO;
+        let bvh = if boxes.is_empty() {
+            Bvh2::default()
+        } else {
+            obvhs::bvh2::builder::build_bvh2(&boxes, BvhBuildParams::medium_build(), &mut build_time)
+        };
+        let node_box = bvh
+            .nodes
+            .iter()
+            .map(|n| Aabb::new(Vec3::from(n.aabb.min).as_dvec3(), Vec3::from(n.aabb.max).as_dvec3()))
+            .collect();
+        let bounds = Aabb::from_points(vertices.iter().copied());
+        let mut md = MeshDistance {
+            tris,
+            face_normal,
+            edge_normal,
+            vertex_normal,
+            bvh,
+            node_box,
+            winding: Vec::new(),
+            sign: match sign {
+                SignMode::Auto if closed => SignMode::PseudoNormal,
+                SignMode::Auto => SignMode::Winding,
+                s => s,
+            },
+            bounds,
+        };
+        md.winding = md.build_winding_nodes();
+        md
+    }
+
+    /// The sign rule in use ([`SignMode::Auto`] resolved).
+    pub fn sign_mode(&self) -> SignMode {
+        self.sign
+    }
+
+    /// Box of the mesh vertices.
+    pub fn bounds(&self) -> Aabb {
+        self.bounds
+    }
+
+    /// Number of triangles.
+    pub fn triangle_count(&self) -> usize {
+        self.tris.len()
+    }
+
+    fn leaf_prims(&self, node: usize) -> impl Iterator<Item = usize> + '_ {
+        let n = &self.bvh.nodes[node];
+        let first = n.first_index as usize;
+        self.bvh.primitive_indices[first..first + n.prim_count as usize].iter().map(|&i| i as usize)
+    }
+
+    fn build_winding_nodes(&self) -> Vec<WindingNode> {
+        let nodes = &self.bvh.nodes;
+        let mut out = vec![WindingNode { normal: DVec3::ZERO, center: DVec3::ZERO, radius: 0.0 }; nodes.len()];
+        if nodes.is_empty() {
+            return out;
+        }
+        // Pre-order, then fill in reverse so children come before parents.
+        let mut order = Vec::with_capacity(nodes.len());
+        let mut stack = vec![0usize];
+        while let Some(i) = stack.pop() {
+            order.push(i);
+            if nodes[i].prim_count == 0 {
+                stack.push(nodes[i].first_index as usize);
+                stack.push(nodes[i].first_index as usize + 1);
+            }
+        }
+        let mut area = vec![0.0f64; nodes.len()];
+        for &i in order.iter().rev() {
+            let (normal, centroid_sum, a) = if nodes[i].prim_count > 0 {
+                self.leaf_prims(i).fold((DVec3::ZERO, DVec3::ZERO, 0.0), |(n, c, a), t| {
+                    let [p0, p1, p2] = self.tris[t];
+                    let an = (p1 - p0).cross(p2 - p0) * 0.5;
+                    let ar = an.length();
+                    (n + an, c + (p0 + p1 + p2) / 3.0 * ar, a + ar)
+                })
+            } else {
+                let (l, r) = (nodes[i].first_index as usize, nodes[i].first_index as usize + 1);
+                (
+                    out[l].normal + out[r].normal,
+                    out[l].center * area[l] + out[r].center * area[r],
+                    area[l] + area[r],
+                )
+            };
+            let b = self.node_box[i];
+            let center = if a > 0.0 { centroid_sum / a } else { b.center() };
+            // The farthest box corner bounds every triangle point.
+            let far = (center - b.min).abs().max((b.max - center).abs());
+            out[i] = WindingNode { normal, center, radius: far.length() };
+            area[i] = a;
+        }
+        out
+    }
+
+    /// Exact closest point of the mesh to `p` (best-first BVH descent).
+    /// `None` only for an empty mesh.
+    pub fn closest(&self, p: DVec3) -> Option<Hit> {
+        self.closest_within(p, f64::INFINITY)
+    }
+
+    /// Exact closest point if it is closer than `sqrt(max_d2)`.
+    pub fn closest_within(&self, p: DVec3, max_d2: f64) -> Option<Hit> {
+        if self.bvh.nodes.is_empty() {
+            return None;
+        }
+        let mut best: Option<Hit> = None;
+        let mut best_d2 = max_d2;
+        let mut stack: Vec<(usize, f64)> = Vec::with_capacity(64);
+        stack.push((0, self.node_box[0].distance_squared(p)));
+        while let Some((i, d2)) = stack.pop() {
+            if d2 >= best_d2 {
+                continue;
+            }
+            let n = &self.bvh.nodes[i];
+            if n.prim_count > 0 {
+                for t in self.leaf_prims(i) {
+                    let [a, b, c] = self.tris[t];
+                    let (q, f) = closest_point_on_triangle(p, a, b, c);
+                    let dq = (p - q).length_squared();
+                    if dq < best_d2 {
+                        best_d2 = dq;
+                        best = Some(Hit { distance2: dq, point: q, triangle: t as u32, feature: f });
+                    }
+                }
+            } else {
+                let l = n.first_index as usize;
+                let (dl, dr) = (self.node_box[l].distance_squared(p), self.node_box[l + 1].distance_squared(p));
+                // Push the farther child first so the nearer one is popped next.
+                if dl < dr {
+                    stack.push((l + 1, dr));
+                    stack.push((l, dl));
+                } else {
+                    stack.push((l, dl));
+                    stack.push((l + 1, dr));
+                }
+            }
+        }
+        best
+    }
+
+    /// Pseudo-normal of the feature a hit lies on.
+    fn pseudo_normal(&self, hit: &Hit) -> DVec3 {
+        let t = hit.triangle as usize;
+        match hit.feature {
+            Feature::Face => self.face_normal[t],
+            Feature::Edge(i) => self.edge_normal[t][i as usize],
+            Feature::Vertex(i) => self.vertex_normal[t][i as usize],
+        }
+    }
+
+    /// Generalized winding number of the mesh at `p` (1 inside a closed,
+    /// outward-oriented mesh, 0 outside), with far clusters approximated by
+    /// their dipole.
+    pub fn winding_number(&self, p: DVec3) -> f64 {
+        if self.bvh.nodes.is_empty() {
+            return 0.0;
+        }
+        let mut omega = 0.0;
+        let mut stack = vec![0usize];
+        while let Some(i) = stack.pop() {
+            let w = &self.winding[i];
+            let r = w.center - p;
+            let d = r.length();
+            if d > BETA * w.radius {
+                omega += w.normal.dot(r) / (d * d * d);
+                continue;
+            }
+            let n = &self.bvh.nodes[i];
+            if n.prim_count > 0 {
+                for t in self.leaf_prims(i) {
+                    omega += solid_angle(self.tris[t], p);
+                }
+            } else {
+                stack.push(n.first_index as usize);
+                stack.push(n.first_index as usize + 1);
+            }
+        }
+        omega / (4.0 * std::f64::consts::PI)
+    }
+
+    /// Whether `p` is inside, given its closest hit (used by pseudo-normals).
+    fn inside_with_hit(&self, p: DVec3, hit: &Hit) -> bool {
+        match self.sign {
+            SignMode::Winding => self.winding_number(p) > 0.5,
+            _ => (p - hit.point).dot(self.pseudo_normal(hit)) < 0.0,
+        }
+    }
+
+    /// Whether `p` is inside the mesh under the current sign rule.
+    pub fn inside(&self, p: DVec3) -> bool {
+        match self.sign {
+            SignMode::Winding => self.winding_number(p) > 0.5,
+            _ => self.closest(p).is_some_and(|h| self.inside_with_hit(p, &h)),
+        }
+    }
+
+    /// Exact signed distance at `p` (negative inside).
+    pub fn signed_distance(&self, p: DVec3) -> f64 {
+        match self.closest(p) {
+            None => f64::INFINITY,
+            Some(h) => {
+                let d = h.distance2.sqrt();
+                if self.inside_with_hit(p, &h) {
+                    -d
+                } else {
+                    d
+                }
+            }
+        }
+    }
+}
+
+/// Solid angle of triangle `t` seen from `p` (Van Oosterom & Strackee 1983),
+/// positive when `p` is behind the triangle's front face.
+fn solid_angle(t: [DVec3; 3], p: DVec3) -> f64 {
+    let a = t[0] - p;
+    let b = t[1] - p;
+    let c = t[2] - p;
+    let (la, lb, lc) = (a.length(), b.length(), c.length());
+    let det = a.dot(b.cross(c));
+    let div = la * lb * lc + a.dot(b) * lc + b.dot(c) * la + c.dot(a) * lb;
+    2.0 * det.atan2(div)
+}
+
+fn round_down(v: DVec3) -> Vec3A {
+    let f = |x: f64| {
+        let y = x as f32;
+        if (y as f64) > x { y.next_down() } else { y }
+    };
+    Vec3A::new(f(v.x), f(v.y), f(v.z))
+}
+
+fn round_up(v: DVec3) -> Vec3A {
+    let f = |x: f64| {
+        let y = x as f32;
+        if (y as f64) < x { y.next_up() } else { y }
+    };
+    Vec3A::new(f(v.x), f(v.y), f(v.z))
+}
+
+/// What one tile became.
+enum TileOut {
+    /// Nothing within the band: the whole tile is inside (true) or outside.
+    Constant(bool),
+    /// A lower node with leaves.
+    Node(LowerNode),
+}
+
+/// Runs `tile` over every tile of `spec` in parallel and assembles the tree.
+fn assemble(
+    spec: &GridSpec,
+    background: f32,
+    progress: &dyn Progress,
+    stage: &str,
+    tile: impl Fn(Coord) -> (TileOut, SdfStats) + Sync,
+) -> (Tree, SdfStats) {
+    let tiles = spec.tiles();
+    progress.start(stage, tiles.len() as u64);
+    let outs: Vec<(Coord, TileOut, SdfStats)> = tiles
+        .par_iter()
+        .map(|&o| {
+            let (t, s) = tile(o);
+            progress.inc(1);
+            (o, t, s)
+        })
+        .collect();
+    progress.finish();
+    let mut stats = SdfStats::default();
+    let mut lowers = Vec::new();
+    let mut inside_tiles = Vec::new();
+    for (o, t, s) in outs {
+        stats += s;
+        stats.tiles += 1;
+        match t {
+            TileOut::Constant(true) => inside_tiles.push((o, -background, false)),
+            TileOut::Constant(false) => {}
+            TileOut::Node(n) => lowers.push(n),
+        }
+    }
+    let tree = Tree::from_lowers(background, lowers, &inside_tiles);
+    stats.leaves = tree.leaf_count() as u64;
+    stats.active_voxels = tree.active_voxel_count();
+    (tree, stats)
+}
+
+/// Assigns ±background to the slots without a leaf, one sign query per
+/// 6-connected run of empty slots (see the module docs for why this is exact).
+fn fill_empty_slots(
+    origin: Coord,
+    leaves: Vec<Leaf>,
+    background: f32,
+    mut inside_at: impl FnMut(Coord) -> bool,
+    stats: &mut SdfStats,
+) -> TileOut {
+    let mut occupied = BitMask::<64>::new();
+    for l in &leaves {
+        occupied.set(lower_slot(l.origin), true);
+    }
+    let mut values = Box::new([0.0f32; LOWER_SLOTS]);
+    let mut seen = occupied.clone();
+    let mut queue = VecDeque::new();
+    let mut any_inside = false;
+    let mut any_outside = false;
+    for start in 0..LOWER_SLOTS {
+        if seen.get(start) {
+            continue;
+        }
+        let c = slot_origin(origin, start);
+        stats.sign_queries += 1;
+        let inside = inside_at([c[0] + LEAF_DIM / 2, c[1] + LEAF_DIM / 2, c[2] + LEAF_DIM / 2]);
+        any_inside |= inside;
+        any_outside |= !inside;
+        let v = if inside { -background } else { background };
+        seen.set(start, true);
+        queue.push_back(start);
+        while let Some(s) = queue.pop_front() {
+            values[s] = v;
+            for nb in slot_neighbours(s) {
+                if !seen.get(nb) {
+                    seen.set(nb, true);
+                    queue.push_back(nb);
+                }
+            }
+        }
+    }
+    if leaves.is_empty() && !(any_inside && any_outside) {
+        return TileOut::Constant(any_inside);
+    }
+    TileOut::Node(LowerNode::from_parts(origin, values, BitMask::new(), leaves))
+}
+
+fn slot_origin(origin: Coord, s: usize) -> Coord {
+    [
+        origin[0] + ((s >> 8) & 15) as i32 * LEAF_DIM,
+        origin[1] + ((s >> 4) & 15) as i32 * LEAF_DIM,
+        origin[2] + (s & 15) as i32 * LEAF_DIM,
+    ]
+}
+
+/// Face neighbours of lower-node slot `s` inside the node.
+fn slot_neighbours(s: usize) -> impl Iterator<Item = usize> {
+    let (x, y, z) = ((s >> 8) & 15, (s >> 4) & 15, s & 15);
+    let mut v = [usize::MAX; 6];
+    if x > 0 { v[0] = s - 256; }
+    if x < 15 { v[1] = s + 256; }
+    if y > 0 { v[2] = s - 16; }
+    if y < 15 { v[3] = s + 16; }
+    if z > 0 { v[4] = s - 1; }
+    if z < 15 { v[5] = s + 1; }
+    v.into_iter().filter(|&n| n != usize::MAX)
+}
+
+/// Face neighbours of voxel offset `n` inside a leaf.
+fn voxel_neighbours(n: usize) -> impl Iterator<Item = usize> {
+    let (x, y, z) = ((n >> 6) & 7, (n >> 3) & 7, n & 7);
+    let mut v = [usize::MAX; 6];
+    if x > 0 { v[0] = n - 64; }
+    if x < 7 { v[1] = n + 64; }
+    if y > 0 { v[2] = n - 8; }
+    if y < 7 { v[3] = n + 8; }
+    if z > 0 { v[4] = n - 1; }
+    if z < 7 { v[5] = n + 1; }
+    v.into_iter().filter(|&m| m != usize::MAX)
+}
+
+/// Gives the inactive voxels of a leaf ±background with the sign of the
+/// active voxel they connect to (exact for W ≥ 1, see module docs).
+fn propagate_leaf_sign(leaf: &mut Leaf, background: f32) {
+    let mut seen = leaf.active.clone();
+    let mut queue: VecDeque<usize> = leaf.active.iter_ones().collect();
+    while let Some(n) = queue.pop_front() {
+        let v = if leaf.values[n] < 0.0 { -background } else { background };
+        for m in voxel_neighbours(n) {
+            if !seen.get(m) {
+                seen.set(m, true);
+                leaf.values[m] = v;
+                queue.push_back(m);
+            }
+        }
+    }
+}
+
+/// Index range `[lo, hi]` of lattice points inside world box `b`.
+fn index_range(b: &Aabb, h: f64) -> ([i32; 3], [i32; 3]) {
+    let lo = (b.min / h).ceil();
+    let hi = (b.max / h).floor();
+    ([lo.x as i32, lo.y as i32, lo.z as i32], [hi.x as i32, hi.y as i32, hi.z as i32])
+}
+
+/// Narrow-band level set of a mesh with half-width `half_width` voxels (≥ 1).
+pub fn mesh_sdf(md: &MeshDistance, spec: &GridSpec, half_width: f64, progress: &dyn Progress) -> (Tree, SdfStats) {
+    assert!(half_width >= 1.0, "half-width below one voxel");
+    let h = spec.voxel_size;
+    let band = half_width * h;
+    let band2 = band * band;
+    let background = band as f32;
+    // Grown triangle boxes and their tile ranges.
+    let grown: Vec<Aabb> = md.tris.iter().map(|t| Aabb::from_points(t.iter().copied()).expand(band)).collect();
+    let mut per_tile: HashMap<Coord, Vec<u32>> = HashMap::new();
+    for (t, b) in grown.iter().enumerate() {
+        let (lo, hi) = index_range(b, h);
+        if (0..3).any(|a| lo[a] > hi[a]) {
+            continue;
+        }
+        let (tl, th) = (align(lo, LOWER_SPAN), align(hi, LOWER_SPAN));
+        for x in (tl[0]..=th[0]).step_by(LOWER_SPAN as usize) {
+            for y in (tl[1]..=th[1]).step_by(LOWER_SPAN as usize) {
+                for z in (tl[2]..=th[2]).step_by(LOWER_SPAN as usize) {
+                    per_tile.entry([x, y, z]).or_default().push(t as u32);
+                }
+            }
+        }
+    }
+    // Largest distance from a leaf's centre to one of its voxels.
+    let leaf_reach = 3.5 * 3f64.sqrt() * h;
+    let inside_far = |c: Coord| md.inside(spec.world(c));
+
+    assemble(spec, background, progress, "distance", |origin| {
+        let mut stats = SdfStats::default();
+        let Some(list) = per_tile.get(&origin) else {
+            stats.sign_queries += 1;
+            let c = [origin[0] + LOWER_SPAN / 2, origin[1] + LOWER_SPAN / 2, origin[2] + LOWER_SPAN / 2];
+            return (TileOut::Constant(inside_far(c)), stats);
+        };
+        // Bin the tile's triangles to its leaf slots.
+        let mut slots: Vec<Vec<u32>> = vec![Vec::new(); LOWER_SLOTS];
+        let tile_hi = [origin[0] + LOWER_SPAN - 1, origin[1] + LOWER_SPAN - 1, origin[2] + LOWER_SPAN - 1];
+        for &t in list {
+            let (mut lo, mut hi) = index_range(&grown[t as usize], h);
+            for a in 0..3 {
+                lo[a] = lo[a].max(origin[a]);
+                hi[a] = hi[a].min(tile_hi[a]);
+            }
+            if (0..3).any(|a| lo[a] > hi[a]) {
+                continue;
+            }
+            let [p0, p1, p2] = md.tris[t as usize];
+            let (sl, sh) = (align(lo, LEAF_DIM), align(hi, LEAF_DIM));
+            for x in (sl[0]..=sh[0]).step_by(LEAF_DIM as usize) {
+                for y in (sl[1]..=sh[1]).step_by(LEAF_DIM as usize) {
+                    for z in (sl[2]..=sh[2]).step_by(LEAF_DIM as usize) {
+                        let centre = spec.world([x, y, z]) + DVec3::splat(3.5 * h);
+                        let (q, _) = closest_point_on_triangle(centre, p0, p1, p2);
+                        stats.evaluations += 1;
+                        if (centre - q).length() <= band + leaf_reach {
+                            slots[lower_slot([x, y, z])].push(t);
+                        }
+                    }
+                }
+            }
+        }
+        let mut leaves = Vec::new();
+        let mut best_d2 = [0.0f64; LEAF_VOXELS];
+        let mut best_t = [u32::MAX; LEAF_VOXELS];
+        for (s, cand) in slots.iter().enumerate() {
+            if cand.is_empty() {
+                continue;
+            }
+            let lo_leaf = slot_origin(origin, s);
+            best_d2.fill(band2);
+            best_t.fill(u32::MAX);
+            for &t in cand {
+                let (mut lo, mut hi) = index_range(&grown[t as usize], h);
+                for a in 0..3 {
+                    lo[a] = lo[a].max(lo_leaf[a]);
+                    hi[a] = hi[a].min(lo_leaf[a] + LEAF_DIM - 1);
+                }
+                let [p0, p1, p2] = md.tris[t as usize];
+                for x in lo[0]..=hi[0] {
+                    for y in lo[1]..=hi[1] {
+                        for z in lo[2]..=hi[2] {
+                            let p = spec.world([x, y, z]);
+                            let (q, _) = closest_point_on_triangle(p, p0, p1, p2);
+                            let d2 = (p - q).length_squared();
+                            let n = leaf_offset([x, y, z]);
+                            // Ties go to the lower triangle index, so the
+                            // result does not depend on candidate order.
+                            if d2 < best_d2[n] || (d2 == best_d2[n] && t < best_t[n]) {
+                                best_d2[n] = d2;
+                                best_t[n] = t;
+                            }
+                        }
+                    }
+                }
+                stats.evaluations += ((hi[0] - lo[0] + 1).max(0) * (hi[1] - lo[1] + 1).max(0) * (hi[2] - lo[2] + 1).max(0)) as u64;
+            }
+            let mut leaf = Leaf::filled(lo_leaf, background);
+            for n in 0..LEAF_VOXELS {
+                let t = best_t[n];
+                if t == u32::MAX {
+                    continue;
+                }
+                let p = spec.world(leaf.coord(n));
+                let [p0, p1, p2] = md.tris[t as usize];
+                let (q, f) = closest_point_on_triangle(p, p0, p1, p2);
+                let hit = Hit { distance2: best_d2[n], point: q, triangle: t, feature: f };
+                let d = best_d2[n].sqrt();
+                leaf.values[n] = if md.inside_with_hit(p, &hit) { -d as f32 } else { d as f32 };
+                leaf.active.set(n, true);
+            }
+            if leaf.active.is_empty() {
+                continue;
+            }
+            propagate_leaf_sign(&mut leaf, background);
+            leaves.push(leaf);
+        }
+        (fill_empty_slots(origin, leaves, background, inside_far, &mut stats), stats)
+    })
+}
+
+/// Narrow-band level set of an analytic signed distance `f` (negative
+/// inside) whose gradient norm is at most `lipschitz`. Leaves and tiles are
+/// skipped where |f(centre)| rules the band out (|f(v)| ≥ |f(c)| − L·|v − c|).
+pub fn field_sdf(
+    f: &(dyn Fn(DVec3) -> f64 + Sync),
+    lipschitz: f64,
+    spec: &GridSpec,
+    half_width: f64,
+    progress: &dyn Progress,
+) -> (Tree, SdfStats) {
+    assert!(half_width >= 1.0, "half-width below one voxel");
+    let h = spec.voxel_size;
+    let band = half_width * h;
+    let background = band as f32;
+    let leaf_reach = 3.5 * 3f64.sqrt() * h;
+    let tile_reach = 63.5 * 3f64.sqrt() * h;
+    assemble(spec, background, progress, "distance", |origin| {
+        let mut stats = SdfStats::default();
+        let centre = spec.world(origin) + DVec3::splat(63.5 * h);
+        let fc = f(centre);
+        stats.evaluations += 1;
+        if fc.abs() > band + lipschitz * tile_reach {
+            return (TileOut::Constant(fc < 0.0), stats);
+        }
+        let mut leaves = Vec::new();
+        let mut slot_sign = vec![false; LOWER_SLOTS];
+        for (s, inside) in slot_sign.iter_mut().enumerate() {
+            let lo = slot_origin(origin, s);
+            let c = spec.world(lo) + DVec3::splat(3.5 * h);
+            let fc = f(c);
+            stats.evaluations += 1;
+            *inside = fc < 0.0;
+            if fc.abs() > band + lipschitz * leaf_reach {
+                continue;
+            }
+            let mut leaf = Leaf::filled(lo, background);
+            for n in 0..LEAF_VOXELS {
+                let d = f(spec.world(leaf.coord(n)));
+                if d.abs() < band {
+                    leaf.values[n] = d as f32;
+                    leaf.active.set(n, true);
+                } else {
+                    leaf.values[n] = if d < 0.0 { -background } else { background };
+                }
+            }
+            stats.evaluations += LEAF_VOXELS as u64;
+            if !leaf.active.is_empty() {
+                leaves.push(leaf);
+            }
+        }
+        let out = fill_empty_slots(origin, leaves, background, |c| slot_sign[lower_slot(c)], &mut stats);
+        stats.sign_queries = 0;
+        (out, stats)
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An octahedron |x|+|y|+|z| = 1, closed and outward oriented.
+    fn octahedron() -> (Vec<DVec3>, Vec<[u32; 3]>) {
+        let v = vec![DVec3::X, -DVec3::X, DVec3::Y, -DVec3::Y, DVec3::Z, -DVec3::Z];
+        let mut t = Vec::new();
+        for (x, y, z) in [(0, 2, 4), (2, 1, 4), (1, 3, 4), (3, 0, 4), (2, 0, 5), (1, 2, 5), (3, 1, 5), (0, 3, 5)] {
+            t.push([x, y, z]);
+        }
+        (v, t)
+    }
+
+    #[test]
+    fn octahedron_distance_and_sign() {
+        let (v, t) = octahedron();
+        for mode in [SignMode::PseudoNormal, SignMode::Winding] {
+            let md = MeshDistance::new(&v, &t, mode, true);
+            for p in [DVec3::ZERO, DVec3::new(0.1, 0.2, -0.3), DVec3::new(2.0, 0.0, 0.0), DVec3::new(0.5, 0.5, 0.5)] {
+                let exact = (p.x.abs() + p.y.abs() + p.z.abs() - 1.0) / 3f64.sqrt();
+                let sd = md.signed_distance(p);
+                if exact.abs() > 1e-9 && p.abs().min_element() > 0.0 {
+                    assert!((sd - exact).abs() < 1e-12, "{mode}: {p} {sd} vs {exact}");
+                }
+                assert_eq!(sd < 0.0, exact < 0.0, "{mode}: sign at {p}");
+            }
+            assert!((md.winding_number(DVec3::new(0.1, 0.1, 0.1)) - 1.0).abs() < 1e-9);
+            assert!(md.winding_number(DVec3::new(3.0, 1.0, 0.0)).abs() < 1e-2);
+        }
+    }
+
+    #[test]
+    fn tiles_cover_domain() {
+        let spec = GridSpec { voxel_size: 1.0, min: [-3, 0, 0], max: [130, 5, 5] };
+        assert_eq!(spec.tiles(), vec![[-128, 0, 0], [0, 0, 0], [128, 0, 0]]);
+    }
+}

@@ -1,0 +1,5 @@
+//! medzone: medial axis and medial zones of 3-D solids on sparse voxel grids.
+pub mod distance;
+pub mod geom;
+pub mod progress;
+pub mod tree;
