@@ -2,4 +2,5 @@
 pub mod distance;
 pub mod geom;
 pub mod progress;
+pub mod testmesh;
 pub mod tree;
