@@ -1,0 +1,115 @@
+//! Stage: input. Resolves what the user named — a mesh file or
+//! `builtin:NAME` — into a [`Source`] that the distance stage can sample.
+
+use std::path::PathBuf;
+
+use crate::builtin::{self, BuiltinParams, Solid};
+use crate::distance::{field_sdf, mesh_sdf, GridSpec, MeshDistance, SdfStats, SignMode};
+use crate::error::Result;
+use crate::geom::Aabb;
+use crate::mesh::{self, LoadedMesh};
+use crate::progress::Progress;
+use crate::tree::Tree;
+use crate::vdb::MetaValue;
+
+/// Prefix that names a builtin solid instead of a file.
+pub const BUILTIN_PREFIX: &str = "builtin:";
+
+/// Options that shape how an input is read and signed.
+#[derive(Clone, Debug)]
+pub struct InputOptions {
+    /// Sign rule for meshes.
+    pub sign: SignMode,
+    /// Parameters of builtin solids (R-function α, fin thickness).
+    pub builtin: BuiltinParams,
+}
+
+/// A solid ready for distance queries.
+pub enum Source {
+    /// A triangle mesh read from a file.
+    Mesh {
+        /// The file it came from.
+        path: PathBuf,
+        /// The mesh and what loading it found.
+        loaded: LoadedMesh,
+        /// Exact distance and sign queries over it.
+        distance: MeshDistance,
+    },
+    /// An analytic builtin solid.
+    Builtin {
+        /// Builtin name (without the prefix).
+        name: String,
+        /// Its parameters.
+        params: BuiltinParams,
+        /// The solid.
+        solid: Box<dyn Solid>,
+    },
+}
+
+impl Source {
+    /// Opens `spec`: `builtin:NAME` or a mesh file path.
+    pub fn open(spec: &str, opts: &InputOptions) -> Result<Source> {
+        if let Some(name) = spec.strip_prefix(BUILTIN_PREFIX) {
+            let solid = builtin::builtin(name, &opts.builtin)?;
+            return Ok(Source::Builtin { name: name.to_string(), params: opts.builtin.clone(), solid });
+        }
+        let path = PathBuf::from(spec);
+        let loaded = mesh::load(&path)?;
+        let closed = mesh::edge_report(&loaded.mesh).is_closed_manifold();
+        let distance = MeshDistance::new(&loaded.mesh.vertices, &loaded.mesh.triangles, opts.sign, closed);
+        Ok(Source::Mesh { path, loaded, distance })
+    }
+
+    /// Box of the solid.
+    pub fn bounds(&self) -> Aabb {
+        match self {
+            Source::Mesh { loaded, .. } => loaded.mesh.bounds(),
+            Source::Builtin { solid, .. } => solid.bounds(),
+        }
+    }
+
+    /// Warnings found while reading the input.
+    pub fn warnings(&self) -> &[String] {
+        match self {
+            Source::Mesh { loaded, .. } => &loaded.warnings,
+            Source::Builtin { .. } => &[],
+        }
+    }
+
+    /// A short human description.
+    pub fn label(&self) -> String {
+        match self {
+            Source::Mesh { path, loaded, .. } => {
+                format!("{} ({} mesh, {} triangles)", path.display(), loaded.format, loaded.mesh.triangles.len())
+            }
+            Source::Builtin { name, .. } => format!("{BUILTIN_PREFIX}{name}"),
+        }
+    }
+
+    /// Narrow-band level set with half-width `half_width` voxels on `spec`.
+    pub fn level_set(&self, spec: &GridSpec, half_width: f64, progress: &dyn Progress) -> (Tree, SdfStats) {
+        match self {
+            Source::Mesh { distance, .. } => mesh_sdf(distance, spec, half_width, progress),
+            Source::Builtin { solid, .. } => {
+                let f = |p| solid.sdf(p);
+                field_sdf(&f, solid.lipschitz(), spec, half_width, progress)
+            }
+        }
+    }
+
+    /// Metadata describing the input, for the output grids.
+    pub fn metadata(&self) -> Vec<(String, MetaValue)> {
+        let mut m = vec![("medzone_input".to_string(), MetaValue::String(self.label()))];
+        match self {
+            Source::Mesh { distance, loaded, .. } => {
+                m.push(("medzone_sign".into(), MetaValue::String(distance.sign_mode().to_string())));
+                m.push(("medzone_triangles".into(), MetaValue::Int64(loaded.mesh.triangles.len() as i64)));
+            }
+            Source::Builtin { params, .. } => {
+                m.push(("medzone_alpha".into(), MetaValue::Double(params.alpha)));
+                m.push(("medzone_fin_thickness".into(), MetaValue::Double(params.fin_thickness)));
+            }
+        }
+        m
+    }
+}
