@@ -4,3 +4,4 @@ pub mod geom;
 pub mod progress;
 pub mod testmesh;
 pub mod tree;
+pub mod voxelset;

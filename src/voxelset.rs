@@ -1,0 +1,218 @@
+//! Sparse voxel sets: 8³ blocks of bits keyed by block origin, in ascending
+//! origin order. The medial axis, the medial zone and the domain are all
+//! voxel sets; topology works on them without a dense grid.
+
+use std::collections::BTreeMap;
+
+use crate::tree::{align, leaf_offset, BitMask, Coord, Tree, LEAF_DIM, LEAF_VOXELS};
+
+/// A set of voxels, stored as 8³ bit blocks (block origin → bits in
+/// [`leaf_offset`] order). Empty blocks are never stored.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct VoxelSet {
+    blocks: BTreeMap<Coord, BitMask<8>>,
+}
+
+impl VoxelSet {
+    /// The empty set.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Adds voxel `c`.
+    pub fn insert(&mut self, c: Coord) {
+        self.blocks.entry(align(c, LEAF_DIM)).or_default().set(leaf_offset(c), true);
+    }
+
+    /// Removes voxel `c`.
+    pub fn remove(&mut self, c: Coord) {
+        let o = align(c, LEAF_DIM);
+        if let Some(b) = self.blocks.get_mut(&o) {
+            b.set(leaf_offset(c), false);
+            if b.is_empty() {
+                self.blocks.remove(&o);
+            }
+        }
+    }
+
+    /// Whether voxel `c` is in the set.
+    #[inline]
+    pub fn contains(&self, c: Coord) -> bool {
+        self.blocks.get(&align(c, LEAF_DIM)).is_some_and(|b| b.get(leaf_offset(c)))
+    }
+
+    /// Adds every voxel of block `origin` that is set in `bits`.
+    pub fn insert_block(&mut self, origin: Coord, bits: &BitMask<8>) {
+        debug_assert_eq!(align(origin, LEAF_DIM), origin);
+        if bits.is_empty() {
+            return;
+        }
+        let b = self.blocks.entry(origin).or_default();
+        for (w, x) in b.words.iter_mut().zip(bits.words) {
+            *w |= x;
+        }
+    }
+
+    /// The bits of block `origin` (all clear when absent).
+    pub fn block(&self, origin: Coord) -> BitMask<8> {
+        self.blocks.get(&origin).cloned().unwrap_or_default()
+    }
+
+    /// Non-empty blocks, ascending by origin.
+    pub fn blocks(&self) -> impl Iterator<Item = (&Coord, &BitMask<8>)> + '_ {
+        self.blocks.iter()
+    }
+
+    /// Number of voxels.
+    pub fn len(&self) -> u64 {
+        self.blocks.values().map(|b| b.count_ones() as u64).sum()
+    }
+
+    /// True when the set has no voxel.
+    pub fn is_empty(&self) -> bool {
+        self.blocks.is_empty()
+    }
+
+    /// Every voxel, ascending by block then by offset.
+    pub fn iter(&self) -> impl Iterator<Item = Coord> + '_ {
+        self.blocks.iter().flat_map(|(o, b)| {
+            b.iter_ones().map(move |n| [o[0] + (n >> 6) as i32, o[1] + ((n >> 3) & 7) as i32, o[2] + (n & 7) as i32])
+        })
+    }
+
+    /// Inclusive bounding box, `None` when empty.
+    pub fn bbox(&self) -> Option<(Coord, Coord)> {
+        let mut lo = [i32::MAX; 3];
+        let mut hi = [i32::MIN; 3];
+        for c in self.iter() {
+            for a in 0..3 {
+                lo[a] = lo[a].min(c[a]);
+                hi[a] = hi[a].max(c[a]);
+            }
+        }
+        (lo[0] <= hi[0]).then_some((lo, hi))
+    }
+
+    /// Voxels in both sets.
+    pub fn intersection(&self, o: &VoxelSet) -> VoxelSet {
+        let mut r = VoxelSet::new();
+        for (k, b) in &self.blocks {
+            if let Some(c) = o.blocks.get(k) {
+                let mut m = BitMask::<8>::new();
+                for i in 0..8 {
+                    m.words[i] = b.words[i] & c.words[i];
+                }
+                r.insert_block(*k, &m);
+            }
+        }
+        r
+    }
+
+    /// Voxels of `self` not in `o`.
+    pub fn difference(&self, o: &VoxelSet) -> VoxelSet {
+        let mut r = VoxelSet::new();
+        for (k, b) in &self.blocks {
+            let c = o.block(*k);
+            let mut m = BitMask::<8>::new();
+            for i in 0..8 {
+                m.words[i] = b.words[i] & !c.words[i];
+            }
+            r.insert_block(*k, &m);
+        }
+        r
+    }
+
+    /// The voxels where a level set is negative (inside), tiles included.
+    pub fn inside_of(tree: &Tree) -> VoxelSet {
+        let mut s = VoxelSet::new();
+        let full = BitMask::<8>::full();
+        for up in &tree.uppers {
+            for slot in 0..crate::tree::UPPER_SLOTS {
+                match up.child(slot) {
+                    None => {
+                        if up.values[slot] < 0.0 {
+                            let o = up.slot_origin(slot);
+                            for x in (0..crate::tree::LOWER_SPAN).step_by(LEAF_DIM as usize) {
+                                for y in (0..crate::tree::LOWER_SPAN).step_by(LEAF_DIM as usize) {
+                                    for z in (0..crate::tree::LOWER_SPAN).step_by(LEAF_DIM as usize) {
+                                        s.insert_block([o[0] + x, o[1] + y, o[2] + z], &full);
+                                    }
+                                }
+                            }
+                        }
+                    }
+                    Some(lo) => {
+                        for ls in 0..crate::tree::LOWER_SLOTS {
+                            match lo.child(ls) {
+                                None => {
+                                    if lo.values[ls] < 0.0 {
+                                        s.insert_block(lo.slot_origin(ls), &full);
+                                    }
+                                }
+                                Some(leaf) => {
+                                    let mut m = BitMask::<8>::new();
+                                    for n in 0..LEAF_VOXELS {
+                                        m.set(n, leaf.values[n] < 0.0);
+                                    }
+                                    s.insert_block(leaf.origin, &m);
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        assert!(
+            tree.root_tiles.iter().all(|t| t.value >= 0.0),
+            "inside root tiles (4096³) are not supported"
+        );
+        s
+    }
+
+    /// The active voxels of a tree (leaf voxels; active tiles expanded).
+    pub fn active_of(tree: &Tree) -> VoxelSet {
+        let mut s = VoxelSet::new();
+        tree.for_each_active(|c, span, _| {
+            if span == 1 {
+                s.insert(c);
+            } else {
+                for x in (0..span).step_by(LEAF_DIM as usize) {
+                    for y in (0..span).step_by(LEAF_DIM as usize) {
+                        for z in (0..span).step_by(LEAF_DIM as usize) {
+                            s.insert_block([c[0] + x, c[1] + y, c[2] + z], &BitMask::full());
+                        }
+                    }
+                }
+            }
+        });
+        s
+    }
+}
+
+impl FromIterator<Coord> for VoxelSet {
+    fn from_iter<I: IntoIterator<Item = Coord>>(it: I) -> Self {
+        let mut s = VoxelSet::new();
+        for c in it {
+            s.insert(c);
+        }
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn insert_remove_iterate() {
+        let mut s: VoxelSet = [[0, 0, 0], [-1, 7, 8], [3, 3, 3]].into_iter().collect();
+        assert_eq!(s.len(), 3);
+        assert!(s.contains([-1, 7, 8]) && !s.contains([-1, 7, 9]));
+        s.remove([3, 3, 3]);
+        assert_eq!(s.iter().collect::<Vec<_>>(), vec![[-1, 7, 8], [0, 0, 0]]);
+        assert_eq!(s.bbox(), Some(([-1, 0, 0], [0, 7, 8])));
+        let t: VoxelSet = [[0, 0, 0]].into_iter().collect();
+        assert_eq!(s.difference(&t).len(), 1);
+        assert_eq!(s.intersection(&t).len(), 1);
+    }
+}
