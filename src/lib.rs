@@ -1,7 +1,10 @@
 //! medzone: medial axis and medial zones of 3-D solids on sparse voxel grids.
+pub mod builtin;
 pub mod distance;
 pub mod geom;
+pub mod medial;
 pub mod progress;
 pub mod testmesh;
 pub mod tree;
 pub mod voxelset;
+pub mod zone;

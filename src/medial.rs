@@ -1,0 +1,236 @@
+//! Stage: medial axis (MA).
+//!
+//! First the interior field: for every voxel of the domain Ω (the voxels
+//! where the level set is negative) its distance to the boundary
+//! DF = −sdf > 0 and its closest boundary point c(p). Then one of two
+//! extraction rules (DESIGN §2.2):
+//!
+//! - **feature** (default): p is medial when a face neighbour q ∈ Ω has
+//!   closest points farther apart than the pruning length,
+//!   |c(p) − c(q)| > λ·h (the λ-medial-axis idea of Chazal & Lieutier,
+//!   2005), keeping of the two the voxel nearer the bisector of c(p) and
+//!   c(q), i.e. the one with the smaller | |x − c(p)| − |x − c(q)| |.
+//! - **laplacian** (the thesis' rule, kept for comparison): the 7-point
+//!   Laplacian l = (Σ₆ DF(q) − 6·DF(p)) / h is below a threshold.
+//!
+//! MA points are voxel centres carrying DF sampled there, in ascending
+//! voxel order.
+
+use std::collections::HashMap;
+
+use glam::DVec3;
+use rayon::prelude::*;
+
+use crate::distance::GridSpec;
+use crate::tree::{leaf_offset, BitMask, Coord, Tree, LEAF_DIM, LEAF_VOXELS};
+use crate::voxelset::VoxelSet;
+
+/// Anything that gives the signed distance and closest boundary point at
+/// a point: meshes (exact, through the BVH) and builtin solids.
+pub trait ClosestPoint: Sync {
+    /// Signed distance (negative inside) and closest boundary point at `p`.
+    /// `bound` is an upper bound of the unsigned distance the caller
+    /// knows (for pruning); implementations may ignore it.
+    fn closest_point(&self, p: DVec3, bound: f64) -> (f64, DVec3);
+}
+
+/// Interior distance and closest point of one 8³ block of Ω.
+#[derive(Clone, Debug)]
+pub struct FieldBlock {
+    /// Block origin.
+    pub origin: Coord,
+    /// Voxels of the block that lie in Ω.
+    pub inside: BitMask<8>,
+    /// DF = distance to the boundary (world units) per voxel, 0 outside Ω.
+    pub df: Box<[f32; LEAF_VOXELS]>,
+    /// Closest boundary point per voxel (world units).
+    pub closest: Box<[[f32; 3]; LEAF_VOXELS]>,
+}
+
+/// DF and closest points over every voxel of Ω, blocked by 8³.
+pub struct InteriorField {
+    /// The lattice.
+    pub spec: GridSpec,
+    /// Blocks ascending by origin.
+    pub blocks: Vec<FieldBlock>,
+    index: HashMap<Coord, usize>,
+}
+
+impl InteriorField {
+    /// Samples `source` at every voxel of `domain` (in parallel over blocks).
+    pub fn compute(source: &dyn ClosestPoint, domain: &VoxelSet, spec: &GridSpec) -> Self {
+        let origins: Vec<(Coord, BitMask<8>)> = domain.blocks().map(|(o, b)| (*o, b.clone())).collect();
+        let blocks: Vec<FieldBlock> = origins
+            .par_iter()
+            .map(|(o, inside)| {
+                let mut df = Box::new([0.0f32; LEAF_VOXELS]);
+                let mut closest = Box::new([[0.0f32; 3]; LEAF_VOXELS]);
+                // Walk the block in offset order; the previous voxel's
+                // distance plus the step bounds this one's (1-Lipschitz).
+                let mut prev: Option<(DVec3, f64)> = None;
+                for n in inside.iter_ones() {
+                    let c = [o[0] + (n >> 6) as i32, o[1] + ((n >> 3) & 7) as i32, o[2] + (n & 7) as i32];
+                    let p = spec.world(c);
+                    let bound = prev.map_or(f64::INFINITY, |(q, d)| d + (p - q).length() + 1e-9);
+                    let (sd, cp) = source.closest_point(p, bound);
+                    let d = (-sd).max(0.0);
+                    df[n] = d as f32;
+                    closest[n] = cp.as_vec3().to_array();
+                    prev = Some((p, d));
+                }
+                FieldBlock { origin: *o, inside: inside.clone(), df, closest }
+            })
+            .collect();
+        let index = blocks.iter().enumerate().map(|(i, b)| (b.origin, i)).collect();
+        InteriorField { spec: *spec, blocks, index }
+    }
+
+    /// `(DF, closest point)` at voxel `c` if it lies in Ω.
+    #[inline]
+    pub fn get(&self, c: Coord) -> Option<(f32, [f32; 3])> {
+        let o = crate::tree::align(c, LEAF_DIM);
+        let b = &self.blocks[*self.index.get(&o)?];
+        let n = leaf_offset(c);
+        b.inside.get(n).then(|| (b.df[n], b.closest[n]))
+    }
+
+    /// Number of voxels in Ω.
+    pub fn voxel_count(&self) -> u64 {
+        self.blocks.iter().map(|b| b.inside.count_ones() as u64).sum()
+    }
+
+    /// Largest DF.
+    pub fn max_df(&self) -> f64 {
+        self.blocks.iter().flat_map(|b| b.inside.iter_ones().map(|n| b.df[n] as f64)).fold(0.0, f64::max)
+    }
+}
+
+/// How the medial axis is extracted.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum MaMethod {
+    /// Closest-point divergence with pruning length λ (voxels).
+    Feature {
+        /// Pruning length in voxels.
+        lambda: f64,
+    },
+    /// 7-point Laplacian of DF (in voxel units) below `threshold`.
+    Laplacian {
+        /// Threshold, a small negative number.
+        threshold: f64,
+    },
+}
+
+impl MaMethod {
+    /// Default λ of the feature rule, in voxels.
+    pub const DEFAULT_LAMBDA: f64 = 2.0;
+    /// Default Laplacian threshold.
+    pub const DEFAULT_LAPLACIAN_THRESHOLD: f64 = -0.3;
+
+    /// Method name as on the command line.
+    pub fn name(&self) -> &'static str {
+        match self {
+            MaMethod::Feature { .. } => "feature",
+            MaMethod::Laplacian { .. } => "laplacian",
+        }
+    }
+
+    /// The method's parameter (λ or threshold).
+    pub fn parameter(&self) -> f64 {
+        match *self {
+            MaMethod::Feature { lambda } => lambda,
+            MaMethod::Laplacian { threshold } => threshold,
+        }
+    }
+}
+
+/// A medial-axis point: a voxel centre and DF there.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MaPoint {
+    /// The voxel.
+    pub coord: Coord,
+    /// Its world position.
+    pub pos: DVec3,
+    /// DF (distance to the boundary) at the voxel.
+    pub df: f64,
+}
+
+const FACE: [Coord; 6] = [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]];
+
+fn add(a: Coord, b: Coord) -> Coord {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+
+fn v3(a: [f32; 3]) -> DVec3 {
+    DVec3::new(a[0] as f64, a[1] as f64, a[2] as f64)
+}
+
+/// Extracts the medial voxels of `field` by `method`. `level_set` gives DF
+/// outside Ω (as −sdf) for the Laplacian's neighbours.
+pub fn extract(field: &InteriorField, level_set: &Tree, method: MaMethod) -> Vec<MaPoint> {
+    let h = field.spec.voxel_size;
+    let marked: Vec<Vec<Coord>> = field
+        .blocks
+        .par_iter()
+        .map(|b| {
+            let mut out = Vec::new();
+            for n in b.inside.iter_ones() {
+                let c = [b.origin[0] + (n >> 6) as i32, b.origin[1] + ((n >> 3) & 7) as i32, b.origin[2] + (n & 7) as i32];
+                let medial = match method {
+                    MaMethod::Feature { lambda } => feature_medial(field, c, b.closest[n], lambda * h),
+                    MaMethod::Laplacian { threshold } => {
+                        let f = b.df[n] as f64;
+                        let sum: f64 = FACE
+                            .iter()
+                            .map(|d| {
+                                let q = add(c, *d);
+                                field.get(q).map_or(-(level_set.get(q) as f64), |(df, _)| df as f64)
+                            })
+                            .sum();
+                        (sum - 6.0 * f) / h < threshold
+                    }
+                };
+                if medial {
+                    out.push(c);
+                }
+            }
+            out
+        })
+        .collect();
+    let mut pts: Vec<MaPoint> = marked
+        .into_iter()
+        .flatten()
+        .map(|c| {
+            let (df, _) = field.get(c).expect("marked voxel lies in the domain");
+            MaPoint { coord: c, pos: field.spec.world(c), df: df as f64 }
+        })
+        .collect();
+    pts.sort_by(|a, b| a.coord.cmp(&b.coord));
+    pts
+}
+
+/// The feature rule at voxel `c` (closest point `cp`): medial when some face
+/// neighbour pair diverges and `c` is the pair's voxel nearer the bisector.
+fn feature_medial(field: &InteriorField, c: Coord, cp: [f32; 3], lambda_world: f64) -> bool {
+    let p = field.spec.world(c);
+    let cp = v3(cp);
+    for d in FACE {
+        let qc = add(c, d);
+        let Some((_, cq)) = field.get(qc) else { continue };
+        let cq = v3(cq);
+        if (cp - cq).length() <= lambda_world {
+            continue;
+        }
+        let q = field.spec.world(qc);
+        let ep = ((p - cp).length() - (p - cq).length()).abs();
+        let eq = ((q - cq).length() - (q - cp).length()).abs();
+        if ep < eq || (ep == eq && c < qc) {
+            return true;
+        }
+    }
+    false
+}
+
+/// The MA points as a voxel set.
+pub fn voxel_set(points: &[MaPoint]) -> VoxelSet {
+    points.iter().map(|m| m.coord).collect()
+}
