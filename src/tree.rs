@@ -382,6 +382,70 @@ impl Tree {
         Tree { background, root_tiles: Vec::new(), uppers }
     }
 
+    /// Assembles a tree from leaves alone (any order): every other slot is
+    /// inactive background.
+    pub fn from_leaves(background: f32, leaves: Vec<Leaf>) -> Self {
+        let mut by_lower: std::collections::BTreeMap<Coord, Vec<Leaf>> = Default::default();
+        for l in leaves {
+            by_lower.entry(align(l.origin, LOWER_SPAN)).or_default().push(l);
+        }
+        let lowers = by_lower
+            .into_iter()
+            .map(|(o, ls)| LowerNode::from_parts(o, Box::new([background; LOWER_SLOTS]), BitMask::new(), ls))
+            .collect();
+        Tree::from_lowers(background, lowers, &[])
+    }
+
+    /// The leaf holding `c`, created (from the tile or background value
+    /// that covered it, keeping its active state) when absent.
+    pub fn leaf_mut(&mut self, c: Coord) -> &mut Leaf {
+        let uo = align(c, UPPER_SPAN);
+        assert!(
+            self.root_tiles.binary_search_by(|t| t.origin.cmp(&uo)).is_err(),
+            "densifying a root tile is not supported"
+        );
+        let ui = match self.uppers.binary_search_by(|u| u.origin.cmp(&uo)) {
+            Ok(i) => i,
+            Err(i) => {
+                self.uppers.insert(i, UpperNode::filled(uo, self.background));
+                i
+            }
+        };
+        let up = &mut self.uppers[ui];
+        let us = upper_slot(c);
+        let rank = up.child_mask.rank(us);
+        if !up.child_mask.get(us) {
+            let mut lo = LowerNode::filled(up.slot_origin(us), up.values[us]);
+            if up.value_mask.get(us) {
+                lo.value_mask = BitMask::full();
+            }
+            up.children.insert(rank, lo);
+            up.child_mask.set(us, true);
+            up.value_mask.set(us, false);
+        }
+        let lo = &mut up.children[rank];
+        let ls = lower_slot(c);
+        let rank = lo.child_mask.rank(ls);
+        if !lo.child_mask.get(ls) {
+            let mut leaf = Leaf::filled(lo.slot_origin(ls), lo.values[ls]);
+            if lo.value_mask.get(ls) {
+                leaf.active = BitMask::full();
+            }
+            lo.children.insert(rank, leaf);
+            lo.child_mask.set(ls, true);
+            lo.value_mask.set(ls, false);
+        }
+        &mut lo.children[rank]
+    }
+
+    /// Sets voxel `c` to `value` with the given active state.
+    pub fn set_voxel(&mut self, c: Coord, value: f32, active: bool) {
+        let leaf = self.leaf_mut(c);
+        let n = leaf_offset(c);
+        leaf.values[n] = value;
+        leaf.active.set(n, active);
+    }
+
     fn upper(&self, c: Coord) -> Option<&UpperNode> {
         let o = align(c, UPPER_SPAN);
         self.uppers.binary_search_by(|u| u.origin.cmp(&o)).ok().map(|i| &self.uppers[i])
@@ -580,5 +644,17 @@ mod tests {
         assert_eq!(tree.active_voxel_count(), 1);
         assert_eq!(tree.active_bbox(), Some(([-3, 2, 129], [-3, 2, 129])));
         assert_eq!(tree.uppers.len(), 2);
+
+        let mut t2 = tree.clone();
+        t2.set_voxel([5, 5, 5], -0.5, true);
+        t2.set_voxel([9000, -3, 2], 0.5, true);
+        t2.validate().unwrap();
+        assert_eq!(t2.probe([5, 5, 5]), Probe::Voxel { value: -0.5, active: true });
+        assert_eq!(t2.probe([5, 5, 6]), Probe::Voxel { value: -1.0, active: false });
+        assert_eq!(t2.get([9000, -3, 2]), 0.5);
+        assert_eq!(t2.active_voxel_count(), 3);
+        let t3 = Tree::from_leaves(0.0, t2.leaves().cloned().collect());
+        t3.validate().unwrap();
+        assert_eq!(t3.active_voxel_count(), 3);
     }
 }
