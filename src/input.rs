@@ -7,6 +7,8 @@ use crate::builtin::{self, BuiltinParams, Solid};
 use crate::distance::{field_sdf, mesh_sdf, GridSpec, MeshDistance, SdfStats, SignMode};
 use crate::error::Result;
 use crate::geom::Aabb;
+use glam::DVec3;
+use crate::medial::ClosestPoint;
 use crate::mesh::{self, LoadedMesh};
 use crate::progress::Progress;
 use crate::tree::Tree;
@@ -111,5 +113,22 @@ impl Source {
             }
         }
         m
+    }
+}
+
+impl ClosestPoint for Source {
+    fn interior_closest(&self, p: DVec3, bound: f64) -> (f64, DVec3) {
+        match self {
+            Source::Mesh { distance, .. } => {
+                // The bound may be a hair short after rounding: fall back to
+                // an unbounded query when nothing is found within it.
+                let hit = distance
+                    .closest_within(p, bound * bound * (1.0 + 1e-9) + 1e-300)
+                    .or_else(|| distance.closest(p))
+                    .expect("a mesh with triangles");
+                (hit.distance2.sqrt(), hit.point)
+            }
+            Source::Builtin { solid, .. } => (solid.sdf(p).abs(), solid.closest(p)),
+        }
     }
 }

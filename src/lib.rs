@@ -1,12 +1,16 @@
 //! medzone: medial axis and medial zones of 3-D solids on sparse voxel grids.
 pub mod builtin;
 pub mod distance;
+pub mod error;
 pub mod geom;
+pub mod input;
 pub mod medial;
 pub mod mesh;
+pub mod pipeline;
 pub mod progress;
 pub mod testmesh;
 pub mod topology;
 pub mod tree;
+pub mod vdb;
 pub mod voxelset;
 pub mod zone;

@@ -1,1 +1,791 @@
-fn main(){}
+//! The `medzone` command line: a thin layer over the library. Exit codes:
+//! 0 success, 2 error (one line on stderr), clap's own 2 for usage errors.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use medzone::builtin::{self, BuiltinParams};
+use medzone::distance::{GridSpec, SignMode};
+use medzone::input::{InputOptions, Source, BUILTIN_PREFIX};
+use medzone::medial::MaMethod;
+use medzone::mesh;
+use medzone::pipeline::{self, Prepared, ZoneConfig, ZoneSummary};
+use medzone::progress::{NoProgress, Progress};
+use medzone::topology;
+use medzone::vdb::{self, Codec, Grid, GridClass, MetaValue, Transform, WriteOptions};
+use medzone::tree::Tree;
+use medzone::voxelset::VoxelSet;
+use medzone::zone::{DfkerMode, SigmaRule};
+
+/// Medial axis and medial zones of 3-D solids on sparse voxel grids, written as OpenVDB.
+#[derive(Parser)]
+#[command(name = "medzone", version, about, propagate_version = true)]
+struct Cli {
+    /// Print only errors: no progress, no summary.
+    #[arg(long, short, global = true)]
+    quiet: bool,
+    /// Worker threads (default: all cores).
+    #[arg(long, global = true, value_name = "N")]
+    threads: Option<usize>,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Signed distance of a solid as an OpenVDB level set (grid `df`).
+    Sdf(SdfArgs),
+    /// Medial axis and the medial-zone family of a solid, one VDB per γ.
+    Run(RunArgs),
+    /// Betti numbers (components, tunnels, cavities) of a grid's inside
+    /// (level sets) or active voxels (other grids).
+    Topology {
+        /// The .vdb file.
+        file: PathBuf,
+        /// Grid name.
+        #[arg(long, default_value = "mz")]
+        grid: String,
+    },
+    /// Describe any VDB file: grids, classes, voxel counts, bounds, values, metadata.
+    Inspect {
+        /// The .vdb file.
+        file: PathBuf,
+    },
+    /// Write a builtin solid as a watertight triangle mesh (binary STL).
+    Mesh {
+        /// `builtin:NAME` (see `medzone builtins`).
+        input: String,
+        /// Output .stl file.
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Marching-tetrahedra cells along the longest side.
+        #[arg(long, default_value_t = 128)]
+        resolution: u32,
+        #[command(flatten)]
+        solid: SolidArgs,
+    },
+    /// List the builtin solids.
+    Builtins,
+    /// The built-in default: the medial-zone family of a builtin (γ = 0.1 … 1.0)
+    /// as a numbered VDB sequence in the current folder.
+    Demo {
+        /// Output name; files are NAME_0001.vdb, NAME_0002.vdb, ...
+        #[arg(short, long, default_value = "medzone_demo/soccer_ball.vdb")]
+        output: PathBuf,
+    },
+}
+
+/// How the lattice is chosen: exactly one of the two.
+#[derive(Args, Clone)]
+#[group(required = true, multiple = false)]
+struct Sampling {
+    /// Voxels along the longest side of the input's bounding box.
+    #[arg(long, short = 'r', value_name = "N")]
+    resolution: Option<u32>,
+    /// Voxel edge in world units.
+    #[arg(long, value_name = "S")]
+    voxel_size: Option<f64>,
+}
+
+#[derive(Args, Clone)]
+struct SolidArgs {
+    /// R-function parameter α in (0, 1] for builtins: 1 = exact min/max, below 1 smooths creases.
+    #[arg(long, default_value_t = 1.0)]
+    alpha: f64,
+    /// Plate thickness of `builtin:fin`, world units.
+    #[arg(long, default_value_t = BuiltinParams::default().fin_thickness)]
+    fin_thickness: f64,
+}
+
+#[derive(Args)]
+struct SdfArgs {
+    /// A mesh file (.stl, .obj, .ply, .off) or `builtin:NAME`.
+    input: String,
+    /// Output .vdb file.
+    #[arg(short, long)]
+    output: PathBuf,
+    #[command(flatten)]
+    sampling: Sampling,
+    /// Narrow-band half-width in voxels (≥ 1).
+    #[arg(long, default_value_t = 3.0)]
+    half_width: f64,
+    /// Inside test for meshes.
+    #[arg(long, value_enum, default_value_t = SignArg::Auto)]
+    sign: SignArg,
+    #[command(flatten)]
+    solid: SolidArgs,
+    /// Compression of leaf buffers.
+    #[arg(long, value_enum, default_value_t = CodecArg::Zip)]
+    codec: CodecArg,
+}
+
+#[derive(Args)]
+struct RunArgs {
+    #[command(flatten)]
+    common: SdfArgs,
+    #[command(flatten)]
+    zone: ZoneArgs,
+    /// Write a JSON report (timings, peak memory, counts, Betti numbers, checks).
+    #[arg(long, value_name = "R.json")]
+    report: Option<PathBuf>,
+}
+
+#[derive(Args, Clone)]
+struct ZoneArgs {
+    /// Medial-axis rule.
+    #[arg(long, value_enum, default_value_t = MaArg::Feature)]
+    ma: MaArg,
+    /// Pruning length λ of the feature rule, in voxels.
+    #[arg(long, default_value_t = MaMethod::DEFAULT_LAMBDA)]
+    lambda: f64,
+    /// Threshold of the laplacian rule (voxel units; a small negative number).
+    #[arg(long, default_value_t = MaMethod::DEFAULT_LAPLACIAN_THRESHOLD, allow_hyphen_values = true)]
+    laplacian_threshold: f64,
+    /// Kernel width rule.
+    #[arg(long, value_enum, default_value_t = DfkerArg::Mixed)]
+    dfker: DfkerArg,
+    /// Exponent k of the mixed rule (≥ 2).
+    #[arg(long, default_value_t = 2.0)]
+    k: f64,
+    /// γ: one value `0.5`, a list `0.2,0.5,0.8` or a range `0:1:0.1` (start:stop:step).
+    #[arg(long, default_value = "0.5")]
+    gamma: String,
+    /// Kernel membership threshold τ in (0, 1).
+    #[arg(long, default_value_t = 0.01)]
+    tau: f64,
+    /// σ rule: `exact` makes the ball radius exactly DFker; `thesis` is σ = DFker/3.
+    #[arg(long, value_enum, default_value_t = SigmaArg::Exact)]
+    sigma_rule: SigmaArg,
+    /// Replace DFker by its largest 1-Lipschitz minorant over the MA.
+    #[arg(long)]
+    regularize: bool,
+    /// Also write the `mz_kernel` fog volume (max of the Gaussian kernels).
+    #[arg(long)]
+    kernel_grid: bool,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum MaArg {
+    /// Closest-point divergence with pruning length λ.
+    Feature,
+    /// The thesis' discrete Laplacian threshold.
+    Laplacian,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum DfkerArg {
+    /// γ(γ^k DF + (1−γ)^k DFexp), the thesis' default.
+    Mixed,
+    /// γ·DF.
+    Linear,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum SigmaArg {
+    /// σ = DFker / sqrt(−2 ln τ): radius = DFker.
+    Exact,
+    /// σ = DFker / 3.
+    Thesis,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum SignArg {
+    /// Pseudo-normals for closed manifold meshes, winding numbers otherwise.
+    Auto,
+    /// Angle-weighted pseudo-normals.
+    Pseudonormal,
+    /// Generalized winding number.
+    Winding,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum CodecArg {
+    /// Uncompressed.
+    None,
+    /// zlib.
+    Zip,
+    /// Blosc (LZ4, byte shuffle).
+    Blosc,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    if let Some(n) = cli.threads {
+        if n == 0 {
+            bail!("--threads must be at least 1");
+        }
+        rayon::ThreadPoolBuilder::new().num_threads(n).build_global().context("setting up the thread pool")?;
+    }
+    let ui = Ui { quiet: cli.quiet };
+    match cli.command {
+        Command::Sdf(args) => sdf(&ui, &args),
+        Command::Run(args) => run_family(&ui, &args),
+        Command::Topology { file, grid } => print_topology(&file, &grid),
+        Command::Inspect { file } => inspect(&file),
+        Command::Mesh { input, output, resolution, solid } => write_mesh(&ui, &input, &output, resolution, &solid),
+        Command::Builtins => {
+            for b in builtin::catalog() {
+                println!("{:<14} betti {:?}  {}", b.name, b.betti, b.description);
+            }
+            Ok(())
+        }
+        Command::Demo { output } => demo(&ui, &output),
+    }
+}
+
+/// Terminal output: progress bars and messages, silenced by `--quiet`.
+struct Ui {
+    quiet: bool,
+}
+
+impl Ui {
+    fn say(&self, msg: impl AsRef<str>) {
+        if !self.quiet {
+            println!("{}", msg.as_ref());
+        }
+    }
+
+    fn warn(&self, msg: impl AsRef<str>) {
+        if !self.quiet {
+            eprintln!("warning: {}", msg.as_ref());
+        }
+    }
+
+    fn progress(&self) -> Box<dyn Progress> {
+        if self.quiet {
+            Box::new(NoProgress)
+        } else {
+            Box::new(Bar(ProgressBar::hidden()))
+        }
+    }
+}
+
+/// indicatif rendering of library progress (hidden when stderr is not a terminal).
+struct Bar(ProgressBar);
+
+impl Progress for Bar {
+    fn start(&self, stage: &str, total: u64) {
+        self.0.set_draw_target(indicatif::ProgressDrawTarget::stderr());
+        self.0.reset();
+        self.0.set_length(total);
+        self.0.set_style(
+            ProgressStyle::with_template("{prefix:>10} [{bar:40}] {pos}/{len} tiles, {elapsed} (ETA {eta})")
+                .expect("valid template")
+                .progress_chars("=> "),
+        );
+        self.0.set_prefix(stage.to_string());
+    }
+    fn inc(&self, n: u64) {
+        self.0.inc(n);
+    }
+    fn finish(&self) {
+        self.0.finish_and_clear();
+    }
+}
+
+fn sign_mode(s: SignArg) -> SignMode {
+    match s {
+        SignArg::Auto => SignMode::Auto,
+        SignArg::Pseudonormal => SignMode::PseudoNormal,
+        SignArg::Winding => SignMode::Winding,
+    }
+}
+
+fn codec(c: CodecArg) -> Codec {
+    match c {
+        CodecArg::None => Codec::None,
+        CodecArg::Zip => Codec::Zip,
+        CodecArg::Blosc => Codec::Blosc,
+    }
+}
+
+fn builtin_params(s: &SolidArgs) -> BuiltinParams {
+    BuiltinParams { alpha: s.alpha, fin_thickness: s.fin_thickness }
+}
+
+/// Picks the lattice for `source`, padded so the band fits.
+fn grid_spec(source: &Source, sampling: &Sampling, half_width: f64) -> Result<GridSpec> {
+    let b = source.bounds();
+    let pad = half_width.ceil() as i32 + 1;
+    let longest = b.size().max_element();
+    if !(longest > 0.0 && longest.is_finite()) {
+        bail!("the input has an empty or infinite bounding box");
+    }
+    let spec = match (sampling.resolution, sampling.voxel_size) {
+        (Some(n), None) => {
+            if n < 2 {
+                bail!("--resolution must be at least 2");
+            }
+            GridSpec::with_resolution(b, n, pad)
+        }
+        (None, Some(h)) => {
+            if !(h > 0.0 && h.is_finite()) {
+                bail!("--voxel-size must be a positive number");
+            }
+            GridSpec::with_voxel_size(b, h, pad)
+        }
+        _ => unreachable!("clap enforces exactly one of --resolution and --voxel-size"),
+    };
+    // Index coordinates must stay well inside i32 (tile arithmetic adds spans).
+    let limit = (1i64 << 30) as f64;
+    if (b.min.abs().max(b.max.abs()).max_element() / spec.voxel_size) > limit {
+        bail!("voxel size {} is too small for this input: index coordinates overflow", spec.voxel_size);
+    }
+    Ok(spec)
+}
+
+fn level_set_grid(name: &str, tree: Tree, h: f64, mut metadata: Vec<(String, MetaValue)>) -> Grid {
+    metadata.push(("medzone_version".into(), MetaValue::String(env!("CARGO_PKG_VERSION").into())));
+    Grid {
+        name: name.to_string(),
+        class: GridClass::LevelSet,
+        transform: Transform::uniform(h),
+        tree,
+        metadata,
+    }
+}
+
+fn sdf(ui: &Ui, a: &SdfArgs) -> Result<()> {
+    if !(a.half_width >= 1.0 && a.half_width <= 64.0) {
+        bail!("--half-width must be between 1 and 64 voxels, got {}", a.half_width);
+    }
+    let t0 = Instant::now();
+    let opts = InputOptions { sign: sign_mode(a.sign), builtin: builtin_params(&a.solid) };
+    let source = Source::open(&a.input, &opts)?;
+    for w in source.warnings() {
+        ui.warn(w);
+    }
+    let spec = grid_spec(&source, &a.sampling, a.half_width)?;
+    let t1 = Instant::now();
+    let progress = ui.progress();
+    let (tree, stats) = source.level_set(&spec, a.half_width, progress.as_ref());
+    let t2 = Instant::now();
+    let mut meta = source.metadata();
+    meta.push(("medzone_half_width".into(), MetaValue::Double(a.half_width)));
+    let grid = level_set_grid("df", tree, spec.voxel_size, meta);
+    vdb::write_file(&a.output, &[&grid], &WriteOptions { codec: codec(a.codec), ..WriteOptions::default() })
+        .with_context(|| format!("writing {}", a.output.display()))?;
+    let t3 = Instant::now();
+    let secs = (t2 - t1).as_secs_f64();
+    ui.say(format!(
+        "wrote {}: grid df, voxel size {:.6}, {} active voxels in {} leaves; read {:.2}s, distance {:.2}s ({:.1} M active voxels/s), write {:.2}s",
+        a.output.display(),
+        spec.voxel_size,
+        stats.active_voxels,
+        stats.leaves,
+        (t1 - t0).as_secs_f64(),
+        secs,
+        stats.active_voxels as f64 / secs.max(1e-9) / 1e6,
+        (t3 - t2).as_secs_f64(),
+    ));
+    Ok(())
+}
+
+fn write_mesh(ui: &Ui, input: &str, output: &Path, resolution: u32, solid: &SolidArgs) -> Result<()> {
+    let Some(name) = input.strip_prefix(BUILTIN_PREFIX) else {
+        bail!("`medzone mesh` takes builtin:NAME, got {input:?}");
+    };
+    if resolution < 4 {
+        bail!("--resolution must be at least 4");
+    }
+    let s = builtin::builtin(name, &builtin_params(solid))?;
+    let b = s.bounds();
+    let cell = b.size().max_element() / resolution as f64;
+    let f = |p| s.sdf(p);
+    let m = mesh::polygonize(&f, b, cell);
+    mesh::write_stl(&m, output)?;
+    ui.say(format!("wrote {}: {} triangles, {} vertices", output.display(), m.triangles.len(), m.vertices.len()));
+    Ok(())
+}
+
+/// A metadata value as text, as `vdb_print -m` shows it.
+fn meta_text(v: &MetaValue) -> String {
+    match v {
+        MetaValue::String(s) => s.clone(),
+        MetaValue::Bool(b) => b.to_string(),
+        MetaValue::Int32(i) => i.to_string(),
+        MetaValue::Int64(i) => i.to_string(),
+        MetaValue::Float(f) => f.to_string(),
+        MetaValue::Double(d) => d.to_string(),
+        MetaValue::Vec3i(a) => format!("{a:?}"),
+        MetaValue::Vec3s(a) => format!("{a:?}"),
+        MetaValue::Vec3d(a) => format!("{a:?}"),
+        MetaValue::Other { bytes, .. } => format!("<{} bytes>", bytes.len()),
+    }
+}
+
+fn inspect(file: &Path) -> Result<()> {
+    let f = vdb::read_file(file).with_context(|| format!("reading {}", file.display()))?;
+    println!(
+        "{}: VDB file format {}, library {}.{}, {} grid(s)",
+        file.display(),
+        f.file_version,
+        f.library_version.0,
+        f.library_version.1,
+        f.grids.len()
+    );
+    for (k, v) in &f.metadata {
+        println!("  file metadata {k} ({}) = {}", v.type_name(), meta_text(v));
+    }
+    for g in &f.grids {
+        let i = &g.info;
+        let class = i.class.map_or("(none)", |c| c.as_str());
+        println!("grid {:?}: {} class {}, {} map, voxel size {:?}", i.name, i.type_name, class, i.transform.map, i.transform.scale);
+        match &g.tree {
+            None => println!("  tree: value type not decoded"),
+            Some(t) => {
+                println!("  background {}, {} leaves, {} active voxels", t.background, t.leaf_count(), t.active_voxel_count());
+                match (t.active_bbox(), t.active_value_range()) {
+                    (Some((lo, hi)), Some((vmin, vmax))) => {
+                        let w = |c: [i32; 3]| {
+                            let s = i.transform.scale;
+                            let o = i.transform.translation;
+                            [c[0] as f64 * s[0] + o[0], c[1] as f64 * s[1] + o[1], c[2] as f64 * s[2] + o[2]]
+                        };
+                        println!("  index bbox {lo:?} .. {hi:?}, world bbox {:?} .. {:?}", w(lo), w(hi));
+                        println!("  active values {vmin} .. {vmax}");
+                    }
+                    _ => println!("  no active values"),
+                }
+            }
+        }
+        for (k, v) in &i.metadata {
+            println!("  {k} ({}) = {}", v.type_name(), meta_text(v));
+        }
+    }
+    Ok(())
+}
+
+/// Parses `0.5`, `0.2,0.5,0.8` or `start:stop:step` into ascending, distinct γ in [0, 1].
+fn parse_gammas(spec: &str) -> Result<Vec<f64>> {
+    let num = |t: &str| -> Result<f64> {
+        t.trim().parse::<f64>().with_context(|| format!("--gamma: {t:?} is not a number"))
+    };
+    let mut v: Vec<f64> = if spec.contains(':') {
+        let parts: Vec<&str> = spec.split(':').collect();
+        if parts.len() != 3 {
+            bail!("--gamma range must be start:stop:step, got {spec:?}");
+        }
+        let (a, b, st) = (num(parts[0])?, num(parts[1])?, num(parts[2])?);
+        if !(st > 0.0) || b < a {
+            bail!("--gamma range {spec:?} needs start ≤ stop and a positive step");
+        }
+        let n = ((b - a) / st + 1e-9).floor() as usize;
+        // Round to 12 digits so 0:1:0.1 gives 0.3, not 0.30000000000000004.
+        (0..=n).map(|i| ((a + i as f64 * st) * 1e12).round() / 1e12).collect()
+    } else {
+        spec.split(',').map(num).collect::<Result<_>>()?
+    };
+    if let Some(g) = v.iter().find(|g| !(0.0..=1.0).contains(*g)) {
+        bail!("--gamma values must lie in [0, 1], got {g}");
+    }
+    v.sort_by(f64::total_cmp);
+    v.dedup();
+    Ok(v)
+}
+
+/// `dir/name.vdb` → `dir/name_0001.vdb` for the i-th (1-based) file of a family.
+fn numbered(output: &Path, i: usize) -> PathBuf {
+    let stem = output.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let ext = output.extension().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "vdb".into());
+    output.with_file_name(format!("{stem}_{i:04}.{ext}"))
+}
+
+fn zone_config(z: &ZoneArgs) -> Result<ZoneConfig> {
+    let ma = match z.ma {
+        MaArg::Feature => {
+            if !(z.lambda >= 0.0 && z.lambda.is_finite()) {
+                bail!("--lambda must be a non-negative number of voxels");
+            }
+            MaMethod::Feature { lambda: z.lambda }
+        }
+        MaArg::Laplacian => MaMethod::Laplacian { threshold: z.laplacian_threshold },
+    };
+    let dfker = match z.dfker {
+        DfkerArg::Linear => DfkerMode::Linear,
+        DfkerArg::Mixed => {
+            if !(z.k >= 2.0 && z.k.is_finite()) {
+                bail!("--k must be at least 2, got {}", z.k);
+            }
+            DfkerMode::Mixed { k: z.k }
+        }
+    };
+    if !(z.tau > 0.0 && z.tau < 1.0) {
+        bail!("--tau must lie in (0, 1), got {}", z.tau);
+    }
+    Ok(ZoneConfig {
+        ma,
+        dfker,
+        tau: z.tau,
+        sigma_rule: match z.sigma_rule {
+            SigmaArg::Exact => SigmaRule::Exact,
+            SigmaArg::Thesis => SigmaRule::Thesis,
+        },
+        regularize: z.regularize,
+        kernel_grid: z.kernel_grid,
+    })
+}
+
+/// Every parameter of DESIGN §2.5, for the grid metadata.
+fn zone_metadata(cfg: &ZoneConfig, gamma: f64) -> Vec<(String, MetaValue)> {
+    let mut m = vec![
+        ("medzone_ma_method".to_string(), MetaValue::String(cfg.ma.name().into())),
+        (
+            match cfg.ma {
+                MaMethod::Feature { .. } => "medzone_lambda".to_string(),
+                MaMethod::Laplacian { .. } => "medzone_laplacian_threshold".to_string(),
+            },
+            MetaValue::Double(cfg.ma.parameter()),
+        ),
+        ("medzone_dfker".into(), MetaValue::String(cfg.dfker.name().into())),
+        ("medzone_gamma".into(), MetaValue::Double(gamma)),
+        ("medzone_tau".into(), MetaValue::Double(cfg.tau)),
+        ("medzone_sigma_rule".into(), MetaValue::String(cfg.sigma_rule.name().into())),
+        ("medzone_regularize".into(), MetaValue::Bool(cfg.regularize)),
+    ];
+    if let DfkerMode::Mixed { k } = cfg.dfker {
+        m.push(("medzone_k".into(), MetaValue::Double(k)));
+    }
+    m
+}
+
+/// Peak resident set size of this process in bytes (Linux `VmHWM`).
+fn peak_rss() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+#[derive(serde::Serialize)]
+struct ZoneReport {
+    output: String,
+    #[serde(flatten)]
+    summary: ZoneSummary,
+}
+
+#[derive(serde::Serialize)]
+struct RunReport {
+    medzone_version: &'static str,
+    input: String,
+    voxel_size: f64,
+    grid_min: [i32; 3],
+    grid_max: [i32; 3],
+    half_width: f64,
+    ma_method: &'static str,
+    ma_parameter: f64,
+    stage_seconds: std::collections::BTreeMap<String, f64>,
+    total_seconds: f64,
+    peak_rss_bytes: Option<u64>,
+    df_active_voxels: u64,
+    domain_voxels: u64,
+    domain_betti: topology::Betti,
+    ma_points: usize,
+    zones: Vec<ZoneReport>,
+}
+
+/// Writes one family member: `mz`, `df`, `ma` (and `mz_kernel`).
+#[allow(clippy::too_many_arguments)]
+fn write_zone_file(
+    path: &Path,
+    prep: &Prepared,
+    z: pipeline::ZoneResult,
+    ma: &Tree,
+    base_meta: &[(String, MetaValue)],
+    cfg: &ZoneConfig,
+    codec_: Codec,
+) -> Result<()> {
+    let mut meta = base_meta.to_vec();
+    meta.extend(zone_metadata(cfg, z.gamma));
+    let h = prep.spec.voxel_size;
+    let mz = level_set_grid("mz", z.level_set, h, meta.clone());
+    let df = level_set_grid("df", prep.level_set.clone(), h, meta.clone());
+    let mut ma_grid = level_set_grid("ma", ma.clone(), h, meta.clone());
+    ma_grid.class = GridClass::Unknown;
+    let mut grids = vec![mz, df, ma_grid];
+    if let Some(k) = z.kernel {
+        let mut g = level_set_grid("mz_kernel", k, h, meta);
+        g.class = GridClass::FogVolume;
+        grids.push(g);
+    }
+    let refs: Vec<&Grid> = grids.iter().collect();
+    vdb::write_file(path, &refs, &WriteOptions { codec: codec_, ..WriteOptions::default() })
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
+    let t0 = Instant::now();
+    let c = &a.common;
+    if !(c.half_width >= 1.0 && c.half_width <= 64.0) {
+        bail!("--half-width must be between 1 and 64 voxels, got {}", c.half_width);
+    }
+    let gammas = parse_gammas(&a.zone.gamma)?;
+    let cfg = zone_config(&a.zone)?;
+    let opts = InputOptions { sign: sign_mode(c.sign), builtin: builtin_params(&c.solid) };
+    let source = Source::open(&c.input, &opts)?;
+    for w in source.warnings() {
+        ui.warn(w);
+    }
+    let spec = grid_spec(&source, &c.sampling, c.half_width)?;
+    if spec.voxel_count() > 600_000_000 {
+        ui.warn(format!(
+            "{} voxels in the domain box: the in-memory engine may need a lot of memory at this resolution",
+            spec.voxel_count()
+        ));
+    }
+    let progress = ui.progress();
+    let prep = pipeline::prepare(&source, spec, c.half_width, cfg.ma, progress.as_ref());
+    ui.say(format!(
+        "{}: {} voxels in Ω, Betti {}, {} medial-axis points ({} rule)",
+        source.label(),
+        prep.domain.len(),
+        prep.domain_betti,
+        prep.ma.len(),
+        cfg.ma.name()
+    ));
+    let mut base_meta = source.metadata();
+    base_meta.push(("medzone_half_width".into(), MetaValue::Double(c.half_width)));
+    let ma = pipeline::ma_tree(&prep);
+    let mut zones = Vec::new();
+    let mut stage_seconds: std::collections::BTreeMap<String, f64> = prep.timings.iter().cloned().collect();
+    let mut zone_secs = 0.0;
+    let mut write_secs = 0.0;
+    for (i, &g) in gammas.iter().enumerate() {
+        let path = if gammas.len() == 1 { c.output.clone() } else { numbered(&c.output, i + 1) };
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        let tz = Instant::now();
+        let z = pipeline::zone(&prep, g, &cfg, progress.as_ref());
+        zone_secs += tz.elapsed().as_secs_f64();
+        let summary = z.summary.clone();
+        let tw = Instant::now();
+        write_zone_file(&path, &prep, z, &ma, &base_meta, &cfg, codec(c.codec))?;
+        write_secs += tw.elapsed().as_secs_f64();
+        let flag = if summary.betti_matches_domain { "" } else { "  <-- Betti differs from the domain" };
+        ui.say(format!(
+            "γ {:.3}: {} ({} voxels, {:.1}% of Ω, Betti {}, {} cavity voxels filled){flag}",
+            g,
+            path.display(),
+            summary.inside_voxels,
+            summary.volume_ratio * 100.0,
+            summary.betti,
+            summary.filled_cavity_voxels
+        ));
+        if summary.ma_outside_mz > 0 || summary.mz_outside_domain > 0 {
+            ui.warn(format!(
+                "γ {g}: containment violated: {} MA voxels outside the zone, {} zone voxels outside Ω",
+                summary.ma_outside_mz, summary.mz_outside_domain
+            ));
+        }
+        zones.push(ZoneReport { output: path.display().to_string(), summary });
+    }
+    stage_seconds.insert("zones".into(), zone_secs);
+    stage_seconds.insert("write".into(), write_secs);
+    if let Some(r) = &a.report {
+        let report = RunReport {
+            medzone_version: env!("CARGO_PKG_VERSION"),
+            input: source.label(),
+            voxel_size: spec.voxel_size,
+            grid_min: spec.min,
+            grid_max: spec.max,
+            half_width: c.half_width,
+            ma_method: cfg.ma.name(),
+            ma_parameter: cfg.ma.parameter(),
+            stage_seconds,
+            total_seconds: t0.elapsed().as_secs_f64(),
+            peak_rss_bytes: peak_rss(),
+            df_active_voxels: prep.sdf_stats.active_voxels,
+            domain_voxels: prep.domain.len(),
+            domain_betti: prep.domain_betti,
+            ma_points: prep.ma.len(),
+            zones,
+        };
+        let text = serde_json::to_string_pretty(&report)?;
+        write_atomic(r, text.as_bytes())?;
+    }
+    Ok(())
+}
+
+/// Writes `bytes` to `path` through a temporary file and a rename.
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
+    Ok(())
+}
+
+fn print_topology(file: &Path, grid: &str) -> Result<()> {
+    let f = vdb::read_file(file).with_context(|| format!("reading {}", file.display()))?;
+    let names: Vec<&str> = f.grids.iter().map(|g| g.info.name.as_str()).collect();
+    let Some(g) = f.grids.iter().find(|g| g.info.name == grid) else {
+        bail!("{}: no grid named {grid:?} (grids: {})", file.display(), names.join(", "));
+    };
+    let Some(tree) = &g.tree else {
+        bail!("{}: grid {grid:?} has a value type medzone does not decode ({})", file.display(), g.info.type_name);
+    };
+    let (set, what) = if g.info.class == Some(GridClass::LevelSet) {
+        (VoxelSet::inside_of(tree), "inside voxels")
+    } else {
+        (VoxelSet::active_of(tree), "active voxels")
+    };
+    let b = topology::betti(&set);
+    println!("{grid}: {} {what}; Betti b0 = {} (components), b1 = {} (tunnels), b2 = {} (cavities)", set.len(), b.b0, b.b1, b.b2);
+    println!("(26-connectivity for the set, 6-connectivity for its complement)");
+    Ok(())
+}
+
+fn demo(ui: &Ui, output: &Path) -> Result<()> {
+    let args = RunArgs {
+        common: SdfArgs {
+            input: format!("{BUILTIN_PREFIX}soccer-ball"),
+            output: output.to_path_buf(),
+            sampling: Sampling { resolution: Some(96), voxel_size: None },
+            half_width: 3.0,
+            sign: SignArg::Auto,
+            solid: SolidArgs { alpha: 1.0, fin_thickness: BuiltinParams::default().fin_thickness },
+            codec: CodecArg::Zip,
+        },
+        zone: ZoneArgs {
+            ma: MaArg::Feature,
+            lambda: MaMethod::DEFAULT_LAMBDA,
+            laplacian_threshold: MaMethod::DEFAULT_LAPLACIAN_THRESHOLD,
+            dfker: DfkerArg::Mixed,
+            k: 2.0,
+            gamma: "0.1:1:0.1".into(),
+            tau: 0.01,
+            sigma_rule: SigmaArg::Exact,
+            regularize: false,
+            kernel_grid: false,
+        },
+        report: None,
+    };
+    run_family(ui, &args)?;
+    let first = numbered(output, 1);
+    let shown = std::fs::canonicalize(&first).unwrap_or(first);
+    ui.say(format!(
+        "\nThe medial-zone family of builtin:soccer-ball, γ = 0.1 … 1.0, from medial axis to solid:\n  {}  (and _0002 … _0010)\n\n\
+         Blender: File > Import > OpenVDB, pick the first file with 'Sequence' detection on (the default),\n\
+         choose grid `mz`; add a Volume to Mesh modifier (threshold 0) and press play to step through γ.\n\
+         Houdini: a File SOP on {}_$F4.vdb, then Convert VDB to polygons; scrub the timeline.\n\
+         Grids in each file: mz (the zone), df (the solid), ma (the medial axis, value DF).",
+        shown.display(),
+        output.with_extension("").display()
+    ));
+    Ok(())
+}

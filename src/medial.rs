@@ -25,13 +25,14 @@ use crate::distance::GridSpec;
 use crate::tree::{leaf_offset, BitMask, Coord, Tree, LEAF_DIM, LEAF_VOXELS};
 use crate::voxelset::VoxelSet;
 
-/// Anything that gives the signed distance and closest boundary point at
-/// a point: meshes (exact, through the BVH) and builtin solids.
+/// Anything that gives the distance to the boundary and the closest
+/// boundary point at interior points: meshes (exact, through the BVH) and
+/// builtin solids.
 pub trait ClosestPoint: Sync {
-    /// Signed distance (negative inside) and closest boundary point at `p`.
-    /// `bound` is an upper bound of the unsigned distance the caller
-    /// knows (for pruning); implementations may ignore it.
-    fn closest_point(&self, p: DVec3, bound: f64) -> (f64, DVec3);
+    /// Distance to the boundary and closest boundary point at `p`, a point
+    /// of Ω. `bound` is an upper bound of that distance the caller knows
+    /// (for pruning); implementations may ignore it.
+    fn interior_closest(&self, p: DVec3, bound: f64) -> (f64, DVec3);
 }
 
 /// Interior distance and closest point of one 8³ block of Ω.
@@ -72,8 +73,7 @@ impl InteriorField {
                     let c = [o[0] + (n >> 6) as i32, o[1] + ((n >> 3) & 7) as i32, o[2] + (n & 7) as i32];
                     let p = spec.world(c);
                     let bound = prev.map_or(f64::INFINITY, |(q, d)| d + (p - q).length() + 1e-9);
-                    let (sd, cp) = source.closest_point(p, bound);
-                    let d = (-sd).max(0.0);
+                    let (d, cp) = source.interior_closest(p, bound);
                     df[n] = d as f32;
                     closest[n] = cp.as_vec3().to_array();
                     prev = Some((p, d));

@@ -997,11 +997,9 @@ mod tests {
         }
     }
 
-    /// Timing of the 256³ ball: `cargo test --release -- --ignored --nocapture ball_256`.
+    /// A 256³ ball, solid and then hollow (sizes as the pipeline meets them).
     #[test]
-    #[ignore]
-    fn ball_256_timing() {
-        let t = std::time::Instant::now();
+    fn ball_256() {
         let r2 = 128.0f64 * 128.0;
         let mut s = VoxelSet::new();
         for bx in 0..32 {
@@ -1018,20 +1016,10 @@ mod tests {
                 }
             }
         }
-        eprintln!("built {} voxels in {:?}", s.len(), t.elapsed());
-        let t = std::time::Instant::now();
-        let chi = euler_characteristic(&s);
-        eprintln!("euler {chi} in {:?}", t.elapsed());
-        let t = std::time::Instant::now();
-        let b0 = components(&s);
-        eprintln!("components {b0} in {:?}", t.elapsed());
-        let t = std::time::Instant::now();
-        let b2 = cavities(&s);
-        eprintln!("cavities {b2} in {:?}", t.elapsed());
-        let t = std::time::Instant::now();
-        let bt = betti(&s);
-        eprintln!("betti {bt} in {:?}", t.elapsed());
-        assert_eq!(bt, b(1, 0, 0));
+        assert_eq!(euler_characteristic(&s), 2);
+        assert_eq!(components(&s), 1);
+        assert_eq!(cavities(&s), 0);
+        assert_eq!(betti(&s), b(1, 0, 0));
         // The same ball with a concentric cavity of radius 60.
         for c in raster([68; 3], [187; 3], |x, y, z| {
             let d = [x, y, z].map(|v| v as f64 - 127.5);
@@ -1041,21 +1029,7 @@ mod tests {
         {
             s.remove(c);
         }
-        let t = std::time::Instant::now();
         let bt = betti(&s);
-        eprintln!("hollow betti {bt} in {:?}", t.elapsed());
         assert_eq!(bt, b(1, 0, 1));
-    }
-
-    /// Timing on a noisy set (many local components, labels everywhere):
-    /// `cargo test --release -- --ignored --nocapture random_128`.
-    #[test]
-    #[ignore]
-    fn random_128_timing() {
-        let mut rng = Rng(7);
-        let s = raster([-64; 3], [63; 3], |_, _, _| rng.unit() < 0.45);
-        let t = std::time::Instant::now();
-        let bt = betti(&s);
-        eprintln!("random 128³ ({} voxels): betti {bt} in {:?}", s.len(), t.elapsed());
     }
 }

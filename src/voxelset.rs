@@ -122,7 +122,8 @@ impl VoxelSet {
         r
     }
 
-    /// The voxels where a level set is negative (inside), tiles included.
+    /// The voxels where a level set is ≤ 0, tiles included: the solid is
+    /// closed, so a voxel exactly on the surface (value 0) is inside.
     pub fn inside_of(tree: &Tree) -> VoxelSet {
         let mut s = VoxelSet::new();
         let full = BitMask::<8>::full();
@@ -130,7 +131,7 @@ impl VoxelSet {
             for slot in 0..crate::tree::UPPER_SLOTS {
                 match up.child(slot) {
                     None => {
-                        if up.values[slot] < 0.0 {
+                        if up.values[slot] <= 0.0 {
                             let o = up.slot_origin(slot);
                             for x in (0..crate::tree::LOWER_SPAN).step_by(LEAF_DIM as usize) {
                                 for y in (0..crate::tree::LOWER_SPAN).step_by(LEAF_DIM as usize) {
@@ -145,14 +146,14 @@ impl VoxelSet {
                         for ls in 0..crate::tree::LOWER_SLOTS {
                             match lo.child(ls) {
                                 None => {
-                                    if lo.values[ls] < 0.0 {
+                                    if lo.values[ls] <= 0.0 {
                                         s.insert_block(lo.slot_origin(ls), &full);
                                     }
                                 }
                                 Some(leaf) => {
                                     let mut m = BitMask::<8>::new();
                                     for n in 0..LEAF_VOXELS {
-                                        m.set(n, leaf.values[n] < 0.0);
+                                        m.set(n, leaf.values[n] <= 0.0);
                                     }
                                     s.insert_block(leaf.origin, &m);
                                 }
@@ -163,7 +164,7 @@ impl VoxelSet {
             }
         }
         assert!(
-            tree.root_tiles.iter().all(|t| t.value >= 0.0),
+            tree.root_tiles.iter().all(|t| t.value > 0.0),
             "inside root tiles (4096³) are not supported"
         );
         s

@@ -18,7 +18,10 @@
 
 use glam::DVec3;
 
+use crate::distance::{field_sdf, GridSpec, SdfStats};
 use crate::medial::MaPoint;
+use crate::progress::Progress;
+use crate::tree::Tree;
 
 /// Kernel width rule.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -280,6 +283,17 @@ impl BallTree {
     pub fn max_reach_brute(&self, p: DVec3) -> f64 {
         self.pos.iter().zip(&self.weight).map(|(m, w)| w - (p - *m).length()).fold(f64::NEG_INFINITY, f64::max)
     }
+}
+
+/// Narrow-band level set of the union of balls held by `kernels` (weights =
+/// radii): −F where F = max_m (R_m − |p − m|), so the band holds the exact
+/// distance to the zone outside and a lower bound of it inside (the depth
+/// in the deepest ball). Voxels on a ball's sphere (F = 0, G_m = τ) are in
+/// the zone: their value is −0, inside under the closed-set convention of
+/// [`crate::voxelset::VoxelSet::inside_of`].
+pub fn zone_level_set(kernels: &BallTree, spec: &GridSpec, half_width: f64, progress: &dyn Progress) -> (Tree, SdfStats) {
+    let f = |p: DVec3| -kernels.max_reach(p);
+    field_sdf(&f, 1.0, spec, half_width, progress)
 }
 
 #[cfg(test)]

@@ -1,0 +1,224 @@
+//! The whole run, stage after stage: level set of the solid → domain Ω →
+//! interior field → medial axis (computed once) → for every γ the kernel
+//! widths, the exact kernel PMC, the topological repair and the checks of
+//! DESIGN §5 (containment and Betti numbers).
+
+use std::time::Instant;
+
+use serde::Serialize;
+
+use crate::distance::{GridSpec, SdfStats};
+use crate::input::Source;
+use crate::medial::{self, InteriorField, MaMethod, MaPoint};
+use crate::progress::Progress;
+use crate::topology::{self, Betti};
+use crate::tree::{leaf_offset, Leaf, Tree, LEAF_VOXELS};
+use crate::voxelset::VoxelSet;
+use crate::zone::{self, BallTree, DfkerMode, SigmaRule};
+
+/// Parameters of the medial-axis and zone stages.
+#[derive(Clone, Debug)]
+pub struct ZoneConfig {
+    /// Medial-axis rule.
+    pub ma: MaMethod,
+    /// Kernel width rule.
+    pub dfker: DfkerMode,
+    /// Membership threshold τ of the Gaussian kernels, in (0, 1).
+    pub tau: f64,
+    /// How σ follows from DFker.
+    pub sigma_rule: SigmaRule,
+    /// Replace DFker by its largest 1-Lipschitz minorant.
+    pub regularize: bool,
+    /// Also compute the `mz_kernel` fog volume.
+    pub kernel_grid: bool,
+}
+
+/// Everything computed once per (input, lattice, MA rule) and shared by
+/// every γ.
+pub struct Prepared {
+    /// The lattice.
+    pub spec: GridSpec,
+    /// Narrow-band half-width in voxels.
+    pub half_width: f64,
+    /// Level set of the solid (`df` grid).
+    pub level_set: Tree,
+    /// Distance-stage figures.
+    pub sdf_stats: SdfStats,
+    /// Voxels of Ω.
+    pub domain: VoxelSet,
+    /// Betti numbers of Ω.
+    pub domain_betti: Betti,
+    /// DF and closest points on Ω.
+    pub field: InteriorField,
+    /// The medial axis.
+    pub ma: Vec<MaPoint>,
+    /// The medial axis as a voxel set.
+    pub ma_set: VoxelSet,
+    /// Wall times of the stages, seconds.
+    pub timings: Vec<(String, f64)>,
+}
+
+/// Runs the stages shared by all γ.
+pub fn prepare(source: &Source, spec: GridSpec, half_width: f64, ma: MaMethod, progress: &dyn Progress) -> Prepared {
+    let mut timings = Vec::new();
+    let mut t = Instant::now();
+    let mut lap = |name: &str, t: &mut Instant| {
+        timings.push((name.to_string(), t.elapsed().as_secs_f64()));
+        *t = Instant::now();
+    };
+    let (level_set, sdf_stats) = source.level_set(&spec, half_width, progress);
+    lap("distance", &mut t);
+    let domain = VoxelSet::inside_of(&level_set);
+    let domain_betti = topology::betti(&domain);
+    lap("domain_topology", &mut t);
+    let field = InteriorField::compute(source, &domain, &spec);
+    lap("interior_distance", &mut t);
+    let ma_points = medial::extract(&field, &level_set, ma);
+    let ma_set = medial::voxel_set(&ma_points);
+    lap("medial_axis", &mut t);
+    Prepared { spec, half_width, level_set, sdf_stats, domain, domain_betti, field, ma: ma_points, ma_set, timings }
+}
+
+/// One medial zone and its checks.
+pub struct ZoneResult {
+    /// The γ.
+    pub gamma: f64,
+    /// Level set of the zone (`mz` grid).
+    pub level_set: Tree,
+    /// Fog volume max_m G_m (`mz_kernel` grid), when asked for.
+    pub kernel: Option<Tree>,
+    /// The zone's voxels (after repair).
+    pub set: VoxelSet,
+    /// Summary figures.
+    pub summary: ZoneSummary,
+}
+
+/// Figures of one zone, as they go into the run report.
+#[derive(Clone, Debug, Serialize)]
+pub struct ZoneSummary {
+    /// The γ.
+    pub gamma: f64,
+    /// Largest ball radius (world units).
+    pub max_radius: f64,
+    /// Voxels inside the zone.
+    pub inside_voxels: u64,
+    /// Betti numbers of the zone.
+    pub betti: Betti,
+    /// Whether they equal the domain's.
+    pub betti_matches_domain: bool,
+    /// MA voxels outside the zone.
+    pub ma_outside_mz: u64,
+    /// Zone voxels outside Ω.
+    pub mz_outside_domain: u64,
+    /// Voxels of spurious one-off cavities filled by the topological repair.
+    pub filled_cavity_voxels: u64,
+    /// Number of cavities filled.
+    pub filled_cavities: u64,
+    /// Inside voxels of the zone over those of Ω.
+    pub volume_ratio: f64,
+    /// Wall time of this γ, seconds.
+    pub seconds: f64,
+}
+
+/// Balls are shrunk by this many voxels: DF is stored as f32 (relative
+/// error 6·10⁻⁸), and without the margin its round-off could put a voxel
+/// lying exactly on ∂Ω into a ball of radius DF at γ = 1.
+pub const RADIUS_MARGIN_VOXELS: f64 = 1e-5;
+
+/// Ball radii R_m and Gaussian widths σ_m of the MA kernels for one γ.
+pub fn kernel_radii(prep: &Prepared, gamma: f64, cfg: &ZoneConfig) -> (Vec<f64>, Vec<f64>) {
+    let margin = RADIUS_MARGIN_VOXELS * prep.spec.voxel_size;
+    let widths = zone::kernel_widths(&prep.ma, gamma, cfg.dfker, cfg.regularize);
+    let radii = widths.iter().map(|w| (cfg.sigma_rule.radius(*w, cfg.tau) - margin).max(0.0)).collect();
+    let sigma = widths.iter().map(|w| cfg.sigma_rule.sigma(*w, cfg.tau)).collect();
+    (radii, sigma)
+}
+
+/// The kernel index of the MA for one γ and the largest ball radius.
+pub fn kernels(prep: &Prepared, gamma: f64, cfg: &ZoneConfig) -> (BallTree, f64) {
+    let (radii, sigma) = kernel_radii(prep, gamma, cfg);
+    let max_radius = radii.iter().copied().fold(0.0, f64::max);
+    (BallTree::with_sigma(prep.ma.iter().map(|m| m.pos).collect(), radii, sigma), max_radius)
+}
+
+/// The medial zone for `gamma`, repaired and checked.
+pub fn zone(prep: &Prepared, gamma: f64, cfg: &ZoneConfig, progress: &dyn Progress) -> ZoneResult {
+    let t0 = Instant::now();
+    let (balls, max_radius) = kernels(prep, gamma, cfg);
+    let (mut level_set, _) = zone::zone_level_set(&balls, &prep.spec, prep.half_width, progress);
+    let mut set = VoxelSet::inside_of(&level_set);
+
+    // Topological repair: cavities of the zone lying wholly inside Ω are
+    // not Ω's own cavities (those are outside Ω); fill them.
+    let mut filled_voxels = 0;
+    let mut filled = 0;
+    let fill_value = -(prep.spec.voxel_size as f32) * 0.5;
+    for cavity in topology::cavity_sets(&set) {
+        if cavity.difference(&prep.domain).is_empty() {
+            filled += 1;
+            for c in cavity.iter() {
+                level_set.set_voxel(c, fill_value, true);
+                set.insert(c);
+                filled_voxels += 1;
+            }
+        }
+    }
+    let betti = topology::betti(&set);
+    let kernel = cfg.kernel_grid.then(|| kernel_fog(&balls, prep));
+    let inside = set.len();
+    let summary = ZoneSummary {
+        gamma,
+        max_radius,
+        inside_voxels: inside,
+        betti,
+        betti_matches_domain: betti == prep.domain_betti,
+        ma_outside_mz: prep.ma_set.difference(&set).len(),
+        mz_outside_domain: set.difference(&prep.domain).len(),
+        filled_cavity_voxels: filled_voxels,
+        filled_cavities: filled,
+        volume_ratio: inside as f64 / prep.domain.len().max(1) as f64,
+        seconds: t0.elapsed().as_secs_f64(),
+    };
+    ZoneResult { gamma, level_set, kernel, set, summary }
+}
+
+/// `ma` grid: active voxels on the MA, value DF there (background 0).
+pub fn ma_tree(prep: &Prepared) -> Tree {
+    leaves_from(prep.ma.iter().map(|m| (m.coord, m.df as f32)))
+}
+
+/// `mz_kernel` grid: max_m G_m(p) on the voxels of Ω (fog volume, active
+/// where it is above 10⁻⁶).
+pub fn kernel_fog(balls: &BallTree, prep: &Prepared) -> Tree {
+    use rayon::prelude::*;
+    let blocks: Vec<_> = prep.domain.blocks().map(|(o, b)| (*o, b.clone())).collect();
+    let leaves: Vec<Leaf> = blocks
+        .par_iter()
+        .filter_map(|(o, bits)| {
+            let mut leaf = Leaf::filled(*o, 0.0);
+            for n in bits.iter_ones() {
+                let g = balls.max_gaussian(prep.spec.world(leaf.coord(n)));
+                if g > 1e-6 {
+                    leaf.values[n] = g as f32;
+                    leaf.active.set(n, true);
+                }
+            }
+            (!leaf.active.is_empty()).then_some(leaf)
+        })
+        .collect();
+    Tree::from_leaves(0.0, leaves)
+}
+
+/// A tree whose active voxels are `values` (background 0).
+fn leaves_from(values: impl Iterator<Item = ([i32; 3], f32)>) -> Tree {
+    let mut by_leaf: std::collections::BTreeMap<[i32; 3], Leaf> = Default::default();
+    for (c, v) in values {
+        let o = crate::tree::align(c, crate::tree::LEAF_DIM);
+        let leaf = by_leaf.entry(o).or_insert_with(|| Leaf::filled(o, 0.0));
+        let n = leaf_offset(c);
+        debug_assert!(n < LEAF_VOXELS);
+        leaf.values[n] = v;
+        leaf.active.set(n, true);
+    }
+    Tree::from_leaves(0.0, by_leaf.into_values().collect())
+}

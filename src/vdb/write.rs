@@ -1,0 +1,505 @@
+//! The archive writer. Topology and leaf buffers are two separate passes:
+//! the topology pass needs only the tree's structure and leaf masks, the
+//! buffer pass is a loop over leaves that could come from any iterator
+//! (e.g. leaves streamed back from disk), in the same depth-first order.
+
+use std::borrow::Borrow;
+use std::io::{BufWriter, Seek, SeekFrom, Write};
+
+use super::codec::{self, MaskCompress};
+use super::*;
+use crate::tree::{Leaf, LowerNode, UpperNode, LEAF_VOXELS, LOWER_SLOTS, UPPER_SLOTS};
+
+/// OpenVDB's separator between a grid name and its uniqueness suffix.
+pub(super) const NAME_SEP: char = '\u{1e}';
+
+/// Byte offset of the UUID in the header (magic 8 + version 4 + library 8 + flag 1).
+const UUID_OFFSET: u64 = 21;
+
+/// A counting, hashing, buffered sink. Positions are relative to where the
+/// archive starts; `start` converts them to absolute stream positions.
+struct Sink<'a, W: Write + Seek> {
+    w: BufWriter<&'a mut W>,
+    start: u64,
+    pos: u64,
+    hash: ContentHash,
+}
+
+impl<W: Write + Seek> Sink<'_, W> {
+    fn put(&mut self, b: &[u8]) -> std::io::Result<()> {
+        self.hash.update(b);
+        self.pos += b.len() as u64;
+        self.w.write_all(b)
+    }
+    fn u8(&mut self, v: u8) -> std::io::Result<()> {
+        self.put(&[v])
+    }
+    fn u32(&mut self, v: u32) -> std::io::Result<()> {
+        self.put(&v.to_le_bytes())
+    }
+    fn i32(&mut self, v: i32) -> std::io::Result<()> {
+        self.put(&v.to_le_bytes())
+    }
+    fn f32(&mut self, v: f32) -> std::io::Result<()> {
+        self.put(&v.to_le_bytes())
+    }
+    fn f64s(&mut self, v: &[f64]) -> std::io::Result<()> {
+        for x in v {
+            self.put(&x.to_le_bytes())?;
+        }
+        Ok(())
+    }
+    fn string(&mut self, s: &str) -> Result<(), VdbError> {
+        let n = u32::try_from(s.len()).map_err(|_| VdbError::InvalidInput("string longer than 4 GiB".into()))?;
+        self.u32(n)?;
+        Ok(self.put(s.as_bytes())?)
+    }
+    fn words(&mut self, w: &[u64]) -> std::io::Result<()> {
+        let mut buf = [0u8; 512];
+        for chunk in w.chunks(64) {
+            for (i, x) in chunk.iter().enumerate() {
+                buf[i * 8..i * 8 + 8].copy_from_slice(&x.to_le_bytes());
+            }
+            self.put(&buf[..chunk.len() * 8])?;
+        }
+        Ok(())
+    }
+    fn abs(&self) -> u64 {
+        self.start + self.pos
+    }
+    /// Overwrites bytes at relative position `at` (not hashed) and returns
+    /// to the end.
+    fn patch(&mut self, at: u64, b: &[u8]) -> std::io::Result<()> {
+        self.w.seek(SeekFrom::Start(self.start + at))?;
+        self.w.write_all(b)?;
+        self.w.seek(SeekFrom::Start(self.start + self.pos))?;
+        Ok(())
+    }
+}
+
+/// A fast, deterministic 128-bit hash of the bytes written after the header
+/// (not cryptographic): it names the file's contents in its UUID.
+#[derive(Clone)]
+struct ContentHash {
+    a: u64,
+    b: u64,
+    tail: [u8; 8],
+    tail_len: usize,
+    total: u64,
+}
+
+impl ContentHash {
+    fn new() -> Self {
+        ContentHash { a: 0x243f_6a88_85a3_08d3, b: 0x1319_8a2e_0370_7344, tail: [0; 8], tail_len: 0, total: 0 }
+    }
+    #[inline]
+    fn mix(&mut self, w: u64) {
+        self.a = (self.a ^ w).wrapping_mul(0x9e37_79b9_7f4a_7c15).rotate_left(29);
+        self.b = (self.b ^ w.rotate_left(32) ^ self.a).wrapping_mul(0xc2b2_ae3d_27d4_eb4f).rotate_left(31);
+    }
+    fn update(&mut self, mut data: &[u8]) {
+        self.total += data.len() as u64;
+        if self.tail_len > 0 {
+            let k = (8 - self.tail_len).min(data.len());
+            self.tail[self.tail_len..self.tail_len + k].copy_from_slice(&data[..k]);
+            self.tail_len += k;
+            data = &data[k..];
+            if self.tail_len < 8 {
+                return;
+            }
+            self.mix(u64::from_le_bytes(self.tail));
+            self.tail_len = 0;
+        }
+        let mut chunks = data.chunks_exact(8);
+        for c in &mut chunks {
+            self.mix(u64::from_le_bytes(c.try_into().expect("8 bytes")));
+        }
+        let r = chunks.remainder();
+        self.tail[..r.len()].copy_from_slice(r);
+        self.tail_len = r.len();
+    }
+    fn finish(mut self) -> [u8; 16] {
+        let mut t = [0u8; 8];
+        t[..self.tail_len].copy_from_slice(&self.tail[..self.tail_len]);
+        let total = self.total;
+        self.mix(u64::from_le_bytes(t));
+        self.mix(total);
+        let fin = |mut z: u64| {
+            z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+            z ^ (z >> 31)
+        };
+        let mut out = [0u8; 16];
+        out[..8].copy_from_slice(&fin(self.a ^ self.b.rotate_left(17)).to_be_bytes());
+        out[8..].copy_from_slice(&fin(self.b ^ self.a.rotate_left(41)).to_be_bytes());
+        out
+    }
+}
+
+/// Formats 16 bytes as an RFC 9562 version-8 (vendor-specific) UUID string.
+fn uuid_string(mut b: [u8; 16]) -> String {
+    b[6] = (b[6] & 0x0f) | 0x80;
+    b[8] = (b[8] & 0x3f) | 0x80;
+    let hex: String = b.iter().map(|x| format!("{x:02x}")).collect();
+    format!("{}-{}-{}-{}-{}", &hex[0..8], &hex[8..12], &hex[12..16], &hex[16..20], &hex[20..32])
+}
+
+/// Scratch buffers for encoding value blocks.
+#[derive(Default)]
+struct Encoder {
+    flags: u32,
+    vals: Vec<f32>,
+    sel: Vec<u64>,
+    raw: Vec<u8>,
+    out: Vec<u8>,
+    shuffled: Vec<u8>,
+}
+
+impl Encoder {
+    /// Encodes one node's value table as `io::writeCompressedValues` does:
+    /// the metadata byte, inactive values, selection mask, then the (active)
+    /// values through the codec. `values` has child slots already set to 0.
+    fn encode(&mut self, values: &[f32], value_mask: &[u64], child_mask: Option<&[u64]>, background: f32) -> &[u8] {
+        self.out.clear();
+        self.vals.clear();
+        let all = if self.flags & COMPRESS_ACTIVE_MASK == 0 {
+            self.out.push(codec::NO_MASK_AND_ALL_VALS);
+            true
+        } else {
+            let MaskCompress { meta, inactive } = codec::mask_compress(values, value_mask, child_mask, background);
+            self.out.push(meta);
+            if matches!(meta, codec::NO_MASK_AND_ONE_INACTIVE_VAL | codec::MASK_AND_ONE_INACTIVE_VAL | codec::MASK_AND_TWO_INACTIVE_VALS) {
+                self.out.extend_from_slice(&inactive[0].to_le_bytes());
+                if meta == codec::MASK_AND_TWO_INACTIVE_VALS {
+                    self.out.extend_from_slice(&inactive[1].to_le_bytes());
+                }
+            }
+            if matches!(meta, codec::MASK_AND_NO_INACTIVE_VALS | codec::MASK_AND_ONE_INACTIVE_VAL | codec::MASK_AND_TWO_INACTIVE_VALS) {
+                codec::selection_mask(values, value_mask, inactive[1], &mut self.sel);
+                for w in &self.sel {
+                    self.out.extend_from_slice(&w.to_le_bytes());
+                }
+            }
+            if meta == codec::NO_MASK_AND_ALL_VALS {
+                true
+            } else {
+                for (wi, &w) in value_mask.iter().enumerate() {
+                    let mut w = w;
+                    while w != 0 {
+                        let b = w.trailing_zeros() as usize;
+                        w &= w - 1;
+                        self.vals.push(values[wi * 64 + b]);
+                    }
+                }
+                false
+            }
+        };
+        let src: &[f32] = if all { values } else { &self.vals };
+        self.raw.clear();
+        self.raw.reserve(src.len() * 4);
+        for v in src {
+            self.raw.extend_from_slice(&v.to_le_bytes());
+        }
+        encode_data(&mut self.out, &self.raw, self.flags, &mut self.shuffled);
+        &self.out
+    }
+}
+
+/// `io::writeData`: raw bytes, or an `i64` size and a zlib stream / Blosc
+/// frame (negative size: raw bytes follow, when zlib does not shrink them).
+fn encode_data(out: &mut Vec<u8>, raw: &[u8], flags: u32, shuffled: &mut Vec<u8>) {
+    if flags & COMPRESS_BLOSC != 0 {
+        let frame = codec::blosc_compress(raw, 4, shuffled);
+        out.extend_from_slice(&(frame.len() as i64).to_le_bytes());
+        out.extend_from_slice(&frame);
+    } else if flags & COMPRESS_ZIP != 0 {
+        let z = codec::zlib_compress(raw);
+        if z.len() < raw.len() {
+            out.extend_from_slice(&(z.len() as i64).to_le_bytes());
+            out.extend_from_slice(&z);
+        } else {
+            out.extend_from_slice(&(-(raw.len() as i64)).to_le_bytes());
+            out.extend_from_slice(raw);
+        }
+    } else {
+        out.extend_from_slice(raw);
+    }
+}
+
+fn meta_value_bytes(v: &MetaValue) -> Vec<u8> {
+    let mut b = Vec::new();
+    match v {
+        MetaValue::String(s) => b.extend_from_slice(s.as_bytes()),
+        MetaValue::Bool(x) => b.push(*x as u8),
+        MetaValue::Int32(x) => b.extend_from_slice(&x.to_le_bytes()),
+        MetaValue::Int64(x) => b.extend_from_slice(&x.to_le_bytes()),
+        MetaValue::Float(x) => b.extend_from_slice(&x.to_le_bytes()),
+        MetaValue::Double(x) => b.extend_from_slice(&x.to_le_bytes()),
+        MetaValue::Vec3i(x) => x.iter().for_each(|c| b.extend_from_slice(&c.to_le_bytes())),
+        MetaValue::Vec3s(x) => x.iter().for_each(|c| b.extend_from_slice(&c.to_le_bytes())),
+        MetaValue::Vec3d(x) => x.iter().for_each(|c| b.extend_from_slice(&c.to_le_bytes())),
+        MetaValue::Other { bytes, .. } => b.extend_from_slice(bytes),
+    }
+    b
+}
+
+/// Writes a MetaMap: entries sorted by name (OpenVDB keeps a `std::map`);
+/// for repeated names the last entry wins.
+fn write_meta<W: Write + Seek>(s: &mut Sink<'_, W>, entries: &[(String, MetaValue)]) -> Result<(), VdbError> {
+    let mut sorted: std::collections::BTreeMap<&str, &MetaValue> = Default::default();
+    for (k, v) in entries {
+        if k.is_empty() {
+            return Err(VdbError::InvalidInput("metadata name is empty".into()));
+        }
+        sorted.insert(k, v);
+    }
+    s.u32(sorted.len() as u32)?;
+    for (k, v) in sorted {
+        s.string(k)?;
+        s.string(v.type_name())?;
+        let b = meta_value_bytes(v);
+        s.u32(u32::try_from(b.len()).map_err(|_| VdbError::InvalidInput(format!("metadata {k:?} is too large")))?)?;
+        s.put(&b)?;
+    }
+    Ok(())
+}
+
+fn write_transform<W: Write + Seek>(s: &mut Sink<'_, W>, t: &Transform) -> Result<(), VdbError> {
+    let sc = t.scale;
+    let tr = t.translation;
+    if sc.iter().chain(tr.iter()).any(|x| !x.is_finite()) {
+        return Err(VdbError::InvalidInput(format!("transform is not finite: {t:?}")));
+    }
+    // OpenVDB's ScaleMap constructor rejects |det| < 3·1e-15.
+    if (sc[0] * sc[1] * sc[2]).abs() < 3e-15 {
+        return Err(VdbError::InvalidInput(format!("transform scale {sc:?} is (nearly) singular")));
+    }
+    let uniform = sc[0] == sc[1] && sc[1] == sc[2];
+    let no_translation = tr.iter().all(|&x| x == 0.0);
+    let name = match (uniform, no_translation) {
+        (true, true) => "UniformScaleMap",
+        (true, false) => "UniformScaleTranslateMap",
+        (false, _) => "ScaleTranslateMap",
+    };
+    s.string(name)?;
+    if name != "UniformScaleMap" {
+        s.f64s(&tr)?;
+    }
+    // The derived vectors, computed as ScaleMap's constructor does.
+    let inv = sc.map(|x| 1.0 / x);
+    s.f64s(&sc)?;
+    s.f64s(&sc.map(f64::abs))?;
+    s.f64s(&inv)?;
+    s.f64s(&inv.map(|x| x * x))?;
+    s.f64s(&inv.map(|x| x / 2.0))?;
+    Ok(())
+}
+
+/// An estimate of OpenVDB's in-memory size of the tree (`file_mem_bytes`,
+/// informational only).
+fn mem_bytes_estimate(tree: &Tree) -> i64 {
+    const LEAF: u64 = 96 + 16 + 4 * LEAF_VOXELS as u64;
+    const LOWER: u64 = 8 * LOWER_SLOTS as u64 + 2 * 512 + 16;
+    const UPPER: u64 = 8 * UPPER_SLOTS as u64 + 2 * 4096 + 16;
+    const ROOT_ENTRY: u64 = 64;
+    let lowers: u64 = tree.uppers.iter().map(|u| u.children.len() as u64).sum();
+    let total = 64
+        + ROOT_ENTRY * (tree.uppers.len() + tree.root_tiles.len()) as u64
+        + UPPER * tree.uppers.len() as u64
+        + LOWER * lowers
+        + LEAF * tree.leaf_count() as u64;
+    total as i64
+}
+
+pub(super) fn compression_string(flags: u32) -> String {
+    if flags == COMPRESS_NONE {
+        return "none".into();
+    }
+    let mut parts = Vec::new();
+    if flags & COMPRESS_ZIP != 0 {
+        parts.push("zip");
+    }
+    if flags & COMPRESS_BLOSC != 0 {
+        parts.push("blosc");
+    }
+    if flags & COMPRESS_ACTIVE_MASK != 0 {
+        parts.push("active values");
+    }
+    parts.join(" + ")
+}
+
+/// Unique descriptor names, as `io::Archive::write` makes them.
+fn unique_names(grids: &[&Grid]) -> Vec<String> {
+    let mut count: std::collections::HashMap<&str, usize> = Default::default();
+    for g in grids {
+        *count.entry(g.name.as_str()).or_default() += 1;
+    }
+    let mut used = std::collections::HashSet::new();
+    let mut out = Vec::with_capacity(grids.len());
+    for g in grids {
+        let mut name = g.name.clone();
+        if name.is_empty() || count[g.name.as_str()] > 1 {
+            name = format!("{}{NAME_SEP}0", g.name);
+        }
+        let mut n = 1;
+        while used.contains(&name) {
+            name = format!("{}{NAME_SEP}{n}", g.name);
+            n += 1;
+        }
+        used.insert(name.clone());
+        out.push(name);
+    }
+    out
+}
+
+pub(super) fn write_archive<W: Write + Seek>(w: &mut W, grids: &[&Grid], opts: &WriteOptions) -> Result<(), VdbError> {
+    for g in grids {
+        g.tree.validate().map_err(|e| VdbError::InvalidInput(format!("grid {:?}: {e}", g.name)))?;
+    }
+    let start = w.stream_position()?;
+    let mut s = Sink { w: BufWriter::with_capacity(1 << 20, w), start, pos: 0, hash: ContentHash::new() };
+    let flags = opts.compression_flags();
+
+    // Header. The UUID is patched in at the end, from the content hash.
+    s.put(&MAGIC.to_le_bytes())?;
+    s.u32(FILE_VERSION)?;
+    s.u32(LIBRARY_VERSION.0)?;
+    s.u32(LIBRARY_VERSION.1)?;
+    s.u8(1)?; // hasGridOffsets
+    debug_assert_eq!(s.pos, UUID_OFFSET);
+    s.put(&[b'0'; 36])?;
+    write_meta(&mut s, &opts.file_metadata)?;
+    s.i32(i32::try_from(grids.len()).map_err(|_| VdbError::InvalidInput("too many grids".into()))?)?;
+
+    let mut enc = Encoder { flags, ..Default::default() };
+    for (g, uname) in grids.iter().zip(unique_names(grids)) {
+        // Descriptor.
+        s.string(&uname)?;
+        s.string(FLOAT_GRID_TYPE)?;
+        s.string("")?;
+        let offsets_at = s.pos;
+        s.put(&[0u8; 24])?;
+        let grid_pos = s.abs();
+        s.u32(flags)?;
+
+        // Grid metadata: the user's, then ours (which win).
+        let mut meta = g.metadata.clone();
+        let (bmin, bmax) = g.tree.active_bbox().unwrap_or(([i32::MAX; 3], [i32::MIN; 3]));
+        meta.push(("class".into(), MetaValue::String(g.class.as_str().into())));
+        meta.push(("name".into(), MetaValue::String(g.name.clone())));
+        meta.push(("file_bbox_min".into(), MetaValue::Vec3i(bmin)));
+        meta.push(("file_bbox_max".into(), MetaValue::Vec3i(bmax)));
+        meta.push(("file_compression".into(), MetaValue::String(compression_string(flags))));
+        meta.push(("file_mem_bytes".into(), MetaValue::Int64(mem_bytes_estimate(&g.tree))));
+        meta.push(("file_voxel_count".into(), MetaValue::Int64(g.tree.active_voxel_count().min(i64::MAX as u64) as i64)));
+        write_meta(&mut s, &meta)?;
+        write_transform(&mut s, &g.transform)?;
+
+        if write_topology(&mut s, &g.tree, &mut enc)? {
+            let block_pos = s.abs();
+            write_leaf_buffers(&mut s, g.tree.leaves(), g.tree.background, &mut enc)?;
+            let end_pos = s.abs();
+            let mut off = [0u8; 24];
+            off[0..8].copy_from_slice(&(grid_pos as i64).to_le_bytes());
+            off[8..16].copy_from_slice(&(block_pos as i64).to_le_bytes());
+            off[16..24].copy_from_slice(&(end_pos as i64).to_le_bytes());
+            s.patch(offsets_at, &off)?;
+        } else {
+            let end_pos = s.abs() as i64;
+            let mut off = [0u8; 24];
+            off[0..8].copy_from_slice(&(grid_pos as i64).to_le_bytes());
+            off[8..16].copy_from_slice(&end_pos.to_le_bytes());
+            off[16..24].copy_from_slice(&end_pos.to_le_bytes());
+            s.patch(offsets_at, &off)?;
+        }
+    }
+    let uuid = uuid_string(s.hash.clone().finish());
+    s.patch(UUID_OFFSET, uuid.as_bytes())?;
+    s.w.flush()?;
+    Ok(())
+}
+
+/// Topology pass (`Tree::writeTopology`). Returns `false` for an empty root
+/// (no tiles, no children), after which OpenVDB writes no buffers.
+fn write_topology<W: Write + Seek>(s: &mut Sink<'_, W>, tree: &Tree, enc: &mut Encoder) -> Result<bool, VdbError> {
+    s.i32(1)?; // buffer count
+    let bg = tree.background;
+    s.f32(bg)?;
+    s.u32(tree.root_tiles.len() as u32)?;
+    s.u32(tree.uppers.len() as u32)?;
+    if tree.root_tiles.is_empty() && tree.uppers.is_empty() {
+        return Ok(false);
+    }
+    for t in &tree.root_tiles {
+        for c in t.origin {
+            s.i32(c)?;
+        }
+        s.f32(t.value)?;
+        s.u8(t.active as u8)?;
+    }
+    let mut table: Vec<f32> = Vec::new();
+    for up in &tree.uppers {
+        for c in up.origin {
+            s.i32(c)?;
+        }
+        write_upper(s, up, bg, enc, &mut table)?;
+    }
+    Ok(true)
+}
+
+/// Copies a node's tile table with child slots set to 0, as
+/// `InternalNode::writeTopology` does.
+fn tile_table(values: &[f32], child_mask: &[u64], out: &mut Vec<f32>) {
+    out.clear();
+    out.extend_from_slice(values);
+    for (wi, &w) in child_mask.iter().enumerate() {
+        let mut w = w;
+        while w != 0 {
+            let b = w.trailing_zeros() as usize;
+            w &= w - 1;
+            out[wi * 64 + b] = 0.0;
+        }
+    }
+}
+
+fn write_upper<W: Write + Seek>(s: &mut Sink<'_, W>, up: &UpperNode, bg: f32, enc: &mut Encoder, table: &mut Vec<f32>) -> Result<(), VdbError> {
+    s.words(&up.child_mask.words)?;
+    s.words(&up.value_mask.words)?;
+    tile_table(&up.values[..], &up.child_mask.words, table);
+    let bytes = enc.encode(table, &up.value_mask.words, Some(&up.child_mask.words), bg);
+    s.put(bytes)?;
+    for lo in &up.children {
+        write_lower(s, lo, bg, enc, table)?;
+    }
+    Ok(())
+}
+
+fn write_lower<W: Write + Seek>(s: &mut Sink<'_, W>, lo: &LowerNode, bg: f32, enc: &mut Encoder, table: &mut Vec<f32>) -> Result<(), VdbError> {
+    s.words(&lo.child_mask.words)?;
+    s.words(&lo.value_mask.words)?;
+    tile_table(&lo.values[..], &lo.child_mask.words, table);
+    let bytes = enc.encode(table, &lo.value_mask.words, Some(&lo.child_mask.words), bg);
+    s.put(bytes)?;
+    for leaf in &lo.children {
+        s.words(&leaf.active.words)?;
+    }
+    Ok(())
+}
+
+/// Buffer pass (`LeafNode::writeBuffers` in depth-first order): for each
+/// leaf its value mask again, then its compressed values. `leaves` must
+/// yield the leaves in the topology's order.
+fn write_leaf_buffers<W, I, L>(s: &mut Sink<'_, W>, leaves: I, bg: f32, enc: &mut Encoder) -> Result<(), VdbError>
+where
+    W: Write + Seek,
+    I: IntoIterator<Item = L>,
+    L: Borrow<Leaf>,
+{
+    for leaf in leaves {
+        let leaf = leaf.borrow();
+        s.words(&leaf.active.words)?;
+        let bytes = enc.encode(&leaf.values[..], &leaf.active.words, None, bg);
+        s.put(bytes)?;
+    }
+    Ok(())
+}

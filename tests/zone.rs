@@ -1,0 +1,162 @@
+//! The medial-zone family end to end (DESIGN §5): containment, topology,
+//! double convergence, and exactness of the indexed kernel search against
+//! brute force. Builtins at 96³ and a mesh through the mesh path.
+
+use medzone::builtin::{self, BuiltinParams};
+use medzone::distance::{GridSpec, SignMode};
+use medzone::input::{InputOptions, Source};
+use medzone::medial::MaMethod;
+use medzone::mesh;
+use medzone::pipeline::{self, Prepared, ZoneConfig};
+use medzone::progress::NoProgress;
+use medzone::voxelset::VoxelSet;
+use medzone::zone::{self, DfkerMode, SigmaRule};
+
+const GAMMAS: [f64; 6] = [0.1, 0.3, 0.5, 0.7, 0.9, 1.0];
+
+fn config() -> ZoneConfig {
+    ZoneConfig {
+        ma: MaMethod::Feature { lambda: MaMethod::DEFAULT_LAMBDA },
+        dfker: DfkerMode::Mixed { k: 2.0 },
+        tau: 0.01,
+        sigma_rule: SigmaRule::Exact,
+        regularize: false,
+        kernel_grid: false,
+    }
+}
+
+fn open(spec: &str) -> Source {
+    let opts = InputOptions { sign: SignMode::Auto, builtin: BuiltinParams { alpha: 1.0, fin_thickness: 0.1 } };
+    Source::open(spec, &opts).unwrap()
+}
+
+fn prepare(source: &Source, resolution: u32, ma: MaMethod) -> Prepared {
+    let spec = GridSpec::with_resolution(source.bounds(), resolution, 4);
+    pipeline::prepare(source, spec, 3.0, ma, &NoProgress)
+}
+
+/// Voxels of Ω at depth ≥ `depth` voxels.
+fn deep(prep: &Prepared, depth: f64) -> VoxelSet {
+    let h = prep.spec.voxel_size;
+    prep.domain.iter().filter(|c| prep.field.get(*c).unwrap().0 as f64 >= depth * h).collect()
+}
+
+/// The family checks of DESIGN §5 on one prepared solid.
+fn check_family(name: &str, prep: &Prepared) {
+    assert!(!prep.ma.is_empty(), "{name}: empty medial axis");
+    let cfg = config();
+    let mut last = 0;
+    for g in GAMMAS {
+        let z = pipeline::zone(prep, g, &cfg, &NoProgress);
+        let s = &z.summary;
+        assert_eq!(s.ma_outside_mz, 0, "{name} γ {g}: MA voxels outside the zone");
+        assert_eq!(s.mz_outside_domain, 0, "{name} γ {g}: zone voxels outside Ω");
+        assert_eq!(s.betti, prep.domain_betti, "{name} γ {g}: Betti of the zone differs from Ω's");
+        assert!(s.inside_voxels >= last, "{name} γ {g}: volume decreased");
+        last = s.inside_voxels;
+        if g == 1.0 {
+            let missing = deep(prep, 2.0).difference(&z.set).len();
+            assert_eq!(missing, 0, "{name}: {missing} voxels of depth ≥ 2 outside the zone at γ = 1");
+        }
+    }
+}
+
+#[test]
+fn every_builtin_family() {
+    for b in builtin::catalog() {
+        let source = open(&format!("builtin:{}", b.name));
+        let prep = prepare(&source, 96, config().ma);
+        assert_eq!(
+            [prep.domain_betti.b0, prep.domain_betti.b1, prep.domain_betti.b2],
+            b.betti.map(u64::from),
+            "{}: Betti numbers of Ω",
+            b.name
+        );
+        check_family(b.name, &prep);
+    }
+}
+
+#[test]
+fn mesh_fixture_family() {
+    // builtin:gear through the mesh path: polygonized, written, read back.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("gear.stl");
+    let gear = builtin::builtin("gear", &BuiltinParams::default()).unwrap();
+    let b = gear.bounds();
+    let f = |p| gear.sdf(p);
+    mesh::write_stl(&mesh::polygonize(&f, b, b.size().max_element() / 160.0), &path).unwrap();
+    let source = open(path.to_str().unwrap());
+    let prep = prepare(&source, 96, config().ma);
+    assert_eq!((prep.domain_betti.b0, prep.domain_betti.b1, prep.domain_betti.b2), (1, 1, 0));
+    check_family("gear mesh", &prep);
+}
+
+#[test]
+fn volume_ratio_grows_with_resolution() {
+    for name in ["soccer-ball", "box"] {
+        let source = open(&format!("builtin:{name}"));
+        let ratio = |n| pipeline::zone(&prepare(&source, n, config().ma), 1.0, &config(), &NoProgress).summary.volume_ratio;
+        let (a, b) = (ratio(48), ratio(96));
+        assert!(b > a && b < 1.0 + 1e-12, "{name}: MZ/Ω {a} at 48³, {b} at 96³");
+    }
+}
+
+/// The indexed zone equals a brute-force max over all kernels, voxel for
+/// voxel, over the whole domain box.
+fn check_exact(name: &str, prep: &Prepared, gamma: f64) {
+    let cfg = config();
+    let (balls, _) = pipeline::kernels(prep, gamma, &cfg);
+    let (tree, _) = zone::zone_level_set(&balls, &prep.spec, 3.0, &NoProgress);
+    let indexed = VoxelSet::inside_of(&tree);
+    let (radii, _) = pipeline::kernel_radii(prep, gamma, &cfg);
+    let (lo, hi) = (prep.spec.min, prep.spec.max);
+    let mut brute = VoxelSet::new();
+    for x in lo[0]..=hi[0] {
+        for y in lo[1]..=hi[1] {
+            for z in lo[2]..=hi[2] {
+                let p = prep.spec.world([x, y, z]);
+                if prep.ma.iter().zip(&radii).any(|(m, r)| (p - m.pos).length() <= *r) {
+                    brute.insert([x, y, z]);
+                }
+            }
+        }
+    }
+    assert!(!brute.is_empty());
+    assert_eq!(indexed, brute, "{name} γ {gamma}: indexed search differs from brute force");
+}
+
+#[test]
+fn indexed_search_equals_brute_force() {
+    for b in builtin::catalog() {
+        let source = open(&format!("builtin:{}", b.name));
+        let prep = prepare(&source, 40, config().ma);
+        for g in [0.3, 1.0] {
+            check_exact(b.name, &prep, g);
+        }
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("torus.stl");
+    let (v, t) = medzone::testmesh::torus(1.0, 0.35, 64, 32);
+    mesh::write_stl(&mesh::Mesh { vertices: v, triangles: t }, &path).unwrap();
+    let prep = prepare(&open(path.to_str().unwrap()), 40, config().ma);
+    check_exact("torus mesh", &prep, 0.6);
+}
+
+#[test]
+fn zone_shrinks_to_the_medial_axis() {
+    let source = open("builtin:box");
+    let prep = prepare(&source, 64, config().ma);
+    let (balls, _) = pipeline::kernels(&prep, 0.0, &config());
+    let (tree, _) = zone::zone_level_set(&balls, &prep.spec, 3.0, &NoProgress);
+    assert_eq!(VoxelSet::inside_of(&tree), prep.ma_set, "γ = 0 must give exactly the MA voxels");
+}
+
+#[test]
+fn laplacian_mode_runs() {
+    // The thesis' rule is allowed to break topology; it must run and report.
+    let source = open("builtin:torus");
+    let prep = prepare(&source, 64, MaMethod::Laplacian { threshold: MaMethod::DEFAULT_LAPLACIAN_THRESHOLD });
+    assert!(!prep.ma.is_empty());
+    let z = pipeline::zone(&prep, 0.5, &config(), &NoProgress);
+    assert_eq!(z.summary.mz_outside_domain, 0);
+}
