@@ -2,7 +2,7 @@
 //! and of an analytic field. Throughput is in triangles or active voxels.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use medzone::distance::{field_sdf, mesh_sdf, GridSpec, MeshDistance, SignMode};
+use medzone::distance::{field_sdf, mesh_sdf, FnField, GridSpec, MeshDistance, SignMode};
 use medzone::geom::Aabb;
 use medzone::progress::NoProgress;
 use medzone::testmesh::icosphere;
@@ -38,11 +38,11 @@ fn band_distance(c: &mut Criterion) {
 fn field_distance(c: &mut Criterion) {
     let mut g = c.benchmark_group("field_band");
     g.sample_size(10);
-    let f = |p: glam::DVec3| p.length() - 1.0;
+    let f = FnField { f: |p: glam::DVec3| p.length() - 1.0, lipschitz: 1.0 };
     let spec = GridSpec::with_resolution(Aabb::new(glam::DVec3::splat(-1.0), glam::DVec3::splat(1.0)), 256, 4);
-    let active = field_sdf(&f, 1.0, &spec, 3.0, &NoProgress).1.active_voxels;
+    let active = field_sdf(&f, &spec, 3.0, &NoProgress).1.active_voxels;
     g.throughput(Throughput::Elements(active));
-    g.bench_function("sphere_256", |b| b.iter(|| field_sdf(&f, 1.0, &spec, 3.0, &NoProgress)));
+    g.bench_function("sphere_256", |b| b.iter(|| field_sdf(&f, &spec, 3.0, &NoProgress)));
     g.finish();
 }
 

@@ -751,44 +751,78 @@ pub fn mesh_sdf(md: &MeshDistance, spec: &GridSpec, half_width: f64, progress: &
     })
 }
 
-/// Narrow-band level set of an analytic signed distance `f` (negative
-/// inside) whose gradient norm is at most `lipschitz`. Leaves and tiles are
+/// A scalar field that [`field_sdf`] samples: a signed distance (negative
+/// inside) or any function with a known Lipschitz bound.
+pub trait Field: Sync {
+    /// Value at `p`.
+    fn value(&self, p: DVec3) -> f64;
+
+    /// An upper bound of |∇f|, used to rule out the band from one sample.
+    fn lipschitz(&self) -> f64;
+
+    /// Values at the 512 voxels of the leaf at `origin` (offset order).
+    /// `centre_value` is the value at the leaf's centre and `reach` the
+    /// largest centre-to-voxel distance; fields with a faster whole-leaf
+    /// evaluation override this. The default samples voxel by voxel.
+    fn leaf_values(&self, spec: &GridSpec, origin: Coord, centre_value: f64, reach: f64, out: &mut [f64; LEAF_VOXELS]) {
+        let _ = (centre_value, reach);
+        for (n, v) in out.iter_mut().enumerate() {
+            let c = [origin[0] + (n >> 6) as i32, origin[1] + ((n >> 3) & 7) as i32, origin[2] + (n & 7) as i32];
+            *v = self.value(spec.world(c));
+        }
+    }
+}
+
+/// A [`Field`] from a closure and its Lipschitz bound.
+pub struct FnField<F> {
+    /// The function.
+    pub f: F,
+    /// Upper bound of its gradient norm.
+    pub lipschitz: f64,
+}
+
+impl<F: Fn(DVec3) -> f64 + Sync> Field for FnField<F> {
+    fn value(&self, p: DVec3) -> f64 {
+        (self.f)(p)
+    }
+    fn lipschitz(&self) -> f64 {
+        self.lipschitz
+    }
+}
+
+/// Narrow-band level set of a field (negative inside). Tiles and leaves are
 /// skipped where |f(centre)| rules the band out (|f(v)| ≥ |f(c)| − L·|v − c|).
-pub fn field_sdf(
-    f: &(dyn Fn(DVec3) -> f64 + Sync),
-    lipschitz: f64,
-    spec: &GridSpec,
-    half_width: f64,
-    progress: &dyn Progress,
-) -> (Tree, SdfStats) {
+pub fn field_sdf(field: &dyn Field, spec: &GridSpec, half_width: f64, progress: &dyn Progress) -> (Tree, SdfStats) {
     assert!(half_width >= 1.0, "half-width below one voxel");
     let h = spec.voxel_size;
     let band = half_width * h;
     let background = band as f32;
+    let lipschitz = field.lipschitz();
     let leaf_reach = 3.5 * 3f64.sqrt() * h;
     let tile_reach = 63.5 * 3f64.sqrt() * h;
     assemble(spec, background, progress, "distance", |origin| {
         let mut stats = SdfStats::default();
         let centre = spec.world(origin) + DVec3::splat(63.5 * h);
-        let fc = f(centre);
+        let fc = field.value(centre);
         stats.evaluations += 1;
         if fc.abs() > band + lipschitz * tile_reach {
             return (TileOut::Constant(fc < 0.0), stats);
         }
         let mut leaves = Vec::new();
         let mut slot_sign = vec![false; LOWER_SLOTS];
+        let mut values = [0.0f64; LEAF_VOXELS];
         for (s, inside) in slot_sign.iter_mut().enumerate() {
             let lo = slot_origin(origin, s);
             let c = spec.world(lo) + DVec3::splat(3.5 * h);
-            let fc = f(c);
+            let fc = field.value(c);
             stats.evaluations += 1;
             *inside = fc < 0.0;
             if fc.abs() > band + lipschitz * leaf_reach {
                 continue;
             }
+            field.leaf_values(spec, lo, fc, leaf_reach, &mut values);
             let mut leaf = Leaf::filled(lo, background);
-            for n in 0..LEAF_VOXELS {
-                let d = f(spec.world(leaf.coord(n)));
+            for (n, &d) in values.iter().enumerate() {
                 if d.abs() < band {
                     leaf.values[n] = d as f32;
                     leaf.active.set(n, true);

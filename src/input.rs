@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use crate::builtin::{self, BuiltinParams, Solid};
-use crate::distance::{field_sdf, mesh_sdf, GridSpec, MeshDistance, SdfStats, SignMode};
+use crate::distance::{field_sdf, mesh_sdf, FnField, GridSpec, MeshDistance, SdfStats, SignMode};
 use crate::error::Result;
 use crate::geom::Aabb;
 use glam::DVec3;
@@ -93,8 +93,8 @@ impl Source {
         match self {
             Source::Mesh { distance, .. } => mesh_sdf(distance, spec, half_width, progress),
             Source::Builtin { solid, .. } => {
-                let f = |p| solid.sdf(p);
-                field_sdf(&f, solid.lipschitz(), spec, half_width, progress)
+                let field = FnField { f: |p| solid.sdf(p), lipschitz: solid.lipschitz() };
+                field_sdf(&field, spec, half_width, progress)
             }
         }
     }

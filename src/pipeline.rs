@@ -116,6 +116,10 @@ pub struct ZoneSummary {
     pub filled_cavities: u64,
     /// Inside voxels of the zone over those of Ω.
     pub volume_ratio: f64,
+    /// Wall time of the kernel search (PMC), seconds.
+    pub pmc_seconds: f64,
+    /// Wall time of the repair and the checks (topology, containment), seconds.
+    pub check_seconds: f64,
     /// Wall time of this γ, seconds.
     pub seconds: f64,
 }
@@ -146,6 +150,8 @@ pub fn zone(prep: &Prepared, gamma: f64, cfg: &ZoneConfig, progress: &dyn Progre
     let t0 = Instant::now();
     let (balls, max_radius) = kernels(prep, gamma, cfg);
     let (mut level_set, _) = zone::zone_level_set(&balls, &prep.spec, prep.half_width, progress);
+    let pmc_seconds = t0.elapsed().as_secs_f64();
+    let t1 = Instant::now();
     let mut set = VoxelSet::inside_of(&level_set);
 
     // Topological repair: cavities of the zone lying wholly inside Ω are
@@ -164,6 +170,7 @@ pub fn zone(prep: &Prepared, gamma: f64, cfg: &ZoneConfig, progress: &dyn Progre
         }
     }
     let betti = topology::betti(&set);
+    let check_seconds = t1.elapsed().as_secs_f64();
     let kernel = cfg.kernel_grid.then(|| kernel_fog(&balls, prep));
     let inside = set.len();
     let summary = ZoneSummary {
@@ -177,6 +184,8 @@ pub fn zone(prep: &Prepared, gamma: f64, cfg: &ZoneConfig, progress: &dyn Progre
         filled_cavity_voxels: filled_voxels,
         filled_cavities: filled,
         volume_ratio: inside as f64 / prep.domain.len().max(1) as f64,
+        pmc_seconds,
+        check_seconds,
         seconds: t0.elapsed().as_secs_f64(),
     };
     ZoneResult { gamma, level_set, kernel, set, summary }

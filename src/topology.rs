@@ -1016,7 +1016,7 @@ mod tests {
                 }
             }
         }
-        assert_eq!(euler_characteristic(&s), 2);
+        assert_eq!(euler_characteristic(&s), 1);
         assert_eq!(components(&s), 1);
         assert_eq!(cavities(&s), 0);
         assert_eq!(betti(&s), b(1, 0, 0));

@@ -18,10 +18,10 @@
 
 use glam::DVec3;
 
-use crate::distance::{field_sdf, GridSpec, SdfStats};
+use crate::distance::{field_sdf, Field, GridSpec, SdfStats};
 use crate::medial::MaPoint;
 use crate::progress::Progress;
-use crate::tree::Tree;
+use crate::tree::{Coord, Tree, LEAF_VOXELS};
 
 /// Kernel width rule.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -279,6 +279,32 @@ impl BallTree {
         best
     }
 
+    /// Every point with w_m − |p − m| ≥ `t`, as (position, weight), in tree order.
+    pub fn reaching(&self, p: DVec3, t: f64) -> Vec<(DVec3, f64)> {
+        let mut out = Vec::new();
+        if self.nodes.is_empty() {
+            return out;
+        }
+        let mut stack = vec![0usize];
+        while let Some(i) = stack.pop() {
+            let n = &self.nodes[i];
+            if n.max_w - Self::box_dist2(n, p).sqrt() < t {
+                continue;
+            }
+            if n.end - n.start <= LEAF_SIZE as u32 || n.left == 0 {
+                for j in n.start as usize..n.end as usize {
+                    if self.weight[j] - (p - self.pos[j]).length() >= t {
+                        out.push((self.pos[j], self.weight[j]));
+                    }
+                }
+            } else {
+                stack.push(n.left as usize + 1);
+                stack.push(n.left as usize);
+            }
+        }
+        out
+    }
+
     /// Brute-force max_m (w_m − |p − m|), the reference for tests.
     pub fn max_reach_brute(&self, p: DVec3) -> f64 {
         self.pos.iter().zip(&self.weight).map(|(m, w)| w - (p - *m).length()).fold(f64::NEG_INFINITY, f64::max)
@@ -292,8 +318,52 @@ impl BallTree {
 /// the zone: their value is −0, inside under the closed-set convention of
 /// [`crate::voxelset::VoxelSet::inside_of`].
 pub fn zone_level_set(kernels: &BallTree, spec: &GridSpec, half_width: f64, progress: &dyn Progress) -> (Tree, SdfStats) {
-    let f = |p: DVec3| -kernels.max_reach(p);
-    field_sdf(&f, 1.0, spec, half_width, progress)
+    field_sdf(&ZoneField(kernels), spec, half_width, progress)
+}
+
+/// −F as a [`Field`], with a whole-leaf evaluation by sub-blocks: with F(c)
+/// at a sub-block's centre and every voxel of it within ρ of c, only kernels with
+/// R_m − |c − m| ≥ F(c) − 2ρ can attain the maximum at any voxel of the leaf
+/// (F(v) ≥ F(c) − ρ and R_m − |v − m| ≤ R_m − |c − m| + ρ), so those are
+/// gathered once and the sub-block's voxels are maximised over them alone.
+struct ZoneField<'a>(&'a BallTree);
+
+/// Edge of the sub-blocks a leaf is evaluated by (a divisor of 8).
+const SUB_BLOCK: i32 = 4;
+
+impl Field for ZoneField<'_> {
+    fn value(&self, p: DVec3) -> f64 {
+        -self.0.max_reach(p)
+    }
+
+    fn lipschitz(&self) -> f64 {
+        1.0
+    }
+
+    fn leaf_values(&self, spec: &GridSpec, origin: Coord, _centre_value: f64, _reach: f64, out: &mut [f64; LEAF_VOXELS]) {
+        // Sub-blocks of S³ voxels: a smaller ρ gathers far fewer candidates.
+        const S: i32 = SUB_BLOCK;
+        let h = spec.voxel_size;
+        let half = (S - 1) as f64 / 2.0;
+        let rho = half * 3f64.sqrt() * h;
+        let per = 8 / S;
+        for sub in 0..per * per * per {
+            let o = [origin[0] + S * (sub / (per * per)), origin[1] + S * (sub / per % per), origin[2] + S * (sub % per)];
+            let c = spec.world(o) + DVec3::splat(half * h);
+            let fc = self.0.max_reach(c);
+            let cand = self.0.reaching(c, fc - 2.0 * rho - 1e-9 * h);
+            for x in 0..S {
+                for y in 0..S {
+                    for z in 0..S {
+                        let v = [o[0] + x, o[1] + y, o[2] + z];
+                        let p = spec.world(v);
+                        let best = cand.iter().map(|&(m, w)| w - (p - m).length()).fold(f64::NEG_INFINITY, f64::max);
+                        out[crate::tree::leaf_offset(v)] = -best;
+                    }
+                }
+            }
+        }
+    }
 }
 
 #[cfg(test)]
