@@ -1,0 +1,216 @@
+//! The `medzone` binary end to end: bad inputs, the files it writes read
+//! back by OpenVDB (pyopenvdb, vdb_print) and vdb-rs, determinism across
+//! thread counts, families, reports and the demo.
+
+mod common;
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use medzone::vdb::{read_file, GridClass};
+
+fn medzone(args: &[&str], cwd: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_medzone")).args(args).current_dir(cwd).output().expect("spawning medzone")
+}
+
+fn ok(out: &Output) -> String {
+    assert!(out.status.success(), "medzone failed: {}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// Writes small, deliberately broken (or not) mesh files.
+fn write(dir: &Path, name: &str, bytes: &[u8]) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, bytes).unwrap();
+    p
+}
+
+const TETRA_OFF: &str = "OFF\n4 4 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 2 1\n3 0 1 3\n3 0 3 2\n3 1 2 3\n";
+
+#[test]
+fn bad_inputs_fail_cleanly() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let good = write(d, "tetra.off", TETRA_OFF.as_bytes());
+    let mut truncated_stl = vec![0u8; 80];
+    truncated_stl.extend(12u32.to_le_bytes());
+    truncated_stl.extend([0u8; 50 * 3]);
+    let cases: Vec<(PathBuf, &str)> = vec![
+        (d.join("missing.stl"), "no such file"),
+        (write(d, "mesh.xyz", b"1 2 3\n"), "unknown mesh file extension"),
+        (write(d, "cut.stl", &truncated_stl), "truncated"),
+        (write(d, "bad.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n"), "vertex"),
+        (write(d, "empty.off", b"OFF\n3 0 0\n0 0 0\n1 0 0\n0 1 0\n"), "no triangles"),
+        (write(d, "nan.off", b"OFF\n3 1 0\n0 0 0\nnan 0 0\n0 1 0\n3 0 1 2\n"), "finite"),
+    ];
+    let mut messages = Vec::new();
+    for (input, expect) in &cases {
+        let out_path = d.join("out.vdb");
+        let out = medzone(&["sdf", input.to_str().unwrap(), "-o", out_path.to_str().unwrap(), "-r", "16"], d);
+        let err = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert_eq!(out.status.code(), Some(2), "{}: exit code; stderr {err}", input.display());
+        assert!(err.starts_with("error:") && err.trim_end().lines().count() == 1, "{}: one-line error, got {err:?}", input.display());
+        assert!(err.to_lowercase().contains(expect), "{}: expected {expect:?} in {err:?}", input.display());
+        assert!(!out_path.exists(), "{}: an output file was written", input.display());
+        messages.push(err);
+    }
+    messages.sort();
+    messages.dedup();
+    assert_eq!(messages.len(), cases.len(), "each bad input has its own error");
+    // Bad parameters on a good input.
+    for args in [
+        vec!["sdf", good.to_str().unwrap(), "-o", "x.vdb", "-r", "0"],
+        vec!["sdf", good.to_str().unwrap(), "-o", "x.vdb", "-r", "16", "--half-width", "0.5"],
+        vec!["sdf", "builtin:nope", "-o", "x.vdb", "-r", "16"],
+        vec!["run", "builtin:box", "-o", "x.vdb", "-r", "16", "--gamma", "1.5"],
+        vec!["run", "builtin:box", "-o", "x.vdb", "-r", "16", "--tau", "2"],
+    ] {
+        let out = medzone(&args, d);
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+        assert!(!d.join("x.vdb").exists());
+    }
+    // No temporary files are left behind.
+    let leftovers: Vec<_> = std::fs::read_dir(d).unwrap().filter_map(|e| e.ok()).filter(|e| e.file_name().to_string_lossy().ends_with(".tmp")).collect();
+    assert!(leftovers.is_empty());
+}
+
+/// Our reader's active voxels of `grid`.
+fn ours(path: &Path, grid: &str) -> (HashMap<[i32; 3], f32>, GridClass) {
+    let f = read_file(path).unwrap();
+    let g = f.grids.iter().find(|g| g.info.name == grid).unwrap_or_else(|| panic!("no grid {grid}"));
+    let mut m = HashMap::new();
+    g.tree.as_ref().unwrap().for_each_active(|c, span, v| {
+        assert_eq!(span, 1, "unexpected active tile");
+        m.insert(c, v);
+    });
+    (m, g.info.class.unwrap())
+}
+
+/// OpenVDB (pyopenvdb and vdb_print) reads `path` and agrees on every active value of every grid.
+fn openvdb_agrees(path: &Path, grids: &[&str]) {
+    let out = Command::new("vdb_print").arg("-l").arg(path).output().expect("vdb_print (libopenvdb-tools)");
+    assert!(out.status.success() && out.stderr.is_empty(), "vdb_print: {}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8_lossy(&out.stdout);
+    for g in grids {
+        assert!(text.contains(&format!("Name: {g}")), "vdb_print does not list grid {g}");
+        let (theirs, info) = common::openvdb_active(path, g);
+        let (mine, class) = ours(path, g);
+        assert!(!mine.is_empty(), "{g} is empty");
+        assert_eq!(mine.len(), theirs.len(), "{g}: active voxel count");
+        for (c, v) in &mine {
+            assert_eq!(theirs.get(c).map(|x| x.to_bits()), Some(v.to_bits()), "{g} at {c:?}");
+        }
+        assert!(info.starts_with(class.as_str()), "{g}: OpenVDB says {info}, we wrote {class:?}");
+    }
+}
+
+#[test]
+fn sdf_files_are_read_by_openvdb_and_vdb_rs() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let stl = d.join("gasket.stl");
+    ok(&medzone(&["mesh", "builtin:gasket", "-o", stl.to_str().unwrap(), "--resolution", "96"], d));
+    for (input, codec) in [("builtin:torus", "zip"), (stl.to_str().unwrap(), "blosc"), ("builtin:genus3", "none")] {
+        let out = d.join(format!("{codec}.vdb"));
+        ok(&medzone(&["sdf", input, "-o", out.to_str().unwrap(), "-r", "64", "--codec", codec], d));
+        openvdb_agrees(&out, &["df"]);
+        if codec == "none" {
+            let mut r = vdb_rs::VdbReader::new(std::io::BufReader::new(std::fs::File::open(&out).unwrap())).unwrap();
+            let g = r.read_grid::<f32>("df").unwrap();
+            let theirs: HashMap<[i32; 3], f32> =
+                g.iter().map(|(c, v, _)| ([c.x as i32, c.y as i32, c.z as i32], v)).collect();
+            assert_eq!(theirs, ours(&out, "df").0, "vdb-rs disagrees");
+        }
+    }
+}
+
+#[test]
+fn output_does_not_depend_on_thread_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let files: Vec<Vec<u8>> = ["1", "2"]
+        .iter()
+        .map(|t| {
+            let out = d.join(format!("t{t}.vdb"));
+            ok(&medzone(&["--threads", t, "run", "builtin:gear", "-o", out.to_str().unwrap(), "-r", "48", "--kernel-grid"], d));
+            std::fs::read(out).unwrap()
+        })
+        .collect();
+    assert!(files[0] == files[1], "output differs between 1 and 2 threads");
+}
+
+#[test]
+fn family_files_report_and_topology() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let report = d.join("r.json");
+    let stdout = ok(&medzone(
+        &["run", "builtin:torus", "-o", "fam/torus.vdb", "-r", "64", "--gamma", "0.2:0.8:0.3", "--kernel-grid", "--report", "r.json"],
+        d,
+    ));
+    assert!(stdout.contains("fam/torus_0003.vdb"));
+    for i in 1..=3 {
+        let f = d.join(format!("fam/torus_{i:04}.vdb"));
+        openvdb_agrees(&f, &["mz", "df", "ma", "mz_kernel"]);
+    }
+    assert!(!d.join("fam/torus_0004.vdb").exists());
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    for key in ["stage_seconds", "peak_rss_bytes", "ma_points", "domain_voxels", "df_active_voxels", "domain_betti", "zones"] {
+        assert!(r.get(key).is_some(), "report lacks {key}");
+    }
+    let zones = r["zones"].as_array().unwrap();
+    assert_eq!(zones.len(), 3);
+    assert_eq!(zones[0]["gamma"], 0.2);
+    assert_eq!(zones[2]["output"], "fam/torus_0003.vdb");
+    for z in zones {
+        assert_eq!(z["betti"], r["domain_betti"]);
+        assert_eq!(z["ma_outside_mz"], 0);
+        assert_eq!(z["mz_outside_domain"], 0);
+    }
+    // The topology command agrees with the report.
+    let t = ok(&medzone(&["topology", "fam/torus_0002.vdb"], d));
+    assert!(t.contains("b0 = 1") && t.contains("b1 = 1") && t.contains("b2 = 0"), "{t}");
+    // The fog volume: max G ≥ τ exactly on the zone (no cavity was filled here).
+    assert_eq!(zones[1]["filled_cavity_voxels"], 0);
+    let f = read_file(&d.join("fam/torus_0002.vdb")).unwrap();
+    let tree = |n: &str| f.grids.iter().find(|g| g.info.name == n).unwrap().tree.clone().unwrap();
+    let (mz, kernel) = (tree("mz"), tree("mz_kernel"));
+    let mut checked = 0;
+    kernel.for_each_active(|c, _, g| {
+        assert!((0.0..=1.0).contains(&g));
+        assert_eq!(g >= 0.01, mz.get(c) <= 0.0, "G = {g} at {c:?} vs mz {}", mz.get(c));
+        checked += 1;
+    });
+    assert!(checked > 1000);
+    // The laplacian rule runs and reports its topology.
+    ok(&medzone(&["run", "builtin:torus", "-o", "lap.vdb", "-r", "48", "--ma", "laplacian", "--report", "lap.json"], d));
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("lap.json")).unwrap()).unwrap();
+    assert_eq!(r["ma_method"], "laplacian");
+    assert!(r["zones"][0]["betti"]["b0"].as_u64().unwrap() >= 1);
+}
+
+#[test]
+fn inspect_reads_foreign_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let script = "import pyopenvdb as v; g = v.createLevelSetSphere(radius=2.0, voxelSize=0.1); g.name = 'sphere'; v.write('sphere.vdb', grids=[g])";
+    let out = Command::new(common::PYTHON).arg("-c").arg(script).current_dir(d).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = ok(&medzone(&["inspect", "sphere.vdb"], d));
+    assert!(text.contains("grid \"sphere\"") && text.contains("level set"), "{text}");
+    let (theirs, _) = common::openvdb_active(&d.join("sphere.vdb"), "sphere");
+    assert!(text.contains(&format!("{} active voxels", theirs.len())), "{text}");
+    let t = ok(&medzone(&["topology", "sphere.vdb", "--grid", "sphere"], d));
+    assert!(t.contains("b0 = 1") && t.contains("b1 = 0") && t.contains("b2 = 0"), "{t}");
+}
+
+#[test]
+fn demo_writes_the_family() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = ok(&medzone(&["demo"], dir.path()));
+    assert!(text.contains("Blender"));
+    for i in 1..=10 {
+        assert!(dir.path().join(format!("medzone_demo/soccer_ball_{i:04}.vdb")).exists());
+    }
+}
