@@ -28,7 +28,7 @@
 //! Clouds*, SIGGRAPH 2018).
 //!
 //! Sign away from the band needs one query per connected empty region of a
-//! tile: a segment between two voxels that are both farther than W·h ≥ h
+//! tile (always by winding number, the robust rule far from the surface): a segment between two voxels that are both farther than W·h ≥ h
 //! from the surface cannot cross it, so the sign is constant over 6-connected
 //! runs of such voxels.
 
@@ -429,6 +429,15 @@ impl MeshDistance {
         }
     }
 
+    /// Whether `p`, a point farther than a voxel from the surface, is
+    /// inside. Uses the winding number whatever the sign rule: away from the
+    /// surface it is robust to self-intersections and stray orientation
+    /// errors that pseudo-normals are not, and one wrong answer here would
+    /// flip a whole region.
+    pub fn inside_far(&self, p: DVec3) -> bool {
+        self.winding_number(p) > 0.5
+    }
+
     /// Whether `p` is inside the mesh under the current sign rule.
     pub fn inside(&self, p: DVec3) -> bool {
         match self.sign {
@@ -656,7 +665,7 @@ pub fn mesh_sdf(md: &MeshDistance, spec: &GridSpec, half_width: f64, progress: &
     }
     // Largest distance from a leaf's centre to one of its voxels.
     let leaf_reach = 3.5 * 3f64.sqrt() * h;
-    let inside_far = |c: Coord| md.inside(spec.world(c));
+    let inside_far = |c: Coord| md.inside_far(spec.world(c));
 
     assemble(spec, background, progress, "distance", |origin| {
         let mut stats = SdfStats::default();
