@@ -9,6 +9,7 @@ pub mod mesh;
 pub mod pipeline;
 pub mod progress;
 pub mod testmesh;
+pub mod thinning;
 pub mod topology;
 pub mod tree;
 pub mod vdb;

@@ -12,7 +12,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use medzone::builtin::{self, BuiltinParams};
 use medzone::distance::{GridSpec, SignMode};
 use medzone::input::{InputOptions, Source, BUILTIN_PREFIX};
-use medzone::medial::MaMethod;
+use medzone::medial::{MaMethod, Thinning};
 use medzone::mesh;
 use medzone::pipeline::{self, Prepared, ZoneConfig, ZoneSummary};
 use medzone::progress::{NoProgress, Progress};
@@ -146,6 +146,11 @@ struct ZoneArgs {
     /// Threshold of the laplacian rule (voxel units; a small negative number).
     #[arg(long, default_value_t = MaMethod::DEFAULT_LAPLACIAN_THRESHOLD, allow_hyphen_values = true)]
     laplacian_threshold: f64,
+    /// Thinning of the marked voxels: `anchored` adds the fewest connectors
+    /// that give the axis the solid's topology; `full` also thins the marked
+    /// voxels (keeping curve ends and surfaces); `off` keeps the raw set.
+    #[arg(long, value_enum, default_value_t = ThinArg::Anchored)]
+    thin: ThinArg,
     /// Kernel width rule.
     #[arg(long, value_enum, default_value_t = DfkerArg::Mixed)]
     dfker: DfkerArg,
@@ -175,6 +180,16 @@ enum MaArg {
     Feature,
     /// The thesis' discrete Laplacian threshold.
     Laplacian,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum ThinArg {
+    /// Homotopic thinning of the solid anchored at the marked voxels.
+    Anchored,
+    /// Anchored, then the marked voxels thinned too.
+    Full,
+    /// No thinning.
+    Off,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -530,6 +545,11 @@ fn zone_config(z: &ZoneArgs) -> Result<ZoneConfig> {
     }
     Ok(ZoneConfig {
         ma,
+        thinning: match z.thin {
+            ThinArg::Anchored => Thinning::Anchored,
+            ThinArg::Full => Thinning::Full,
+            ThinArg::Off => Thinning::Off,
+        },
         dfker,
         tau: z.tau,
         sigma_rule: match z.sigma_rule {
@@ -552,6 +572,7 @@ fn zone_metadata(cfg: &ZoneConfig, gamma: f64) -> Vec<(String, MetaValue)> {
             },
             MetaValue::Double(cfg.ma.parameter()),
         ),
+        ("medzone_thin".into(), MetaValue::String(cfg.thinning.name().into())),
         ("medzone_dfker".into(), MetaValue::String(cfg.dfker.name().into())),
         ("medzone_gamma".into(), MetaValue::Double(gamma)),
         ("medzone_tau".into(), MetaValue::Double(cfg.tau)),
@@ -589,6 +610,8 @@ struct RunReport {
     half_width: f64,
     ma_method: &'static str,
     ma_parameter: f64,
+    thinning: &'static str,
+    marked_voxels: usize,
     stage_seconds: std::collections::BTreeMap<String, f64>,
     total_seconds: f64,
     peak_rss_bytes: Option<u64>,
@@ -649,7 +672,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         ));
     }
     let progress = ui.progress();
-    let prep = pipeline::prepare(&source, spec, c.half_width, cfg.ma, progress.as_ref());
+    let prep = pipeline::prepare(&source, spec, c.half_width, cfg.ma, cfg.thinning, progress.as_ref());
     ui.say(format!(
         "{}: {} voxels in Ω, Betti {}, {} medial-axis points ({} rule)",
         source.label(),
@@ -707,6 +730,8 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
             half_width: c.half_width,
             ma_method: cfg.ma.name(),
             ma_parameter: cfg.ma.parameter(),
+            thinning: cfg.thinning.name(),
+            marked_voxels: prep.marked_voxels,
             stage_seconds,
             total_seconds: t0.elapsed().as_secs_f64(),
             peak_rss_bytes: peak_rss(),
@@ -765,6 +790,7 @@ fn demo(ui: &Ui, output: &Path) -> Result<()> {
             ma: MaArg::Feature,
             lambda: MaMethod::DEFAULT_LAMBDA,
             laplacian_threshold: MaMethod::DEFAULT_LAPLACIAN_THRESHOLD,
+            thin: ThinArg::Anchored,
             dfker: DfkerArg::Mixed,
             k: 2.0,
             gamma: "0.1:1:0.1".into(),

@@ -230,6 +230,50 @@ fn feature_medial(field: &InteriorField, c: Coord, cp: [f32; 3], lambda_world: f
     false
 }
 
+/// How the marked medial voxels are thinned (DESIGN §2.2).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Thinning {
+    /// The marked set as it is (may have holes and cavities that break topology).
+    Off,
+    /// Distance-ordered homotopic thinning of Ω with the marked voxels as
+    /// anchors: the MA is the marked set plus the fewest connectors that give
+    /// it Ω's topology (Betti numbers equal by construction).
+    Anchored,
+    /// `Anchored`, then the marked voxels are thinned too, keeping curve end
+    /// points and surface points: a thinner axis with the same topology.
+    Full,
+}
+
+impl Thinning {
+    /// Name as on the command line.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Thinning::Off => "off",
+            Thinning::Anchored => "anchored",
+            Thinning::Full => "full",
+        }
+    }
+}
+
+/// Applies `thinning` to the marked points: the MA points of the result,
+/// carrying DF from `field`.
+pub fn thin(field: &InteriorField, domain: &VoxelSet, marked: Vec<MaPoint>, thinning: Thinning) -> Vec<MaPoint> {
+    let protect = match thinning {
+        Thinning::Off => return marked,
+        Thinning::Anchored => crate::thinning::Protect::Anchors,
+        Thinning::Full => crate::thinning::Protect::AnchorsEndsAndSurfaces,
+    };
+    let anchors = voxel_set(&marked);
+    let df = |c: Coord| field.get(c).map_or(0.0, |(d, _)| d);
+    let set = crate::thinning::thin(domain, &anchors, &df, protect);
+    set.iter()
+        .map(|c| {
+            let (d, _) = field.get(c).expect("thinned voxel lies in the domain");
+            MaPoint { coord: c, pos: field.spec.world(c), df: d as f64 }
+        })
+        .collect()
+}
+
 /// The MA points as a voxel set.
 pub fn voxel_set(points: &[MaPoint]) -> VoxelSet {
     points.iter().map(|m| m.coord).collect()

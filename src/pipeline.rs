@@ -9,7 +9,7 @@ use serde::Serialize;
 
 use crate::distance::{GridSpec, SdfStats};
 use crate::input::Source;
-use crate::medial::{self, InteriorField, MaMethod, MaPoint};
+use crate::medial::{self, InteriorField, MaMethod, MaPoint, Thinning};
 use crate::progress::Progress;
 use crate::topology::{self, Betti};
 use crate::tree::{leaf_offset, Leaf, Tree, LEAF_VOXELS};
@@ -21,6 +21,8 @@ use crate::zone::{self, BallTree, DfkerMode, SigmaRule};
 pub struct ZoneConfig {
     /// Medial-axis rule.
     pub ma: MaMethod,
+    /// Thinning of the marked voxels.
+    pub thinning: Thinning,
     /// Kernel width rule.
     pub dfker: DfkerMode,
     /// Membership threshold τ of the Gaussian kernels, in (0, 1).
@@ -50,6 +52,8 @@ pub struct Prepared {
     pub domain_betti: Betti,
     /// DF and closest points on Ω.
     pub field: InteriorField,
+    /// Voxels the MA rule marked, before thinning.
+    pub marked_voxels: usize,
     /// The medial axis.
     pub ma: Vec<MaPoint>,
     /// The medial axis as a voxel set.
@@ -59,7 +63,14 @@ pub struct Prepared {
 }
 
 /// Runs the stages shared by all γ.
-pub fn prepare(source: &Source, spec: GridSpec, half_width: f64, ma: MaMethod, progress: &dyn Progress) -> Prepared {
+pub fn prepare(
+    source: &Source,
+    spec: GridSpec,
+    half_width: f64,
+    ma: MaMethod,
+    thinning: Thinning,
+    progress: &dyn Progress,
+) -> Prepared {
     let mut timings = Vec::new();
     let mut t = Instant::now();
     let mut lap = |name: &str, t: &mut Instant| {
@@ -73,10 +84,13 @@ pub fn prepare(source: &Source, spec: GridSpec, half_width: f64, ma: MaMethod, p
     lap("domain_topology", &mut t);
     let field = InteriorField::compute(source, &domain, &spec);
     lap("interior_distance", &mut t);
-    let ma_points = medial::extract(&field, &level_set, ma);
-    let ma_set = medial::voxel_set(&ma_points);
+    let marked = medial::extract(&field, &level_set, ma);
+    let marked_voxels = marked.len();
     lap("medial_axis", &mut t);
-    Prepared { spec, half_width, level_set, sdf_stats, domain, domain_betti, field, ma: ma_points, ma_set, timings }
+    let ma_points = medial::thin(&field, &domain, marked, thinning);
+    let ma_set = medial::voxel_set(&ma_points);
+    lap("thinning", &mut t);
+    Prepared { spec, half_width, level_set, sdf_stats, domain, domain_betti, field, marked_voxels, ma: ma_points, ma_set, timings }
 }
 
 /// One medial zone and its checks.

@@ -207,10 +207,18 @@ impl BallTree {
 
     /// max_m (w_m − |p − m|), or −∞ without points. Exact.
     pub fn max_reach(&self, p: DVec3) -> f64 {
-        let mut best = f64::NEG_INFINITY;
+        self.argmax_reach(p).map_or(f64::NEG_INFINITY, |(v, _, _)| v)
+    }
+
+    /// The maximum of w_m − |p − m| with the point attaining it:
+    /// `(value, m, w_m)`; `None` without points. Ties go to the first point
+    /// in tree order.
+    pub fn argmax_reach(&self, p: DVec3) -> Option<(f64, DVec3, f64)> {
         if self.nodes.is_empty() {
-            return best;
+            return None;
         }
+        let mut best = f64::NEG_INFINITY;
+        let mut arg = 0usize;
         let mut stack: Vec<(usize, f64)> = vec![(0, self.nodes[0].max_w - Self::box_dist2(&self.nodes[0], p).sqrt())];
         while let Some((i, bound)) = stack.pop() {
             if bound <= best {
@@ -222,6 +230,7 @@ impl BallTree {
                     let v = self.weight[j] - (p - self.pos[j]).length();
                     if v > best {
                         best = v;
+                        arg = j;
                     }
                 }
                 continue;
@@ -237,7 +246,7 @@ impl BallTree {
                 stack.push((r, br));
             }
         }
-        best
+        Some((best, self.pos[arg], self.weight[arg]))
     }
 
     /// max_m exp(−|p − m|² / 2σ_m²) over the points (0 without points);
@@ -312,13 +321,124 @@ impl BallTree {
 }
 
 /// Narrow-band level set of the union of balls held by `kernels` (weights =
-/// radii): −F where F = max_m (R_m − |p − m|), so the band holds the exact
-/// distance to the zone outside and a lower bound of it inside (the depth
-/// in the deepest ball). Voxels on a ball's sphere (F = 0, G_m = τ) are in
+/// radii): outside, −F where F = max_m (R_m − |p − m|) is the exact distance
+/// to the union; inside, the distance to its boundary from
+/// [`inside_distance`]. Voxels on a ball's sphere (F = 0, G_m = τ) are in
 /// the zone: their value is −0, inside under the closed-set convention of
 /// [`crate::voxelset::VoxelSet::inside_of`].
 pub fn zone_level_set(kernels: &BallTree, spec: &GridSpec, half_width: f64, progress: &dyn Progress) -> (Tree, SdfStats) {
-    field_sdf(&ZoneField(kernels), spec, half_width, progress)
+    field_sdf(&ZoneField { balls: kernels, band: half_width * spec.voxel_size }, spec, half_width, progress)
+}
+
+/// Distance from `p`, inside the union of balls, to the union's boundary.
+///
+/// F(p) (the depth in the deepest ball) is a lower bound; it is exact when
+/// the deepest ball's foot point x = m + R·(p − m)/|p − m| lies on the
+/// boundary (no other ball covers it). Otherwise the nearest boundary point
+/// is on another sphere or on the circle where two spheres meet: the balls
+/// covering rejected candidates are gathered (at most [`MAX_SPHERES`]) and
+/// their feet and pairwise circles tried, each candidate checked to lie
+/// outside every ball with one exact query. The result is the nearest valid
+/// candidate — an upper bound that is exact unless the nearest boundary
+/// point is a vertex where three or more spheres meet — and never below F(p).
+pub fn inside_distance(kernels: &dyn BallSet, p: DVec3, tol: f64) -> f64 {
+    let Some((f, m, r)) = kernels.argmax_reach(p) else { return 0.0 };
+    let mut spheres: Vec<(DVec3, f64)> = vec![(m, r)];
+    let mut tried: Vec<DVec3> = Vec::new();
+    let mut best = f64::INFINITY;
+    let mut check = |x: DVec3, spheres: &mut Vec<(DVec3, f64)>, best: &mut f64| {
+        if tried.iter().any(|t| (*t - x).length_squared() <= tol * tol) {
+            return;
+        }
+        tried.push(x);
+        let d = (p - x).length();
+        if d >= *best {
+            return;
+        }
+        match kernels.argmax_reach(x) {
+            Some((v, mc, rc)) if v > tol => {
+                if spheres.len() < MAX_SPHERES && !spheres.iter().any(|s| s.0 == mc && s.1 == rc) {
+                    spheres.push((mc, rc));
+                }
+            }
+            _ => *best = d,
+        }
+    };
+    let mut done = 0;
+    while done < spheres.len() {
+        let n = spheres.len();
+        for i in done..n {
+            let (mi, ri) = spheres[i];
+            if let Some(x) = sphere_foot(p, mi, ri) {
+                check(x, &mut spheres, &mut best);
+            }
+            for j in 0..i {
+                if let Some(x) = circle_foot(p, spheres[j], (mi, ri)) {
+                    check(x, &mut spheres, &mut best);
+                }
+            }
+        }
+        done = n;
+    }
+    if best.is_finite() { best.max(f) } else { f }
+}
+
+/// How many spheres [`inside_distance`] gathers at most.
+pub const MAX_SPHERES: usize = 6;
+
+/// Nearest point to `p` on the sphere (m, r); `None` when p is its centre.
+fn sphere_foot(p: DVec3, m: DVec3, r: f64) -> Option<DVec3> {
+    let d = p - m;
+    let l = d.length();
+    (l > 0.0).then(|| m + d * (r / l))
+}
+
+/// Nearest point to `p` on the circle where spheres a and b meet.
+fn circle_foot(p: DVec3, (m1, r1): (DVec3, f64), (m2, r2): (DVec3, f64)) -> Option<DVec3> {
+    let axis = m2 - m1;
+    let d = axis.length();
+    if d == 0.0 {
+        return None;
+    }
+    let u = axis / d;
+    let a = (d * d + r1 * r1 - r2 * r2) / (2.0 * d);
+    let rr = r1 * r1 - a * a;
+    if rr <= 0.0 {
+        return None;
+    }
+    let c = m1 + u * a;
+    let w = (p - c) - u * (p - c).dot(u);
+    let wl = w.length();
+    let dir = if wl > 0.0 { w / wl } else { u.any_orthonormal_vector() };
+    Some(c + dir * rr.sqrt())
+}
+
+/// A set of balls that answers the exact arg-max of R_m − |p − m|.
+pub trait BallSet {
+    /// `(value, centre, radius)` of the ball maximising R − |p − m|.
+    fn argmax_reach(&self, p: DVec3) -> Option<(f64, DVec3, f64)>;
+}
+
+impl BallSet for BallTree {
+    fn argmax_reach(&self, p: DVec3) -> Option<(f64, DVec3, f64)> {
+        BallTree::argmax_reach(self, p)
+    }
+}
+
+/// A short list of balls, searched by brute force.
+struct BallList<'a>(&'a [(DVec3, f64)]);
+
+impl BallSet for BallList<'_> {
+    fn argmax_reach(&self, p: DVec3) -> Option<(f64, DVec3, f64)> {
+        let mut best: Option<(f64, DVec3, f64)> = None;
+        for &(m, r) in self.0 {
+            let v = r - (p - m).length();
+            if best.is_none_or(|b| v > b.0) {
+                best = Some((v, m, r));
+            }
+        }
+        best
+    }
 }
 
 /// −F as a [`Field`], with a whole-leaf evaluation by sub-blocks: with F(c)
@@ -326,14 +446,21 @@ pub fn zone_level_set(kernels: &BallTree, spec: &GridSpec, half_width: f64, prog
 /// R_m − |c − m| ≥ F(c) − 2ρ can attain the maximum at any voxel of the leaf
 /// (F(v) ≥ F(c) − ρ and R_m − |v − m| ≤ R_m − |c − m| + ρ), so those are
 /// gathered once and the sub-block's voxels are maximised over them alone.
-struct ZoneField<'a>(&'a BallTree);
+///
+/// Inside band voxels then get [`inside_distance`] from a local list: every
+/// ball that can cover a point within the band of the sub-block satisfies
+/// R_m − |c − m| > −(ρ + band), so that list answers all its queries exactly.
+struct ZoneField<'a> {
+    balls: &'a BallTree,
+    band: f64,
+}
 
 /// Edge of the sub-blocks a leaf is evaluated by (a divisor of 8).
 const SUB_BLOCK: i32 = 4;
 
 impl Field for ZoneField<'_> {
     fn value(&self, p: DVec3) -> f64 {
-        -self.0.max_reach(p)
+        -self.balls.max_reach(p)
     }
 
     fn lipschitz(&self) -> f64 {
@@ -350,15 +477,22 @@ impl Field for ZoneField<'_> {
         for sub in 0..per * per * per {
             let o = [origin[0] + S * (sub / (per * per)), origin[1] + S * (sub / per % per), origin[2] + S * (sub % per)];
             let c = spec.world(o) + DVec3::splat(half * h);
-            let fc = self.0.max_reach(c);
-            let cand = self.0.reaching(c, fc - 2.0 * rho - 1e-9 * h);
+            let fc = self.balls.max_reach(c);
+            let cand = self.balls.reaching(c, fc - 2.0 * rho - 1e-9 * h);
+            let mut near: Option<Vec<(DVec3, f64)>> = None;
             for x in 0..S {
                 for y in 0..S {
                     for z in 0..S {
                         let v = [o[0] + x, o[1] + y, o[2] + z];
                         let p = spec.world(v);
                         let best = cand.iter().map(|&(m, w)| w - (p - m).length()).fold(f64::NEG_INFINITY, f64::max);
-                        out[crate::tree::leaf_offset(v)] = -best;
+                        let value = if best > 0.0 && best < self.band {
+                            let list = near.get_or_insert_with(|| self.balls.reaching(c, -(rho + self.band) - 1e-9 * h));
+                            -inside_distance(&BallList(list), p, 1e-7 * h)
+                        } else {
+                            -best
+                        };
+                        out[crate::tree::leaf_offset(v)] = value;
                     }
                 }
             }
@@ -413,6 +547,47 @@ mod tests {
             let g = pos.iter().zip(&sig).map(|(m, s)| (-(p - *m).length_squared() / (2.0 * s * s)).exp()).fold(0.0, f64::max);
             assert!((t.max_gaussian(p) - g).abs() <= 1e-15 * g.max(1.0));
         }
+    }
+
+    #[test]
+    fn inside_distance_matches_sampled_boundary() {
+        let mut s = 21u64;
+        let mut exact = 0;
+        let mut total = 0;
+        for _ in 0..20 {
+            let pos: Vec<DVec3> = (0..3).map(|_| DVec3::new(lcg(&mut s), lcg(&mut s), lcg(&mut s)) * 1.5).collect();
+            let w: Vec<f64> = (0..3).map(|_| 0.6 + lcg(&mut s) * 0.6).collect();
+            let t = BallTree::new(pos.clone(), w.clone());
+            // Dense samples of the union's boundary: sphere points covered by no other ball.
+            let mut boundary = Vec::new();
+            let n = 20_000;
+            for (m, r) in pos.iter().zip(&w) {
+                for k in 0..n {
+                    let z = 1.0 - 2.0 * (k as f64 + 0.5) / n as f64;
+                    let phi = k as f64 * 2.399963229728653;
+                    let q = *m + DVec3::new((1.0 - z * z).sqrt() * phi.cos(), (1.0 - z * z).sqrt() * phi.sin(), z) * *r;
+                    if t.max_reach(q) <= 1e-12 {
+                        boundary.push(q);
+                    }
+                }
+            }
+            for _ in 0..100 {
+                let p = DVec3::new(lcg(&mut s), lcg(&mut s), lcg(&mut s)) * 2.5 - DVec3::splat(0.5);
+                let f = t.max_reach(p);
+                if f <= 0.0 {
+                    continue;
+                }
+                let d = inside_distance(&t, p, 1e-12);
+                let brute = boundary.iter().map(|q| (p - *q).length()).fold(f64::INFINITY, f64::min);
+                assert!(d >= f - 1e-12, "below the lower bound");
+                total += 1;
+                if d <= brute + 1e-9 && d >= brute - 0.03 {
+                    exact += 1;
+                }
+            }
+        }
+        assert!(total > 300);
+        assert!(exact * 100 >= total * 99, "{exact} of {total} within sampling error");
     }
 
     #[test]

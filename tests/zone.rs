@@ -5,7 +5,7 @@
 use medzone::builtin::{self, BuiltinParams};
 use medzone::distance::{GridSpec, SignMode};
 use medzone::input::{InputOptions, Source};
-use medzone::medial::MaMethod;
+use medzone::medial::{MaMethod, Thinning};
 use medzone::mesh;
 use medzone::pipeline::{self, Prepared, ZoneConfig};
 use medzone::progress::NoProgress;
@@ -17,6 +17,7 @@ const GAMMAS: [f64; 6] = [0.1, 0.3, 0.5, 0.7, 0.9, 1.0];
 fn config() -> ZoneConfig {
     ZoneConfig {
         ma: MaMethod::Feature { lambda: MaMethod::DEFAULT_LAMBDA },
+        thinning: Thinning::Anchored,
         dfker: DfkerMode::Mixed { k: 2.0 },
         tau: 0.01,
         sigma_rule: SigmaRule::Exact,
@@ -32,7 +33,7 @@ fn open(spec: &str) -> Source {
 
 fn prepare(source: &Source, resolution: u32, ma: MaMethod) -> Prepared {
     let spec = GridSpec::with_resolution(source.bounds(), resolution, 4);
-    pipeline::prepare(source, spec, 3.0, ma, &NoProgress)
+    pipeline::prepare(source, spec, 3.0, ma, config().thinning, &NoProgress)
 }
 
 /// Voxels of Ω at depth ≥ `depth` voxels.
@@ -44,6 +45,7 @@ fn deep(prep: &Prepared, depth: f64) -> VoxelSet {
 /// The family checks of DESIGN §5 on one prepared solid.
 fn check_family(name: &str, prep: &Prepared) {
     assert!(!prep.ma.is_empty(), "{name}: empty medial axis");
+    assert_eq!(medzone::topology::betti(&prep.ma_set), prep.domain_betti, "{name}: Betti of the thinned MA");
     let cfg = config();
     let mut last = 0;
     for g in GAMMAS {

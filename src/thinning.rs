@@ -1,0 +1,1174 @@
+//! Distance-ordered homotopic thinning (Pudney 1998, "Distance-ordered
+//! homotopic thinning: a skeletonization algorithm for 3D digital images",
+//! CVIU 72(3)) with anchors, under (26, 6) topology: the set uses
+//! 26-adjacency, its complement 6-adjacency, as in [`crate::topology`].
+//!
+//! **Simple points.** A voxel `p` of `X` is simple when deleting it changes
+//! no topology. [`is_simple`] uses the local characterisation of Bertrand &
+//! Malandain (1994, "A new characterization of three-dimensional simple
+//! points", Pattern Recognition Letters 15): `p` is simple iff `T26 = 1` and
+//! `T̄6 = 1`, where `T26` is the number of 26-components of `X ∩ N26*(p)` and
+//! `T̄6` the number of 6-components of `X̄ ∩ N18*(p)` (connectivity inside
+//! `N18*(p)`) that contain a 6-neighbour of `p`. Both are counted by
+//! bit-parallel flood fill on the 27-bit neighbourhood mask (a handful of
+//! shift/mask rounds; no table, no allocation).
+//!
+//! **Thinning.** [`thin`] starts from `X = domain` and deletes simple voxels
+//! in order of increasing distance value `df` (ties broken by coordinate,
+//! lexicographic, so the output is deterministic), never deleting an anchor.
+//! A voxel that is not simple when it is popped is queued again when one of
+//! its 26-neighbours is deleted (only border voxels, with a 6-neighbour
+//! outside `X`, are queued: a simple voxel always has one). Every deletion
+//! is of a simple point, so the result is homotopy-equivalent to the domain:
+//! same [`crate::topology::betti`], by construction. When the queue empties
+//! every remaining voxel that is not an anchor is non-simple.
+//!
+//! [`Protect`] selects what survives:
+//! - [`Protect::Anchors`]: one phase; the result contains every anchor that
+//!   lies in the domain (anchors outside the domain are ignored) plus the
+//!   "connectors" needed to keep the topology.
+//! - [`Protect::AnchorsAndEnds`]: after that phase a second one thins the
+//!   result itself, anchors included, in the same distance order: any voxel
+//!   may now be deleted when simple, except curve end points (voxels with
+//!   exactly one 26-neighbour in `X`). This makes a thick anchor set (such as
+//!   the tube that the feature criterion marks around a curve-like medial
+//!   axis) one voxel thin and still keeps the topology (only simple points
+//!   are deleted), but anchors are no longer guaranteed to survive. Only
+//!   curve ends are protected: a sheet-like part with a free rim is simple
+//!   along its rim and is eroded from it, so sheets shrink to curves or
+//!   points. Use it where the axis is curve-like.
+//! - [`Protect::AnchorsEndsAndSurfaces`] (an addition beyond Pudney's rules):
+//!   the second phase also freezes, permanently, every voxel that is ever
+//!   seen to be a surface-interior point (`T̄6 ≥ 2`, a "2-isthmus" in
+//!   Bertrand & Couprie's terms: the complement is locally split into two
+//!   sides) — at the start of the phase and whenever a 26-neighbour is
+//!   deleted. Thick sheets thin to one-voxel sheets and a one-voxel sheet
+//!   loses at most the one-voxel rim it had when the phase began; curves
+//!   thin as with `AnchorsAndEnds`. Thin ribbons that form transiently while
+//!   a thick tube is peeled may be frozen into small surface patches.
+//!
+//! **Memory.** The in-memory engine uses a dense grid over the domain's
+//! bounding box padded by one voxel: three bits per box voxel (in `X`,
+//! anchor, queued), a fourth for `AnchorsEndsAndSurfaces`, plus a binary heap
+//! of 8-byte keys `(ordered df bits << 32) | box index`, at most one per
+//! domain voxel and in practice about the size of the thinning front. A 512³
+//! box takes 48 MiB of bits; the padded box must hold fewer than 2³² voxels
+//! (asserted). `df` is called once each time a voxel is queued.
+//!
+//! The algorithm is sequential; nothing depends on the rayon pool or on
+//! hashing order.
+
+use std::collections::BinaryHeap;
+
+use crate::tree::{BitMask, Coord, LEAF_DIM};
+use crate::voxelset::VoxelSet;
+
+// ---------------------------------------------------------------------------
+// 27-bit neighbourhood masks: bit (dx+1)*9 + (dy+1)*3 + (dz+1).
+
+/// All 27 bits.
+const FULL27: u32 = (1 << 27) - 1;
+/// The centre voxel.
+const CENTRE: u32 = 1 << 13;
+
+/// Positions whose base-3 digit at `stride` (1: z, 3: y, 9: x) equals `v`.
+const fn digit_mask(stride: u32, v: u32) -> u32 {
+    let mut m = 0;
+    let mut i = 0;
+    while i < 27 {
+        if (i / stride) % 3 == v {
+            m |= 1 << i;
+        }
+        i += 1;
+    }
+    m
+}
+
+const Z_LO: u32 = digit_mask(1, 0);
+const Z_HI: u32 = digit_mask(1, 2);
+const Y_LO: u32 = digit_mask(3, 0);
+const Y_HI: u32 = digit_mask(3, 2);
+const X_LO: u32 = digit_mask(9, 0);
+const X_HI: u32 = digit_mask(9, 2);
+
+/// The six face neighbours.
+const N6: u32 = (1 << 4) | (1 << 10) | (1 << 12) | (1 << 14) | (1 << 16) | (1 << 22);
+
+/// The eight corner neighbours.
+const CORNERS: u32 = (1 << 0) | (1 << 2) | (1 << 6) | (1 << 8) | (1 << 18) | (1 << 20) | (1 << 24) | (1 << 26);
+
+/// `N18*(p)`: faces and edges.
+const N18_STAR: u32 = FULL27 & !CORNERS & !CENTRE;
+
+/// `N26*(p)`.
+const N26_STAR: u32 = FULL27 & !CENTRE;
+
+/// `m` grown by one step of 26-adjacency inside the 3×3×3 cube (separable:
+/// z, then y, then x).
+#[inline(always)]
+fn dilate26(m: u32) -> u32 {
+    let m = m | ((m & !Z_HI) << 1) | ((m & !Z_LO) >> 1);
+    let m = m | ((m & !Y_HI) << 3) | ((m & !Y_LO) >> 3);
+    m | ((m & !X_HI) << 9) | ((m & !X_LO) >> 9)
+}
+
+/// `m` grown by one step of 6-adjacency inside the 3×3×3 cube.
+#[inline(always)]
+fn dilate6(m: u32) -> u32 {
+    m | ((m & !Z_HI) << 1)
+        | ((m & !Z_LO) >> 1)
+        | ((m & !Y_HI) << 3)
+        | ((m & !Y_LO) >> 3)
+        | ((m & !X_HI) << 9)
+        | ((m & !X_LO) >> 9)
+}
+
+/// The component of `set` containing `seed` (a subset of `set`).
+#[inline(always)]
+fn grow(seed: u32, set: u32, dilate: fn(u32) -> u32) -> u32 {
+    let mut c = seed;
+    loop {
+        let n = dilate(c) & set;
+        if n == c {
+            return c;
+        }
+        c = n;
+    }
+}
+
+/// Number of components of `set` (under `dilate`) that meet `seeds`.
+#[inline]
+fn count_components(set: u32, seeds: u32, dilate: fn(u32) -> u32) -> u32 {
+    let mut left = seeds & set;
+    let mut n = 0;
+    while left != 0 {
+        let c = grow(left & left.wrapping_neg(), set, dilate);
+        left &= !c;
+        n += 1;
+    }
+    n
+}
+
+/// The topological numbers `(T26, T̄6)` of the centre of a 27-bit
+/// neighbourhood (bit `(dx+1)*9 + (dy+1)*3 + (dz+1)`, centre bit ignored):
+/// `T26` = 26-components of `X ∩ N26*`, `T̄6` = 6-components of `X̄ ∩ N18*`
+/// (connectivity inside `N18*`) that contain a face neighbour.
+pub fn topological_numbers(neighbourhood: u32) -> (u32, u32) {
+    let x = neighbourhood & N26_STAR;
+    let y = !neighbourhood & N18_STAR;
+    (count_components(x, x, dilate26), count_components(y, N6, dilate6))
+}
+
+/// Whether the centre of a 27-bit neighbourhood (bit index
+/// `(dx+1)*9 + (dy+1)*3 + (dz+1)`, centre bit 13 ignored) is a simple point
+/// for (26, 6) topology: `T26 = 1` and `T̄6 = 1`.
+#[inline]
+pub fn is_simple(neighbourhood: u32) -> bool {
+    // T̄6 first: it rejects interior points (no face neighbour outside) at once.
+    let y = !neighbourhood & N18_STAR;
+    let six = y & N6;
+    if six == 0 {
+        return false;
+    }
+    let c = grow(six & six.wrapping_neg(), y, dilate6);
+    if six & !c != 0 {
+        return false;
+    }
+    let x = neighbourhood & N26_STAR;
+    if x == 0 {
+        return false;
+    }
+    grow(x & x.wrapping_neg(), x, dilate26) == x
+}
+
+/// Whether the centre of a neighbourhood is a curve end point: exactly one
+/// 26-neighbour in `X`.
+#[inline]
+pub fn is_end_point(neighbourhood: u32) -> bool {
+    (neighbourhood & N26_STAR).count_ones() == 1
+}
+
+// ---------------------------------------------------------------------------
+// Public API.
+
+/// What thinning keeps (see the module docs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+pub enum Protect {
+    /// Only anchors are kept: the anchored thinning of the domain.
+    Anchors,
+    /// Anchored thinning, then a second phase that thins the anchors too,
+    /// keeping curve end points (one 26-neighbour) only.
+    AnchorsAndEnds,
+    /// As `AnchorsAndEnds`, and the second phase also freezes every voxel
+    /// ever seen as a surface-interior point (`T̄6 ≥ 2`), so sheets survive.
+    AnchorsEndsAndSurfaces,
+}
+
+/// Counters from one [`thin_with_stats`] run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct ThinStats {
+    /// Voxels of the domain.
+    pub domain: u64,
+    /// Anchors inside the domain.
+    pub anchors: u64,
+    /// Voxels deleted in the first phase (never anchors).
+    pub deleted: u64,
+    /// Voxels deleted in the second phase (anchors or connectors).
+    pub deleted_second: u64,
+    /// Voxels frozen as surface points in the second phase
+    /// ([`Protect::AnchorsEndsAndSurfaces`] only).
+    pub frozen: u64,
+    /// Voxels in the result.
+    pub kept: u64,
+    /// Voxels in the result that are not anchors.
+    pub connectors: u64,
+    /// Heap pops (simple-point tests on popped voxels), both phases.
+    pub pops: u64,
+}
+
+/// The result of [`thin_with_stats`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct Thinned {
+    /// The remaining voxels.
+    pub set: VoxelSet,
+    /// Counters.
+    pub stats: ThinStats,
+}
+
+/// Distance-ordered homotopic thinning of `domain`: deletes simple voxels in
+/// order of increasing `df` (ties by coordinate), never an anchor (anchors
+/// outside the domain are ignored); see [`Protect`] for the optional second
+/// phase. The result has the Betti numbers of the domain.
+pub fn thin(
+    domain: &VoxelSet,
+    anchors: &VoxelSet,
+    df: &(dyn Fn([i32; 3]) -> f32 + Sync),
+    protect: Protect,
+) -> VoxelSet {
+    thin_with_stats(domain, anchors, df, protect).set
+}
+
+/// [`thin`], with counters.
+pub fn thin_with_stats(
+    domain: &VoxelSet,
+    anchors: &VoxelSet,
+    df: &(dyn Fn([i32; 3]) -> f32 + Sync),
+    protect: Protect,
+) -> Thinned {
+    let Some((lo, hi)) = domain.bbox() else {
+        return Thinned { set: VoxelSet::new(), stats: ThinStats::default() };
+    };
+    let mut g = Grid::new(lo, hi);
+    let mut stats = ThinStats::default();
+    for (o, b) in domain.blocks() {
+        stats.domain += g.load_block(Layer::X, *o, b) as u64;
+    }
+    for (o, b) in anchors.blocks() {
+        let d = domain.block(*o);
+        let mut m = BitMask::<8>::new();
+        for w in 0..8 {
+            m.words[w] = b.words[w] & d.words[w];
+        }
+        stats.anchors += g.load_block(Layer::Anchor, *o, &m) as u64;
+    }
+
+    // Phase 1: anchored thinning.
+    let mut heap = Vec::new();
+    for c in domain.iter() {
+        let i = g.index(c);
+        if !g.get(Layer::Anchor, i) && g.is_border(i) {
+            g.set(Layer::Queued, i, true);
+            heap.push(!key(df(c), i));
+        }
+    }
+    let mut heap = BinaryHeap::from(heap);
+    stats.deleted = g.run(&mut heap, df, Mode::Anchored, &mut stats.pops, &mut stats.frozen);
+
+    // Phase 2: thin the anchors too.
+    if protect != Protect::Anchors {
+        let mode = if protect == Protect::AnchorsEndsAndSurfaces {
+            g.frozen = vec![0; g.x.len()];
+            Mode::EndsAndSurfaces
+        } else {
+            Mode::Ends
+        };
+        let mut heap = Vec::new();
+        for c in domain.iter() {
+            let i = g.index(c);
+            if !g.get(Layer::X, i) {
+                continue;
+            }
+            if mode == Mode::EndsAndSurfaces && topological_numbers(g.neighbourhood(i)).1 >= 2 {
+                g.set(Layer::Frozen, i, true);
+                stats.frozen += 1;
+                continue;
+            }
+            if g.is_border(i) {
+                g.set(Layer::Queued, i, true);
+                heap.push(!key(df(c), i));
+            }
+        }
+        let mut heap = BinaryHeap::from(heap);
+        stats.deleted_second = g.run(&mut heap, df, mode, &mut stats.pops, &mut stats.frozen);
+    }
+
+    // Read back, block by block of the domain.
+    let mut set = VoxelSet::new();
+    for (o, b) in domain.blocks() {
+        let m = g.read_block(*o, b);
+        set.insert_block(*o, &m);
+        let a = anchors.block(*o);
+        for w in 0..8 {
+            stats.kept += m.words[w].count_ones() as u64;
+            stats.connectors += (m.words[w] & !a.words[w]).count_ones() as u64;
+        }
+    }
+    Thinned { set, stats }
+}
+
+// ---------------------------------------------------------------------------
+// The dense engine.
+
+/// Heap key: `df` as order-preserving bits, then the box index (x-major,
+/// z fastest, so index order is lexicographic coordinate order).
+#[inline]
+fn key(d: f32, i: usize) -> u64 {
+    let b = d.to_bits();
+    let ord = if b >> 31 == 1 { !b } else { b | 0x8000_0000 };
+    ((ord as u64) << 32) | i as u64
+}
+
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Layer {
+    X,
+    Anchor,
+    Queued,
+    Frozen,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Mode {
+    /// Phase 1: delete simple non-anchors.
+    Anchored,
+    /// Phase 2: delete simple voxels that are not curve end points.
+    Ends,
+    /// Phase 2, freezing surface-interior points.
+    EndsAndSurfaces,
+}
+
+/// Bits over the padded bounding box; index `((x·ny) + y)·nz + z` relative
+/// to the padded box's low corner.
+struct Grid {
+    lo: Coord,
+    sx: usize,
+    sy: usize,
+    /// Index offsets of the 27 neighbourhood positions (centre included).
+    offsets: [isize; 27],
+    x: Vec<u64>,
+    anchor: Vec<u64>,
+    queued: Vec<u64>,
+    /// Empty unless the phase freezes surfaces.
+    frozen: Vec<u64>,
+}
+
+impl Grid {
+    fn new(lo: Coord, hi: Coord) -> Self {
+        let lo = lo.map(|v| v - 1);
+        let n = [0, 1, 2].map(|a| (hi[a] as i64 + 2 - lo[a] as i64) as u64);
+        let total = n[0] * n[1] * n[2];
+        assert!(total < u32::MAX as u64, "thinning box {n:?} holds 2^32 voxels or more");
+        let (sy, sx) = (n[2] as usize, (n[1] * n[2]) as usize);
+        // One spare word so a 3-bit window read never runs off the end.
+        let words = total as usize / 64 + 2;
+        let mut offsets = [0isize; 27];
+        for (j, o) in offsets.iter_mut().enumerate() {
+            let (a, b, c) = (j as isize / 9 - 1, (j as isize / 3) % 3 - 1, j as isize % 3 - 1);
+            *o = a * sx as isize + b * sy as isize + c;
+        }
+        Grid {
+            lo,
+            sx,
+            sy,
+            offsets,
+            x: vec![0; words],
+            anchor: vec![0; words],
+            queued: vec![0; words],
+            frozen: Vec::new(),
+        }
+    }
+
+    /// Linear bit index of `c`. Block loads address a row's first bit at a
+    /// `z` up to 7 below the box (the box is not block-aligned), so the
+    /// arithmetic is signed; the result itself is always inside the box.
+    #[inline]
+    fn index(&self, c: Coord) -> usize {
+        let i = (c[0] - self.lo[0]) as isize * self.sx as isize
+            + (c[1] - self.lo[1]) as isize * self.sy as isize
+            + (c[2] - self.lo[2]) as isize;
+        debug_assert!(i >= 0, "voxel {c:?} below the thinning box");
+        i as usize
+    }
+
+    #[inline]
+    fn coord(&self, i: usize) -> Coord {
+        let (x, r) = (i / self.sx, i % self.sx);
+        let (y, z) = (r / self.sy, r % self.sy);
+        [self.lo[0] + x as i32, self.lo[1] + y as i32, self.lo[2] + z as i32]
+    }
+
+    #[inline]
+    fn layer(&self, l: Layer) -> &Vec<u64> {
+        match l {
+            Layer::X => &self.x,
+            Layer::Anchor => &self.anchor,
+            Layer::Queued => &self.queued,
+            Layer::Frozen => &self.frozen,
+        }
+    }
+
+    #[inline]
+    fn layer_mut(&mut self, l: Layer) -> &mut Vec<u64> {
+        match l {
+            Layer::X => &mut self.x,
+            Layer::Anchor => &mut self.anchor,
+            Layer::Queued => &mut self.queued,
+            Layer::Frozen => &mut self.frozen,
+        }
+    }
+
+    #[inline]
+    fn get(&self, l: Layer, i: usize) -> bool {
+        self.layer(l)[i >> 6] >> (i & 63) & 1 == 1
+    }
+
+    #[inline]
+    fn set(&mut self, l: Layer, i: usize, on: bool) {
+        let w = &mut self.layer_mut(l)[i >> 6];
+        if on {
+            *w |= 1 << (i & 63);
+        } else {
+            *w &= !(1 << (i & 63));
+        }
+    }
+
+    /// ORs the 8 bits of `byte` into `l` at indices `i..i + 8`; returns the
+    /// number of bits in `byte`.
+    #[inline]
+    fn or_byte(&mut self, l: Layer, i: usize, byte: u64) -> u32 {
+        let bits = self.layer_mut(l);
+        let (w, o) = (i >> 6, i & 63);
+        bits[w] |= byte << o;
+        if o > 56 {
+            bits[w + 1] |= byte >> (64 - o);
+        }
+        byte.count_ones()
+    }
+
+    /// Sets the voxels of block `o` given by `b`; returns how many.
+    fn load_block(&mut self, l: Layer, o: Coord, b: &BitMask<8>) -> u32 {
+        let mut n = 0;
+        for (lx, &word) in b.words.iter().enumerate() {
+            for ly in 0..8 {
+                let byte = (word >> (ly * 8)) & 0xFF;
+                if byte != 0 {
+                    let i = self.index([o[0] + lx as i32, o[1] + ly, o[2]]);
+                    n += self.or_byte(l, i, byte);
+                }
+            }
+        }
+        n
+    }
+
+    /// The `X` bits of block `o`, restricted to `b`.
+    fn read_block(&self, o: Coord, b: &BitMask<8>) -> BitMask<8> {
+        let mut m = BitMask::<8>::new();
+        for (lx, &word) in b.words.iter().enumerate() {
+            for ly in 0..8 {
+                let byte = (word >> (ly * 8)) & 0xFF;
+                if byte != 0 {
+                    let i = self.index([o[0] + lx as i32, o[1] + ly, o[2]]);
+                    let (w, s) = (i >> 6, i & 63);
+                    let mut v = self.x[w] >> s;
+                    if s > 56 {
+                        v |= self.x[w + 1] << (64 - s);
+                    }
+                    m.words[lx] |= (v & byte) << (ly * 8);
+                }
+            }
+        }
+        m
+    }
+
+    /// `X` bits at `i - 1, i, i + 1` as bits 0, 1, 2.
+    #[inline(always)]
+    fn x3(&self, i: usize) -> u32 {
+        let b = i - 1;
+        let (w, o) = (b >> 6, b & 63);
+        let v = if o <= 61 { self.x[w] >> o } else { (self.x[w] >> o) | (self.x[w + 1] << (64 - o)) };
+        v as u32 & 7
+    }
+
+    /// The 27-bit neighbourhood of voxel `i` in `X`.
+    #[inline]
+    fn neighbourhood(&self, i: usize) -> u32 {
+        let base = i - self.sx - self.sy;
+        let mut m = 0;
+        for a in 0..3 {
+            for b in 0..3 {
+                m |= self.x3(base + a * self.sx + b * self.sy) << (a * 9 + b * 3);
+            }
+        }
+        m
+    }
+
+    /// Whether voxel `i` (in `X`) has a face neighbour outside `X`.
+    #[inline]
+    fn is_border(&self, i: usize) -> bool {
+        self.x3(i) != 7
+            || !self.get(Layer::X, i - self.sy)
+            || !self.get(Layer::X, i + self.sy)
+            || !self.get(Layer::X, i - self.sx)
+            || !self.get(Layer::X, i + self.sx)
+    }
+
+    /// Pops the heap until empty, deleting per `mode`; returns the number of
+    /// voxels deleted.
+    fn run(
+        &mut self,
+        heap: &mut BinaryHeap<u64>,
+        df: &(dyn Fn([i32; 3]) -> f32 + Sync),
+        mode: Mode,
+        pops: &mut u64,
+        frozen: &mut u64,
+    ) -> u64 {
+        let mut deleted = 0;
+        while let Some(k) = heap.pop() {
+            let i = (!k & 0xFFFF_FFFF) as usize;
+            *pops += 1;
+            self.set(Layer::Queued, i, false);
+            if mode == Mode::EndsAndSurfaces && self.get(Layer::Frozen, i) {
+                continue;
+            }
+            let nb = self.neighbourhood(i);
+            if mode == Mode::EndsAndSurfaces && topological_numbers(nb).1 >= 2 {
+                self.set(Layer::Frozen, i, true);
+                *frozen += 1;
+                continue;
+            }
+            if !is_simple(nb) || (mode != Mode::Anchored && is_end_point(nb)) {
+                continue;
+            }
+            self.set(Layer::X, i, false);
+            deleted += 1;
+            let mut rest = nb & N26_STAR;
+            while rest != 0 {
+                let j = rest.trailing_zeros();
+                rest &= rest - 1;
+                let q = (i as isize + self.offsets[j as usize]) as usize;
+                match mode {
+                    Mode::Anchored if self.get(Layer::Anchor, q) => continue,
+                    // Persistence: a surface-interior point, queued or not,
+                    // is frozen the moment it appears.
+                    Mode::EndsAndSurfaces => {
+                        if self.get(Layer::Frozen, q) {
+                            continue;
+                        }
+                        if topological_numbers(self.neighbourhood(q)).1 >= 2 {
+                            self.set(Layer::Frozen, q, true);
+                            *frozen += 1;
+                            continue;
+                        }
+                    }
+                    _ => {}
+                }
+                if !self.get(Layer::Queued, q) && self.is_border(q) {
+                    self.set(Layer::Queued, q, true);
+                    heap.push(!key(df(self.coord(q)), q));
+                }
+            }
+        }
+        deleted
+    }
+}
+
+// Block layout sanity: the loader relies on 8-voxel z rows.
+const _: () = assert!(LEAF_DIM == 8);
+
+#[cfg(test)]
+mod tests {
+    use std::collections::VecDeque;
+
+    use super::*;
+    use crate::topology::{betti, Betti};
+
+    struct Rng(u64);
+    impl Rng {
+        fn next(&mut self) -> u64 {
+            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = self.0;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            z ^ (z >> 31)
+        }
+        fn unit(&mut self) -> f64 {
+            (self.next() >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
+    fn b(b0: u64, b1: u64, b2: u64) -> Betti {
+        Betti { b0, b1, b2 }
+    }
+
+    fn raster(lo: Coord, hi: Coord, mut f: impl FnMut(i32, i32, i32) -> bool) -> VoxelSet {
+        let mut s = VoxelSet::new();
+        for x in lo[0]..=hi[0] {
+            for y in lo[1]..=hi[1] {
+                for z in lo[2]..=hi[2] {
+                    if f(x, y, z) {
+                        s.insert([x, y, z]);
+                    }
+                }
+            }
+        }
+        s
+    }
+
+    fn bit(d: [i32; 3]) -> u32 {
+        1 << ((d[0] + 1) * 9 + (d[1] + 1) * 3 + (d[2] + 1))
+    }
+
+    fn mask_of(f: impl Fn([i32; 3]) -> bool) -> u32 {
+        let mut m = 0;
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    if f([dx, dy, dz]) {
+                        m |= bit([dx, dy, dz]);
+                    }
+                }
+            }
+        }
+        m
+    }
+
+    fn cube_offsets() -> Vec<[i32; 3]> {
+        let mut v = Vec::new();
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    v.push([dx, dy, dz]);
+                }
+            }
+        }
+        v
+    }
+
+    /// Components (plain BFS over coordinates) of `cells`, with adjacency
+    /// `adj`, that contain a cell satisfying `seed`.
+    fn bfs_count(cells: &[[i32; 3]], adj: impl Fn([i32; 3], [i32; 3]) -> bool, seed: impl Fn([i32; 3]) -> bool) -> u32 {
+        let mut seen = vec![false; cells.len()];
+        let mut n = 0;
+        for s in 0..cells.len() {
+            if seen[s] || !seed(cells[s]) {
+                continue;
+            }
+            n += 1;
+            seen[s] = true;
+            let mut q = VecDeque::from([s]);
+            while let Some(a) = q.pop_front() {
+                for t in 0..cells.len() {
+                    if !seen[t] && adj(cells[a], cells[t]) {
+                        seen[t] = true;
+                        q.push_back(t);
+                    }
+                }
+            }
+        }
+        n
+    }
+
+    fn adj26(a: [i32; 3], b: [i32; 3]) -> bool {
+        a != b && (0..3).all(|k| (a[k] - b[k]).abs() <= 1)
+    }
+
+    fn adj6(a: [i32; 3], b: [i32; 3]) -> bool {
+        (0..3).map(|k| (a[k] - b[k]).abs()).sum::<i32>() == 1
+    }
+
+    fn l1(d: [i32; 3]) -> i32 {
+        d[0].abs() + d[1].abs() + d[2].abs()
+    }
+
+    /// Brute-force (T26, T̄6) by BFS over coordinates. `complement_in_n26`
+    /// takes the complement's 6-components inside N26* instead of N18*.
+    fn brute_numbers(nb: u32, complement_in_n26: bool) -> (u32, u32) {
+        let inx = |d: [i32; 3]| nb & bit(d) != 0;
+        let xs: Vec<_> = cube_offsets().into_iter().filter(|&d| d != [0, 0, 0] && inx(d)).collect();
+        let ys: Vec<_> = cube_offsets()
+            .into_iter()
+            .filter(|&d| d != [0, 0, 0] && !inx(d) && (complement_in_n26 || l1(d) <= 2))
+            .collect();
+        (bfs_count(&xs, adj26, |_| true), bfs_count(&ys, adj6, |d| l1(d) == 1))
+    }
+
+    fn brute_simple(nb: u32) -> bool {
+        brute_numbers(nb, false) == (1, 1)
+    }
+
+    /// The configuration as a voxel set at `at`, centre forced to `centre`.
+    fn config(nb: u32, at: Coord, centre: bool) -> VoxelSet {
+        cube_offsets()
+            .into_iter()
+            .filter(|&d| if d == [0, 0, 0] { centre } else { nb & bit(d) != 0 })
+            .map(|d| [at[0] + d[0], at[1] + d[1], at[2] + d[2]])
+            .collect()
+    }
+
+    fn random_nb(rng: &mut Rng) -> u32 {
+        let density = rng.unit();
+        let mut m = 0;
+        for i in 0..27 {
+            if rng.unit() < density {
+                m |= 1 << i;
+            }
+        }
+        m
+    }
+
+    #[test]
+    fn masks() {
+        assert_eq!(N6.count_ones(), 6);
+        assert_eq!(N18_STAR.count_ones(), 18);
+        for d in cube_offsets() {
+            let one = bit(d);
+            // A single bit dilates to its closed 26 / 6 neighbourhood.
+            assert_eq!(dilate26(one), mask_of(|e| (0..3).all(|k| (e[k] - d[k]).abs() <= 1)));
+            assert_eq!(dilate6(one), mask_of(|e| l1([e[0] - d[0], e[1] - d[1], e[2] - d[2]]) <= 1));
+        }
+    }
+
+    #[test]
+    fn simple_hand_cases() {
+        // Isolated voxel.
+        assert!(!is_simple(0));
+        assert!(!is_simple(CENTRE));
+        // Interior voxel.
+        assert!(!is_simple(FULL27));
+        assert!(!is_simple(N26_STAR));
+        // On a flat face: the half space z ≤ 0.
+        assert!(is_simple(mask_of(|d| d[2] <= 0)));
+        assert!(is_simple(mask_of(|d| d[0] >= 0)));
+        // Middle of a straight line, of a diagonal line; end of a line.
+        assert!(!is_simple(bit([0, 0, -1]) | bit([0, 0, 1])));
+        assert!(!is_simple(bit([-1, -1, -1]) | bit([1, 1, 1])));
+        assert!(!is_simple(bit([-1, 0, 0]) | bit([1, 1, 0])));
+        assert!(is_simple(bit([0, 0, 1])));
+        assert!(is_simple(bit([1, -1, 1])));
+        assert!(is_end_point(bit([1, -1, 1]) | CENTRE));
+        // Inside a one-voxel sheet: the two sides are separate.
+        assert!(!is_simple(mask_of(|d| d[1] == 0)));
+        assert_eq!(topological_numbers(mask_of(|d| d[1] == 0)), (1, 2));
+        // The rim of a sheet, and a corner of a cube.
+        assert!(is_simple(mask_of(|d| d[1] == 0 && d[0] <= 0)));
+        assert!(is_simple(mask_of(|d| d.iter().all(|&v| v >= 0))));
+        // Cube minus centre: deleting the centre would open a cavity.
+        assert_eq!(topological_numbers(N26_STAR), (1, 0));
+        // Two opposite faces only: deleting would split.
+        assert_eq!(topological_numbers(bit([0, 0, -1]) | bit([0, 0, 1])), (2, 1));
+    }
+
+    #[test]
+    fn simple_matches_brute_force_on_random_neighbourhoods() {
+        let mut rng = Rng(7);
+        let mut simple = 0;
+        for n in 0..200_000 {
+            let nb = random_nb(&mut rng);
+            let want = brute_numbers(nb, false);
+            assert_eq!(topological_numbers(nb), want, "numbers of {nb:#x}");
+            assert_eq!(is_simple(nb), brute_simple(nb), "case {n}: {nb:#x}");
+            // The centre bit is ignored.
+            assert_eq!(is_simple(nb ^ CENTRE), is_simple(nb));
+            simple += is_simple(nb) as u32;
+        }
+        // Both outcomes are well represented.
+        assert!(simple > 20_000 && simple < 180_000, "{simple}");
+    }
+
+    /// Simple points must keep the Betti numbers of the configuration; a
+    /// non-simple one must change them in all but rare configurations. And
+    /// counting the complement in N26* rather than N18* is a different (and
+    /// wrong) criterion.
+    #[test]
+    fn simple_agrees_with_betti_numbers() {
+        let mut rng = Rng(99);
+        let (mut differ_n26, mut n26_wrong, mut equal_betti_nonsimple) = (0u32, 0u32, 0u32);
+        for n in 0..20_000 {
+            let nb = random_nb(&mut rng);
+            let at = [n % 17 - 8, 7, -1];
+            let with = betti(&config(nb, at, true));
+            let without = betti(&config(nb, at, false));
+            let s = is_simple(nb);
+            if s {
+                assert_eq!(with, without, "simple {nb:#x} changes topology");
+            } else if with == without {
+                equal_betti_nonsimple += 1;
+            }
+            let n26 = brute_numbers(nb, true) == (1, 1);
+            if n26 != s {
+                differ_n26 += 1;
+                if n26 && with != without {
+                    n26_wrong += 1;
+                }
+            }
+        }
+        assert!(equal_betti_nonsimple < 20, "{equal_betti_nonsimple}");
+        eprintln!("N26-complement variant differs on {differ_n26}, of which {n26_wrong} change Betti numbers");
+        // Every disagreement is the N26* variant calling a point simple whose
+        // deletion changes the Betti numbers.
+        assert!(differ_n26 > 0 && n26_wrong == differ_n26);
+        // A hand-built case where the two criteria differ: the loop of X
+        // voxels around the +y face encloses it (T̄6 = 2 in N18*), but the
+        // corner (1, 1, 1) joins both sides in N26*.
+        let nb =
+            [[1, 0, 0], [0, 1, 1], [-1, 1, 0], [0, 1, -1], [-1, 0, 1], [0, -1, 1]].iter().fold(0, |m, &d| m | bit(d));
+        assert_eq!(topological_numbers(nb), (1, 3));
+        assert_eq!(brute_numbers(nb, true), (1, 1));
+        assert!(!is_simple(nb));
+        assert_ne!(betti(&config(nb, [0; 3], true)), betti(&config(nb, [0; 3], false)));
+    }
+
+    // --- thinning ---------------------------------------------------------
+
+    fn nb_in(s: &VoxelSet, c: Coord) -> u32 {
+        mask_of(|d| s.contains([c[0] + d[0], c[1] + d[1], c[2] + d[2]]))
+    }
+
+    /// Exact squared-Euclidean distance to the nearest voxel outside `s`
+    /// (brute force over the padded box's complement), square-rooted.
+    fn brute_df(s: &VoxelSet) -> impl Fn([i32; 3]) -> f32 + Sync {
+        let (lo, hi) = s.bbox().unwrap();
+        let out: Vec<Coord> =
+            raster(lo.map(|v| v - 1), hi.map(|v| v + 1), |x, y, z| !s.contains([x, y, z])).iter().collect();
+        let vals: std::collections::HashMap<Coord, f32> = s
+            .iter()
+            .map(|c| {
+                let d2 = out.iter().map(|o| (0..3).map(|k| ((o[k] - c[k]) as i64).pow(2)).sum::<i64>()).min().unwrap();
+                (c, (d2 as f32).sqrt())
+            })
+            .collect();
+        move |c| vals.get(&c).copied().unwrap_or(0.0)
+    }
+
+    /// Checks the invariants of an anchored thinning.
+    fn check(
+        domain: &VoxelSet,
+        anchors: &VoxelSet,
+        df: &(dyn Fn([i32; 3]) -> f32 + Sync),
+        protect: Protect,
+    ) -> Thinned {
+        let t = thin_with_stats(domain, anchors, df, protect);
+        let r = &t.set;
+        assert_eq!(betti(r), betti(domain), "topology");
+        assert!(r.difference(domain).is_empty(), "result within domain");
+        for c in r.iter() {
+            let nb = nb_in(r, c);
+            match protect {
+                Protect::Anchors => assert!(anchors.contains(c) || !is_simple(nb), "simple connector at {c:?}"),
+                _ => assert!(!is_simple(nb) || is_end_point(nb | CENTRE) || protect == Protect::AnchorsEndsAndSurfaces),
+            }
+        }
+        if protect == Protect::Anchors {
+            assert!(anchors.intersection(domain).difference(r).is_empty(), "anchors kept");
+        }
+        let s = t.stats;
+        assert_eq!(s.domain, domain.len());
+        assert_eq!(s.anchors, anchors.intersection(domain).len());
+        assert_eq!(s.kept, r.len());
+        assert_eq!(s.kept + s.deleted + s.deleted_second, s.domain);
+        assert_eq!(s.connectors, r.difference(anchors).len());
+        t
+    }
+
+    fn ball(c: [f64; 3], r: f64) -> VoxelSet {
+        let lo = c.map(|v| (v - r).floor() as i32 - 1);
+        let hi = c.map(|v| (v + r).ceil() as i32 + 1);
+        raster(lo, hi, |x, y, z| {
+            let d = [x as f64 - c[0], y as f64 - c[1], z as f64 - c[2]];
+            d[0] * d[0] + d[1] * d[1] + d[2] * d[2] <= r * r
+        })
+    }
+
+    fn random_solid(rng: &mut Rng, kind: u64) -> VoxelSet {
+        let o = [0; 3].map(|_: i32| (rng.next() % 20) as i32 - 10);
+        let n = 12;
+        match kind {
+            // A union of random balls.
+            0 => {
+                let balls: Vec<([f64; 3], f64)> = (0..(2 + rng.next() % 4))
+                    .map(|_| ([0; 3].map(|_: i32| 2.0 + rng.unit() * 8.0), 1.5 + rng.unit() * 3.0))
+                    .collect();
+                raster(o, o.map(|v| v + n - 1), |x, y, z| {
+                    let p = [x - o[0], y - o[1], z - o[2]].map(|v| v as f64);
+                    balls.iter().any(|(c, r)| (0..3).map(|k| (p[k] - c[k]).powi(2)).sum::<f64>() <= r * r)
+                })
+            }
+            // A solid torus, tilted or not.
+            1 => {
+                let (big, small) = (3.0 + rng.unit() * 1.5, 1.0 + rng.unit() * 1.2);
+                let tilt = rng.unit();
+                raster(o, o.map(|v| v + n - 1), |x, y, z| {
+                    let p = [x - o[0], y - o[1], z - o[2]].map(|v| v as f64 - 5.5);
+                    let (py, pz) = (p[1] * tilt.cos() - p[2] * tilt.sin(), p[1] * tilt.sin() + p[2] * tilt.cos());
+                    let q = (p[0] * p[0] + py * py).sqrt() - big;
+                    q * q + pz * pz <= small * small
+                })
+            }
+            // A ball with cavities.
+            2 => {
+                let holes: Vec<[f64; 3]> =
+                    (0..(1 + rng.next() % 3)).map(|_| [0; 3].map(|_: i32| 3.5 + rng.unit() * 4.0)).collect();
+                raster(o, o.map(|v| v + n - 1), |x, y, z| {
+                    let p = [x - o[0], y - o[1], z - o[2]].map(|v| v as f64);
+                    let d2 = |c: [f64; 3]| (0..3).map(|k| (p[k] - c[k]).powi(2)).sum::<f64>();
+                    d2([5.5; 3]) <= 30.0 && holes.iter().all(|&h| d2(h) > 1.1)
+                })
+            }
+            // Random noise, smoothed by a majority vote.
+            _ => {
+                let density = 0.35 + 0.3 * rng.unit();
+                let noise = raster(o, o.map(|v| v + n - 1), |_, _, _| rng.unit() < density);
+                raster(o, o.map(|v| v + n - 1), |x, y, z| {
+                    let k = cube_offsets().iter().filter(|d| noise.contains([x + d[0], y + d[1], z + d[2]])).count();
+                    k >= 13
+                })
+            }
+        }
+    }
+
+    #[test]
+    fn random_solids_keep_topology_and_anchors() {
+        let mut rng = Rng(2024);
+        let mut seen = std::collections::HashSet::new();
+        for case in 0..64 {
+            let domain = random_solid(&mut rng, case % 4);
+            if domain.is_empty() {
+                continue;
+            }
+            let df = brute_df(&domain);
+            // A few random anchors, some outside the domain.
+            let (lo, hi) = domain.bbox().unwrap();
+            let nanchors = rng.next() % 6;
+            let mut anchors: VoxelSet = (0..nanchors)
+                .map(|_| [0, 1, 2].map(|k| lo[k] - 1 + (rng.next() % (hi[k] - lo[k] + 3) as u64) as i32))
+                .collect();
+            if case % 3 == 2 {
+                // Many anchors: every k-th voxel of the domain.
+                for c in domain.iter().step_by(5 + (rng.next() % 20) as usize) {
+                    anchors.insert(c);
+                }
+            }
+            let bt = betti(&domain);
+            seen.insert((bt.b0, bt.b1, bt.b2));
+            for protect in [Protect::Anchors, Protect::AnchorsAndEnds, Protect::AnchorsEndsAndSurfaces] {
+                let t = check(&domain, &anchors, &df, protect);
+                assert!(t.set.len() < domain.len() || domain.len() <= 1, "case {case}");
+            }
+            // Phase 2 only ever removes voxels from the phase-1 result.
+            let one = thin(&domain, &anchors, &df, Protect::Anchors);
+            assert!(thin(&domain, &anchors, &df, Protect::AnchorsAndEnds).difference(&one).is_empty());
+        }
+        assert!(
+            seen.iter().any(|s| s.0 > 1) && seen.iter().any(|s| s.1 > 0) && seen.iter().any(|s| s.2 > 0),
+            "{seen:?}"
+        );
+    }
+
+    #[test]
+    fn ball_thins_to_its_centre() {
+        let domain = ball([0.0; 3], 15.0);
+        let anchors: VoxelSet = [[0, 0, 0]].into_iter().collect();
+        let df = |c: [i32; 3]| 15.0 - ((c[0] * c[0] + c[1] * c[1] + c[2] * c[2]) as f32).sqrt();
+        for protect in [Protect::Anchors, Protect::AnchorsAndEnds] {
+            let t = check(&domain, &anchors, &df, protect);
+            assert_eq!(t.set.iter().collect::<Vec<_>>(), vec![[0, 0, 0]]);
+            assert_eq!(t.stats.connectors, 0);
+        }
+        // Without anchors a ball still thins to one voxel.
+        let t = check(&domain, &VoxelSet::new(), &df, Protect::Anchors);
+        assert_eq!(t.set.len(), 1);
+    }
+
+    #[test]
+    fn torus_thins_to_a_closed_curve() {
+        let (big, small) = (16.0f32, 5.0f32);
+        let domain = raster([-22, -22, -6], [22, 22, 6], |x, y, z| {
+            let q = ((x * x + y * y) as f32).sqrt() - big;
+            q * q + (z * z) as f32 <= small * small
+        });
+        assert_eq!(betti(&domain), b(1, 1, 0));
+        let df = |c: [i32; 3]| {
+            let q = ((c[0] * c[0] + c[1] * c[1]) as f32).sqrt() - big;
+            small - (q * q + (c[2] * c[2]) as f32).sqrt()
+        };
+        let t = check(&domain, &VoxelSet::new(), &df, Protect::Anchors);
+        assert_eq!(betti(&t.set), b(1, 1, 0));
+        // A thin closed curve near the core circle: every voxel has two or
+        // three 26-neighbours, none is simple, and it lies near radius 16.
+        for c in t.set.iter() {
+            let k = (nb_in(&t.set, c) & N26_STAR).count_ones();
+            assert!((2..=3).contains(&k), "{c:?} has {k} neighbours");
+            let r = ((c[0] * c[0] + c[1] * c[1]) as f32).sqrt();
+            assert!((r - big).abs() <= 1.5 && c[2].abs() <= 1, "{c:?}");
+        }
+        let len = t.set.len() as f32;
+        assert!(len > 2.0 * std::f32::consts::PI * big * 0.7 && len < 2.0 * std::f32::consts::PI * big * 1.3, "{len}");
+    }
+
+    #[test]
+    fn hollow_sphere_thins_to_a_closed_surface() {
+        let (r1, r2) = (8.0f32, 14.0f32);
+        let domain = raster([-15; 3], [15; 3], |x, y, z| {
+            let r = ((x * x + y * y + z * z) as f32).sqrt();
+            r >= r1 && r <= r2
+        });
+        assert_eq!(betti(&domain), b(1, 0, 1));
+        let df = |c: [i32; 3]| {
+            let r = ((c[0] * c[0] + c[1] * c[1] + c[2] * c[2]) as f32).sqrt();
+            (r - r1).min(r2 - r) + 1.0
+        };
+        for protect in [Protect::Anchors, Protect::AnchorsAndEnds, Protect::AnchorsEndsAndSurfaces] {
+            let t = check(&domain, &VoxelSet::new(), &df, protect);
+            assert_eq!(betti(&t.set), b(1, 0, 1));
+            // Near the mid sphere, and thin: far fewer voxels than the shell.
+            for c in t.set.iter() {
+                let r = ((c[0] * c[0] + c[1] * c[1] + c[2] * c[2]) as f32).sqrt();
+                assert!((r - 11.0).abs() <= 1.8, "{protect:?}: {c:?} at radius {r}");
+            }
+            let area = 4.0 * std::f32::consts::PI * 11.0 * 11.0;
+            assert!((t.set.len() as f32) < 2.0 * area, "{protect:?}: {}", t.set.len());
+        }
+    }
+
+    /// Box [-12, 12] × [-8, 8] × [-4, 4] with its mid-plane z = 0 marked.
+    fn box_and_midplane(thick: i32) -> (VoxelSet, VoxelSet, impl Fn([i32; 3]) -> f32 + Sync) {
+        let domain = raster([-12, -8, -4], [12, 8, 4], |_, _, _| true);
+        let anchors = raster([-12, -8, -thick], [12, 8, thick], |_, _, _| true);
+        let df = |c: [i32; 3]| (12 - c[0].abs()).min(8 - c[1].abs()).min(4 - c[2].abs()) as f32 + 1.0;
+        (domain, anchors, df)
+    }
+
+    #[test]
+    fn box_keeps_its_anchored_mid_plane() {
+        let (domain, mid, df) = box_and_midplane(0);
+        let t = check(&domain, &mid, &df, Protect::Anchors);
+        assert_eq!(t.set, mid, "exactly the mid-plane (a disc needs no connector)");
+        // Curve ends only: the sheet erodes from its rim.
+        let ends = check(&domain, &mid, &df, Protect::AnchorsAndEnds);
+        assert!(ends.set.len() < mid.len() / 4, "{}", ends.set.len());
+        // With surfaces frozen the sheet loses at most its rim.
+        let surf = check(&domain, &mid, &df, Protect::AnchorsEndsAndSurfaces);
+        let inner = raster([-11, -7, 0], [11, 7, 0], |_, _, _| true);
+        assert!(surf.set.difference(&mid).is_empty() && inner.difference(&surf.set).is_empty());
+        // A three-voxel-thick anchor slab thins to a one-voxel sheet.
+        let (domain, slab, df) = box_and_midplane(1);
+        let t = check(&domain, &slab, &df, Protect::Anchors);
+        assert_eq!(t.set, slab);
+        let surf = check(&domain, &slab, &df, Protect::AnchorsEndsAndSurfaces);
+        // Near the box's sides the distance order peels the slab before it is
+        // thin (the true MA leaves the mid-plane there); inside it is a sheet.
+        let core = raster([-7, -3, 0], [7, 3, 0], |_, _, _| true);
+        assert!(core.difference(&surf.set).is_empty(), "{}", surf.set.len());
+        let ends = check(&domain, &slab, &df, Protect::AnchorsAndEnds);
+        assert!(ends.set.len() < core.len() / 2, "{}", ends.set.len());
+        for c in surf.set.iter() {
+            assert!(
+                !(surf.set.contains([c[0], c[1], c[2] + 1]) && surf.set.contains([c[0], c[1], c[2] - 1])),
+                "thick at {c:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn thick_anchor_tube_thins_to_a_curve() {
+        // A cylinder along x of radius 6; anchors: everything within 2 of the axis.
+        let domain = raster([-20, -7, -7], [20, 7, 7], |_, y, z| y * y + z * z <= 36);
+        let anchors = raster([-18, -2, -2], [18, 2, 2], |_, y, z| y * y + z * z <= 4);
+        let df = |c: [i32; 3]| (6.0 - ((c[1] * c[1] + c[2] * c[2]) as f32).sqrt()).min((20 - c[0].abs()) as f32 + 1.0);
+        let one = check(&domain, &anchors, &df, Protect::Anchors);
+        assert_eq!(one.set, anchors);
+        let t = check(&domain, &anchors, &df, Protect::AnchorsAndEnds);
+        assert_eq!(betti(&t.set), b(1, 0, 0));
+        // A simple curve along the axis: two ends, every other voxel has two neighbours.
+        let counts: Vec<u32> = t.set.iter().map(|c| (nb_in(&t.set, c) & N26_STAR).count_ones()).collect();
+        assert_eq!(counts.iter().filter(|&&k| k == 1).count(), 2, "{counts:?}");
+        assert!(counts.iter().all(|&k| k <= 2), "{counts:?}");
+        assert!(t.set.len() >= 28 && t.set.len() <= 40, "{}", t.set.len());
+        assert!(t.set.iter().all(|c| c[1].abs() <= 1 && c[2].abs() <= 1));
+    }
+
+    #[test]
+    fn empty_and_tiny_inputs() {
+        let df = |_: [i32; 3]| 0.0f32;
+        assert!(thin(&VoxelSet::new(), &VoxelSet::new(), &df, Protect::AnchorsAndEnds).is_empty());
+        let one: VoxelSet = [[-8, 0, 7]].into_iter().collect();
+        assert_eq!(thin(&one, &VoxelSet::new(), &df, Protect::Anchors), one);
+        let two: VoxelSet = [[-8, 0, 7], [-7, 1, 8]].into_iter().collect();
+        assert_eq!(thin(&two, &VoxelSet::new(), &df, Protect::Anchors).len(), 1);
+        // Ties by coordinate: the first voxel in lexicographic order goes first.
+        assert_eq!(thin(&two, &VoxelSet::new(), &df, Protect::Anchors).iter().collect::<Vec<_>>(), vec![[-7, 1, 8]]);
+        // Anchors outside the domain are ignored.
+        let far: VoxelSet = [[100, 100, 100]].into_iter().collect();
+        let t = thin_with_stats(&two, &far, &df, Protect::Anchors);
+        assert_eq!((t.stats.anchors, t.set.len()), (0, 1));
+        // Negative and equal distances order correctly.
+        assert!(key(-1.0, 5) < key(-0.5, 0) && key(-0.0, 9) < key(0.0, 0) && key(0.0, 1) < key(0.0, 2));
+        assert!(key(1.0, 0) < key(2.0, 0) && key(f32::INFINITY, 0) > key(1e30, 7));
+    }
+
+    #[test]
+    fn deterministic_across_thread_pools() {
+        let mut rng = Rng(5);
+        let domain = random_solid(&mut rng, 3);
+        let df = brute_df(&domain);
+        let anchors: VoxelSet = domain.iter().step_by(37).collect();
+        let run = |n: usize| {
+            rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap().install(|| {
+                [Protect::Anchors, Protect::AnchorsAndEnds, Protect::AnchorsEndsAndSurfaces]
+                    .map(|p| thin_with_stats(&domain, &anchors, &df, p))
+            })
+        };
+        assert_eq!(run(1), run(2));
+    }
+
+    /// A 256³ ball with its centre voxel as the only anchor.
+    #[test]
+    fn ball_256_timing() {
+        let r2 = 128.0f64 * 128.0;
+        let mut s = VoxelSet::new();
+        for bx in 0..32 {
+            for by in 0..32 {
+                for bz in 0..32 {
+                    let o = [bx * 8, by * 8, bz * 8];
+                    let mut m = BitMask::<8>::new();
+                    for n in 0..512 {
+                        let c = [o[0] + (n >> 6) as i32, o[1] + (n >> 3 & 7) as i32, o[2] + (n & 7) as i32];
+                        let d = c.map(|v| v as f64 - 127.5);
+                        m.set(n, d[0] * d[0] + d[1] * d[1] + d[2] * d[2] <= r2);
+                    }
+                    s.insert_block(o, &m);
+                }
+            }
+        }
+        let anchors: VoxelSet = [[128, 128, 128]].into_iter().collect();
+        let df = |c: [i32; 3]| {
+            let d = c.map(|v| v as f32 - 127.5);
+            128.0 - (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
+        };
+        let t0 = std::time::Instant::now();
+        let t = thin_with_stats(&s, &anchors, &df, Protect::Anchors);
+        let dt = t0.elapsed();
+        eprintln!("256³ ball: {} voxels thinned in {dt:?}; {:?}", s.len(), t.stats);
+        assert_eq!(t.set, anchors);
+        assert_eq!(t.stats.deleted, s.len() - 1);
+    }
+}
