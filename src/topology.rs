@@ -1001,21 +1001,10 @@ mod tests {
     #[test]
     fn ball_256() {
         let r2 = 128.0f64 * 128.0;
-        let mut s = VoxelSet::new();
-        for bx in 0..32 {
-            for by in 0..32 {
-                for bz in 0..32 {
-                    let o = [bx * 8, by * 8, bz * 8];
-                    let mut m = BitMask::<8>::new();
-                    for n in 0..512 {
-                        let c = [o[0] + (n >> 6) as i32, o[1] + (n >> 3 & 7) as i32, o[2] + (n & 7) as i32];
-                        let d = c.map(|v| v as f64 - 127.5);
-                        m.set(n, d[0] * d[0] + d[1] * d[1] + d[2] * d[2] <= r2);
-                    }
-                    s.insert_block(o, &m);
-                }
-            }
-        }
+        let mut s = VoxelSet::from_fn([0; 3], [255; 3], |c| {
+            let d = c.map(|v| v as f64 - 127.5);
+            d[0] * d[0] + d[1] * d[1] + d[2] * d[2] <= r2
+        });
         assert_eq!(euler_characteristic(&s), 1);
         assert_eq!(components(&s), 1);
         assert_eq!(cavities(&s), 0);

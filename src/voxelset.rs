@@ -190,6 +190,30 @@ impl VoxelSet {
     }
 }
 
+impl VoxelSet {
+    /// The voxels `c` of the box `lo..=hi` where `f(c)` holds (a rasterizer
+    /// for analytic shapes), built block by block.
+    pub fn from_fn(lo: Coord, hi: Coord, mut f: impl FnMut(Coord) -> bool) -> VoxelSet {
+        let mut s = VoxelSet::new();
+        let (blo, bhi) = (align(lo, LEAF_DIM), align(hi, LEAF_DIM));
+        for bx in (blo[0]..=bhi[0]).step_by(LEAF_DIM as usize) {
+            for by in (blo[1]..=bhi[1]).step_by(LEAF_DIM as usize) {
+                for bz in (blo[2]..=bhi[2]).step_by(LEAF_DIM as usize) {
+                    let mut m = BitMask::<8>::new();
+                    for n in 0..LEAF_VOXELS {
+                        let c = [bx + (n >> 6) as i32, by + ((n >> 3) & 7) as i32, bz + (n & 7) as i32];
+                        if (0..3).all(|a| c[a] >= lo[a] && c[a] <= hi[a]) && f(c) {
+                            m.set(n, true);
+                        }
+                    }
+                    s.insert_block([bx, by, bz], &m);
+                }
+            }
+        }
+        s
+    }
+}
+
 impl FromIterator<Coord> for VoxelSet {
     fn from_iter<I: IntoIterator<Item = Coord>>(it: I) -> Self {
         let mut s = VoxelSet::new();

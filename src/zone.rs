@@ -211,56 +211,40 @@ impl BallTree {
     }
 
     /// The maximum of w_m − |p − m| with the point attaining it:
-    /// `(value, m, w_m)`; `None` without points. Ties go to the first point
-    /// in tree order.
+    /// `(value, m, w_m)`; `None` without points. Ties go to the point the
+    /// (deterministic) traversal meets first.
     pub fn argmax_reach(&self, p: DVec3) -> Option<(f64, DVec3, f64)> {
-        if self.nodes.is_empty() {
-            return None;
-        }
-        let mut best = f64::NEG_INFINITY;
-        let mut arg = 0usize;
-        let mut stack: Vec<(usize, f64)> = vec![(0, self.nodes[0].max_w - Self::box_dist2(&self.nodes[0], p).sqrt())];
-        while let Some((i, bound)) = stack.pop() {
-            if bound <= best {
-                continue;
-            }
-            let n = &self.nodes[i];
-            if n.end - n.start <= LEAF_SIZE as u32 || n.left == 0 {
-                for j in n.start as usize..n.end as usize {
-                    let v = self.weight[j] - (p - self.pos[j]).length();
-                    if v > best {
-                        best = v;
-                        arg = j;
-                    }
-                }
-                continue;
-            }
-            let (l, r) = (n.left as usize, n.left as usize + 1);
-            let bl = self.nodes[l].max_w - Self::box_dist2(&self.nodes[l], p).sqrt();
-            let br = self.nodes[r].max_w - Self::box_dist2(&self.nodes[r], p).sqrt();
-            if bl > br {
-                stack.push((r, br));
-                stack.push((l, bl));
-            } else {
-                stack.push((l, bl));
-                stack.push((r, br));
-            }
-        }
-        Some((best, self.pos[arg], self.weight[arg]))
+        let (v, j) = self.best_first(
+            f64::NEG_INFINITY,
+            |n| n.max_w - Self::box_dist2(n, p).sqrt(),
+            |j| self.weight[j] - (p - self.pos[j]).length(),
+        )?;
+        Some((v, self.pos[j], self.weight[j]))
     }
 
     /// max_m exp(−|p − m|² / 2σ_m²) over the points (0 without points);
     /// points with σ = 0 count only at their own position.
     pub fn max_gaussian(&self, p: DVec3) -> f64 {
-        let mut best = 0.0f64;
+        let gauss = |d2: f64, s: f64| if s > 0.0 { (-d2 / (2.0 * s * s)).exp() } else if d2 == 0.0 { 1.0 } else { 0.0 };
+        self.best_first(
+            0.0,
+            |n| gauss(Self::box_dist2(n, p), n.max_sigma),
+            |j| gauss((p - self.pos[j]).length_squared(), self.sigma[j]),
+        )
+        .map_or(0.0, |(v, _)| v)
+    }
+
+    /// Exact maximum of `value` over the points, best first: a node is
+    /// skipped when its `bound` (an upper bound of `value` over the node)
+    /// cannot beat the best found so far, starting from `floor`. Returns
+    /// (max, index), or `None` when nothing exceeds `floor`.
+    fn best_first(&self, floor: f64, bound: impl Fn(&Node) -> f64, value: impl Fn(usize) -> f64) -> Option<(f64, usize)> {
         if self.nodes.is_empty() {
-            return best;
+            return None;
         }
-        let bound = |n: &Node| {
-            let d2 = Self::box_dist2(n, p);
-            if n.max_sigma > 0.0 { (-d2 / (2.0 * n.max_sigma * n.max_sigma)).exp() } else if d2 == 0.0 { 1.0 } else { 0.0 }
-        };
-        let mut stack = vec![(0usize, bound(&self.nodes[0]))];
+        let mut best = floor;
+        let mut arg = None;
+        let mut stack: Vec<(usize, f64)> = vec![(0, bound(&self.nodes[0]))];
         while let Some((i, b)) = stack.pop() {
             if b <= best {
                 continue;
@@ -268,15 +252,17 @@ impl BallTree {
             let n = &self.nodes[i];
             if n.end - n.start <= LEAF_SIZE as u32 || n.left == 0 {
                 for j in n.start as usize..n.end as usize {
-                    let d2 = (p - self.pos[j]).length_squared();
-                    let s = self.sigma[j];
-                    let g = if s > 0.0 { (-d2 / (2.0 * s * s)).exp() } else if d2 == 0.0 { 1.0 } else { 0.0 };
-                    best = best.max(g);
+                    let v = value(j);
+                    if v > best {
+                        best = v;
+                        arg = Some(j);
+                    }
                 }
                 continue;
             }
             let (l, r) = (n.left as usize, n.left as usize + 1);
             let (bl, br) = (bound(&self.nodes[l]), bound(&self.nodes[r]));
+            // Push the weaker child first so the stronger is popped next.
             if bl > br {
                 stack.push((r, br));
                 stack.push((l, bl));
@@ -285,7 +271,7 @@ impl BallTree {
                 stack.push((r, br));
             }
         }
-        best
+        arg.map(|j| (best, j))
     }
 
     /// Every point with w_m − |p − m| ≥ `t`, as (position, weight), in tree order.
