@@ -138,3 +138,43 @@ fn thread_count_does_not_change_the_tree() {
     };
     assert_eq!(run(1), run(2));
 }
+
+/// The `df` level set of analytic builtins equals their closed-form signed
+/// distance at every active voxel, and its inside/outside at every voxel.
+#[test]
+fn builtin_level_sets_match_closed_forms() {
+    use medzone::builtin::{builtin, BuiltinParams};
+    use medzone::distance::{field_sdf, FnField};
+    let closed: [(&str, fn(DVec3) -> f64); 3] = [
+        ("torus", |p| (DVec3::new(p.x, p.y, 0.0).length() - 1.0).hypot(p.z) - 0.35),
+        ("hollow-sphere", |p| (p.length() - 0.75).abs() - 0.25),
+        ("box", |p| {
+            let q = p.abs() - DVec3::new(1.5, 1.0, 0.5);
+            q.max(DVec3::ZERO).length() + q.max_element().min(0.0)
+        }),
+    ];
+    for (name, exact) in closed {
+        let solid = builtin(name, &BuiltinParams::default()).unwrap();
+        let spec = GridSpec::with_resolution(solid.bounds(), 64, 4);
+        let field = FnField { f: |p| solid.sdf(p), lipschitz: solid.lipschitz() };
+        let (tree, _) = field_sdf(&field, &spec, 3.0, &NoProgress);
+        let h = spec.voxel_size;
+        let mut n = 0;
+        for x in spec.min[0]..=spec.max[0] {
+            for y in spec.min[1]..=spec.max[1] {
+                for z in spec.min[2]..=spec.max[2] {
+                    let c = [x, y, z];
+                    let d = exact(spec.world(c));
+                    let p = tree.probe(c);
+                    if p.active() {
+                        assert!((p.value() as f64 - d).abs() < 1e-6 * h, "{name} at {c:?}: {} vs {d}", p.value());
+                        n += 1;
+                    } else {
+                        assert!(d.abs() >= 3.0 * h - 1e-9 && (p.value() < 0.0) == (d < 0.0), "{name} at {c:?}: inactive {} vs {d}", p.value());
+                    }
+                }
+            }
+        }
+        assert!(n > 1000, "{name}: {n} active voxels");
+    }
+}
