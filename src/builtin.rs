@@ -856,23 +856,18 @@ fn truncated_icosahedron() -> (Vec<Primitive>, Vec<DVec3>) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_rng::Rng;
 
-    /// SplitMix64: a small deterministic generator for the tests.
-    struct Rng(u64);
+    /// Test helpers on the shared generator.
+    trait Draw {
+        fn range(&mut self, a: f64, b: f64) -> f64;
+        fn in_box(&mut self, b: Aabb) -> DVec3;
+        fn dir(&mut self) -> DVec3;
+    }
 
-    impl Rng {
-        fn u64(&mut self) -> u64 {
-            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^ (z >> 31)
-        }
-        fn f(&mut self) -> f64 {
-            (self.u64() >> 11) as f64 / (1u64 << 53) as f64
-        }
+    impl Draw for Rng {
         fn range(&mut self, a: f64, b: f64) -> f64 {
-            a + (b - a) * self.f()
+            a + (b - a) * self.unit()
         }
         fn in_box(&mut self, b: Aabb) -> DVec3 {
             DVec3::new(self.range(b.min.x, b.max.x), self.range(b.min.y, b.max.y), self.range(b.min.z, b.max.z))
@@ -923,7 +918,7 @@ mod tests {
 
     #[test]
     fn single_primitives_match_independent_closed_forms() {
-        let mut rng = Rng(1);
+        let mut rng = Rng::new(1);
         type F = fn(DVec3) -> f64;
         let cases: [(&str, F); 4] = [
             ("box", |p| {
@@ -978,7 +973,7 @@ mod tests {
 
     #[test]
     fn every_primitive_is_consistent() {
-        let mut rng = Rng(7);
+        let mut rng = Rng::new(7);
         let c = DVec3::new(0.1, -0.2, 0.3);
         let square = ConvexPolygon::new(vec![
             DVec2::new(-0.4, -0.3),
@@ -1054,7 +1049,7 @@ mod tests {
 
     #[test]
     fn interior_distance_is_exact() {
-        let mut rng = Rng(2);
+        let mut rng = Rng::new(2);
         for name in names() {
             let s = shape(name, 1.0);
             let samples = boundary_samples(&s, 200_000, &mut rng);
@@ -1079,7 +1074,7 @@ mod tests {
 
     #[test]
     fn lipschitz_bound_holds() {
-        let mut rng = Rng(3);
+        let mut rng = Rng::new(3);
         for alpha in [1.0, 0.5] {
             for name in names() {
                 let s = shape(name, alpha);
@@ -1103,7 +1098,7 @@ mod tests {
 
     #[test]
     fn alpha_one_is_exact_max_and_alpha_below_one_is_the_r_function() {
-        let mut rng = Rng(4);
+        let mut rng = Rng::new(4);
         let r = |x1: f64, x2: f64, a: f64| (x1 + x2 - (x1 * x1 + x2 * x2 - 2.0 * a * x1 * x2).sqrt()) / (1.0 + a);
         for name in names() {
             let s1 = shape(name, 1.0);
@@ -1135,7 +1130,7 @@ mod tests {
 
     #[test]
     fn gradient_matches_finite_differences_for_alpha_below_one() {
-        let mut rng = Rng(5);
+        let mut rng = Rng::new(5);
         for name in names() {
             let s = shape(name, 0.5);
             let b = s.bounds().expand(0.3);
@@ -1280,7 +1275,7 @@ mod tests {
                     assert!(s.sdf(c) > 0.0, "{name}: padded corner {c} inside");
                 }
                 let tb = b.expand(1e-9);
-                let mut rng = Rng(6);
+                let mut rng = Rng::new(6);
                 for axis in 0..3 {
                     for side in [-1.0, 1.0] {
                         // Nothing beyond the face …

@@ -8,6 +8,8 @@ pub mod medial;
 pub mod mesh;
 pub mod pipeline;
 pub mod progress;
+#[cfg(test)]
+mod test_rng;
 pub mod testmesh;
 pub mod thinning;
 pub mod topology;

@@ -599,21 +599,10 @@ mod tests {
     use std::collections::VecDeque;
 
     use super::*;
+    use crate::test_rng::Rng;
     use crate::topology::{betti, Betti};
 
-    struct Rng(u64);
-    impl Rng {
-        fn next(&mut self) -> u64 {
-            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^ (z >> 31)
-        }
-        fn unit(&mut self) -> f64 {
-            (self.next() >> 11) as f64 / (1u64 << 53) as f64
-        }
-    }
+
 
     fn b(b0: u64, b1: u64, b2: u64) -> Betti {
         Betti { b0, b1, b2 }
@@ -779,7 +768,7 @@ mod tests {
 
     #[test]
     fn simple_matches_brute_force_on_random_neighbourhoods() {
-        let mut rng = Rng(7);
+        let mut rng = Rng::new(7);
         let mut simple = 0;
         for n in 0..200_000 {
             let nb = random_nb(&mut rng);
@@ -800,7 +789,7 @@ mod tests {
     /// wrong) criterion.
     #[test]
     fn simple_agrees_with_betti_numbers() {
-        let mut rng = Rng(99);
+        let mut rng = Rng::new(99);
         let (mut differ_n26, mut n26_wrong, mut equal_betti_nonsimple) = (0u32, 0u32, 0u32);
         for n in 0..20_000 {
             let nb = random_nb(&mut rng);
@@ -947,7 +936,7 @@ mod tests {
 
     #[test]
     fn random_solids_keep_topology_and_anchors() {
-        let mut rng = Rng(2024);
+        let mut rng = Rng::new(2024);
         let mut seen = std::collections::HashSet::new();
         for case in 0..64 {
             let domain = random_solid(&mut rng, case % 4);
@@ -1127,7 +1116,7 @@ mod tests {
 
     #[test]
     fn deterministic_across_thread_pools() {
-        let mut rng = Rng(5);
+        let mut rng = Rng::new(5);
         let domain = random_solid(&mut rng, 3);
         let df = brute_df(&domain);
         let anchors: VoxelSet = domain.iter().step_by(37).collect();

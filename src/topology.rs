@@ -645,6 +645,7 @@ impl Complement {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_rng::Rng;
     use std::collections::{HashSet, VecDeque};
 
     // --- fixtures -----------------------------------------------------------
@@ -790,19 +791,7 @@ mod tests {
         betti(s)
     }
 
-    struct Rng(u64);
-    impl Rng {
-        fn next(&mut self) -> u64 {
-            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^ (z >> 31)
-        }
-        fn unit(&mut self) -> f64 {
-            (self.next() >> 11) as f64 / (1u64 << 53) as f64
-        }
-    }
+
 
     // --- tests -----------------------------------------------------------------
 
@@ -964,7 +953,7 @@ mod tests {
 
     #[test]
     fn random_sets_match_dense_references() {
-        let mut rng = Rng(12345);
+        let mut rng = Rng::new(12345);
         let mut seen = HashSet::new();
         for case in 0..60 {
             let density = 0.2 + 0.55 * rng.unit();
@@ -983,7 +972,7 @@ mod tests {
     #[test]
     fn sparse_random_sets_match_dense_references() {
         // Low densities: many components per block, labels in play.
-        let mut rng = Rng(999);
+        let mut rng = Rng::new(999);
         for _ in 0..20 {
             let density = 0.05 + 0.15 * rng.unit();
             let s = raster([-9, -4, 3], [9, 11, 20], |_, _, _| rng.unit() < density);

@@ -321,12 +321,14 @@ pub fn zone_level_set(kernels: &BallTree, spec: &GridSpec, half_width: f64, prog
 /// F(p) (the depth in the deepest ball) is a lower bound; it is exact when
 /// the deepest ball's foot point x = m + R·(p − m)/|p − m| lies on the
 /// boundary (no other ball covers it). Otherwise the nearest boundary point
-/// is on another sphere or on the circle where two spheres meet: the balls
-/// covering rejected candidates are gathered (at most [`MAX_SPHERES`]) and
-/// their feet and pairwise circles tried, each candidate checked to lie
-/// outside every ball with one exact query. The result is the nearest valid
-/// candidate — an upper bound that is exact unless the nearest boundary
-/// point is a vertex where three or more spheres meet — and never below F(p).
+/// is on another sphere, on the circle where two spheres meet, or at a point
+/// where three meet: the balls covering rejected candidates are gathered (at
+/// most [`MAX_SPHERES`]) and their feet, pairwise circles and triple points
+/// tried, each candidate checked to lie outside every ball with one exact
+/// query. The result is the nearest valid candidate (a point of the
+/// boundary, so an upper bound, exact when the gathered balls include those
+/// through the nearest boundary point) and never below F(p); without any
+/// valid candidate it falls back to F(p).
 pub fn inside_distance(kernels: &dyn BallSet, p: DVec3, tol: f64) -> f64 {
     let Some((f, m, r)) = kernels.argmax_reach(p) else { return 0.0 };
     let mut spheres: Vec<(DVec3, f64)> = vec![(m, r)];
@@ -362,6 +364,11 @@ pub fn inside_distance(kernels: &dyn BallSet, p: DVec3, tol: f64) -> f64 {
                 if let Some(x) = circle_foot(p, spheres[j], (mi, ri)) {
                     check(x, &mut spheres, &mut best);
                 }
+                for k in 0..j {
+                    for x in sphere_vertices(spheres[k], spheres[j], (mi, ri)).into_iter().flatten() {
+                        check(x, &mut spheres, &mut best);
+                    }
+                }
             }
         }
         done = n;
@@ -377,6 +384,32 @@ fn sphere_foot(p: DVec3, m: DVec3, r: f64) -> Option<DVec3> {
     let d = p - m;
     let l = d.length();
     (l > 0.0).then(|| m + d * (r / l))
+}
+
+/// The (up to two) points where three spheres meet (trilateration).
+fn sphere_vertices((m1, r1): (DVec3, f64), (m2, r2): (DVec3, f64), (m3, r3): (DVec3, f64)) -> [Option<DVec3>; 2] {
+    let d = (m2 - m1).length();
+    if d == 0.0 {
+        return [None, None];
+    }
+    let ex = (m2 - m1) / d;
+    let i = ex.dot(m3 - m1);
+    let ey = m3 - m1 - ex * i;
+    let j = ey.length();
+    if j == 0.0 {
+        return [None, None];
+    }
+    let ey = ey / j;
+    let ez = ex.cross(ey);
+    let x = (r1 * r1 - r2 * r2 + d * d) / (2.0 * d);
+    let y = (r1 * r1 - r3 * r3 + i * i + j * j) / (2.0 * j) - i / j * x;
+    let z2 = r1 * r1 - x * x - y * y;
+    if z2 < 0.0 {
+        return [None, None];
+    }
+    let base = m1 + ex * x + ey * y;
+    let z = z2.sqrt();
+    [Some(base + ez * z), Some(base - ez * z)]
 }
 
 /// Nearest point to `p` on the circle where spheres a and b meet.
@@ -489,6 +522,7 @@ impl Field for ZoneField<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_rng::Rng;
 
     #[test]
     fn dfker_hand_values() {
@@ -515,20 +549,15 @@ mod tests {
         assert!((SigmaRule::Thesis.radius(1.0, tau) - 1.0116).abs() < 1e-3);
     }
 
-    fn lcg(seed: &mut u64) -> f64 {
-        *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        (*seed >> 11) as f64 / (1u64 << 53) as f64
-    }
-
     #[test]
     fn ball_tree_matches_brute_force() {
-        let mut s = 99u64;
-        let pos: Vec<DVec3> = (0..3000).map(|_| DVec3::new(lcg(&mut s), lcg(&mut s), lcg(&mut s)) * 10.0).collect();
-        let w: Vec<f64> = (0..3000).map(|i| if i == 17 { 30.0 } else { lcg(&mut s) }).collect();
+        let mut s = Rng::new(99);
+        let pos: Vec<DVec3> = (0..3000).map(|_| DVec3::new(s.unit(), s.unit(), s.unit()) * 10.0).collect();
+        let w: Vec<f64> = (0..3000).map(|i| if i == 17 { 30.0 } else { s.unit() }).collect();
         let sig: Vec<f64> = w.iter().map(|x| x / 3.0).collect();
         let t = BallTree::with_sigma(pos.clone(), w.clone(), sig.clone());
         for _ in 0..500 {
-            let p = DVec3::new(lcg(&mut s), lcg(&mut s), lcg(&mut s)) * 40.0 - 15.0;
+            let p = DVec3::new(s.unit(), s.unit(), s.unit()) * 40.0 - 15.0;
             assert_eq!(t.max_reach(p), t.max_reach_brute(p));
             let g = pos.iter().zip(&sig).map(|(m, s)| (-(p - *m).length_squared() / (2.0 * s * s)).exp()).fold(0.0, f64::max);
             assert!((t.max_gaussian(p) - g).abs() <= 1e-15 * g.max(1.0));
@@ -537,12 +566,12 @@ mod tests {
 
     #[test]
     fn inside_distance_matches_sampled_boundary() {
-        let mut s = 21u64;
+        let mut s = Rng::new(21);
         let mut exact = 0;
         let mut total = 0;
         for _ in 0..20 {
-            let pos: Vec<DVec3> = (0..3).map(|_| DVec3::new(lcg(&mut s), lcg(&mut s), lcg(&mut s)) * 1.5).collect();
-            let w: Vec<f64> = (0..3).map(|_| 0.6 + lcg(&mut s) * 0.6).collect();
+            let pos: Vec<DVec3> = (0..3).map(|_| DVec3::new(s.unit(), s.unit(), s.unit()) * 1.5).collect();
+            let w: Vec<f64> = (0..3).map(|_| 0.6 + s.unit() * 0.6).collect();
             let t = BallTree::new(pos.clone(), w.clone());
             // Dense samples of the union's boundary: sphere points covered by no other ball.
             let mut boundary = Vec::new();
@@ -558,7 +587,7 @@ mod tests {
                 }
             }
             for _ in 0..100 {
-                let p = DVec3::new(lcg(&mut s), lcg(&mut s), lcg(&mut s)) * 2.5 - DVec3::splat(0.5);
+                let p = DVec3::new(s.unit(), s.unit(), s.unit()) * 2.5 - DVec3::splat(0.5);
                 let f = t.max_reach(p);
                 if f <= 0.0 {
                     continue;
@@ -569,20 +598,21 @@ mod tests {
                 total += 1;
                 if d <= brute + 1e-9 && d >= brute - 0.03 {
                     exact += 1;
-                }
+                } else {
+                    }
             }
         }
         assert!(total > 300);
-        assert!(exact * 100 >= total * 99, "{exact} of {total} within sampling error");
+        assert_eq!(exact, total, "inside distances off the sampled boundary distance");
     }
 
     #[test]
     fn lipschitz_minorant_matches_brute_force() {
-        let mut s = 5u64;
+        let mut s = Rng::new(5);
         let points: Vec<MaPoint> = (0..400)
             .map(|i| {
-                let pos = DVec3::new(lcg(&mut s), lcg(&mut s), 0.0) * 5.0;
-                MaPoint { coord: [i, 0, 0], pos, df: lcg(&mut s) * 3.0 }
+                let pos = DVec3::new(s.unit(), s.unit(), 0.0) * 5.0;
+                MaPoint { coord: [i, 0, 0], pos, df: s.unit() * 3.0 }
             })
             .collect();
         let raw = kernel_widths(&points, 0.8, DfkerMode::Linear, false);
