@@ -66,6 +66,12 @@ enum Command {
         /// Marching-tetrahedra cells along the longest side.
         #[arg(long, default_value_t = 128)]
         resolution: u32,
+        /// Move each vertex along its normal by up to this much (world units).
+        #[arg(long, default_value_t = 0.0)]
+        noise: f64,
+        /// Seed of the noise.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
         #[command(flatten)]
         solid: SolidArgs,
     },
@@ -133,6 +139,10 @@ struct RunArgs {
     /// Write a JSON report (timings, peak memory, counts, Betti numbers, checks).
     #[arg(long, value_name = "R.json")]
     report: Option<PathBuf>,
+    /// Also write the medial axis as a PLY point cloud: position, `pscale` and
+    /// `df` (the medial ball radius DF) and `dfker_N` (DFker for the N-th γ).
+    #[arg(long, value_name = "FILE.ply")]
+    ma_points: Option<PathBuf>,
 }
 
 #[derive(Args, Clone)]
@@ -252,7 +262,9 @@ fn run(cli: Cli) -> Result<()> {
         Command::Run(args) => run_family(&ui, &args),
         Command::Topology { file, grid } => print_topology(&file, &grid),
         Command::Inspect { file } => inspect(&file),
-        Command::Mesh { input, output, resolution, solid } => write_mesh(&ui, &input, &output, resolution, &solid),
+        Command::Mesh { input, output, resolution, noise, seed, solid } => {
+            write_mesh(&ui, &input, &output, resolution, (noise, seed), &solid)
+        }
         Command::Builtins => {
             for b in builtin::catalog() {
                 println!("{:<14} betti {:?}  {}", b.name, b.betti, b.description);
@@ -411,7 +423,10 @@ fn sdf(ui: &Ui, a: &SdfArgs) -> Result<()> {
     Ok(())
 }
 
-fn write_mesh(ui: &Ui, input: &str, output: &Path, resolution: u32, solid: &SolidArgs) -> Result<()> {
+fn write_mesh(ui: &Ui, input: &str, output: &Path, resolution: u32, (noise, seed): (f64, u64), solid: &SolidArgs) -> Result<()> {
+    if !(noise >= 0.0 && noise.is_finite()) {
+        bail!("--noise must be a non-negative number, got {noise}");
+    }
     let Some(name) = input.strip_prefix(BUILTIN_PREFIX) else {
         bail!("`medzone mesh` takes builtin:NAME, got {input:?}");
     };
@@ -422,7 +437,10 @@ fn write_mesh(ui: &Ui, input: &str, output: &Path, resolution: u32, solid: &Soli
     let b = s.bounds();
     let cell = b.size().max_element() / resolution as f64;
     let f = |p| s.sdf(p);
-    let m = mesh::polygonize(&f, b, cell);
+    let mut m = mesh::polygonize(&f, b, cell);
+    if noise > 0.0 {
+        mesh::perturb_along_normals(&mut m, noise, seed);
+    }
     mesh::write_stl(&m, output)?;
     ui.say(format!("wrote {}: {} triangles, {} vertices", output.display(), m.triangles.len(), m.vertices.len()));
     Ok(())
@@ -718,6 +736,18 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         }
         zones.push(ZoneReport { output: path.display().to_string(), summary });
     }
+    if let Some(ply) = &a.ma_points {
+        let extra: Vec<(String, Vec<f64>)> = gammas
+            .iter()
+            .enumerate()
+            .map(|(i, &g)| (format!("dfker_{}", i + 1), medzone::zone::kernel_widths(&prep.ma, g, cfg.dfker, cfg.regularize)))
+            .collect();
+        let mut comments = vec![format!("medzone {} medial axis of {}", env!("CARGO_PKG_VERSION"), source.label())];
+        comments.push(format!("voxel_size {}", spec.voxel_size));
+        comments.extend(gammas.iter().enumerate().map(|(i, g)| format!("dfker_{} gamma {g}", i + 1)));
+        medzone::medial::write_ply(ply, &prep.ma, &extra, &comments).with_context(|| format!("writing {}", ply.display()))?;
+        ui.say(format!("wrote {}: {} medial-axis points", ply.display(), prep.ma.len()));
+    }
     stage_seconds.insert("zones".into(), zone_secs);
     stage_seconds.insert("write".into(), write_secs);
     if let Some(r) = &a.report {
@@ -800,6 +830,7 @@ fn demo(ui: &Ui, output: &Path) -> Result<()> {
             kernel_grid: false,
         },
         report: None,
+        ma_points: None,
     };
     run_family(ui, &args)?;
     let first = numbered(output, 1);

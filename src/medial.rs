@@ -278,3 +278,47 @@ pub fn thin(field: &InteriorField, domain: &VoxelSet, marked: Vec<MaPoint>, thin
 pub fn voxel_set(points: &[MaPoint]) -> VoxelSet {
     points.iter().map(|m| m.coord).collect()
 }
+
+/// Writes MA points as a binary little-endian PLY point cloud: `x y z`,
+/// `pscale` (= DF, the medial ball radius, which Houdini uses to instance
+/// spheres), `df`, and one float property per entry of `extra` (e.g. DFker
+/// for each γ), with `comments` in the header. Written to a temporary file
+/// and renamed into place.
+pub fn write_ply(
+    path: &std::path::Path,
+    points: &[MaPoint],
+    extra: &[(String, Vec<f64>)],
+    comments: &[String],
+) -> std::io::Result<()> {
+    use std::io::Write;
+    for (name, v) in extra {
+        assert_eq!(v.len(), points.len(), "property {name} has the wrong length");
+    }
+    let mut header = String::from("ply\nformat binary_little_endian 1.0\n");
+    for c in comments {
+        header.push_str(&format!("comment {c}\n"));
+    }
+    header.push_str(&format!("element vertex {}\n", points.len()));
+    for p in ["x", "y", "z", "pscale", "df"].iter().map(|s| s.to_string()).chain(extra.iter().map(|e| e.0.clone())) {
+        header.push_str(&format!("property float {p}\n"));
+    }
+    header.push_str("end_header\n");
+    let tmp = path.with_extension("ply.tmp");
+    let result = (|| {
+        let mut w = std::io::BufWriter::new(std::fs::File::create(&tmp)?);
+        w.write_all(header.as_bytes())?;
+        for (i, m) in points.iter().enumerate() {
+            let mut row = vec![m.pos.x as f32, m.pos.y as f32, m.pos.z as f32, m.df as f32, m.df as f32];
+            row.extend(extra.iter().map(|e| e.1[i] as f32));
+            for v in row {
+                w.write_all(&v.to_le_bytes())?;
+            }
+        }
+        w.into_inner().map_err(|e| e.into_error())?.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
+}

@@ -387,6 +387,27 @@ fn ascii_stl_error(t: usize, e: &io::Error) -> Bad {
     }
 }
 
+/// Moves every vertex along its normal (the area-weighted mean of its
+/// triangles' normals) by an amount drawn uniformly from [−amplitude,
+/// amplitude], reproducibly from `seed` (ChaCha8). For robustness studies:
+/// boundary noise of known size.
+pub fn perturb_along_normals(mesh: &mut Mesh, amplitude: f64, seed: u64) {
+    use rand::{Rng, SeedableRng};
+    let mut normals = vec![DVec3::ZERO; mesh.vertices.len()];
+    for t in &mesh.triangles {
+        let [a, b, c] = t.map(|i| mesh.vertices[i as usize]);
+        let n = (b - a).cross(c - a);
+        for &i in t {
+            normals[i as usize] += n;
+        }
+    }
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    for (v, n) in mesh.vertices.iter_mut().zip(normals) {
+        let t: f64 = rng.random_range(-1.0..=1.0);
+        *v += n.normalize_or_zero() * (t * amplitude);
+    }
+}
+
 /// Writes `mesh` as binary STL: first to `<path>.tmp`, then renamed over
 /// `path`, so a failure leaves no partial file.
 pub fn write_stl(mesh: &Mesh, path: &Path) -> Result<(), MeshError> {

@@ -214,3 +214,36 @@ fn demo_writes_the_family() {
         assert!(dir.path().join(format!("medzone_demo/soccer_ball_{i:04}.vdb")).exists());
     }
 }
+
+#[test]
+fn medial_axis_point_cloud() {
+    use ply_rs_bw::{parser::Parser, ply::{DefaultElement, Property}};
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    ok(&medzone(
+        &["run", "builtin:torus", "-o", "c.vdb", "-r", "48", "--gamma", "0.5,1", "--ma-points", "ma.ply", "--report", "r.json"],
+        d,
+    ));
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("r.json")).unwrap()).unwrap();
+    let ply = Parser::<DefaultElement>::new().read_ply(&mut std::fs::File::open(d.join("ma.ply")).unwrap()).unwrap();
+    let pts = &ply.payload["vertex"];
+    assert_eq!(pts.len() as u64, r["ma_points"].as_u64().unwrap());
+    let f = |e: &DefaultElement, k: &str| match e[k] {
+        Property::Float(v) => v,
+        ref other => panic!("{k}: {other:?}"),
+    };
+    // Every point is an MA voxel of the `ma` grid, with pscale = df = its DF,
+    // and DFker ≤ DF, equal at γ = 1 (mixed rule).
+    let ma = read_file(&d.join("c_0001.vdb")).unwrap();
+    let tree = ma.grids.iter().find(|g| g.info.name == "ma").unwrap().tree.clone().unwrap();
+    let h = ma.grids[0].info.transform.scale[0];
+    for e in pts {
+        let c = [f(e, "x"), f(e, "y"), f(e, "z")].map(|v| (v as f64 / h).round() as i32);
+        let probe = tree.probe(c);
+        assert!(probe.active(), "point {c:?} is not an MA voxel");
+        assert_eq!(f(e, "pscale"), probe.value());
+        assert_eq!(f(e, "df"), probe.value());
+        assert!(f(e, "dfker_1") <= f(e, "df") && f(e, "dfker_1") > 0.0);
+        assert!((f(e, "dfker_2") - f(e, "df")).abs() <= 1e-6 * f(e, "df").abs());
+    }
+}
