@@ -199,6 +199,7 @@ enum ThinArg {
     /// Anchored, then the marked voxels thinned too.
     Full,
     /// No thinning.
+    #[value(alias = "false")]
     Off,
 }
 
