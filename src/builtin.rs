@@ -28,8 +28,8 @@
 //! e.g. off convex edges and corners formed by two pieces, or above a hole
 //! (gasket, 0.4 above its centre: 0.45 against the true 0.602); there the
 //! active piece's closest point lies off the solid. `box`, `cylinder`,
-//! `torus` and `hollow-sphere` are single exact primitives, hence exact
-//! everywhere (sdf and closest point), and α has no effect on them.
+//! `torus`, `hollow-sphere` and `capsule` are single exact primitives, hence
+//! exact everywhere (sdf and closest point), and α has no effect on them.
 //!
 //! # α < 1
 //! For α in (0, 1) the fold is smooth away from points where two pieces'
@@ -102,7 +102,7 @@ pub struct BuiltinInfo {
     pub betti: [u32; 3],
 }
 
-static CATALOG: [BuiltinInfo; 10] = [
+static CATALOG: [BuiltinInfo; 11] = [
     BuiltinInfo { name: "box", description: "box 3 × 2 × 1 (x, y, z)", betti: [1, 0, 0] },
     BuiltinInfo {
         name: "lblock",
@@ -139,6 +139,11 @@ static CATALOG: [BuiltinInfo; 10] = [
     BuiltinInfo {
         name: "fin",
         description: "block 2 × 1.2 × 0.6 carrying a plate 0.6 high, fin_thickness thick, full length in y",
+        betti: [1, 0, 0],
+    },
+    BuiltinInfo {
+        name: "capsule",
+        description: "capsule: segment (0, 0, ±0.7) along z swept by a ball radius 0.3",
         betti: [1, 0, 0],
     },
 ];
@@ -335,6 +340,17 @@ pub enum Primitive {
         /// Minor (tube) radius `r`.
         minor: f64,
     },
+    /// Capsule: the points within `r` of the segment `ab`. With `s` the
+    /// closest point of the segment, `s = a + clamp((p − a)·(b − a)/|b − a|², 0, 1)·(b − a)`,
+    /// `sdf = |p − s| − r`; the closest boundary point is `s + r·(p − s)/|p − s|`.
+    Capsule {
+        /// Segment start `a`.
+        a: DVec3,
+        /// Segment end `b` (≠ `a`).
+        b: DVec3,
+        /// Radius `r`.
+        radius: f64,
+    },
     /// Convex polygon extruded along z over `|z − zc| ≤ h`: with `d2` the
     /// exact 2-D polygon SDF, `w = (d2(x, y), |z − zc| − h)`,
     /// `sdf = min(max(wx, wy), 0) + |max(w, 0)|`.
@@ -360,6 +376,18 @@ fn extrude(p: DVec3, a: f64, ca: DVec3, ga: DVec3, b: f64, cb: DVec3, gb: DVec3)
         (s, ca, ga)
     } else {
         (s, cb, gb)
+    }
+}
+
+/// Closest point of the segment `ab` to `p` (exact; `a` when `a = b`).
+#[inline]
+fn segment_closest(p: DVec3, a: DVec3, b: DVec3) -> DVec3 {
+    let e = b - a;
+    let l2 = e.length_squared();
+    if l2 > 0.0 {
+        a + e * ((p - a).dot(e) / l2).clamp(0.0, 1.0)
+    } else {
+        a
     }
 }
 
@@ -402,6 +430,7 @@ impl Primitive {
                 let l = p - *center;
                 DVec2::new(l.truncate().length() - major, l.z).length() - minor
             }
+            Primitive::Capsule { a, b, radius } => (p - segment_closest(p, *a, *b)).length() - radius,
             Primitive::Prism { polygon, z_center, half_height } => {
                 let (d2, _, _) = polygon.eval(p.truncate());
                 let w = DVec2::new(d2, (p.z - z_center).abs() - half_height);
@@ -481,6 +510,15 @@ impl Primitive {
                 let dl = d.length();
                 let n = if dl > 0.0 { d / dl } else { u };
                 (self.sdf(p), *center + ring + n * *minor, n)
+            }
+            Primitive::Capsule { a, b, radius } => {
+                let s = segment_closest(p, *a, *b);
+                let d = p - s;
+                let rho = d.length();
+                // On the segment every direction orthogonal to it is a
+                // nearest one: a fixed perpendicular.
+                let u = if rho > 0.0 { d / rho } else { (*b - *a).normalize_or(DVec3::Z).any_orthonormal_vector() };
+                (rho - radius, s + u * *radius, u)
             }
             Primitive::Prism { polygon, z_center, half_height } => {
                 let (d2, c2, g2) = polygon.eval(p.truncate());
@@ -736,6 +774,10 @@ fn build(name: &str, params: &BuiltinParams) -> Result<Intersection, BuiltinErro
             let prim = Primitive::Shell { center: DVec3::ZERO, outer: 1.0, inner: 0.5 };
             (vec![Piece::solid(prim)], centered(DVec3::ONE))
         }
+        "capsule" => {
+            let prim = Primitive::Capsule { a: DVec3::new(0.0, 0.0, -0.7), b: DVec3::new(0.0, 0.0, 0.7), radius: 0.3 };
+            (vec![Piece::solid(prim)], centered(DVec3::new(0.3, 0.3, 1.0)))
+        }
         "gear" => gear(),
         "gasket" => {
             let mut pieces = vec![Piece::solid(zbox(DVec3::ZERO, DVec3::new(1.5, 1.0, 0.1)))];
@@ -920,7 +962,7 @@ mod tests {
     fn single_primitives_match_independent_closed_forms() {
         let mut rng = Rng::new(1);
         type F = fn(DVec3) -> f64;
-        let cases: [(&str, F); 4] = [
+        let cases: [(&str, F); 5] = [
             ("box", |p| {
                 let h = DVec3::new(1.5, 1.0, 0.5);
                 if p.x.abs() <= h.x && p.y.abs() <= h.y && p.z.abs() <= h.z {
@@ -952,6 +994,10 @@ mod tests {
                 } else {
                     -(1.0 - n).min(n - 0.5)
                 }
+            }),
+            ("capsule", |p| {
+                let z = p.z.clamp(-0.7, 0.7);
+                (p - DVec3::new(0.0, 0.0, z)).length() - 0.3
             }),
         ];
         for (name, f) in cases {
@@ -990,6 +1036,7 @@ mod tests {
             Primitive::Cylinder { center: c, axis: Axis::Y, radius: 0.7, half_height: 0.2 },
             Primitive::Cylinder { center: c, axis: Axis::Z, radius: 0.3, half_height: 0.5 },
             Primitive::Torus { center: c, major: 0.7, minor: 0.2 },
+            Primitive::Capsule { a: c, b: DVec3::new(-0.4, 0.5, 0.2), radius: 0.35 },
             Primitive::Prism { polygon: square, z_center: 0.1, half_height: 0.4 },
         ];
         let b = Aabb::new(DVec3::splat(-1.5), DVec3::splat(1.5));
@@ -1315,6 +1362,10 @@ mod tests {
             ("genus3", DVec3::new(0.5, 0.0, 0.0), -0.2),
             ("fin", DVec3::new(0.0, 0.0, 0.3), -t / 2.0),
             ("fin", DVec3::new(0.5, 0.0, -0.3), -0.3),
+            ("capsule", DVec3::ZERO, -0.3),
+            ("capsule", DVec3::new(0.0, 0.0, 0.9), -0.1),
+            ("capsule", DVec3::new(0.0, 0.4, 0.0), 0.1),
+            ("capsule", DVec3::new(0.0, 0.0, 1.3), 0.3),
         ];
         for &(name, p, want) in checks {
             let got = shape(name, 1.0).sdf(p);

@@ -7,6 +7,7 @@ pub mod input;
 pub mod medial;
 pub mod mesh;
 pub mod pipeline;
+pub mod reference;
 pub mod progress;
 #[cfg(test)]
 mod test_rng;

@@ -156,10 +156,11 @@ struct ZoneArgs {
     /// Threshold of the laplacian rule (voxel units; a small negative number).
     #[arg(long, default_value_t = MaMethod::DEFAULT_LAPLACIAN_THRESHOLD, allow_hyphen_values = true)]
     laplacian_threshold: f64,
-    /// Thinning of the marked voxels: `anchored` adds the fewest connectors
-    /// that give the axis the solid's topology; `full` also thins the marked
-    /// voxels (keeping curve ends and surfaces); `off` keeps the raw set.
-    #[arg(long, value_enum, default_value_t = ThinArg::Anchored)]
+    /// Thinning of the marked voxels: `full` (default) thins them in order of
+    /// increasing DF, keeping curve ends and surfaces, after anchoring the
+    /// solid's topology; `anchored` only adds the fewest connectors that give
+    /// the axis the solid's topology; `off` (or `false`) keeps the raw set.
+    #[arg(long, value_enum, default_value_t = ThinArg::Full)]
     thin: ThinArg,
     /// Kernel width rule.
     #[arg(long, value_enum, default_value_t = DfkerArg::Mixed)]
@@ -821,7 +822,7 @@ fn demo(ui: &Ui, output: &Path) -> Result<()> {
             ma: MaArg::Feature,
             lambda: MaMethod::DEFAULT_LAMBDA,
             laplacian_threshold: MaMethod::DEFAULT_LAPLACIAN_THRESHOLD,
-            thin: ThinArg::Anchored,
+            thin: ThinArg::Full,
             dfker: DfkerArg::Mixed,
             k: 2.0,
             gamma: "0.1:1:0.1".into(),

@@ -1,0 +1,621 @@
+//! Known medial axes: for the built-in solids whose medial axis (MA) is known
+//! in closed form, dense samples of the true MA, and accuracy figures of an
+//! extracted MA against them (DESIGN §2.2: "every MA voxel should lie within
+//! one voxel of the true MA").
+//!
+//! The MA of a solid is the set of interior points with two or more nearest
+//! boundary points (here: its closure, so sheet rims and curve ends are
+//! included). Dimensions are those of [`crate::builtin`]:
+//!
+//! | solid | true MA | depth DF | nearest boundary points |
+//! |---|---|---|---|
+//! | `box` 3 × 2 × 1 | the points where the smallest of the six face distances is attained at least twice: the mid-plane sheet z = 0 (\|x\| ≤ 1, \|y\| ≤ 0.5) and twelve 45° sheets, one from each edge | the face distance | one per tying face |
+//! | `cylinder` r = 0.5, height 2 | the axis segment \|z\| ≤ 0.5 and two cones \|z\| = 0.5 + ρ, ρ ≤ 0.5, from the axis ends to the rims (the mid-plane z = 0 is not medial: it would be only if the height were below the diameter) | 0.5 − ρ | side and cap (the whole circle on the axis) |
+//! | `torus` R = 1, r = 0.35 | the core circle | 0.35 | a circle of radius 0.35 |
+//! | `hollow-sphere` 1, 0.5 | the mid sphere \|p\| = 0.75 | 0.25 | two, 0.5 apart |
+//! | `capsule` ±0.7, r = 0.3 | the segment | 0.3 | a circle of radius 0.3 (a hemisphere at the ends) |
+//!
+//! # Where λ-pruning removes the MA
+//! The feature rule ([`crate::medial`]) marks a voxel only when a face
+//! neighbour's closest point is more than λ·h away from its own. Across the
+//! MA the two sides' closest points are the MA point's nearest boundary
+//! points, so the rule may drop an MA point whose nearest boundary points all
+//! lie within λ·h of each other (the diameter of its set of nearest boundary
+//! points is < λ·h): such a point is **λ-pruned**. That happens only near
+//! convex edges: where two faces with interior dihedral angle β meet, the
+//! bisecting sheet's point at depth d has its two nearest points 2d·cos(β/2)
+//! apart, so the sheet may lose the strip of width λ·h / sin β along the edge.
+//! On the built-ins (β = 90°):
+//! - `box`: each of the twelve 45° sheets may lose the strip of width λ·h
+//!   along its edge (depth d < λ·h/√2; the two feet are √2·d apart). The
+//!   mid-plane sheet (feet 2 · 0.5 = 1 apart) is never pruned.
+//! - `cylinder`: each cone may lose the band of slant width λ·h along its
+//!   rim circle (depth d = 0.5 − ρ < λ·h/√2; side and cap feet √2·d apart).
+//!   The axis (feet: a circle of diameter 1) is never pruned.
+//! - `torus`, `hollow-sphere`, `capsule`: nothing is pruned for λ·h below
+//!   0.7, 0.5 and 0.6 (the feet: a circle of diameter 0.7; two points 0.5
+//!   apart; a circle of diameter 0.6, at the segment's ends a hemisphere).
+//!
+//! [`accuracy`] leaves these samples out of `covered`, and also those within
+//! one voxel of the boundary (depth < h), where a voxel MA cannot be
+//! resolved (on the box and the cylinder these lie inside the strips when
+//! λ ≥ √2).
+//!
+//! The strips are where the rule is *allowed* to drop the MA; on the lattice
+//! it drops less. The two voxels of a pair straddling a sheet are half a
+//! voxel off it, and their feet are farther apart than the MA point's own
+//! (by about h/√2 at a right-angled edge), so at the default λ = 2 the
+//! marked set (`Thinning::Off`) still comes within 1.5 voxels of every
+//! sample of depth ≥ h, strips included (box and cylinder, 96³ and 192³).
+//! It is `Thinning::Full` that then erodes a sheet's free rim by about one
+//! voxel, which lands inside the strips on the box and partly just past them
+//! on the cylinder's cones.
+
+use std::collections::HashMap;
+use std::f64::consts::{PI, SQRT_2, TAU};
+use std::hash::BuildHasherDefault;
+
+use glam::DVec3;
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::medial::MaPoint;
+use crate::zone::BallTree;
+
+/// A sample of a true MA: position, depth (distance to the boundary) and
+/// the diameter of its set of nearest boundary points (the largest distance
+/// between two of them).
+#[derive(Clone, Copy, Debug)]
+struct Sample {
+    pos: DVec3,
+    df: f64,
+    spread: f64,
+}
+
+/// The built-ins with a known medial axis, in catalog order.
+pub const KNOWN: [&str; 5] = ["box", "cylinder", "torus", "hollow-sphere", "capsule"];
+
+/// `n` steps of equal length ≤ `spacing` over `[a, b]`: the `n + 1` points.
+fn steps(a: f64, b: f64, spacing: f64) -> impl Iterator<Item = f64> {
+    let n = ((b - a) / spacing).ceil().max(1.0) as usize;
+    (0..=n).map(move |i| if i == n { b } else { a + (b - a) * i as f64 / n as f64 })
+}
+
+/// Points on the circle of radius `rho` at height `z` around the z axis,
+/// arc spacing ≤ `spacing` (one point when `rho = 0`).
+fn circle(rho: f64, z: f64, spacing: f64, out: &mut Vec<DVec3>) {
+    if rho <= 0.0 {
+        out.push(DVec3::new(0.0, 0.0, z));
+        return;
+    }
+    let n = (TAU * rho / spacing).ceil().max(3.0) as usize;
+    for i in 0..n {
+        let t = TAU * i as f64 / n as f64;
+        out.push(DVec3::new(rho * t.cos(), rho * t.sin(), z));
+    }
+}
+
+/// Box with half extents `half`: every pair of faces, its bisector plane
+/// sampled on a grid, points kept where the pair ties for the smallest face
+/// distance inside the box.
+fn box_samples(half: DVec3, spacing: f64) -> Vec<Sample> {
+    // Face k: axis k / 2, outward sign ±1; distance half[a] − sign·p[a].
+    let dist = |p: DVec3, k: usize| {
+        let (a, s) = (k / 2, if k % 2 == 0 { 1.0 } else { -1.0 });
+        half[a] - s * p[a]
+    };
+    let foot = |p: DVec3, k: usize| {
+        let (a, s) = (k / 2, if k % 2 == 0 { 1.0 } else { -1.0 });
+        let mut f = p;
+        f[a] = s * half[a];
+        f
+    };
+    let mut out = Vec::new();
+    let mut keep = |p: DVec3, i: usize, j: usize| {
+        let d: [f64; 6] = std::array::from_fn(|k| dist(p, k));
+        let min = d.iter().copied().fold(f64::INFINITY, f64::min);
+        let tol = 1e-12;
+        if min < 0.0 || d[i] > min + tol || d[j] > min + tol {
+            return;
+        }
+        // The pair (i, j) with i < j owns its sheet; where another face ties
+        // too (sheet junctions), the lowest pair owns the point, so junction
+        // lines are not sampled twice.
+        let tie = |k: usize| d[k] <= min + tol;
+        let mut first = (0..6).filter(|&k| tie(k));
+        if (first.next(), first.next()) != (Some(i), Some(j)) {
+            return;
+        }
+        let mut spread: f64 = 0.0;
+        for a in (0..6).filter(|&k| tie(k)) {
+            for b in (a + 1..6).filter(|&k| tie(k)) {
+                spread = spread.max((foot(p, a) - foot(p, b)).length());
+            }
+        }
+        out.push(Sample { pos: p, df: min, spread });
+    };
+    for i in 0..6 {
+        for j in (i + 1)..6 {
+            let (a, si) = (i / 2, if i % 2 == 0 { 1.0 } else { -1.0 });
+            let (b, sj) = (j / 2, if j % 2 == 0 { 1.0 } else { -1.0 });
+            if a == b {
+                // Opposite faces: the plane p[a] = 0, over the other two axes.
+                let (u, v) = ((a + 1) % 3, (a + 2) % 3);
+                for x in steps(-half[u], half[u], spacing) {
+                    for y in steps(-half[v], half[v], spacing) {
+                        let mut p = DVec3::ZERO;
+                        p[u] = x;
+                        p[v] = y;
+                        keep(p, i, j);
+                    }
+                }
+            } else {
+                // Adjacent faces: depth t and the third coordinate; a step dt
+                // moves the point by √2·dt.
+                let c = 3 - a - b;
+                let tmax = half.min_element();
+                for t in steps(0.0, tmax, spacing / SQRT_2) {
+                    for z in steps(-half[c], half[c], spacing) {
+                        let mut p = DVec3::ZERO;
+                        p[a] = si * (half[a] - t);
+                        p[b] = sj * (half[b] - t);
+                        p[c] = z;
+                        keep(p, i, j);
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Capped cylinder of radius `r` and half height `hh` around the z axis.
+fn cylinder_samples(r: f64, hh: f64, spacing: f64) -> Vec<Sample> {
+    let mut out = Vec::new();
+    let mut pts = Vec::new();
+    // Where the cones start: the axis end (hh > r) or the rim of the
+    // mid-plane disc (hh < r).
+    let rho0 = (r - hh).max(0.0);
+    if hh > r {
+        // The axis: the whole side circle is nearest (and at the ends a cap point).
+        for z in steps(-(hh - r), hh - r, spacing) {
+            out.push(Sample { pos: DVec3::new(0.0, 0.0, z), df: r, spread: 2.0 * r });
+        }
+    } else if hh < r {
+        // The mid-plane disc ρ ≤ r − hh: both caps, 2·hh apart.
+        for rho in steps(0.0, rho0, spacing) {
+            pts.clear();
+            circle(rho, 0.0, spacing, &mut pts);
+            out.extend(pts.iter().map(|&p| Sample { pos: p, df: hh, spread: 2.0 * hh }));
+        }
+    }
+    // The cones |z| = hh − r + ρ: side point (r, z) and cap point (ρ, ±hh) at
+    // depth d = r − ρ, √2·d apart; a step dρ moves the point by √2·dρ.
+    for side in [-1.0, 1.0] {
+        for rho in steps(rho0, r, spacing / SQRT_2) {
+            let d = r - rho;
+            let z = side * (hh - d);
+            let spread = if rho == 0.0 { (2.0 * r).max(SQRT_2 * d) } else { SQRT_2 * d };
+            // The cones' first circle is the axis end (hh > r) or the disc's
+            // rim (hh < r), already sampled; for hh = r both apexes are the
+            // centre, sampled once.
+            if rho == rho0 && (hh != r || side > 0.0) {
+                continue;
+            }
+            pts.clear();
+            circle(rho, z, spacing, &mut pts);
+            out.extend(pts.iter().map(|&p| Sample { pos: p, df: d, spread }));
+        }
+    }
+    out
+}
+
+/// The true MA samples of `name` (None without a closed form).
+fn samples(name: &str, spacing: f64) -> Option<Vec<Sample>> {
+    assert!(spacing > 0.0 && spacing.is_finite(), "spacing must be positive");
+    let name = name.strip_prefix("builtin:").unwrap_or(name);
+    let mut pts = Vec::new();
+    let out = match name {
+        "box" => box_samples(DVec3::new(1.5, 1.0, 0.5), spacing),
+        "cylinder" => cylinder_samples(0.5, 1.0, spacing),
+        "torus" => {
+            let (major, minor) = (1.0, 0.35);
+            circle(major, 0.0, spacing, &mut pts);
+            pts.iter().map(|&pos| Sample { pos, df: minor, spread: 2.0 * minor }).collect()
+        }
+        "hollow-sphere" => {
+            let (outer, inner) = (1.0, 0.5);
+            let m = 0.5 * (outer + inner);
+            let n = (PI * m / spacing).ceil() as usize;
+            for i in 0..=n {
+                let phi = PI * i as f64 / n as f64;
+                circle(m * phi.sin(), m * phi.cos(), spacing, &mut pts);
+            }
+            let df = 0.5 * (outer - inner);
+            pts.iter().map(|&pos| Sample { pos, df, spread: outer - inner }).collect()
+        }
+        "capsule" => {
+            let (half, r) = (0.7, 0.3);
+            steps(-half, half, spacing)
+                .map(|z| Sample { pos: DVec3::new(0.0, 0.0, z), df: r, spread: 2.0 * r })
+                .collect()
+        }
+        _ => return None,
+    };
+    Some(out)
+}
+
+/// Dense samples of the true medial axis of built-in `name` (an optional
+/// `builtin:` prefix is accepted), with the distance to the boundary at
+/// each sample; None for built-ins without a closed form (see [`KNOWN`]).
+///
+/// Samples lie on a grid of step ≤ `spacing` over each piece (sheet,
+/// cone, sphere: a 2-D grid in the piece's own parameters, spaced by arc
+/// length; circle and segment: a 1-D one), so every point of the true MA is
+/// within `spacing` of a sample (within `spacing/√2` away from the pieces'
+/// rims). Points where pieces meet are sampled once.
+///
+/// # Panics
+/// If `spacing` is not finite and positive.
+pub fn true_medial_axis(name: &str, spacing: f64) -> Option<Vec<(DVec3, f64)>> {
+    Some(samples(name, spacing)?.into_iter().map(|s| (s.pos, s.df)).collect())
+}
+
+/// Accuracy of an extracted MA against the true one.
+#[derive(Clone, Debug, Serialize)]
+pub struct MaAccuracy {
+    /// MA voxels assessed.
+    pub ma_voxels: u64,
+    /// Fraction of MA voxels whose centre lies within one voxel (≤ h) of a
+    /// true-MA sample (1 for an empty MA).
+    pub within_one_voxel: f64,
+    /// Fraction of the considered true-MA samples within 1.5 voxels of an MA
+    /// voxel centre (1 when none is considered).
+    pub covered: f64,
+    /// True-MA samples considered for `covered`.
+    pub samples_considered: u64,
+    /// True-MA samples left out of `covered`: λ-pruned (nearest boundary
+    /// points less than λ·h apart) or within one voxel of the boundary.
+    pub samples_pruned: u64,
+    /// Largest distance of an MA voxel centre to the true MA (to its nearest
+    /// sample), in voxels; 0 for an empty MA.
+    pub max_distance: f64,
+    /// Largest distance of a considered true-MA sample to the nearest MA
+    /// voxel centre, in voxels; 0 when none is considered, infinite (null in
+    /// JSON) for an empty MA.
+    pub max_gap: f64,
+}
+
+/// True-MA samples per voxel length used by [`accuracy`].
+pub const SAMPLES_PER_VOXEL: f64 = 4.0;
+
+/// Accuracy figures of the extracted MA `ma` of built-in `name` on a lattice
+/// of voxel size `voxel_size`, extracted with pruning length
+/// `lambda_voxels` (voxels); None for built-ins without a closed form.
+///
+/// The true MA is sampled with spacing h/[`SAMPLES_PER_VOXEL`]. A voxel's
+/// distance to the true MA is taken as its distance to the nearest sample,
+/// which overestimates it by at most that spacing (`within_one_voxel` is
+/// conservative). `covered` leaves out the samples where the feature rule
+/// removes the MA by design (see the module docs: nearest boundary points
+/// less than λ·h apart) and those within one voxel of the boundary.
+pub fn accuracy(name: &str, ma: &[MaPoint], voxel_size: f64, lambda_voxels: f64) -> Option<MaAccuracy> {
+    let h = voxel_size;
+    assert!(h > 0.0 && h.is_finite(), "voxel size must be positive");
+    let samples = samples(name, h / SAMPLES_PER_VOXEL)?;
+    let sample_grid = PointGrid::new(samples.iter().map(|s| s.pos).collect(), h);
+    let dist = sample_grid.nearest_all(&ma.iter().map(|m| m.pos).collect::<Vec<_>>());
+    let within = dist.iter().filter(|&&d| d <= h).count() as u64;
+    let ma_grid = PointGrid::new(ma.iter().map(|m| m.pos).collect(), 1.5 * h);
+    let lambda = lambda_voxels * h;
+    let considered: Vec<&Sample> = samples.iter().filter(|s| s.df >= h && s.spread >= lambda).collect();
+    let gap = ma_grid.nearest_all(&considered.iter().map(|s| s.pos).collect::<Vec<_>>());
+    let covered = gap.iter().filter(|&&d| d <= 1.5 * h).count() as u64;
+    let n = considered.len() as u64;
+    let frac = |a: u64, b: u64| if b == 0 { 1.0 } else { a as f64 / b as f64 };
+    Some(MaAccuracy {
+        ma_voxels: ma.len() as u64,
+        within_one_voxel: frac(within, ma.len() as u64),
+        covered: frac(covered, n),
+        samples_considered: n,
+        samples_pruned: samples.len() as u64 - n,
+        max_distance: dist.iter().copied().fold(0.0, f64::max) / h,
+        max_gap: gap.iter().copied().fold(0.0, f64::max) / h,
+    })
+}
+
+/// A cheap multiplicative hasher for cell keys (FxHash's mixing step).
+#[derive(Default)]
+struct CellHasher(u64);
+
+impl std::hash::Hasher for CellHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for chunk in bytes.chunks(8) {
+            let mut w = [0u8; 8];
+            w[..chunk.len()].copy_from_slice(chunk);
+            self.write_u64(u64::from_le_bytes(w));
+        }
+    }
+    fn write_u64(&mut self, x: u64) {
+        self.0 = (self.0.rotate_left(5) ^ x).wrapping_mul(0x51_7c_c1_b7_27_22_0a_95);
+    }
+    fn write_i64(&mut self, x: i64) {
+        self.write_u64(x as u64);
+    }
+    fn write_usize(&mut self, x: usize) {
+        self.write_u64(x as u64);
+    }
+}
+
+/// A uniform hash grid of points, for nearest-point queries.
+struct PointGrid {
+    cell: f64,
+    points: Vec<DVec3>,
+    /// Cell → range of `order`.
+    cells: HashMap<[i64; 3], (u32, u32), BuildHasherDefault<CellHasher>>,
+    /// Point indices sorted by cell.
+    order: Vec<u32>,
+}
+
+impl PointGrid {
+    fn key(&self, p: DVec3) -> [i64; 3] {
+        let c = (p / self.cell).floor();
+        [c.x as i64, c.y as i64, c.z as i64]
+    }
+
+    fn new(points: Vec<DVec3>, cell: f64) -> Self {
+        let mut g = PointGrid { cell, points, cells: HashMap::default(), order: Vec::new() };
+        let mut keyed: Vec<([i64; 3], u32)> = g.points.iter().enumerate().map(|(i, p)| (g.key(*p), i as u32)).collect();
+        keyed.sort_unstable();
+        let mut start = 0;
+        while start < keyed.len() {
+            let k = keyed[start].0;
+            let mut end = start;
+            while end < keyed.len() && keyed[end].0 == k {
+                end += 1;
+            }
+            g.cells.insert(k, (start as u32, end as u32));
+            start = end;
+        }
+        g.order = keyed.into_iter().map(|(_, i)| i).collect();
+        g
+    }
+
+    /// Distance from `p` to the nearest point of each of `queries`
+    /// (infinite when there is none): the grid answers those with a point
+    /// within [`Self::near`]'s reach, an exact k-d tree ([`BallTree`] with
+    /// zero radii: `−max_m(0 − |p − m|)` is the nearest distance) the rest.
+    fn nearest_all(&self, queries: &[DVec3]) -> Vec<f64> {
+        let mut d: Vec<Option<f64>> = queries.par_iter().map(|p| self.near(*p)).collect();
+        if d.iter().any(Option::is_none) && !self.points.is_empty() {
+            let tree = BallTree::new(self.points.clone(), vec![0.0; self.points.len()]);
+            d.par_iter_mut()
+                .zip(queries)
+                .filter(|(x, _)| x.is_none())
+                .for_each(|(x, p)| *x = Some(-tree.max_reach(*p)));
+        }
+        d.into_iter().map(|x| x.unwrap_or(f64::INFINITY)).collect()
+    }
+
+    /// Distance from `p` to the nearest point if that is at most 2 cells:
+    /// cubes of growing half-width k cells around `p`'s cell, until the best
+    /// distance found is within the ball those cubes are sure to contain (k
+    /// cells); None when 2 cells were not enough.
+    fn near(&self, p: DVec3) -> Option<f64> {
+        let c = self.key(p);
+        let mut best = f64::INFINITY;
+        let scan = |x: i64, y: i64, z: i64, best: &mut f64| {
+            if let Some(&(a, b)) = self.cells.get(&[x, y, z]) {
+                for &i in &self.order[a as usize..b as usize] {
+                    *best = best.min((self.points[i as usize] - p).length());
+                }
+            }
+        };
+        for k in 0..=2i64 {
+            // The shell of cells at Chebyshev distance k from `c`.
+            for x in c[0] - k..=c[0] + k {
+                for y in c[1] - k..=c[1] + k {
+                    let edge = (x - c[0]).abs() == k || (y - c[1]).abs() == k;
+                    if edge {
+                        for z in c[2] - k..=c[2] + k {
+                            scan(x, y, z, &mut best);
+                        }
+                    } else {
+                        scan(x, y, c[2] - k, &mut best);
+                        if k > 0 {
+                            scan(x, y, c[2] + k, &mut best);
+                        }
+                    }
+                }
+            }
+            if best <= k as f64 * self.cell {
+                return Some(best);
+            }
+        }
+        None
+    }
+
+    /// Whether some point lies within distance `r` of `p` (inclusive).
+    #[cfg(test)]
+    fn any_within(&self, p: DVec3, r: f64) -> bool {
+        let lo = self.key(p - DVec3::splat(r));
+        let hi = self.key(p + DVec3::splat(r));
+        let r2 = r * r;
+        for x in lo[0]..=hi[0] {
+            for y in lo[1]..=hi[1] {
+                for z in lo[2]..=hi[2] {
+                    if let Some(&(a, b)) = self.cells.get(&[x, y, z]) {
+                        if self.order[a as usize..b as usize]
+                            .iter()
+                            .any(|&i| (self.points[i as usize] - p).length_squared() <= r2)
+                        {
+                            return true;
+                        }
+                    }
+                }
+            }
+        }
+        false
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::builtin::{builtin, BuiltinParams};
+
+    /// Largest distance from a point of `probe` to the nearest sample.
+    fn max_gap(samples: &[Sample], probe: &[DVec3]) -> f64 {
+        probe
+            .iter()
+            .map(|p| samples.iter().map(|s| (s.pos - *p).length()).fold(f64::INFINITY, f64::min))
+            .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn samples_are_on_the_medial_axis_at_the_right_depth() {
+        let s = 0.02;
+        for name in KNOWN {
+            let solid = builtin(name, &BuiltinParams::default()).unwrap();
+            let samples = samples(name, s).unwrap();
+            assert!(samples.len() > 50, "{name}: {} samples", samples.len());
+            for x in &samples {
+                let depth = -solid.sdf(x.pos);
+                assert!((depth - x.df).abs() < 1e-12, "{name} at {}: depth {depth}, sample says {}", x.pos, x.df);
+                assert!(
+                    (x.spread > 0.0 || x.df < 1e-9) && x.spread <= 2.0 * x.df + 1e-12,
+                    "{name}: spread {}",
+                    x.spread
+                );
+                // Medial: off the MA, stepping ε along ± a direction, the
+                // closest points of the two sides differ by much more than ε.
+                let eps = 1e-7;
+                let moved = [DVec3::X, DVec3::Y, DVec3::Z, DVec3::new(1.0, 1.0, 1.0).normalize()]
+                    .iter()
+                    .map(|&e| (solid.closest(x.pos + e * eps) - solid.closest(x.pos - e * eps)).length())
+                    .fold(0.0, f64::max);
+                assert!(moved > 1e3 * eps || x.df < 1e-9, "{name} at {}: not a ridge point", x.pos);
+            }
+            let pairs = true_medial_axis(name, s).unwrap();
+            assert_eq!(pairs.len(), samples.len());
+        }
+        assert!(true_medial_axis("gear", 0.1).is_none());
+        assert!(true_medial_axis("builtin:torus", 0.1).is_some());
+    }
+
+    #[test]
+    fn grid_queries_match_brute_force() {
+        let mut x = 12345u64;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        let pts: Vec<DVec3> = (0..500).map(|_| DVec3::new(next(), next(), 0.1 * next())).collect();
+        let g = PointGrid::new(pts.clone(), 0.05);
+        let queries: Vec<DVec3> = (0..2_000).map(|_| DVec3::new(1.5 * next(), 1.5 * next(), 1.5 * next())).collect();
+        let near = g.nearest_all(&queries);
+        let mut far = 0;
+        for (p, d) in queries.iter().zip(&near) {
+            let brute = pts.iter().map(|q| (*q - *p).length()).fold(f64::INFINITY, f64::min);
+            assert_eq!(*d, brute);
+            far += g.near(*p).is_none() as usize;
+            for r in [0.01, 0.05, 0.07] {
+                assert_eq!(g.any_within(*p, r), brute <= r);
+            }
+        }
+        assert!(far > 100, "the tree fallback is exercised ({far} queries)");
+        assert_eq!(PointGrid::new(Vec::new(), 1.0).nearest_all(&[DVec3::ZERO]), vec![f64::INFINITY]);
+    }
+
+    #[test]
+    fn box_sheets_are_complete_and_spaced() {
+        let s = 0.05;
+        let b = samples("box", s).unwrap();
+        // Mid-plane sheet z = 0, |x| ≤ 1, |y| ≤ 0.5, and the 45° sheet from the
+        // edge x = 1.5, y = 1: points (1.5 − t, 1 − t, z), |z| ≤ 0.5 − t.
+        let mut probe = Vec::new();
+        for i in 0..=40 {
+            for j in 0..=20 {
+                probe.push(DVec3::new(-1.0 + 2.0 * i as f64 / 40.0, -0.5 + j as f64 / 20.0, 0.0));
+                let t = 0.5 * j as f64 / 20.0;
+                let z = (0.5 - t) * (2.0 * i as f64 / 40.0 - 1.0);
+                probe.push(DVec3::new(1.5 - t, 1.0 - t, z));
+            }
+        }
+        assert!(max_gap(&b, &probe) <= s + 1e-12);
+        // No sample twice.
+        let g = PointGrid::new(b.iter().map(|x| x.pos).collect(), s);
+        for (i, x) in b.iter().enumerate() {
+            let dup = g.cells[&g.key(x.pos)];
+            let n = g.order[dup.0 as usize..dup.1 as usize]
+                .iter()
+                .filter(|&&k| k as usize != i && (b[k as usize].pos - x.pos).length() < 1e-12)
+                .count();
+            assert_eq!(n, 0, "box sample {} repeated", x.pos);
+        }
+        // Pruning spread: √2·d on the edge sheets, 1 on the mid-plane.
+        for x in &b {
+            if x.pos.z.abs() < 1e-12 && x.pos.x.abs() < 1.0 - 1e-9 && x.pos.y.abs() < 0.5 - 1e-9 {
+                assert!((x.spread - 1.0).abs() < 1e-12);
+            } else if x.df < 0.5 - 1e-9 {
+                assert!((x.spread - SQRT_2 * x.df).abs() < 1e-12, "box at {}: spread {}", x.pos, x.spread);
+            }
+        }
+    }
+
+    #[test]
+    fn cylinder_is_axis_and_cones() {
+        let s = 0.02;
+        let c = samples("cylinder", s).unwrap();
+        // No mid-plane (height 2 > diameter 1).
+        assert!(!c.iter().any(|x| x.pos.z.abs() < 1e-9 && x.pos.truncate().length() > 1e-9));
+        let mut probe = Vec::new();
+        for i in 0..=50 {
+            probe.push(DVec3::new(0.0, 0.0, -0.5 + i as f64 / 50.0));
+            let rho = 0.5 * i as f64 / 50.0;
+            for k in 0..12 {
+                let t = TAU * k as f64 / 12.0;
+                probe.push(DVec3::new(rho * t.cos(), rho * t.sin(), 0.5 + rho));
+                probe.push(DVec3::new(rho * t.cos(), rho * t.sin(), -0.5 - rho));
+            }
+        }
+        assert!(max_gap(&c, &probe) <= s);
+        // A flat cylinder has its mid-plane disc instead of the axis.
+        let flat = cylinder_samples(1.0, 0.25, s);
+        assert!(flat.iter().any(|x| x.pos.z == 0.0 && x.pos.truncate().length() > 0.5 && x.df == 0.25));
+        assert!(!flat.iter().any(|x| x.pos.truncate().length() < 0.7 && x.pos.z != 0.0));
+    }
+
+    #[test]
+    fn accuracy_of_the_true_axis_is_perfect_and_of_a_shifted_one_is_not() {
+        let h = 0.02;
+        for name in KNOWN {
+            let ma: Vec<MaPoint> =
+                samples(name, h).unwrap().iter().map(|s| MaPoint { coord: [0, 0, 0], pos: s.pos, df: s.df }).collect();
+            let a = accuracy(name, &ma, h, 2.0).unwrap();
+            assert_eq!(a.within_one_voxel, 1.0, "{name}");
+            assert_eq!(a.covered, 1.0, "{name}");
+            assert!(a.max_distance <= 1.0 / SAMPLES_PER_VOXEL + 1e-9, "{name}: {a:?}");
+            assert!(a.max_gap <= 1.0, "{name}: {a:?}");
+            assert_eq!(
+                a.samples_considered + a.samples_pruned,
+                samples(name, h / SAMPLES_PER_VOXEL).unwrap().len() as u64
+            );
+            let shifted: Vec<MaPoint> =
+                ma.iter().map(|m| MaPoint { pos: m.pos + DVec3::splat(2.0 * h), ..*m }).collect();
+            let b = accuracy(name, &shifted, h, 2.0).unwrap();
+            assert!(b.within_one_voxel < 1.0 && b.covered < 1.0, "{name}: {b:?}");
+            if matches!(name, "torus" | "hollow-sphere" | "capsule") {
+                assert_eq!(a.samples_pruned, 0, "{name}");
+            } else {
+                assert!(a.samples_pruned > 0, "{name}");
+            }
+        }
+        assert!(accuracy("soccer-ball", &[], 0.1, 2.0).is_none());
+    }
+}

@@ -1,0 +1,174 @@
+//! Accuracy of the extracted medial axis against the known medial axes of
+//! the analytic built-ins (`medzone::reference`): MA voxels within one voxel
+//! of the true MA, and true-MA samples within 1.5 voxels of an MA voxel
+//! except where λ-pruning removes the MA by design (see `reference`).
+//!
+//! Each shape is prepared once per resolution (distance, interior field and
+//! the feature rule's marked voxels, λ = `MaMethod::DEFAULT_LAMBDA`); the
+//! `Off`, `Anchored` and `Full` thinnings are applied to that same marked
+//! set. Assertions are on `Thinning::Full` (the mode that gives a thin MA:
+//! `Off` and `Anchored` leave the tube of radius ≈ ρ/λ around curve-like axes
+//! that DESIGN §2.2 describes, so their within-one-voxel figure is far below
+//! 1 on the cylinder, torus and capsule). The table printed to stderr (run
+//! with `--nocapture`) gives per mode: MA voxels, the within-one-voxel and
+//! covered fractions, the largest distances both ways (voxels), and the
+//! MZ/Ω volume ratio at γ = 0.1 (mixed DFker, k = 2, τ = 0.01, exact σ).
+
+use std::time::Instant;
+
+use medzone::builtin::BuiltinParams;
+use medzone::distance::{GridSpec, SignMode};
+use medzone::input::{InputOptions, Source};
+use medzone::medial::{self, MaMethod, Thinning};
+use medzone::pipeline::{self, ZoneConfig};
+use medzone::progress::NoProgress;
+use medzone::reference::{self, MaAccuracy};
+use medzone::zone::{DfkerMode, SigmaRule};
+
+const LAMBDA: f64 = MaMethod::DEFAULT_LAMBDA;
+const GAMMA: f64 = 0.1;
+const RESOLUTIONS: [u32; 2] = [96, 192];
+const MODES: [Thinning; 3] = [Thinning::Off, Thinning::Anchored, Thinning::Full];
+
+fn config(thinning: Thinning) -> ZoneConfig {
+    ZoneConfig {
+        ma: MaMethod::Feature { lambda: LAMBDA },
+        thinning,
+        dfker: DfkerMode::Mixed { k: 2.0 },
+        tau: 0.01,
+        sigma_rule: SigmaRule::Exact,
+        regularize: false,
+        kernel_grid: false,
+    }
+}
+
+/// Figures of one (shape, resolution, thinning mode).
+struct Row {
+    thinning: Thinning,
+    acc: MaAccuracy,
+    volume_ratio: f64,
+}
+
+/// Prepares `name` at `resolution` and measures every thinning mode.
+fn measure(name: &str, resolution: u32) -> Vec<Row> {
+    let opts = InputOptions { sign: SignMode::Auto, builtin: BuiltinParams::default() };
+    let source = Source::open(&format!("builtin:{name}"), &opts).unwrap();
+    let spec = GridSpec::with_resolution(source.bounds(), resolution, 4);
+    let h = spec.voxel_size;
+    let mut prep = pipeline::prepare(&source, spec, 3.0, config(Thinning::Off).ma, Thinning::Off, &NoProgress);
+    let marked = prep.ma.clone();
+    let mut rows: Vec<Row> = Vec::new();
+    for thinning in MODES {
+        let ma = medial::thin(&prep.field, &prep.domain, marked.clone(), thinning);
+        let same = ma == prep.ma;
+        prep.ma = ma;
+        prep.ma_set = medial::voxel_set(&prep.ma);
+        let acc = reference::accuracy(name, &prep.ma, h, LAMBDA).unwrap();
+        // The zone depends on the MA only: reuse it when thinning changed nothing.
+        let volume_ratio = match rows.last() {
+            Some(last) if same => last.volume_ratio,
+            _ => pipeline::zone(&prep, GAMMA, &config(thinning), &NoProgress).summary.volume_ratio,
+        };
+        rows.push(Row { thinning, acc, volume_ratio });
+    }
+    rows
+}
+
+/// Measures `name` at every resolution, prints its table rows, and returns
+/// the `Full` figures per resolution.
+fn run(name: &str) -> Vec<(u32, MaAccuracy)> {
+    let mut table = String::new();
+    let mut full = Vec::new();
+    for resolution in RESOLUTIONS {
+        let t = Instant::now();
+        let rows = measure(name, resolution);
+        let secs = t.elapsed().as_secs_f64();
+        for r in rows {
+            let a = &r.acc;
+            table += &format!(
+                "{name:<14} {resolution:>4} {:<9} {:>8} {:>8.4} {:>8.4} {:>8.2} {:>8.2} {:>10.4}   {} considered, {} pruned; {secs:.1} s\n",
+                r.thinning.name(),
+                a.ma_voxels,
+                a.within_one_voxel,
+                a.covered,
+                a.max_distance,
+                a.max_gap,
+                r.volume_ratio,
+                a.samples_considered,
+                a.samples_pruned,
+            );
+            if r.thinning == Thinning::Full {
+                full.push((resolution, r.acc));
+            }
+        }
+    }
+    eprint!(
+        "shape           res thinning    MA vox   within  covered  maxdist   maxgap  MZ/Ω γ=0.1   true-MA samples\n{table}"
+    );
+    full
+}
+
+/// The figures every shape meets (the 99 %), and the strict ones.
+fn check(name: &str, a: &MaAccuracy, resolution: u32, strict: bool) {
+    let at = format!("{name} at {resolution}³: {a:?}");
+    assert!(a.ma_voxels > 0, "{at}");
+    assert!(a.samples_considered > 0, "{at}");
+    assert!(a.within_one_voxel >= 0.99, "{at}");
+    assert!(a.covered >= 0.99, "{at}");
+    if strict {
+        assert_eq!(a.within_one_voxel, 1.0, "{at}");
+        assert_eq!(a.covered, 1.0, "{at}");
+    }
+}
+
+#[test]
+fn box_ma_is_accurate() {
+    for (res, a) in run("box") {
+        check("box", &a, res, true);
+        assert!(a.samples_pruned > 0);
+    }
+}
+
+/// Not strict: `Full` thinning leaves a few voxels off the lower cone (and
+/// the matching cone samples uncovered) near where it meets the axis, and
+/// erodes each cone's rim by about a voxel just past the λ-pruned band.
+/// Measured: within one voxel 1.0000 at 96³ and 0.9948 at 192³ (70 voxels,
+/// at most 1.64 voxels off, all of them marked by the feature rule);
+/// covered 0.9993 and 0.9997 (largest gap 1.68 voxels). `Anchored` covers
+/// everything but keeps the thick tube around the axis (within one voxel
+/// 0.18 and 0.09), so it is no alternative. Asserted: the 99 % figures,
+/// coverage ≥ 99.9 %, and no MA voxel or considered sample farther than 2
+/// voxels from the other.
+#[test]
+fn cylinder_ma_is_accurate() {
+    for (res, a) in run("cylinder") {
+        check("cylinder", &a, res, false);
+        assert!(a.covered >= 0.999, "cylinder at {res}³: {a:?}");
+        assert!(a.max_distance <= 2.0 && a.max_gap <= 2.0, "cylinder at {res}³: {a:?}");
+        assert!(a.samples_pruned > 0);
+    }
+}
+
+#[test]
+fn torus_ma_is_accurate() {
+    for (res, a) in run("torus") {
+        check("torus", &a, res, true);
+        assert_eq!(a.samples_pruned, 0);
+    }
+}
+
+#[test]
+fn hollow_sphere_ma_is_accurate() {
+    for (res, a) in run("hollow-sphere") {
+        check("hollow-sphere", &a, res, true);
+        assert_eq!(a.samples_pruned, 0);
+    }
+}
+
+#[test]
+fn capsule_ma_is_accurate() {
+    for (res, a) in run("capsule") {
+        check("capsule", &a, res, true);
+        assert_eq!(a.samples_pruned, 0);
+    }
+}
