@@ -639,6 +639,8 @@ struct RunReport {
     domain_voxels: u64,
     domain_betti: topology::Betti,
     ma_points: usize,
+    /// Against the closed-form medial axis, for builtins that have one.
+    ma_accuracy: Option<medzone::reference::MaAccuracy>,
     zones: Vec<ZoneReport>,
 }
 
@@ -771,6 +773,12 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
             domain_voxels: prep.domain.len(),
             domain_betti: prep.domain_betti,
             ma_points: prep.ma.len(),
+            ma_accuracy: match (&source, cfg.ma) {
+                (Source::Builtin { name, .. }, MaMethod::Feature { lambda }) => {
+                    medzone::reference::accuracy(name, &prep.ma, spec.voxel_size, lambda)
+                }
+                _ => None,
+            },
             zones,
         };
         let text = serde_json::to_string_pretty(&report)?;

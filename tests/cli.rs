@@ -159,6 +159,10 @@ fn family_files_report_and_topology() {
     for key in ["stage_seconds", "peak_rss_bytes", "ma_points", "domain_voxels", "df_active_voxels", "domain_betti", "zones"] {
         assert!(r.get(key).is_some(), "report lacks {key}");
     }
+    // The torus has a known medial axis: its figures are in the report.
+    let acc = &r["ma_accuracy"];
+    assert_eq!(acc["ma_voxels"], r["ma_points"]);
+    assert!(acc["within_one_voxel"].as_f64().unwrap() >= 0.99 && acc["covered"].as_f64().unwrap() >= 0.99, "{acc}");
     let zones = r["zones"].as_array().unwrap();
     assert_eq!(zones.len(), 3);
     assert_eq!(zones[0]["gamma"], 0.2);
