@@ -1,11 +1,20 @@
 //! Stage benchmarks (criterion): BVH build, narrow-band distance of a mesh
-//! and of an analytic field. Throughput is in triangles or active voxels.
+//! and of an analytic field, medial-axis extraction and thinning, the kernel
+//! search per voxel against MA sets of several sizes, and VDB writing.
+//! Throughput is in triangles, voxels, queries or bytes.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use medzone::distance::{field_sdf, mesh_sdf, FnField, GridSpec, MeshDistance, SignMode};
 use medzone::geom::Aabb;
 use medzone::progress::NoProgress;
+use medzone::builtin::BuiltinParams;
+use medzone::input::{InputOptions, Source};
+use medzone::medial::{self, InteriorField, MaMethod, Thinning};
 use medzone::testmesh::icosphere;
+use medzone::vdb::{self, Codec, Grid, GridClass, Transform, WriteOptions};
+use medzone::voxelset::VoxelSet;
+use medzone::zone::BallTree;
+use rand::{Rng, SeedableRng};
 
 fn bvh_build(c: &mut Criterion) {
     let mut g = c.benchmark_group("bvh_build");
@@ -46,5 +55,68 @@ fn field_distance(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bvh_build, band_distance, field_distance);
+/// The torus builtin at 96³, prepared up to its interior field.
+fn torus_field() -> (Source, medzone::tree::Tree, VoxelSet, InteriorField) {
+    let opts = InputOptions { sign: SignMode::Auto, builtin: BuiltinParams::default() };
+    let source = Source::open("builtin:torus", &opts).unwrap();
+    let spec = GridSpec::with_resolution(source.bounds(), 96, 4);
+    let (tree, _) = source.level_set(&spec, 3.0, &NoProgress);
+    let domain = VoxelSet::inside_of(&tree);
+    let field = InteriorField::compute(&source, &domain, &spec);
+    (source, tree, domain, field)
+}
+
+fn medial_axis(c: &mut Criterion) {
+    let mut g = c.benchmark_group("medial_axis");
+    g.sample_size(10);
+    let (_, tree, domain, field) = torus_field();
+    g.throughput(Throughput::Elements(domain.len()));
+    g.bench_function("extract_feature_torus_96", |b| {
+        b.iter(|| medial::extract(&field, &tree, MaMethod::Feature { lambda: 2.0 }))
+    });
+    let marked = medial::extract(&field, &tree, MaMethod::Feature { lambda: 2.0 });
+    g.bench_function("thin_full_torus_96", |b| b.iter(|| medial::thin(&field, &domain, marked.clone(), Thinning::Full)));
+    g.finish();
+}
+
+fn pmc(c: &mut Criterion) {
+    let mut g = c.benchmark_group("pmc_per_voxel");
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+    let queries: Vec<glam::DVec3> =
+        (0..4096).map(|_| glam::DVec3::new(rng.random(), rng.random(), rng.random()) * 2.0 - glam::DVec3::ONE).collect();
+    g.throughput(Throughput::Elements(queries.len() as u64));
+    for n in [1_000usize, 10_000, 100_000] {
+        let pos: Vec<glam::DVec3> =
+            (0..n).map(|_| glam::DVec3::new(rng.random(), rng.random(), rng.random()) * 2.0 - glam::DVec3::ONE).collect();
+        let radii: Vec<f64> = (0..n).map(|_| rng.random::<f64>() * 0.3).collect();
+        let tree = BallTree::new(pos, radii);
+        g.bench_with_input(BenchmarkId::new("max_reach", n), &tree, |b, t| {
+            b.iter(|| queries.iter().map(|p| t.max_reach(*p)).fold(f64::NEG_INFINITY, f64::max))
+        });
+    }
+    g.finish();
+}
+
+fn vdb_write(c: &mut Criterion) {
+    let mut g = c.benchmark_group("vdb_write");
+    g.sample_size(10);
+    let (_, tree, _, _) = torus_field();
+    let grid = Grid { name: "df".into(), class: GridClass::LevelSet, transform: Transform::uniform(0.03), tree, metadata: vec![] };
+    for (name, codec) in [("none", Codec::None), ("zip", Codec::Zip), ("blosc", Codec::Blosc)] {
+        let opts = WriteOptions { codec, ..WriteOptions::default() };
+        let mut probe = std::io::Cursor::new(Vec::new());
+        vdb::write_to(&mut probe, &[&grid], &opts).unwrap();
+        g.throughput(Throughput::Bytes(probe.into_inner().len() as u64));
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                let mut w = std::io::Cursor::new(Vec::new());
+                vdb::write_to(&mut w, &[&grid], &opts).unwrap();
+                w
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bvh_build, band_distance, field_distance, medial_axis, pmc, vdb_write);
 criterion_main!(benches);

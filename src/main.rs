@@ -126,7 +126,7 @@ struct SdfArgs {
     #[command(flatten)]
     solid: SolidArgs,
     /// Compression of leaf buffers.
-    #[arg(long, value_enum, default_value_t = CodecArg::Zip)]
+    #[arg(long, value_enum, default_value_t = CodecArg::Blosc)]
     codec: CodecArg,
 }
 
@@ -824,7 +824,7 @@ fn demo(ui: &Ui, output: &Path) -> Result<()> {
             half_width: 3.0,
             sign: SignArg::Auto,
             solid: SolidArgs { alpha: 1.0, fin_thickness: BuiltinParams::default().fin_thickness },
-            codec: CodecArg::Zip,
+            codec: CodecArg::Blosc,
         },
         zone: ZoneArgs {
             ma: MaArg::Feature,
