@@ -378,15 +378,10 @@ fn grid_spec(source: &Source, sampling: &Sampling, half_width: f64) -> Result<Gr
     Ok(spec)
 }
 
-fn level_set_grid(name: &str, tree: Tree, h: f64, mut metadata: Vec<(String, MetaValue)>) -> Grid {
+/// A grid with the uniform transform of voxel size `h` and our version in its metadata.
+fn grid(name: &str, class: GridClass, tree: Tree, h: f64, mut metadata: Vec<(String, MetaValue)>) -> Grid {
     metadata.push(("medzone_version".into(), MetaValue::String(env!("CARGO_PKG_VERSION").into())));
-    Grid {
-        name: name.to_string(),
-        class: GridClass::LevelSet,
-        transform: Transform::uniform(h),
-        tree,
-        metadata,
-    }
+    Grid { name: name.to_string(), class, transform: Transform::uniform(h), tree, metadata }
 }
 
 fn sdf(ui: &Ui, a: &SdfArgs) -> Result<()> {
@@ -406,7 +401,7 @@ fn sdf(ui: &Ui, a: &SdfArgs) -> Result<()> {
     let t2 = Instant::now();
     let mut meta = source.metadata();
     meta.push(("medzone_half_width".into(), MetaValue::Double(a.half_width)));
-    let grid = level_set_grid("df", tree, spec.voxel_size, meta);
+    let grid = grid("df", GridClass::LevelSet, tree, spec.voxel_size, meta);
     vdb::write_file(&a.output, &[&grid], &WriteOptions { codec: codec(a.codec), ..WriteOptions::default() })
         .with_context(|| format!("writing {}", a.output.display()))?;
     let t3 = Instant::now();
@@ -658,15 +653,13 @@ fn write_zone_file(
     let mut meta = base_meta.to_vec();
     meta.extend(zone_metadata(cfg, z.gamma));
     let h = prep.spec.voxel_size;
-    let mz = level_set_grid("mz", z.level_set, h, meta.clone());
-    let df = level_set_grid("df", prep.level_set.clone(), h, meta.clone());
-    let mut ma_grid = level_set_grid("ma", ma.clone(), h, meta.clone());
-    ma_grid.class = GridClass::Unknown;
-    let mut grids = vec![mz, df, ma_grid];
+    let mut grids = vec![
+        grid("mz", GridClass::LevelSet, z.level_set, h, meta.clone()),
+        grid("df", GridClass::LevelSet, prep.level_set.clone(), h, meta.clone()),
+        grid("ma", GridClass::Unknown, ma.clone(), h, meta.clone()),
+    ];
     if let Some(k) = z.kernel {
-        let mut g = level_set_grid("mz_kernel", k, h, meta);
-        g.class = GridClass::FogVolume;
-        grids.push(g);
+        grids.push(grid("mz_kernel", GridClass::FogVolume, k, h, meta));
     }
     let refs: Vec<&Grid> = grids.iter().collect();
     vdb::write_file(path, &refs, &WriteOptions { codec: codec_, ..WriteOptions::default() })
