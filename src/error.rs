@@ -17,17 +17,6 @@ pub enum Error {
     /// Writing or reading a VDB file failed.
     #[error(transparent)]
     Vdb(#[from] VdbError),
-    /// A parameter is out of range or inconsistent with the input.
-    #[error("invalid parameter: {0}")]
-    Parameter(String),
-    /// Any other I/O failure, with the path it concerns.
-    #[error("{path}: {source}")]
-    Io {
-        /// The file or folder.
-        path: std::path::PathBuf,
-        /// The underlying error.
-        source: std::io::Error,
-    },
 }
 
 /// Shorthand for results of medzone operations.
