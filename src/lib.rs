@@ -8,6 +8,7 @@ pub mod medial;
 pub mod mesh;
 pub mod pipeline;
 pub mod reference;
+pub mod store;
 pub mod progress;
 #[cfg(test)]
 mod test_rng;
