@@ -652,17 +652,7 @@ mod tests {
 
     /// The voxels of the box `lo..=hi` where `f` holds.
     fn raster(lo: Coord, hi: Coord, mut f: impl FnMut(i32, i32, i32) -> bool) -> VoxelSet {
-        let mut s = VoxelSet::new();
-        for x in lo[0]..=hi[0] {
-            for y in lo[1]..=hi[1] {
-                for z in lo[2]..=hi[2] {
-                    if f(x, y, z) {
-                        s.insert([x, y, z]);
-                    }
-                }
-            }
-        }
-        s
+        VoxelSet::from_fn(lo, hi, |c| f(c[0], c[1], c[2]))
     }
 
     fn shifted(s: &VoxelSet, t: Coord) -> VoxelSet {
