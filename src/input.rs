@@ -56,8 +56,19 @@ impl Source {
             return Ok(Source::Builtin { name: name.to_string(), params: opts.builtin.clone(), solid });
         }
         let path = PathBuf::from(spec);
-        let loaded = mesh::load(&path)?;
-        let closed = mesh::edge_report(&loaded.mesh).is_closed_manifold();
+        let mut loaded = mesh::load(&path)?;
+        let mut closed = mesh::edge_report(&loaded.mesh).is_closed_manifold();
+        if closed {
+            let folds = mesh::folded_edges(&loaded.mesh);
+            if folds > 0 {
+                closed = false;
+                if opts.sign == SignMode::Auto {
+                    loaded.warnings.push(format!(
+                        "mesh folds back on itself at {folds} edges (adjacent triangles facing opposite ways); the sign will use the generalized winding number"
+                    ));
+                }
+            }
+        }
         let distance = MeshDistance::new(&loaded.mesh.vertices, &loaded.mesh.triangles, opts.sign, closed);
         Ok(Source::Mesh { path, loaded, distance })
     }

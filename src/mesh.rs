@@ -746,6 +746,25 @@ pub fn edge_report(mesh: &Mesh) -> EdgeReport {
     report
 }
 
+/// Edges where the two triangles fold back onto each other (their normals
+/// nearly opposite, dihedral angle under about 18°): the sign of such a
+/// closed mesh is not safe with pseudo-normals, as happens when noise flips
+/// small triangles.
+pub fn folded_edges(mesh: &Mesh) -> usize {
+    let mut by_edge: std::collections::HashMap<(u32, u32), Vec<usize>> = std::collections::HashMap::new();
+    for (i, t) in mesh.triangles.iter().enumerate() {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            by_edge.entry((a.min(b), a.max(b))).or_default().push(i);
+        }
+    }
+    let normal = |i: usize| {
+        let [a, b, c] = mesh.triangle(i);
+        (b - a).cross(c - a).normalize_or_zero()
+    };
+    by_edge.values().filter(|f| f.len() == 2 && normal(f[0]).dot(normal(f[1])) < -0.95).count()
+}
+
 // ---------------------------------------------------------------- polygonize
 
 /// The six Kuhn tetrahedra of a cube around its diagonal 0–7, each listed in
@@ -1064,6 +1083,20 @@ mod tests {
         facet normal 0 0 0\n outer loop\n  vertex 0 0 0\n  vertex 1 0 0\n  vertex 0 0 1\n endloop\nendfacet\n\
         facet normal 0 0 0\n outer loop\n  vertex 0 0 0\n  vertex 0 1 0\n  vertex 1 0 0\n endloop\nendfacet\n\
         endsolid tetra\n";
+
+    #[test]
+    fn folds_are_found() {
+        // A closed tetrahedron has none; pushing one vertex through the
+        // opposite face folds the three triangles around it back.
+        let v = vec![DVec3::ZERO, DVec3::X, DVec3::Y, DVec3::Z];
+        let t = vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]];
+        let mut m = Mesh { vertices: v, triangles: t };
+        assert_eq!(folded_edges(&m), 0);
+        let sphere = polygonize(&|p: DVec3| p.length() - 1.0, Aabb::new(DVec3::splat(-1.0), DVec3::splat(1.0)), 0.1);
+        assert_eq!(folded_edges(&sphere), 0);
+        m.vertices[3] = DVec3::new(0.25, 0.25, -0.001);
+        assert!(folded_edges(&m) >= 1);
+    }
 
     #[test]
     fn stl_round_trip() {
