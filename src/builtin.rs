@@ -898,7 +898,7 @@ fn truncated_icosahedron() -> (Vec<Primitive>, Vec<DVec3>) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::test_rng::Rng;
+    use crate::test_util::Rng;
 
     /// Test helpers on the shared generator.
     trait Draw {

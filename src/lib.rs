@@ -11,7 +11,7 @@ pub mod reference;
 pub mod store;
 pub mod progress;
 #[cfg(test)]
-mod test_rng;
+mod test_util;
 pub mod testmesh;
 pub mod thinning;
 pub mod topology;

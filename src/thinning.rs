@@ -599,7 +599,7 @@ mod tests {
     use std::collections::VecDeque;
 
     use super::*;
-    use crate::test_rng::Rng;
+    use crate::test_util::{ball, raster, Rng};
     use crate::topology::{betti, Betti};
 
 
@@ -608,9 +608,6 @@ mod tests {
         Betti { b0, b1, b2 }
     }
 
-    fn raster(lo: Coord, hi: Coord, mut f: impl FnMut(i32, i32, i32) -> bool) -> VoxelSet {
-        VoxelSet::from_fn(lo, hi, |c| f(c[0], c[1], c[2]))
-    }
 
     fn bit(d: [i32; 3]) -> u32 {
         1 << ((d[0] + 1) * 9 + (d[1] + 1) * 3 + (d[2] + 1))
@@ -868,14 +865,6 @@ mod tests {
         t
     }
 
-    fn ball(c: [f64; 3], r: f64) -> VoxelSet {
-        let lo = c.map(|v| (v - r).floor() as i32 - 1);
-        let hi = c.map(|v| (v + r).ceil() as i32 + 1);
-        raster(lo, hi, |x, y, z| {
-            let d = [x as f64 - c[0], y as f64 - c[1], z as f64 - c[2]];
-            d[0] * d[0] + d[1] * d[1] + d[2] * d[2] <= r * r
-        })
-    }
 
     fn random_solid(rng: &mut Rng, kind: u64) -> VoxelSet {
         let o = [0; 3].map(|_: i32| (rng.next() % 20) as i32 - 10);

@@ -645,28 +645,16 @@ impl Complement {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::test_rng::Rng;
+    use crate::test_util::{ball, raster, Rng};
     use std::collections::{HashSet, VecDeque};
 
     // --- fixtures -----------------------------------------------------------
 
-    /// The voxels of the box `lo..=hi` where `f` holds.
-    fn raster(lo: Coord, hi: Coord, mut f: impl FnMut(i32, i32, i32) -> bool) -> VoxelSet {
-        VoxelSet::from_fn(lo, hi, |c| f(c[0], c[1], c[2]))
-    }
 
     fn shifted(s: &VoxelSet, t: Coord) -> VoxelSet {
         s.iter().map(|c| [c[0] + t[0], c[1] + t[1], c[2] + t[2]]).collect()
     }
 
-    fn ball(c: [f64; 3], r: f64) -> VoxelSet {
-        let lo = c.map(|v| (v - r).floor() as i32 - 1);
-        let hi = c.map(|v| (v + r).ceil() as i32 + 1);
-        raster(lo, hi, |x, y, z| {
-            let d = [x as f64 - c[0], y as f64 - c[1], z as f64 - c[2]];
-            d[0] * d[0] + d[1] * d[1] + d[2] * d[2] <= r * r
-        })
-    }
 
     fn b(b0: u64, b1: u64, b2: u64) -> Betti {
         Betti { b0, b1, b2 }

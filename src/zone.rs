@@ -522,7 +522,7 @@ impl Field for ZoneField<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::test_rng::Rng;
+    use crate::test_util::Rng;
 
     #[test]
     fn dfker_hand_values() {
