@@ -14,7 +14,7 @@ use medzone::distance::{GridSpec, SignMode};
 use medzone::input::{InputOptions, Source, BUILTIN_PREFIX};
 use medzone::medial::{MaMethod, Thinning};
 use medzone::mesh;
-use medzone::pipeline::{self, Prepared, ZoneConfig, ZoneSummary};
+use medzone::pipeline::{self, ZoneConfig, ZoneSummary};
 use medzone::progress::{NoProgress, Progress};
 use medzone::topology;
 use medzone::vdb::{self, Codec, Grid, GridClass, MetaValue, Transform, WriteOptions};
@@ -641,27 +641,27 @@ struct RunReport {
 
 /// Writes one family member: `mz`, `df`, `ma` (and `mz_kernel`).
 #[allow(clippy::too_many_arguments)]
+/// Writes one family member: `mz` (and `mz_kernel`) of this γ beside the
+/// shared `df` and `ma` grids, which are built once per run and only get
+/// this γ's metadata.
 fn write_zone_file(
     path: &Path,
-    prep: &Prepared,
+    h: f64,
     z: pipeline::ZoneResult,
-    ma: &Tree,
-    base_meta: &[(String, MetaValue)],
-    cfg: &ZoneConfig,
+    shared: &mut [Grid; 2],
+    meta: Vec<(String, MetaValue)>,
     codec_: Codec,
 ) -> Result<()> {
-    let mut meta = base_meta.to_vec();
-    meta.extend(zone_metadata(cfg, z.gamma));
-    let h = prep.spec.voxel_size;
-    let mut grids = vec![
-        grid("mz", GridClass::LevelSet, z.level_set, h, meta.clone()),
-        grid("df", GridClass::LevelSet, prep.level_set.clone(), h, meta.clone()),
-        grid("ma", GridClass::Unknown, ma.clone(), h, meta.clone()),
-    ];
-    if let Some(k) = z.kernel {
-        grids.push(grid("mz_kernel", GridClass::FogVolume, k, h, meta));
+    let version = ("medzone_version".to_string(), MetaValue::String(env!("CARGO_PKG_VERSION").into()));
+    for g in shared.iter_mut() {
+        g.metadata = meta.clone();
+        g.metadata.push(version.clone());
     }
-    let refs: Vec<&Grid> = grids.iter().collect();
+    let mut own = vec![grid("mz", GridClass::LevelSet, z.level_set, h, meta.clone())];
+    if let Some(k) = z.kernel {
+        own.push(grid("mz_kernel", GridClass::FogVolume, k, h, meta));
+    }
+    let refs: Vec<&Grid> = [&own[0], &shared[0], &shared[1]].into_iter().chain(own.iter().skip(1)).collect();
     vdb::write_file(path, &refs, &WriteOptions { codec: codec_, ..WriteOptions::default() })
         .with_context(|| format!("writing {}", path.display()))
 }
@@ -698,7 +698,11 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
     ));
     let mut base_meta = source.metadata();
     base_meta.push(("medzone_half_width".into(), MetaValue::Double(c.half_width)));
-    let ma = pipeline::ma_tree(&prep);
+    let h = spec.voxel_size;
+    let mut shared = [
+        grid("df", GridClass::LevelSet, prep.level_set.clone(), h, vec![]),
+        grid("ma", GridClass::Unknown, pipeline::ma_tree(&prep), h, vec![]),
+    ];
     let mut zones = Vec::new();
     let mut stage_seconds: std::collections::BTreeMap<String, f64> = prep.timings.iter().cloned().collect();
     let mut zone_secs = 0.0;
@@ -713,7 +717,9 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         zone_secs += tz.elapsed().as_secs_f64();
         let summary = z.summary.clone();
         let tw = Instant::now();
-        write_zone_file(&path, &prep, z, &ma, &base_meta, &cfg, codec(c.codec))?;
+        let mut meta = base_meta.clone();
+        meta.extend(zone_metadata(&cfg, g));
+        write_zone_file(&path, h, z, &mut shared, meta, codec(c.codec))?;
         write_secs += tw.elapsed().as_secs_f64();
         let flag = if summary.betti_matches_domain { "" } else { "  <-- Betti differs from the domain" };
         ui.say(format!(
