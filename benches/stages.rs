@@ -72,10 +72,10 @@ fn medial_axis(c: &mut Criterion) {
     let (_, tree, domain, field) = torus_field();
     g.throughput(Throughput::Elements(domain.len()));
     g.bench_function("extract_feature_torus_96", |b| {
-        b.iter(|| medial::extract(&field, &tree, MaMethod::Feature { lambda: 2.0 }))
+        b.iter(|| medial::extract(&field, &tree, MaMethod::feature(2.0)))
     });
-    let marked = medial::extract(&field, &tree, MaMethod::Feature { lambda: 2.0 });
-    g.bench_function("thin_full_torus_96", |b| b.iter(|| medial::thin(&field, &domain, marked.clone(), Thinning::Full)));
+    let marked = medial::extract(&field, &tree, MaMethod::feature(2.0));
+    g.bench_function("thin_full_torus_96", |b| b.iter(|| medial::thin(&field, &domain, marked.clone(), Thinning::Full, 2.0)));
     g.finish();
 }
 

@@ -153,6 +153,11 @@ struct ZoneArgs {
     /// Pruning length λ of the feature rule, in voxels.
     #[arg(long, default_value_t = MaMethod::DEFAULT_LAMBDA)]
     lambda: f64,
+    /// Boundary noise amplitude ε the input is known to carry, in voxels
+    /// (e.g. scan noise): the feature rule then ignores closest-point jumps
+    /// up to 4·√(ε·depth) that such noise causes. 0 = exact input.
+    #[arg(long, default_value_t = 0.0, value_name = "EPS")]
+    noise: f64,
     /// Threshold of the laplacian rule (voxel units; a small negative number).
     #[arg(long, default_value_t = MaMethod::DEFAULT_LAPLACIAN_THRESHOLD, allow_hyphen_values = true)]
     laplacian_threshold: f64,
@@ -542,7 +547,10 @@ fn zone_config(z: &ZoneArgs) -> Result<ZoneConfig> {
             if !(z.lambda >= 0.0 && z.lambda.is_finite()) {
                 bail!("--lambda must be a non-negative number of voxels");
             }
-            MaMethod::Feature { lambda: z.lambda }
+            if !(z.noise >= 0.0 && z.noise.is_finite()) {
+                bail!("--noise must be a non-negative number of voxels");
+            }
+            MaMethod::Feature { lambda: z.lambda, noise: z.noise }
         }
         MaArg::Laplacian => MaMethod::Laplacian { threshold: z.laplacian_threshold },
     };
@@ -587,6 +595,10 @@ fn zone_metadata(cfg: &ZoneConfig, gamma: f64) -> Vec<(String, MetaValue)> {
             },
             MetaValue::Double(cfg.ma.parameter()),
         ),
+        ("medzone_noise".into(), MetaValue::Double(match cfg.ma {
+            MaMethod::Feature { noise, .. } => noise,
+            MaMethod::Laplacian { .. } => 0.0,
+        })),
         ("medzone_thin".into(), MetaValue::String(cfg.thinning.name().into())),
         ("medzone_dfker".into(), MetaValue::String(cfg.dfker.name().into())),
         ("medzone_gamma".into(), MetaValue::Double(gamma)),
@@ -773,7 +785,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
             domain_betti: prep.domain_betti,
             ma_points: prep.ma.len(),
             ma_accuracy: match (&source, cfg.ma) {
-                (Source::Builtin { name, .. }, MaMethod::Feature { lambda }) => {
+                (Source::Builtin { name, .. }, MaMethod::Feature { lambda, .. }) => {
                     medzone::reference::accuracy(name, &prep.ma, spec.voxel_size, lambda)
                 }
                 _ => None,
@@ -828,6 +840,7 @@ fn demo(ui: &Ui, output: &Path) -> Result<()> {
         zone: ZoneArgs {
             ma: MaArg::Feature,
             lambda: MaMethod::DEFAULT_LAMBDA,
+            noise: 0.0,
             laplacian_threshold: MaMethod::DEFAULT_LAPLACIAN_THRESHOLD,
             thin: ThinArg::Full,
             dfker: DfkerArg::Mixed,

@@ -10,6 +10,12 @@
 //!   |c(p) − c(q)| > λ·h (the λ-medial-axis idea of Chazal & Lieutier,
 //!   2005), keeping of the two the voxel nearer the bisector of c(p) and
 //!   c(q), i.e. the one with the smaller | |x − c(p)| − |x − c(q)| |.
+//!   With a declared boundary noise ε (voxels, default 0) the length is
+//!   max(λ, 4·√(ε·DF(p)))·h: on a surface moved by up to ε along its normal,
+//!   a point at depth d can see its closest point anywhere within
+//!   2·√(ε·d) of the clean one (a foot at lateral offset ρ is farther by
+//!   ρ²/2d and can win only while that is ≤ 2ε), so two neighbours' feet can
+//!   jump by up to 4·√(ε·d) without any ridge between them.
 //! - **laplacian** (the thesis' rule, kept for comparison): the 7-point
 //!   Laplacian l = (Σ₆ DF(q) − 6·DF(p)) / h is below a threshold.
 //!
@@ -112,6 +118,8 @@ pub enum MaMethod {
     Feature {
         /// Pruning length in voxels.
         lambda: f64,
+        /// Declared boundary noise amplitude ε in voxels (0: exact input).
+        noise: f64,
     },
     /// 7-point Laplacian of DF (in voxel units) below `threshold`.
     Laplacian {
@@ -137,8 +145,25 @@ impl MaMethod {
     /// The method's parameter (λ or threshold).
     pub fn parameter(&self) -> f64 {
         match *self {
-            MaMethod::Feature { lambda } => lambda,
+            MaMethod::Feature { lambda, .. } => lambda,
             MaMethod::Laplacian { threshold } => threshold,
+        }
+    }
+
+    /// The feature rule with λ and no declared noise.
+    pub fn feature(lambda: f64) -> Self {
+        MaMethod::Feature { lambda, noise: 0.0 }
+    }
+
+    /// Tolerance (voxels) of the nested-spur pruning after full thinning
+    /// ([`crate::thinning::prune_spurs`]): ¾λ for the feature rule (a branch
+    /// whose balls stick out of the other medial balls by less than that
+    /// goes; ¾ measured on noisy meshes: ½λ leaves noise spurs, λ gains
+    /// nothing more), 0 for the Laplacian (only exactly nested spurs).
+    pub fn spur_tolerance(&self) -> f64 {
+        match *self {
+            MaMethod::Feature { lambda, .. } => 0.75 * lambda,
+            MaMethod::Laplacian { .. } => 0.0,
         }
     }
 }
@@ -176,7 +201,7 @@ pub fn extract(field: &InteriorField, level_set: &Tree, method: MaMethod) -> Vec
             for n in b.inside.iter_ones() {
                 let c = [b.origin[0] + (n >> 6) as i32, b.origin[1] + ((n >> 3) & 7) as i32, b.origin[2] + (n & 7) as i32];
                 let medial = match method {
-                    MaMethod::Feature { lambda } => feature_medial(field, c, b.closest[n], lambda * h),
+                    MaMethod::Feature { lambda, noise } => feature_medial(field, c, b.closest[n], lambda, noise),
                     MaMethod::Laplacian { threshold } => {
                         let f = b.df[n] as f64;
                         let sum: f64 = FACE
@@ -210,9 +235,13 @@ pub fn extract(field: &InteriorField, level_set: &Tree, method: MaMethod) -> Vec
 
 /// The feature rule at voxel `c` (closest point `cp`): medial when some face
 /// neighbour pair diverges and `c` is the pair's voxel nearer the bisector.
-fn feature_medial(field: &InteriorField, c: Coord, cp: [f32; 3], lambda_world: f64) -> bool {
+/// `lambda` and `noise` in voxels.
+fn feature_medial(field: &InteriorField, c: Coord, cp: [f32; 3], lambda: f64, noise: f64) -> bool {
+    let h = field.spec.voxel_size;
     let p = field.spec.world(c);
     let cp = v3(cp);
+    let depth = (p - cp).length() / h;
+    let lambda_world = lambda.max(4.0 * (noise * depth).sqrt()) * h;
     for d in FACE {
         let qc = add(c, d);
         let Some((_, cq)) = field.get(qc) else { continue };
@@ -240,7 +269,9 @@ pub enum Thinning {
     /// it Ω's topology (Betti numbers equal by construction).
     Anchored,
     /// `Anchored`, then the marked voxels are thinned too, keeping curve end
-    /// points and surface points: a thinner axis with the same topology.
+    /// points and surface points, and nested spurs are pruned
+    /// ([`crate::thinning::prune_spurs`]): a thinner axis with the same
+    /// topology.
     Full,
 }
 
@@ -256,8 +287,16 @@ impl Thinning {
 }
 
 /// Applies `thinning` to the marked points: the MA points of the result,
-/// carrying DF from `field`.
-pub fn thin(field: &InteriorField, domain: &VoxelSet, marked: Vec<MaPoint>, thinning: Thinning) -> Vec<MaPoint> {
+/// carrying DF from `field`. `spur_tolerance` (voxels) is the slack of the
+/// nested-spur pruning that ends [`Thinning::Full`] (see
+/// [`MaMethod::spur_tolerance`]); it is repeated until no spur is left.
+pub fn thin(
+    field: &InteriorField,
+    domain: &VoxelSet,
+    marked: Vec<MaPoint>,
+    thinning: Thinning,
+    spur_tolerance: f64,
+) -> Vec<MaPoint> {
     let protect = match thinning {
         Thinning::Off => return marked,
         Thinning::Anchored => crate::thinning::Protect::Anchors,
@@ -265,7 +304,17 @@ pub fn thin(field: &InteriorField, domain: &VoxelSet, marked: Vec<MaPoint>, thin
     };
     let anchors = voxel_set(&marked);
     let df = |c: Coord| field.get(c).map_or(0.0, |(d, _)| d);
-    let set = crate::thinning::thin(domain, &anchors, &df, protect);
+    let mut set = crate::thinning::thin(domain, &anchors, &df, protect);
+    if thinning == Thinning::Full {
+        let h = field.spec.voxel_size as f32;
+        loop {
+            let (pruned, stats) = crate::thinning::prune_spurs(&set, &|c| df(c) / h, spur_tolerance);
+            set = pruned;
+            if stats.voxels == 0 {
+                break;
+            }
+        }
+    }
     set.iter()
         .map(|c| {
             let (d, _) = field.get(c).expect("thinned voxel lies in the domain");

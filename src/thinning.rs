@@ -326,6 +326,130 @@ pub fn thin_with_stats(
     Thinned { set, stats }
 }
 
+/// Counters from [`prune_spurs`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct PruneStats {
+    /// Curve end points examined.
+    pub ends: u64,
+    /// Branches removed.
+    pub branches: u64,
+    /// Voxels removed.
+    pub voxels: u64,
+}
+
+/// The 27-bit neighbourhood of `c` in `set` (bit `9·(dx+1) + 3·(dy+1) + (dz+1)`).
+fn set_neighbourhood(set: &VoxelSet, c: Coord) -> u32 {
+    let mut m = 0;
+    for j in 0..27u32 {
+        let d = [(j / 9) as i32 - 1, ((j / 3) % 3) as i32 - 1, (j % 3) as i32 - 1];
+        if set.contains([c[0] + d[0], c[1] + d[1], c[2] + d[2]]) {
+            m |= 1 << j;
+        }
+    }
+    m
+}
+
+/// Removes *nested spurs* of a thinned set: curve branches whose medial
+/// balls all lie inside the union of the other medial balls, up to `slack`.
+///
+/// A branch starts at a curve end point `e` (one 26-neighbour, or two that
+/// touch each other) and grows by geodesic layers (the unvisited neighbours
+/// of the previous layer) while a layer is one voxel or two adjacent ones;
+/// it stops at the first layer that is not (a junction, or a sheet). The
+/// last curve-like layer touches the junction and stays, unless it is the
+/// end itself (a twig of one voxel). The branch is
+/// removed when every voxel `v` on it has `df(v) ≤ max_m (df(m) − |v − m|)
+/// + slack` over the voxels `m` of the set off the branch, that is when its
+/// ball `B(v, df(v))` lies in the union of the other balls grown by `slack`:
+/// the branch adds next to nothing to the shape the medial balls describe.
+/// Such spurs are what a boundary bump grows (the ball of a bump's branch
+/// slides inwards into the parent's balls); branches that carry shape (a
+/// limb, a tapering fin, a tube of constant `df`) stick out at their far end
+/// and stay. Free curves (no junction) always stay. Removal goes from the
+/// end inwards and deletes simple points only, so the topology is kept.
+/// Coordinates, `df` and `slack` are in voxels. One pass; callers repeat it
+/// while it removes something.
+pub fn prune_spurs(set: &VoxelSet, df: &dyn Fn(Coord) -> f32, slack: f64) -> (VoxelSet, PruneStats) {
+    let mut out = set.clone();
+    let mut stats = PruneStats::default();
+    let voxels: Vec<Coord> = set.iter().collect();
+    let balls = crate::zone::BallTree::new(
+        voxels.iter().map(|c| glam::DVec3::new(c[0] as f64, c[1] as f64, c[2] as f64)).collect(),
+        voxels.iter().map(|&c| df(c) as f64).collect(),
+    );
+    let ends: Vec<Coord> = set
+        .iter()
+        .filter(|&c| {
+            let n = set_neighbourhood(set, c) & N26_STAR;
+            n.count_ones() == 1 || (n.count_ones() == 2 && grow(n & n.wrapping_neg(), n, dilate26) == n)
+        })
+        .collect();
+    let nbrs = |c: Coord| {
+        let n = set_neighbourhood(set, c) & N26_STAR;
+        (0..27u32).filter(move |j| n >> j & 1 == 1).map(move |j| [c[0] + (j / 9) as i32 - 1, c[1] + ((j / 3) % 3) as i32 - 1, c[2] + (j % 3) as i32 - 1])
+    };
+    let adjacent = |a: Coord, b: Coord| (0..3).all(|k| (a[k] - b[k]).abs() <= 1);
+    // A layer continues a curve when it is one voxel or two adjacent ones.
+    let curve_like = |l: &[Coord]| l.len() == 1 || (l.len() == 2 && adjacent(l[0], l[1]));
+    for e in ends {
+        stats.ends += 1;
+        // Walk from the end by geodesic layers while they stay curve-like.
+        let mut on_path: std::collections::HashSet<Coord> = std::collections::HashSet::from([e]);
+        let mut path = vec![e];
+        let mut layer = vec![e];
+        let mut junction = false;
+        while path.len() < 1 << 16 {
+            let mut next: Vec<Coord> = layer.iter().flat_map(|&c| nbrs(c)).filter(|q| !on_path.contains(q)).collect();
+            next.sort();
+            next.dedup();
+            if next.is_empty() {
+                break;
+            }
+            if !curve_like(&next) {
+                junction = true;
+                break;
+            }
+            for &q in &next {
+                on_path.insert(q);
+                path.push(q);
+            }
+            layer = next;
+        }
+        if !junction {
+            continue;
+        }
+        // The last layer touches the junction and may be part of the curve
+        // the branch hangs from: it stays, and covers (unless it is the end
+        // itself, a twig of one voxel).
+        if path.len() > layer.len() {
+            for q in layer.iter() {
+                on_path.remove(q);
+            }
+            path.truncate(path.len() - layer.len());
+        }
+        let covered = |v: Coord| {
+            let p = glam::DVec3::new(v[0] as f64, v[1] as f64, v[2] as f64);
+            balls.reaching(p, df(v) as f64 - slack).iter().any(|(m, _)| !on_path.contains(&[m.x as i32, m.y as i32, m.z as i32]))
+        };
+        if !path.iter().all(|&v| covered(v)) {
+            continue;
+        }
+        let mut removed = 0;
+        for &v in &path {
+            if !out.contains(v) || !is_simple(set_neighbourhood(&out, v)) {
+                break;
+            }
+            out.remove(v);
+            removed += 1;
+        }
+        if removed > 0 {
+            stats.branches += 1;
+            stats.voxels += removed;
+        }
+    }
+    (out, stats)
+}
+
 // ---------------------------------------------------------------------------
 // The dense engine.
 
@@ -1127,5 +1251,51 @@ mod tests {
         eprintln!("256³ ball: {} voxels thinned in {dt:?}; {:?}", s.len(), t.stats);
         assert_eq!(t.set, anchors);
         assert_eq!(t.stats.deleted, s.len() - 1);
+    }
+
+    /// A sheet (z = 0, df 10) with a spur along +z from its centre.
+    fn sheet_with_spur(spur_df: impl Fn(i32) -> f32) -> (VoxelSet, impl Fn(Coord) -> f32) {
+        let mut set = VoxelSet::new();
+        for x in -5..=5 {
+            for y in -5..=5 {
+                set.insert([x, y, 0]);
+            }
+        }
+        for z in 1..=6 {
+            set.insert([0, 0, z]);
+        }
+        let df = move |c: Coord| if c[2] == 0 { 10.0 } else { spur_df(c[2]) };
+        (set, df)
+    }
+
+    #[test]
+    fn nested_spur_is_pruned_and_topology_kept() {
+        // df falls by one per step up the spur: every ball lies in the
+        // sheet's centre ball (|v − j| + df(v) = 10).
+        let (set, df) = sheet_with_spur(|z| 10.0 - z as f32);
+        let (out, stats) = prune_spurs(&set, &df, 0.0);
+        assert_eq!(stats.branches, 1);
+        // The spur goes but for the voxel that touches the sheet.
+        assert_eq!(stats.voxels, 5);
+        assert!(out.contains([0, 0, 1]) && !out.contains([0, 0, 2]));
+        assert_eq!(betti(&out), betti(&set));
+    }
+
+    #[test]
+    fn branches_that_carry_shape_stay() {
+        // Constant df: the spur is a tube sticking out of the sheet's balls.
+        let (set, df) = sheet_with_spur(|_| 10.0);
+        let (out, stats) = prune_spurs(&set, &df, 1.5);
+        assert_eq!((stats.branches, stats.voxels), (0, 0));
+        assert_eq!(out, set);
+        // Nested up to a protrusion of 1 voxel above z = 1 (whose voxel
+        // stays, touching the sheet): kept at slack 0.5, pruned at 1.5.
+        let (set, df) = sheet_with_spur(|z| if z == 1 { 9.0 } else { 11.0 - z as f32 });
+        assert_eq!(prune_spurs(&set, &df, 0.5).1.voxels, 0);
+        assert_eq!(prune_spurs(&set, &df, 1.5).1.voxels, 5);
+        // A free curve (no junction) stays whatever its balls.
+        let line: VoxelSet = (0..10).map(|x| [x, 0, 0]).collect();
+        let (out, _) = prune_spurs(&line, &|_| 1.0, 100.0);
+        assert_eq!(out, line);
     }
 }

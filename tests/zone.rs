@@ -16,7 +16,7 @@ const GAMMAS: [f64; 6] = [0.1, 0.3, 0.5, 0.7, 0.9, 1.0];
 
 fn config() -> ZoneConfig {
     ZoneConfig {
-        ma: MaMethod::Feature { lambda: MaMethod::DEFAULT_LAMBDA },
+        ma: MaMethod::feature(MaMethod::DEFAULT_LAMBDA),
         thinning: Thinning::Full,
         dfker: DfkerMode::Mixed { k: 2.0 },
         tau: 0.01,
