@@ -595,10 +595,7 @@ fn zone_metadata(cfg: &ZoneConfig, gamma: f64) -> Vec<(String, MetaValue)> {
             },
             MetaValue::Double(cfg.ma.parameter()),
         ),
-        ("medzone_noise".into(), MetaValue::Double(match cfg.ma {
-            MaMethod::Feature { noise, .. } => noise,
-            MaMethod::Laplacian { .. } => 0.0,
-        })),
+        ("medzone_noise".into(), MetaValue::Double(cfg.ma.noise())),
         ("medzone_thin".into(), MetaValue::String(cfg.thinning.name().into())),
         ("medzone_dfker".into(), MetaValue::String(cfg.dfker.name().into())),
         ("medzone_gamma".into(), MetaValue::Double(gamma)),
@@ -637,6 +634,8 @@ struct RunReport {
     half_width: f64,
     ma_method: &'static str,
     ma_parameter: f64,
+    /// Declared boundary noise ε of the feature rule, voxels.
+    ma_noise: f64,
     thinning: &'static str,
     marked_voxels: usize,
     stage_seconds: std::collections::BTreeMap<String, f64>,
@@ -775,6 +774,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
             half_width: c.half_width,
             ma_method: cfg.ma.name(),
             ma_parameter: cfg.ma.parameter(),
+            ma_noise: cfg.ma.noise(),
             thinning: cfg.thinning.name(),
             marked_voxels: prep.marked_voxels,
             stage_seconds,

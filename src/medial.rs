@@ -150,6 +150,14 @@ impl MaMethod {
         }
     }
 
+    /// The declared boundary noise ε in voxels (0 for the Laplacian).
+    pub fn noise(&self) -> f64 {
+        match *self {
+            MaMethod::Feature { noise, .. } => noise,
+            MaMethod::Laplacian { .. } => 0.0,
+        }
+    }
+
     /// The feature rule with λ and no declared noise.
     pub fn feature(lambda: f64) -> Self {
         MaMethod::Feature { lambda, noise: 0.0 }
