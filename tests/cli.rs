@@ -65,6 +65,8 @@ fn bad_inputs_fail_cleanly() {
         vec!["sdf", "builtin:nope", "-o", "x.vdb", "-r", "16"],
         vec!["run", "builtin:box", "-o", "x.vdb", "-r", "16", "--gamma", "1.5"],
         vec!["run", "builtin:box", "-o", "x.vdb", "-r", "16", "--tau", "2"],
+        vec!["run", "builtin:box", "-o", "x.vdb", "-r", "16", "--noise", "-0.1"],
+        vec!["run", "builtin:box", "-o", "x.vdb", "-r", "16", "--noise", "nan"],
     ] {
         let out = medzone(&args, d);
         assert_eq!(out.status.code(), Some(2), "{args:?}");
