@@ -5,7 +5,8 @@
 //! ```text
 //! cargo bench --bench sweep -- [--resolutions 128,256,512,1024,2048]
 //!     [--inputs builtin:soccer-ball,builtin:gear,PATH.off] [--gamma 0.5] [--out DIR]
-//!     [--timeout SECS] [--memory-limit-gib GIB] [--medzone PATH]
+//!     [--repeat K [--repeat-max-seconds S]] [--timeout SECS] [--memory-limit-gib GIB]
+//!     [--medzone PATH]
 //! cargo bench --bench sweep -- compare DIR/sweep.jsonl [--threshold 0.10] [--min-seconds 0.05]
 //! cargo bench --bench sweep -- plot DIR/sweep.jsonl [--png OUT.png]
 //! cargo bench --bench sweep -- table DIR/sweep.jsonl
@@ -27,7 +28,12 @@
 //! limit, by default 90 % of physical memory, so it fails cleanly instead of
 //! calling the kernel's OOM killer) or passes `--timeout` is recorded with
 //! that status; the larger resolutions of that input are then recorded as
-//! skipped. After the runs it draws `DIR/sweep.png` (see **plot**).
+//! skipped. With `--repeat K` each run whose first wall time is under
+//! `--repeat-max-seconds` (120 s) is made K times and the record keeps the
+//! fastest time of every stage: on a shared machine one run can be 50–90 %
+//! slower in a stage for no reason of its own, which a 10 % regression gate
+//! cannot tell from a real slow-down. After the runs it draws
+//! `DIR/sweep.png` (see **plot**).
 //!
 //! **plot**: wall time and peak RSS against resolution on log–log axes, one
 //! line per input, with the least-squares slope of log y on log x in the
@@ -136,6 +142,13 @@ struct SweepArgs {
     /// The medzone binary (default: the one cargo built for this bench).
     #[arg(long)]
     medzone: Option<PathBuf>,
+    /// Run each (input, resolution) up to this many times and keep, per
+    /// stage, the fastest (the least disturbed by other work on the machine).
+    #[arg(long, default_value_t = 1)]
+    repeat: u32,
+    /// Repeat only runs whose first wall time is under this many seconds.
+    #[arg(long, default_value_t = 120.0)]
+    repeat_max_seconds: f64,
 }
 
 fn main() -> ExitCode {
@@ -198,8 +211,14 @@ fn sweep(a: &SweepArgs) -> Result<()> {
                 rec.insert("detail".into(), json!(why));
             } else {
                 rec.insert("loadavg_before".into(), json!(loadavg()));
-                let run = run_one(&medzone, input, n, &a.gamma, &a.out, a.timeout, limit)?;
-                rec.extend(run);
+                let mut runs = vec![run_one(&medzone, input, n, &a.gamma, &a.out, a.timeout, limit)?];
+                while runs.len() < a.repeat.max(1) as usize
+                    && runs.iter().all(|r| r["status"] == "ok")
+                    && runs[0]["wall_seconds"].as_f64().unwrap_or(f64::INFINITY) < a.repeat_max_seconds
+                {
+                    runs.push(run_one(&medzone, input, n, &a.gamma, &a.out, a.timeout, limit)?);
+                }
+                rec.extend(fastest(runs));
                 let status = rec["status"].as_str().unwrap_or("").to_string();
                 if status == "out_of_memory" || status == "timeout" {
                     blocked = Some(format!("resolution {n} ended with {status}"));
@@ -321,6 +340,47 @@ fn run_one(
     }
     rec.insert("output_bytes".into(), json!(bytes));
     Ok(rec)
+}
+
+/// One record from repeated runs of the same (input, resolution): the first
+/// failure if any; else the per-stage minimum of the seconds (and the minimum
+/// wall, user and sys time), the maximum peak RSS, each run's wall and stage
+/// seconds under `*_runs`, and the throughputs recomputed from the minima.
+fn fastest(mut runs: Vec<Map<String, Value>>) -> Map<String, Value> {
+    if let Some(i) = runs.iter().position(|r| r["status"] != "ok") {
+        return runs.swap_remove(i);
+    }
+    let mut out = runs[0].clone();
+    out.insert("repeats".into(), json!(runs.len()));
+    if runs.len() == 1 {
+        return out;
+    }
+    let min_of = |k: &str| runs.iter().filter_map(|r| r[k].as_f64()).fold(f64::INFINITY, f64::min);
+    for k in ["wall_seconds", "user_seconds", "sys_seconds", "report_total_seconds"] {
+        out.insert(k.into(), json!(min_of(k)));
+    }
+    for k in ["peak_rss_bytes", "report_peak_rss_bytes"] {
+        out.insert(k.into(), json!(runs.iter().filter_map(|r| r[k].as_u64()).max()));
+    }
+    let mut stages = Map::new();
+    if let Some(first) = runs[0]["stage_seconds"].as_object() {
+        for k in first.keys() {
+            let m = runs.iter().filter_map(|r| r["stage_seconds"][k].as_f64()).fold(f64::INFINITY, f64::min);
+            stages.insert(k.clone(), json!(m));
+        }
+    }
+    let ratio = |v: Option<u64>, s: f64| match v {
+        Some(v) if s > 0.0 => json!(v as f64 / s),
+        _ => Value::Null,
+    };
+    let secs = |k: &str| stages.get(k).and_then(Value::as_f64).unwrap_or(0.0);
+    out.insert("voxels_per_second".into(), ratio(out["voxels_evaluated"].as_u64(), min_of("report_total_seconds")));
+    out.insert("distance_voxels_per_second".into(), ratio(out["df_active_voxels"].as_u64(), secs("distance")));
+    out.insert("interior_voxels_per_second".into(), ratio(out["domain_voxels"].as_u64(), secs("interior_distance")));
+    out.insert("stage_seconds".into(), Value::Object(stages));
+    out.insert("wall_seconds_runs".into(), json!(runs.iter().map(|r| r["wall_seconds"].clone()).collect::<Vec<_>>()));
+    out.insert("stage_seconds_runs".into(), json!(runs.iter().map(|r| r["stage_seconds"].clone()).collect::<Vec<_>>()));
+    out
 }
 
 /// Reaps `pid` with wait4, killing it after `timeout` seconds (0: never).

@@ -84,12 +84,14 @@ jobs:
         # Each run is limited to 90 % of the runner's memory (recorded as
         # out_of_memory when it needs more) and to 90 minutes (timeout); the
         # larger resolutions of an input that hit either are recorded as
-        # skipped, so the sweep itself finishes.
+        # skipped, so the sweep itself finishes. Runs under 2 minutes are made
+        # 3 times and keep each stage's fastest time: single runs on a shared
+        # machine differ by far more than the 10 % gate.
         run: |
           mkdir -p perf
           cargo bench --locked --bench sweep -- \
             --resolutions "$RESOLUTIONS" --inputs "$INPUTS" --gamma 0.5 \
-            --timeout 5400 --out perf
+            --repeat 3 --repeat-max-seconds 120 --timeout 5400 --out perf
 
       - name: Upload history and plot
         if: always()
