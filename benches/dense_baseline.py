@@ -191,8 +191,10 @@ def markdown(rows):
             cells = [solid, str(n)]
             if d and d.get("status") == "ok":
                 st = d["stage_seconds"]
-                same = m and m.get("inside_voxels") == d["inside_voxels"]
-                inside_cell = f"{d['inside_voxels']:,}" + (" (= medzone Ω)" if same else f" (medzone Ω: {(m or {}).get('inside_voxels')})")
+                inside_cell = f"{d['inside_voxels']:,}"
+                if m and m.get("status") == "ok":
+                    same = m["inside_voxels"] == d["inside_voxels"]
+                    inside_cell += " (= medzone Ω)" if same else f" (medzone Ω: {m['inside_voxels']:,})"
                 cells += [f"{d['voxels']:,}", inside_cell, f"{d['skeleton_voxels']:,}",
                           f"{fmt_s(st['voxelize'])} / {fmt_s(st['edt'])} / {fmt_s(st['laplacian_skeleton'])}",
                           fmt_s(d["wall_seconds"]), f"{d['peak_rss_bytes'] / GIB:.2f} GiB"]
