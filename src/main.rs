@@ -153,6 +153,11 @@ struct ZoneArgs {
     /// Pruning length λ of the feature rule, in voxels.
     #[arg(long, default_value_t = MaMethod::DEFAULT_LAMBDA)]
     lambda: f64,
+    /// Growth g of the pruning length with depth, per voxel: the length is
+    /// λ·max(1, g·depth), which keeps the marked tube around a curve-like
+    /// axis a few voxels thick at any resolution. 0 = constant λ.
+    #[arg(long, default_value_t = MaMethod::DEFAULT_LAMBDA_GROWTH, value_name = "G")]
+    lambda_growth: f64,
     /// Boundary noise amplitude ε the input is known to carry, in voxels
     /// (e.g. scan noise): the feature rule then ignores closest-point jumps
     /// up to 4·√(ε·depth) that such noise causes. 0 = exact input.
@@ -550,7 +555,10 @@ fn zone_config(z: &ZoneArgs) -> Result<ZoneConfig> {
             if !(z.noise >= 0.0 && z.noise.is_finite()) {
                 bail!("--noise must be a non-negative number of voxels");
             }
-            MaMethod::Feature { lambda: z.lambda, noise: z.noise }
+            if !(z.lambda_growth >= 0.0 && z.lambda_growth.is_finite()) {
+                bail!("--lambda-growth must be a non-negative number (per voxel of depth)");
+            }
+            MaMethod::Feature { lambda: z.lambda, growth: z.lambda_growth, noise: z.noise }
         }
         MaArg::Laplacian => MaMethod::Laplacian { threshold: z.laplacian_threshold },
     };
@@ -595,6 +603,7 @@ fn zone_metadata(cfg: &ZoneConfig, gamma: f64) -> Vec<(String, MetaValue)> {
             },
             MetaValue::Double(cfg.ma.parameter()),
         ),
+        ("medzone_lambda_growth".into(), MetaValue::Double(cfg.ma.growth())),
         ("medzone_noise".into(), MetaValue::Double(cfg.ma.noise())),
         ("medzone_thin".into(), MetaValue::String(cfg.thinning.name().into())),
         ("medzone_dfker".into(), MetaValue::String(cfg.dfker.name().into())),
@@ -635,6 +644,7 @@ struct RunReport {
     ma_method: &'static str,
     ma_parameter: f64,
     /// Declared boundary noise ε of the feature rule, voxels.
+    ma_lambda_growth: f64,
     ma_noise: f64,
     thinning: &'static str,
     marked_voxels: usize,
@@ -774,6 +784,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
             half_width: c.half_width,
             ma_method: cfg.ma.name(),
             ma_parameter: cfg.ma.parameter(),
+            ma_lambda_growth: cfg.ma.growth(),
             ma_noise: cfg.ma.noise(),
             thinning: cfg.thinning.name(),
             marked_voxels: prep.marked_voxels,
@@ -840,6 +851,7 @@ fn demo(ui: &Ui, output: &Path) -> Result<()> {
         zone: ZoneArgs {
             ma: MaArg::Feature,
             lambda: MaMethod::DEFAULT_LAMBDA,
+            lambda_growth: MaMethod::DEFAULT_LAMBDA_GROWTH,
             noise: 0.0,
             laplacian_threshold: MaMethod::DEFAULT_LAPLACIAN_THRESHOLD,
             thin: ThinArg::Full,

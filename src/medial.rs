@@ -10,8 +10,18 @@
 //!   |c(p) − c(q)| > λ·h (the λ-medial-axis idea of Chazal & Lieutier,
 //!   2005), keeping of the two the voxel nearer the bisector of c(p) and
 //!   c(q), i.e. the one with the smaller | |x − c(p)| − |x − c(q)| |.
-//!   With a declared boundary noise ε (voxels, default 0) the length is
-//!   max(λ, 4·√(ε·DF(p)))·h: on a surface moved by up to ε along its normal,
+//!   The length grows with depth: λ·max(1, g·DF(p)/h)·h (growth g, default
+//!   1/8 per voxel). A constant λ marks a tube of radius ≈ r/λ voxels around
+//!   a curve-like axis of a tube of radius r (neighbours' feet part by
+//!   ≈ r·h/ρ at distance ρ from the axis), which grows with the resolution
+//!   and defeats thinning at 1024³; with the growth the tube's radius stays
+//!   below 1/(g·λ) voxels. A bisector sheet of two faces whose normals
+//!   differ by φ parts feet by 2·sin(φ/2)·DF, so deeper than 1/g voxels the
+//!   growth also drops the sheets of edges flatter than φ = 2·asin(g·λ/2)
+//!   (14° at the defaults), as the θ-medial axis does (Foskey, Lin &
+//!   Manocha 2003).
+//!   With a declared boundary noise ε (voxels, default 0) the length is at
+//!   least 4·√(ε·DF(p))·h: on a surface moved by up to ε along its normal,
 //!   a point at depth d can see its closest point anywhere within
 //!   2·√(ε·d) of the clean one (a foot at lateral offset ρ is farther by
 //!   ρ²/2d and can win only while that is ≤ 2ε), so two neighbours' feet can
@@ -118,6 +128,8 @@ pub enum MaMethod {
     Feature {
         /// Pruning length in voxels.
         lambda: f64,
+        /// Growth g of the pruning length with depth: λ·max(1, g·DF/h).
+        growth: f64,
         /// Declared boundary noise amplitude ε in voxels (0: exact input).
         noise: f64,
     },
@@ -131,6 +143,9 @@ pub enum MaMethod {
 impl MaMethod {
     /// Default λ of the feature rule, in voxels.
     pub const DEFAULT_LAMBDA: f64 = 2.0;
+    /// Default growth of the pruning length with depth, per voxel: from a
+    /// depth of 8 voxels on, the length is λ·DF/(8h).
+    pub const DEFAULT_LAMBDA_GROWTH: f64 = 0.125;
     /// Default Laplacian threshold.
     pub const DEFAULT_LAPLACIAN_THRESHOLD: f64 = -0.3;
 
@@ -158,9 +173,17 @@ impl MaMethod {
         }
     }
 
-    /// The feature rule with λ and no declared noise.
+    /// The feature rule with λ, the default growth and no declared noise.
     pub fn feature(lambda: f64) -> Self {
-        MaMethod::Feature { lambda, noise: 0.0 }
+        MaMethod::Feature { lambda, growth: Self::DEFAULT_LAMBDA_GROWTH, noise: 0.0 }
+    }
+
+    /// The growth of the pruning length with depth (0 for the Laplacian).
+    pub fn growth(&self) -> f64 {
+        match self {
+            MaMethod::Feature { growth, .. } => *growth,
+            MaMethod::Laplacian { .. } => 0.0,
+        }
     }
 
     /// Tolerance (voxels) of the nested-spur pruning after full thinning
@@ -209,7 +232,7 @@ pub fn extract(field: &InteriorField, level_set: &Tree, method: MaMethod) -> Vec
             for n in b.inside.iter_ones() {
                 let c = [b.origin[0] + (n >> 6) as i32, b.origin[1] + ((n >> 3) & 7) as i32, b.origin[2] + (n & 7) as i32];
                 let medial = match method {
-                    MaMethod::Feature { lambda, noise } => feature_medial(field, c, b.closest[n], lambda, noise),
+                    MaMethod::Feature { lambda, growth, noise } => feature_medial(field, c, b.closest[n], lambda, growth, noise),
                     MaMethod::Laplacian { threshold } => {
                         let f = b.df[n] as f64;
                         let sum: f64 = FACE
@@ -243,13 +266,13 @@ pub fn extract(field: &InteriorField, level_set: &Tree, method: MaMethod) -> Vec
 
 /// The feature rule at voxel `c` (closest point `cp`): medial when some face
 /// neighbour pair diverges and `c` is the pair's voxel nearer the bisector.
-/// `lambda` and `noise` in voxels.
-fn feature_medial(field: &InteriorField, c: Coord, cp: [f32; 3], lambda: f64, noise: f64) -> bool {
+/// `lambda` and `noise` in voxels, `growth` per voxel of depth.
+fn feature_medial(field: &InteriorField, c: Coord, cp: [f32; 3], lambda: f64, growth: f64, noise: f64) -> bool {
     let h = field.spec.voxel_size;
     let p = field.spec.world(c);
     let cp = v3(cp);
     let depth = (p - cp).length() / h;
-    let lambda_world = lambda.max(4.0 * (noise * depth).sqrt()) * h;
+    let lambda_world = (lambda * (growth * depth).max(1.0)).max(4.0 * (noise * depth).sqrt()) * h;
     for d in FACE {
         let qc = add(c, d);
         let Some((_, cq)) = field.get(qc) else { continue };
@@ -295,16 +318,22 @@ impl Thinning {
 }
 
 /// Applies `thinning` to the marked points: the MA points of the result,
-/// carrying DF from `field`. `spur_tolerance` (voxels) is the slack of the
-/// nested-spur pruning that ends [`Thinning::Full`] (see
-/// [`MaMethod::spur_tolerance`]); it is repeated until no spur is left.
+/// carrying DF from `field`. [`Thinning::Full`] freezes surface points only
+/// where [`SheetTest`] (with the λ of `ma`, 1 voxel for the Laplacian) finds
+/// the axis sheet-like, and ends with the nested-spur pruning at the slack
+/// [`MaMethod::spur_tolerance`], repeated until no spur is left.
 pub fn thin(
     field: &InteriorField,
     domain: &VoxelSet,
     marked: Vec<MaPoint>,
     thinning: Thinning,
-    spur_tolerance: f64,
+    ma: MaMethod,
 ) -> Vec<MaPoint> {
+    let spur_tolerance = ma.spur_tolerance();
+    let lambda_voxels = match ma {
+        MaMethod::Feature { lambda, .. } => lambda,
+        MaMethod::Laplacian { .. } => 1.0,
+    };
     let protect = match thinning {
         Thinning::Off => return marked,
         Thinning::Anchored => crate::thinning::Protect::Anchors,
@@ -312,7 +341,8 @@ pub fn thin(
     };
     let anchors = voxel_set(&marked);
     let df = |c: Coord| field.get(c).map_or(0.0, |(d, _)| d);
-    let mut set = crate::thinning::thin(domain, &anchors, &df, protect);
+    let sheets = SheetTest { field, lambda: lambda_voxels };
+    let mut set = crate::thinning::thin_with_sheets(domain, &anchors, &df, protect, &|c| sheets.is_sheet(c), 0.25 * field.spec.voxel_size as f32).set;
     if thinning == Thinning::Full {
         let h = field.spec.voxel_size as f32;
         loop {
@@ -329,6 +359,66 @@ pub fn thin(
             MaPoint { coord: c, pos: field.spec.world(c), df: d as f64 }
         })
         .collect()
+}
+
+/// Most clusters of feet a sheet-like voxel sees: two on a sheet, three or
+/// four where sheets meet.
+const MAX_SHEET_CLUSTERS: usize = 4;
+
+/// Whether the medial axis is sheet-like at a voxel, from the closest
+/// points (feet) of its 26-neighbourhood. On a sheet the feet fall into two
+/// tight clusters, one per side, and where sheets meet into three or four;
+/// near a curve-like axis they run in a continuum around the tube. So:
+/// sheet-like when farthest-point clustering (Gonzalez) seeded with the
+/// voxel's own foot covers every foot with at most
+/// [`MAX_SHEET_CLUSTERS`] balls of radius 3h, and some seed lies more than
+/// λ from the first. Thinning freezes surface points only where this holds
+/// ([`crate::thinning::thin_with_sheets`]), so the transient ribbons that
+/// appear while a thick tube is peeled are not frozen into patches.
+pub struct SheetTest<'a> {
+    /// The interior field.
+    pub field: &'a InteriorField,
+    /// The pruning length λ, voxels.
+    pub lambda: f64,
+}
+
+impl SheetTest<'_> {
+    /// The test at voxel `c` (false outside Ω).
+    pub fn is_sheet(&self, c: Coord) -> bool {
+        let h = self.field.spec.voxel_size;
+        let Some((_, a)) = self.field.get(c) else { return false };
+        let a = v3(a);
+        let mut feet = [DVec3::ZERO; 27];
+        let mut n = 0;
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    if let Some((_, f)) = self.field.get(add(c, [dx, dy, dz])) {
+                        feet[n] = v3(f);
+                        n += 1;
+                    }
+                }
+            }
+        }
+        let feet = &feet[..n];
+        // Farthest-point clustering (Gonzalez) from the voxel's own foot.
+        let tol = 3.0 * h;
+        let mut seeds = vec![a];
+        loop {
+            let (far, dist) = feet
+                .iter()
+                .map(|f| (*f, seeds.iter().map(|s| (*f - *s).length()).fold(f64::INFINITY, f64::min)))
+                .fold((a, 0.0), |m, x| if x.1 > m.1 { x } else { m });
+            if dist <= tol {
+                break;
+            }
+            if seeds.len() == MAX_SHEET_CLUSTERS {
+                return false;
+            }
+            seeds.push(far);
+        }
+        seeds.len() >= 2 && seeds[1..].iter().any(|s| (*s - a).length() > self.lambda.max(1.0) * h)
+    }
 }
 
 /// The MA points as a voxel set.

@@ -87,7 +87,7 @@ pub fn prepare(
     let marked = medial::extract(&field, &level_set, ma);
     let marked_voxels = marked.len();
     lap("medial_axis", &mut t);
-    let ma_points = medial::thin(&field, &domain, marked, thinning, ma.spur_tolerance());
+    let ma_points = medial::thin(&field, &domain, marked, thinning, ma);
     let ma_set = medial::voxel_set(&ma_points);
     lap("thinning", &mut t);
     Prepared { spec, half_width, level_set, sdf_stats, domain, domain_betti, field, marked_voxels, ma: ma_points, ma_set, timings }

@@ -55,10 +55,19 @@
 //! box takes 48 MiB of bits; the padded box must hold fewer than 2³² voxels
 //! (asserted). `df` is called once each time a voxel is queued.
 //!
-//! The algorithm is sequential; nothing depends on the rayon pool or on
-//! hashing order.
+//! **Parallel schedule.** Deletions run per tile of 32³ voxels, in buckets
+//! of distance one `step` wide (a quarter voxel), tiles of one of 8 colours (the parities of
+//! the tile coordinates) at a time and in parallel; see `Grid::run`. Within
+//! a bucket the order is by tile rather than strictly by distance, which is
+//! the only difference from the sequential algorithm (with one tile they
+//! coincide). The result depends on the schedule only, never on the rayon
+//! pool's size or on hashing order (tested).
 
 use std::collections::BinaryHeap;
+use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
+use std::sync::Mutex;
+
+use rayon::prelude::*;
 
 use crate::tree::{BitMask, Coord, LEAF_DIM};
 use crate::voxelset::VoxelSet;
@@ -255,10 +264,33 @@ pub fn thin_with_stats(
     df: &(dyn Fn([i32; 3]) -> f32 + Sync),
     protect: Protect,
 ) -> Thinned {
+    thin_with_sheets(domain, anchors, df, protect, &|_| true, 0.25)
+}
+
+/// [`thin_with_stats`] where, under [`Protect::AnchorsEndsAndSurfaces`],
+/// only voxels for which `sheet` holds may be frozen as surface points
+/// (the caller knows from geometry where the axis is sheet-like; see
+/// [`crate::medial::SheetTest`]). Elsewhere a surface-interior point is
+/// thinned like any other voxel, which keeps the transient ribbons of a
+/// thick tube from freezing. `step` is the width of the distance buckets
+/// of the parallel schedule (units of `df`): the order of deletion is by
+/// increasing `df` across buckets and by tile within one (see the module
+/// docs). A quarter voxel: at one voxel, curve ends on the capsule's axis
+/// at 192³ grew a 3-voxel diagonal twig that the sequential order does not
+/// make; half a voxel was the widest bucket without it, and a quarter costs
+/// 10 % more time on the soccer ball at 512³.
+pub fn thin_with_sheets(
+    domain: &VoxelSet,
+    anchors: &VoxelSet,
+    df: &(dyn Fn([i32; 3]) -> f32 + Sync),
+    protect: Protect,
+    sheet: &(dyn Fn([i32; 3]) -> bool + Sync),
+    step: f32,
+) -> Thinned {
     let Some((lo, hi)) = domain.bbox() else {
         return Thinned { set: VoxelSet::new(), stats: ThinStats::default() };
     };
-    let mut g = Grid::new(lo, hi);
+    let mut g = Grid::new(lo, hi, step);
     let mut stats = ThinStats::default();
     for (o, b) in domain.blocks() {
         stats.domain += g.load_block(Layer::X, *o, b) as u64;
@@ -281,13 +313,12 @@ pub fn thin_with_stats(
             heap.push(!key(df(c), i));
         }
     }
-    let mut heap = BinaryHeap::from(heap);
-    stats.deleted = g.run(&mut heap, df, Mode::Anchored, &mut stats.pops, &mut stats.frozen);
+    stats.deleted = g.run(heap, df, sheet, Mode::Anchored, &mut stats.pops, &mut stats.frozen);
 
     // Phase 2: thin the anchors too.
     if protect != Protect::Anchors {
         let mode = if protect == Protect::AnchorsEndsAndSurfaces {
-            g.frozen = vec![0; g.x.len()];
+            g.frozen = (0..g.x.len()).map(|_| AtomicU64::new(0)).collect();
             Mode::EndsAndSurfaces
         } else {
             Mode::Ends
@@ -298,7 +329,7 @@ pub fn thin_with_stats(
             if !g.get(Layer::X, i) {
                 continue;
             }
-            if mode == Mode::EndsAndSurfaces && topological_numbers(g.neighbourhood(i)).1 >= 2 {
+            if mode == Mode::EndsAndSurfaces && topological_numbers(g.neighbourhood(i)).1 >= 2 && sheet(c) {
                 g.set(Layer::Frozen, i, true);
                 stats.frozen += 1;
                 continue;
@@ -308,8 +339,7 @@ pub fn thin_with_stats(
                 heap.push(!key(df(c), i));
             }
         }
-        let mut heap = BinaryHeap::from(heap);
-        stats.deleted_second = g.run(&mut heap, df, mode, &mut stats.pops, &mut stats.frozen);
+        stats.deleted_second = g.run(heap, df, sheet, mode, &mut stats.pops, &mut stats.frozen);
     }
 
     // Read back, block by block of the domain.
@@ -462,6 +492,13 @@ fn key(d: f32, i: usize) -> u64 {
     ((ord as u64) << 32) | i as u64
 }
 
+/// The distance of a heap key (inverse of [`key`]'s first half).
+#[inline]
+fn key_distance(k: u64) -> f32 {
+    let ord = (k >> 32) as u32;
+    f32::from_bits(if ord >> 31 == 1 { ord & 0x7FFF_FFFF } else { !ord })
+}
+
 #[derive(Clone, Copy, PartialEq, Eq)]
 enum Layer {
     X,
@@ -480,23 +517,36 @@ enum Mode {
     EndsAndSurfaces,
 }
 
+/// Edge of the thinning tiles, voxels (see [`Grid::run`]).
+const TILE: usize = 32;
+
 /// Bits over the padded bounding box; index `((x·ny) + y)·nz + z` relative
-/// to the padded box's low corner.
+/// to the padded box's low corner. Words are atomics so that tiles can be
+/// thinned in parallel ([`Grid::run`]); every access is `Relaxed`, the
+/// tile schedule alone orders the writes that matter.
 struct Grid {
     lo: Coord,
     sx: usize,
     sy: usize,
+    /// Tiles along x, y, z.
+    tiles: [usize; 3],
+    /// Width of the distance buckets (units of `df`).
+    step: f32,
     /// Index offsets of the 27 neighbourhood positions (centre included).
     offsets: [isize; 27],
-    x: Vec<u64>,
-    anchor: Vec<u64>,
-    queued: Vec<u64>,
+    x: Vec<AtomicU64>,
+    anchor: Vec<AtomicU64>,
+    queued: Vec<AtomicU64>,
     /// Empty unless the phase freezes surfaces.
-    frozen: Vec<u64>,
+    frozen: Vec<AtomicU64>,
+}
+
+fn zeroed(words: usize) -> Vec<AtomicU64> {
+    (0..words).map(|_| AtomicU64::new(0)).collect()
 }
 
 impl Grid {
-    fn new(lo: Coord, hi: Coord) -> Self {
+    fn new(lo: Coord, hi: Coord, step: f32) -> Self {
         let lo = lo.map(|v| v - 1);
         let n = [0, 1, 2].map(|a| (hi[a] as i64 + 2 - lo[a] as i64) as u64);
         let total = n[0] * n[1] * n[2];
@@ -513,10 +563,12 @@ impl Grid {
             lo,
             sx,
             sy,
+            tiles: n.map(|v| (v as usize).div_ceil(TILE)),
+            step,
             offsets,
-            x: vec![0; words],
-            anchor: vec![0; words],
-            queued: vec![0; words],
+            x: zeroed(words),
+            anchor: zeroed(words),
+            queued: zeroed(words),
             frozen: Vec::new(),
         }
     }
@@ -541,7 +593,7 @@ impl Grid {
     }
 
     #[inline]
-    fn layer(&self, l: Layer) -> &Vec<u64> {
+    fn layer(&self, l: Layer) -> &[AtomicU64] {
         match l {
             Layer::X => &self.x,
             Layer::Anchor => &self.anchor,
@@ -551,45 +603,35 @@ impl Grid {
     }
 
     #[inline]
-    fn layer_mut(&mut self, l: Layer) -> &mut Vec<u64> {
-        match l {
-            Layer::X => &mut self.x,
-            Layer::Anchor => &mut self.anchor,
-            Layer::Queued => &mut self.queued,
-            Layer::Frozen => &mut self.frozen,
-        }
-    }
-
-    #[inline]
     fn get(&self, l: Layer, i: usize) -> bool {
-        self.layer(l)[i >> 6] >> (i & 63) & 1 == 1
+        self.layer(l)[i >> 6].load(Relaxed) >> (i & 63) & 1 == 1
     }
 
     #[inline]
-    fn set(&mut self, l: Layer, i: usize, on: bool) {
-        let w = &mut self.layer_mut(l)[i >> 6];
+    fn set(&self, l: Layer, i: usize, on: bool) {
+        let w = &self.layer(l)[i >> 6];
         if on {
-            *w |= 1 << (i & 63);
+            w.fetch_or(1 << (i & 63), Relaxed);
         } else {
-            *w &= !(1 << (i & 63));
+            w.fetch_and(!(1 << (i & 63)), Relaxed);
         }
     }
 
     /// ORs the 8 bits of `byte` into `l` at indices `i..i + 8`; returns the
     /// number of bits in `byte`.
     #[inline]
-    fn or_byte(&mut self, l: Layer, i: usize, byte: u64) -> u32 {
-        let bits = self.layer_mut(l);
+    fn or_byte(&self, l: Layer, i: usize, byte: u64) -> u32 {
+        let bits = self.layer(l);
         let (w, o) = (i >> 6, i & 63);
-        bits[w] |= byte << o;
+        bits[w].fetch_or(byte << o, Relaxed);
         if o > 56 {
-            bits[w + 1] |= byte >> (64 - o);
+            bits[w + 1].fetch_or(byte >> (64 - o), Relaxed);
         }
         byte.count_ones()
     }
 
     /// Sets the voxels of block `o` given by `b`; returns how many.
-    fn load_block(&mut self, l: Layer, o: Coord, b: &BitMask<8>) -> u32 {
+    fn load_block(&self, l: Layer, o: Coord, b: &BitMask<8>) -> u32 {
         let mut n = 0;
         for (lx, &word) in b.words.iter().enumerate() {
             for ly in 0..8 {
@@ -612,9 +654,9 @@ impl Grid {
                 if byte != 0 {
                     let i = self.index([o[0] + lx as i32, o[1] + ly, o[2]]);
                     let (w, s) = (i >> 6, i & 63);
-                    let mut v = self.x[w] >> s;
+                    let mut v = self.x[w].load(Relaxed) >> s;
                     if s > 56 {
-                        v |= self.x[w + 1] << (64 - s);
+                        v |= self.x[w + 1].load(Relaxed) << (64 - s);
                     }
                     m.words[lx] |= (v & byte) << (ly * 8);
                 }
@@ -628,7 +670,8 @@ impl Grid {
     fn x3(&self, i: usize) -> u32 {
         let b = i - 1;
         let (w, o) = (b >> 6, b & 63);
-        let v = if o <= 61 { self.x[w] >> o } else { (self.x[w] >> o) | (self.x[w + 1] << (64 - o)) };
+        let lo = self.x[w].load(Relaxed) >> o;
+        let v = if o <= 61 { lo } else { lo | (self.x[w + 1].load(Relaxed) << (64 - o)) };
         v as u32 & 7
     }
 
@@ -655,28 +698,112 @@ impl Grid {
             || !self.get(Layer::X, i + self.sx)
     }
 
-    /// Pops the heap until empty, deleting per `mode`; returns the number of
-    /// voxels deleted.
+    /// The tile holding box index `i`.
+    #[inline]
+    fn tile_of(&self, i: usize) -> usize {
+        let (x, r) = (i / self.sx, i % self.sx);
+        let (y, z) = (r / self.sy, r % self.sy);
+        ((x / TILE) * self.tiles[1] + y / TILE) * self.tiles[2] + z / TILE
+    }
+
+    /// Deletes per `mode` until no queued voxel is left, starting from the
+    /// heap keys `initial`; returns the number of voxels deleted.
+    ///
+    /// **Schedule.** The box is cut into tiles of [`TILE`]³ voxels, each with
+    /// its own heap, and coloured by the parities of its tile coordinates
+    /// (8 colours). Distances are processed in buckets `[d, d + step]`, `d`
+    /// the smallest queued distance. Within a bucket, the tiles of one
+    /// colour that have queued voxels in it run in parallel, then the next
+    /// colour, and round again until the bucket is empty. A running tile
+    /// deletes only its own voxels, in heap order, and reads one voxel
+    /// beyond; two tiles of one colour are a whole tile apart, so no voxel
+    /// one tile deletes lies in the neighbourhood of another's. Every
+    /// deletion is therefore of a point simple in the current set, as in
+    /// the sequential algorithm, and the result depends on the schedule
+    /// only, never on the thread count. A deletion queues neighbours in
+    /// other tiles on those tiles' heaps. With one tile this is exactly the
+    /// sequential distance order.
     fn run(
-        &mut self,
-        heap: &mut BinaryHeap<u64>,
+        &self,
+        initial: Vec<u64>,
         df: &(dyn Fn([i32; 3]) -> f32 + Sync),
+        sheet: &(dyn Fn([i32; 3]) -> bool + Sync),
         mode: Mode,
         pops: &mut u64,
         frozen: &mut u64,
     ) -> u64 {
+        let ntiles = self.tiles.iter().product::<usize>();
+        let mut heaps: Vec<Vec<u64>> = vec![Vec::new(); ntiles];
+        for k in initial {
+            heaps[self.tile_of((!k & 0xFFFF_FFFF) as usize)].push(k);
+        }
+        let queues: Vec<Mutex<BinaryHeap<u64>>> = heaps.into_iter().map(|h| Mutex::new(BinaryHeap::from(h))).collect();
+        let mut colours: Vec<Vec<usize>> = vec![Vec::new(); 8];
+        for tx in 0..self.tiles[0] {
+            for ty in 0..self.tiles[1] {
+                for tz in 0..self.tiles[2] {
+                    let t = (tx * self.tiles[1] + ty) * self.tiles[2] + tz;
+                    colours[(tx & 1) << 2 | (ty & 1) << 1 | (tz & 1)].push(t);
+                }
+            }
+        }
+        let top = |t: usize| queues[t].lock().expect("thinning heap").peek().map(|k| !k);
         let mut deleted = 0;
-        while let Some(k) = heap.pop() {
+        // Each bucket starts at the smallest queued distance.
+        while let Some(first) = (0..ntiles).filter_map(top).min() {
+            let bound = key(key_distance(first) + self.step, u32::MAX as usize);
+            loop {
+                let mut ran = false;
+                for tiles in &colours {
+                    let active: Vec<usize> = tiles.iter().copied().filter(|&t| top(t).is_some_and(|k| k <= bound)).collect();
+                    if active.is_empty() {
+                        continue;
+                    }
+                    ran = true;
+                    let (d, p, f) = active
+                        .par_iter()
+                        .map(|&t| self.run_tile(t, &queues, bound, df, sheet, mode))
+                        .reduce(|| (0, 0, 0), |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2));
+                    deleted += d;
+                    *pops += p;
+                    *frozen += f;
+                }
+                if !ran {
+                    break;
+                }
+            }
+        }
+        deleted
+    }
+
+    /// Pops tile `t`'s heap while its keys are at most `bound`, deleting
+    /// per `mode`; returns (deleted, pops, frozen).
+    fn run_tile(
+        &self,
+        t: usize,
+        queues: &[Mutex<BinaryHeap<u64>>],
+        bound: u64,
+        df: &(dyn Fn([i32; 3]) -> f32 + Sync),
+        sheet: &(dyn Fn([i32; 3]) -> bool + Sync),
+        mode: Mode,
+    ) -> (u64, u64, u64) {
+        let (mut deleted, mut pops, mut frozen) = (0, 0, 0);
+        let mut heap = queues[t].lock().expect("thinning heap");
+        while let Some(&k) = heap.peek() {
+            if !k > bound {
+                break;
+            }
+            heap.pop();
             let i = (!k & 0xFFFF_FFFF) as usize;
-            *pops += 1;
+            pops += 1;
             self.set(Layer::Queued, i, false);
             if mode == Mode::EndsAndSurfaces && self.get(Layer::Frozen, i) {
                 continue;
             }
             let nb = self.neighbourhood(i);
-            if mode == Mode::EndsAndSurfaces && topological_numbers(nb).1 >= 2 {
+            if mode == Mode::EndsAndSurfaces && topological_numbers(nb).1 >= 2 && sheet(self.coord(i)) {
                 self.set(Layer::Frozen, i, true);
-                *frozen += 1;
+                frozen += 1;
                 continue;
             }
             if !is_simple(nb) || (mode != Mode::Anchored && is_end_point(nb)) {
@@ -697,9 +824,9 @@ impl Grid {
                         if self.get(Layer::Frozen, q) {
                             continue;
                         }
-                        if topological_numbers(self.neighbourhood(q)).1 >= 2 {
+                        if topological_numbers(self.neighbourhood(q)).1 >= 2 && sheet(self.coord(q)) {
                             self.set(Layer::Frozen, q, true);
-                            *frozen += 1;
+                            frozen += 1;
                             continue;
                         }
                     }
@@ -707,11 +834,17 @@ impl Grid {
                 }
                 if !self.get(Layer::Queued, q) && self.is_border(q) {
                     self.set(Layer::Queued, q, true);
-                    heap.push(!key(df(self.coord(q)), q));
+                    let kq = !key(df(self.coord(q)), q);
+                    let tq = self.tile_of(q);
+                    if tq == t {
+                        heap.push(kq);
+                    } else {
+                        queues[tq].lock().expect("thinning heap").push(kq);
+                    }
                 }
             }
         }
-        deleted
+        (deleted, pops, frozen)
     }
 }
 
@@ -1114,6 +1247,36 @@ mod tests {
         }
         let len = t.set.len() as f32;
         assert!(len > 2.0 * std::f32::consts::PI * big * 0.7 && len < 2.0 * std::f32::consts::PI * big * 1.3, "{len}");
+    }
+
+    /// A torus spanning 4 × 4 × 1 tiles: the tiled schedule keeps the
+    /// topology, gives a thin closed curve near the core circle, and the
+    /// same voxels on one thread as on two.
+    #[test]
+    fn tiled_schedule_is_thread_count_invariant() {
+        let (big, small) = (44.0f32, 12.0f32);
+        let n = (big + small) as i32 + 1;
+        let domain = raster([-n, -n, -13], [n, n, 13], |x, y, z| {
+            let q = ((x * x + y * y) as f32).sqrt() - big;
+            q * q + (z * z) as f32 <= small * small
+        });
+        let df = |c: [i32; 3]| {
+            let q = ((c[0] * c[0] + c[1] * c[1]) as f32).sqrt() - big;
+            small - (q * q + (c[2] * c[2]) as f32).sqrt()
+        };
+        let on = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| check(&domain, &VoxelSet::new(), &df, Protect::AnchorsAndEnds))
+        };
+        let (one, two) = (on(1), on(2));
+        assert_eq!(one, two);
+        assert_eq!(betti(&one.set), b(1, 1, 0));
+        for c in one.set.iter() {
+            let r = ((c[0] * c[0] + c[1] * c[1]) as f32).sqrt();
+            assert!((r - big).abs() <= 1.5 && c[2].abs() <= 1, "{c:?}");
+        }
+        let len = one.set.len() as f32;
+        assert!(len < 2.0 * std::f32::consts::PI * big * 1.3, "{len}");
     }
 
     #[test]

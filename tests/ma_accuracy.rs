@@ -59,7 +59,7 @@ fn measure(name: &str, resolution: u32) -> Vec<Row> {
     let marked = prep.ma.clone();
     let mut rows: Vec<Row> = Vec::new();
     for thinning in MODES {
-        let ma = medial::thin(&prep.field, &prep.domain, marked.clone(), thinning, LAMBDA);
+        let ma = medial::thin(&prep.field, &prep.domain, marked.clone(), thinning, config(thinning).ma);
         let same = ma == prep.ma;
         prep.ma = ma;
         prep.ma_set = medial::voxel_set(&prep.ma);
@@ -173,5 +173,45 @@ fn capsule_ma_is_accurate() {
     for (res, a) in run("capsule") {
         check("capsule", &a, res, true);
         assert_eq!(a.samples_pruned, 0);
+    }
+}
+
+/// Prepares `builtin:name` at `resolution` with the default feature rule
+/// and `thinning`.
+fn prepared(name: &str, resolution: u32, thinning: Thinning) -> pipeline::Prepared {
+    let opts = InputOptions { sign: SignMode::Auto, builtin: BuiltinParams::default() };
+    let source = Source::open(&format!("builtin:{name}"), &opts).unwrap();
+    let spec = GridSpec::with_resolution(source.bounds(), resolution, 4);
+    pipeline::prepare(&source, spec, 3.0, config(thinning).ma, thinning, &NoProgress)
+}
+
+/// The curve-like axis stays thin at high resolution. With a constant λ
+/// the feature rule marked a tube of radius ≈ r/λ around the core circle
+/// (3.1 M voxels at 512³) and the thinning froze ribbons of it into
+/// patches: 90.7 % within one voxel at 512³, 0.9 % at 1024³. The pruning
+/// length growing with depth and the sheet test fixed both (1024³ is
+/// measured in the README: 100 %).
+#[test]
+fn torus_ma_stays_thin_at_512() {
+    let prep = prepared("torus", 512, Thinning::Full);
+    let acc = reference::accuracy("torus", &prep.ma, prep.spec.voxel_size, LAMBDA).unwrap();
+    eprintln!("torus at 512³: {} marked, {acc:?}", prep.marked_voxels);
+    check("torus", &acc, 512, true);
+    assert!(prep.marked_voxels < 100_000, "{} marked", prep.marked_voxels);
+}
+
+/// The sheet test that decides where thinning may freeze surface points:
+/// true on the box's mid-plane (feet on the top and bottom faces), false
+/// on the capsule's axis (feet all around) and away from the axis.
+#[test]
+fn sheet_test_tells_sheets_from_tubes() {
+    let boxed = prepared("box", 96, Thinning::Off);
+    let sheets = medial::SheetTest { field: &boxed.field, lambda: LAMBDA };
+    assert!(sheets.is_sheet([0, 0, 0]) && sheets.is_sheet([10, 5, 0]));
+    assert!(!sheets.is_sheet([0, 0, 8]), "off the MA: one cluster of feet");
+    let capsule = prepared("capsule", 96, Thinning::Off);
+    let tubes = medial::SheetTest { field: &capsule.field, lambda: LAMBDA };
+    for z in [-20, 0, 20] {
+        assert!(!tubes.is_sheet([0, 0, z]) && !tubes.is_sheet([1, 0, z]), "capsule axis at z = {z}");
     }
 }

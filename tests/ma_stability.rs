@@ -68,27 +68,31 @@ fn hausdorff(a: &[MaPoint], b: &[MaPoint], h: f64) -> f64 {
 }
 
 /// `bound`: the largest Hausdorff distance (voxels) the pruned axis may
-/// move. The issue's target is 2; torus and gear miss it by a diagonal
-/// voxel step (measured 2.24 and 2.45, see the README), so their bound here
-/// records the measured state and the target stays open.
+/// move. The issue's target is 2; the gear misses it by a diagonal voxel
+/// step (measured 2.45, see the README), so its bound here records the
+/// measured state and the target stays open. The default rule without the
+/// noise declared is measured and printed too (not asserted).
 fn check(name: &str, bound: f64) {
     let dir = tempfile::tempdir().unwrap();
-    let pruned = MaMethod::Feature { lambda: MaMethod::DEFAULT_LAMBDA, noise: NOISE };
-    let unpruned = MaMethod::Feature { lambda: 0.0, noise: 0.0 };
+    let pruned = MaMethod::Feature { lambda: MaMethod::DEFAULT_LAMBDA, growth: MaMethod::DEFAULT_LAMBDA_GROWTH, noise: NOISE };
+    let unpruned = MaMethod::Feature { lambda: 0.0, growth: 0.0, noise: 0.0 };
     let (clean, h) = medial_axis(dir.path(), name, None, pruned);
     let (noisy, _) = medial_axis(dir.path(), name, Some(NOISE), pruned);
     let (clean0, _) = medial_axis(dir.path(), name, None, unpruned);
     let (noisy0, _) = medial_axis(dir.path(), name, Some(NOISE), unpruned);
     let d = hausdorff(&clean, &noisy, h);
     let d0 = hausdorff(&clean0, &noisy0, h);
+    let (noisy_undeclared, _) = medial_axis(dir.path(), name, Some(NOISE), MaMethod::feature(MaMethod::DEFAULT_LAMBDA));
+    let du = hausdorff(&clean, &noisy_undeclared, h);
     eprintln!(
         "{name}: pruned (λ = {}, ε = {NOISE}) Hausdorff {d:.2} voxels ({} → {} points); \
-         unpruned (λ = 0) {d0:.2} voxels ({} → {} points)",
+         unpruned (λ = 0) {d0:.2} voxels ({} → {} points); noise not declared {du:.2} voxels ({} points)",
         MaMethod::DEFAULT_LAMBDA,
         clean.len(),
         noisy.len(),
         clean0.len(),
-        noisy0.len()
+        noisy0.len(),
+        noisy_undeclared.len()
     );
     assert!(d <= bound + 1e-9, "{name}: the pruned axis moved {d:.2} voxels under {NOISE}-voxel noise (bound {bound})");
     assert!(d0 > 2.0, "{name}: the unpruned axis moved only {d0:.2} voxels: no spurious branches?");
@@ -101,7 +105,7 @@ fn box_axis_is_stable_under_noise() {
 
 #[test]
 fn torus_axis_is_stable_under_noise() {
-    check("torus", 2.5);
+    check("torus", 2.0);
 }
 
 #[test]
