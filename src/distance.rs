@@ -126,7 +126,7 @@ impl GridSpec {
 }
 
 /// Figures from one distance computation.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct SdfStats {
     /// Tiles (128³) processed.
     pub tiles: u64,

@@ -1,5 +1,6 @@
 //! medzone: medial axis and medial zones of 3-D solids on sparse voxel grids.
 pub mod builtin;
+pub mod cache;
 pub mod distance;
 pub mod error;
 pub mod geom;

@@ -143,6 +143,14 @@ struct RunArgs {
     /// `df` (the medial ball radius DF) and `dfker_N` (DFker for the N-th γ).
     #[arg(long, value_name = "FILE.ply")]
     ma_points: Option<PathBuf>,
+    /// Keep the results of the stages every γ shares (level set, Ω's
+    /// topology, medial axis) in DIR, keyed by the input's content and every
+    /// parameter they depend on. A later run with the same key and other γ
+    /// values, or one started again after it was killed, reads them instead
+    /// of recomputing (the report says so). Corrupt entries are reported and
+    /// recomputed.
+    #[arg(long, value_name = "DIR")]
+    cache: Option<PathBuf>,
 }
 
 #[derive(Args, Clone)]
@@ -657,7 +665,85 @@ struct RunReport {
     ma_points: usize,
     /// Against the closed-form medial axis, for builtins that have one.
     ma_accuracy: Option<medzone::reference::MaAccuracy>,
+    /// The stage cache, when `--cache` was given.
+    cache: Option<CacheReport>,
     zones: Vec<ZoneReport>,
+}
+
+/// What the stage cache did in a run.
+#[derive(serde::Serialize)]
+struct CacheReport {
+    /// The entry's directory.
+    entry: String,
+    /// Whether the shared stages were read from it.
+    hit: bool,
+    /// The stages skipped because of the hit.
+    skipped_stages: Vec<String>,
+    /// Why an entry found was not used (failed check), if so.
+    rejected: Option<String>,
+}
+
+/// The cache key of a run: the input's content and every parameter the
+/// shared stages depend on.
+fn cache_key(c: &SdfArgs, spec: &GridSpec, cfg: &ZoneConfig) -> Result<medzone::cache::CacheKey> {
+    let mut k = medzone::cache::CacheKey::new();
+    if let Some(name) = c.input.strip_prefix("builtin:") {
+        k.push("input", format!("builtin:{name}"));
+        k.push("alpha", c.solid.alpha);
+        k.push("fin_thickness", c.solid.fin_thickness);
+    } else {
+        let hash = medzone::cache::file_hash(Path::new(&c.input)).with_context(|| format!("reading {}", c.input))?;
+        k.push("input_xxh3", hash);
+    }
+    k.push("voxel_size", format!("{:?}", spec.voxel_size));
+    k.push("grid", format!("{:?}..{:?}", spec.min, spec.max));
+    k.push("half_width", c.half_width);
+    k.push("sign", format!("{:?}", sign_mode(c.sign)));
+    k.push("ma", cfg.ma.name());
+    k.push("ma_parameter", cfg.ma.parameter());
+    k.push("ma_lambda_growth", cfg.ma.growth());
+    k.push("ma_noise", cfg.ma.noise());
+    k.push("thinning", cfg.thinning.name());
+    Ok(k)
+}
+
+/// The shared stages: from the cache when it holds them, else computed
+/// (and stored when a cache is given).
+fn prepare_cached(
+    ui: &Ui,
+    a: &RunArgs,
+    source: &Source,
+    spec: GridSpec,
+    cfg: &ZoneConfig,
+    progress: &dyn Progress,
+) -> Result<(pipeline::Prepared, Option<CacheReport>)> {
+    let c = &a.common;
+    let Some(root) = &a.cache else {
+        return Ok((pipeline::prepare(source, spec, c.half_width, cfg.ma, cfg.thinning, progress), None));
+    };
+    let cache = medzone::cache::StageCache::new(root, cache_key(c, &spec, cfg)?);
+    cache.check_writable().with_context(|| format!("the cache folder {} is not writable", root.display()))?;
+    let entry = cache.dir().display().to_string();
+    let t = Instant::now();
+    let rejected = match cache.load(&spec) {
+        medzone::cache::Lookup::Hit(cached) => {
+            let prep = pipeline::Prepared::from_cached(*cached, spec, c.half_width, t.elapsed().as_secs_f64());
+            let skipped: Vec<String> = ["distance", "domain_topology", "interior_distance", "medial_axis", "thinning"].map(String::from).to_vec();
+            ui.say(format!("cache hit: {entry} (skipped {})", skipped.join(", ")));
+            return Ok((prep, Some(CacheReport { entry, hit: true, skipped_stages: skipped, rejected: None })));
+        }
+        medzone::cache::Lookup::Miss => None,
+        medzone::cache::Lookup::Corrupt(why) => {
+            ui.warn(format!("cache entry {entry} is damaged and will be recomputed: {why}"));
+            cache.remove().with_context(|| format!("removing the damaged cache entry {entry}"))?;
+            Some(why)
+        }
+    };
+    let prep = pipeline::prepare(source, spec, c.half_width, cfg.ma, cfg.thinning, progress);
+    cache
+        .save(&prep.level_set, prep.sdf_stats, prep.domain_betti, prep.marked_voxels, &prep.ma, &prep.timings)
+        .with_context(|| format!("writing the cache entry {entry}"))?;
+    Ok((prep, Some(CacheReport { entry, hit: false, skipped_stages: Vec::new(), rejected })))
 }
 
 /// Writes one family member: `mz`, `df`, `ma` (and `mz_kernel`).
@@ -708,7 +794,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         ));
     }
     let progress = ui.progress();
-    let prep = pipeline::prepare(&source, spec, c.half_width, cfg.ma, cfg.thinning, progress.as_ref());
+    let (prep, cache_report) = prepare_cached(ui, a, &source, spec, &cfg, progress.as_ref())?;
     ui.say(format!(
         "{}: {} voxels in Ω, Betti {}, {} medial-axis points ({} rule)",
         source.label(),
@@ -801,6 +887,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
                 }
                 _ => None,
             },
+            cache: cache_report,
             zones,
         };
         let text = serde_json::to_string_pretty(&report)?;
@@ -865,6 +952,7 @@ fn demo(ui: &Ui, output: &Path) -> Result<()> {
         },
         report: None,
         ma_points: None,
+        cache: None,
     };
     run_family(ui, &args)?;
     let first = numbered(output, 1);

@@ -353,12 +353,16 @@ pub fn thin(
             }
         }
     }
-    set.iter()
+    let mut points: Vec<MaPoint> = set
+        .iter()
         .map(|c| {
             let (d, _) = field.get(c).expect("thinned voxel lies in the domain");
             MaPoint { coord: c, pos: field.spec.world(c), df: d as f64 }
         })
-        .collect()
+        .collect();
+    // Ascending by voxel, as `extract` gives them (the set iterates by block).
+    points.sort_by_key(|m| m.coord);
+    points
 }
 
 /// Most clusters of feet a sheet-like voxel sees: two on a sheet, three or

@@ -50,8 +50,9 @@ pub struct Prepared {
     pub domain: VoxelSet,
     /// Betti numbers of Ω.
     pub domain_betti: Betti,
-    /// DF and closest points on Ω.
-    pub field: InteriorField,
+    /// DF and closest points on Ω (`None` when the stages came from the
+    /// cache: the zones do not need it).
+    pub field: Option<InteriorField>,
     /// Voxels the MA rule marked, before thinning.
     pub marked_voxels: usize,
     /// The medial axis.
@@ -60,6 +61,32 @@ pub struct Prepared {
     pub ma_set: VoxelSet,
     /// Wall times of the stages, seconds.
     pub timings: Vec<(String, f64)>,
+    /// Whether the shared stages were read from the stage cache.
+    pub from_cache: bool,
+}
+
+impl Prepared {
+    /// The shared stages' results read from the cache (`load_seconds`: the
+    /// time reading them took). Ω and the MA voxel set are rebuilt from the
+    /// level set and the MA points.
+    pub fn from_cached(c: crate::cache::Cached, spec: GridSpec, half_width: f64, load_seconds: f64) -> Self {
+        let domain = VoxelSet::inside_of(&c.level_set);
+        let ma_set = medial::voxel_set(&c.ma);
+        Prepared {
+            spec,
+            half_width,
+            level_set: c.level_set,
+            sdf_stats: c.sdf_stats,
+            domain,
+            domain_betti: c.domain_betti,
+            field: None,
+            marked_voxels: c.marked_voxels,
+            ma: c.ma,
+            ma_set,
+            timings: vec![("cache_load".to_string(), load_seconds)],
+            from_cache: true,
+        }
+    }
 }
 
 /// Runs the stages shared by all γ.
@@ -90,7 +117,20 @@ pub fn prepare(
     let ma_points = medial::thin(&field, &domain, marked, thinning, ma);
     let ma_set = medial::voxel_set(&ma_points);
     lap("thinning", &mut t);
-    Prepared { spec, half_width, level_set, sdf_stats, domain, domain_betti, field, marked_voxels, ma: ma_points, ma_set, timings }
+    Prepared {
+        spec,
+        half_width,
+        level_set,
+        sdf_stats,
+        domain,
+        domain_betti,
+        field: Some(field),
+        marked_voxels,
+        ma: ma_points,
+        ma_set,
+        timings,
+        from_cache: false,
+    }
 }
 
 /// One medial zone and its checks.

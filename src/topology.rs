@@ -41,7 +41,7 @@ use crate::tree::{BitMask, Coord, LEAF_DIM};
 use crate::voxelset::VoxelSet;
 
 /// The Betti numbers of a voxel set (see the module docs for the convention).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct Betti {
     /// Connected components (26-connectivity).
     pub b0: u64,

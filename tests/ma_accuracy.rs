@@ -59,7 +59,7 @@ fn measure(name: &str, resolution: u32) -> Vec<Row> {
     let marked = prep.ma.clone();
     let mut rows: Vec<Row> = Vec::new();
     for thinning in MODES {
-        let ma = medial::thin(&prep.field, &prep.domain, marked.clone(), thinning, config(thinning).ma);
+        let ma = medial::thin(prep.field.as_ref().unwrap(), &prep.domain, marked.clone(), thinning, config(thinning).ma);
         let same = ma == prep.ma;
         prep.ma = ma;
         prep.ma_set = medial::voxel_set(&prep.ma);
@@ -206,11 +206,11 @@ fn torus_ma_stays_thin_at_512() {
 #[test]
 fn sheet_test_tells_sheets_from_tubes() {
     let boxed = prepared("box", 96, Thinning::Off);
-    let sheets = medial::SheetTest { field: &boxed.field, lambda: LAMBDA };
+    let sheets = medial::SheetTest { field: boxed.field.as_ref().unwrap(), lambda: LAMBDA };
     assert!(sheets.is_sheet([0, 0, 0]) && sheets.is_sheet([10, 5, 0]));
     assert!(!sheets.is_sheet([0, 0, 8]), "off the MA: one cluster of feet");
     let capsule = prepared("capsule", 96, Thinning::Off);
-    let tubes = medial::SheetTest { field: &capsule.field, lambda: LAMBDA };
+    let tubes = medial::SheetTest { field: capsule.field.as_ref().unwrap(), lambda: LAMBDA };
     for z in [-20, 0, 20] {
         assert!(!tubes.is_sheet([0, 0, z]) && !tubes.is_sheet([1, 0, z]), "capsule axis at z = {z}");
     }

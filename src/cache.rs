@@ -1,0 +1,510 @@
+//! Stage cache (`--cache DIR`): the results of the stages every γ shares —
+//! the level set, Ω's Betti numbers and the thinned medial axis — kept in a
+//! [`TileStore`] so that a second run with other γ values, or a run started
+//! again after it was killed, skips the distance, medial-axis and thinning
+//! stages.
+//!
+//! **Key.** An entry is named by the xxh3-64 of a description of everything
+//! those stages depend on (the caller's [`CacheKey`]: input content hash,
+//! lattice, half-width, α, sign mode, MA rule and its parameters, thinning
+//! mode, the crate version and [`CACHE_FORMAT`]). The description itself is
+//! stored in the entry and compared on load, so a hash collision is a miss,
+//! never a wrong result.
+//!
+//! **Atomicity.** An entry is written into `DIR/<hash>.partial-<pid>`,
+//! committed (the store fsyncs its segments and index), and only then
+//! renamed to `DIR/<hash>`. A run killed at any point leaves either no
+//! entry or a complete one (plus a partial directory the next save of that
+//! key removes), so a restarted run either recomputes or reuses finished
+//! work, and the output is byte-identical either way (every stage is
+//! deterministic).
+//!
+//! **Integrity.** Every tile carries the store's xxh3 checksum. A tile that
+//! fails it, or a payload of the wrong shape, makes [`StageCache::load`]
+//! return [`Lookup::Corrupt`] with what failed; the caller reports it,
+//! drops the entry and recomputes. Bad bytes are never used.
+//!
+//! **Layout.** The level set is stored node by node (one tile per upper
+//! node, one per lower node with its leaves, one for root tiles) so that it
+//! is rebuilt exactly, inactive tiles and values included. MA points are
+//! stored in cells of [`MA_CELL`]³ voxels keyed by cell origin, ascending.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use xxhash_rust::xxh3::xxh3_64;
+
+use crate::distance::SdfStats;
+use crate::medial::MaPoint;
+use crate::distance::GridSpec;
+use crate::store::{StoreError, TileStore};
+use crate::topology::Betti;
+use crate::tree::{
+    align, BitMask, Coord, Leaf, LowerNode, RootTile, Tree, UpperNode, LEAF_VOXELS, LOWER_SLOTS, UPPER_SLOTS,
+};
+
+/// Version of the cache's tile layout; part of every key.
+pub const CACHE_FORMAT: u32 = 1;
+/// Edge of the cells MA points are stored in, voxels.
+pub const MA_CELL: i32 = 64;
+
+const KIND_META: u16 = 1;
+const KIND_ROOT: u16 = 2;
+const KIND_UPPER: u16 = 3;
+const KIND_LOWER: u16 = 4;
+const KIND_MA: u16 = 5;
+
+/// What a cache entry depends on, as `name = value` lines.
+#[derive(Clone, Debug, Default)]
+pub struct CacheKey {
+    lines: Vec<String>,
+}
+
+impl CacheKey {
+    /// A key holding the crate version and [`CACHE_FORMAT`].
+    pub fn new() -> Self {
+        let mut k = CacheKey::default();
+        k.push("medzone", env!("CARGO_PKG_VERSION"));
+        k.push("cache_format", CACHE_FORMAT);
+        k
+    }
+
+    /// Adds one dependency.
+    pub fn push(&mut self, name: &str, value: impl std::fmt::Display) {
+        self.lines.push(format!("{name} = {value}"));
+    }
+
+    /// The full description.
+    pub fn description(&self) -> String {
+        self.lines.join("\n")
+    }
+
+    /// The entry's name: xxh3-64 of the description, in hex.
+    pub fn hash(&self) -> String {
+        format!("{:016x}", xxh3_64(self.description().as_bytes()))
+    }
+}
+
+/// xxh3-64 of a file's bytes, in hex (the input part of a key).
+pub fn file_hash(path: &Path) -> std::io::Result<String> {
+    Ok(format!("{:016x}", xxh3_64(&std::fs::read(path)?)))
+}
+
+/// Figures of the cached stages, stored beside the tiles.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct Meta {
+    description: String,
+    background: f32,
+    sdf_stats: SdfStats,
+    domain_betti: Betti,
+    marked_voxels: usize,
+    ma_points: usize,
+    /// Wall times of the stages when they ran, seconds.
+    timings: Vec<(String, f64)>,
+}
+
+/// The shared stages' results, as stored.
+pub struct Cached {
+    /// Level set of the solid.
+    pub level_set: Tree,
+    /// Distance-stage figures.
+    pub sdf_stats: SdfStats,
+    /// Betti numbers of Ω.
+    pub domain_betti: Betti,
+    /// Voxels the MA rule marked before thinning.
+    pub marked_voxels: usize,
+    /// The thinned medial axis, ascending by voxel.
+    pub ma: Vec<MaPoint>,
+    /// Wall times of the stages when they ran, seconds.
+    pub timings: Vec<(String, f64)>,
+}
+
+/// What [`StageCache::load`] found.
+pub enum Lookup {
+    /// A complete entry for this key.
+    Hit(Box<Cached>),
+    /// No entry.
+    Miss,
+    /// An entry that fails a check (what failed); it must be recomputed.
+    Corrupt(String),
+}
+
+/// The cache entry of one key under a cache directory.
+pub struct StageCache {
+    root: PathBuf,
+    key: CacheKey,
+}
+
+fn corrupt(what: impl Into<String>) -> StoreError {
+    StoreError::Corrupt { what: what.into(), path: PathBuf::new(), offset: 0 }
+}
+
+impl StageCache {
+    /// The entry of `key` under `root` (nothing is touched yet).
+    pub fn new(root: &Path, key: CacheKey) -> Self {
+        StageCache { root: root.to_path_buf(), key }
+    }
+
+    /// The entry's directory.
+    pub fn dir(&self) -> PathBuf {
+        self.root.join(self.key.hash())
+    }
+
+    /// The key.
+    pub fn key(&self) -> &CacheKey {
+        &self.key
+    }
+
+    /// Checks that the cache directory exists or can be created and that
+    /// files can be written in it, before any work is done.
+    pub fn check_writable(&self) -> Result<(), StoreError> {
+        let io = |path: &Path| {
+            let path = path.to_path_buf();
+            move |source| StoreError::Io { path, source }
+        };
+        std::fs::create_dir_all(&self.root).map_err(io(&self.root))?;
+        let probe = self.root.join(format!(".probe-{}", std::process::id()));
+        std::fs::write(&probe, b"medzone").map_err(io(&probe))?;
+        std::fs::remove_file(&probe).map_err(io(&probe))
+    }
+
+    /// Reads the entry, checking every tile.
+    pub fn load(&self, spec: &GridSpec) -> Lookup {
+        let dir = self.dir();
+        if !dir.join("index.mzi").exists() {
+            return Lookup::Miss;
+        }
+        match self.read(&dir, spec) {
+            Ok(Some(c)) => Lookup::Hit(Box::new(c)),
+            Ok(None) => Lookup::Miss,
+            Err(e) => Lookup::Corrupt(e.to_string()),
+        }
+    }
+
+    fn read(&self, dir: &Path, spec: &GridSpec) -> Result<Option<Cached>, StoreError> {
+        let store = TileStore::open(dir)?;
+        let Some(meta) = store.get::<u8>(KIND_META, [0; 3])? else {
+            return Err(corrupt("cache entry without its figures"));
+        };
+        let meta: Meta = serde_json::from_slice(&meta).map_err(|e| corrupt(format!("cache figures: {e}")))?;
+        if meta.description != self.key.description() {
+            return Ok(None);
+        }
+        let level_set = read_tree(&store, meta.background)?;
+        let mut ma = Vec::with_capacity(meta.ma_points);
+        for cell in store.keys(KIND_MA) {
+            let words = store.get::<u32>(KIND_MA, cell)?.ok_or_else(|| corrupt("MA cell vanished"))?;
+            if words.len() % 4 != 0 {
+                return Err(corrupt(format!("MA cell {cell:?}: {} words", words.len())));
+            }
+            for p in words.chunks_exact(4) {
+                let coord = [p[0] as i32, p[1] as i32, p[2] as i32];
+                if align(coord, MA_CELL) != cell {
+                    return Err(corrupt(format!("MA cell {cell:?} holds voxel {coord:?}")));
+                }
+                ma.push(MaPoint { coord, pos: spec.world(coord), df: f32::from_bits(p[3]) as f64 });
+            }
+        }
+        if ma.len() != meta.ma_points {
+            return Err(corrupt(format!("{} MA points stored, {} expected", ma.len(), meta.ma_points)));
+        }
+        ma.sort_by_key(|m| m.coord);
+        Ok(Some(Cached {
+            level_set,
+            sdf_stats: meta.sdf_stats,
+            domain_betti: meta.domain_betti,
+            marked_voxels: meta.marked_voxels,
+            ma,
+            timings: meta.timings,
+        }))
+    }
+
+    /// Writes the entry (replacing any old one) atomically: into a partial
+    /// directory, committed, then renamed into place.
+    #[allow(clippy::too_many_arguments)]
+    pub fn save(
+        &self,
+        level_set: &Tree,
+        sdf_stats: SdfStats,
+        domain_betti: Betti,
+        marked_voxels: usize,
+        ma: &[MaPoint],
+        timings: &[(String, f64)],
+    ) -> Result<(), StoreError> {
+        let dir = self.dir();
+        let hash = self.key.hash();
+        let io = |path: &Path| {
+            let path = path.to_path_buf();
+            move |source| StoreError::Io { path, source }
+        };
+        // Leftovers of killed runs of this key.
+        if let Ok(entries) = std::fs::read_dir(&self.root) {
+            for e in entries.flatten() {
+                if e.file_name().to_string_lossy().starts_with(&format!("{hash}.partial-")) {
+                    let _ = std::fs::remove_dir_all(e.path());
+                }
+            }
+        }
+        let partial = self.root.join(format!("{hash}.partial-{}", std::process::id()));
+        let result = (|| {
+            let store = TileStore::create(&partial)?;
+            write_tree(&store, level_set)?;
+            let mut cells: std::collections::BTreeMap<Coord, Vec<u32>> = Default::default();
+            for m in ma {
+                let w = cells.entry(align(m.coord, MA_CELL)).or_default();
+                w.extend([m.coord[0] as u32, m.coord[1] as u32, m.coord[2] as u32, (m.df as f32).to_bits()]);
+            }
+            for (cell, words) in &cells {
+                store.put(KIND_MA, *cell, words)?;
+            }
+            let meta = Meta {
+                description: self.key.description(),
+                background: level_set.background,
+                sdf_stats,
+                domain_betti,
+                marked_voxels,
+                ma_points: ma.len(),
+                timings: timings.to_vec(),
+            };
+            let bytes = serde_json::to_vec(&meta).map_err(|e| corrupt(format!("cache figures: {e}")))?;
+            store.put(KIND_META, [0; 3], &bytes)?;
+            store.commit()?;
+            drop(store);
+            if dir.exists() {
+                std::fs::remove_dir_all(&dir).map_err(io(&dir))?;
+            }
+            std::fs::rename(&partial, &dir).map_err(io(&dir))?;
+            std::fs::File::open(&self.root).and_then(|d| d.sync_all()).map_err(io(&self.root))
+        })();
+        if result.is_err() {
+            let _ = std::fs::remove_dir_all(&partial);
+        }
+        result
+    }
+
+    /// Deletes the entry (after [`Lookup::Corrupt`]).
+    pub fn remove(&self) -> Result<(), StoreError> {
+        let dir = self.dir();
+        match std::fs::remove_dir_all(&dir) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(StoreError::Io { path: dir, source: e }),
+            _ => Ok(()),
+        }
+    }
+}
+
+fn push_mask<const W: usize>(out: &mut Vec<u32>, m: &BitMask<W>) {
+    for w in m.words.iter() {
+        out.extend([*w as u32, (*w >> 32) as u32]);
+    }
+}
+
+fn take_mask<const W: usize>(words: &[u32]) -> BitMask<W> {
+    let mut m = BitMask::<W>::new();
+    for (i, w) in m.words.iter_mut().enumerate() {
+        *w = words[2 * i] as u64 | (words[2 * i + 1] as u64) << 32;
+    }
+    m
+}
+
+const LOWER_HEAD: usize = LOWER_SLOTS + 2 * 2 * 64;
+const LEAF_WORDS: usize = LEAF_VOXELS + 2 * 8;
+const UPPER_WORDS: usize = UPPER_SLOTS + 2 * 2 * 512;
+
+/// Stores every node of `tree` (see the module docs).
+fn write_tree(store: &TileStore, tree: &Tree) -> Result<(), StoreError> {
+    let roots: Vec<u32> = tree
+        .root_tiles
+        .iter()
+        .flat_map(|t| [t.origin[0] as u32, t.origin[1] as u32, t.origin[2] as u32, t.value.to_bits(), t.active as u32])
+        .collect();
+    store.put(KIND_ROOT, [0; 3], &roots)?;
+    for up in &tree.uppers {
+        let mut w = Vec::with_capacity(UPPER_WORDS);
+        w.extend(up.values.iter().map(|v| v.to_bits()));
+        push_mask(&mut w, &up.value_mask);
+        push_mask(&mut w, &up.child_mask);
+        store.put(KIND_UPPER, up.origin, &w)?;
+        for low in &up.children {
+            let mut w = Vec::with_capacity(LOWER_HEAD + low.children.len() * LEAF_WORDS);
+            w.extend(low.values.iter().map(|v| v.to_bits()));
+            push_mask(&mut w, &low.value_mask);
+            push_mask(&mut w, &low.child_mask);
+            for leaf in &low.children {
+                w.extend(leaf.values.iter().map(|v| v.to_bits()));
+                push_mask(&mut w, &leaf.active);
+            }
+            store.put(KIND_LOWER, low.origin, &w)?;
+        }
+    }
+    Ok(())
+}
+
+/// Rebuilds the tree [`write_tree`] stored, checking every shape.
+fn read_tree(store: &TileStore, background: f32) -> Result<Tree, StoreError> {
+    let roots = store.get::<u32>(KIND_ROOT, [0; 3])?.ok_or_else(|| corrupt("level set without its root"))?;
+    if roots.len() % 5 != 0 {
+        return Err(corrupt("root tiles of the wrong size"));
+    }
+    let root_tiles = roots
+        .chunks_exact(5)
+        .map(|t| RootTile { origin: [t[0] as i32, t[1] as i32, t[2] as i32], value: f32::from_bits(t[3]), active: t[4] != 0 })
+        .collect();
+    let mut uppers = Vec::new();
+    for uo in store.keys(KIND_UPPER) {
+        let w = store.get::<u32>(KIND_UPPER, uo)?.ok_or_else(|| corrupt("upper node vanished"))?;
+        if w.len() != UPPER_WORDS {
+            return Err(corrupt(format!("upper node {uo:?}: {} words", w.len())));
+        }
+        let mut up = UpperNode::filled(uo, background);
+        for (v, b) in up.values.iter_mut().zip(&w[..UPPER_SLOTS]) {
+            *v = f32::from_bits(*b);
+        }
+        up.value_mask = take_mask(&w[UPPER_SLOTS..UPPER_SLOTS + 1024]);
+        up.child_mask = take_mask(&w[UPPER_SLOTS + 1024..]);
+        for s in up.child_mask.iter_ones() {
+            let lo = up.slot_origin(s);
+            let w = store.get::<u32>(KIND_LOWER, lo)?.ok_or_else(|| corrupt(format!("lower node {lo:?} missing")))?;
+            if w.len() < LOWER_HEAD {
+                return Err(corrupt(format!("lower node {lo:?}: {} words", w.len())));
+            }
+            let mut low = LowerNode::filled(lo, background);
+            for (v, b) in low.values.iter_mut().zip(&w[..LOWER_SLOTS]) {
+                *v = f32::from_bits(*b);
+            }
+            low.value_mask = take_mask(&w[LOWER_SLOTS..LOWER_SLOTS + 128]);
+            low.child_mask = take_mask(&w[LOWER_SLOTS + 128..LOWER_HEAD]);
+            let slots: Vec<usize> = low.child_mask.iter_ones().collect();
+            if w.len() != LOWER_HEAD + slots.len() * LEAF_WORDS {
+                return Err(corrupt(format!("lower node {lo:?}: {} words for {} leaves", w.len(), slots.len())));
+            }
+            for (k, s) in slots.into_iter().enumerate() {
+                let lw = &w[LOWER_HEAD + k * LEAF_WORDS..LOWER_HEAD + (k + 1) * LEAF_WORDS];
+                let mut leaf = Leaf::filled(low.slot_origin(s), background);
+                for (v, b) in leaf.values.iter_mut().zip(&lw[..LEAF_VOXELS]) {
+                    *v = f32::from_bits(*b);
+                }
+                leaf.active = take_mask(&lw[LEAF_VOXELS..]);
+                low.children.push(leaf);
+            }
+            up.children.push(low);
+        }
+        uppers.push(up);
+    }
+    if store.keys(KIND_LOWER).len() != uppers.iter().map(|u| u.children.len()).sum::<usize>() {
+        return Err(corrupt("lower nodes outside every upper node"));
+    }
+    Ok(Tree { background, root_tiles, uppers })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spec() -> GridSpec {
+        let b = crate::geom::Aabb { min: glam::DVec3::splat(-1.0), max: glam::DVec3::splat(1.0) };
+        GridSpec::with_resolution(b, 40, 4)
+    }
+
+    fn sample_tree() -> Tree {
+        let mut leaves = Vec::new();
+        for (i, o) in [[0, 0, 0], [8, 0, 0], [-8, 16, 120], [128, 0, -8]].into_iter().enumerate() {
+            let mut l = Leaf::filled(o, 0.3);
+            for n in (i..LEAF_VOXELS).step_by(7) {
+                l.values[n] = n as f32 * 0.01 - 1.0;
+                l.active.set(n, true);
+            }
+            leaves.push(l);
+        }
+        let mut by_lower: std::collections::BTreeMap<Coord, Vec<Leaf>> = Default::default();
+        for l in leaves {
+            by_lower.entry(align(l.origin, 128)).or_default().push(l);
+        }
+        let lowers = by_lower
+            .into_iter()
+            .map(|(o, ls)| {
+                let mut values = Box::new([0.3f32; LOWER_SLOTS]);
+                values[5] = -0.3;
+                let mut mask = BitMask::new();
+                mask.set(9, true);
+                LowerNode::from_parts(o, values, mask, ls)
+            })
+            .collect();
+        Tree::from_lowers(0.3, lowers, &[([256, 0, 0], -0.3, false), ([0, 256, 0], 0.7, true)])
+    }
+
+    fn ma() -> Vec<MaPoint> {
+        let s = spec();
+        [[0, 0, 0], [70, -3, 2], [-65, 1, 1], [1, 2, 3]]
+            .into_iter()
+            .map(|c| MaPoint { coord: c, pos: s.world(c), df: c[0] as f64 * 0.125 + 2.0 })
+            .collect()
+    }
+
+    fn key(extra: &str) -> CacheKey {
+        let mut k = CacheKey::new();
+        k.push("test", extra);
+        k
+    }
+
+    #[test]
+    fn entry_round_trips_exactly() {
+        let dir = tempfile::tempdir().unwrap();
+        let cache = StageCache::new(dir.path(), key("a"));
+        assert!(matches!(cache.load(&spec()), Lookup::Miss));
+        let tree = sample_tree();
+        let betti = Betti { b0: 1, b1: 2, b2: 0 };
+        let stats = SdfStats { tiles: 3, leaves: 4, active_voxels: 5, evaluations: 6, sign_queries: 7 };
+        let mut points = ma();
+        cache.save(&tree, stats, betti, 42, &points, &[("distance".into(), 1.5)]).unwrap();
+        let Lookup::Hit(c) = cache.load(&spec()) else { panic!("no hit") };
+        assert_eq!(c.level_set.uppers, tree.uppers);
+        assert_eq!(c.level_set.root_tiles, tree.root_tiles);
+        assert_eq!(c.level_set.background, tree.background);
+        points.sort_by_key(|m| m.coord);
+        assert_eq!(c.ma, points);
+        assert_eq!((c.sdf_stats, c.domain_betti, c.marked_voxels), (stats, betti, 42));
+        assert_eq!(c.timings, vec![("distance".to_string(), 1.5)]);
+        // Another key is another entry.
+        assert!(matches!(StageCache::new(dir.path(), key("b")).load(&spec()), Lookup::Miss));
+    }
+
+    #[test]
+    fn flipped_byte_is_caught() {
+        let dir = tempfile::tempdir().unwrap();
+        let cache = StageCache::new(dir.path(), key("a"));
+        cache.save(&sample_tree(), SdfStats::default(), Betti { b0: 1, b1: 0, b2: 0 }, 1, &ma(), &[]).unwrap();
+        // Flip one byte in the middle of every data segment, one at a time.
+        let segs: Vec<PathBuf> = std::fs::read_dir(cache.dir())
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|e| e == "mzs"))
+            .collect();
+        assert!(!segs.is_empty());
+        for seg in segs {
+            let good = std::fs::read(&seg).unwrap();
+            for at in [good.len() / 3, good.len() / 2, good.len() - 3] {
+                let mut bad = good.clone();
+                bad[at] ^= 0x10;
+                std::fs::write(&seg, &bad).unwrap();
+                assert!(matches!(cache.load(&spec()), Lookup::Corrupt(_)), "byte {at} of {}", seg.display());
+            }
+            std::fs::write(&seg, &good).unwrap();
+        }
+        assert!(matches!(cache.load(&spec()), Lookup::Hit(_)));
+        cache.remove().unwrap();
+        assert!(matches!(cache.load(&spec()), Lookup::Miss));
+    }
+
+    #[test]
+    fn partial_entries_are_ignored_and_cleaned() {
+        let dir = tempfile::tempdir().unwrap();
+        let cache = StageCache::new(dir.path(), key("a"));
+        let partial = dir.path().join(format!("{}.partial-1", cache.key().hash()));
+        std::fs::create_dir_all(&partial).unwrap();
+        std::fs::write(partial.join("seg-000001.mzs"), b"half a tile").unwrap();
+        assert!(matches!(cache.load(&spec()), Lookup::Miss));
+        cache.save(&sample_tree(), SdfStats::default(), Betti { b0: 1, b1: 0, b2: 0 }, 1, &ma(), &[]).unwrap();
+        assert!(!partial.exists());
+        assert!(matches!(cache.load(&spec()), Lookup::Hit(_)));
+    }
+}

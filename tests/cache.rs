@@ -1,0 +1,170 @@
+//! The stage cache end to end (`medzone run --cache DIR`), through the real
+//! binary: reuse across γ values, resume after a real SIGKILL at several
+//! points of a run, a flipped byte in a cached tile, an unusable cache
+//! folder. The reference in every case is the same run without a cache:
+//! outputs must be byte-identical to it.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+const INPUT: &str = "builtin:gear";
+const RESOLUTION: &str = "112";
+const GAMMAS: &str = "0.3,0.7";
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_medzone"))
+}
+
+/// `run` arguments writing `out` (numbered per γ), with `extra` appended.
+fn run_args(out: &Path, gammas: &str, extra: &[&str]) -> Vec<String> {
+    let mut a: Vec<String> = ["run", INPUT, "-r", RESOLUTION, "--gamma", gammas, "-q", "-o"].map(String::from).to_vec();
+    a.push(out.to_str().unwrap().to_string());
+    a.extend(extra.iter().map(|s| s.to_string()));
+    a
+}
+
+fn run(args: &[String]) -> Output {
+    bin().args(args).output().expect("spawning medzone")
+}
+
+fn ok(out: Output) -> Output {
+    assert!(out.status.success(), "medzone failed: {}", String::from_utf8_lossy(&out.stderr));
+    out
+}
+
+/// The per-γ files of a run writing `out` with two γ values.
+fn outputs(out: &Path) -> Vec<PathBuf> {
+    let stem = out.file_stem().unwrap().to_str().unwrap();
+    (1..=2).map(|i| out.with_file_name(format!("{stem}_{i:04}.vdb"))).collect()
+}
+
+fn bytes(paths: &[PathBuf]) -> Vec<Vec<u8>> {
+    paths.iter().map(|p| std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))).collect()
+}
+
+fn report(path: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap()
+}
+
+/// The reference run (no cache): its output bytes and wall time.
+fn reference(dir: &Path) -> (Vec<Vec<u8>>, Duration) {
+    let out = dir.join("ref.vdb");
+    let t = Instant::now();
+    ok(run(&run_args(&out, GAMMAS, &[])));
+    (bytes(&outputs(&out)), t.elapsed())
+}
+
+#[test]
+fn second_run_reuses_the_shared_stages() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (want, _) = reference(d);
+    let cache = d.join("cache");
+    let cache_s = cache.to_str().unwrap();
+    // First run: one γ, fills the cache.
+    let first = d.join("first.json");
+    ok(run(&run_args(&d.join("one.vdb"), "0.3", &["--cache", cache_s, "--report", first.to_str().unwrap()])));
+    let r = report(&first);
+    assert_eq!(r["cache"]["hit"], false, "{r}");
+    assert!(r["stage_seconds"]["thinning"].is_number());
+    // Second run, other γ values: reads them, skips the stages, same bytes.
+    let out = d.join("two.vdb");
+    let second = d.join("second.json");
+    ok(run(&run_args(&out, GAMMAS, &["--cache", cache_s, "--report", second.to_str().unwrap()])));
+    let r = report(&second);
+    assert_eq!(r["cache"]["hit"], true, "{r}");
+    let skipped: Vec<&str> = r["cache"]["skipped_stages"].as_array().unwrap().iter().map(|v| v.as_str().unwrap()).collect();
+    for stage in ["distance", "medial_axis", "thinning"] {
+        assert!(skipped.contains(&stage), "{skipped:?}");
+        assert!(r["stage_seconds"].get(stage).is_none(), "{stage} ran: {r}");
+    }
+    assert_eq!(bytes(&outputs(&out)), want);
+    // Another parameter of the shared stages is another entry.
+    let third = d.join("third.json");
+    ok(run(&run_args(&d.join("three.vdb"), "0.3", &["--cache", cache_s, "--lambda", "3", "--report", third.to_str().unwrap()])));
+    assert_eq!(report(&third)["cache"]["hit"], false);
+}
+
+/// SIGKILL the spawned binary at several points of a run (fractions of the
+/// reference run's wall time, so in the distance, MA, thinning, zone and
+/// write stages alike), then start it again: the output is byte-identical
+/// to the reference, and a killed run never leaves a partial output file.
+#[test]
+fn killed_runs_resume_to_identical_output() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (want, wall) = reference(d);
+    for (k, fraction) in [0.1, 0.3, 0.5, 0.7, 0.9].into_iter().enumerate() {
+        let cache = d.join(format!("cache{k}"));
+        let out = d.join(format!("killed{k}.vdb"));
+        let args = run_args(&out, GAMMAS, &["--cache", cache.to_str().unwrap()]);
+        let mut child = bin().args(&args).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+        std::thread::sleep(wall.mul_f64(fraction));
+        let _ = child.kill(); // SIGKILL on Unix
+        let status = child.wait().unwrap();
+        // Whatever was written under the final names is complete.
+        for (p, w) in outputs(&out).iter().zip(&want) {
+            if p.exists() {
+                assert_eq!(&std::fs::read(p).unwrap(), w, "kill at {fraction}: {} is partial", p.display());
+            }
+        }
+        ok(run(&args));
+        assert_eq!(bytes(&outputs(&out)), want, "kill at {fraction} (status {status})");
+    }
+}
+
+#[test]
+fn flipped_byte_in_a_cached_tile_is_caught_and_recomputed() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (want, _) = reference(d);
+    let cache = d.join("cache");
+    let cache_s = cache.to_str().unwrap();
+    ok(run(&run_args(&d.join("fill.vdb"), GAMMAS, &["--cache", cache_s])));
+    // The entry's largest data segment: flip one byte in its middle.
+    let entry = std::fs::read_dir(&cache).unwrap().map(|e| e.unwrap().path()).find(|p| p.is_dir()).unwrap();
+    let seg = std::fs::read_dir(&entry)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "mzs"))
+        .max_by_key(|p| std::fs::metadata(p).unwrap().len())
+        .unwrap();
+    let mut b = std::fs::read(&seg).unwrap();
+    let at = b.len() / 2;
+    b[at] ^= 0x01;
+    std::fs::write(&seg, &b).unwrap();
+    let out = d.join("after.vdb");
+    let rep = d.join("after.json");
+    // Not quiet: warnings are printed then (`-q` keeps only errors).
+    let args: Vec<String> =
+        run_args(&out, GAMMAS, &["--cache", cache_s, "--report", rep.to_str().unwrap()]).into_iter().filter(|a| a != "-q").collect();
+    let o = ok(run(&args));
+    let err = String::from_utf8_lossy(&o.stderr);
+    // The zstd frame check or the xxh3 checksum catches it, depending on
+    // where the byte lies.
+    assert!(err.contains("damaged") && err.contains(seg.file_name().unwrap().to_str().unwrap()), "not reported: {err}");
+    let r = report(&rep);
+    assert_eq!(r["cache"]["hit"], false);
+    assert!(r["cache"]["rejected"].as_str().unwrap().contains("tile kind"), "{r}");
+    assert_eq!(bytes(&outputs(&out)), want);
+    // The recomputed entry is whole again.
+    let again = d.join("again.json");
+    ok(run(&run_args(&d.join("again.vdb"), GAMMAS, &["--cache", cache_s, "--report", again.to_str().unwrap()])));
+    assert_eq!(report(&again)["cache"]["hit"], true);
+}
+
+#[test]
+fn unusable_cache_folder_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let file = d.join("plain-file");
+    std::fs::write(&file, b"not a folder").unwrap();
+    let bad = file.join("cache");
+    let out = d.join("out.vdb");
+    let o = run(&run_args(&out, "0.5", &["--cache", bad.to_str().unwrap()]));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.starts_with("error:") && err.contains("cache folder") && err.contains("not writable"), "{err}");
+    assert!(!out.exists());
+}
