@@ -75,7 +75,11 @@ fn medial_axis(c: &mut Criterion) {
         b.iter(|| medial::extract(&field, &tree, MaMethod::feature(2.0)))
     });
     let marked = medial::extract(&field, &tree, MaMethod::feature(2.0));
-    g.bench_function("thin_full_torus_96", |b| b.iter(|| medial::thin(&field, &domain, marked.clone(), Thinning::Full, MaMethod::feature(2.0))));
+    let depth = medial::DepthField::from_field(&field);
+    let sheet = medial::SheetTest { field: &field, lambda: 2.0 }.sheet_set(&domain);
+    g.bench_function("thin_full_torus_96", |b| {
+        b.iter(|| medial::thin(&depth, &sheet, &domain, marked.clone(), Thinning::Full, MaMethod::feature(2.0), &field.spec))
+    });
     g.finish();
 }
 

@@ -330,7 +330,9 @@ fn run_one(
     rec.insert("voxels_evaluated".into(), json!(df + dom));
     rec.insert("voxels_per_second".into(), ratio(df + dom, total));
     rec.insert("distance_voxels_per_second".into(), ratio(df, secs("distance")));
-    rec.insert("interior_voxels_per_second".into(), ratio(dom, secs("interior_distance")));
+    // The interior field is part of the medial stage since it runs per tile
+    // (older sweeps timed it as `interior_distance`).
+    rec.insert("interior_voxels_per_second".into(), ratio(dom, secs("interior_distance") + secs("medial_axis")));
     let mut bytes = 0u64;
     for e in fs::read_dir(scratch.path())? {
         let e = e?;
@@ -376,7 +378,10 @@ fn fastest(mut runs: Vec<Map<String, Value>>) -> Map<String, Value> {
     let secs = |k: &str| stages.get(k).and_then(Value::as_f64).unwrap_or(0.0);
     out.insert("voxels_per_second".into(), ratio(out["voxels_evaluated"].as_u64(), min_of("report_total_seconds")));
     out.insert("distance_voxels_per_second".into(), ratio(out["df_active_voxels"].as_u64(), secs("distance")));
-    out.insert("interior_voxels_per_second".into(), ratio(out["domain_voxels"].as_u64(), secs("interior_distance")));
+    out.insert(
+        "interior_voxels_per_second".into(),
+        ratio(out["domain_voxels"].as_u64(), secs("interior_distance") + secs("medial_axis")),
+    );
     out.insert("stage_seconds".into(), Value::Object(stages));
     out.insert("wall_seconds_runs".into(), json!(runs.iter().map(|r| r["wall_seconds"].clone()).collect::<Vec<_>>()));
     out.insert("stage_seconds_runs".into(), json!(runs.iter().map(|r| r["stage_seconds"].clone()).collect::<Vec<_>>()));

@@ -719,7 +719,9 @@ fn prepare_cached(
 ) -> Result<(pipeline::Prepared, Option<CacheReport>)> {
     let c = &a.common;
     let Some(root) = &a.cache else {
-        return Ok((pipeline::prepare(source, spec, c.half_width, cfg.ma, cfg.thinning, progress), None));
+        let mut prep = pipeline::prepare(source, spec, c.half_width, cfg.ma, cfg.thinning, progress);
+        prep.release_depth();
+        return Ok((prep, None));
     };
     let cache = medzone::cache::StageCache::new(root, cache_key(c, &spec, cfg)?);
     cache.check_writable().with_context(|| format!("the cache folder {} is not writable", root.display()))?;
@@ -728,7 +730,7 @@ fn prepare_cached(
     let rejected = match cache.load(&spec) {
         medzone::cache::Lookup::Hit(cached) => {
             let prep = pipeline::Prepared::from_cached(*cached, spec, c.half_width, t.elapsed().as_secs_f64());
-            let skipped: Vec<String> = ["distance", "domain_topology", "interior_distance", "medial_axis", "thinning"].map(String::from).to_vec();
+            let skipped: Vec<String> = ["distance", "domain_topology", "medial_axis", "thinning"].map(String::from).to_vec();
             ui.say(format!("cache hit: {entry} (skipped {})", skipped.join(", ")));
             return Ok((prep, Some(CacheReport { entry, hit: true, skipped_stages: skipped, rejected: None })));
         }
@@ -739,7 +741,8 @@ fn prepare_cached(
             Some(why)
         }
     };
-    let prep = pipeline::prepare(source, spec, c.half_width, cfg.ma, cfg.thinning, progress);
+    let mut prep = pipeline::prepare(source, spec, c.half_width, cfg.ma, cfg.thinning, progress);
+    prep.release_depth();
     cache
         .save(&prep.level_set, prep.sdf_stats, prep.domain_betti, prep.marked_voxels, &prep.ma, &prep.timings)
         .with_context(|| format!("writing the cache entry {entry}"))?;

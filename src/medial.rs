@@ -3,7 +3,10 @@
 //! First the interior field: for every voxel of the domain Ω (the voxels
 //! where the level set is negative) its distance to the boundary
 //! DF = −sdf > 0 and its closest boundary point c(p). Then one of two
-//! extraction rules (DESIGN §2.2):
+//! extraction rules (DESIGN §2.2). The pipeline runs both per 64³ tile
+//! with a one-voxel halo ([`extract_tiled`]) and keeps only DF (4 bytes per
+//! voxel) for thinning; [`InteriorField`] holds the whole field for tests
+//! and benchmarks, and gives the same results.
 //!
 //! - **feature** (default): p is medial when a face neighbour q ∈ Ω has
 //!   closest points farther apart than the pruning length,
@@ -223,7 +226,6 @@ fn v3(a: [f32; 3]) -> DVec3 {
 /// Extracts the medial voxels of `field` by `method`. `level_set` gives DF
 /// outside Ω (as −sdf) for the Laplacian's neighbours.
 pub fn extract(field: &InteriorField, level_set: &Tree, method: MaMethod) -> Vec<MaPoint> {
-    let h = field.spec.voxel_size;
     let marked: Vec<Vec<Coord>> = field
         .blocks
         .par_iter()
@@ -231,20 +233,7 @@ pub fn extract(field: &InteriorField, level_set: &Tree, method: MaMethod) -> Vec
             let mut out = Vec::new();
             for n in b.inside.iter_ones() {
                 let c = [b.origin[0] + (n >> 6) as i32, b.origin[1] + ((n >> 3) & 7) as i32, b.origin[2] + (n & 7) as i32];
-                let medial = match method {
-                    MaMethod::Feature { lambda, growth, noise } => feature_medial(field, c, b.closest[n], lambda, growth, noise),
-                    MaMethod::Laplacian { threshold } => {
-                        let f = b.df[n] as f64;
-                        let sum: f64 = FACE
-                            .iter()
-                            .map(|d| {
-                                let q = add(c, *d);
-                                field.get(q).map_or(-(level_set.get(q) as f64), |(df, _)| df as f64)
-                            })
-                            .sum();
-                        (sum - 6.0 * f) / h < threshold
-                    }
-                };
+                let medial = is_medial(&|q| field.get(q), &field.spec, level_set, method, c, b.df[n], b.closest[n]);
                 if medial {
                     out.push(c);
                 }
@@ -264,23 +253,28 @@ pub fn extract(field: &InteriorField, level_set: &Tree, method: MaMethod) -> Vec
     pts
 }
 
+/// DF and closest point at a voxel of Ω (`None` outside Ω): the interior
+/// field as the MA rules read it, from the whole field or from one tile.
+type Feet<'a> = dyn Fn(Coord) -> Option<(f32, [f32; 3])> + 'a;
+
 /// The feature rule at voxel `c` (closest point `cp`): medial when some face
 /// neighbour pair diverges and `c` is the pair's voxel nearer the bisector.
 /// `lambda` and `noise` in voxels, `growth` per voxel of depth.
-fn feature_medial(field: &InteriorField, c: Coord, cp: [f32; 3], lambda: f64, growth: f64, noise: f64) -> bool {
-    let h = field.spec.voxel_size;
-    let p = field.spec.world(c);
+#[allow(clippy::too_many_arguments)]
+fn feature_medial(get: &Feet, spec: &GridSpec, c: Coord, cp: [f32; 3], lambda: f64, growth: f64, noise: f64) -> bool {
+    let h = spec.voxel_size;
+    let p = spec.world(c);
     let cp = v3(cp);
     let depth = (p - cp).length() / h;
     let lambda_world = (lambda * (growth * depth).max(1.0)).max(4.0 * (noise * depth).sqrt()) * h;
     for d in FACE {
         let qc = add(c, d);
-        let Some((_, cq)) = field.get(qc) else { continue };
+        let Some((_, cq)) = get(qc) else { continue };
         let cq = v3(cq);
         if (cp - cq).length() <= lambda_world {
             continue;
         }
-        let q = field.spec.world(qc);
+        let q = spec.world(qc);
         let ep = ((p - cp).length() - (p - cq).length()).abs();
         let eq = ((q - cq).length() - (q - cp).length()).abs();
         if ep < eq || (ep == eq && c < qc) {
@@ -288,6 +282,220 @@ fn feature_medial(field: &InteriorField, c: Coord, cp: [f32; 3], lambda: f64, gr
         }
     }
     false
+}
+
+/// The Laplacian rule at voxel `c` (DF `f`): neighbours outside Ω read −sdf
+/// from the level set.
+fn laplacian_medial(get: &Feet, level_set: &Tree, h: f64, c: Coord, f: f32, threshold: f64) -> bool {
+    let sum: f64 = FACE
+        .iter()
+        .map(|d| {
+            let q = add(c, *d);
+            get(q).map_or(-(level_set.get(q) as f64), |(df, _)| df as f64)
+        })
+        .sum();
+    (sum - 6.0 * f as f64) / h < threshold
+}
+
+/// Whether voxel `c` is medial by `method`.
+fn is_medial(get: &Feet, spec: &GridSpec, level_set: &Tree, method: MaMethod, c: Coord, df: f32, cp: [f32; 3]) -> bool {
+    match method {
+        MaMethod::Feature { lambda, growth, noise } => feature_medial(get, spec, c, cp, lambda, growth, noise),
+        MaMethod::Laplacian { threshold } => laplacian_medial(get, level_set, spec.voxel_size, c, df, threshold),
+    }
+}
+
+/// DF per voxel of Ω, blocked by 8³: what thinning reads (4 bytes per
+/// voxel, where the [`InteriorField`] takes 16).
+pub struct DepthField {
+    /// Blocks ascending by origin: the Ω voxels and DF (world units, 0
+    /// outside Ω).
+    pub blocks: Vec<(Coord, BitMask<8>, Box<[f32; LEAF_VOXELS]>)>,
+    index: HashMap<Coord, usize>,
+}
+
+impl DepthField {
+    fn new(mut blocks: Vec<(Coord, BitMask<8>, Box<[f32; LEAF_VOXELS]>)>) -> Self {
+        blocks.sort_by_key(|b| b.0);
+        let index = blocks.iter().enumerate().map(|(i, b)| (b.0, i)).collect();
+        DepthField { blocks, index }
+    }
+
+    /// The DF of a whole interior field.
+    pub fn from_field(field: &InteriorField) -> Self {
+        DepthField::new(field.blocks.iter().map(|b| (b.origin, b.inside.clone(), b.df.clone())).collect())
+    }
+
+    /// DF at voxel `c` if it lies in Ω.
+    #[inline]
+    pub fn get(&self, c: Coord) -> Option<f32> {
+        let o = crate::tree::align(c, LEAF_DIM);
+        let (_, inside, df) = &self.blocks[*self.index.get(&o)?];
+        let n = leaf_offset(c);
+        inside.get(n).then(|| df[n])
+    }
+}
+
+/// What the medial stage hands to thinning.
+pub struct Marks {
+    /// DF of every Ω voxel.
+    pub depth: DepthField,
+    /// The voxels the MA rule marked, ascending.
+    pub marked: Vec<MaPoint>,
+    /// The Ω voxels where the axis is sheet-like ([`SheetTest`]).
+    pub sheet: VoxelSet,
+}
+
+/// Edge of the medial stage's tiles, voxels: each is computed with a
+/// one-voxel halo (9.6 % more closest-point queries at 64).
+pub const MEDIAL_TILE: i32 = 64;
+
+/// The medial stage tile by tile: for every [`MEDIAL_TILE`]³ tile of Ω the
+/// closest points of its voxels and of a one-voxel halo, from which the MA
+/// rule, the sheet test and DF are evaluated; the closest points are then
+/// dropped. Only DF of Ω (4 bytes per voxel) outlives a tile. Gives exactly
+/// what [`InteriorField::compute`], [`extract`] and [`SheetTest`] give on
+/// the whole field (tested). Ticks `progress` once per tile.
+pub fn extract_tiled(
+    source: &dyn ClosestPoint,
+    domain: &VoxelSet,
+    spec: &GridSpec,
+    level_set: &Tree,
+    method: MaMethod,
+    progress: &dyn crate::progress::Progress,
+) -> Marks {
+    let tiles: Vec<Coord> = domain
+        .blocks()
+        .map(|(o, _)| crate::tree::align(*o, MEDIAL_TILE))
+        .collect::<std::collections::BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    let lambda = sheet_lambda(method);
+    progress.start("medial axis", tiles.len() as u64);
+    type Part = (Vec<(Coord, BitMask<8>, Box<[f32; LEAF_VOXELS]>)>, Vec<MaPoint>, Vec<Coord>);
+    let parts: Vec<Part> = tiles
+        .par_iter()
+        .map(|&t| {
+            let local = LocalField::compute(source, domain, spec, t);
+            let get = |c: Coord| local.get(c);
+            let (mut blocks, mut marked, mut sheet) = (Vec::new(), Vec::new(), Vec::new());
+            let step = LEAF_DIM as usize;
+            for bx in (0..MEDIAL_TILE).step_by(step) {
+                for by in (0..MEDIAL_TILE).step_by(step) {
+                    for bz in (0..MEDIAL_TILE).step_by(step) {
+                        let o = [t[0] + bx, t[1] + by, t[2] + bz];
+                        let inside = domain.block(o);
+                        if inside.is_empty() {
+                            continue;
+                        }
+                        let mut df = Box::new([0.0f32; LEAF_VOXELS]);
+                        for n in inside.iter_ones() {
+                            let c = [o[0] + (n >> 6) as i32, o[1] + ((n >> 3) & 7) as i32, o[2] + (n & 7) as i32];
+                            let (d, cp) = local.get(c).expect("tile voxel of Ω");
+                            df[n] = d;
+                            if is_medial(&get, spec, level_set, method, c, d, cp) {
+                                marked.push(MaPoint { coord: c, pos: spec.world(c), df: d as f64 });
+                            }
+                            if sheet_at(&get, spec.voxel_size, lambda, c) {
+                                sheet.push(c);
+                            }
+                        }
+                        blocks.push((o, inside, df));
+                    }
+                }
+            }
+            progress.inc(1);
+            (blocks, marked, sheet)
+        })
+        .collect();
+    progress.finish();
+    let mut all_blocks = Vec::new();
+    let mut marked = Vec::new();
+    let mut sheet = VoxelSet::new();
+    for (b, m, s) in parts {
+        all_blocks.extend(b);
+        marked.extend(m);
+        for c in s {
+            sheet.insert(c);
+        }
+    }
+    marked.sort_by_key(|m| m.coord);
+    Marks { depth: DepthField::new(all_blocks), marked, sheet }
+}
+
+/// DF and closest points of one medial tile and its one-voxel halo.
+struct LocalField {
+    lo: Coord,
+    inside: Vec<bool>,
+    df: Vec<f32>,
+    closest: Vec<[f32; 3]>,
+}
+
+const LOCAL_SPAN: usize = MEDIAL_TILE as usize + 2;
+
+impl LocalField {
+    fn compute(source: &dyn ClosestPoint, domain: &VoxelSet, spec: &GridSpec, tile: Coord) -> Self {
+        let lo = tile.map(|v| v - 1);
+        let n = LOCAL_SPAN * LOCAL_SPAN * LOCAL_SPAN;
+        let mut f = LocalField { lo, inside: vec![false; n], df: vec![0.0; n], closest: vec![[0.0; 3]; n] };
+        // Ω's voxels in the box, from the blocks that overlap it.
+        let step = LEAF_DIM as usize;
+        let b0 = lo.map(|v| crate::tree::align([v, 0, 0], LEAF_DIM)[0]);
+        for bx in (b0[0]..lo[0] + LOCAL_SPAN as i32).step_by(step) {
+            for by in (b0[1]..lo[1] + LOCAL_SPAN as i32).step_by(step) {
+                for bz in (b0[2]..lo[2] + LOCAL_SPAN as i32).step_by(step) {
+                    let o = [bx, by, bz];
+                    for k in domain.block(o).iter_ones() {
+                        let c = [o[0] + (k >> 6) as i32, o[1] + ((k >> 3) & 7) as i32, o[2] + (k & 7) as i32];
+                        if let Some(i) = f.index(c) {
+                            f.inside[i] = true;
+                        }
+                    }
+                }
+            }
+        }
+        // Closest points row by row; the previous voxel's distance plus the
+        // step bounds this one's (1-Lipschitz).
+        for x in 0..LOCAL_SPAN {
+            for y in 0..LOCAL_SPAN {
+                let mut prev: Option<(DVec3, f64)> = None;
+                for z in 0..LOCAL_SPAN {
+                    let i = (x * LOCAL_SPAN + y) * LOCAL_SPAN + z;
+                    if !f.inside[i] {
+                        continue;
+                    }
+                    let p = spec.world([lo[0] + x as i32, lo[1] + y as i32, lo[2] + z as i32]);
+                    let bound = prev.map_or(f64::INFINITY, |(q, d)| d + (p - q).length() + 1e-9);
+                    let (d, cp) = source.interior_closest(p, bound);
+                    f.df[i] = d as f32;
+                    f.closest[i] = cp.as_vec3().to_array();
+                    prev = Some((p, d));
+                }
+            }
+        }
+        f
+    }
+
+    #[inline]
+    fn index(&self, c: Coord) -> Option<usize> {
+        let d = [c[0] - self.lo[0], c[1] - self.lo[1], c[2] - self.lo[2]];
+        let span = LOCAL_SPAN as i32;
+        (d.iter().all(|v| (0..span).contains(v))).then(|| ((d[0] * span + d[1]) * span + d[2]) as usize)
+    }
+
+    #[inline]
+    fn get(&self, c: Coord) -> Option<(f32, [f32; 3])> {
+        let i = self.index(c)?;
+        self.inside[i].then(|| (self.df[i], self.closest[i]))
+    }
+}
+
+/// The λ the sheet test uses for `method` (1 voxel for the Laplacian).
+fn sheet_lambda(method: MaMethod) -> f64 {
+    match method {
+        MaMethod::Feature { lambda, .. } => lambda,
+        MaMethod::Laplacian { .. } => 1.0,
+    }
 }
 
 /// How the marked medial voxels are thinned (DESIGN §2.2).
@@ -318,33 +526,32 @@ impl Thinning {
 }
 
 /// Applies `thinning` to the marked points: the MA points of the result,
-/// carrying DF from `field`. [`Thinning::Full`] freezes surface points only
-/// where [`SheetTest`] (with the λ of `ma`, 1 voxel for the Laplacian) finds
-/// the axis sheet-like, and ends with the nested-spur pruning at the slack
+/// carrying DF from `depth`, in the distance order of `depth`.
+/// [`Thinning::Full`] freezes surface points only on `sheet` (where
+/// [`SheetTest`], with the λ of `ma`, 1 voxel for the Laplacian, finds the
+/// axis sheet-like: [`Marks::sheet`]), and ends with the nested-spur pruning at the slack
 /// [`MaMethod::spur_tolerance`], repeated until no spur is left.
 pub fn thin(
-    field: &InteriorField,
+    depth: &DepthField,
+    sheet: &VoxelSet,
     domain: &VoxelSet,
     marked: Vec<MaPoint>,
     thinning: Thinning,
     ma: MaMethod,
+    spec: &GridSpec,
 ) -> Vec<MaPoint> {
     let spur_tolerance = ma.spur_tolerance();
-    let lambda_voxels = match ma {
-        MaMethod::Feature { lambda, .. } => lambda,
-        MaMethod::Laplacian { .. } => 1.0,
-    };
     let protect = match thinning {
         Thinning::Off => return marked,
         Thinning::Anchored => crate::thinning::Protect::Anchors,
         Thinning::Full => crate::thinning::Protect::AnchorsEndsAndSurfaces,
     };
     let anchors = voxel_set(&marked);
-    let df = |c: Coord| field.get(c).map_or(0.0, |(d, _)| d);
-    let sheets = SheetTest { field, lambda: lambda_voxels };
-    let mut set = crate::thinning::thin_with_sheets(domain, &anchors, &df, protect, &|c| sheets.is_sheet(c), 0.25 * field.spec.voxel_size as f32).set;
+    let df = |c: Coord| depth.get(c).unwrap_or(0.0);
+    let step = 0.25 * spec.voxel_size as f32;
+    let mut set = crate::thinning::thin_with_sheets(domain, &anchors, &df, protect, &|c| sheet.contains(c), step).set;
     if thinning == Thinning::Full {
-        let h = field.spec.voxel_size as f32;
+        let h = spec.voxel_size as f32;
         loop {
             let (pruned, stats) = crate::thinning::prune_spurs(&set, &|c| df(c) / h, spur_tolerance);
             set = pruned;
@@ -356,8 +563,8 @@ pub fn thin(
     let mut points: Vec<MaPoint> = set
         .iter()
         .map(|c| {
-            let (d, _) = field.get(c).expect("thinned voxel lies in the domain");
-            MaPoint { coord: c, pos: field.spec.world(c), df: d as f64 }
+            let d = depth.get(c).expect("thinned voxel lies in the domain");
+            MaPoint { coord: c, pos: spec.world(c), df: d as f64 }
         })
         .collect();
     // Ascending by voxel, as `extract` gives them (the set iterates by block).
@@ -389,40 +596,51 @@ pub struct SheetTest<'a> {
 impl SheetTest<'_> {
     /// The test at voxel `c` (false outside Ω).
     pub fn is_sheet(&self, c: Coord) -> bool {
-        let h = self.field.spec.voxel_size;
-        let Some((_, a)) = self.field.get(c) else { return false };
-        let a = v3(a);
-        let mut feet = [DVec3::ZERO; 27];
-        let mut n = 0;
-        for dx in -1..=1 {
-            for dy in -1..=1 {
-                for dz in -1..=1 {
-                    if let Some((_, f)) = self.field.get(add(c, [dx, dy, dz])) {
-                        feet[n] = v3(f);
-                        n += 1;
-                    }
+        sheet_at(&|q| self.field.get(q), self.field.spec.voxel_size, self.lambda, c)
+    }
+
+    /// Every voxel of `domain` where the test holds.
+    pub fn sheet_set(&self, domain: &VoxelSet) -> VoxelSet {
+        domain.iter().filter(|&c| self.is_sheet(c)).collect()
+    }
+}
+
+/// [`SheetTest`] at voxel `c` over `get` (`h` the voxel size).
+fn sheet_at(get: &Feet, h: f64, lambda: f64, c: Coord) -> bool {
+    let Some((_, a)) = get(c) else { return false };
+    let a = v3(a);
+    let mut feet = [DVec3::ZERO; 27];
+    let mut n = 0;
+    for dx in -1..=1 {
+        for dy in -1..=1 {
+            for dz in -1..=1 {
+                if let Some((_, f)) = get(add(c, [dx, dy, dz])) {
+                    feet[n] = v3(f);
+                    n += 1;
                 }
             }
         }
-        let feet = &feet[..n];
-        // Farthest-point clustering (Gonzalez) from the voxel's own foot.
-        let tol = 3.0 * h;
-        let mut seeds = vec![a];
-        loop {
-            let (far, dist) = feet
-                .iter()
-                .map(|f| (*f, seeds.iter().map(|s| (*f - *s).length()).fold(f64::INFINITY, f64::min)))
-                .fold((a, 0.0), |m, x| if x.1 > m.1 { x } else { m });
-            if dist <= tol {
-                break;
-            }
-            if seeds.len() == MAX_SHEET_CLUSTERS {
-                return false;
-            }
-            seeds.push(far);
-        }
-        seeds.len() >= 2 && seeds[1..].iter().any(|s| (*s - a).length() > self.lambda.max(1.0) * h)
     }
+    let feet = &feet[..n];
+    // Farthest-point clustering (Gonzalez) from the voxel's own foot.
+    let tol = 3.0 * h;
+    let mut seeds = [a; MAX_SHEET_CLUSTERS];
+    let mut k = 1;
+    loop {
+        let (far, dist) = feet
+            .iter()
+            .map(|f| (*f, seeds[..k].iter().map(|s| (*f - *s).length()).fold(f64::INFINITY, f64::min)))
+            .fold((a, 0.0), |m, x| if x.1 > m.1 { x } else { m });
+        if dist <= tol {
+            break;
+        }
+        if k == MAX_SHEET_CLUSTERS {
+            return false;
+        }
+        seeds[k] = far;
+        k += 1;
+    }
+    k >= 2 && seeds[1..k].iter().any(|s| (*s - a).length() > lambda.max(1.0) * h)
 }
 
 /// The MA points as a voxel set.

@@ -9,7 +9,7 @@ use serde::Serialize;
 
 use crate::distance::{GridSpec, SdfStats};
 use crate::input::Source;
-use crate::medial::{self, InteriorField, MaMethod, MaPoint, Thinning};
+use crate::medial::{self, DepthField, MaMethod, MaPoint, Thinning};
 use crate::progress::Progress;
 use crate::topology::{self, Betti};
 use crate::tree::{leaf_offset, Leaf, Tree, LEAF_VOXELS};
@@ -50,9 +50,11 @@ pub struct Prepared {
     pub domain: VoxelSet,
     /// Betti numbers of Ω.
     pub domain_betti: Betti,
-    /// DF and closest points on Ω (`None` when the stages came from the
-    /// cache: the zones do not need it).
-    pub field: Option<InteriorField>,
+    /// DF on Ω (`None` when the stages came from the cache or after
+    /// [`Prepared::release_depth`]: the zones do not need it).
+    pub depth: Option<DepthField>,
+    /// Ω's voxels where the axis is sheet-like (empty from the cache).
+    pub sheet: VoxelSet,
     /// Voxels the MA rule marked, before thinning.
     pub marked_voxels: usize,
     /// The medial axis.
@@ -66,6 +68,12 @@ pub struct Prepared {
 }
 
 impl Prepared {
+    /// Drops the per-voxel DF once the MA is final (the zones do not read
+    /// it), which frees 4 bytes per Ω voxel.
+    pub fn release_depth(&mut self) {
+        self.depth = None;
+    }
+
     /// The shared stages' results read from the cache (`load_seconds`: the
     /// time reading them took). Ω and the MA voxel set are rebuilt from the
     /// level set and the MA points.
@@ -79,7 +87,8 @@ impl Prepared {
             sdf_stats: c.sdf_stats,
             domain,
             domain_betti: c.domain_betti,
-            field: None,
+            depth: None,
+            sheet: VoxelSet::new(),
             marked_voxels: c.marked_voxels,
             ma: c.ma,
             ma_set,
@@ -109,12 +118,10 @@ pub fn prepare(
     let domain = VoxelSet::inside_of(&level_set);
     let domain_betti = topology::betti(&domain);
     lap("domain_topology", &mut t);
-    let field = InteriorField::compute(source, &domain, &spec);
-    lap("interior_distance", &mut t);
-    let marked = medial::extract(&field, &level_set, ma);
-    let marked_voxels = marked.len();
+    let marks = medial::extract_tiled(source, &domain, &spec, &level_set, ma, progress);
+    let marked_voxels = marks.marked.len();
     lap("medial_axis", &mut t);
-    let ma_points = medial::thin(&field, &domain, marked, thinning, ma);
+    let ma_points = medial::thin(&marks.depth, &marks.sheet, &domain, marks.marked, thinning, ma, &spec);
     let ma_set = medial::voxel_set(&ma_points);
     lap("thinning", &mut t);
     Prepared {
@@ -124,7 +131,8 @@ pub fn prepare(
         sdf_stats,
         domain,
         domain_betti,
-        field: Some(field),
+        depth: Some(marks.depth),
+        sheet: marks.sheet,
         marked_voxels,
         ma: ma_points,
         ma_set,

@@ -59,7 +59,7 @@ fn measure(name: &str, resolution: u32) -> Vec<Row> {
     let marked = prep.ma.clone();
     let mut rows: Vec<Row> = Vec::new();
     for thinning in MODES {
-        let ma = medial::thin(prep.field.as_ref().unwrap(), &prep.domain, marked.clone(), thinning, config(thinning).ma);
+        let ma = medial::thin(prep.depth.as_ref().unwrap(), &prep.sheet, &prep.domain, marked.clone(), thinning, config(thinning).ma, &prep.spec);
         let same = ma == prep.ma;
         prep.ma = ma;
         prep.ma_set = medial::voxel_set(&prep.ma);
@@ -205,13 +205,56 @@ fn torus_ma_stays_thin_at_512() {
 /// on the capsule's axis (feet all around) and away from the axis.
 #[test]
 fn sheet_test_tells_sheets_from_tubes() {
-    let boxed = prepared("box", 96, Thinning::Off);
-    let sheets = medial::SheetTest { field: boxed.field.as_ref().unwrap(), lambda: LAMBDA };
+    let boxed = field("box", 96);
+    let sheets = medial::SheetTest { field: &boxed, lambda: LAMBDA };
     assert!(sheets.is_sheet([0, 0, 0]) && sheets.is_sheet([10, 5, 0]));
     assert!(!sheets.is_sheet([0, 0, 8]), "off the MA: one cluster of feet");
-    let capsule = prepared("capsule", 96, Thinning::Off);
-    let tubes = medial::SheetTest { field: capsule.field.as_ref().unwrap(), lambda: LAMBDA };
+    let capsule = field("capsule", 96);
+    let tubes = medial::SheetTest { field: &capsule, lambda: LAMBDA };
     for z in [-20, 0, 20] {
         assert!(!tubes.is_sheet([0, 0, z]) && !tubes.is_sheet([1, 0, z]), "capsule axis at z = {z}");
+    }
+}
+
+/// The whole interior field of `builtin:name` at `resolution`.
+fn field(name: &str, resolution: u32) -> medial::InteriorField {
+    let opts = InputOptions { sign: SignMode::Auto, builtin: BuiltinParams::default() };
+    let source = Source::open(&format!("builtin:{name}"), &opts).unwrap();
+    let spec = GridSpec::with_resolution(source.bounds(), resolution, 4);
+    let (tree, _) = source.level_set(&spec, 3.0, &NoProgress);
+    medial::InteriorField::compute(&source, &medzone::voxelset::VoxelSet::inside_of(&tree), &spec)
+}
+
+/// The tiled medial stage (64³ tiles, one-voxel halo, closest points
+/// dropped per tile) gives exactly what the whole interior field gives:
+/// the marked voxels of both rules, DF of every Ω voxel and the sheet
+/// test, on shapes spanning several tiles and on a mesh.
+#[test]
+fn tiled_medial_stage_matches_the_whole_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let stl = dir.path().join("gear.stl");
+    let solid = medzone::builtin::builtin("gear", &BuiltinParams::default()).unwrap();
+    let f = |p| solid.sdf(p);
+    let m = medzone::mesh::polygonize(&f, solid.bounds(), solid.bounds().size().max_element() / 80.0);
+    medzone::mesh::write_stl(&m, &stl).unwrap();
+    let opts = InputOptions { sign: SignMode::Auto, builtin: BuiltinParams::default() };
+    for (input, res) in [("builtin:soccer-ball", 150), ("builtin:torus", 140), (stl.to_str().unwrap(), 100)] {
+        let source = Source::open(input, &opts).unwrap();
+        let spec = GridSpec::with_resolution(source.bounds(), res, 4);
+        let (tree, _) = source.level_set(&spec, 3.0, &NoProgress);
+        let domain = medzone::voxelset::VoxelSet::inside_of(&tree);
+        let whole = medial::InteriorField::compute(&source, &domain, &spec);
+        for method in [MaMethod::feature(LAMBDA), MaMethod::Laplacian { threshold: MaMethod::DEFAULT_LAPLACIAN_THRESHOLD }] {
+            let tiled = medial::extract_tiled(&source, &domain, &spec, &tree, method, &NoProgress);
+            assert_eq!(tiled.marked, medial::extract(&whole, &tree, method), "{input}: {method:?}");
+            if let MaMethod::Feature { lambda, .. } = method {
+                let sheets = medial::SheetTest { field: &whole, lambda };
+                assert_eq!(tiled.sheet, sheets.sheet_set(&domain), "{input}");
+                assert!(!tiled.sheet.is_empty());
+            }
+            for c in domain.iter() {
+                assert_eq!(tiled.depth.get(c), whole.get(c).map(|g| g.0), "{input} at {c:?}");
+            }
+        }
     }
 }

@@ -39,7 +39,7 @@ fn prepare(source: &Source, resolution: u32, ma: MaMethod) -> Prepared {
 /// Voxels of Ω at depth ≥ `depth` voxels.
 fn deep(prep: &Prepared, depth: f64) -> VoxelSet {
     let h = prep.spec.voxel_size;
-    prep.domain.iter().filter(|c| prep.field.as_ref().unwrap().get(*c).unwrap().0 as f64 >= depth * h).collect()
+    prep.domain.iter().filter(|c| prep.depth.as_ref().unwrap().get(*c).unwrap() as f64 >= depth * h).collect()
 }
 
 /// The family checks of DESIGN §5 on one prepared solid.
