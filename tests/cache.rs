@@ -168,3 +168,47 @@ fn unusable_cache_folder_is_a_clear_error() {
     assert!(err.starts_with("error:") && err.contains("cache folder") && err.contains("not writable"), "{err}");
     assert!(!out.exists());
 }
+
+/// A write that fails part-way (a file-size limit stands in for a full
+/// disk: past it every write fails with EFBIG, as it would with ENOSPC) is a
+/// clear error, and leaves neither an output file, nor its temporary, nor a
+/// cache entry behind.
+#[test]
+fn failing_writes_are_clear_errors_and_leave_nothing() {
+    use std::os::unix::process::CommandExt;
+    let limited = |args: &[String], bytes: u64| {
+        let mut cmd = bin();
+        cmd.args(args);
+        // SAFETY: only async-signal-safe libc calls between fork and exec.
+        unsafe {
+            cmd.pre_exec(move || {
+                libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+                let lim = libc::rlimit { rlim_cur: bytes, rlim_max: bytes };
+                if libc::setrlimit(libc::RLIMIT_FSIZE, &lim) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
+        }
+        cmd.output().expect("spawning medzone")
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // The output file does not fit.
+    let out = d.join("big.vdb");
+    let o = limited(&run_args(&out, "0.5", &[]), 64 * 1024);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.starts_with("error:") && err.contains("big.vdb") && err.matches("File too large").count() == 1, "{err}");
+    let left: Vec<_> = std::fs::read_dir(d).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert!(left.is_empty(), "left behind: {left:?}");
+    // The cache entry does not fit (its segments are the larger files).
+    let cache = d.join("cache");
+    let o = limited(&run_args(&out, "0.5", &["--cache", cache.to_str().unwrap()]), 32 * 1024);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.starts_with("error:") && err.contains("cache entry"), "{err}");
+    assert!(!out.exists());
+    let entries: Vec<_> = std::fs::read_dir(&cache).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert!(entries.is_empty(), "cache left: {entries:?}");
+}
