@@ -356,6 +356,30 @@ pub fn thin_with_sheets(
     Thinned { set, stats }
 }
 
+/// Deletes, in order of increasing `df` and until none is left, every simple
+/// voxel of `set` with `df` below `depth` (voxels): curve ends and sheet rims
+/// shallower than `depth` go, the topology stays. Returns the set and the
+/// number of voxels deleted.
+pub fn erode_shallow(set: &VoxelSet, df: &dyn Fn(Coord) -> f32, depth: f32) -> (VoxelSet, u64) {
+    let mut out = set.clone();
+    let mut shallow: Vec<(f32, Coord)> = set.iter().map(|c| (df(c), c)).filter(|(d, _)| *d < depth).collect();
+    shallow.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    let mut deleted = 0;
+    loop {
+        let before = deleted;
+        for &(_, c) in &shallow {
+            if out.contains(c) && is_simple(set_neighbourhood(&out, c)) {
+                out.remove(c);
+                deleted += 1;
+            }
+        }
+        if deleted == before {
+            break;
+        }
+    }
+    (out, deleted)
+}
+
 /// Counters from [`prune_spurs`].
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct PruneStats {
@@ -1442,6 +1466,30 @@ mod tests {
         assert_eq!(stats.voxels, 5);
         assert!(out.contains([0, 0, 1]) && !out.contains([0, 0, 2]));
         assert_eq!(betti(&out), betti(&set));
+    }
+
+    /// A one-voxel sheet (a 21 × 13 plate) with a curve hanging off it and
+    /// a closed loop: erosion removes the shallow rim band and the shallow
+    /// tail, keeps the deep core, and keeps the topology (the loop stays).
+    #[test]
+    fn shallow_rims_erode_and_topology_stays() {
+        let plate = raster([-10, -6, 0], [10, 6, 0], |_, _, _| true);
+        let tail = raster([11, 0, 0], [16, 0, 0], |_, _, _| true);
+        let ring = raster([-3, -3, 5], [3, 3, 5], |x, y, _| x.abs() == 3 || y.abs() == 3);
+        let stem = raster([3, 0, 1], [3, 0, 4], |_, _, _| true);
+        let set: VoxelSet = plate.iter().chain(tail.iter()).chain(ring.iter()).chain(stem.iter()).collect();
+        // Depth grows away from the plate's rim; the tail and the ring are shallow.
+        let df = |c: Coord| if c[2] == 0 && c[0] <= 10 { (10 - c[0].abs()).min(6 - c[1].abs()) as f32 + 1.0 } else { 1.0 };
+        let (out, deleted) = erode_shallow(&set, &df, 3.0);
+        assert_eq!(betti(&out), betti(&set));
+        assert_eq!(betti(&out), b(1, 1, 0));
+        assert!(tail.iter().all(|c| !out.contains(c)), "the shallow tail goes");
+        let core = raster([-8, -4, 0], [8, 4, 0], |_, _, _| true);
+        assert!(core.iter().all(|c| out.contains(c)), "the deep core stays");
+        assert!(raster([-10, -6, 0], [10, 6, 0], |x, y, _| x.abs() == 10 || y.abs() == 6).iter().all(|c| !out.contains(c)));
+        assert_eq!(deleted, set.len() - out.len());
+        // Nothing is shallower than 0: nothing goes.
+        assert_eq!(erode_shallow(&set, &df, 0.0).0, set);
     }
 
     #[test]

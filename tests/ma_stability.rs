@@ -3,7 +3,8 @@
 //! Each builtin is polygonized (cell = one voxel) and the mesh's vertices
 //! are moved along their normals by up to 0.3 voxel. With the default λ, the
 //! noise declared (`--noise 0.3`) and full thinning (which ends with the
-//! nested-spur pruning), the medial axis of the noisy mesh lies within
+//! nested-spur pruning and, with the noise declared, the erosion of rims
+//! shallower than 10·ε), the medial axis of the noisy mesh lies within
 //! 2 voxels (symmetric Hausdorff distance) of the clean solid's (the builtin
 //! itself, exact distances, same parameters and lattice). Without
 //! any pruning (λ = 0, no declared noise, so no spur tolerance either) the
@@ -67,12 +68,11 @@ fn hausdorff(a: &[MaPoint], b: &[MaPoint], h: f64) -> f64 {
     one_way(a, b, h).max(one_way(b, a, h))
 }
 
-/// `bound`: the largest Hausdorff distance (voxels) the pruned axis may
-/// move. The target is 2; the gear misses it by a diagonal voxel
-/// step (measured 2.45, see the README), so its bound here records the
-/// measured state and the target stays open. The default rule without the
-/// noise declared is measured and printed too (not asserted).
-fn check(name: &str, bound: f64) {
+/// The pruned axis may move by at most 2 voxels (Hausdorff). The default
+/// rule without the noise declared is measured and printed too (not
+/// asserted).
+fn check(name: &str) {
+    let bound = 2.0;
     let dir = tempfile::tempdir().unwrap();
     let pruned = MaMethod::Feature { lambda: MaMethod::DEFAULT_LAMBDA, growth: MaMethod::DEFAULT_LAMBDA_GROWTH, noise: NOISE };
     let unpruned = MaMethod::Feature { lambda: 0.0, growth: 0.0, noise: 0.0 };
@@ -100,15 +100,15 @@ fn check(name: &str, bound: f64) {
 
 #[test]
 fn box_axis_is_stable_under_noise() {
-    check("box", 2.0);
+    check("box");
 }
 
 #[test]
 fn torus_axis_is_stable_under_noise() {
-    check("torus", 2.0);
+    check("torus");
 }
 
 #[test]
 fn gear_axis_is_stable_under_noise() {
-    check("gear", 2.5);
+    check("gear");
 }
