@@ -53,6 +53,9 @@ const KIND_ROOT: u16 = 2;
 const KIND_UPPER: u16 = 3;
 const KIND_LOWER: u16 = 4;
 const KIND_MA: u16 = 5;
+const KIND_MEDIAL_TILE: u16 = 6;
+/// Finished medial tiles between two commits of a [`Checkpoint`].
+const COMMIT_EVERY: usize = 32;
 
 /// What a cache entry depends on, as `name = value` lines.
 #[derive(Clone, Debug, Default)]
@@ -288,6 +291,100 @@ impl StageCache {
         match std::fs::remove_dir_all(&dir) {
             Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(StoreError::Io { path: dir, source: e }),
             _ => Ok(()),
+        }
+    }
+}
+
+/// Per-tile checkpoints of the medial stage for one key, in
+/// `DIR/<hash>.wip/` (a tile store holding the key's description). Tiles
+/// are committed every [`COMMIT_EVERY`]; those finished after the last
+/// commit before a kill are computed again. A tile that fails its checksum
+/// is computed again too (and counted). Removed once the entry is saved.
+pub struct Checkpoint {
+    store: TileStore,
+    dir: PathBuf,
+    since_commit: std::sync::Mutex<usize>,
+    failed: std::sync::atomic::AtomicBool,
+    rejected: std::sync::atomic::AtomicU64,
+}
+
+impl StageCache {
+    /// Opens this key's checkpoint (resuming a killed run's finished
+    /// tiles) or starts an empty one.
+    pub fn checkpoint(&self) -> Result<Checkpoint, StoreError> {
+        let dir = self.root.join(format!("{}.wip", self.key.hash()));
+        let description = self.key.description();
+        let reusable = TileStore::open(&dir)
+            .ok()
+            .filter(|st| st.get::<u8>(KIND_META, [0; 3]).ok().flatten().is_some_and(|d| d == description.as_bytes()));
+        let store = match reusable {
+            Some(st) => st,
+            None => {
+                if dir.exists() {
+                    std::fs::remove_dir_all(&dir).map_err(|source| StoreError::Io { path: dir.clone(), source })?;
+                }
+                let st = TileStore::create(&dir)?;
+                st.put(KIND_META, [0; 3], description.as_bytes())?;
+                st.commit()?;
+                st
+            }
+        };
+        Ok(Checkpoint {
+            store,
+            dir,
+            since_commit: std::sync::Mutex::new(0),
+            failed: Default::default(),
+            rejected: Default::default(),
+        })
+    }
+}
+
+impl Checkpoint {
+    /// Tiles that failed their check and were computed again.
+    pub fn rejected(&self) -> u64 {
+        self.rejected.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    /// Commits the tiles saved so far (also done every [`COMMIT_EVERY`]).
+    pub fn commit(&self) -> Result<(), StoreError> {
+        self.store.commit()
+    }
+
+    /// Deletes the checkpoint (the entry it led to is saved).
+    pub fn finish(self) {
+        let dir = self.dir.clone();
+        drop(self);
+        let _ = std::fs::remove_dir_all(dir);
+    }
+}
+
+impl crate::medial::TileCheckpoint for Checkpoint {
+    fn load(&self, tile: Coord) -> Option<Vec<u32>> {
+        match self.store.get::<u32>(KIND_MEDIAL_TILE, tile) {
+            Ok(w) => w,
+            Err(_) => {
+                self.rejected.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                None
+            }
+        }
+    }
+
+    fn save(&self, tile: Coord, words: &[u32]) {
+        use std::sync::atomic::Ordering::Relaxed;
+        if self.failed.load(Relaxed) {
+            return;
+        }
+        if self.store.put(KIND_MEDIAL_TILE, tile, words).is_err() {
+            self.failed.store(true, Relaxed);
+            return;
+        }
+        let mut n = self.since_commit.lock().unwrap_or_else(|e| e.into_inner());
+        *n += 1;
+        if *n >= COMMIT_EVERY {
+            *n = 0;
+            if self.store.commit().is_err() {
+                self.failed.store(true, Relaxed);
+            }
         }
     }
 }

@@ -12,7 +12,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use medzone::builtin::{self, BuiltinParams};
 use medzone::distance::{GridSpec, SignMode};
 use medzone::input::{InputOptions, Source, BUILTIN_PREFIX};
-use medzone::medial::{MaMethod, Thinning};
+use medzone::medial::{self, MaMethod, Thinning};
 use medzone::mesh;
 use medzone::pipeline::{self, ZoneConfig, ZoneSummary};
 use medzone::progress::{NoProgress, Progress};
@@ -696,6 +696,10 @@ struct CacheReport {
     skipped_stages: Vec<String>,
     /// Why an entry found was not used (failed check), if so.
     rejected: Option<String>,
+    /// Medial-stage tiles resumed from a killed run's checkpoint.
+    resumed_medial_tiles: u64,
+    /// Checkpointed tiles that failed their check and were computed again.
+    rejected_medial_tiles: u64,
 }
 
 /// The cache key of a run: the input's content and every parameter the
@@ -747,7 +751,9 @@ fn prepare_cached(
             let prep = pipeline::Prepared::from_cached(*cached, spec, c.half_width, t.elapsed().as_secs_f64());
             let skipped: Vec<String> = ["distance", "domain_topology", "medial_axis", "thinning"].map(String::from).to_vec();
             ui.say(format!("cache hit: {entry} (skipped {})", skipped.join(", ")));
-            return Ok((prep, Some(CacheReport { entry, hit: true, skipped_stages: skipped, rejected: None })));
+            let report =
+                CacheReport { entry, hit: true, skipped_stages: skipped, rejected: None, resumed_medial_tiles: 0, rejected_medial_tiles: 0 };
+            return Ok((prep, Some(report)));
         }
         medzone::cache::Lookup::Miss => None,
         medzone::cache::Lookup::Corrupt(why) => {
@@ -756,12 +762,38 @@ fn prepare_cached(
             Some(why)
         }
     };
-    let mut prep = pipeline::prepare(source, spec, c.half_width, cfg.ma, cfg.thinning, progress);
+    let checkpoint = match cache.checkpoint() {
+        Ok(k) => Some(k),
+        Err(e) => {
+            ui.warn(format!("no resume checkpoints for this run: {e}"));
+            None
+        }
+    };
+    let k = checkpoint.as_ref().map(|k| k as &dyn medial::TileCheckpoint);
+    let mut prep = pipeline::prepare_resumable(source, spec, c.half_width, cfg.ma, cfg.thinning, progress, k);
     prep.release_depth();
+    if prep.resumed_tiles > 0 {
+        ui.say(format!("resumed {} medial-axis tiles of an earlier run", prep.resumed_tiles));
+    }
+    let rejected_tiles = checkpoint.as_ref().map_or(0, |k| k.rejected());
+    if rejected_tiles > 0 {
+        ui.warn(format!("{rejected_tiles} checkpointed tiles were damaged and were computed again"));
+    }
     cache
         .save(&prep.level_set, prep.sdf_stats, prep.domain_betti, prep.marked_voxels, &prep.ma, &prep.timings)
         .with_context(|| format!("writing the cache entry {entry}"))?;
-    Ok((prep, Some(CacheReport { entry, hit: false, skipped_stages: Vec::new(), rejected })))
+    if let Some(k) = checkpoint {
+        k.finish();
+    }
+    let report = CacheReport {
+        entry,
+        hit: false,
+        skipped_stages: Vec::new(),
+        rejected,
+        resumed_medial_tiles: prep.resumed_tiles,
+        rejected_medial_tiles: rejected_tiles,
+    };
+    Ok((prep, Some(report)))
 }
 
 /// Writes one family member: `mz`, `df`, `ma` (and `mz_kernel`).

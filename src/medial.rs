@@ -362,6 +362,8 @@ pub struct Marks {
     pub marked: Vec<MaPoint>,
     /// The Ω voxels where the axis is sheet-like ([`SheetTest`]).
     pub sheet: VoxelSet,
+    /// Tiles taken from a checkpoint instead of computed.
+    pub resumed_tiles: u64,
 }
 
 /// Edge of the medial stage's tiles, voxels: each is computed with a
@@ -382,6 +384,97 @@ pub fn extract_tiled(
     method: MaMethod,
     progress: &dyn crate::progress::Progress,
 ) -> Marks {
+    extract_tiled_resumable(source, domain, spec, level_set, method, progress, None)
+}
+
+/// Where finished medial tiles are kept while the stage runs, so that a run
+/// killed part-way resumes from them (implemented by the stage cache's
+/// [`crate::cache::Checkpoint`]). A tile is a list of `u32` words.
+pub trait TileCheckpoint: Sync {
+    /// The words of a finished tile, if kept and intact.
+    fn load(&self, tile: Coord) -> Option<Vec<u32>>;
+    /// Keeps a finished tile (best effort: a failure only loses the resume).
+    fn save(&self, tile: Coord, words: &[u32]);
+}
+
+/// One tile's results: DF blocks, marked points, sheet voxels.
+type Part = (Vec<(Coord, BitMask<8>, Box<[f32; LEAF_VOXELS]>)>, Vec<MaPoint>, Vec<Coord>);
+
+/// A part as words: block count, then per block origin (3), mask (16 words)
+/// and DF bits (512); marked count, then per point coord (3) and DF bits;
+/// sheet count, then coords (3 each).
+fn part_words(p: &Part) -> Vec<u32> {
+    let mut w = vec![p.0.len() as u32];
+    for (o, m, df) in &p.0 {
+        w.extend(o.iter().map(|v| *v as u32));
+        for x in m.words.iter() {
+            w.extend([*x as u32, (*x >> 32) as u32]);
+        }
+        w.extend(df.iter().map(|v| v.to_bits()));
+    }
+    w.push(p.1.len() as u32);
+    for m in &p.1 {
+        w.extend(m.coord.iter().map(|v| *v as u32));
+        w.push((m.df as f32).to_bits());
+    }
+    w.push(p.2.len() as u32);
+    for c in &p.2 {
+        w.extend(c.iter().map(|v| *v as u32));
+    }
+    w
+}
+
+/// The inverse of [`part_words`]; `None` when the words do not parse.
+fn words_part(w: &[u32], spec: &GridSpec) -> Option<Part> {
+    let mut i = 0;
+    let mut take = |n: usize| -> Option<&[u32]> {
+        let s = w.get(i..i + n)?;
+        i += n;
+        Some(s)
+    };
+    let coord = |s: &[u32]| [s[0] as i32, s[1] as i32, s[2] as i32];
+    let nb = take(1)?[0] as usize;
+    let mut blocks = Vec::with_capacity(nb.min(4096));
+    for _ in 0..nb {
+        let o = coord(take(3)?);
+        let mw = take(16)?;
+        let mut m = BitMask::<8>::new();
+        for (k, x) in m.words.iter_mut().enumerate() {
+            *x = mw[2 * k] as u64 | (mw[2 * k + 1] as u64) << 32;
+        }
+        let mut df = Box::new([0.0f32; LEAF_VOXELS]);
+        for (d, b) in df.iter_mut().zip(take(LEAF_VOXELS)?) {
+            *d = f32::from_bits(*b);
+        }
+        blocks.push((o, m, df));
+    }
+    let nm = take(1)?[0] as usize;
+    let mut marked = Vec::with_capacity(nm.min(1 << 20));
+    for _ in 0..nm {
+        let p = take(4)?;
+        let c = coord(p);
+        marked.push(MaPoint { coord: c, pos: spec.world(c), df: f32::from_bits(p[3]) as f64 });
+    }
+    let ns = take(1)?[0] as usize;
+    let mut sheet = Vec::with_capacity(ns.min(1 << 20));
+    for _ in 0..ns {
+        sheet.push(coord(take(3)?));
+    }
+    (i == w.len()).then_some((blocks, marked, sheet))
+}
+
+/// [`extract_tiled`], keeping every finished tile in `checkpoint` and taking
+/// the tiles it already holds from there instead of computing them.
+/// [`Marks::resumed_tiles`] counts those.
+pub fn extract_tiled_resumable(
+    source: &dyn ClosestPoint,
+    domain: &VoxelSet,
+    spec: &GridSpec,
+    level_set: &Tree,
+    method: MaMethod,
+    progress: &dyn crate::progress::Progress,
+    checkpoint: Option<&dyn TileCheckpoint>,
+) -> Marks {
     let tiles: Vec<Coord> = domain
         .blocks()
         .map(|(o, _)| crate::tree::align(*o, MEDIAL_TILE))
@@ -390,10 +483,15 @@ pub fn extract_tiled(
         .collect();
     let lambda = sheet_lambda(method);
     progress.start("medial axis", tiles.len() as u64);
-    type Part = (Vec<(Coord, BitMask<8>, Box<[f32; LEAF_VOXELS]>)>, Vec<MaPoint>, Vec<Coord>);
+    let resumed = std::sync::atomic::AtomicU64::new(0);
     let parts: Vec<Part> = tiles
         .par_iter()
         .map(|&t| {
+            if let Some(part) = checkpoint.and_then(|k| k.load(t)).and_then(|w| words_part(&w, spec)) {
+                resumed.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                progress.inc(1);
+                return part;
+            }
             let local = LocalField::compute(source, domain, spec, t);
             let get = |c: Coord| local.get(c);
             let (mut blocks, mut marked, mut sheet) = (Vec::new(), Vec::new(), Vec::new());
@@ -422,8 +520,12 @@ pub fn extract_tiled(
                     }
                 }
             }
+            let part = (blocks, marked, sheet);
+            if let Some(k) = checkpoint {
+                k.save(t, &part_words(&part));
+            }
             progress.inc(1);
-            (blocks, marked, sheet)
+            part
         })
         .collect();
     progress.finish();
@@ -438,7 +540,7 @@ pub fn extract_tiled(
         }
     }
     marked.sort_by_key(|m| m.coord);
-    Marks { depth: DepthField::new(all_blocks), marked, sheet }
+    Marks { depth: DepthField::new(all_blocks), marked, sheet, resumed_tiles: resumed.into_inner() }
 }
 
 /// DF and closest points of one medial tile and its one-voxel halo.

@@ -65,6 +65,8 @@ pub struct Prepared {
     pub timings: Vec<(String, f64)>,
     /// Whether the shared stages were read from the stage cache.
     pub from_cache: bool,
+    /// Medial-stage tiles taken from a checkpoint of an earlier, killed run.
+    pub resumed_tiles: u64,
 }
 
 impl Prepared {
@@ -94,6 +96,7 @@ impl Prepared {
             ma_set,
             timings: vec![("cache_load".to_string(), load_seconds)],
             from_cache: true,
+            resumed_tiles: 0,
         }
     }
 }
@@ -107,6 +110,20 @@ pub fn prepare(
     thinning: Thinning,
     progress: &dyn Progress,
 ) -> Prepared {
+    prepare_resumable(source, spec, half_width, ma, thinning, progress, None)
+}
+
+/// [`prepare`], keeping the medial stage's finished tiles in `checkpoint`
+/// and resuming from those it holds ([`medial::extract_tiled_resumable`]).
+pub fn prepare_resumable(
+    source: &Source,
+    spec: GridSpec,
+    half_width: f64,
+    ma: MaMethod,
+    thinning: Thinning,
+    progress: &dyn Progress,
+    checkpoint: Option<&dyn medial::TileCheckpoint>,
+) -> Prepared {
     let mut timings = Vec::new();
     let mut t = Instant::now();
     let mut lap = |name: &str, t: &mut Instant| {
@@ -118,7 +135,8 @@ pub fn prepare(
     let domain = VoxelSet::inside_of(&level_set);
     let domain_betti = topology::betti(&domain);
     lap("domain_topology", &mut t);
-    let marks = medial::extract_tiled(source, &domain, &spec, &level_set, ma, progress);
+    let marks = medial::extract_tiled_resumable(source, &domain, &spec, &level_set, ma, progress, checkpoint);
+    let resumed_tiles = marks.resumed_tiles;
     let marked_voxels = marks.marked.len();
     lap("medial_axis", &mut t);
     let ma_points = medial::thin(&marks.depth, &marks.sheet, &domain, marks.marked, thinning, ma, &spec);
@@ -138,6 +156,7 @@ pub fn prepare(
         ma_set,
         timings,
         from_cache: false,
+        resumed_tiles,
     }
 }
 

@@ -209,6 +209,62 @@ fn failing_writes_are_clear_errors_and_leave_nothing() {
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.starts_with("error:") && err.contains("cache entry"), "{err}");
     assert!(!out.exists());
-    let entries: Vec<_> = std::fs::read_dir(&cache).unwrap().map(|e| e.unwrap().file_name()).collect();
-    assert!(entries.is_empty(), "cache left: {entries:?}");
+    // No entry and no partial one; at most the resume checkpoint (`.wip`),
+    // whose tiles are committed and checksummed.
+    let entries: Vec<String> =
+        std::fs::read_dir(&cache).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    assert!(entries.iter().all(|e| e.ends_with(".wip")), "cache left: {entries:?}");
+}
+
+/// The medial stage's per-tile checkpoint: a run that stopped after
+/// committing its tiles resumes from all of them with the same result, and
+/// a damaged checkpointed tile is computed again, never used.
+#[test]
+fn medial_tiles_resume_from_a_checkpoint() {
+    use medzone::cache::{CacheKey, StageCache};
+    use medzone::distance::{GridSpec, SignMode};
+    use medzone::input::{InputOptions, Source};
+    use medzone::medial::{MaMethod, Thinning, TileCheckpoint};
+    use medzone::pipeline;
+    use medzone::progress::NoProgress;
+    let dir = tempfile::tempdir().unwrap();
+    let mut key = CacheKey::new();
+    key.push("test", "resume");
+    let cache = StageCache::new(dir.path(), key);
+    let opts = InputOptions { sign: SignMode::Auto, builtin: Default::default() };
+    let source = Source::open("builtin:soccer-ball", &opts).unwrap();
+    let spec = GridSpec::with_resolution(source.bounds(), 150, 4);
+    let prep = |k: &dyn TileCheckpoint| {
+        pipeline::prepare_resumable(&source, spec, 3.0, MaMethod::feature(2.0), Thinning::Full, &NoProgress, Some(k))
+    };
+    let first = cache.checkpoint().unwrap();
+    let a = prep(&first);
+    assert_eq!(a.resumed_tiles, 0);
+    first.commit().unwrap();
+    drop(first); // as if killed after the commit
+    let second = cache.checkpoint().unwrap();
+    let b = prep(&second);
+    assert!(b.resumed_tiles >= 8, "{} tiles resumed", b.resumed_tiles);
+    assert_eq!(second.rejected(), 0);
+    assert_eq!((&b.ma, b.marked_voxels), (&a.ma, a.marked_voxels));
+    drop(second);
+    // Damage the largest segment of the checkpoint.
+    let wip = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().path()).find(|p| p.to_string_lossy().ends_with(".wip")).unwrap();
+    let seg = std::fs::read_dir(&wip)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "mzs"))
+        .max_by_key(|p| std::fs::metadata(p).unwrap().len())
+        .unwrap();
+    let mut bytes = std::fs::read(&seg).unwrap();
+    let at = bytes.len() / 2;
+    bytes[at] ^= 0x40;
+    std::fs::write(&seg, &bytes).unwrap();
+    let third = cache.checkpoint().unwrap();
+    let c = prep(&third);
+    assert!(third.rejected() >= 1);
+    assert!(c.resumed_tiles < b.resumed_tiles);
+    assert_eq!(&c.ma, &a.ma);
+    third.finish();
+    assert!(!wip.exists());
 }
