@@ -88,6 +88,60 @@ impl CacheKey {
     }
 }
 
+/// Finished family members of one key, in `DIR/<hash>.zones/`: per output
+/// file a small JSON record holding the zone's summary and the xxh3 of the
+/// file's bytes, written after the file is in place. A run started again
+/// skips every γ whose record matches (same key, zone parameters, γ and
+/// output path) and whose file is still there with those bytes.
+pub struct ZoneRecords {
+    dir: PathBuf,
+    base: String,
+}
+
+#[derive(Serialize, Deserialize)]
+struct ZoneRecord<T> {
+    output_xxh3: String,
+    summary: T,
+}
+
+impl StageCache {
+    /// The zone records of this key.
+    pub fn zone_records(&self) -> ZoneRecords {
+        ZoneRecords { dir: self.root.join(format!("{}.zones", self.key.hash())), base: self.key.description() }
+    }
+}
+
+impl ZoneRecords {
+    fn path(&self, gamma: f64, params: &str, output: &Path) -> PathBuf {
+        let output = std::fs::canonicalize(output.parent().unwrap_or(Path::new(".")))
+            .map(|d| d.join(output.file_name().unwrap_or_default()))
+            .unwrap_or_else(|_| output.to_path_buf());
+        let id = format!("{}\n{params}\ngamma = {:?}\noutput = {}", self.base, gamma, output.display());
+        self.dir.join(format!("{:016x}.json", xxh3_64(id.as_bytes())))
+    }
+
+    /// The summary of a finished γ whose output is in place, if any.
+    pub fn lookup<T: serde::de::DeserializeOwned>(&self, gamma: f64, params: &str, output: &Path) -> Option<T> {
+        let record: ZoneRecord<T> = serde_json::from_slice(&std::fs::read(self.path(gamma, params, output)).ok()?).ok()?;
+        (file_hash(output).ok()? == record.output_xxh3).then_some(record.summary)
+    }
+
+    /// Records a finished γ (after its output file is in place).
+    pub fn store<T: Serialize>(&self, gamma: f64, params: &str, output: &Path, summary: &T) -> Result<(), StoreError> {
+        let io = |path: &Path| {
+            let path = path.to_path_buf();
+            move |source| StoreError::Io { path, source }
+        };
+        std::fs::create_dir_all(&self.dir).map_err(io(&self.dir))?;
+        let record = ZoneRecord { output_xxh3: file_hash(output).map_err(io(output))?, summary };
+        let bytes = serde_json::to_vec_pretty(&record).map_err(|e| corrupt(format!("zone record: {e}")))?;
+        let path = self.path(gamma, params, output);
+        let tmp = path.with_extension("json.tmp");
+        std::fs::write(&tmp, bytes).map_err(io(&tmp))?;
+        std::fs::rename(&tmp, &path).map_err(io(&path))
+    }
+}
+
 /// xxh3-64 of a file's bytes, in hex (the input part of a key).
 pub fn file_hash(path: &Path) -> std::io::Result<String> {
     Ok(format!("{:016x}", xxh3_64(&std::fs::read(path)?)))

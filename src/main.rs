@@ -700,6 +700,8 @@ struct CacheReport {
     resumed_medial_tiles: u64,
     /// Checkpointed tiles that failed their check and were computed again.
     rejected_medial_tiles: u64,
+    /// γ values whose output an earlier run had finished (kept, not recomputed).
+    resumed_zones: u64,
 }
 
 /// The cache key of a run: the input's content and every parameter the
@@ -735,15 +737,14 @@ fn prepare_cached(
     spec: GridSpec,
     cfg: &ZoneConfig,
     progress: &dyn Progress,
+    cache: Option<&medzone::cache::StageCache>,
 ) -> Result<(pipeline::Prepared, Option<CacheReport>)> {
     let c = &a.common;
-    let Some(root) = &a.cache else {
+    let Some(cache) = cache else {
         let mut prep = pipeline::prepare(source, spec, c.half_width, cfg.ma, cfg.thinning, progress);
         prep.release_depth();
         return Ok((prep, None));
     };
-    let cache = medzone::cache::StageCache::new(root, cache_key(c, &spec, cfg)?);
-    cache.check_writable().with_context(|| format!("the cache folder {} is not writable", root.display()))?;
     let entry = cache.dir().display().to_string();
     let t = Instant::now();
     let rejected = match cache.load(&spec) {
@@ -751,8 +752,15 @@ fn prepare_cached(
             let prep = pipeline::Prepared::from_cached(*cached, spec, c.half_width, t.elapsed().as_secs_f64());
             let skipped: Vec<String> = ["distance", "domain_topology", "medial_axis", "thinning"].map(String::from).to_vec();
             ui.say(format!("cache hit: {entry} (skipped {})", skipped.join(", ")));
-            let report =
-                CacheReport { entry, hit: true, skipped_stages: skipped, rejected: None, resumed_medial_tiles: 0, rejected_medial_tiles: 0 };
+            let report = CacheReport {
+                entry,
+                hit: true,
+                skipped_stages: skipped,
+                rejected: None,
+                resumed_medial_tiles: 0,
+                rejected_medial_tiles: 0,
+                resumed_zones: 0,
+            };
             return Ok((prep, Some(report)));
         }
         medzone::cache::Lookup::Miss => None,
@@ -792,6 +800,7 @@ fn prepare_cached(
         rejected,
         resumed_medial_tiles: prep.resumed_tiles,
         rejected_medial_tiles: rejected_tiles,
+        resumed_zones: 0,
     };
     Ok((prep, Some(report)))
 }
@@ -844,7 +853,18 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         ));
     }
     let progress = ui.progress();
-    let (prep, cache_report) = prepare_cached(ui, a, &source, spec, &cfg, progress.as_ref())?;
+    let stage_cache = match &a.cache {
+        Some(root) => {
+            let cache = medzone::cache::StageCache::new(root, cache_key(c, &spec, &cfg)?);
+            cache.check_writable().with_context(|| format!("the cache folder {} is not writable", root.display()))?;
+            Some(cache)
+        }
+        None => None,
+    };
+    let (prep, mut cache_report) = prepare_cached(ui, a, &source, spec, &cfg, progress.as_ref(), stage_cache.as_ref())?;
+    let zone_records = stage_cache.as_ref().map(|k| k.zone_records());
+    // Everything besides the shared stages' key that a family member's bytes depend on.
+    let zone_params = format!("{cfg:?}\ncodec = {:?}", codec(c.codec));
     ui.say(format!(
         "{}: {} voxels in Ω, Betti {}, {} medial-axis points ({} rule)",
         source.label(),
@@ -869,6 +889,14 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         }
+        if let Some(summary) = zone_records.as_ref().and_then(|r| r.lookup::<ZoneSummary>(g, &zone_params, &path)) {
+            ui.say(format!("γ {g:.3}: {} (finished by an earlier run, kept)", path.display()));
+            if let Some(r) = cache_report.as_mut() {
+                r.resumed_zones += 1;
+            }
+            zones.push(ZoneReport { output: path.display().to_string(), summary });
+            continue;
+        }
         let tz = Instant::now();
         let z = pipeline::zone(&prep, g, &cfg, progress.as_ref());
         zone_secs += tz.elapsed().as_secs_f64();
@@ -877,6 +905,9 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         let mut meta = base_meta.clone();
         meta.extend(zone_metadata(&cfg, g));
         write_zone_file(&path, h, z, &mut shared, meta, codec(c.codec))?;
+        if let Some(r) = &zone_records {
+            r.store(g, &zone_params, &path, &summary).with_context(|| format!("recording {} in the cache", path.display()))?;
+        }
         write_secs += tw.elapsed().as_secs_f64();
         let flag = if summary.betti_matches_domain { "" } else { "  <-- Betti differs from the domain" };
         ui.say(format!(

@@ -175,7 +175,7 @@ pub struct ZoneResult {
 }
 
 /// Figures of one zone, as they go into the run report.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct ZoneSummary {
     /// The γ.
     pub gamma: f64,

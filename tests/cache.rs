@@ -268,3 +268,33 @@ fn medial_tiles_resume_from_a_checkpoint() {
     third.finish();
     assert!(!wip.exists());
 }
+
+/// Family members a run finished are kept when it is started again: only
+/// the missing or altered outputs are computed, and every file ends up
+/// byte-identical to the reference.
+#[test]
+fn finished_family_members_are_kept() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (want, _) = reference(d);
+    let cache = d.join("cache");
+    let out = d.join("family.vdb");
+    let rep = d.join("r.json");
+    let args = run_args(&out, GAMMAS, &["--cache", cache.to_str().unwrap(), "--report", rep.to_str().unwrap()]);
+    ok(run(&args));
+    assert_eq!(report(&rep)["cache"]["resumed_zones"], 0);
+    let files = outputs(&out);
+    // The second output is lost: the first is kept, the second computed.
+    std::fs::remove_file(&files[1]).unwrap();
+    ok(run(&args));
+    assert_eq!(report(&rep)["cache"]["resumed_zones"], 1);
+    assert_eq!(bytes(&files), want);
+    // An altered output is not trusted: computed again.
+    let mut b = std::fs::read(&files[0]).unwrap();
+    let at = b.len() / 2;
+    b[at] ^= 1;
+    std::fs::write(&files[0], &b).unwrap();
+    ok(run(&args));
+    assert_eq!(report(&rep)["cache"]["resumed_zones"], 1, "only the untouched second file is kept");
+    assert_eq!(bytes(&files), want);
+}
