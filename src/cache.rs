@@ -37,7 +37,7 @@ use xxhash_rust::xxh3::xxh3_64;
 use crate::distance::SdfStats;
 use crate::medial::MaPoint;
 use crate::distance::GridSpec;
-use crate::store::{StoreError, TileStore};
+use crate::store::{io_err, StoreError, TileStore};
 use crate::topology::Betti;
 use crate::tree::{
     align, BitMask, Coord, Leaf, LowerNode, RootTile, Tree, UpperNode, LEAF_VOXELS, LOWER_SLOTS, UPPER_SLOTS,
@@ -128,17 +128,13 @@ impl ZoneRecords {
 
     /// Records a finished γ (after its output file is in place).
     pub fn store<T: Serialize>(&self, gamma: f64, params: &str, output: &Path, summary: &T) -> Result<(), StoreError> {
-        let io = |path: &Path| {
-            let path = path.to_path_buf();
-            move |source| StoreError::Io { path, source }
-        };
-        std::fs::create_dir_all(&self.dir).map_err(io(&self.dir))?;
-        let record = ZoneRecord { output_xxh3: file_hash(output).map_err(io(output))?, summary };
+        std::fs::create_dir_all(&self.dir).map_err(io_err(&self.dir))?;
+        let record = ZoneRecord { output_xxh3: file_hash(output).map_err(io_err(output))?, summary };
         let bytes = serde_json::to_vec_pretty(&record).map_err(|e| corrupt(format!("zone record: {e}")))?;
         let path = self.path(gamma, params, output);
         let tmp = path.with_extension("json.tmp");
-        std::fs::write(&tmp, bytes).map_err(io(&tmp))?;
-        std::fs::rename(&tmp, &path).map_err(io(&path))
+        std::fs::write(&tmp, bytes).map_err(io_err(&tmp))?;
+        std::fs::rename(&tmp, &path).map_err(io_err(&path))
     }
 }
 
@@ -215,14 +211,10 @@ impl StageCache {
     /// Checks that the cache directory exists or can be created and that
     /// files can be written in it, before any work is done.
     pub fn check_writable(&self) -> Result<(), StoreError> {
-        let io = |path: &Path| {
-            let path = path.to_path_buf();
-            move |source| StoreError::Io { path, source }
-        };
-        std::fs::create_dir_all(&self.root).map_err(io(&self.root))?;
+        std::fs::create_dir_all(&self.root).map_err(io_err(&self.root))?;
         let probe = self.root.join(format!(".probe-{}", std::process::id()));
-        std::fs::write(&probe, b"medzone").map_err(io(&probe))?;
-        std::fs::remove_file(&probe).map_err(io(&probe))
+        std::fs::write(&probe, b"medzone").map_err(io_err(&probe))?;
+        std::fs::remove_file(&probe).map_err(io_err(&probe))
     }
 
     /// Reads the entry, checking every tile.
@@ -290,10 +282,6 @@ impl StageCache {
     ) -> Result<(), StoreError> {
         let dir = self.dir();
         let hash = self.key.hash();
-        let io = |path: &Path| {
-            let path = path.to_path_buf();
-            move |source| StoreError::Io { path, source }
-        };
         // Leftovers of killed runs of this key.
         if let Ok(entries) = std::fs::read_dir(&self.root) {
             for e in entries.flatten() {
@@ -328,10 +316,10 @@ impl StageCache {
             store.commit()?;
             drop(store);
             if dir.exists() {
-                std::fs::remove_dir_all(&dir).map_err(io(&dir))?;
+                std::fs::remove_dir_all(&dir).map_err(io_err(&dir))?;
             }
-            std::fs::rename(&partial, &dir).map_err(io(&dir))?;
-            std::fs::File::open(&self.root).and_then(|d| d.sync_all()).map_err(io(&self.root))
+            std::fs::rename(&partial, &dir).map_err(io_err(&dir))?;
+            std::fs::File::open(&self.root).and_then(|d| d.sync_all()).map_err(io_err(&self.root))
         })();
         if result.is_err() {
             let _ = std::fs::remove_dir_all(&partial);
@@ -375,7 +363,7 @@ impl StageCache {
             Some(st) => st,
             None => {
                 if dir.exists() {
-                    std::fs::remove_dir_all(&dir).map_err(|source| StoreError::Io { path: dir.clone(), source })?;
+                    std::fs::remove_dir_all(&dir).map_err(io_err(&dir))?;
                 }
                 let st = TileStore::create(&dir)?;
                 st.put(KIND_META, [0; 3], description.as_bytes())?;
@@ -443,20 +431,6 @@ impl crate::medial::TileCheckpoint for Checkpoint {
     }
 }
 
-fn push_mask<const W: usize>(out: &mut Vec<u32>, m: &BitMask<W>) {
-    for w in m.words.iter() {
-        out.extend([*w as u32, (*w >> 32) as u32]);
-    }
-}
-
-fn take_mask<const W: usize>(words: &[u32]) -> BitMask<W> {
-    let mut m = BitMask::<W>::new();
-    for (i, w) in m.words.iter_mut().enumerate() {
-        *w = words[2 * i] as u64 | (words[2 * i + 1] as u64) << 32;
-    }
-    m
-}
-
 const LOWER_HEAD: usize = LOWER_SLOTS + 2 * 2 * 64;
 const LEAF_WORDS: usize = LEAF_VOXELS + 2 * 8;
 const UPPER_WORDS: usize = UPPER_SLOTS + 2 * 2 * 512;
@@ -472,17 +446,17 @@ fn write_tree(store: &TileStore, tree: &Tree) -> Result<(), StoreError> {
     for up in &tree.uppers {
         let mut w = Vec::with_capacity(UPPER_WORDS);
         w.extend(up.values.iter().map(|v| v.to_bits()));
-        push_mask(&mut w, &up.value_mask);
-        push_mask(&mut w, &up.child_mask);
+        w.extend(up.value_mask.to_u32_words());
+        w.extend(up.child_mask.to_u32_words());
         store.put(KIND_UPPER, up.origin, &w)?;
         for low in &up.children {
             let mut w = Vec::with_capacity(LOWER_HEAD + low.children.len() * LEAF_WORDS);
             w.extend(low.values.iter().map(|v| v.to_bits()));
-            push_mask(&mut w, &low.value_mask);
-            push_mask(&mut w, &low.child_mask);
+            w.extend(low.value_mask.to_u32_words());
+            w.extend(low.child_mask.to_u32_words());
             for leaf in &low.children {
                 w.extend(leaf.values.iter().map(|v| v.to_bits()));
-                push_mask(&mut w, &leaf.active);
+                w.extend(leaf.active.to_u32_words());
             }
             store.put(KIND_LOWER, low.origin, &w)?;
         }
@@ -510,8 +484,8 @@ fn read_tree(store: &TileStore, background: f32) -> Result<Tree, StoreError> {
         for (v, b) in up.values.iter_mut().zip(&w[..UPPER_SLOTS]) {
             *v = f32::from_bits(*b);
         }
-        up.value_mask = take_mask(&w[UPPER_SLOTS..UPPER_SLOTS + 1024]);
-        up.child_mask = take_mask(&w[UPPER_SLOTS + 1024..]);
+        up.value_mask = BitMask::from_u32_words(&w[UPPER_SLOTS..UPPER_SLOTS + 1024]);
+        up.child_mask = BitMask::from_u32_words(&w[UPPER_SLOTS + 1024..]);
         for s in up.child_mask.iter_ones() {
             let lo = up.slot_origin(s);
             let w = store.get::<u32>(KIND_LOWER, lo)?.ok_or_else(|| corrupt(format!("lower node {lo:?} missing")))?;
@@ -522,8 +496,8 @@ fn read_tree(store: &TileStore, background: f32) -> Result<Tree, StoreError> {
             for (v, b) in low.values.iter_mut().zip(&w[..LOWER_SLOTS]) {
                 *v = f32::from_bits(*b);
             }
-            low.value_mask = take_mask(&w[LOWER_SLOTS..LOWER_SLOTS + 128]);
-            low.child_mask = take_mask(&w[LOWER_SLOTS + 128..LOWER_HEAD]);
+            low.value_mask = BitMask::from_u32_words(&w[LOWER_SLOTS..LOWER_SLOTS + 128]);
+            low.child_mask = BitMask::from_u32_words(&w[LOWER_SLOTS + 128..LOWER_HEAD]);
             let slots: Vec<usize> = low.child_mask.iter_ones().collect();
             if w.len() != LOWER_HEAD + slots.len() * LEAF_WORDS {
                 return Err(corrupt(format!("lower node {lo:?}: {} words for {} leaves", w.len(), slots.len())));
@@ -534,7 +508,7 @@ fn read_tree(store: &TileStore, background: f32) -> Result<Tree, StoreError> {
                 for (v, b) in leaf.values.iter_mut().zip(&lw[..LEAF_VOXELS]) {
                     *v = f32::from_bits(*b);
                 }
-                leaf.active = take_mask(&lw[LEAF_VOXELS..]);
+                leaf.active = BitMask::from_u32_words(&lw[LEAF_VOXELS..]);
                 low.children.push(leaf);
             }
             up.children.push(low);

@@ -776,7 +776,7 @@ pub trait Field: Sync {
     fn leaf_values(&self, spec: &GridSpec, origin: Coord, centre_value: f64, reach: f64, out: &mut [f64; LEAF_VOXELS]) {
         let _ = (centre_value, reach);
         for (n, v) in out.iter_mut().enumerate() {
-            let c = [origin[0] + (n >> 6) as i32, origin[1] + ((n >> 3) & 7) as i32, origin[2] + (n & 7) as i32];
+            let c = crate::tree::leaf_voxel(origin, n);
             *v = self.value(spec.world(c));
         }
     }

@@ -89,7 +89,7 @@ impl InteriorField {
                 // distance plus the step bounds this one's (1-Lipschitz).
                 let mut prev: Option<(DVec3, f64)> = None;
                 for n in inside.iter_ones() {
-                    let c = [o[0] + (n >> 6) as i32, o[1] + ((n >> 3) & 7) as i32, o[2] + (n & 7) as i32];
+                    let c = crate::tree::leaf_voxel(*o, n);
                     let p = spec.world(c);
                     let bound = prev.map_or(f64::INFINITY, |(q, d)| d + (p - q).length() + 1e-9);
                     let (d, cp) = source.interior_closest(p, bound);
@@ -250,7 +250,7 @@ pub fn extract(field: &InteriorField, level_set: &Tree, method: MaMethod) -> Vec
         .map(|b| {
             let mut out = Vec::new();
             for n in b.inside.iter_ones() {
-                let c = [b.origin[0] + (n >> 6) as i32, b.origin[1] + ((n >> 3) & 7) as i32, b.origin[2] + (n & 7) as i32];
+                let c = crate::tree::leaf_voxel(b.origin, n);
                 let medial = is_medial(&|q| field.get(q), &field.spec, level_set, method, c, b.df[n], b.closest[n]);
                 if medial {
                     out.push(c);
@@ -407,9 +407,7 @@ fn part_words(p: &Part) -> Vec<u32> {
     let mut w = vec![p.0.len() as u32];
     for (o, m, df) in &p.0 {
         w.extend(o.iter().map(|v| *v as u32));
-        for x in m.words.iter() {
-            w.extend([*x as u32, (*x >> 32) as u32]);
-        }
+        w.extend(m.to_u32_words());
         w.extend(df.iter().map(|v| v.to_bits()));
     }
     w.push(p.1.len() as u32);
@@ -437,11 +435,7 @@ fn words_part(w: &[u32], spec: &GridSpec) -> Option<Part> {
     let mut blocks = Vec::with_capacity(nb.min(4096));
     for _ in 0..nb {
         let o = coord(take(3)?);
-        let mw = take(16)?;
-        let mut m = BitMask::<8>::new();
-        for (k, x) in m.words.iter_mut().enumerate() {
-            *x = mw[2 * k] as u64 | (mw[2 * k + 1] as u64) << 32;
-        }
+        let m = BitMask::<8>::from_u32_words(take(16)?);
         let mut df = Box::new([0.0f32; LEAF_VOXELS]);
         for (d, b) in df.iter_mut().zip(take(LEAF_VOXELS)?) {
             *d = f32::from_bits(*b);
@@ -506,7 +500,7 @@ pub fn extract_tiled_resumable(
                         }
                         let mut df = Box::new([0.0f32; LEAF_VOXELS]);
                         for n in inside.iter_ones() {
-                            let c = [o[0] + (n >> 6) as i32, o[1] + ((n >> 3) & 7) as i32, o[2] + (n & 7) as i32];
+                            let c = crate::tree::leaf_voxel(o, n);
                             let (d, cp) = local.get(c).expect("tile voxel of Ω");
                             df[n] = d;
                             if is_medial(&get, spec, level_set, method, c, d, cp) {
@@ -560,13 +554,13 @@ impl LocalField {
         let mut f = LocalField { lo, inside: vec![false; n], df: vec![0.0; n], closest: vec![[0.0; 3]; n] };
         // Ω's voxels in the box, from the blocks that overlap it.
         let step = LEAF_DIM as usize;
-        let b0 = lo.map(|v| crate::tree::align([v, 0, 0], LEAF_DIM)[0]);
+        let b0 = crate::tree::align(lo, LEAF_DIM);
         for bx in (b0[0]..lo[0] + LOCAL_SPAN as i32).step_by(step) {
             for by in (b0[1]..lo[1] + LOCAL_SPAN as i32).step_by(step) {
                 for bz in (b0[2]..lo[2] + LOCAL_SPAN as i32).step_by(step) {
                     let o = [bx, by, bz];
                     for k in domain.block(o).iter_ones() {
-                        let c = [o[0] + (k >> 6) as i32, o[1] + ((k >> 3) & 7) as i32, o[2] + (k & 7) as i32];
+                        let c = crate::tree::leaf_voxel(o, k);
                         if let Some(i) = f.index(c) {
                             f.inside[i] = true;
                         }

@@ -57,6 +57,20 @@ impl<const W: usize> BitMask<W> {
     /// Number of bits.
     pub const BITS: usize = W * 64;
 
+    /// The mask as `2·W` little-endian 32-bit words (for `u32` tile payloads).
+    pub fn to_u32_words(&self) -> impl Iterator<Item = u32> + '_ {
+        self.words.iter().flat_map(|w| [*w as u32, (*w >> 32) as u32])
+    }
+
+    /// The inverse of [`BitMask::to_u32_words`]; `words` holds at least `2·W`.
+    pub fn from_u32_words(words: &[u32]) -> Self {
+        let mut m = Self::new();
+        for (i, w) in m.words.iter_mut().enumerate() {
+            *w = words[2 * i] as u64 | (words[2 * i + 1] as u64) << 32;
+        }
+        m
+    }
+
     /// All bits clear.
     pub fn new() -> Self {
         Self::default()
@@ -131,6 +145,13 @@ pub fn leaf_offset(c: Coord) -> usize {
     (((c[0] & 7) << 6) | ((c[1] & 7) << 3) | (c[2] & 7)) as usize
 }
 
+/// The voxel at offset `n` of the leaf (or 8³ block) at `origin`: the
+/// inverse of [`leaf_offset`].
+#[inline]
+pub fn leaf_voxel(origin: Coord, n: usize) -> Coord {
+    slot_coord(origin, n, LEAF_LOG2, 1)
+}
+
 /// Slot of `c` inside its lower node: `((x&127)>>3)<<8 | ((y&127)>>3)<<4 | ((z&127)>>3)`.
 #[inline]
 pub fn lower_slot(c: Coord) -> usize {
@@ -180,7 +201,7 @@ impl Leaf {
 
     /// Coordinate of voxel offset `n`.
     pub fn coord(&self, n: usize) -> Coord {
-        slot_coord(self.origin, n, LEAF_LOG2, 1)
+        leaf_voxel(self.origin, n)
     }
 }
 

@@ -76,7 +76,7 @@ impl VoxelSet {
     /// Every voxel, ascending by block then by offset.
     pub fn iter(&self) -> impl Iterator<Item = Coord> + '_ {
         self.blocks.iter().flat_map(|(o, b)| {
-            b.iter_ones().map(move |n| [o[0] + (n >> 6) as i32, o[1] + ((n >> 3) & 7) as i32, o[2] + (n & 7) as i32])
+            b.iter_ones().map(move |n| crate::tree::leaf_voxel(*o, n))
         })
     }
 
