@@ -69,7 +69,7 @@ fn torus_field() -> (Source, medzone::tree::Tree, VoxelSet, InteriorField) {
 fn medial_axis(c: &mut Criterion) {
     let mut g = c.benchmark_group("medial_axis");
     g.sample_size(10);
-    let (_, tree, domain, field) = torus_field();
+    let (source, tree, domain, field) = torus_field();
     g.throughput(Throughput::Elements(domain.len()));
     g.bench_function("extract_feature_torus_96", |b| {
         b.iter(|| medial::extract(&field, &tree, MaMethod::feature(2.0)))
@@ -77,8 +77,9 @@ fn medial_axis(c: &mut Criterion) {
     let marked = medial::extract(&field, &tree, MaMethod::feature(2.0));
     let depth = medial::DepthField::from_field(&field);
     let sheet = medial::SheetTest { field: &field, lambda: 2.0 }.sheet_set(&domain);
+    let exact = |c| medial::exact_df(&source, &field.spec, c);
     g.bench_function("thin_full_torus_96", |b| {
-        b.iter(|| medial::thin(&depth, &sheet, &domain, marked.clone(), Thinning::Full, MaMethod::feature(2.0), &field.spec))
+        b.iter(|| medial::thin(&depth, &sheet, &domain, marked.clone(), Thinning::Full, MaMethod::feature(2.0), &field.spec, &exact))
     });
     g.finish();
 }

@@ -43,8 +43,9 @@ use crate::tree::{
     align, BitMask, Coord, Leaf, LowerNode, RootTile, Tree, UpperNode, LEAF_VOXELS, LOWER_SLOTS, UPPER_SLOTS,
 };
 
-/// Version of the cache's tile layout; part of every key.
-pub const CACHE_FORMAT: u32 = 1;
+/// Version of the cache's tile layout (2: medial checkpoints hold
+/// [`crate::medial::DepthBlock`]s); part of every key.
+pub const CACHE_FORMAT: u32 = 2;
 /// Edge of the cells MA points are stored in, voxels.
 pub const MA_CELL: i32 = 64;
 

@@ -6,6 +6,7 @@ pub mod error;
 pub mod geom;
 pub mod input;
 pub mod medial;
+pub mod memory;
 pub mod mesh;
 pub mod pipeline;
 pub mod reference;

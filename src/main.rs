@@ -285,6 +285,7 @@ fn error_chain(e: &anyhow::Error) -> String {
 }
 
 fn run(cli: Cli) -> Result<()> {
+    medzone::memory::start_sampler();
     if let Some(n) = cli.threads {
         if n == 0 {
             bail!("--threads must be at least 1");
@@ -641,14 +642,6 @@ fn zone_metadata(cfg: &ZoneConfig, gamma: f64) -> Vec<(String, MetaValue)> {
     m
 }
 
-/// Peak resident set size of this process in bytes (Linux `VmHWM`).
-fn peak_rss() -> Option<u64> {
-    let s = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
-    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb * 1024)
-}
-
 #[derive(serde::Serialize)]
 struct ZoneReport {
     output: String,
@@ -674,6 +667,8 @@ struct RunReport {
     stage_seconds: std::collections::BTreeMap<String, f64>,
     total_seconds: f64,
     peak_rss_bytes: Option<u64>,
+    /// Peak resident set size sampled during each stage (every 20 ms).
+    stage_peak_rss_bytes: std::collections::BTreeMap<String, u64>,
     df_active_voxels: u64,
     domain_voxels: u64,
     domain_betti: topology::Betti,
@@ -861,7 +856,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         }
         None => None,
     };
-    let (prep, mut cache_report) = prepare_cached(ui, a, &source, spec, &cfg, progress.as_ref(), stage_cache.as_ref())?;
+    let (mut prep, mut cache_report) = prepare_cached(ui, a, &source, spec, &cfg, progress.as_ref(), stage_cache.as_ref())?;
     let zone_records = stage_cache.as_ref().map(|k| k.zone_records());
     // Everything besides the shared stages' key that a family member's bytes depend on.
     let zone_params = format!("{cfg:?}\ncodec = {:?}", codec(c.codec));
@@ -877,13 +872,16 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
     base_meta.push(("medzone_half_width".into(), MetaValue::Double(c.half_width)));
     let h = spec.voxel_size;
     let mut shared = [
-        grid("df", GridClass::LevelSet, prep.level_set.clone(), h, vec![]),
+        // Moved, not copied: the zones never read the level set.
+        grid("df", GridClass::LevelSet, std::mem::replace(&mut prep.level_set, Tree::new(0.0)), h, vec![]),
         grid("ma", GridClass::Unknown, pipeline::ma_tree(&prep), h, vec![]),
     ];
     let mut zones = Vec::new();
     let mut stage_seconds: std::collections::BTreeMap<String, f64> = prep.timings.iter().cloned().collect();
+    let mut stage_peak_rss_bytes: std::collections::BTreeMap<String, u64> = prep.stage_peaks.iter().cloned().collect();
     let mut zone_secs = 0.0;
     let mut write_secs = 0.0;
+    let (mut zone_peak, mut write_peak) = (0, medzone::memory::take_stage_peak());
     for (i, &g) in gammas.iter().enumerate() {
         let path = if gammas.len() == 1 { c.output.clone() } else { numbered(&c.output, i + 1) };
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
@@ -900,15 +898,18 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         let tz = Instant::now();
         let z = pipeline::zone(&prep, g, &cfg, progress.as_ref());
         zone_secs += tz.elapsed().as_secs_f64();
+        zone_peak = zone_peak.max(medzone::memory::take_stage_peak());
         let summary = z.summary.clone();
         let tw = Instant::now();
         let mut meta = base_meta.clone();
         meta.extend(zone_metadata(&cfg, g));
         write_zone_file(&path, h, z, &mut shared, meta, codec(c.codec))?;
+        medzone::memory::release_free();
         if let Some(r) = &zone_records {
             r.store(g, &zone_params, &path, &summary).with_context(|| format!("recording {} in the cache", path.display()))?;
         }
         write_secs += tw.elapsed().as_secs_f64();
+        write_peak = write_peak.max(medzone::memory::take_stage_peak());
         let flag = if summary.betti_matches_domain { "" } else { "  <-- Betti differs from the domain" };
         ui.say(format!(
             "γ {:.3}: {} ({} voxels, {:.1}% of Ω, Betti {}, {} cavity voxels filled){flag}",
@@ -941,6 +942,8 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
     }
     stage_seconds.insert("zones".into(), zone_secs);
     stage_seconds.insert("write".into(), write_secs);
+    stage_peak_rss_bytes.insert("zones".into(), zone_peak);
+    stage_peak_rss_bytes.insert("write".into(), write_peak.max(medzone::memory::take_stage_peak()));
     if let Some(r) = &a.report {
         let report = RunReport {
             medzone_version: env!("CARGO_PKG_VERSION"),
@@ -957,7 +960,8 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
             marked_voxels: prep.marked_voxels,
             stage_seconds,
             total_seconds: t0.elapsed().as_secs_f64(),
-            peak_rss_bytes: peak_rss(),
+            peak_rss_bytes: medzone::memory::peak_rss(),
+            stage_peak_rss_bytes,
             df_active_voxels: prep.sdf_stats.active_voxels,
             domain_voxels: prep.domain.len(),
             domain_betti: prep.domain_betti,

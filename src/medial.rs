@@ -323,40 +323,143 @@ fn is_medial(get: &Feet, spec: &GridSpec, level_set: &Tree, method: MaMethod, c:
     }
 }
 
-/// DF per voxel of Ω, blocked by 8³: what thinning reads (4 bytes per
-/// voxel, where the [`InteriorField`] takes 16).
+/// Steps of DF per voxel in a [`DepthBlock`]: the resolution at which
+/// thinning orders voxels (its buckets are 12 steps wide).
+pub const DEPTH_STEPS_PER_VOXEL: f64 = 48.0;
+
+/// DF of one 8³ block of Ω as thinning orders it, in about a byte per
+/// voxel: per 4³ octant a base step count and a shift, per voxel a byte,
+/// DF ≈ (base + (byte << shift)) · h / [`DEPTH_STEPS_PER_VOXEL`]. DF is
+/// 1-Lipschitz, so an octant spans at most 3√3 voxels = 250 steps and the
+/// shift is 0 (it grows only where a builtin's field at α < 1 is steeper).
+/// The value is DF rounded to the nearest step; exact DF is kept only for
+/// the voxels the MA keeps ([`thin`]).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct DepthBlock {
+    /// Block origin.
+    pub origin: Coord,
+    /// Its Ω voxels.
+    pub inside: BitMask<8>,
+    base: [u32; 8],
+    shift: [u8; 8],
+    code: [u8; LEAF_VOXELS],
+}
+
+/// The 4³ octant of block offset `n` ([`leaf_offset`] order).
+#[inline]
+fn octant(n: usize) -> usize {
+    ((n >> 8) & 1) << 2 | ((n >> 5) & 1) << 1 | ((n >> 2) & 1)
+}
+
+impl DepthBlock {
+    /// Encodes DF (world units) of the `inside` voxels of block `origin`,
+    /// `h` the voxel size.
+    pub fn encode(origin: Coord, inside: BitMask<8>, df: &[f32; LEAF_VOXELS], h: f64) -> Self {
+        let steps = |d: f32| (d as f64 * DEPTH_STEPS_PER_VOXEL / h).round().clamp(0.0, u32::MAX as f64) as u32;
+        let mut lo = [u32::MAX; 8];
+        let mut hi = [0u32; 8];
+        for n in inside.iter_ones() {
+            let (o, v) = (octant(n), steps(df[n]));
+            lo[o] = lo[o].min(v);
+            hi[o] = hi[o].max(v);
+        }
+        let mut shift = [0u8; 8];
+        for o in 0..8 {
+            if lo[o] == u32::MAX {
+                lo[o] = 0;
+                continue;
+            }
+            while (hi[o] - lo[o]) >> shift[o] > u8::MAX as u32 {
+                shift[o] += 1;
+            }
+        }
+        let mut code = [0u8; LEAF_VOXELS];
+        for n in inside.iter_ones() {
+            let o = octant(n);
+            code[n] = ((steps(df[n]) - lo[o]) >> shift[o]) as u8;
+        }
+        DepthBlock { origin, inside, base: lo, shift, code }
+    }
+
+    /// The encoded DF at block offset `n` (world units), `h` the voxel size.
+    #[inline]
+    pub fn get(&self, n: usize, h: f64) -> f32 {
+        let o = octant(n);
+        let steps = self.base[o] as u64 + ((self.code[n] as u64) << self.shift[o]);
+        (steps as f64 * h / DEPTH_STEPS_PER_VOXEL) as f32
+    }
+
+    /// As words: origin (3), mask (16), bases (8), shifts (2), codes (128).
+    fn to_words(&self, w: &mut Vec<u32>) {
+        w.extend(self.origin.iter().map(|v| *v as u32));
+        w.extend(self.inside.to_u32_words());
+        w.extend(self.base);
+        w.extend(self.shift.chunks(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])));
+        w.extend(self.code.chunks(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])));
+    }
+
+    /// The inverse of [`DepthBlock::to_words`] over exactly its 157 words.
+    fn from_words(w: &[u32]) -> Self {
+        let mut b = DepthBlock {
+            origin: [w[0] as i32, w[1] as i32, w[2] as i32],
+            inside: BitMask::<8>::from_u32_words(&w[3..19]),
+            base: w[19..27].try_into().expect("8 bases"),
+            shift: [0; 8],
+            code: [0; LEAF_VOXELS],
+        };
+        for (c, v) in b.shift.chunks_mut(4).zip(&w[27..29]) {
+            c.copy_from_slice(&v.to_le_bytes());
+        }
+        for (c, v) in b.code.chunks_mut(4).zip(&w[29..DEPTH_BLOCK_WORDS]) {
+            c.copy_from_slice(&v.to_le_bytes());
+        }
+        b
+    }
+}
+
+/// Words of a [`DepthBlock`] in a checkpointed tile.
+const DEPTH_BLOCK_WORDS: usize = 3 + 16 + 8 + 2 + LEAF_VOXELS / 4;
+
+/// DF per voxel of Ω as thinning orders it ([`DepthBlock`]s, about 1.2
+/// bytes per voxel), with an index by block origin.
 pub struct DepthField {
-    /// Blocks ascending by origin: the Ω voxels and DF (world units, 0
-    /// outside Ω).
-    pub blocks: Vec<(Coord, BitMask<8>, Box<[f32; LEAF_VOXELS]>)>,
+    /// Blocks ascending by origin.
+    pub blocks: Vec<DepthBlock>,
+    voxel_size: f64,
     index: HashMap<Coord, usize>,
 }
 
 impl DepthField {
-    fn new(mut blocks: Vec<(Coord, BitMask<8>, Box<[f32; LEAF_VOXELS]>)>) -> Self {
-        blocks.sort_by_key(|b| b.0);
-        let index = blocks.iter().enumerate().map(|(i, b)| (b.0, i)).collect();
-        DepthField { blocks, index }
+    fn new(mut blocks: Vec<DepthBlock>, voxel_size: f64) -> Self {
+        blocks.sort_by_key(|b| b.origin);
+        let index = blocks.iter().enumerate().map(|(i, b)| (b.origin, i)).collect();
+        DepthField { blocks, voxel_size, index }
     }
 
     /// The DF of a whole interior field.
     pub fn from_field(field: &InteriorField) -> Self {
-        DepthField::new(field.blocks.iter().map(|b| (b.origin, b.inside.clone(), b.df.clone())).collect())
+        let h = field.spec.voxel_size;
+        DepthField::new(field.blocks.iter().map(|b| DepthBlock::encode(b.origin, b.inside.clone(), &b.df, h)).collect(), h)
     }
 
-    /// DF at voxel `c` if it lies in Ω.
+    /// DF at voxel `c`, rounded to a [`DepthBlock`] step, if `c` lies in Ω.
     #[inline]
     pub fn get(&self, c: Coord) -> Option<f32> {
         let o = crate::tree::align(c, LEAF_DIM);
-        let (_, inside, df) = &self.blocks[*self.index.get(&o)?];
+        let b = &self.blocks[*self.index.get(&o)?];
         let n = leaf_offset(c);
-        inside.get(n).then(|| df[n])
+        b.inside.get(n).then(|| b.get(n, self.voxel_size))
+    }
+
+    /// Bytes held, about.
+    pub fn heap_bytes(&self) -> usize {
+        self.blocks.capacity() * std::mem::size_of::<DepthBlock>() + self.index.capacity() * (std::mem::size_of::<(Coord, usize)>() + 8)
     }
 }
 
 /// What the medial stage hands to thinning.
 pub struct Marks {
-    /// DF of every Ω voxel.
+    /// DF of every Ω voxel, as thinning orders them.
     pub depth: DepthField,
     /// The voxels the MA rule marked, ascending.
     pub marked: Vec<MaPoint>,
@@ -398,17 +501,15 @@ pub trait TileCheckpoint: Sync {
 }
 
 /// One tile's results: DF blocks, marked points, sheet voxels.
-type Part = (Vec<(Coord, BitMask<8>, Box<[f32; LEAF_VOXELS]>)>, Vec<MaPoint>, Vec<Coord>);
+type Part = (Vec<DepthBlock>, Vec<MaPoint>, Vec<Coord>);
 
-/// A part as words: block count, then per block origin (3), mask (16 words)
-/// and DF bits (512); marked count, then per point coord (3) and DF bits;
+/// A part as words: block count, then the blocks
+/// ([`DepthBlock::to_words`]); marked count, then per point coord (3) and DF bits;
 /// sheet count, then coords (3 each).
 fn part_words(p: &Part) -> Vec<u32> {
     let mut w = vec![p.0.len() as u32];
-    for (o, m, df) in &p.0 {
-        w.extend(o.iter().map(|v| *v as u32));
-        w.extend(m.to_u32_words());
-        w.extend(df.iter().map(|v| v.to_bits()));
+    for b in &p.0 {
+        b.to_words(&mut w);
     }
     w.push(p.1.len() as u32);
     for m in &p.1 {
@@ -434,13 +535,7 @@ fn words_part(w: &[u32], spec: &GridSpec) -> Option<Part> {
     let nb = take(1)?[0] as usize;
     let mut blocks = Vec::with_capacity(nb.min(4096));
     for _ in 0..nb {
-        let o = coord(take(3)?);
-        let m = BitMask::<8>::from_u32_words(take(16)?);
-        let mut df = Box::new([0.0f32; LEAF_VOXELS]);
-        for (d, b) in df.iter_mut().zip(take(LEAF_VOXELS)?) {
-            *d = f32::from_bits(*b);
-        }
-        blocks.push((o, m, df));
+        blocks.push(DepthBlock::from_words(take(DEPTH_BLOCK_WORDS)?));
     }
     let nm = take(1)?[0] as usize;
     let mut marked = Vec::with_capacity(nm.min(1 << 20));
@@ -498,7 +593,7 @@ pub fn extract_tiled_resumable(
                         if inside.is_empty() {
                             continue;
                         }
-                        let mut df = Box::new([0.0f32; LEAF_VOXELS]);
+                        let mut df = [0.0f32; LEAF_VOXELS];
                         for n in inside.iter_ones() {
                             let c = crate::tree::leaf_voxel(o, n);
                             let (d, cp) = local.get(c).expect("tile voxel of Ω");
@@ -510,7 +605,7 @@ pub fn extract_tiled_resumable(
                                 sheet.push(c);
                             }
                         }
-                        blocks.push((o, inside, df));
+                        blocks.push(DepthBlock::encode(o, inside, &df, spec.voxel_size));
                     }
                 }
             }
@@ -534,7 +629,7 @@ pub fn extract_tiled_resumable(
         }
     }
     marked.sort_by_key(|m| m.coord);
-    Marks { depth: DepthField::new(all_blocks), marked, sheet, resumed_tiles: resumed.into_inner() }
+    Marks { depth: DepthField::new(all_blocks, spec.voxel_size), marked, sheet, resumed_tiles: resumed.into_inner() }
 }
 
 /// DF and closest points of one medial tile and its one-voxel halo.
@@ -640,13 +735,17 @@ impl Thinning {
 }
 
 /// Applies `thinning` to the marked points: the MA points of the result,
-/// carrying DF from `depth`, in the distance order of `depth`.
+/// in the distance order of `depth` (DF rounded to a step,
+/// [`DepthBlock`]), carrying exact DF: the marked points' own, and for the
+/// few connectors thinning adds, `exact(c)` (the closest-point query the
+/// medial stage made, repeated).
 /// [`Thinning::Full`] freezes surface points only on `sheet` (where
 /// [`SheetTest`], with the λ of `ma`, 1 voxel for the Laplacian, finds the
 /// axis sheet-like: [`Marks::sheet`]), and ends with the nested-spur pruning at the slack
 /// [`MaMethod::spur_tolerance`], repeated until no spur is left, and, when
 /// noise is declared, the erosion of the rims shallower than
-/// [`MaMethod::rim_depth`].
+/// [`MaMethod::rim_depth`]; both read exact DF.
+#[allow(clippy::too_many_arguments)]
 pub fn thin(
     depth: &DepthField,
     sheet: &VoxelSet,
@@ -655,6 +754,7 @@ pub fn thin(
     thinning: Thinning,
     ma: MaMethod,
     spec: &GridSpec,
+    exact: &(dyn Fn(Coord) -> f32 + Sync),
 ) -> Vec<MaPoint> {
     let spur_tolerance = ma.spur_tolerance();
     let protect = match thinning {
@@ -663,9 +763,14 @@ pub fn thin(
         Thinning::Full => crate::thinning::Protect::AnchorsEndsAndSurfaces,
     };
     let anchors = voxel_set(&marked);
-    let df = |c: Coord| depth.get(c).unwrap_or(0.0);
+    let order = |c: Coord| depth.get(c).unwrap_or(0.0);
     let step = 0.25 * spec.voxel_size as f32;
-    let mut set = crate::thinning::thin_with_sheets(domain, &anchors, &df, protect, &|c| sheet.contains(c), step).set;
+    let mut set = crate::thinning::thin_with_sheets(domain, &anchors, &order, protect, &|c| sheet.contains(c), step).set;
+    // Exact DF of the survivors: the marked points carry theirs.
+    let mut df_of: HashMap<Coord, f32> = marked.iter().map(|m| (m.coord, m.df as f32)).collect();
+    let connectors: Vec<Coord> = set.iter().filter(|c| !df_of.contains_key(c)).collect();
+    df_of.extend(connectors.par_iter().map(|&c| (c, exact(c))).collect::<Vec<_>>());
+    let df = |c: Coord| df_of.get(&c).copied().expect("thinned voxel has an exact DF");
     if thinning == Thinning::Full {
         let h = spec.voxel_size as f32;
         loop {
@@ -680,16 +785,16 @@ pub fn thin(
             set = crate::thinning::erode_shallow(&set, &|c| df(c) / h, rim as f32).0;
         }
     }
-    let mut points: Vec<MaPoint> = set
-        .iter()
-        .map(|c| {
-            let d = depth.get(c).expect("thinned voxel lies in the domain");
-            MaPoint { coord: c, pos: spec.world(c), df: d as f64 }
-        })
-        .collect();
+    let mut points: Vec<MaPoint> = set.iter().map(|c| MaPoint { coord: c, pos: spec.world(c), df: df(c) as f64 }).collect();
     // Ascending by voxel, as `extract` gives them (the set iterates by block).
     points.sort_by_key(|m| m.coord);
     points
+}
+
+/// Exact DF at voxel `c` of Ω, as the medial stage computes it (for
+/// [`thin`]'s connectors).
+pub fn exact_df(source: &dyn ClosestPoint, spec: &GridSpec, c: Coord) -> f32 {
+    source.interior_closest(spec.world(c), f64::INFINITY).0 as f32
 }
 
 /// Most clusters of feet a sheet-like voxel sees: two on a sheet, three or
@@ -810,4 +915,61 @@ pub fn write_ply(
         let _ = std::fs::remove_file(&tmp);
     }
     result
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// DF of a block from `f`, over every voxel but a few.
+    fn block(f: impl Fn(Coord) -> f32) -> (BitMask<8>, [f32; LEAF_VOXELS]) {
+        let mut inside = BitMask::<8>::new();
+        let mut df = [0.0f32; LEAF_VOXELS];
+        for n in (0..LEAF_VOXELS).filter(|n| n % 7 != 3) {
+            inside.set(n, true);
+            df[n] = f(crate::tree::leaf_voxel([8, 16, -8], n));
+        }
+        (inside, df)
+    }
+
+    #[test]
+    fn depth_blocks_round_to_a_step_and_survive_words() {
+        let h = 0.01;
+        // A 1-Lipschitz field (distance to a plane) and one 40× steeper.
+        for (slope, tol_steps) in [(1.0f64, 0.5), (40.0, 64.0)] {
+            let f = |c: Coord| ((3.0 + slope * (c[0] as f64 + 0.3 * c[1] as f64 + 0.1 * c[2] as f64)) * h) as f32;
+            let (inside, df) = block(f);
+            let b = DepthBlock::encode([8, 16, -8], inside.clone(), &df, h);
+            for n in inside.iter_ones() {
+                let err = (b.get(n, h) - df[n]).abs() as f64 / (h / DEPTH_STEPS_PER_VOXEL);
+                assert!(err <= tol_steps * 1.001, "slope {slope}: {err} steps off at {n}");
+            }
+            if slope == 1.0 {
+                assert!(b.shift.iter().all(|s| *s == 0), "a 1-Lipschitz field needs no shift");
+            } else {
+                assert!(b.shift.iter().any(|s| *s > 0));
+            }
+            let mut w = Vec::new();
+            b.to_words(&mut w);
+            assert_eq!(w.len(), DEPTH_BLOCK_WORDS);
+            assert_eq!(DepthBlock::from_words(&w), b);
+        }
+    }
+
+    #[test]
+    fn depth_order_follows_df() {
+        // Values a step or more apart keep their order; rounding is monotone.
+        let h = 1.0;
+        let f = |c: Coord| (c[0] as f32 * 1.1 + c[1] as f32 * 0.25 + c[2] as f32 / 48.0).abs();
+        let (inside, df) = block(f);
+        let b = DepthBlock::encode([8, 16, -8], inside.clone(), &df, h);
+        let ones: Vec<usize> = inside.iter_ones().collect();
+        for &i in &ones {
+            for &j in &ones {
+                if df[i] < df[j] {
+                    assert!(b.get(i, h) <= b.get(j, h), "order of {i} and {j} reversed");
+                }
+            }
+        }
+    }
 }

@@ -63,6 +63,9 @@ pub struct Prepared {
     pub ma_set: VoxelSet,
     /// Wall times of the stages, seconds.
     pub timings: Vec<(String, f64)>,
+    /// Peak resident set size sampled during each stage, bytes
+    /// ([`crate::memory::take_stage_peak`]).
+    pub stage_peaks: Vec<(String, u64)>,
     /// Whether the shared stages were read from the stage cache.
     pub from_cache: bool,
     /// Medial-stage tiles taken from a checkpoint of an earlier, killed run.
@@ -71,9 +74,10 @@ pub struct Prepared {
 
 impl Prepared {
     /// Drops the per-voxel DF once the MA is final (the zones do not read
-    /// it), which frees 4 bytes per Ω voxel.
+    /// it), which frees about 1.2 bytes per Ω voxel.
     pub fn release_depth(&mut self) {
         self.depth = None;
+        crate::memory::release_free();
     }
 
     /// The shared stages' results read from the cache (`load_seconds`: the
@@ -95,6 +99,7 @@ impl Prepared {
             ma: c.ma,
             ma_set,
             timings: vec![("cache_load".to_string(), load_seconds)],
+            stage_peaks: vec![("cache_load".to_string(), crate::memory::take_stage_peak())],
             from_cache: true,
             resumed_tiles: 0,
         }
@@ -125,9 +130,12 @@ pub fn prepare_resumable(
     checkpoint: Option<&dyn medial::TileCheckpoint>,
 ) -> Prepared {
     let mut timings = Vec::new();
+    let mut stage_peaks = Vec::new();
     let mut t = Instant::now();
+    crate::memory::take_stage_peak();
     let mut lap = |name: &str, t: &mut Instant| {
         timings.push((name.to_string(), t.elapsed().as_secs_f64()));
+        stage_peaks.push((name.to_string(), crate::memory::take_stage_peak()));
         *t = Instant::now();
     };
     let (level_set, sdf_stats) = source.level_set(&spec, half_width, progress);
@@ -139,7 +147,8 @@ pub fn prepare_resumable(
     let resumed_tiles = marks.resumed_tiles;
     let marked_voxels = marks.marked.len();
     lap("medial_axis", &mut t);
-    let ma_points = medial::thin(&marks.depth, &marks.sheet, &domain, marks.marked, thinning, ma, &spec);
+    let exact = |c| medial::exact_df(source, &spec, c);
+    let ma_points = medial::thin(&marks.depth, &marks.sheet, &domain, marks.marked, thinning, ma, &spec, &exact);
     let ma_set = medial::voxel_set(&ma_points);
     lap("thinning", &mut t);
     Prepared {
@@ -155,6 +164,7 @@ pub fn prepare_resumable(
         ma: ma_points,
         ma_set,
         timings,
+        stage_peaks,
         from_cache: false,
         resumed_tiles,
     }

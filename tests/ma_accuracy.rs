@@ -59,7 +59,8 @@ fn measure(name: &str, resolution: u32) -> Vec<Row> {
     let marked = prep.ma.clone();
     let mut rows: Vec<Row> = Vec::new();
     for thinning in MODES {
-        let ma = medial::thin(prep.depth.as_ref().unwrap(), &prep.sheet, &prep.domain, marked.clone(), thinning, config(thinning).ma, &prep.spec);
+        let exact = |c| medial::exact_df(&source, &prep.spec, c);
+        let ma = medial::thin(prep.depth.as_ref().unwrap(), &prep.sheet, &prep.domain, marked.clone(), thinning, config(thinning).ma, &prep.spec, &exact);
         let same = ma == prep.ma;
         prep.ma = ma;
         prep.ma_set = medial::voxel_set(&prep.ma);
@@ -252,8 +253,11 @@ fn tiled_medial_stage_matches_the_whole_field() {
                 assert_eq!(tiled.sheet, sheets.sheet_set(&domain), "{input}");
                 assert!(!tiled.sheet.is_empty());
             }
+            let whole_depth = medial::DepthField::from_field(&whole);
+            assert!(tiled.depth.blocks == whole_depth.blocks, "{input}: DF blocks differ");
             for c in domain.iter() {
-                assert_eq!(tiled.depth.get(c), whole.get(c).map(|g| g.0), "{input} at {c:?}");
+                let (exact, approx) = (whole.get(c).unwrap().0, tiled.depth.get(c).unwrap());
+                assert!((exact - approx).abs() <= 0.5 / 48.0 * spec.voxel_size as f32 * 1.0001, "{input} at {c:?}: {exact} vs {approx}");
             }
         }
     }

@@ -5,7 +5,7 @@
 use medzone::builtin::{self, BuiltinParams};
 use medzone::distance::{GridSpec, SignMode};
 use medzone::input::{InputOptions, Source};
-use medzone::medial::{MaMethod, Thinning};
+use medzone::medial::{self, MaMethod, Thinning};
 use medzone::mesh;
 use medzone::pipeline::{self, Prepared, ZoneConfig};
 use medzone::progress::NoProgress;
@@ -36,14 +36,14 @@ fn prepare(source: &Source, resolution: u32, ma: MaMethod) -> Prepared {
     pipeline::prepare(source, spec, 3.0, ma, config().thinning, &NoProgress)
 }
 
-/// Voxels of Ω at depth ≥ `depth` voxels.
-fn deep(prep: &Prepared, depth: f64) -> VoxelSet {
+/// Voxels of Ω at depth ≥ `depth` voxels (exact DF).
+fn deep(source: &Source, prep: &Prepared, depth: f64) -> VoxelSet {
     let h = prep.spec.voxel_size;
-    prep.domain.iter().filter(|c| prep.depth.as_ref().unwrap().get(*c).unwrap() as f64 >= depth * h).collect()
+    prep.domain.iter().filter(|c| medial::exact_df(source, &prep.spec, *c) as f64 >= depth * h).collect()
 }
 
 /// The family checks of DESIGN §5 on one prepared solid.
-fn check_family(name: &str, prep: &Prepared) {
+fn check_family(name: &str, source: &Source, prep: &Prepared) {
     assert!(!prep.ma.is_empty(), "{name}: empty medial axis");
     assert_eq!(medzone::topology::betti(&prep.ma_set), prep.domain_betti, "{name}: Betti of the thinned MA");
     let cfg = config();
@@ -57,7 +57,7 @@ fn check_family(name: &str, prep: &Prepared) {
         assert!(s.inside_voxels >= last, "{name} γ {g}: volume decreased");
         last = s.inside_voxels;
         if g == 1.0 {
-            let missing = deep(prep, 2.0).difference(&z.set).len();
+            let missing = deep(source, prep, 2.0).difference(&z.set).len();
             assert_eq!(missing, 0, "{name}: {missing} voxels of depth ≥ 2 outside the zone at γ = 1");
         }
     }
@@ -74,7 +74,7 @@ fn every_builtin_family() {
             "{}: Betti numbers of Ω",
             b.name
         );
-        check_family(b.name, &prep);
+        check_family(b.name, &source, &prep);
     }
 }
 
@@ -90,7 +90,7 @@ fn mesh_fixture_family() {
     let source = open(path.to_str().unwrap());
     let prep = prepare(&source, 96, config().ma);
     assert_eq!((prep.domain_betti.b0, prep.domain_betti.b1, prep.domain_betti.b2), (1, 1, 0));
-    check_family("gear mesh", &prep);
+    check_family("gear mesh", &source, &prep);
 }
 
 #[test]

@@ -1,0 +1,89 @@
+//! Memory accounting: the process's resident set size (Linux `/proc`), and
+//! per-stage peaks from a background sampler.
+//!
+//! The kernel keeps one high-water mark per process (`VmHWM`); resetting it
+//! (`/proc/self/clear_refs`) would also lose the peak a parent reads with
+//! `wait4`, so per-stage peaks come from sampling `VmRSS` instead: a thread
+//! reads it every [`SAMPLE_INTERVAL`] and keeps the largest value since the
+//! last [`take_stage_peak`]. Peaks shorter than the interval can be missed
+//! by the stage figures, never by [`peak_rss`].
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering::Relaxed};
+use std::time::Duration;
+
+/// How often the sampler reads the resident set size.
+pub const SAMPLE_INTERVAL: Duration = Duration::from_millis(20);
+
+static STAGE_PEAK: AtomicU64 = AtomicU64::new(0);
+static SAMPLER: AtomicBool = AtomicBool::new(false);
+
+/// Peak resident set size of this process in bytes (`VmHWM`), if known.
+pub fn peak_rss() -> Option<u64> {
+    status_kib("VmHWM:").map(|k| k * 1024)
+}
+
+/// Current resident set size in bytes (`VmRSS`), if known.
+pub fn current_rss() -> Option<u64> {
+    status_kib("VmRSS:").map(|k| k * 1024)
+}
+
+fn status_kib(field: &str) -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with(field))?;
+    line.split_whitespace().nth(1)?.parse().ok()
+}
+
+/// Starts the stage sampler (once per process; later calls do nothing).
+/// Without it [`take_stage_peak`] reports the current size only.
+pub fn start_sampler() {
+    if SAMPLER.swap(true, Relaxed) || current_rss().is_none() {
+        return;
+    }
+    std::thread::Builder::new()
+        .name("medzone-rss".into())
+        .spawn(|| loop {
+            if let Some(r) = current_rss() {
+                STAGE_PEAK.fetch_max(r, Relaxed);
+            }
+            std::thread::sleep(SAMPLE_INTERVAL);
+        })
+        .map(|_| ())
+        .unwrap_or_else(|_| SAMPLER.store(false, Relaxed));
+}
+
+/// Hands memory the allocator holds free back to the operating system
+/// (glibc's `malloc_trim`; elsewhere a no-op). Called when a stage drops a
+/// large structure: glibc keeps small freed blocks in its arenas, so
+/// without it the resident set would not shrink.
+pub fn release_free() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim only returns unused pages of the allocator's own
+    // arenas; it takes no pointers and is safe to call at any time.
+    unsafe {
+        libc::malloc_trim(0);
+    }
+}
+
+/// The largest resident set size sampled since the previous call (or since
+/// the sampler started), including the size now; resets the stage peak.
+pub fn take_stage_peak() -> u64 {
+    let now = current_rss().unwrap_or(0);
+    STAGE_PEAK.swap(0, Relaxed).max(now)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stage_peak_sees_an_allocation() {
+        start_sampler();
+        take_stage_peak();
+        let before = current_rss().unwrap();
+        let big = vec![1u8; 64 << 20];
+        std::hint::black_box(&big);
+        std::thread::sleep(SAMPLE_INTERVAL * 5);
+        drop(big);
+        assert!(take_stage_peak() >= before + (60 << 20), "the sampler missed a 64 MiB block");
+    }
+}
