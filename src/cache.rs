@@ -38,6 +38,7 @@ use crate::distance::SdfStats;
 use crate::medial::MaPoint;
 use crate::distance::GridSpec;
 use crate::store::{io_err, StoreError, TileStore};
+use crate::store::TreeRef;
 use crate::topology::Betti;
 use crate::tree::{
     align, BitMask, Coord, Leaf, LowerNode, RootTile, Tree, UpperNode, LEAF_VOXELS, LOWER_SLOTS, UPPER_SLOTS,
@@ -274,7 +275,7 @@ impl StageCache {
     #[allow(clippy::too_many_arguments)]
     pub fn save(
         &self,
-        level_set: &Tree,
+        level_set: TreeRef<'_>,
         sdf_stats: SdfStats,
         domain_betti: Betti,
         marked_voxels: usize,
@@ -305,7 +306,7 @@ impl StageCache {
             }
             let meta = Meta {
                 description: self.key.description(),
-                background: level_set.background,
+                background: level_set.skeleton().background,
                 sdf_stats,
                 domain_betti,
                 marked_voxels,
@@ -436,14 +437,17 @@ const LOWER_HEAD: usize = LOWER_SLOTS + 2 * 2 * 64;
 const LEAF_WORDS: usize = LEAF_VOXELS + 2 * 8;
 const UPPER_WORDS: usize = UPPER_SLOTS + 2 * 2 * 512;
 
-/// Stores every node of `tree` (see the module docs).
-fn write_tree(store: &TileStore, tree: &Tree) -> Result<(), StoreError> {
+/// Stores every node of `values` (see the module docs); a spilled tree's
+/// leaves are read back one lower node at a time.
+fn write_tree(store: &TileStore, values: TreeRef<'_>) -> Result<(), StoreError> {
+    let tree = values.skeleton();
     let roots: Vec<u32> = tree
         .root_tiles
         .iter()
         .flat_map(|t| [t.origin[0] as u32, t.origin[1] as u32, t.origin[2] as u32, t.value.to_bits(), t.active as u32])
         .collect();
     store.put(KIND_ROOT, [0; 3], &roots)?;
+    let mut lower = 0;
     for up in &tree.uppers {
         let mut w = Vec::with_capacity(UPPER_WORDS);
         w.extend(up.values.iter().map(|v| v.to_bits()));
@@ -451,11 +455,20 @@ fn write_tree(store: &TileStore, tree: &Tree) -> Result<(), StoreError> {
         w.extend(up.child_mask.to_u32_words());
         store.put(KIND_UPPER, up.origin, &w)?;
         for low in &up.children {
-            let mut w = Vec::with_capacity(LOWER_HEAD + low.children.len() * LEAF_WORDS);
+            let loaded;
+            let leaves: &[Leaf] = match values {
+                TreeRef::Memory(_) => &low.children,
+                TreeRef::Spilled(t) => {
+                    loaded = t.load_leaves(lower)?;
+                    &loaded
+                }
+            };
+            lower += 1;
+            let mut w = Vec::with_capacity(LOWER_HEAD + leaves.len() * LEAF_WORDS);
             w.extend(low.values.iter().map(|v| v.to_bits()));
             w.extend(low.value_mask.to_u32_words());
             w.extend(low.child_mask.to_u32_words());
-            for leaf in &low.children {
+            for leaf in leaves {
                 w.extend(leaf.values.iter().map(|v| v.to_bits()));
                 w.extend(leaf.active.to_u32_words());
             }
@@ -581,7 +594,7 @@ mod tests {
         let betti = Betti { b0: 1, b1: 2, b2: 0 };
         let stats = SdfStats { tiles: 3, leaves: 4, active_voxels: 5, evaluations: 6, sign_queries: 7 };
         let mut points = ma();
-        cache.save(&tree, stats, betti, 42, &points, &[("distance".into(), 1.5)]).unwrap();
+        cache.save(TreeRef::Memory(&tree), stats, betti, 42, &points, &[("distance".into(), 1.5)]).unwrap();
         let Lookup::Hit(c) = cache.load(&spec()) else { panic!("no hit") };
         assert_eq!(c.level_set.uppers, tree.uppers);
         assert_eq!(c.level_set.root_tiles, tree.root_tiles);
@@ -598,7 +611,7 @@ mod tests {
     fn flipped_byte_is_caught() {
         let dir = tempfile::tempdir().unwrap();
         let cache = StageCache::new(dir.path(), key("a"));
-        cache.save(&sample_tree(), SdfStats::default(), Betti { b0: 1, b1: 0, b2: 0 }, 1, &ma(), &[]).unwrap();
+        cache.save(TreeRef::Memory(&sample_tree()), SdfStats::default(), Betti { b0: 1, b1: 0, b2: 0 }, 1, &ma(), &[]).unwrap();
         // Flip one byte in the middle of every data segment, one at a time.
         let segs: Vec<PathBuf> = std::fs::read_dir(cache.dir())
             .unwrap()
@@ -629,7 +642,7 @@ mod tests {
         std::fs::create_dir_all(&partial).unwrap();
         std::fs::write(partial.join("seg-000001.mzs"), b"half a tile").unwrap();
         assert!(matches!(cache.load(&spec()), Lookup::Miss));
-        cache.save(&sample_tree(), SdfStats::default(), Betti { b0: 1, b1: 0, b2: 0 }, 1, &ma(), &[]).unwrap();
+        cache.save(TreeRef::Memory(&sample_tree()), SdfStats::default(), Betti { b0: 1, b1: 0, b2: 0 }, 1, &ma(), &[]).unwrap();
         assert!(!partial.exists());
         assert!(matches!(cache.load(&spec()), Lookup::Hit(_)));
     }

@@ -3,6 +3,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
@@ -17,7 +18,8 @@ use medzone::mesh;
 use medzone::pipeline::{self, ZoneConfig, ZoneSummary};
 use medzone::progress::{NoProgress, Progress};
 use medzone::topology;
-use medzone::vdb::{self, Codec, Grid, GridClass, MetaValue, Transform, WriteOptions};
+use medzone::store::{Spill, TreeRef};
+use medzone::vdb::{self, Codec, Grid, GridClass, GridView, MetaValue, Transform, WriteOptions};
 use medzone::tree::Tree;
 use medzone::voxelset::VoxelSet;
 use medzone::zone::{DfkerMode, SigmaRule};
@@ -669,6 +671,8 @@ struct RunReport {
     peak_rss_bytes: Option<u64>,
     /// Peak resident set size sampled during each stage (every 20 ms).
     stage_peak_rss_bytes: std::collections::BTreeMap<String, u64>,
+    /// Bytes the run wrote to its scratch file (the level set's leaves).
+    scratch_bytes: u64,
     df_active_voxels: u64,
     domain_voxels: u64,
     domain_betti: topology::Betti,
@@ -733,10 +737,13 @@ fn prepare_cached(
     cfg: &ZoneConfig,
     progress: &dyn Progress,
     cache: Option<&medzone::cache::StageCache>,
+    spill: &Arc<Spill>,
 ) -> Result<(pipeline::Prepared, Option<CacheReport>)> {
     let c = &a.common;
+    let spill_context = || format!("writing the level set's leaves to the scratch file {}", spill.path().display());
     let Some(cache) = cache else {
-        let mut prep = pipeline::prepare(source, spec, c.half_width, cfg.ma, cfg.thinning, progress);
+        let mut prep = pipeline::prepare_resumable(source, spec, c.half_width, cfg.ma, cfg.thinning, progress, None, Some(spill))
+            .with_context(spill_context)?;
         prep.release_depth();
         return Ok((prep, None));
     };
@@ -744,7 +751,9 @@ fn prepare_cached(
     let t = Instant::now();
     let rejected = match cache.load(&spec) {
         medzone::cache::Lookup::Hit(cached) => {
-            let prep = pipeline::Prepared::from_cached(*cached, spec, c.half_width, t.elapsed().as_secs_f64());
+            let mut prep = pipeline::Prepared::from_cached(*cached, spec, c.half_width, t.elapsed().as_secs_f64());
+            prep.level_set.spill(spill).with_context(spill_context)?;
+            medzone::memory::release_free();
             let skipped: Vec<String> = ["distance", "domain_topology", "medial_axis", "thinning"].map(String::from).to_vec();
             ui.say(format!("cache hit: {entry} (skipped {})", skipped.join(", ")));
             let report = CacheReport {
@@ -773,7 +782,8 @@ fn prepare_cached(
         }
     };
     let k = checkpoint.as_ref().map(|k| k as &dyn medial::TileCheckpoint);
-    let mut prep = pipeline::prepare_resumable(source, spec, c.half_width, cfg.ma, cfg.thinning, progress, k);
+    let mut prep = pipeline::prepare_resumable(source, spec, c.half_width, cfg.ma, cfg.thinning, progress, k, Some(spill))
+        .with_context(spill_context)?;
     prep.release_depth();
     if prep.resumed_tiles > 0 {
         ui.say(format!("resumed {} medial-axis tiles of an earlier run", prep.resumed_tiles));
@@ -783,7 +793,7 @@ fn prepare_cached(
         ui.warn(format!("{rejected_tiles} checkpointed tiles were damaged and were computed again"));
     }
     cache
-        .save(&prep.level_set, prep.sdf_stats, prep.domain_betti, prep.marked_voxels, &prep.ma, &prep.timings)
+        .save(prep.level_set.as_ref(), prep.sdf_stats, prep.domain_betti, prep.marked_voxels, &prep.ma, &prep.timings)
         .with_context(|| format!("writing the cache entry {entry}"))?;
     if let Some(k) = checkpoint {
         k.finish();
@@ -800,30 +810,36 @@ fn prepare_cached(
     Ok((prep, Some(report)))
 }
 
-/// Writes one family member: `mz`, `df`, `ma` (and `mz_kernel`).
-#[allow(clippy::too_many_arguments)]
 /// Writes one family member: `mz` (and `mz_kernel`) of this γ beside the
-/// shared `df` and `ma` grids, which are built once per run and only get
-/// this γ's metadata.
+/// shared `df` grid (the level set, its leaves streamed back from the
+/// spill) and `ma` grid, which are built once per run and only get this
+/// γ's metadata.
 fn write_zone_file(
     path: &Path,
     h: f64,
     z: pipeline::ZoneResult,
-    shared: &mut [Grid; 2],
+    df: TreeRef<'_>,
+    ma: &Tree,
     meta: Vec<(String, MetaValue)>,
     codec_: Codec,
 ) -> Result<()> {
-    let version = ("medzone_version".to_string(), MetaValue::String(env!("CARGO_PKG_VERSION").into()));
-    for g in shared.iter_mut() {
-        g.metadata = meta.clone();
-        g.metadata.push(version.clone());
-    }
     let mut own = vec![grid("mz", GridClass::LevelSet, z.level_set, h, meta.clone())];
     if let Some(k) = z.kernel {
-        own.push(grid("mz_kernel", GridClass::FogVolume, k, h, meta));
+        own.push(grid("mz_kernel", GridClass::FogVolume, k, h, meta.clone()));
     }
-    let refs: Vec<&Grid> = [&own[0], &shared[0], &shared[1]].into_iter().chain(own.iter().skip(1)).collect();
-    vdb::write_file(path, &refs, &WriteOptions { codec: codec_, ..WriteOptions::default() })
+    let mut shared_meta = meta;
+    shared_meta.push(("medzone_version".to_string(), MetaValue::String(env!("CARGO_PKG_VERSION").into())));
+    let transform = Transform::uniform(h);
+    let shared = |name, class, values| GridView { name, class, transform: &transform, values, metadata: &shared_meta };
+    let views: Vec<GridView<'_>> = [
+        GridView::from(&own[0]),
+        shared("df", GridClass::LevelSet, df),
+        shared("ma", GridClass::Unknown, TreeRef::Memory(ma)),
+    ]
+    .into_iter()
+    .chain(own.iter().skip(1).map(GridView::from))
+    .collect();
+    vdb::write_views(path, &views, &WriteOptions { codec: codec_, ..WriteOptions::default() })
         .with_context(|| format!("writing {}", path.display()))
 }
 
@@ -848,6 +864,15 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         ));
     }
     let progress = ui.progress();
+    // Scratch file for the level set's leaves, beside the output (a disk
+    // the output must fit on anyway; unlinked at once, so nothing is left
+    // behind even by a killed run).
+    let out_dir = match c.output.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    std::fs::create_dir_all(&out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
+    let spill = Arc::new(Spill::create_in(&out_dir).with_context(|| format!("creating a scratch file in {}", out_dir.display()))?);
     let stage_cache = match &a.cache {
         Some(root) => {
             let cache = medzone::cache::StageCache::new(root, cache_key(c, &spec, &cfg)?);
@@ -856,7 +881,8 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         }
         None => None,
     };
-    let (mut prep, mut cache_report) = prepare_cached(ui, a, &source, spec, &cfg, progress.as_ref(), stage_cache.as_ref())?;
+    let (prep, mut cache_report) =
+        prepare_cached(ui, a, &source, spec, &cfg, progress.as_ref(), stage_cache.as_ref(), &spill)?;
     let zone_records = stage_cache.as_ref().map(|k| k.zone_records());
     // Everything besides the shared stages' key that a family member's bytes depend on.
     let zone_params = format!("{cfg:?}\ncodec = {:?}", codec(c.codec));
@@ -871,11 +897,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
     let mut base_meta = source.metadata();
     base_meta.push(("medzone_half_width".into(), MetaValue::Double(c.half_width)));
     let h = spec.voxel_size;
-    let mut shared = [
-        // Moved, not copied: the zones never read the level set.
-        grid("df", GridClass::LevelSet, std::mem::replace(&mut prep.level_set, Tree::new(0.0)), h, vec![]),
-        grid("ma", GridClass::Unknown, pipeline::ma_tree(&prep), h, vec![]),
-    ];
+    let ma_grid = pipeline::ma_tree(&prep);
     let mut zones = Vec::new();
     let mut stage_seconds: std::collections::BTreeMap<String, f64> = prep.timings.iter().cloned().collect();
     let mut stage_peak_rss_bytes: std::collections::BTreeMap<String, u64> = prep.stage_peaks.iter().cloned().collect();
@@ -903,7 +925,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         let tw = Instant::now();
         let mut meta = base_meta.clone();
         meta.extend(zone_metadata(&cfg, g));
-        write_zone_file(&path, h, z, &mut shared, meta, codec(c.codec))?;
+        write_zone_file(&path, h, z, prep.level_set.as_ref(), &ma_grid, meta, codec(c.codec))?;
         medzone::memory::release_free();
         if let Some(r) = &zone_records {
             r.store(g, &zone_params, &path, &summary).with_context(|| format!("recording {} in the cache", path.display()))?;
@@ -962,6 +984,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
             total_seconds: t0.elapsed().as_secs_f64(),
             peak_rss_bytes: medzone::memory::peak_rss(),
             stage_peak_rss_bytes,
+            scratch_bytes: spill.len(),
             df_active_voxels: prep.sdf_stats.active_voxels,
             domain_voxels: prep.domain.len(),
             domain_betti: prep.domain_betti,

@@ -3,6 +3,7 @@
 //! widths, the exact kernel PMC, the topological repair and the checks of
 //! DESIGN §5 (containment and Betti numbers).
 
+use std::sync::Arc;
 use std::time::Instant;
 
 use serde::Serialize;
@@ -11,6 +12,7 @@ use crate::distance::{GridSpec, SdfStats};
 use crate::input::Source;
 use crate::medial::{self, DepthField, MaMethod, MaPoint, Thinning};
 use crate::progress::Progress;
+use crate::store::{Spill, StoreError, TreeData};
 use crate::topology::{self, Betti};
 use crate::tree::{leaf_offset, Leaf, Tree, LEAF_VOXELS};
 use crate::voxelset::VoxelSet;
@@ -42,8 +44,9 @@ pub struct Prepared {
     pub spec: GridSpec,
     /// Narrow-band half-width in voxels.
     pub half_width: f64,
-    /// Level set of the solid (`df` grid).
-    pub level_set: Tree,
+    /// Level set of the solid (`df` grid); its leaves go to the spill file
+    /// after the medial stage when one is given ([`prepare_resumable`]).
+    pub level_set: TreeData,
     /// Distance-stage figures.
     pub sdf_stats: SdfStats,
     /// Voxels of Ω.
@@ -89,7 +92,7 @@ impl Prepared {
         Prepared {
             spec,
             half_width,
-            level_set: c.level_set,
+            level_set: TreeData::Memory(c.level_set),
             sdf_stats: c.sdf_stats,
             domain,
             domain_betti: c.domain_betti,
@@ -115,11 +118,16 @@ pub fn prepare(
     thinning: Thinning,
     progress: &dyn Progress,
 ) -> Prepared {
-    prepare_resumable(source, spec, half_width, ma, thinning, progress, None)
+    prepare_resumable(source, spec, half_width, ma, thinning, progress, None, None)
+        .expect("without a spill file the shared stages do no I/O")
 }
 
 /// [`prepare`], keeping the medial stage's finished tiles in `checkpoint`
-/// and resuming from those it holds ([`medial::extract_tiled_resumable`]).
+/// and resuming from those it holds ([`medial::extract_tiled_resumable`]),
+/// and moving the level set's leaves to `spill` once the medial stage (the
+/// last to read them) is done, so thinning and the zones run without them.
+/// Fails only when writing the spill fails.
+#[allow(clippy::too_many_arguments)]
 pub fn prepare_resumable(
     source: &Source,
     spec: GridSpec,
@@ -128,7 +136,8 @@ pub fn prepare_resumable(
     thinning: Thinning,
     progress: &dyn Progress,
     checkpoint: Option<&dyn medial::TileCheckpoint>,
-) -> Prepared {
+    spill: Option<&Arc<Spill>>,
+) -> Result<Prepared, StoreError> {
     let mut timings = Vec::new();
     let mut stage_peaks = Vec::new();
     let mut t = Instant::now();
@@ -146,12 +155,17 @@ pub fn prepare_resumable(
     let marks = medial::extract_tiled_resumable(source, &domain, &spec, &level_set, ma, progress, checkpoint);
     let resumed_tiles = marks.resumed_tiles;
     let marked_voxels = marks.marked.len();
+    let mut level_set = TreeData::Memory(level_set);
+    if let Some(spill) = spill {
+        level_set.spill(spill)?;
+        crate::memory::release_free();
+    }
     lap("medial_axis", &mut t);
     let exact = |c| medial::exact_df(source, &spec, c);
     let ma_points = medial::thin(&marks.depth, &marks.sheet, &domain, marks.marked, thinning, ma, &spec, &exact);
     let ma_set = medial::voxel_set(&ma_points);
     lap("thinning", &mut t);
-    Prepared {
+    Ok(Prepared {
         spec,
         half_width,
         level_set,
@@ -167,7 +181,7 @@ pub fn prepare_resumable(
         stage_peaks,
         from_cache: false,
         resumed_tiles,
-    }
+    })
 }
 
 /// One medial zone and its checks.

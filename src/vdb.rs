@@ -33,6 +33,7 @@ use std::fs::File;
 use std::io::{Read, Seek, Write};
 use std::path::{Path, PathBuf};
 
+use crate::store::TreeRef;
 use crate::tree::Tree;
 
 #[path = "vdb/codec.rs"]
@@ -204,6 +205,27 @@ pub struct Grid {
     pub metadata: Vec<(String, MetaValue)>,
 }
 
+/// A grid to write, borrowing its parts; see [`Grid`] for the fields.
+#[derive(Clone, Copy)]
+pub struct GridView<'a> {
+    /// Grid name.
+    pub name: &'a str,
+    /// Grid class.
+    pub class: GridClass,
+    /// Index-to-world transform.
+    pub transform: &'a Transform,
+    /// The values.
+    pub values: TreeRef<'a>,
+    /// User metadata.
+    pub metadata: &'a [(String, MetaValue)],
+}
+
+impl<'a> From<&'a Grid> for GridView<'a> {
+    fn from(g: &'a Grid) -> Self {
+        GridView { name: &g.name, class: g.class, transform: &g.transform, values: TreeRef::Memory(&g.tree), metadata: &g.metadata }
+    }
+}
+
 /// The codec applied to value blocks.
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
 pub enum Codec {
@@ -314,6 +336,9 @@ pub enum VdbError {
     /// scale, empty metadata name, …).
     #[error("cannot write VDB: {0}")]
     InvalidInput(String),
+    /// The leaves of a spilled tree could not be read back.
+    #[error("reading spilled leaves back: {0}")]
+    Spill(String),
 }
 
 /// Writes `grids` to `path`, atomically: the data goes to `"<path>.tmp"`
@@ -324,10 +349,16 @@ pub enum VdbError {
 /// [`VdbError::InvalidInput`] for unwritable grids, [`VdbError::Io`] for
 /// file system errors.
 pub fn write_file(path: &Path, grids: &[&Grid], opts: &WriteOptions) -> Result<(), VdbError> {
+    let views: Vec<GridView<'_>> = grids.iter().map(|g| GridView::from(*g)).collect();
+    write_views(path, &views, opts)
+}
+
+/// [`write_file`] for grids given as views (some with spilled trees).
+pub fn write_views(path: &Path, grids: &[GridView<'_>], opts: &WriteOptions) -> Result<(), VdbError> {
     let tmp = tmp_path(path);
     let result = (|| {
         let mut f = File::create(&tmp)?;
-        write_to(&mut f, grids, opts)?;
+        write::write_archive(&mut f, grids, opts)?;
         f.sync_all()?;
         drop(f);
         std::fs::rename(&tmp, path)?;
@@ -361,6 +392,12 @@ fn tmp_path(path: &Path) -> PathBuf {
 /// [`VdbError::InvalidInput`] for unwritable grids, [`VdbError::Io`] for
 /// stream errors.
 pub fn write_to<W: Write + Seek>(w: &mut W, grids: &[&Grid], opts: &WriteOptions) -> Result<(), VdbError> {
+    let views: Vec<GridView<'_>> = grids.iter().map(|g| GridView::from(*g)).collect();
+    write::write_archive(w, &views, opts)
+}
+
+/// [`write_to`] for grids given as views (some with spilled trees).
+pub fn write_views_to<W: Write + Seek>(w: &mut W, grids: &[GridView<'_>], opts: &WriteOptions) -> Result<(), VdbError> {
     write::write_archive(w, grids, opts)
 }
 

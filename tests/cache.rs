@@ -194,17 +194,29 @@ fn failing_writes_are_clear_errors_and_leave_nothing() {
     };
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    // The output file does not fit.
+    // How large the scratch file and the output get without a limit.
+    let report = dir.path().join("report.json");
     let out = d.join("big.vdb");
-    let o = limited(&run_args(&out, "0.5", &[]), 64 * 1024);
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(2), "{err}");
-    assert!(err.starts_with("error:") && err.contains("big.vdb") && err.matches("File too large").count() == 1, "{err}");
-    let left: Vec<_> = std::fs::read_dir(d).unwrap().map(|e| e.unwrap().file_name()).collect();
-    assert!(left.is_empty(), "left behind: {left:?}");
-    // The cache entry does not fit (its segments are the larger files).
+    ok(run(&run_args(&out, "0.5", &["--report", report.to_str().unwrap()])));
+    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+    let scratch = r["scratch_bytes"].as_u64().unwrap();
+    let output = std::fs::metadata(&out).unwrap().len();
+    assert!(scratch > 0 && scratch + 4096 < output, "scratch {scratch} B, output {output} B");
+    std::fs::remove_file(&out).unwrap();
+    std::fs::remove_file(&report).unwrap();
+    // The output file does not fit; then the scratch file does not.
+    for (limit, names) in [(scratch + 4096, "big.vdb"), (scratch / 2, "scratch file")] {
+        let o = limited(&run_args(&out, "0.5", &[]), limit);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert!(err.starts_with("error:") && err.contains(names) && err.matches("File too large").count() == 1, "{err}");
+        let left: Vec<_> = std::fs::read_dir(d).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert!(left.is_empty(), "left behind: {left:?}");
+    }
+    // The cache entry does not fit (its segment holds the level set's
+    // nodes and leaves and the MA: larger than the scratch file).
     let cache = d.join("cache");
-    let o = limited(&run_args(&out, "0.5", &["--cache", cache.to_str().unwrap()]), 32 * 1024);
+    let o = limited(&run_args(&out, "0.5", &["--cache", cache.to_str().unwrap()]), scratch + 1024);
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.starts_with("error:") && err.contains("cache entry"), "{err}");
@@ -234,8 +246,10 @@ fn medial_tiles_resume_from_a_checkpoint() {
     let opts = InputOptions { sign: SignMode::Auto, builtin: Default::default() };
     let source = Source::open("builtin:soccer-ball", &opts).unwrap();
     let spec = GridSpec::with_resolution(source.bounds(), 150, 4);
+    let spill = std::sync::Arc::new(medzone::store::Spill::create_in(dir.path()).unwrap());
     let prep = |k: &dyn TileCheckpoint| {
-        pipeline::prepare_resumable(&source, spec, 3.0, MaMethod::feature(2.0), Thinning::Full, &NoProgress, Some(k))
+        pipeline::prepare_resumable(&source, spec, 3.0, MaMethod::feature(2.0), Thinning::Full, &NoProgress, Some(k), Some(&spill))
+            .unwrap()
     };
     let first = cache.checkpoint().unwrap();
     let a = prep(&first);

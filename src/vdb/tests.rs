@@ -419,3 +419,21 @@ fn archive_may_start_mid_stream() {
     let f = read_from(&mut c).unwrap();
     assert_trees_equal(&g.tree, f.grids[0].tree.as_ref().unwrap());
 }
+
+#[test]
+fn spilled_trees_write_the_same_bytes() {
+    // The buffer pass streams a spilled tree's leaves back from disk: the
+    // file is byte for byte the one written from memory, for every codec.
+    let dir = tempfile::tempdir().unwrap();
+    let spill = std::sync::Arc::new(crate::store::Spill::create_in(dir.path()).unwrap());
+    let (a, b) = (grid("mz", sample_tree(0.15, 7)), grid("df", sample_tree(2.0, 99)));
+    let spilled = crate::store::SpilledTree::new(b.tree.clone(), spill).unwrap();
+    for opts in all_options() {
+        let want = write_bytes(&[&a, &b], &opts);
+        let mut views = [GridView::from(&a), GridView::from(&b)];
+        views[1].values = TreeRef::Spilled(&spilled);
+        let mut c = Cursor::new(Vec::new());
+        write_views_to(&mut c, &views, &opts).unwrap();
+        assert!(c.into_inner() == want, "{opts:?}: spilled and in-memory files differ");
+    }
+}

@@ -8,7 +8,7 @@ use std::io::{BufWriter, Seek, SeekFrom, Write};
 
 use super::codec::{self, MaskCompress};
 use super::*;
-use crate::tree::{Leaf, LowerNode, UpperNode, LEAF_VOXELS, LOWER_SLOTS, UPPER_SLOTS};
+use crate::tree::{BitMask, Leaf, LowerNode, UpperNode, LEAF_VOXELS, LOWER_SLOTS, UPPER_SLOTS};
 
 /// OpenVDB's separator between a grid name and its uniqueness suffix.
 pub(super) const NAME_SEP: char = '\u{1e}';
@@ -297,7 +297,7 @@ fn write_transform<W: Write + Seek>(s: &mut Sink<'_, W>, t: &Transform) -> Resul
 
 /// An estimate of OpenVDB's in-memory size of the tree (`file_mem_bytes`,
 /// informational only).
-fn mem_bytes_estimate(tree: &Tree) -> i64 {
+fn mem_bytes_estimate(tree: &Tree, leaves: usize) -> i64 {
     const LEAF: u64 = 96 + 16 + 4 * LEAF_VOXELS as u64;
     const LOWER: u64 = 8 * LOWER_SLOTS as u64 + 2 * 512 + 16;
     const UPPER: u64 = 8 * UPPER_SLOTS as u64 + 2 * 4096 + 16;
@@ -307,7 +307,7 @@ fn mem_bytes_estimate(tree: &Tree) -> i64 {
         + ROOT_ENTRY * (tree.uppers.len() + tree.root_tiles.len()) as u64
         + UPPER * tree.uppers.len() as u64
         + LOWER * lowers
-        + LEAF * tree.leaf_count() as u64;
+        + LEAF * leaves as u64;
     total as i64
 }
 
@@ -329,16 +329,16 @@ pub(super) fn compression_string(flags: u32) -> String {
 }
 
 /// Unique descriptor names, as `io::Archive::write` makes them.
-fn unique_names(grids: &[&Grid]) -> Vec<String> {
+fn unique_names(grids: &[GridView<'_>]) -> Vec<String> {
     let mut count: std::collections::HashMap<&str, usize> = Default::default();
     for g in grids {
-        *count.entry(g.name.as_str()).or_default() += 1;
+        *count.entry(g.name).or_default() += 1;
     }
     let mut used = std::collections::HashSet::new();
     let mut out = Vec::with_capacity(grids.len());
     for g in grids {
-        let mut name = g.name.clone();
-        if name.is_empty() || count[g.name.as_str()] > 1 {
+        let mut name = g.name.to_string();
+        if name.is_empty() || count[g.name] > 1 {
             name = format!("{}{NAME_SEP}0", g.name);
         }
         let mut n = 1;
@@ -352,9 +352,13 @@ fn unique_names(grids: &[&Grid]) -> Vec<String> {
     out
 }
 
-pub(super) fn write_archive<W: Write + Seek>(w: &mut W, grids: &[&Grid], opts: &WriteOptions) -> Result<(), VdbError> {
+pub(super) fn write_archive<W: Write + Seek>(w: &mut W, grids: &[GridView<'_>], opts: &WriteOptions) -> Result<(), VdbError> {
     for g in grids {
-        g.tree.validate().map_err(|e| VdbError::InvalidInput(format!("grid {:?}: {e}", g.name)))?;
+        // A spilled tree was assembled by `Tree::from_lowers`, which
+        // asserts its structure; its skeleton has no leaves to check.
+        if let TreeRef::Memory(t) = g.values {
+            t.validate().map_err(|e| VdbError::InvalidInput(format!("grid {:?}: {e}", g.name)))?;
+        }
     }
     let start = w.stream_position()?;
     let mut s = Sink { w: BufWriter::with_capacity(1 << 20, w), start, pos: 0, hash: ContentHash::new() };
@@ -383,21 +387,34 @@ pub(super) fn write_archive<W: Write + Seek>(w: &mut W, grids: &[&Grid], opts: &
         s.u32(flags)?;
 
         // Grid metadata: the user's, then ours (which win).
-        let mut meta = g.metadata.clone();
-        let (bmin, bmax) = g.tree.active_bbox().unwrap_or(([i32::MAX; 3], [i32::MIN; 3]));
+        let mut meta = g.metadata.to_vec();
+        let (bbox, voxels, leaves) = match g.values {
+            TreeRef::Memory(t) => (t.active_bbox(), t.active_voxel_count(), t.leaf_count()),
+            TreeRef::Spilled(t) => (t.active_bbox(), t.active_voxel_count(), t.leaf_count()),
+        };
+        let skeleton = g.values.skeleton();
+        let (bmin, bmax) = bbox.unwrap_or(([i32::MAX; 3], [i32::MIN; 3]));
         meta.push(("class".into(), MetaValue::String(g.class.as_str().into())));
-        meta.push(("name".into(), MetaValue::String(g.name.clone())));
+        meta.push(("name".into(), MetaValue::String(g.name.to_string())));
         meta.push(("file_bbox_min".into(), MetaValue::Vec3i(bmin)));
         meta.push(("file_bbox_max".into(), MetaValue::Vec3i(bmax)));
         meta.push(("file_compression".into(), MetaValue::String(compression_string(flags))));
-        meta.push(("file_mem_bytes".into(), MetaValue::Int64(mem_bytes_estimate(&g.tree))));
-        meta.push(("file_voxel_count".into(), MetaValue::Int64(g.tree.active_voxel_count().min(i64::MAX as u64) as i64)));
+        meta.push(("file_mem_bytes".into(), MetaValue::Int64(mem_bytes_estimate(skeleton, leaves))));
+        meta.push(("file_voxel_count".into(), MetaValue::Int64(voxels.min(i64::MAX as u64) as i64)));
         write_meta(&mut s, &meta)?;
-        write_transform(&mut s, &g.transform)?;
+        write_transform(&mut s, g.transform)?;
 
-        if write_topology(&mut s, &g.tree, &mut enc)? {
+        if write_topology(&mut s, g.values, &mut enc)? {
             let block_pos = s.abs();
-            write_leaf_buffers(&mut s, g.tree.leaves(), g.tree.background, &mut enc)?;
+            match g.values {
+                TreeRef::Memory(t) => write_leaf_buffers(&mut s, t.leaves(), t.background, &mut enc)?,
+                TreeRef::Spilled(t) => {
+                    for i in 0..t.skeleton().lowers().count() {
+                        let leaves = t.load_leaves(i).map_err(|e| VdbError::Spill(e.to_string()))?;
+                        write_leaf_buffers(&mut s, &leaves, t.skeleton().background, &mut enc)?;
+                    }
+                }
+            }
             let end_pos = s.abs();
             let mut off = [0u8; 24];
             off[0..8].copy_from_slice(&(grid_pos as i64).to_le_bytes());
@@ -421,7 +438,8 @@ pub(super) fn write_archive<W: Write + Seek>(w: &mut W, grids: &[&Grid], opts: &
 
 /// Topology pass (`Tree::writeTopology`). Returns `false` for an empty root
 /// (no tiles, no children), after which OpenVDB writes no buffers.
-fn write_topology<W: Write + Seek>(s: &mut Sink<'_, W>, tree: &Tree, enc: &mut Encoder) -> Result<bool, VdbError> {
+fn write_topology<W: Write + Seek>(s: &mut Sink<'_, W>, values: TreeRef<'_>, enc: &mut Encoder) -> Result<bool, VdbError> {
+    let tree = values.skeleton();
     s.i32(1)?; // buffer count
     let bg = tree.background;
     s.f32(bg)?;
@@ -438,11 +456,12 @@ fn write_topology<W: Write + Seek>(s: &mut Sink<'_, W>, tree: &Tree, enc: &mut E
         s.u8(t.active as u8)?;
     }
     let mut table: Vec<f32> = Vec::new();
+    let mut lower = 0;
     for up in &tree.uppers {
         for c in up.origin {
             s.i32(c)?;
         }
-        write_upper(s, up, bg, enc, &mut table)?;
+        write_upper(s, up, values, &mut lower, bg, enc, &mut table)?;
     }
     Ok(true)
 }
@@ -462,26 +481,59 @@ fn tile_table(values: &[f32], child_mask: &[u64], out: &mut Vec<f32>) {
     }
 }
 
-fn write_upper<W: Write + Seek>(s: &mut Sink<'_, W>, up: &UpperNode, bg: f32, enc: &mut Encoder, table: &mut Vec<f32>) -> Result<(), VdbError> {
+/// `lower` counts the lower nodes written so far (file order), which
+/// indexes a spilled tree's leaf masks.
+#[allow(clippy::too_many_arguments)]
+fn write_upper<W: Write + Seek>(
+    s: &mut Sink<'_, W>,
+    up: &UpperNode,
+    values: TreeRef<'_>,
+    lower: &mut usize,
+    bg: f32,
+    enc: &mut Encoder,
+    table: &mut Vec<f32>,
+) -> Result<(), VdbError> {
     s.words(&up.child_mask.words)?;
     s.words(&up.value_mask.words)?;
     tile_table(&up.values[..], &up.child_mask.words, table);
     let bytes = enc.encode(table, &up.value_mask.words, Some(&up.child_mask.words), bg);
     s.put(bytes)?;
     for lo in &up.children {
-        write_lower(s, lo, bg, enc, table)?;
+        let masks = match values {
+            TreeRef::Memory(_) => None,
+            TreeRef::Spilled(t) => Some(t.leaf_masks(*lower)),
+        };
+        *lower += 1;
+        write_lower(s, lo, masks, bg, enc, table)?;
     }
     Ok(())
 }
 
-fn write_lower<W: Write + Seek>(s: &mut Sink<'_, W>, lo: &LowerNode, bg: f32, enc: &mut Encoder, table: &mut Vec<f32>) -> Result<(), VdbError> {
+/// `masks`: the leaves' active masks when they are not in `lo` (spilled).
+fn write_lower<W: Write + Seek>(
+    s: &mut Sink<'_, W>,
+    lo: &LowerNode,
+    masks: Option<&[BitMask<8>]>,
+    bg: f32,
+    enc: &mut Encoder,
+    table: &mut Vec<f32>,
+) -> Result<(), VdbError> {
     s.words(&lo.child_mask.words)?;
     s.words(&lo.value_mask.words)?;
     tile_table(&lo.values[..], &lo.child_mask.words, table);
     let bytes = enc.encode(table, &lo.value_mask.words, Some(&lo.child_mask.words), bg);
     s.put(bytes)?;
-    for leaf in &lo.children {
-        s.words(&leaf.active.words)?;
+    match masks {
+        None => {
+            for leaf in &lo.children {
+                s.words(&leaf.active.words)?;
+            }
+        }
+        Some(masks) => {
+            for m in masks {
+                s.words(&m.words)?;
+            }
+        }
     }
     Ok(())
 }

@@ -1,0 +1,409 @@
+//! Trees whose leaves wait on disk: a scratch file of compressed records
+//! ([`Spill`]) and a tree that keeps only its upper levels and leaf masks
+//! in memory ([`SpilledTree`]).
+//!
+//! A spill is written once and read back in tree order, lower node by lower
+//! node, by the VDB writer and the cache. Reads are positioned reads
+//! (`pread`), not a memory map, so what has been read does not stay
+//! resident: a spilled tree costs the process its skeleton (node masks and
+//! tile values, 16 KiB per 128³ lower node) and 64 bytes per leaf, where
+//! the tree in memory costs 2.1 KiB per leaf.
+
+use std::fs::{File, OpenOptions};
+use std::os::unix::fs::FileExt;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
+use std::sync::{Arc, Mutex};
+
+use xxhash_rust::xxh3::xxh3_64;
+
+use super::{io_err, StoreError, ZSTD_LEVEL};
+use crate::tree::{BitMask, Coord, Leaf, LowerNode, Tree, LEAF_VOXELS};
+
+/// Where one record of a [`Spill`] lies, with the checksum of its bytes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SpillRef {
+    offset: u64,
+    len: u64,
+    raw_len: u64,
+    checksum: u64,
+}
+
+/// A scratch file of zstd-compressed records. Its name is unlinked as soon
+/// as it is created, so the space goes back when the handle is dropped or
+/// the process dies, even by SIGKILL, and nothing is left behind. Records
+/// are appended from any thread and read back with positioned reads; each
+/// is checked against an xxh3 checksum of its raw bytes.
+pub struct Spill {
+    path: PathBuf,
+    file: File,
+    end: Mutex<u64>,
+}
+
+static SPILL_SERIAL: AtomicU64 = AtomicU64::new(0);
+
+impl Spill {
+    /// A new, empty spill file in `dir` (a hidden name holding the process
+    /// id, so runs sharing a folder never collide).
+    pub fn create_in(dir: &Path) -> Result<Self, StoreError> {
+        let n = SPILL_SERIAL.fetch_add(1, Relaxed);
+        let path = dir.join(format!(".medzone-spill-{}-{n}.tmp", std::process::id()));
+        let file = OpenOptions::new().read(true).write(true).create_new(true).open(&path).map_err(io_err(&path))?;
+        std::fs::remove_file(&path).map_err(io_err(&path))?;
+        Ok(Spill { path, file, end: Mutex::new(0) })
+    }
+
+    /// The path the file was created at (already unlinked).
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Bytes written so far.
+    pub fn len(&self) -> u64 {
+        *self.end.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Whether nothing was written.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Appends the words `data`, compressed.
+    pub fn put(&self, data: &[u32]) -> Result<SpillRef, StoreError> {
+        let raw: &[u8] = bytemuck::cast_slice(data);
+        let frame = zstd::bulk::compress(raw, ZSTD_LEVEL).map_err(io_err(&self.path))?;
+        let offset = {
+            let mut end = self.end.lock().unwrap_or_else(|e| e.into_inner());
+            let at = *end;
+            *end += frame.len() as u64;
+            at
+        };
+        self.file.write_all_at(&frame, offset).map_err(io_err(&self.path))?;
+        Ok(SpillRef { offset, len: frame.len() as u64, raw_len: raw.len() as u64, checksum: xxh3_64(raw) })
+    }
+
+    /// The words of record `r`, checked.
+    pub fn get(&self, r: &SpillRef) -> Result<Vec<u32>, StoreError> {
+        let corrupt = |what: &str| StoreError::Corrupt { what: what.into(), path: self.path.clone(), offset: r.offset };
+        let mut frame = vec![0u8; r.len as usize];
+        self.file.read_exact_at(&mut frame, r.offset).map_err(io_err(&self.path))?;
+        let raw = zstd::bulk::decompress(&frame, r.raw_len as usize).map_err(|_| corrupt("spill record does not decompress"))?;
+        if raw.len() as u64 != r.raw_len || raw.len() % 4 != 0 || xxh3_64(&raw) != r.checksum {
+            return Err(corrupt("spill record fails its checksum"));
+        }
+        Ok(raw.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
+    }
+}
+
+/// Words of one spilled leaf: its values (the mask stays in memory).
+const LEAF_WORDS: usize = LEAF_VOXELS;
+
+/// One lower node's leaves on disk.
+struct SpilledLower {
+    /// Active masks of its leaves, in slot order.
+    masks: Vec<BitMask<8>>,
+    /// Their values, `None` when the node has no leaves.
+    values: Option<SpillRef>,
+}
+
+/// A lower node with its leaves taken out and written to `spill`: the
+/// hollow node (no children, masks unchanged) and what [`SpilledTree`]
+/// needs to bring the leaves back.
+pub struct HollowLower {
+    node: LowerNode,
+    leaves: SpilledLower,
+}
+
+impl HollowLower {
+    /// Writes the leaves of `node` to `spill` and drops them from memory.
+    pub fn new(mut node: LowerNode, spill: &Spill) -> Result<Self, StoreError> {
+        let children = std::mem::take(&mut node.children);
+        let masks = children.iter().map(|l| l.active.clone()).collect();
+        let values = if children.is_empty() {
+            None
+        } else {
+            let mut w = Vec::with_capacity(children.len() * LEAF_WORDS);
+            for leaf in &children {
+                w.extend(leaf.values.iter().map(|v| v.to_bits()));
+            }
+            Some(spill.put(&w)?)
+        };
+        Ok(HollowLower { node, leaves: SpilledLower { masks, values } })
+    }
+
+    /// The node's origin.
+    pub fn origin(&self) -> Coord {
+        self.node.origin
+    }
+}
+
+/// A tree whose leaves live in a [`Spill`]: the root, upper and lower
+/// nodes (masks and tile values) stay in memory, with each leaf's active
+/// mask; leaf values are read back one lower node at a time. The figures
+/// the VDB writer asks for (active voxels, bounding box, leaves) are kept.
+pub struct SpilledTree {
+    skeleton: Tree,
+    lowers: Vec<SpilledLower>,
+    spill: Arc<Spill>,
+    active_voxels: u64,
+    active_bbox: Option<(Coord, Coord)>,
+    leaves: usize,
+}
+
+impl SpilledTree {
+    /// Spills every leaf of `tree` to `spill`.
+    pub fn new(tree: Tree, spill: Arc<Spill>) -> Result<Self, StoreError> {
+        let (active_voxels, active_bbox) = (tree.active_voxel_count(), tree.active_bbox());
+        let mut skeleton = tree;
+        let mut lowers = Vec::new();
+        for up in &mut skeleton.uppers {
+            for low in &mut up.children {
+                let hollow = HollowLower::new(std::mem::replace(low, LowerNode::filled(low.origin, 0.0)), &spill)?;
+                *low = hollow.node;
+                lowers.push(hollow.leaves);
+            }
+        }
+        let leaves = lowers.iter().map(|l| l.masks.len()).sum();
+        Ok(SpilledTree { skeleton, lowers, spill, active_voxels, active_bbox, leaves })
+    }
+
+    /// Assembles a spilled tree from hollow lower nodes (any order) and
+    /// 128³ tiles, as [`Tree::from_lowers`] does.
+    pub fn from_hollow(background: f32, lowers: Vec<HollowLower>, tiles: &[(Coord, f32, bool)], spill: Arc<Spill>) -> Self {
+        let mut by_origin: std::collections::HashMap<Coord, SpilledLower> = Default::default();
+        let mut nodes = Vec::with_capacity(lowers.len());
+        for h in lowers {
+            by_origin.insert(h.node.origin, h.leaves);
+            nodes.push(h.node);
+        }
+        let skeleton = Tree::from_lowers(background, nodes, tiles);
+        let lowers: Vec<SpilledLower> =
+            skeleton.lowers().map(|l| by_origin.remove(&l.origin).expect("every hollow node is in the tree")).collect();
+        let leaves = lowers.iter().map(|l| l.masks.len()).sum();
+        let mut t = SpilledTree { skeleton, lowers, spill, active_voxels: 0, active_bbox: None, leaves };
+        t.active_voxels = t.count_active();
+        t.active_bbox = t.bbox();
+        t
+    }
+
+    fn count_active(&self) -> u64 {
+        let leaf: u64 = self.lowers.iter().flat_map(|l| &l.masks).map(|m| m.count_ones() as u64).sum();
+        leaf + self.skeleton.active_voxel_count()
+    }
+
+    fn bbox(&self) -> Option<(Coord, Coord)> {
+        let mut lo = [i32::MAX; 3];
+        let mut hi = [i32::MIN; 3];
+        let mut grow = |c: Coord, span: i32| {
+            for a in 0..3 {
+                lo[a] = lo[a].min(c[a]);
+                hi[a] = hi[a].max(c[a] + span - 1);
+            }
+        };
+        if let Some((a, b)) = self.skeleton.active_bbox() {
+            grow(a, 1);
+            grow(b, 1);
+        }
+        for (node, l) in self.skeleton.lowers().zip(&self.lowers) {
+            for (slot, m) in node.child_mask.iter_ones().zip(&l.masks) {
+                let o = node.slot_origin(slot);
+                for n in m.iter_ones() {
+                    grow(crate::tree::leaf_voxel(o, n), 1);
+                }
+            }
+        }
+        (lo[0] <= hi[0]).then_some((lo, hi))
+    }
+
+    /// The tree without its leaves (lower nodes have no children; their
+    /// child masks still name the leaves).
+    pub fn skeleton(&self) -> &Tree {
+        &self.skeleton
+    }
+
+    /// The active masks of the leaves of the `i`-th lower node (file order).
+    pub fn leaf_masks(&self, i: usize) -> &[BitMask<8>] {
+        &self.lowers[i].masks
+    }
+
+    /// The leaves of the `i`-th lower node (file order), read back.
+    pub fn load_leaves(&self, i: usize) -> Result<Vec<Leaf>, StoreError> {
+        let node = self.skeleton.lowers().nth(i).expect("lower node index in range");
+        self.leaves_of(node, &self.lowers[i])
+    }
+
+    fn leaves_of(&self, node: &LowerNode, l: &SpilledLower) -> Result<Vec<Leaf>, StoreError> {
+        let Some(r) = &l.values else { return Ok(Vec::new()) };
+        let words = self.spill.get(r)?;
+        if words.len() != l.masks.len() * LEAF_WORDS {
+            return Err(StoreError::Corrupt { what: "spilled lower node of the wrong size".into(), path: self.spill.path.clone(), offset: r.offset });
+        }
+        Ok(node
+            .child_mask
+            .iter_ones()
+            .zip(&l.masks)
+            .zip(words.chunks_exact(LEAF_WORDS))
+            .map(|((slot, m), w)| {
+                let mut leaf = Leaf::filled(node.slot_origin(slot), 0.0);
+                for (v, b) in leaf.values.iter_mut().zip(w) {
+                    *v = f32::from_bits(*b);
+                }
+                leaf.active = m.clone();
+                leaf
+            })
+            .collect())
+    }
+
+    /// Visits the lower nodes in file order with their leaves read back.
+    pub fn for_each_lower(&self, mut f: impl FnMut(&LowerNode, Vec<Leaf>) -> Result<(), StoreError>) -> Result<(), StoreError> {
+        for (node, l) in self.skeleton.lowers().zip(&self.lowers) {
+            f(node, self.leaves_of(node, l)?)?;
+        }
+        Ok(())
+    }
+
+    /// The whole tree back in memory.
+    pub fn to_tree(&self) -> Result<Tree, StoreError> {
+        let mut t = Tree { background: self.skeleton.background, root_tiles: self.skeleton.root_tiles.clone(), uppers: Vec::new() };
+        let mut lowers = self.lowers.iter();
+        for up in &self.skeleton.uppers {
+            let mut u = crate::tree::UpperNode::filled(up.origin, t.background);
+            u.child_mask = up.child_mask.clone();
+            u.value_mask = up.value_mask.clone();
+            u.values = up.values.clone();
+            for node in &up.children {
+                let l = lowers.next().expect("one spilled entry per lower node");
+                let children = self.leaves_of(node, l)?;
+                u.children.push(LowerNode { origin: node.origin, child_mask: node.child_mask.clone(), value_mask: node.value_mask.clone(), values: node.values.clone(), children });
+            }
+            t.uppers.push(u);
+        }
+        Ok(t)
+    }
+
+    /// Active voxels (leaves and tiles).
+    pub fn active_voxel_count(&self) -> u64 {
+        self.active_voxels
+    }
+
+    /// Bounding box of the active values, inclusive.
+    pub fn active_bbox(&self) -> Option<(Coord, Coord)> {
+        self.active_bbox
+    }
+
+    /// Number of leaves.
+    pub fn leaf_count(&self) -> usize {
+        self.leaves
+    }
+
+    /// Bytes on disk.
+    pub fn spilled_bytes(&self) -> u64 {
+        self.spill.len()
+    }
+}
+
+/// A tree to read: whole in memory, or spilled.
+#[derive(Clone, Copy)]
+pub enum TreeRef<'a> {
+    /// The whole tree in memory.
+    Memory(&'a Tree),
+    /// Upper levels and leaf masks in memory, leaf values on disk.
+    Spilled(&'a SpilledTree),
+}
+
+impl<'a> TreeRef<'a> {
+    /// The nodes above the leaves (a spilled tree's lower nodes have no
+    /// children).
+    pub fn skeleton(&self) -> &'a Tree {
+        match *self {
+            TreeRef::Memory(t) => t,
+            TreeRef::Spilled(t) => t.skeleton(),
+        }
+    }
+}
+
+/// A tree owned whole in memory, or spilled.
+pub enum TreeData {
+    /// The whole tree in memory.
+    Memory(Tree),
+    /// Upper levels and leaf masks in memory, leaf values on disk.
+    Spilled(SpilledTree),
+}
+
+impl TreeData {
+    /// A borrowed view.
+    pub fn as_ref(&self) -> TreeRef<'_> {
+        match self {
+            TreeData::Memory(t) => TreeRef::Memory(t),
+            TreeData::Spilled(t) => TreeRef::Spilled(t),
+        }
+    }
+
+    /// The tree in memory, if it is there.
+    pub fn in_memory(&self) -> Option<&Tree> {
+        match self {
+            TreeData::Memory(t) => Some(t),
+            TreeData::Spilled(_) => None,
+        }
+    }
+
+    /// Moves the leaves to `spill` (no-op when already spilled).
+    pub fn spill(&mut self, spill: &Arc<Spill>) -> Result<(), StoreError> {
+        if let TreeData::Memory(t) = self {
+            let tree = std::mem::replace(t, Tree::new(t.background));
+            *self = TreeData::Spilled(SpilledTree::new(tree, spill.clone())?);
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample_tree() -> Tree {
+        let mut t = Tree::new(3.0);
+        for (i, c) in [[0, 0, 0], [5, 9, -3], [130, 2, 7], [-200, 40, 900], [4100, 0, 0]].into_iter().enumerate() {
+            t.set_voxel(c, i as f32 - 2.0, true);
+            t.set_voxel([c[0] + 1, c[1], c[2]], -(i as f32), false);
+        }
+        t
+    }
+
+    #[test]
+    fn spilled_trees_come_back_whole() {
+        let dir = tempfile::tempdir().unwrap();
+        let spill = Arc::new(Spill::create_in(dir.path()).unwrap());
+        let tree = sample_tree();
+        let (count, bbox, leaves) = (tree.active_voxel_count(), tree.active_bbox(), tree.leaf_count());
+        let s = SpilledTree::new(tree.clone(), spill.clone()).unwrap();
+        assert_eq!((s.active_voxel_count(), s.active_bbox(), s.leaf_count()), (count, bbox, leaves));
+        assert_eq!(s.skeleton().leaf_count(), 0);
+        assert!(s.spilled_bytes() > 0);
+        let back = s.to_tree().unwrap();
+        assert_eq!(back.leaves().count(), leaves);
+        for (a, b) in back.leaves().zip(tree.leaves()) {
+            assert_eq!((a.origin, &a.active, &a.values[..]), (b.origin, &b.active, &b.values[..]));
+        }
+        // Hollow nodes assembled in any order give the same tree.
+        let hollow: Vec<HollowLower> = tree.uppers.iter().flat_map(|u| u.children.iter()).rev().map(|l| HollowLower::new(l.clone(), &spill).unwrap()).collect();
+        let t2 = SpilledTree::from_hollow(3.0, hollow, &[], spill.clone());
+        assert_eq!((t2.active_voxel_count(), t2.active_bbox()), (count, bbox));
+        let back2 = t2.to_tree().unwrap();
+        assert!(back2.leaves().zip(tree.leaves()).all(|(a, b)| a.origin == b.origin && a.values[..] == b.values[..]));
+        assert!(!spill.path().exists(), "the spill file has no name");
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+    }
+
+    #[test]
+    fn a_damaged_spill_is_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let spill = Arc::new(Spill::create_in(dir.path()).unwrap());
+        let s = SpilledTree::new(sample_tree(), spill.clone()).unwrap();
+        let mid = spill.len() / 2;
+        let mut b = [0u8];
+        spill.file.read_exact_at(&mut b, mid).unwrap();
+        spill.file.write_all_at(&[b[0] ^ 0x40], mid).unwrap();
+        assert!(matches!(s.to_tree(), Err(StoreError::Corrupt { .. })));
+    }
+}
