@@ -33,6 +33,7 @@
 //! runs of such voxels.
 
 use std::collections::{HashMap, VecDeque};
+use std::sync::Arc;
 use std::time::Duration;
 
 use glam::{DVec3, Vec3, Vec3A};
@@ -42,6 +43,8 @@ use rayon::prelude::*;
 
 use crate::geom::{closest_point_on_triangle, Aabb, Feature};
 use crate::progress::Progress;
+use crate::store::{HollowLower, Spill, SpilledTree, StoreError};
+use crate::voxelset::VoxelSet;
 use crate::tree::{
     align, leaf_offset, lower_slot, BitMask, Coord, Leaf, LowerNode, Tree, LEAF_DIM, LEAF_VOXELS, LOWER_SLOTS, LOWER_SPAN,
 };
@@ -803,13 +806,87 @@ impl<F: Fn(DVec3) -> f64 + Sync> Field for FnField<F> {
 /// skipped where |f(centre)| rules the band out (|f(v)| ≥ |f(c)| − L·|v − c|).
 pub fn field_sdf(field: &dyn Field, spec: &GridSpec, half_width: f64, progress: &dyn Progress) -> (Tree, SdfStats) {
     assert!(half_width >= 1.0, "half-width below one voxel");
+    let background = (half_width * spec.voxel_size) as f32;
+    assemble(spec, background, progress, "distance", field_tile(field, spec, half_width))
+}
+
+/// [`field_sdf`] with every lower node's leaves written to `spill` as soon
+/// as the node is computed, so that the leaves of the whole level set are
+/// never in memory at once; also gives the voxels where it is ≤ 0
+/// ([`VoxelSet::inside_of`]), taken from each node before it is spilled.
+pub fn field_sdf_spilled(
+    field: &dyn Field,
+    spec: &GridSpec,
+    half_width: f64,
+    progress: &dyn Progress,
+    spill: &Arc<Spill>,
+) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
+    assert!(half_width >= 1.0, "half-width below one voxel");
+    let background = (half_width * spec.voxel_size) as f32;
+    let tile = field_tile(field, spec, half_width);
+    let tiles = spec.tiles();
+    progress.start("distance", tiles.len() as u64);
+    let outs: Vec<(Coord, SpilledOut, SdfStats)> = tiles
+        .par_iter()
+        .map(|&o| {
+            let (t, mut s) = tile(o);
+            let out = match t {
+                TileOut::Constant(inside) => SpilledOut::Constant(inside),
+                TileOut::Node(n) => {
+                    s.leaves += n.children.len() as u64;
+                    s.active_voxels += n.children.iter().map(|l| l.active.count_ones() as u64).sum::<u64>()
+                        + n.value_mask.count_ones() as u64 * (LEAF_DIM as u64).pow(3);
+                    let mut inside = Vec::new();
+                    VoxelSet::inside_blocks_of_lower(&n, &mut inside);
+                    SpilledOut::Node(HollowLower::new(n, spill)?, inside)
+                }
+            };
+            progress.inc(1);
+            Ok((o, out, s))
+        })
+        .collect::<Result<_, StoreError>>()?;
+    progress.finish();
+    let mut stats = SdfStats::default();
+    let mut lowers = Vec::new();
+    let mut inside_tiles = Vec::new();
+    let mut inside = VoxelSet::new();
+    for (o, t, s) in outs {
+        stats += s;
+        stats.tiles += 1;
+        match t {
+            SpilledOut::Constant(true) => {
+                inside_tiles.push((o, -background, false));
+                inside.insert_region(o, LOWER_SPAN);
+            }
+            SpilledOut::Constant(false) => {}
+            SpilledOut::Node(n, blocks) => {
+                for (b, m) in &blocks {
+                    inside.insert_block(*b, m);
+                }
+                lowers.push(n);
+            }
+        }
+    }
+    let tree = SpilledTree::from_hollow(background, lowers, &inside_tiles, spill.clone());
+    debug_assert_eq!(stats.leaves, tree.leaf_count() as u64);
+    Ok((tree, stats, inside))
+}
+
+/// What one tile of [`field_sdf_spilled`] became.
+enum SpilledOut {
+    Constant(bool),
+    Node(HollowLower, Vec<(Coord, BitMask<8>)>),
+}
+
+/// The per-tile work of [`field_sdf`]: the lower node at `origin`.
+fn field_tile<'a>(field: &'a dyn Field, spec: &'a GridSpec, half_width: f64) -> impl Fn(Coord) -> (TileOut, SdfStats) + Sync + 'a {
     let h = spec.voxel_size;
     let band = half_width * h;
     let background = band as f32;
     let lipschitz = field.lipschitz();
     let leaf_reach = 3.5 * 3f64.sqrt() * h;
     let tile_reach = 63.5 * 3f64.sqrt() * h;
-    assemble(spec, background, progress, "distance", |origin| {
+    move |origin| {
         let mut stats = SdfStats::default();
         let centre = spec.world(origin) + DVec3::splat(63.5 * h);
         let fc = field.value(centre);
@@ -847,7 +924,7 @@ pub fn field_sdf(field: &dyn Field, spec: &GridSpec, half_width: f64, progress: 
         let out = fill_empty_slots(origin, leaves, background, |c| slot_sign[lower_slot(c)], &mut stats);
         stats.sign_queries = 0;
         (out, stats)
-    })
+    }
 }
 
 #[cfg(test)]

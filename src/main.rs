@@ -823,22 +823,18 @@ fn write_zone_file(
     meta: Vec<(String, MetaValue)>,
     codec_: Codec,
 ) -> Result<()> {
-    let mut own = vec![grid("mz", GridClass::LevelSet, z.level_set, h, meta.clone())];
-    if let Some(k) = z.kernel {
-        own.push(grid("mz_kernel", GridClass::FogVolume, k, h, meta.clone()));
-    }
-    let mut shared_meta = meta;
-    shared_meta.push(("medzone_version".to_string(), MetaValue::String(env!("CARGO_PKG_VERSION").into())));
+    let mut meta = meta;
+    meta.push(("medzone_version".to_string(), MetaValue::String(env!("CARGO_PKG_VERSION").into())));
     let transform = Transform::uniform(h);
-    let shared = |name, class, values| GridView { name, class, transform: &transform, values, metadata: &shared_meta };
-    let views: Vec<GridView<'_>> = [
-        GridView::from(&own[0]),
-        shared("df", GridClass::LevelSet, df),
-        shared("ma", GridClass::Unknown, TreeRef::Memory(ma)),
-    ]
-    .into_iter()
-    .chain(own.iter().skip(1).map(GridView::from))
-    .collect();
+    let view = |name, class, values| GridView { name, class, transform: &transform, values, metadata: &meta };
+    let mut views = vec![
+        view("mz", GridClass::LevelSet, z.level_set.as_ref()),
+        view("df", GridClass::LevelSet, df),
+        view("ma", GridClass::Unknown, TreeRef::Memory(ma)),
+    ];
+    if let Some(k) = &z.kernel {
+        views.push(view("mz_kernel", GridClass::FogVolume, TreeRef::Memory(k)));
+    }
     vdb::write_views(path, &views, &WriteOptions { codec: codec_, ..WriteOptions::default() })
         .with_context(|| format!("writing {}", path.display()))
 }
@@ -918,7 +914,8 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
             continue;
         }
         let tz = Instant::now();
-        let z = pipeline::zone(&prep, g, &cfg, progress.as_ref());
+        let z = pipeline::zone_spilled(&prep, g, &cfg, progress.as_ref(), Some(&spill))
+            .with_context(|| format!("writing the zone's leaves to the scratch file {}", spill.path().display()))?;
         zone_secs += tz.elapsed().as_secs_f64();
         zone_peak = zone_peak.max(medzone::memory::take_stage_peak());
         let summary = z.summary.clone();

@@ -188,8 +188,8 @@ pub fn prepare_resumable(
 pub struct ZoneResult {
     /// The γ.
     pub gamma: f64,
-    /// Level set of the zone (`mz` grid).
-    pub level_set: Tree,
+    /// Level set of the zone (`mz` grid), in memory or spilled.
+    pub level_set: TreeData,
     /// Fog volume max_m G_m (`mz_kernel` grid), when asked for.
     pub kernel: Option<Tree>,
     /// The zone's voxels (after repair).
@@ -250,30 +250,53 @@ pub fn kernels(prep: &Prepared, gamma: f64, cfg: &ZoneConfig) -> (BallTree, f64)
     (BallTree::with_sigma(prep.ma.iter().map(|m| m.pos).collect(), radii, sigma), max_radius)
 }
 
-/// The medial zone for `gamma`, repaired and checked.
+/// The medial zone for `gamma`, repaired and checked, in memory.
 pub fn zone(prep: &Prepared, gamma: f64, cfg: &ZoneConfig, progress: &dyn Progress) -> ZoneResult {
+    zone_spilled(prep, gamma, cfg, progress, None).expect("without a spill file the zone stage does no I/O")
+}
+
+/// [`zone`], writing the level set's leaves to `spill` tile by tile as the
+/// kernel search finishes them, when given. Fails only when the spill does.
+pub fn zone_spilled(
+    prep: &Prepared,
+    gamma: f64,
+    cfg: &ZoneConfig,
+    progress: &dyn Progress,
+    spill: Option<&Arc<Spill>>,
+) -> Result<ZoneResult, StoreError> {
     let t0 = Instant::now();
     let (balls, max_radius) = kernels(prep, gamma, cfg);
-    let (mut level_set, _) = zone::zone_level_set(&balls, &prep.spec, prep.half_width, progress);
+    let (mut level_set, mut set) = match spill {
+        None => {
+            let (tree, _) = zone::zone_level_set(&balls, &prep.spec, prep.half_width, progress);
+            let set = VoxelSet::inside_of(&tree);
+            (TreeData::Memory(tree), set)
+        }
+        Some(spill) => {
+            let (tree, _, set) = zone::zone_level_set_spilled(&balls, &prep.spec, prep.half_width, progress, spill)?;
+            (TreeData::Spilled(tree), set)
+        }
+    };
     let pmc_seconds = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
-    let mut set = VoxelSet::inside_of(&level_set);
 
     // Topological repair: cavities of the zone lying wholly inside Ω are
     // not Ω's own cavities (those are outside Ω); fill them.
     let mut filled_voxels = 0;
     let mut filled = 0;
     let fill_value = -(prep.spec.voxel_size as f32) * 0.5;
+    let mut fill = Vec::new();
     for cavity in topology::cavity_sets(&set) {
         if cavity.difference(&prep.domain).is_empty() {
             filled += 1;
-            for c in cavity.iter() {
-                level_set.set_voxel(c, fill_value, true);
-                set.insert(c);
-                filled_voxels += 1;
-            }
+            fill.extend(cavity.iter());
         }
     }
+    for &c in &fill {
+        set.insert(c);
+    }
+    filled_voxels += fill.len() as u64;
+    level_set.set_voxels(&fill, fill_value, true)?;
     let betti = topology::betti(&set);
     let check_seconds = t1.elapsed().as_secs_f64();
     let kernel = cfg.kernel_grid.then(|| kernel_fog(&balls, prep));
@@ -293,7 +316,7 @@ pub fn zone(prep: &Prepared, gamma: f64, cfg: &ZoneConfig, progress: &dyn Progre
         check_seconds,
         seconds: t0.elapsed().as_secs_f64(),
     };
-    ZoneResult { gamma, level_set, kernel, set, summary }
+    Ok(ZoneResult { gamma, level_set, kernel, set, summary })
 }
 
 /// `ma` grid: active voxels on the MA, value DF there (background 0).

@@ -122,42 +122,61 @@ impl VoxelSet {
         r
     }
 
+    /// Adds every voxel of the cube of edge `span` (a multiple of 8) at
+    /// `origin` (block-aligned).
+    pub fn insert_region(&mut self, origin: Coord, span: i32) {
+        let full = BitMask::<8>::full();
+        for x in (0..span).step_by(LEAF_DIM as usize) {
+            for y in (0..span).step_by(LEAF_DIM as usize) {
+                for z in (0..span).step_by(LEAF_DIM as usize) {
+                    self.insert_block([origin[0] + x, origin[1] + y, origin[2] + z], &full);
+                }
+            }
+        }
+    }
+
+    /// The 8³ blocks of a level set's lower node where it is ≤ 0 (leaves
+    /// and tiles), appended to `out` as (origin, voxels); the part of
+    /// [`VoxelSet::inside_of`] one lower node contributes.
+    pub fn inside_blocks_of_lower(lo: &crate::tree::LowerNode, out: &mut Vec<(Coord, BitMask<8>)>) {
+        for ls in 0..crate::tree::LOWER_SLOTS {
+            match lo.child(ls) {
+                None => {
+                    if lo.values[ls] <= 0.0 {
+                        out.push((lo.slot_origin(ls), BitMask::<8>::full()));
+                    }
+                }
+                Some(leaf) => {
+                    let mut m = BitMask::<8>::new();
+                    for n in 0..LEAF_VOXELS {
+                        m.set(n, leaf.values[n] <= 0.0);
+                    }
+                    if !m.is_empty() {
+                        out.push((leaf.origin, m));
+                    }
+                }
+            }
+        }
+    }
+
     /// The voxels where a level set is ≤ 0, tiles included: the solid is
     /// closed, so a voxel exactly on the surface (value 0) is inside.
     pub fn inside_of(tree: &Tree) -> VoxelSet {
         let mut s = VoxelSet::new();
-        let full = BitMask::<8>::full();
+        let mut blocks = Vec::new();
         for up in &tree.uppers {
             for slot in 0..crate::tree::UPPER_SLOTS {
                 match up.child(slot) {
                     None => {
                         if up.values[slot] <= 0.0 {
-                            let o = up.slot_origin(slot);
-                            for x in (0..crate::tree::LOWER_SPAN).step_by(LEAF_DIM as usize) {
-                                for y in (0..crate::tree::LOWER_SPAN).step_by(LEAF_DIM as usize) {
-                                    for z in (0..crate::tree::LOWER_SPAN).step_by(LEAF_DIM as usize) {
-                                        s.insert_block([o[0] + x, o[1] + y, o[2] + z], &full);
-                                    }
-                                }
-                            }
+                            s.insert_region(up.slot_origin(slot), crate::tree::LOWER_SPAN);
                         }
                     }
                     Some(lo) => {
-                        for ls in 0..crate::tree::LOWER_SLOTS {
-                            match lo.child(ls) {
-                                None => {
-                                    if lo.values[ls] <= 0.0 {
-                                        s.insert_block(lo.slot_origin(ls), &full);
-                                    }
-                                }
-                                Some(leaf) => {
-                                    let mut m = BitMask::<8>::new();
-                                    for n in 0..LEAF_VOXELS {
-                                        m.set(n, leaf.values[n] <= 0.0);
-                                    }
-                                    s.insert_block(leaf.origin, &m);
-                                }
-                            }
+                        blocks.clear();
+                        Self::inside_blocks_of_lower(lo, &mut blocks);
+                        for (o, m) in &blocks {
+                            s.insert_block(*o, m);
                         }
                     }
                 }

@@ -18,7 +18,11 @@
 
 use glam::DVec3;
 
-use crate::distance::{field_sdf, Field, GridSpec, SdfStats};
+use std::sync::Arc;
+
+use crate::distance::{field_sdf, field_sdf_spilled, Field, GridSpec, SdfStats};
+use crate::store::{Spill, SpilledTree, StoreError};
+use crate::voxelset::VoxelSet;
 use crate::medial::MaPoint;
 use crate::progress::Progress;
 use crate::tree::{Coord, Tree, LEAF_VOXELS};
@@ -314,6 +318,19 @@ impl BallTree {
 /// [`crate::voxelset::VoxelSet::inside_of`].
 pub fn zone_level_set(kernels: &BallTree, spec: &GridSpec, half_width: f64, progress: &dyn Progress) -> (Tree, SdfStats) {
     field_sdf(&ZoneField { balls: kernels, band: half_width * spec.voxel_size }, spec, half_width, progress)
+}
+
+/// [`zone_level_set`] with each lower node's leaves written to `spill` as
+/// it is finished (the PMC per output tile, [`field_sdf_spilled`]); also
+/// gives the zone's voxels (value ≤ 0).
+pub fn zone_level_set_spilled(
+    kernels: &BallTree,
+    spec: &GridSpec,
+    half_width: f64,
+    progress: &dyn Progress,
+    spill: &Arc<Spill>,
+) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
+    field_sdf_spilled(&ZoneField { balls: kernels, band: half_width * spec.voxel_size }, spec, half_width, progress, spill)
 }
 
 /// Distance from `p`, inside the union of balls, to the union's boundary.

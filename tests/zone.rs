@@ -162,3 +162,35 @@ fn laplacian_mode_runs() {
     let z = pipeline::zone(&prep, 0.5, &config(), &NoProgress);
     assert_eq!(z.summary.mz_outside_domain, 0);
 }
+
+#[test]
+fn spilled_zone_equals_the_zone_in_memory() {
+    // The kernel search writes each lower node's leaves to disk as it is
+    // done; the cavity repair then edits spilled nodes. Same set, same
+    // figures, same tree as the zone computed in memory. (The soccer ball
+    // at 80³ and γ = 0.25 has a one-off cavity to fill.)
+    let source = open("builtin:soccer-ball");
+    let prep = prepare(&source, 80, config().ma);
+    let dir = tempfile::tempdir().unwrap();
+    let spill = std::sync::Arc::new(medzone::store::Spill::create_in(dir.path()).unwrap());
+    let mem = pipeline::zone(&prep, 0.25, &config(), &NoProgress);
+    let disk = pipeline::zone_spilled(&prep, 0.25, &config(), &NoProgress, Some(&spill)).unwrap();
+    assert!(mem.summary.filled_cavity_voxels > 0, "the case should exercise the repair");
+    assert_eq!(disk.set, mem.set);
+    assert_eq!(
+        (disk.summary.inside_voxels, disk.summary.filled_cavity_voxels, disk.summary.betti),
+        (mem.summary.inside_voxels, mem.summary.filled_cavity_voxels, mem.summary.betti)
+    );
+    let (medzone::store::TreeData::Memory(a), medzone::store::TreeData::Spilled(b)) = (&mem.level_set, &disk.level_set) else {
+        panic!("expected one zone in memory and one spilled")
+    };
+    let b = b.to_tree().unwrap();
+    b.validate().unwrap();
+    assert_eq!((a.uppers.len(), a.leaf_count(), a.active_voxel_count()), (b.uppers.len(), b.leaf_count(), b.active_voxel_count()));
+    for (p, q) in a.leaves().zip(b.leaves()) {
+        assert!(p.origin == q.origin && p.active == q.active && p.values[..] == q.values[..], "leaf {:?} differs", p.origin);
+    }
+    for (p, q) in a.lowers().zip(b.lowers()) {
+        assert!(p.values[..] == q.values[..] && p.value_mask == q.value_mask && p.child_mask == q.child_mask);
+    }
+}

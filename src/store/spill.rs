@@ -281,6 +281,66 @@ impl SpilledTree {
         Ok(t)
     }
 
+    /// Sets voxels `cs` to `value` (active or not), as [`Tree::set_voxel`]
+    /// does: the lower nodes holding them are read back, changed (leaves
+    /// are created from tile values where needed) and written again.
+    pub fn set_voxels(&mut self, cs: &[Coord], value: f32, active: bool) -> Result<(), StoreError> {
+        if cs.is_empty() {
+            return Ok(());
+        }
+        let mut by_lower: std::collections::BTreeMap<Coord, Vec<Coord>> = Default::default();
+        for &c in cs {
+            by_lower.entry(crate::tree::align(c, crate::tree::LOWER_SPAN)).or_default().push(c);
+        }
+        let bg = self.skeleton.background;
+        let root_tiles = std::mem::take(&mut self.skeleton.root_tiles);
+        // Take the tree apart: hollow nodes by origin, and the 128³ tiles.
+        let mut tiles = Vec::new();
+        let mut hollow: std::collections::BTreeMap<Coord, HollowLower> = Default::default();
+        let mut spilled = std::mem::take(&mut self.lowers).into_iter();
+        for up in std::mem::take(&mut self.skeleton.uppers) {
+            for slot in 0..crate::tree::UPPER_SLOTS {
+                if !up.child_mask.get(slot) && (up.values[slot] != bg || up.value_mask.get(slot)) {
+                    tiles.push((up.slot_origin(slot), up.values[slot], up.value_mask.get(slot)));
+                }
+            }
+            for node in up.children {
+                let leaves = spilled.next().expect("one spilled entry per lower node");
+                hollow.insert(node.origin, HollowLower { node, leaves });
+            }
+        }
+        for (o, cs) in by_lower {
+            let node = match hollow.remove(&o) {
+                Some(h) => {
+                    let mut node = h.node;
+                    node.children = self.leaves_of(&node, &h.leaves)?;
+                    node
+                }
+                None => {
+                    let tile = tiles.iter().position(|t| t.0 == o).map(|i| tiles.remove(i));
+                    let (v, a) = tile.map_or((bg, false), |t| (t.1, t.2));
+                    let mut node = LowerNode::filled(o, v);
+                    if a {
+                        node.value_mask = BitMask::full();
+                    }
+                    node
+                }
+            };
+            let mut one = Tree::from_lowers(bg, vec![node], &[]);
+            for c in cs {
+                one.set_voxel(c, value, active);
+            }
+            let node = one.uppers.pop().and_then(|mut u| u.children.pop()).expect("the node just built");
+            hollow.insert(o, HollowLower::new(node, &self.spill)?);
+        }
+        let mut rebuilt = SpilledTree::from_hollow(bg, hollow.into_values().collect(), &tiles, self.spill.clone());
+        rebuilt.skeleton.root_tiles = root_tiles;
+        rebuilt.active_voxels = rebuilt.count_active();
+        rebuilt.active_bbox = rebuilt.bbox();
+        *self = rebuilt;
+        Ok(())
+    }
+
     /// Active voxels (leaves and tiles).
     pub fn active_voxel_count(&self) -> u64 {
         self.active_voxels
@@ -347,6 +407,20 @@ impl TreeData {
         }
     }
 
+    /// Sets voxels `cs` to `value` ([`Tree::set_voxel`] /
+    /// [`SpilledTree::set_voxels`]).
+    pub fn set_voxels(&mut self, cs: &[Coord], value: f32, active: bool) -> Result<(), StoreError> {
+        match self {
+            TreeData::Memory(t) => {
+                for &c in cs {
+                    t.set_voxel(c, value, active);
+                }
+                Ok(())
+            }
+            TreeData::Spilled(t) => t.set_voxels(cs, value, active),
+        }
+    }
+
     /// Moves the leaves to `spill` (no-op when already spilled).
     pub fn spill(&mut self, spill: &Arc<Spill>) -> Result<(), StoreError> {
         if let TreeData::Memory(t) = self {
@@ -393,6 +467,33 @@ mod tests {
         assert!(back2.leaves().zip(tree.leaves()).all(|(a, b)| a.origin == b.origin && a.values[..] == b.values[..]));
         assert!(!spill.path().exists(), "the spill file has no name");
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+    }
+
+    #[test]
+    fn voxels_set_in_a_spilled_tree_match_the_tree_in_memory() {
+        let dir = tempfile::tempdir().unwrap();
+        let spill = Arc::new(Spill::create_in(dir.path()).unwrap());
+        let mut tree = sample_tree();
+        // Upper- and lower-level tiles, inside (−) and active.
+        tree.uppers[0].values[5] = -3.0;
+        let mut s = SpilledTree::new(tree.clone(), spill).unwrap();
+        // In an existing leaf, a new leaf of an existing lower node, a lower
+        // node that does not exist yet (in a tile), and a new upper node.
+        let cs = [[1, 0, 0], [9, 9, 9], [0, 0, 5 * 128], [300, 300, 300], [-5000, 7, 7], [130, 2, 7]];
+        for &c in &cs {
+            tree.set_voxel(c, -0.5, true);
+        }
+        s.set_voxels(&cs, -0.5, true).unwrap();
+        assert_eq!((s.active_voxel_count(), s.active_bbox(), s.leaf_count()), (tree.active_voxel_count(), tree.active_bbox(), tree.leaf_count()));
+        let back = s.to_tree().unwrap();
+        back.validate().unwrap();
+        for c in cs.iter().chain(&[[0, 0, 0], [5, 9, -3], [0, 0, 5 * 128 + 1], [4100, 0, 0]]) {
+            assert_eq!(back.probe(*c), tree.probe(*c), "at {c:?}");
+        }
+        assert_eq!(back.uppers.len(), tree.uppers.len());
+        for (a, b) in back.leaves().zip(tree.leaves()) {
+            assert_eq!((a.origin, &a.active, &a.values[..]), (b.origin, &b.active, &b.values[..]));
+        }
     }
 
     #[test]
