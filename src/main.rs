@@ -671,7 +671,8 @@ struct RunReport {
     peak_rss_bytes: Option<u64>,
     /// Peak resident set size sampled during each stage (every 20 ms).
     stage_peak_rss_bytes: std::collections::BTreeMap<String, u64>,
-    /// Bytes the run wrote to its scratch file (the level set's leaves).
+    /// Most bytes the run's scratch files held at once: the level set's
+    /// leaves and those of the largest zone.
     scratch_bytes: u64,
     df_active_voxels: u64,
     domain_voxels: u64,
@@ -900,6 +901,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
     let mut zone_secs = 0.0;
     let mut write_secs = 0.0;
     let (mut zone_peak, mut write_peak) = (0, medzone::memory::take_stage_peak());
+    let mut zone_scratch = 0;
     for (i, &g) in gammas.iter().enumerate() {
         let path = if gammas.len() == 1 { c.output.clone() } else { numbered(&c.output, i + 1) };
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
@@ -914,8 +916,11 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
             continue;
         }
         let tz = Instant::now();
-        let z = pipeline::zone_spilled(&prep, g, &cfg, progress.as_ref(), Some(&spill))
-            .with_context(|| format!("writing the zone's leaves to the scratch file {}", spill.path().display()))?;
+        // A scratch file per zone, gone with it once its file is written.
+        let zone_spill = Arc::new(Spill::create_in(&out_dir).with_context(|| format!("creating a scratch file in {}", out_dir.display()))?);
+        let z = pipeline::zone_spilled(&prep, g, &cfg, progress.as_ref(), Some(&zone_spill))
+            .with_context(|| format!("writing the zone's leaves to the scratch file {}", zone_spill.path().display()))?;
+        zone_scratch = zone_scratch.max(zone_spill.len());
         zone_secs += tz.elapsed().as_secs_f64();
         zone_peak = zone_peak.max(medzone::memory::take_stage_peak());
         let summary = z.summary.clone();
@@ -981,7 +986,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
             total_seconds: t0.elapsed().as_secs_f64(),
             peak_rss_bytes: medzone::memory::peak_rss(),
             stage_peak_rss_bytes,
-            scratch_bytes: spill.len(),
+            scratch_bytes: spill.len() + zone_scratch,
             df_active_voxels: prep.sdf_stats.active_voxels,
             domain_voxels: prep.domain.len(),
             domain_betti: prep.domain_betti,

@@ -618,8 +618,10 @@ pub fn extract_tiled_resumable(
         })
         .collect();
     progress.finish();
-    let mut all_blocks = Vec::new();
-    let mut marked = Vec::new();
+    // Sized once: growing by doubling would hold up to three copies of
+    // DF at the last reallocation.
+    let mut all_blocks = Vec::with_capacity(parts.iter().map(|p| p.0.len()).sum());
+    let mut marked = Vec::with_capacity(parts.iter().map(|p| p.1.len()).sum());
     let mut sheet = VoxelSet::new();
     for (b, m, s) in parts {
         all_blocks.extend(b);

@@ -304,13 +304,14 @@ pub fn thin_with_sheets(
         stats.anchors += g.load_block(Layer::Anchor, *o, &m) as u64;
     }
 
-    // Phase 1: anchored thinning.
-    let mut heap = Vec::new();
+    // Phase 1: anchored thinning. Keys go straight to their tile's heap
+    // (one list of Ω's whole border at a time would be held twice).
+    let mut heap = g.tile_lists();
     for c in domain.iter() {
         let i = g.index(c);
         if !g.get(Layer::Anchor, i) && g.is_border(i) {
             g.set(Layer::Queued, i, true);
-            heap.push(!key(df(c), i));
+            heap[g.tile_of(i)].push(!key(df(c), i));
         }
     }
     stats.deleted = g.run(heap, df, sheet, Mode::Anchored, &mut stats.pops, &mut stats.frozen);
@@ -323,7 +324,7 @@ pub fn thin_with_sheets(
         } else {
             Mode::Ends
         };
-        let mut heap = Vec::new();
+        let mut heap = g.tile_lists();
         for c in domain.iter() {
             let i = g.index(c);
             if !g.get(Layer::X, i) {
@@ -336,7 +337,7 @@ pub fn thin_with_sheets(
             }
             if g.is_border(i) {
                 g.set(Layer::Queued, i, true);
-                heap.push(!key(df(c), i));
+                heap[g.tile_of(i)].push(!key(df(c), i));
             }
         }
         stats.deleted_second = g.run(heap, df, sheet, mode, &mut stats.pops, &mut stats.frozen);
@@ -730,8 +731,14 @@ impl Grid {
         ((x / TILE) * self.tiles[1] + y / TILE) * self.tiles[2] + z / TILE
     }
 
+    /// One empty key list per tile, for [`Grid::run`]'s `initial`.
+    fn tile_lists(&self) -> Vec<Vec<u64>> {
+        vec![Vec::new(); self.tiles.iter().product::<usize>()]
+    }
+
     /// Deletes per `mode` until no queued voxel is left, starting from the
-    /// heap keys `initial`; returns the number of voxels deleted.
+    /// heap keys `initial` (one list per tile, [`Grid::tile_lists`]);
+    /// returns the number of voxels deleted.
     ///
     /// **Schedule.** The box is cut into tiles of [`TILE`]³ voxels, each with
     /// its own heap, and coloured by the parities of its tile coordinates
@@ -749,7 +756,7 @@ impl Grid {
     /// sequential distance order.
     fn run(
         &self,
-        initial: Vec<u64>,
+        initial: Vec<Vec<u64>>,
         df: &(dyn Fn([i32; 3]) -> f32 + Sync),
         sheet: &(dyn Fn([i32; 3]) -> bool + Sync),
         mode: Mode,
@@ -757,11 +764,8 @@ impl Grid {
         frozen: &mut u64,
     ) -> u64 {
         let ntiles = self.tiles.iter().product::<usize>();
-        let mut heaps: Vec<Vec<u64>> = vec![Vec::new(); ntiles];
-        for k in initial {
-            heaps[self.tile_of((!k & 0xFFFF_FFFF) as usize)].push(k);
-        }
-        let queues: Vec<Mutex<BinaryHeap<u64>>> = heaps.into_iter().map(|h| Mutex::new(BinaryHeap::from(h))).collect();
+        debug_assert_eq!(initial.len(), ntiles);
+        let queues: Vec<Mutex<BinaryHeap<u64>>> = initial.into_iter().map(|h| Mutex::new(BinaryHeap::from(h))).collect();
         let mut colours: Vec<Vec<usize>> = vec![Vec::new(); 8];
         for tx in 0..self.tiles[0] {
             for ty in 0..self.tiles[1] {

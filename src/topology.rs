@@ -90,27 +90,37 @@ pub fn components(set: &VoxelSet) -> u64 {
         offset.push(total);
         total = total.checked_add(l.comps.len() as u32).expect("too many local components");
     }
-    let pairs: Vec<(u32, u32)> = (0..blocks.len())
-        .into_par_iter()
-        .flat_map_iter(|i| {
-            let mut out = Vec::new();
-            for d in forward_dirs() {
-                let o = blocks.origins[i];
-                let n = [o[0] + LEAF_DIM * d[0], o[1] + LEAF_DIM * d[1], o[2] + LEAF_DIM * d[2]];
-                if let Some(j) = blocks.find(n) {
-                    contacts26(&blocks.bits[i], &blocks.bits[j], d, &locals[i], &locals[j], |a, b| {
-                        out.push((offset[i] + a, offset[j] + b))
-                    });
-                }
-            }
-            out
-        })
-        .collect();
     let mut uf = UnionFind::new(total as usize);
-    for (a, b) in pairs {
-        uf.union(a, b);
-    }
+    for_pairs_in_chunks(blocks.len(), &mut uf, |i| {
+        let mut out = Vec::new();
+        for d in forward_dirs() {
+            let o = blocks.origins[i];
+            let n = [o[0] + LEAF_DIM * d[0], o[1] + LEAF_DIM * d[1], o[2] + LEAF_DIM * d[2]];
+            if let Some(j) = blocks.find(n) {
+                contacts26(&blocks.bits[i], &blocks.bits[j], d, &locals[i], &locals[j], |a, b| {
+                    out.push((offset[i] + a, offset[j] + b))
+                });
+            }
+        }
+        out
+    });
     uf.classes() as u64
+}
+
+/// Items per chunk of [`for_pairs_in_chunks`].
+const PAIR_CHUNK: usize = 1 << 16;
+
+/// Unites in `uf` the pairs `pairs(i)` gives for every `i < n`: computed in
+/// parallel a chunk of items at a time, then united in item order, so only
+/// one chunk's pairs are held at once (all of them would take about 100
+/// bytes per block) and the result never depends on scheduling.
+fn for_pairs_in_chunks(n: usize, uf: &mut UnionFind, pairs: impl Fn(usize) -> Vec<(u32, u32)> + Sync) {
+    for start in (0..n).step_by(PAIR_CHUNK) {
+        let chunk: Vec<(u32, u32)> = (start..(start + PAIR_CHUNK).min(n)).into_par_iter().flat_map_iter(&pairs).collect();
+        for (a, b) in chunk {
+            uf.union(a, b);
+        }
+    }
 }
 
 /// Number of cavities: bounded 6-connected components of the complement.
@@ -124,8 +134,12 @@ pub fn cavities(set: &VoxelSet) -> u64 {
 /// Betti numbers `(b0, b1, b2)` of `set`. Panics if the computed `b1` is
 /// negative (an internal consistency check; it cannot happen for a correct χ).
 pub fn betti(set: &VoxelSet) -> Betti {
-    let (b0, (b2, chi)) =
-        rayon::join(|| components(set), || rayon::join(|| cavities(set), || euler_characteristic(set)));
+    // One after the other, not joined: each builds its own block index and
+    // union–find, and at 10⁹ voxels the three together would take about
+    // 1.6 GB at once; each is fast (seconds) and parallel inside.
+    let b0 = components(set);
+    let b2 = cavities(set);
+    let chi = euler_characteristic(set);
     let b1 = b0 as i64 + b2 as i64 - chi;
     assert!(b1 >= 0, "topology bug: b1 = b0 + b2 - χ = {b0} + {b2} - {chi} is negative");
     Betti { b0, b1: b1 as u64, b2 }
@@ -553,11 +567,9 @@ impl Complement {
             uf: UnionFind::new(total as usize + 1),
             outside,
         };
-        let pairs: Vec<(u32, u32)> =
-            (0..cells).into_par_iter().flat_map_iter(|cell| c.cell_pairs(&blocks, cell)).collect();
-        for (a, b) in pairs {
-            c.uf.union(a, b);
-        }
+        let mut uf = std::mem::replace(&mut c.uf, UnionFind::new(0));
+        for_pairs_in_chunks(cells, &mut uf, |cell| c.cell_pairs(&blocks, cell));
+        c.uf = uf;
         Some(c)
     }
 

@@ -213,10 +213,16 @@ fn failing_writes_are_clear_errors_and_leave_nothing() {
         let left: Vec<_> = std::fs::read_dir(d).unwrap().map(|e| e.unwrap().file_name()).collect();
         assert!(left.is_empty(), "left behind: {left:?}");
     }
-    // The cache entry does not fit (its segment holds the level set's
-    // nodes and leaves and the MA: larger than the scratch file).
+    // The cache entry does not fit: a limit just under its largest file
+    // (a segment holding the level set's nodes and leaves and the MA, so
+    // larger than the level set's part of the scratch file, written first).
+    let sized = d.join("sized");
+    ok(run(&run_args(&out, "0.5", &["--cache", sized.to_str().unwrap()])));
+    let largest = walk(&sized).iter().filter(|p| !p.to_string_lossy().contains(".wip")).map(|p| std::fs::metadata(p).unwrap().len()).max().unwrap();
+    std::fs::remove_dir_all(&sized).unwrap();
+    std::fs::remove_file(&out).unwrap();
     let cache = d.join("cache");
-    let o = limited(&run_args(&out, "0.5", &["--cache", cache.to_str().unwrap()]), scratch + 1024);
+    let o = limited(&run_args(&out, "0.5", &["--cache", cache.to_str().unwrap()]), largest - 1);
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.starts_with("error:") && err.contains("cache entry"), "{err}");
@@ -226,6 +232,20 @@ fn failing_writes_are_clear_errors_and_leave_nothing() {
     let entries: Vec<String> =
         std::fs::read_dir(&cache).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
     assert!(entries.iter().all(|e| e.ends_with(".wip")), "cache left: {entries:?}");
+}
+
+/// Every file under `dir`.
+fn walk(dir: &Path) -> Vec<std::path::PathBuf> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).unwrap() {
+        let p = e.unwrap().path();
+        if p.is_dir() {
+            out.extend(walk(&p));
+        } else {
+            out.push(p);
+        }
+    }
+    out
 }
 
 /// The medial stage's per-tile checkpoint: a run that stopped after
