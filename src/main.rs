@@ -18,7 +18,7 @@ use medzone::mesh;
 use medzone::pipeline::{self, ZoneConfig, ZoneSummary};
 use medzone::progress::{NoProgress, Progress};
 use medzone::topology;
-use medzone::store::{Spill, TreeRef};
+use medzone::store::{Spill, TreeData, TreeRef};
 use medzone::vdb::{self, Codec, Grid, GridClass, GridView, MetaValue, Transform, WriteOptions};
 use medzone::tree::Tree;
 use medzone::voxelset::VoxelSet;
@@ -671,9 +671,8 @@ struct RunReport {
     peak_rss_bytes: Option<u64>,
     /// Peak resident set size sampled during each stage (every 20 ms).
     stage_peak_rss_bytes: std::collections::BTreeMap<String, u64>,
-    /// Most bytes the run's scratch files held at once: the level set's
-    /// leaves and those of the largest zone.
-    scratch_bytes: u64,
+    /// Bytes written to scratch files.
+    scratch_bytes: ScratchReport,
     df_active_voxels: u64,
     domain_voxels: u64,
     domain_betti: topology::Betti,
@@ -683,6 +682,17 @@ struct RunReport {
     /// The stage cache, when `--cache` was given.
     cache: Option<CacheReport>,
     zones: Vec<ZoneReport>,
+}
+
+/// Bytes a run wrote to its scratch files.
+#[derive(serde::Serialize)]
+struct ScratchReport {
+    /// DF of Ω for thinning (gone after it).
+    depth: u64,
+    /// The solid's level set (kept to the end, written into every file).
+    level_set: u64,
+    /// The largest zone's level set (each goes when its file is written).
+    largest_zone: u64,
 }
 
 /// What the stage cache did in a run.
@@ -738,12 +748,12 @@ fn prepare_cached(
     cfg: &ZoneConfig,
     progress: &dyn Progress,
     cache: Option<&medzone::cache::StageCache>,
-    spill: &Arc<Spill>,
+    scratch: &Path,
 ) -> Result<(pipeline::Prepared, Option<CacheReport>)> {
     let c = &a.common;
-    let spill_context = || format!("writing the level set's leaves to the scratch file {}", spill.path().display());
+    let spill_context = || format!("using a scratch file in {}", scratch.display());
     let Some(cache) = cache else {
-        let mut prep = pipeline::prepare_resumable(source, spec, c.half_width, cfg.ma, cfg.thinning, progress, None, Some(spill))
+        let mut prep = pipeline::prepare_resumable(source, spec, c.half_width, cfg.ma, cfg.thinning, progress, None, Some(scratch))
             .with_context(spill_context)?;
         prep.release_depth();
         return Ok((prep, None));
@@ -753,7 +763,8 @@ fn prepare_cached(
     let rejected = match cache.load(&spec) {
         medzone::cache::Lookup::Hit(cached) => {
             let mut prep = pipeline::Prepared::from_cached(*cached, spec, c.half_width, t.elapsed().as_secs_f64());
-            prep.level_set.spill(spill).with_context(spill_context)?;
+            let spill = Arc::new(Spill::create_in(scratch).with_context(spill_context)?);
+            prep.level_set.spill(&spill).with_context(spill_context)?;
             medzone::memory::release_free();
             let skipped: Vec<String> = ["distance", "domain_topology", "medial_axis", "thinning"].map(String::from).to_vec();
             ui.say(format!("cache hit: {entry} (skipped {})", skipped.join(", ")));
@@ -783,7 +794,7 @@ fn prepare_cached(
         }
     };
     let k = checkpoint.as_ref().map(|k| k as &dyn medial::TileCheckpoint);
-    let mut prep = pipeline::prepare_resumable(source, spec, c.half_width, cfg.ma, cfg.thinning, progress, k, Some(spill))
+    let mut prep = pipeline::prepare_resumable(source, spec, c.half_width, cfg.ma, cfg.thinning, progress, k, Some(scratch))
         .with_context(spill_context)?;
     prep.release_depth();
     if prep.resumed_tiles > 0 {
@@ -869,7 +880,6 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         _ => PathBuf::from("."),
     };
     std::fs::create_dir_all(&out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
-    let spill = Arc::new(Spill::create_in(&out_dir).with_context(|| format!("creating a scratch file in {}", out_dir.display()))?);
     let stage_cache = match &a.cache {
         Some(root) => {
             let cache = medzone::cache::StageCache::new(root, cache_key(c, &spec, &cfg)?);
@@ -879,7 +889,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         None => None,
     };
     let (prep, mut cache_report) =
-        prepare_cached(ui, a, &source, spec, &cfg, progress.as_ref(), stage_cache.as_ref(), &spill)?;
+        prepare_cached(ui, a, &source, spec, &cfg, progress.as_ref(), stage_cache.as_ref(), &out_dir)?;
     let zone_records = stage_cache.as_ref().map(|k| k.zone_records());
     // Everything besides the shared stages' key that a family member's bytes depend on.
     let zone_params = format!("{cfg:?}\ncodec = {:?}", codec(c.codec));
@@ -986,7 +996,14 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
             total_seconds: t0.elapsed().as_secs_f64(),
             peak_rss_bytes: medzone::memory::peak_rss(),
             stage_peak_rss_bytes,
-            scratch_bytes: spill.len() + zone_scratch,
+            scratch_bytes: ScratchReport {
+                depth: prep.depth_scratch_bytes,
+                level_set: match &prep.level_set {
+                    TreeData::Spilled(t) => t.spilled_bytes(),
+                    TreeData::Memory(_) => 0,
+                },
+                largest_zone: zone_scratch,
+            },
             df_active_voxels: prep.sdf_stats.active_voxels,
             domain_voxels: prep.domain.len(),
             domain_betti: prep.domain_betti,

@@ -36,11 +36,13 @@
 //! voxel order.
 
 use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
 
 use glam::DVec3;
 use rayon::prelude::*;
 
 use crate::distance::GridSpec;
+use crate::store::{Spill, SpillRef, StoreError};
 use crate::tree::{leaf_offset, BitMask, Coord, Tree, LEAF_DIM, LEAF_VOXELS};
 use crate::voxelset::VoxelSet;
 
@@ -423,17 +425,54 @@ const DEPTH_BLOCK_WORDS: usize = 3 + 16 + 8 + 2 + LEAF_VOXELS / 4;
 /// DF per voxel of Ω as thinning orders it ([`DepthBlock`]s, about 1.2
 /// bytes per voxel), with an index by block origin.
 pub struct DepthField {
-    /// Blocks ascending by origin.
-    pub blocks: Vec<DepthBlock>,
     voxel_size: f64,
-    index: HashMap<Coord, usize>,
+    blocks: DepthBlocks,
+}
+
+/// Where a [`DepthField`]'s blocks are.
+enum DepthBlocks {
+    /// In memory, ascending by origin, with an index.
+    Memory { blocks: Vec<DepthBlock>, index: HashMap<Coord, usize> },
+    /// In a scratch file, one record per block, read through a cache.
+    Spilled { spill: Arc<Spill>, index: HashMap<Coord, SpillRef>, cache: BlockCache, error: Mutex<Option<StoreError>> },
+}
+
+/// Slots of the direct-mapped block cache of a spilled [`DepthField`]: at
+/// most 2¹⁷ decoded blocks (82 MiB). Thinning's front at depth d holds the
+/// blocks around one level surface of DF, about area/64 of them: at 2048³
+/// that is of the order of the cache, so misses (a positioned read and a
+/// zstd frame each) stay a fraction of the lookups.
+const CACHE_SLOTS: usize = 1 << 17;
+
+/// A direct-mapped cache of decoded blocks, shared by thinning's threads.
+struct BlockCache {
+    slots: Vec<Mutex<Option<Box<DepthBlock>>>>,
+}
+
+impl BlockCache {
+    fn new() -> Self {
+        BlockCache { slots: (0..CACHE_SLOTS).map(|_| Mutex::new(None)).collect() }
+    }
+
+    #[inline]
+    fn slot(o: Coord) -> usize {
+        let h = ((o[0] >> 3) as u32 as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            ^ ((o[1] >> 3) as u32 as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
+            ^ ((o[2] >> 3) as u32 as u64).wrapping_mul(0x1656_67B1_9E37_79F9);
+        (h >> 40) as usize % CACHE_SLOTS
+    }
 }
 
 impl DepthField {
     fn new(mut blocks: Vec<DepthBlock>, voxel_size: f64) -> Self {
         blocks.sort_by_key(|b| b.origin);
         let index = blocks.iter().enumerate().map(|(i, b)| (b.origin, i)).collect();
-        DepthField { blocks, voxel_size, index }
+        DepthField { voxel_size, blocks: DepthBlocks::Memory { blocks, index } }
+    }
+
+    fn spilled(refs: Vec<(Coord, SpillRef)>, spill: Arc<Spill>, voxel_size: f64) -> Self {
+        let index = refs.into_iter().collect();
+        DepthField { voxel_size, blocks: DepthBlocks::Spilled { spill, index, cache: BlockCache::new(), error: Mutex::new(None) } }
     }
 
     /// The DF of a whole interior field.
@@ -442,18 +481,55 @@ impl DepthField {
         DepthField::new(field.blocks.iter().map(|b| DepthBlock::encode(b.origin, b.inside.clone(), &b.df, h)).collect(), h)
     }
 
+    /// The blocks ascending by origin, when they are in memory.
+    pub fn blocks(&self) -> Option<&[DepthBlock]> {
+        match &self.blocks {
+            DepthBlocks::Memory { blocks, .. } => Some(blocks),
+            DepthBlocks::Spilled { .. } => None,
+        }
+    }
+
     /// DF at voxel `c`, rounded to a [`DepthBlock`] step, if `c` lies in Ω.
+    /// A spilled block that cannot be read back gives `None` and is
+    /// recorded for [`DepthField::take_error`].
     #[inline]
     pub fn get(&self, c: Coord) -> Option<f32> {
         let o = crate::tree::align(c, LEAF_DIM);
-        let b = &self.blocks[*self.index.get(&o)?];
         let n = leaf_offset(c);
-        b.inside.get(n).then(|| b.get(n, self.voxel_size))
+        match &self.blocks {
+            DepthBlocks::Memory { blocks, index } => {
+                let b = &blocks[*index.get(&o)?];
+                b.inside.get(n).then(|| b.get(n, self.voxel_size))
+            }
+            DepthBlocks::Spilled { spill, index, cache, error } => {
+                let r = index.get(&o)?;
+                let mut slot = cache.slots[BlockCache::slot(o)].lock().unwrap_or_else(|e| e.into_inner());
+                if slot.as_ref().is_none_or(|b| b.origin != o) {
+                    match spill.get(r) {
+                        Ok(w) if w.len() == DEPTH_BLOCK_WORDS => *slot = Some(Box::new(DepthBlock::from_words(&w))),
+                        Ok(_) => {
+                            let what = "spilled DF block of the wrong size".to_string();
+                            error.lock().unwrap_or_else(|e| e.into_inner()).get_or_insert(StoreError::Corrupt { what, path: spill.path().to_path_buf(), offset: 0 });
+                            return None;
+                        }
+                        Err(e) => {
+                            error.lock().unwrap_or_else(|e| e.into_inner()).get_or_insert(e);
+                            return None;
+                        }
+                    }
+                }
+                let b = slot.as_ref().expect("slot just filled");
+                b.inside.get(n).then(|| b.get(n, self.voxel_size))
+            }
+        }
     }
 
-    /// Bytes held, about.
-    pub fn heap_bytes(&self) -> usize {
-        self.blocks.capacity() * std::mem::size_of::<DepthBlock>() + self.index.capacity() * (std::mem::size_of::<(Coord, usize)>() + 8)
+    /// The first error reading a spilled block back, if any.
+    pub fn take_error(&self) -> Option<StoreError> {
+        match &self.blocks {
+            DepthBlocks::Memory { .. } => None,
+            DepthBlocks::Spilled { error, .. } => error.lock().unwrap_or_else(|e| e.into_inner()).take(),
+        }
     }
 }
 
@@ -564,6 +640,25 @@ pub fn extract_tiled_resumable(
     progress: &dyn crate::progress::Progress,
     checkpoint: Option<&dyn TileCheckpoint>,
 ) -> Marks {
+    extract_tiled_spilled(source, domain, spec, level_set, method, progress, checkpoint, None)
+        .expect("without a spill file the medial stage does no I/O")
+}
+
+/// [`extract_tiled_resumable`], writing each tile's DF blocks to `spill`
+/// as the tile is finished, when given: DF then never sits in memory whole,
+/// and [`Marks::depth`] reads it back through a cache. Fails only when the
+/// spill does.
+#[allow(clippy::too_many_arguments)]
+pub fn extract_tiled_spilled(
+    source: &dyn ClosestPoint,
+    domain: &VoxelSet,
+    spec: &GridSpec,
+    level_set: &Tree,
+    method: MaMethod,
+    progress: &dyn crate::progress::Progress,
+    checkpoint: Option<&dyn TileCheckpoint>,
+    spill: Option<&Arc<Spill>>,
+) -> Result<Marks, StoreError> {
     let tiles: Vec<Coord> = domain
         .blocks()
         .map(|(o, _)| crate::tree::align(*o, MEDIAL_TILE))
@@ -573,13 +668,31 @@ pub fn extract_tiled_resumable(
     let lambda = sheet_lambda(method);
     progress.start("medial axis", tiles.len() as u64);
     let resumed = std::sync::atomic::AtomicU64::new(0);
-    let parts: Vec<Part> = tiles
+    // A finished tile's DF: its blocks, or where they went in the spill.
+    let keep = |part: Part| -> Result<(Depths, Vec<MaPoint>, Vec<Coord>), StoreError> {
+        let (blocks, marked, sheet) = part;
+        let depths = match spill {
+            None => Depths::Blocks(blocks),
+            Some(spill) => Depths::Refs(
+                blocks
+                    .iter()
+                    .map(|b| {
+                        let mut w = Vec::with_capacity(DEPTH_BLOCK_WORDS);
+                        b.to_words(&mut w);
+                        spill.put(&w).map(|r| (b.origin, r))
+                    })
+                    .collect::<Result<_, _>>()?,
+            ),
+        };
+        Ok((depths, marked, sheet))
+    };
+    let parts: Vec<(Depths, Vec<MaPoint>, Vec<Coord>)> = tiles
         .par_iter()
         .map(|&t| {
             if let Some(part) = checkpoint.and_then(|k| k.load(t)).and_then(|w| words_part(&w, spec)) {
                 resumed.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                 progress.inc(1);
-                return part;
+                return keep(part);
             }
             let local = LocalField::compute(source, domain, spec, t);
             let get = |c: Coord| local.get(c);
@@ -614,24 +727,43 @@ pub fn extract_tiled_resumable(
                 k.save(t, &part_words(&part));
             }
             progress.inc(1);
-            part
+            keep(part)
         })
-        .collect();
+        .collect::<Result<_, _>>()?;
     progress.finish();
     // Sized once: growing by doubling would hold up to three copies of
     // DF at the last reallocation.
-    let mut all_blocks = Vec::with_capacity(parts.iter().map(|p| p.0.len()).sum());
+    let blocks = |d: &Depths| match d {
+        Depths::Blocks(b) => b.len(),
+        Depths::Refs(r) => r.len(),
+    };
+    let total = parts.iter().map(|p| blocks(&p.0)).sum();
+    let mut all_blocks = Vec::with_capacity(if spill.is_none() { total } else { 0 });
+    let mut all_refs = Vec::with_capacity(if spill.is_some() { total } else { 0 });
     let mut marked = Vec::with_capacity(parts.iter().map(|p| p.1.len()).sum());
     let mut sheet = VoxelSet::new();
-    for (b, m, s) in parts {
-        all_blocks.extend(b);
+    for (d, m, s) in parts {
+        match d {
+            Depths::Blocks(b) => all_blocks.extend(b),
+            Depths::Refs(r) => all_refs.extend(r),
+        }
         marked.extend(m);
         for c in s {
             sheet.insert(c);
         }
     }
     marked.sort_by_key(|m| m.coord);
-    Marks { depth: DepthField::new(all_blocks, spec.voxel_size), marked, sheet, resumed_tiles: resumed.into_inner() }
+    let depth = match spill {
+        None => DepthField::new(all_blocks, spec.voxel_size),
+        Some(spill) => DepthField::spilled(all_refs, spill.clone(), spec.voxel_size),
+    };
+    Ok(Marks { depth, marked, sheet, resumed_tiles: resumed.into_inner() })
+}
+
+/// One finished tile's DF, in memory or spilled.
+enum Depths {
+    Blocks(Vec<DepthBlock>),
+    Refs(Vec<(Coord, SpillRef)>),
 }
 
 /// DF and closest points of one medial tile and its one-voxel halo.
@@ -956,6 +1088,48 @@ mod tests {
             assert_eq!(w.len(), DEPTH_BLOCK_WORDS);
             assert_eq!(DepthBlock::from_words(&w), b);
         }
+    }
+
+    #[test]
+    fn spilled_depth_reads_back_and_reports_damage() {
+        let h = 0.5;
+        let dir = tempfile::tempdir().unwrap();
+        let spill = Arc::new(Spill::create_in(dir.path()).unwrap());
+        let mut blocks = Vec::new();
+        let mut refs = Vec::new();
+        for k in 0..40 {
+            let o = [8 * k, -16, 8 * (k % 3)];
+            let (inside, df) = block(|c| (c[0] + 2 * c[1] + c[2] + 300) as f32 * 0.1);
+            let b = DepthBlock::encode(o, inside, &df, h);
+            let mut w = Vec::new();
+            b.to_words(&mut w);
+            refs.push((o, spill.put(&w).unwrap()));
+            blocks.push(b);
+        }
+        let mem = DepthField::new(blocks, h);
+        let disk = DepthField::spilled(refs, spill.clone(), h);
+        for k in 0..40 {
+            for n in (0..LEAF_VOXELS).step_by(5) {
+                let c = crate::tree::leaf_voxel([8 * k, -16, 8 * (k % 3)], n);
+                assert_eq!(disk.get(c), mem.get(c));
+            }
+        }
+        assert_eq!(disk.get([1000, 1000, 1000]), None);
+        assert!(disk.take_error().is_none());
+        // Damage every record; blocks still cached read fine, the others fail.
+        for at in (0..spill.len()).step_by(7) {
+            spill.damage(at);
+        }
+        let fresh = DepthField::spilled(
+            match &disk.blocks {
+                DepthBlocks::Spilled { index, .. } => index.iter().map(|(o, r)| (*o, *r)).collect(),
+                DepthBlocks::Memory { .. } => unreachable!(),
+            },
+            spill,
+            h,
+        );
+        assert_eq!(fresh.get([0, -16, 0]), None);
+        assert!(matches!(fresh.take_error(), Some(StoreError::Corrupt { .. })));
     }
 
     #[test]

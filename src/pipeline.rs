@@ -3,6 +3,7 @@
 //! widths, the exact kernel PMC, the topological repair and the checks of
 //! DESIGN §5 (containment and Betti numbers).
 
+use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -73,6 +74,8 @@ pub struct Prepared {
     pub from_cache: bool,
     /// Medial-stage tiles taken from a checkpoint of an earlier, killed run.
     pub resumed_tiles: u64,
+    /// Bytes of DF written to a scratch file (0 in memory).
+    pub depth_scratch_bytes: u64,
 }
 
 impl Prepared {
@@ -105,6 +108,7 @@ impl Prepared {
             stage_peaks: vec![("cache_load".to_string(), crate::memory::take_stage_peak())],
             from_cache: true,
             resumed_tiles: 0,
+            depth_scratch_bytes: 0,
         }
     }
 }
@@ -124,9 +128,13 @@ pub fn prepare(
 
 /// [`prepare`], keeping the medial stage's finished tiles in `checkpoint`
 /// and resuming from those it holds ([`medial::extract_tiled_resumable`]),
-/// and moving the level set's leaves to `spill` once the medial stage (the
-/// last to read them) is done, so thinning and the zones run without them.
-/// Fails only when writing the spill fails.
+/// and, given a `scratch` folder, writing DF to a scratch file there tile
+/// by tile as the medial stage finishes it (thinning reads it back through
+/// a cache; the file goes with [`Prepared::release_depth`]) and moving the
+/// level set's leaves to another once the medial stage (the last to read
+/// them) is done: so neither is ever whole in memory for thinning and the
+/// zones. Fails only when creating, writing or reading a scratch file
+/// fails.
 #[allow(clippy::too_many_arguments)]
 pub fn prepare_resumable(
     source: &Source,
@@ -136,8 +144,10 @@ pub fn prepare_resumable(
     thinning: Thinning,
     progress: &dyn Progress,
     checkpoint: Option<&dyn medial::TileCheckpoint>,
-    spill: Option<&Arc<Spill>>,
+    scratch: Option<&Path>,
 ) -> Result<Prepared, StoreError> {
+    let df_spill = scratch.map(Spill::create_in).transpose()?.map(Arc::new);
+    let ls_spill = scratch.map(Spill::create_in).transpose()?.map(Arc::new);
     let mut timings = Vec::new();
     let mut stage_peaks = Vec::new();
     let mut t = Instant::now();
@@ -152,17 +162,21 @@ pub fn prepare_resumable(
     let domain = VoxelSet::inside_of(&level_set);
     let domain_betti = topology::betti(&domain);
     lap("domain_topology", &mut t);
-    let marks = medial::extract_tiled_resumable(source, &domain, &spec, &level_set, ma, progress, checkpoint);
+    let marks = medial::extract_tiled_spilled(source, &domain, &spec, &level_set, ma, progress, checkpoint, df_spill.as_ref())?;
+    let depth_scratch_bytes = df_spill.as_ref().map_or(0, |s| s.len());
     let resumed_tiles = marks.resumed_tiles;
     let marked_voxels = marks.marked.len();
     let mut level_set = TreeData::Memory(level_set);
-    if let Some(spill) = spill {
+    if let Some(spill) = &ls_spill {
         level_set.spill(spill)?;
         crate::memory::release_free();
     }
     lap("medial_axis", &mut t);
     let exact = |c| medial::exact_df(source, &spec, c);
     let ma_points = medial::thin(&marks.depth, &marks.sheet, &domain, marks.marked, thinning, ma, &spec, &exact);
+    if let Some(e) = marks.depth.take_error() {
+        return Err(e);
+    }
     let ma_set = medial::voxel_set(&ma_points);
     lap("thinning", &mut t);
     Ok(Prepared {
@@ -181,6 +195,7 @@ pub fn prepare_resumable(
         stage_peaks,
         from_cache: false,
         resumed_tiles,
+        depth_scratch_bytes,
     })
 }
 

@@ -199,13 +199,14 @@ fn failing_writes_are_clear_errors_and_leave_nothing() {
     let out = d.join("big.vdb");
     ok(run(&run_args(&out, "0.5", &["--report", report.to_str().unwrap()])));
     let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
-    let scratch = r["scratch_bytes"].as_u64().unwrap();
+    let sizes = ["depth", "level_set", "largest_zone"].map(|k| r["scratch_bytes"][k].as_u64().unwrap());
+    let (scratch, smallest) = (*sizes.iter().max().unwrap(), *sizes.iter().min().unwrap());
     let output = std::fs::metadata(&out).unwrap().len();
-    assert!(scratch > 0 && scratch + 4096 < output, "scratch {scratch} B, output {output} B");
+    assert!(smallest > 0 && scratch + 4096 < output, "scratch {sizes:?} B, output {output} B");
     std::fs::remove_file(&out).unwrap();
     std::fs::remove_file(&report).unwrap();
     // The output file does not fit; then the scratch file does not.
-    for (limit, names) in [(scratch + 4096, "big.vdb"), (scratch / 2, "scratch file")] {
+    for (limit, names) in [(scratch + 4096, "big.vdb"), (smallest / 2, "scratch file")] {
         let o = limited(&run_args(&out, "0.5", &[]), limit);
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(2), "{err}");
@@ -221,6 +222,9 @@ fn failing_writes_are_clear_errors_and_leave_nothing() {
     let largest = walk(&sized).iter().filter(|p| !p.to_string_lossy().contains(".wip")).map(|p| std::fs::metadata(p).unwrap().len()).max().unwrap();
     std::fs::remove_dir_all(&sized).unwrap();
     std::fs::remove_file(&out).unwrap();
+    // (Only the scratch files written before the entry is saved count: DF
+    // and the level set; the zones come after.)
+    assert!(sizes[0].max(sizes[1]) < largest - 1, "scratch files ({sizes:?} B) must fit where the cache segment ({largest} B) does not");
     let cache = d.join("cache");
     let o = limited(&run_args(&out, "0.5", &["--cache", cache.to_str().unwrap()]), largest - 1);
     let err = String::from_utf8_lossy(&o.stderr);
@@ -266,9 +270,8 @@ fn medial_tiles_resume_from_a_checkpoint() {
     let opts = InputOptions { sign: SignMode::Auto, builtin: Default::default() };
     let source = Source::open("builtin:soccer-ball", &opts).unwrap();
     let spec = GridSpec::with_resolution(source.bounds(), 150, 4);
-    let spill = std::sync::Arc::new(medzone::store::Spill::create_in(dir.path()).unwrap());
     let prep = |k: &dyn TileCheckpoint| {
-        pipeline::prepare_resumable(&source, spec, 3.0, MaMethod::feature(2.0), Thinning::Full, &NoProgress, Some(k), Some(&spill))
+        pipeline::prepare_resumable(&source, spec, 3.0, MaMethod::feature(2.0), Thinning::Full, &NoProgress, Some(k), Some(dir.path()))
             .unwrap()
     };
     let first = cache.checkpoint().unwrap();

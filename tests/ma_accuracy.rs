@@ -253,8 +253,18 @@ fn tiled_medial_stage_matches_the_whole_field() {
                 assert_eq!(tiled.sheet, sheets.sheet_set(&domain), "{input}");
                 assert!(!tiled.sheet.is_empty());
             }
+            // DF written to a scratch file tile by tile reads back the same.
+            let dir = tempfile::tempdir().unwrap();
+            let spill = std::sync::Arc::new(medzone::store::Spill::create_in(dir.path()).unwrap());
+            let spilled = medial::extract_tiled_spilled(&source, &domain, &spec, &tree, method, &NoProgress, None, Some(&spill)).unwrap();
+            assert!(spilled.depth.blocks().is_none() && spill.len() > 0);
+            assert_eq!((&spilled.marked, &spilled.sheet), (&tiled.marked, &tiled.sheet), "{input}: spilled marks");
+            for c in domain.iter() {
+                assert_eq!(spilled.depth.get(c), tiled.depth.get(c), "{input} at {c:?}: spilled DF");
+            }
+            assert!(spilled.depth.take_error().is_none());
             let whole_depth = medial::DepthField::from_field(&whole);
-            assert!(tiled.depth.blocks == whole_depth.blocks, "{input}: DF blocks differ");
+            assert!(tiled.depth.blocks() == whole_depth.blocks(), "{input}: DF blocks differ");
             for c in domain.iter() {
                 let (exact, approx) = (whole.get(c).unwrap().0, tiled.depth.get(c).unwrap());
                 assert!((exact - approx).abs() <= 0.5 / 48.0 * spec.voxel_size as f32 * 1.0001, "{input} at {c:?}: {exact} vs {approx}");

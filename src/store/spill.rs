@@ -82,6 +82,14 @@ impl Spill {
         Ok(SpillRef { offset, len: frame.len() as u64, raw_len: raw.len() as u64, checksum: xxh3_64(raw) })
     }
 
+    /// Flips bits of byte `at` of the file (tests of damaged spills).
+    #[cfg(test)]
+    pub(crate) fn damage(&self, at: u64) {
+        let mut b = [0u8];
+        self.file.read_exact_at(&mut b, at).unwrap();
+        self.file.write_all_at(&[b[0] ^ 0x40], at).unwrap();
+    }
+
     /// The words of record `r`, checked.
     pub fn get(&self, r: &SpillRef) -> Result<Vec<u32>, StoreError> {
         let corrupt = |what: &str| StoreError::Corrupt { what: what.into(), path: self.path.clone(), offset: r.offset };
@@ -501,10 +509,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let spill = Arc::new(Spill::create_in(dir.path()).unwrap());
         let s = SpilledTree::new(sample_tree(), spill.clone()).unwrap();
-        let mid = spill.len() / 2;
-        let mut b = [0u8];
-        spill.file.read_exact_at(&mut b, mid).unwrap();
-        spill.file.write_all_at(&[b[0] ^ 0x40], mid).unwrap();
+        spill.damage(spill.len() / 2);
         assert!(matches!(s.to_tree(), Err(StoreError::Corrupt { .. })));
     }
 }
