@@ -214,7 +214,7 @@ fn failing_writes_are_clear_errors_and_leave_nothing() {
         let left: Vec<_> = std::fs::read_dir(d).unwrap().map(|e| e.unwrap().file_name()).collect();
         assert!(left.is_empty(), "left behind: {left:?}");
     }
-    // The cache entry does not fit: a limit just under its largest file
+    // The cache entry does not fit: a limit under its largest file
     // (a segment holding the level set's nodes and leaves and the MA, so
     // larger than the level set's part of the scratch file, written first).
     let sized = d.join("sized");
@@ -222,11 +222,14 @@ fn failing_writes_are_clear_errors_and_leave_nothing() {
     let largest = walk(&sized).iter().filter(|p| !p.to_string_lossy().contains(".wip")).map(|p| std::fs::metadata(p).unwrap().len()).max().unwrap();
     std::fs::remove_dir_all(&sized).unwrap();
     std::fs::remove_file(&out).unwrap();
-    // (Only the scratch files written before the entry is saved count: DF
-    // and the level set; the zones come after.)
-    assert!(sizes[0].max(sizes[1]) < largest - 1, "scratch files ({sizes:?} B) must fit where the cache segment ({largest} B) does not");
+    // The segment's size varies by a few bytes from run to run (it holds
+    // the stage timings as text), so the limit stays well under it. (Only
+    // the scratch files written before the entry is saved count: DF and the
+    // level set; the zones come after.)
+    let limit = largest - largest / 16;
+    assert!(sizes[0].max(sizes[1]) < limit, "scratch files ({sizes:?} B) must fit where the cache segment ({largest} B) does not");
     let cache = d.join("cache");
-    let o = limited(&run_args(&out, "0.5", &["--cache", cache.to_str().unwrap()]), largest - 1);
+    let o = limited(&run_args(&out, "0.5", &["--cache", cache.to_str().unwrap()]), limit);
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.starts_with("error:") && err.contains("cache entry"), "{err}");
