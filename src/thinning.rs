@@ -47,13 +47,16 @@
 //!   thin as with `AnchorsAndEnds`. Thin ribbons that form transiently while
 //!   a thick tube is peeled may be frozen into small surface patches.
 //!
-//! **Memory.** The in-memory engine uses a dense grid over the domain's
-//! bounding box padded by one voxel: three bits per box voxel (in `X`,
-//! anchor, queued), a fourth for `AnchorsEndsAndSurfaces`, plus a binary heap
-//! of 8-byte keys `(ordered df bits << 32) | box index`, at most one per
-//! domain voxel and in practice about the size of the thinning front. A 512³
-//! box takes 48 MiB of bits; the padded box must hold fewer than 2³² voxels
-//! (asserted). `df` is called once each time a voxel is queued.
+//! **Memory.** The bits (in `X`, anchor, queued, frozen) live in pages of
+//! 16³ voxels allocated on demand over the domain's bounding box padded by
+//! one voxel: a page wholly inside the domain and free of anchors starts
+//! unallocated, as a *full* page, and a page found empty after a round of
+//! tiles is freed. So the bits cost about 2 KiB per page near the thinning
+//! front and per page the result still crosses, not four bits per box
+//! voxel (a 256³ ball peaks at under half of the pages it covers; tested).
+//! Heaps hold 8-byte keys `(ordered df bits << 32) | index in the tile`,
+//! in practice about the size of the front; the page directory is 9 bytes
+//! per 16³ of the box. `df` is called once each time a voxel is queued.
 //!
 //! **Parallel schedule.** Deletions run per tile of 32³ voxels, in buckets
 //! of distance one `step` wide (a quarter voxel), tiles of one of 8 colours (the parities of
@@ -64,7 +67,8 @@
 //! pool's size or on hashing order (tested).
 
 use std::collections::BinaryHeap;
-use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
+use std::sync::atomic::Ordering::{AcqRel, Acquire, Relaxed};
+use std::sync::atomic::{AtomicBool, AtomicPtr, AtomicU64, AtomicUsize};
 use std::sync::Mutex;
 
 use rayon::prelude::*;
@@ -233,6 +237,8 @@ pub struct ThinStats {
     pub connectors: u64,
     /// Heap pops (simple-point tests on popped voxels), both phases.
     pub pops: u64,
+    /// Most bit pages (16³ voxels, four layers: 2 KiB) allocated at once.
+    pub peak_pages: u64,
 }
 
 /// The result of [`thin_with_stats`].
@@ -292,8 +298,11 @@ pub fn thin_with_sheets(
     };
     let mut g = Grid::new(lo, hi, step);
     let mut stats = ThinStats::default();
+    // Pages wholly in the domain and free of anchors stay unallocated, as
+    // full pages.
+    let mut full_blocks = vec![0u8; g.pages.len()];
     for (o, b) in domain.blocks() {
-        stats.domain += g.load_block(Layer::X, *o, b) as u64;
+        full_blocks[g.block_place(*o).0] += b.is_full() as u8;
     }
     for (o, b) in anchors.blocks() {
         let d = domain.block(*o);
@@ -301,43 +310,65 @@ pub fn thin_with_sheets(
         for w in 0..8 {
             m.words[w] = b.words[w] & d.words[w];
         }
+        if m.is_empty() {
+            continue;
+        }
+        full_blocks[g.block_place(*o).0] = 0;
         stats.anchors += g.load_block(Layer::Anchor, *o, &m) as u64;
     }
+    let per_page = (PAGE / LEAF_DIM as usize).pow(3) as u8;
+    for (f, &n) in g.full.iter_mut().zip(&full_blocks) {
+        *f.get_mut() = n == per_page;
+    }
+    for (o, b) in domain.blocks() {
+        stats.domain += if full_blocks[g.block_place(*o).0] == per_page {
+            b.count_ones() as u64
+        } else {
+            g.load_block(Layer::X, *o, b) as u64
+        };
+    }
+    drop(full_blocks);
 
     // Phase 1: anchored thinning. Keys go straight to their tile's heap
-    // (one list of Ω's whole border at a time would be held twice).
+    // (one list of Ω's whole border at a time would be held twice). A full
+    // block whose six face neighbours are full has no border voxel.
     let mut heap = g.tile_lists();
-    for c in domain.iter() {
-        let i = g.index(c);
-        if !g.get(Layer::Anchor, i) && g.is_border(i) {
-            g.set(Layer::Queued, i, true);
-            heap[g.tile_of(i)].push(!key(df(c), i));
+    for (o, b) in domain.blocks() {
+        let d = LEAF_DIM;
+        if b.is_full()
+            && [[d, 0, 0], [-d, 0, 0], [0, d, 0], [0, -d, 0], [0, 0, d], [0, 0, -d]]
+                .iter()
+                .all(|s| domain.block([o[0] + s[0], o[1] + s[1], o[2] + s[2]]).is_full())
+        {
+            continue;
+        }
+        for n in b.iter_ones() {
+            let c = crate::tree::leaf_voxel(*o, n);
+            let i = g.index(c);
+            if !g.get(Layer::Anchor, i) && g.is_border(i) {
+                g.queue_initial(&mut heap, i, df(c));
+            }
         }
     }
     stats.deleted = g.run(heap, df, sheet, Mode::Anchored, &mut stats.pops, &mut stats.frozen);
 
     // Phase 2: thin the anchors too.
     if protect != Protect::Anchors {
-        let mode = if protect == Protect::AnchorsEndsAndSurfaces {
-            g.frozen = (0..g.x.len()).map(|_| AtomicU64::new(0)).collect();
-            Mode::EndsAndSurfaces
-        } else {
-            Mode::Ends
-        };
+        let mode = if protect == Protect::AnchorsEndsAndSurfaces { Mode::EndsAndSurfaces } else { Mode::Ends };
         let mut heap = g.tile_lists();
-        for c in domain.iter() {
-            let i = g.index(c);
-            if !g.get(Layer::X, i) {
-                continue;
-            }
-            if mode == Mode::EndsAndSurfaces && topological_numbers(g.neighbourhood(i)).1 >= 2 && sheet(c) {
-                g.set(Layer::Frozen, i, true);
-                stats.frozen += 1;
-                continue;
-            }
-            if g.is_border(i) {
-                g.set(Layer::Queued, i, true);
-                heap[g.tile_of(i)].push(!key(df(c), i));
+        for (o, b) in domain.blocks() {
+            let left = g.read_block(*o, b);
+            for n in left.iter_ones() {
+                let c = crate::tree::leaf_voxel(*o, n);
+                let i = g.index(c);
+                if mode == Mode::EndsAndSurfaces && topological_numbers(g.neighbourhood(i)).1 >= 2 && sheet(c) {
+                    g.set(Layer::Frozen, i, true);
+                    stats.frozen += 1;
+                    continue;
+                }
+                if g.is_border(i) {
+                    g.queue_initial(&mut heap, i, df(c));
+                }
             }
         }
         stats.deleted_second = g.run(heap, df, sheet, mode, &mut stats.pops, &mut stats.frozen);
@@ -354,6 +385,7 @@ pub fn thin_with_sheets(
             stats.connectors += (m.words[w] & !a.words[w]).count_ones() as u64;
         }
     }
+    stats.peak_pages = g.peak.load(Relaxed) as u64;
     Thinned { set, stats }
 }
 
@@ -506,10 +538,11 @@ pub fn prune_spurs(set: &VoxelSet, df: &dyn Fn(Coord) -> f32, slack: f64) -> (Vo
 }
 
 // ---------------------------------------------------------------------------
-// The dense engine.
+// The paged engine.
 
-/// Heap key: `df` as order-preserving bits, then the box index (x-major,
-/// z fastest, so index order is lexicographic coordinate order).
+/// Heap key: `df` as order-preserving bits, then the voxel's index in its
+/// tile (x-major, z fastest, so within a tile index order is lexicographic
+/// coordinate order; every tile has its own heap).
 #[inline]
 fn key(d: f32, i: usize) -> u64 {
     let b = d.to_bits();
@@ -526,10 +559,10 @@ fn key_distance(k: u64) -> f32 {
 
 #[derive(Clone, Copy, PartialEq, Eq)]
 enum Layer {
-    X,
-    Anchor,
-    Queued,
-    Frozen,
+    X = 0,
+    Anchor = 1,
+    Queued = 2,
+    Frozen = 3,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq)]
@@ -545,125 +578,218 @@ enum Mode {
 /// Edge of the thinning tiles, voxels (see [`Grid::run`]).
 const TILE: usize = 32;
 
-/// Bits over the padded bounding box; index `((x·ny) + y)·nz + z` relative
-/// to the padded box's low corner. Words are atomics so that tiles can be
-/// thinned in parallel ([`Grid::run`]); every access is `Relaxed`, the
-/// tile schedule alone orders the writes that matter.
+/// Edge of a bit page, voxels (a multiple of the 8³ blocks of a
+/// [`VoxelSet`], so a block lies in one page).
+const PAGE: usize = 16;
+
+/// Words of one layer of a page.
+const PAGE_WORDS: usize = PAGE * PAGE * PAGE / 64;
+
+/// Bits per coordinate in a packed voxel index (see [`Grid::index`]).
+const AXIS_BITS: u32 = 21;
+const AXIS_MASK: usize = (1 << AXIS_BITS) - 1;
+/// Packed-index steps of one voxel along x and y.
+const SX: usize = 1 << (2 * AXIS_BITS);
+const SY: usize = 1 << AXIS_BITS;
+
+/// The four layers of one 16³ page, bit `(lx·16 + ly)·16 + lz` of each:
+/// a z row is 16 consecutive bits, never split across words.
+struct Page {
+    bits: [[AtomicU64; PAGE_WORDS]; 4],
+}
+
+impl Page {
+    /// A page with no bits set, or with all of `X` set.
+    fn new(full: bool) -> Box<Page> {
+        let fill = if full { u64::MAX } else { 0 };
+        let mut bits: [[AtomicU64; PAGE_WORDS]; 4] = std::array::from_fn(|_| std::array::from_fn(|_| AtomicU64::new(0)));
+        for w in &mut bits[Layer::X as usize] {
+            *w.get_mut() = fill;
+        }
+        Box::new(Page { bits })
+    }
+
+    fn is_empty(&mut self) -> bool {
+        self.bits.iter_mut().flatten().all(|w| *w.get_mut() == 0)
+    }
+}
+
+/// The thinning's bits, in 16³ pages allocated on demand: a page not
+/// allocated is either empty or *full* (all of it in `X`, no anchor, nothing
+/// queued or frozen), so the interior of the domain ahead of the thinning
+/// front, and everything behind it but the medial axis, takes no memory
+/// (pages found empty are freed after each round of tiles). Words are
+/// atomics so that tiles can be thinned in parallel ([`Grid::run`]); bit
+/// accesses are `Relaxed`, the tile schedule alone orders the writes that
+/// matter; a page is published with a compare-and-swap and freed only
+/// through `&mut self`.
 struct Grid {
-    lo: Coord,
-    sx: usize,
-    sy: usize,
+    /// Low corner of the page lattice: packed indices are relative to it.
+    base: Coord,
+    /// The tile lattice's low corner (the domain's box, padded by one),
+    /// relative to `base` (0..16 along each axis).
+    tile_shift: [usize; 3],
+    /// Pages along x, y, z.
+    pages_n: [usize; 3],
     /// Tiles along x, y, z.
     tiles: [usize; 3],
     /// Width of the distance buckets (units of `df`).
     step: f32,
-    /// Index offsets of the 27 neighbourhood positions (centre included).
+    /// Packed-index offsets of the 27 neighbourhood positions (centre
+    /// included).
     offsets: [isize; 27],
-    x: Vec<AtomicU64>,
-    anchor: Vec<AtomicU64>,
-    queued: Vec<AtomicU64>,
-    /// Empty unless the phase freezes surfaces.
-    frozen: Vec<AtomicU64>,
+    pages: Vec<AtomicPtr<Page>>,
+    /// Whether a page not allocated is full rather than empty.
+    full: Vec<AtomicBool>,
+    allocated: AtomicUsize,
+    peak: AtomicUsize,
 }
 
-fn zeroed(words: usize) -> Vec<AtomicU64> {
-    (0..words).map(|_| AtomicU64::new(0)).collect()
+impl Drop for Grid {
+    fn drop(&mut self) {
+        for p in &mut self.pages {
+            let ptr = *p.get_mut();
+            if !ptr.is_null() {
+                // SAFETY: allocated by `Box::into_raw` in `live`, freed once.
+                drop(unsafe { Box::from_raw(ptr) });
+            }
+        }
+    }
 }
 
 impl Grid {
+    /// An empty grid for a domain inside `lo..=hi`.
     fn new(lo: Coord, hi: Coord, step: f32) -> Self {
-        let lo = lo.map(|v| v - 1);
-        let n = [0, 1, 2].map(|a| (hi[a] as i64 + 2 - lo[a] as i64) as u64);
-        let total = n[0] * n[1] * n[2];
-        assert!(total < u32::MAX as u64, "thinning box {n:?} holds 2^32 voxels or more");
-        let (sy, sx) = (n[2] as usize, (n[1] * n[2]) as usize);
-        // One spare word so a 3-bit window read never runs off the end.
-        let words = total as usize / 64 + 2;
+        let tile_lo = lo.map(|v| v - 1);
+        let base = tile_lo.map(|v| v.div_euclid(PAGE as i32) * PAGE as i32);
+        // Extents from `base` to the padded box's high side, inclusive.
+        let n = [0, 1, 2].map(|a| (hi[a] as i64 + 2 - base[a] as i64) as usize);
+        assert!(n.iter().all(|&v| v < 1 << AXIS_BITS), "thinning box {n:?} is 2^{AXIS_BITS} voxels wide or more");
+        let pages_n = n.map(|v| v.div_ceil(PAGE));
+        let npages = pages_n.iter().product::<usize>();
         let mut offsets = [0isize; 27];
         for (j, o) in offsets.iter_mut().enumerate() {
             let (a, b, c) = (j as isize / 9 - 1, (j as isize / 3) % 3 - 1, j as isize % 3 - 1);
-            *o = a * sx as isize + b * sy as isize + c;
+            *o = a * SX as isize + b * SY as isize + c;
         }
         Grid {
-            lo,
-            sx,
-            sy,
-            tiles: n.map(|v| (v as usize).div_ceil(TILE)),
+            base,
+            tile_shift: [0, 1, 2].map(|a| (tile_lo[a] - base[a]) as usize),
+            pages_n,
+            tiles: [0, 1, 2].map(|a| (hi[a] as i64 + 2 - tile_lo[a] as i64) as usize).map(|v| v.div_ceil(TILE)),
             step,
             offsets,
-            x: zeroed(words),
-            anchor: zeroed(words),
-            queued: zeroed(words),
-            frozen: Vec::new(),
+            pages: (0..npages).map(|_| AtomicPtr::new(std::ptr::null_mut())).collect(),
+            full: (0..npages).map(|_| AtomicBool::new(false)).collect(),
+            allocated: AtomicUsize::new(0),
+            peak: AtomicUsize::new(0),
         }
     }
 
-    /// Linear bit index of `c`. Block loads address a row's first bit at a
-    /// `z` up to 7 below the box (the box is not block-aligned), so the
-    /// arithmetic is signed; the result itself is always inside the box.
+    /// Packed index of `c`: its offsets from `base` in three 21-bit fields
+    /// (x highest). Every voxel used has a neighbour on each side inside
+    /// the lattice, so adding a neighbour offset never carries between
+    /// fields.
     #[inline]
     fn index(&self, c: Coord) -> usize {
-        let i = (c[0] - self.lo[0]) as isize * self.sx as isize
-            + (c[1] - self.lo[1]) as isize * self.sy as isize
-            + (c[2] - self.lo[2]) as isize;
-        debug_assert!(i >= 0, "voxel {c:?} below the thinning box");
-        i as usize
+        let d = [0, 1, 2].map(|a| (c[a] - self.base[a]) as usize);
+        debug_assert!(d.iter().all(|&v| v <= AXIS_MASK), "voxel {c:?} outside the thinning box");
+        d[0] * SX + d[1] * SY + d[2]
     }
 
     #[inline]
     fn coord(&self, i: usize) -> Coord {
-        let (x, r) = (i / self.sx, i % self.sx);
-        let (y, z) = (r / self.sy, r % self.sy);
-        [self.lo[0] + x as i32, self.lo[1] + y as i32, self.lo[2] + z as i32]
+        let (x, y, z) = (i >> (2 * AXIS_BITS), (i >> AXIS_BITS) & AXIS_MASK, i & AXIS_MASK);
+        [self.base[0] + x as i32, self.base[1] + y as i32, self.base[2] + z as i32]
     }
 
+    /// The page holding packed index `i`, and the bit's place in it.
     #[inline]
-    fn layer(&self, l: Layer) -> &[AtomicU64] {
-        match l {
-            Layer::X => &self.x,
-            Layer::Anchor => &self.anchor,
-            Layer::Queued => &self.queued,
-            Layer::Frozen => &self.frozen,
+    fn page_of(&self, i: usize) -> (usize, usize) {
+        let (x, y, z) = (i >> (2 * AXIS_BITS), (i >> AXIS_BITS) & AXIS_MASK, i & AXIS_MASK);
+        let p = ((x / PAGE) * self.pages_n[1] + y / PAGE) * self.pages_n[2] + z / PAGE;
+        (p, ((x % PAGE) * PAGE + y % PAGE) * PAGE + z % PAGE)
+    }
+
+    /// Page `p`, when allocated.
+    #[inline]
+    fn page(&self, p: usize) -> Option<&Page> {
+        let ptr = self.pages[p].load(Acquire);
+        // SAFETY: a published page lives until `free_empty` or `drop`, both
+        // of which take `&mut self`, so it outlives this borrow.
+        (!ptr.is_null()).then(|| unsafe { &*ptr })
+    }
+
+    /// Page `p`, allocated (empty or full, as it stood) if it was not.
+    fn live(&self, p: usize) -> &Page {
+        if let Some(page) = self.page(p) {
+            return page;
+        }
+        let new = Box::into_raw(Page::new(self.full[p].load(Relaxed)));
+        match self.pages[p].compare_exchange(std::ptr::null_mut(), new, AcqRel, Acquire) {
+            Ok(_) => {
+                let n = self.allocated.fetch_add(1, Relaxed) + 1;
+                self.peak.fetch_max(n, Relaxed);
+                // SAFETY: just published; see `page`.
+                unsafe { &*new }
+            }
+            Err(current) => {
+                // SAFETY: `new` was never published.
+                drop(unsafe { Box::from_raw(new) });
+                // SAFETY: published by the thread that won; see `page`.
+                unsafe { &*current }
+            }
+        }
+    }
+
+    /// Word `w` of layer `l` of page `p`.
+    #[inline]
+    fn word(&self, l: Layer, p: usize, w: usize) -> u64 {
+        match self.page(p) {
+            Some(page) => page.bits[l as usize][w].load(Relaxed),
+            None if l == Layer::X && self.full[p].load(Relaxed) => u64::MAX,
+            None => 0,
         }
     }
 
     #[inline]
     fn get(&self, l: Layer, i: usize) -> bool {
-        self.layer(l)[i >> 6].load(Relaxed) >> (i & 63) & 1 == 1
+        let (p, b) = self.page_of(i);
+        self.word(l, p, b / 64) >> (b % 64) & 1 == 1
     }
 
     #[inline]
     fn set(&self, l: Layer, i: usize, on: bool) {
-        let w = &self.layer(l)[i >> 6];
+        let (p, b) = self.page_of(i);
+        if self.page(p).is_none() && (self.word(l, p, b / 64) >> (b % 64) & 1 == 1) == on {
+            return;
+        }
+        let w = &self.live(p).bits[l as usize][b / 64];
         if on {
-            w.fetch_or(1 << (i & 63), Relaxed);
+            w.fetch_or(1 << (b % 64), Relaxed);
         } else {
-            w.fetch_and(!(1 << (i & 63)), Relaxed);
+            w.fetch_and(!(1 << (b % 64)), Relaxed);
         }
     }
 
-    /// ORs the 8 bits of `byte` into `l` at indices `i..i + 8`; returns the
-    /// number of bits in `byte`.
+    /// The page and first bit of 8³ block `o` (a block lies in one page).
     #[inline]
-    fn or_byte(&self, l: Layer, i: usize, byte: u64) -> u32 {
-        let bits = self.layer(l);
-        let (w, o) = (i >> 6, i & 63);
-        bits[w].fetch_or(byte << o, Relaxed);
-        if o > 56 {
-            bits[w + 1].fetch_or(byte >> (64 - o), Relaxed);
-        }
-        byte.count_ones()
+    fn block_place(&self, o: Coord) -> (usize, usize) {
+        self.page_of(self.index(o))
     }
 
     /// Sets the voxels of block `o` given by `b`; returns how many.
     fn load_block(&self, l: Layer, o: Coord, b: &BitMask<8>) -> u32 {
+        let (p, b0) = self.block_place(o);
+        let page = self.live(p);
         let mut n = 0;
         for (lx, &word) in b.words.iter().enumerate() {
             for ly in 0..8 {
                 let byte = (word >> (ly * 8)) & 0xFF;
                 if byte != 0 {
-                    let i = self.index([o[0] + lx as i32, o[1] + ly, o[2]]);
-                    n += self.or_byte(l, i, byte);
+                    let bit = b0 + (lx * PAGE + ly) * PAGE;
+                    page.bits[l as usize][bit / 64].fetch_or(byte << (bit % 64), Relaxed);
+                    n += byte.count_ones();
                 }
             }
         }
@@ -672,17 +798,14 @@ impl Grid {
 
     /// The `X` bits of block `o`, restricted to `b`.
     fn read_block(&self, o: Coord, b: &BitMask<8>) -> BitMask<8> {
+        let (p, b0) = self.block_place(o);
         let mut m = BitMask::<8>::new();
         for (lx, &word) in b.words.iter().enumerate() {
             for ly in 0..8 {
                 let byte = (word >> (ly * 8)) & 0xFF;
                 if byte != 0 {
-                    let i = self.index([o[0] + lx as i32, o[1] + ly, o[2]]);
-                    let (w, s) = (i >> 6, i & 63);
-                    let mut v = self.x[w].load(Relaxed) >> s;
-                    if s > 56 {
-                        v |= self.x[w + 1].load(Relaxed) << (64 - s);
-                    }
+                    let bit = b0 + (lx * PAGE + ly) * PAGE;
+                    let v = self.word(Layer::X, p, bit / 64) >> (bit % 64);
                     m.words[lx] |= (v & byte) << (ly * 8);
                 }
             }
@@ -693,21 +816,40 @@ impl Grid {
     /// `X` bits at `i - 1, i, i + 1` as bits 0, 1, 2.
     #[inline(always)]
     fn x3(&self, i: usize) -> u32 {
-        let b = i - 1;
-        let (w, o) = (b >> 6, b & 63);
-        let lo = self.x[w].load(Relaxed) >> o;
-        let v = if o <= 61 { lo } else { lo | (self.x[w + 1].load(Relaxed) << (64 - o)) };
-        v as u32 & 7
+        let z = i % PAGE;
+        if z != 0 && z != PAGE - 1 {
+            let (p, b) = self.page_of(i);
+            (self.word(Layer::X, p, b / 64) >> (b % 64 - 1)) as u32 & 7
+        } else {
+            self.get(Layer::X, i - 1) as u32 | (self.get(Layer::X, i) as u32) << 1 | (self.get(Layer::X, i + 1) as u32) << 2
+        }
     }
 
     /// The 27-bit neighbourhood of voxel `i` in `X`.
     #[inline]
     fn neighbourhood(&self, i: usize) -> u32 {
-        let base = i - self.sx - self.sy;
+        let inner = |v: usize| v % PAGE != 0 && v % PAGE != PAGE - 1;
+        if inner(i >> (2 * AXIS_BITS)) && inner(i >> AXIS_BITS) && inner(i) {
+            // All 27 voxels in one page.
+            let (p, b) = self.page_of(i);
+            let Some(page) = self.page(p) else {
+                return if self.full[p].load(Relaxed) { FULL27 } else { 0 };
+            };
+            let x = &page.bits[Layer::X as usize];
+            let mut m = 0;
+            for a in 0..3 {
+                for c in 0..3 {
+                    let bit = b + a * PAGE * PAGE + c * PAGE - PAGE * PAGE - PAGE - 1;
+                    m |= ((x[bit / 64].load(Relaxed) >> (bit % 64)) as u32 & 7) << (a * 9 + c * 3);
+                }
+            }
+            return m;
+        }
+        let base = i - SX - SY;
         let mut m = 0;
         for a in 0..3 {
             for b in 0..3 {
-                m |= self.x3(base + a * self.sx + b * self.sy) << (a * 9 + b * 3);
+                m |= self.x3(base + a * SX + b * SY) << (a * 9 + b * 3);
             }
         }
         m
@@ -717,23 +859,76 @@ impl Grid {
     #[inline]
     fn is_border(&self, i: usize) -> bool {
         self.x3(i) != 7
-            || !self.get(Layer::X, i - self.sy)
-            || !self.get(Layer::X, i + self.sy)
-            || !self.get(Layer::X, i - self.sx)
-            || !self.get(Layer::X, i + self.sx)
+            || !self.get(Layer::X, i - SY)
+            || !self.get(Layer::X, i + SY)
+            || !self.get(Layer::X, i - SX)
+            || !self.get(Layer::X, i + SX)
     }
 
-    /// The tile holding box index `i`.
+    /// Coordinates of packed index `i` relative to the tile lattice.
     #[inline]
-    fn tile_of(&self, i: usize) -> usize {
-        let (x, r) = (i / self.sx, i % self.sx);
-        let (y, z) = (r / self.sy, r % self.sy);
-        ((x / TILE) * self.tiles[1] + y / TILE) * self.tiles[2] + z / TILE
+    fn tile_coords(&self, i: usize) -> [usize; 3] {
+        let s = self.tile_shift;
+        [(i >> (2 * AXIS_BITS)) - s[0], ((i >> AXIS_BITS) & AXIS_MASK) - s[1], (i & AXIS_MASK) - s[2]]
+    }
+
+    /// The tile holding packed index `i`, and `i`'s index inside it.
+    #[inline]
+    fn tile_of(&self, i: usize) -> (usize, usize) {
+        let [x, y, z] = self.tile_coords(i);
+        let t = ((x / TILE) * self.tiles[1] + y / TILE) * self.tiles[2] + z / TILE;
+        (t, ((x % TILE) * TILE + y % TILE) * TILE + z % TILE)
+    }
+
+    /// Inverse of [`Grid::tile_of`].
+    #[inline]
+    fn tile_voxel(&self, t: usize, local: usize) -> usize {
+        let (tz, r) = (t % self.tiles[2], t / self.tiles[2]);
+        let (ty, tx) = (r % self.tiles[1], r / self.tiles[1]);
+        let x = tx * TILE + local / (TILE * TILE) + self.tile_shift[0];
+        let y = ty * TILE + (local / TILE) % TILE + self.tile_shift[1];
+        let z = tz * TILE + local % TILE + self.tile_shift[2];
+        x * SX + y * SY + z
+    }
+
+    /// Queues voxel `i` (with distance `d`) on its tile's list.
+    fn queue_initial(&self, lists: &mut [Vec<u64>], i: usize, d: f32) {
+        self.set(Layer::Queued, i, true);
+        let (t, local) = self.tile_of(i);
+        lists[t].push(!key(d, local));
     }
 
     /// One empty key list per tile, for [`Grid::run`]'s `initial`.
     fn tile_lists(&self) -> Vec<Vec<u64>> {
         vec![Vec::new(); self.tiles.iter().product::<usize>()]
+    }
+
+    /// Frees the allocated pages that overlap tiles `ts` and hold no bit.
+    fn free_empty(&mut self, ts: &[usize]) {
+        for &t in ts {
+            let (tz, r) = (t % self.tiles[2], t / self.tiles[2]);
+            let (ty, tx) = (r % self.tiles[1], r / self.tiles[1]);
+            let range = |tc: usize, a: usize| {
+                let lo = tc * TILE + self.tile_shift[a];
+                (lo / PAGE)..((lo + TILE - 1) / PAGE + 1).min(self.pages_n[a])
+            };
+            for px in range(tx, 0) {
+                for py in range(ty, 1) {
+                    for pz in range(tz, 2) {
+                        let p = (px * self.pages_n[1] + py) * self.pages_n[2] + pz;
+                        let ptr = *self.pages[p].get_mut();
+                        // SAFETY: `&mut self`: no page borrow is alive.
+                        if !ptr.is_null() && unsafe { (*ptr).is_empty() } {
+                            *self.pages[p].get_mut() = std::ptr::null_mut();
+                            *self.full[p].get_mut() = false;
+                            *self.allocated.get_mut() -= 1;
+                            // SAFETY: allocated by `live`, unpublished above.
+                            drop(unsafe { Box::from_raw(ptr) });
+                        }
+                    }
+                }
+            }
+        }
     }
 
     /// Deletes per `mode` until no queued voxel is left, starting from the
@@ -753,9 +948,10 @@ impl Grid {
     /// the sequential algorithm, and the result depends on the schedule
     /// only, never on the thread count. A deletion queues neighbours in
     /// other tiles on those tiles' heaps. With one tile this is exactly the
-    /// sequential distance order.
+    /// sequential distance order. After each round the pages of the tiles
+    /// that ran are freed if they hold nothing.
     fn run(
-        &self,
+        &mut self,
         initial: Vec<Vec<u64>>,
         df: &(dyn Fn([i32; 3]) -> f32 + Sync),
         sheet: &(dyn Fn([i32; 3]) -> bool + Sync),
@@ -788,13 +984,15 @@ impl Grid {
                         continue;
                     }
                     ran = true;
+                    let grid: &Grid = self;
                     let (d, p, f) = active
                         .par_iter()
-                        .map(|&t| self.run_tile(t, &queues, bound, df, sheet, mode))
+                        .map(|&t| grid.run_tile(t, &queues, bound, df, sheet, mode))
                         .reduce(|| (0, 0, 0), |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2));
                     deleted += d;
                     *pops += p;
                     *frozen += f;
+                    self.free_empty(&active);
                 }
                 if !ran {
                     break;
@@ -822,7 +1020,7 @@ impl Grid {
                 break;
             }
             heap.pop();
-            let i = (!k & 0xFFFF_FFFF) as usize;
+            let i = self.tile_voxel(t, (!k & 0xFFFF_FFFF) as usize);
             pops += 1;
             self.set(Layer::Queued, i, false);
             if mode == Mode::EndsAndSurfaces && self.get(Layer::Frozen, i) {
@@ -862,8 +1060,8 @@ impl Grid {
                 }
                 if !self.get(Layer::Queued, q) && self.is_border(q) {
                     self.set(Layer::Queued, q, true);
-                    let kq = !key(df(self.coord(q)), q);
-                    let tq = self.tile_of(q);
+                    let (tq, local) = self.tile_of(q);
+                    let kq = !key(df(self.coord(q)), local);
                     if tq == t {
                         heap.push(kq);
                     } else {
@@ -876,8 +1074,9 @@ impl Grid {
     }
 }
 
-// Block layout sanity: the loader relies on 8-voxel z rows.
-const _: () = assert!(LEAF_DIM == 8);
+// Block layout sanity: the loader relies on 8-voxel z rows, and a block
+// must lie in one page and a page row in one word.
+const _: () = assert!(LEAF_DIM == 8 && PAGE % LEAF_DIM as usize == 0 && 64 % PAGE == 0 && TILE % PAGE == 0);
 
 #[cfg(test)]
 mod tests {
@@ -1442,6 +1641,11 @@ mod tests {
         eprintln!("256³ ball: {} voxels thinned in {dt:?}; {:?}", s.len(), t.stats);
         assert_eq!(t.set, anchors);
         assert_eq!(t.stats.deleted, s.len() - 1);
+        // The bits live in pages near the thinning front only: the interior
+        // starts unallocated (full) and pages behind the front are freed.
+        let touched: std::collections::HashSet<Coord> = s.iter().map(|c| c.map(|v| v.div_euclid(PAGE as i32))).collect();
+        eprintln!("pages: {} touched by the ball, at most {} allocated", touched.len(), t.stats.peak_pages);
+        assert!(t.stats.peak_pages > 0 && t.stats.peak_pages * 2 < touched.len() as u64, "{} of {} pages", t.stats.peak_pages, touched.len());
     }
 
     /// A sheet (z = 0, df 10) with a spur along +z from its centre.
