@@ -154,6 +154,13 @@ impl MaMethod {
     /// Default Laplacian threshold.
     pub const DEFAULT_LAPLACIAN_THRESHOLD: f64 = -0.3;
 
+    /// Whether the rule reads the solid's level set (the Laplacian does,
+    /// outside Ω); the feature rule needs only the closest points, so the
+    /// pipeline sends the level set to disk before the medial stage.
+    pub fn reads_level_set(&self) -> bool {
+        matches!(self, MaMethod::Laplacian { .. })
+    }
+
     /// Method name as on the command line.
     pub fn name(&self) -> &'static str {
         match self {
@@ -253,7 +260,7 @@ pub fn extract(field: &InteriorField, level_set: &Tree, method: MaMethod) -> Vec
             let mut out = Vec::new();
             for n in b.inside.iter_ones() {
                 let c = crate::tree::leaf_voxel(b.origin, n);
-                let medial = is_medial(&|q| field.get(q), &field.spec, level_set, method, c, b.df[n], b.closest[n]);
+                let medial = is_medial(&|q| field.get(q), &field.spec, Some(level_set), method, c, b.df[n], b.closest[n]);
                 if medial {
                     out.push(c);
                 }
@@ -318,10 +325,14 @@ fn laplacian_medial(get: &Feet, level_set: &Tree, h: f64, c: Coord, f: f32, thre
 }
 
 /// Whether voxel `c` is medial by `method`.
-fn is_medial(get: &Feet, spec: &GridSpec, level_set: &Tree, method: MaMethod, c: Coord, df: f32, cp: [f32; 3]) -> bool {
+/// `level_set` may be `None` unless [`MaMethod::reads_level_set`].
+fn is_medial(get: &Feet, spec: &GridSpec, level_set: Option<&Tree>, method: MaMethod, c: Coord, df: f32, cp: [f32; 3]) -> bool {
     match method {
         MaMethod::Feature { lambda, growth, noise } => feature_medial(get, spec, c, cp, lambda, growth, noise),
-        MaMethod::Laplacian { threshold } => laplacian_medial(get, level_set, spec.voxel_size, c, df, threshold),
+        MaMethod::Laplacian { threshold } => {
+            let level_set = level_set.expect("the Laplacian rule is given the level set");
+            laplacian_medial(get, level_set, spec.voxel_size, c, df, threshold)
+        }
     }
 }
 
@@ -524,6 +535,16 @@ impl DepthField {
         }
     }
 
+    /// Empties the block cache of a spilled field (its memory goes back;
+    /// later reads fill it again).
+    pub fn drop_cache(&self) {
+        if let DepthBlocks::Spilled { cache, .. } = &self.blocks {
+            for s in &cache.slots {
+                *s.lock().unwrap_or_else(|e| e.into_inner()) = None;
+            }
+        }
+    }
+
     /// The first error reading a spilled block back, if any.
     pub fn take_error(&self) -> Option<StoreError> {
         match &self.blocks {
@@ -576,12 +597,13 @@ pub trait TileCheckpoint: Sync {
     fn save(&self, tile: Coord, words: &[u32]);
 }
 
-/// One tile's results: DF blocks, marked points, sheet voxels.
-type Part = (Vec<DepthBlock>, Vec<MaPoint>, Vec<Coord>);
+/// One tile's results: DF blocks, marked points, sheet voxels (as bits per
+/// 8³ block, origin first: a tile's sheet voxels can be most of its Ω).
+type Part = (Vec<DepthBlock>, Vec<MaPoint>, Vec<(Coord, BitMask<8>)>);
 
 /// A part as words: block count, then the blocks
 /// ([`DepthBlock::to_words`]); marked count, then per point coord (3) and DF bits;
-/// sheet count, then coords (3 each).
+/// sheet block count, then per block its origin (3) and bits (16).
 fn part_words(p: &Part) -> Vec<u32> {
     let mut w = vec![p.0.len() as u32];
     for b in &p.0 {
@@ -593,8 +615,9 @@ fn part_words(p: &Part) -> Vec<u32> {
         w.push((m.df as f32).to_bits());
     }
     w.push(p.2.len() as u32);
-    for c in &p.2 {
-        w.extend(c.iter().map(|v| *v as u32));
+    for (o, b) in &p.2 {
+        w.extend(o.iter().map(|v| *v as u32));
+        w.extend(b.to_u32_words());
     }
     w
 }
@@ -621,9 +644,10 @@ fn words_part(w: &[u32], spec: &GridSpec) -> Option<Part> {
         marked.push(MaPoint { coord: c, pos: spec.world(c), df: f32::from_bits(p[3]) as f64 });
     }
     let ns = take(1)?[0] as usize;
-    let mut sheet = Vec::with_capacity(ns.min(1 << 20));
+    let mut sheet = Vec::with_capacity(ns.min(1 << 16));
     for _ in 0..ns {
-        sheet.push(coord(take(3)?));
+        let o = coord(take(3)?);
+        sheet.push((o, BitMask::from_u32_words(take(16)?)));
     }
     (i == w.len()).then_some((blocks, marked, sheet))
 }
@@ -640,20 +664,21 @@ pub fn extract_tiled_resumable(
     progress: &dyn crate::progress::Progress,
     checkpoint: Option<&dyn TileCheckpoint>,
 ) -> Marks {
-    extract_tiled_spilled(source, domain, spec, level_set, method, progress, checkpoint, None)
+    extract_tiled_spilled(source, domain, spec, Some(level_set), method, progress, checkpoint, None)
         .expect("without a spill file the medial stage does no I/O")
 }
 
 /// [`extract_tiled_resumable`], writing each tile's DF blocks to `spill`
 /// as the tile is finished, when given: DF then never sits in memory whole,
-/// and [`Marks::depth`] reads it back through a cache. Fails only when the
-/// spill does.
+/// and [`Marks::depth`] reads it back through a cache. `level_set` may be
+/// `None` unless [`MaMethod::reads_level_set`]. Fails only when the spill
+/// does.
 #[allow(clippy::too_many_arguments)]
 pub fn extract_tiled_spilled(
     source: &dyn ClosestPoint,
     domain: &VoxelSet,
     spec: &GridSpec,
-    level_set: &Tree,
+    level_set: Option<&Tree>,
     method: MaMethod,
     progress: &dyn crate::progress::Progress,
     checkpoint: Option<&dyn TileCheckpoint>,
@@ -669,7 +694,7 @@ pub fn extract_tiled_spilled(
     progress.start("medial axis", tiles.len() as u64);
     let resumed = std::sync::atomic::AtomicU64::new(0);
     // A finished tile's DF: its blocks, or where they went in the spill.
-    let keep = |part: Part| -> Result<(Depths, Vec<MaPoint>, Vec<Coord>), StoreError> {
+    let keep = |part: Part| -> Result<(Depths, Vec<MaPoint>, Vec<(Coord, BitMask<8>)>), StoreError> {
         let (blocks, marked, sheet) = part;
         let depths = match spill {
             None => Depths::Blocks(blocks),
@@ -686,7 +711,7 @@ pub fn extract_tiled_spilled(
         };
         Ok((depths, marked, sheet))
     };
-    let parts: Vec<(Depths, Vec<MaPoint>, Vec<Coord>)> = tiles
+    let parts: Vec<(Depths, Vec<MaPoint>, Vec<(Coord, BitMask<8>)>)> = tiles
         .par_iter()
         .map(|&t| {
             if let Some(part) = checkpoint.and_then(|k| k.load(t)).and_then(|w| words_part(&w, spec)) {
@@ -707,6 +732,7 @@ pub fn extract_tiled_spilled(
                             continue;
                         }
                         let mut df = [0.0f32; LEAF_VOXELS];
+                        let mut sheet_bits = BitMask::<8>::new();
                         for n in inside.iter_ones() {
                             let c = crate::tree::leaf_voxel(o, n);
                             let (d, cp) = local.get(c).expect("tile voxel of Ω");
@@ -715,8 +741,11 @@ pub fn extract_tiled_spilled(
                                 marked.push(MaPoint { coord: c, pos: spec.world(c), df: d as f64 });
                             }
                             if sheet_at(&get, spec.voxel_size, lambda, c) {
-                                sheet.push(c);
+                                sheet_bits.set(n, true);
                             }
+                        }
+                        if !sheet_bits.is_empty() {
+                            sheet.push((o, sheet_bits));
                         }
                         blocks.push(DepthBlock::encode(o, inside, &df, spec.voxel_size));
                     }
@@ -748,8 +777,8 @@ pub fn extract_tiled_spilled(
             Depths::Refs(r) => all_refs.extend(r),
         }
         marked.extend(m);
-        for c in s {
-            sheet.insert(c);
+        for (o, b) in s {
+            sheet.insert_block(o, &b);
         }
     }
     marked.sort_by_key(|m| m.coord);
@@ -897,11 +926,16 @@ pub fn thin(
         Thinning::Full => crate::thinning::Protect::AnchorsEndsAndSurfaces,
     };
     let anchors = voxel_set(&marked);
+    // Exact DF of the survivors: the marked points carry theirs.
+    let mut df_of: HashMap<Coord, f32> = marked.iter().map(|m| (m.coord, m.df as f32)).collect();
+    drop(marked);
     let order = |c: Coord| depth.get(c).unwrap_or(0.0);
     let step = 0.25 * spec.voxel_size as f32;
     let mut set = crate::thinning::thin_with_sheets(domain, &anchors, &order, protect, &|c| sheet.contains(c), step).set;
-    // Exact DF of the survivors: the marked points carry theirs.
-    let mut df_of: HashMap<Coord, f32> = marked.iter().map(|m| (m.coord, m.df as f32)).collect();
+    drop(anchors);
+    // The rounded DF has served: the rest reads exact values.
+    depth.drop_cache();
+    crate::memory::release_free();
     let connectors: Vec<Coord> = set.iter().filter(|c| !df_of.contains_key(c)).collect();
     df_of.extend(connectors.par_iter().map(|&c| (c, exact(c))).collect::<Vec<_>>());
     let df = |c: Coord| df_of.get(&c).copied().expect("thinned voxel has an exact DF");

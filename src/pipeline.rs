@@ -131,9 +131,9 @@ pub fn prepare(
 /// and, given a `scratch` folder, writing DF to a scratch file there tile
 /// by tile as the medial stage finishes it (thinning reads it back through
 /// a cache; the file goes with [`Prepared::release_depth`]) and moving the
-/// level set's leaves to another once the medial stage (the last to read
-/// them) is done: so neither is ever whole in memory for thinning and the
-/// zones. Fails only when creating, writing or reading a scratch file
+/// level set's leaves to another once Ω is extracted (or, for a rule that
+/// reads the level set, once the medial stage is done): so neither is ever
+/// whole in memory for thinning and the zones. Fails only when creating, writing or reading a scratch file
 /// fails.
 #[allow(clippy::too_many_arguments)]
 pub fn prepare_resumable(
@@ -160,17 +160,28 @@ pub fn prepare_resumable(
     let (level_set, sdf_stats) = source.level_set(&spec, half_width, progress);
     lap("distance", &mut t);
     let domain = VoxelSet::inside_of(&level_set);
+    let mut level_set = TreeData::Memory(level_set);
+    // The level set's leaves go to disk as soon as the last stage that
+    // reads them is done: Ω's extraction, or the medial stage for a rule
+    // that reads it.
+    let spill_level_set = |level_set: &mut TreeData| -> Result<(), StoreError> {
+        if let Some(spill) = &ls_spill {
+            level_set.spill(spill)?;
+            crate::memory::release_free();
+        }
+        Ok(())
+    };
+    if !ma.reads_level_set() {
+        spill_level_set(&mut level_set)?;
+    }
     let domain_betti = topology::betti(&domain);
     lap("domain_topology", &mut t);
-    let marks = medial::extract_tiled_spilled(source, &domain, &spec, &level_set, ma, progress, checkpoint, df_spill.as_ref())?;
+    let marks =
+        medial::extract_tiled_spilled(source, &domain, &spec, level_set.in_memory(), ma, progress, checkpoint, df_spill.as_ref())?;
     let depth_scratch_bytes = df_spill.as_ref().map_or(0, |s| s.len());
     let resumed_tiles = marks.resumed_tiles;
     let marked_voxels = marks.marked.len();
-    let mut level_set = TreeData::Memory(level_set);
-    if let Some(spill) = &ls_spill {
-        level_set.spill(spill)?;
-        crate::memory::release_free();
-    }
+    spill_level_set(&mut level_set)?;
     lap("medial_axis", &mut t);
     let exact = |c| medial::exact_df(source, &spec, c);
     let ma_points = medial::thin(&marks.depth, &marks.sheet, &domain, marks.marked, thinning, ma, &spec, &exact);

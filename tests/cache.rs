@@ -122,8 +122,10 @@ fn flipped_byte_in_a_cached_tile_is_caught_and_recomputed() {
     let cache = d.join("cache");
     let cache_s = cache.to_str().unwrap();
     ok(run(&run_args(&d.join("fill.vdb"), GAMMAS, &["--cache", cache_s])));
-    // The entry's largest data segment: flip one byte in its middle.
-    let entry = std::fs::read_dir(&cache).unwrap().map(|e| e.unwrap().path()).find(|p| p.is_dir()).unwrap();
+    // The entry's largest data segment: flip one byte in its middle. (The
+    // entry is the folder named by the bare key; `KEY.zones` beside it
+    // records the finished family members.)
+    let entry = std::fs::read_dir(&cache).unwrap().map(|e| e.unwrap().path()).find(|p| p.is_dir() && p.extension().is_none()).unwrap();
     let seg = std::fs::read_dir(&entry)
         .unwrap()
         .map(|e| e.unwrap().path())

@@ -256,7 +256,7 @@ fn tiled_medial_stage_matches_the_whole_field() {
             // DF written to a scratch file tile by tile reads back the same.
             let dir = tempfile::tempdir().unwrap();
             let spill = std::sync::Arc::new(medzone::store::Spill::create_in(dir.path()).unwrap());
-            let spilled = medial::extract_tiled_spilled(&source, &domain, &spec, &tree, method, &NoProgress, None, Some(&spill)).unwrap();
+            let spilled = medial::extract_tiled_spilled(&source, &domain, &spec, Some(&tree), method, &NoProgress, None, Some(&spill)).unwrap();
             assert!(spilled.depth.blocks().is_none() && spill.len() > 0);
             assert_eq!((&spilled.marked, &spilled.sheet), (&tiled.marked, &tiled.sheet), "{input}: spilled marks");
             for c in domain.iter() {
