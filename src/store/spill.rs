@@ -71,7 +71,7 @@ impl Spill {
     /// Appends the words `data`, compressed.
     pub fn put(&self, data: &[u32]) -> Result<SpillRef, StoreError> {
         let raw: &[u8] = bytemuck::cast_slice(data);
-        let frame = zstd::bulk::compress(raw, ZSTD_LEVEL).map_err(io_err(&self.path))?;
+        let frame = with_codec(|c| c.compress.compress(raw)).map_err(io_err(&self.path))?;
         let offset = {
             let mut end = self.end.lock().unwrap_or_else(|e| e.into_inner());
             let at = *end;
@@ -95,12 +95,34 @@ impl Spill {
         let corrupt = |what: &str| StoreError::Corrupt { what: what.into(), path: self.path.clone(), offset: r.offset };
         let mut frame = vec![0u8; r.len as usize];
         self.file.read_exact_at(&mut frame, r.offset).map_err(io_err(&self.path))?;
-        let raw = zstd::bulk::decompress(&frame, r.raw_len as usize).map_err(|_| corrupt("spill record does not decompress"))?;
+        let raw = with_codec(|c| c.decompress.decompress(&frame, r.raw_len as usize))
+            .map_err(|_| corrupt("spill record does not decompress"))?;
         if raw.len() as u64 != r.raw_len || raw.len() % 4 != 0 || xxh3_64(&raw) != r.checksum {
             return Err(corrupt("spill record fails its checksum"));
         }
         Ok(raw.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
     }
+}
+
+/// A thread's zstd contexts: creating one per record cost more than the
+/// decoding itself (thinning reads DF blocks of 628 bytes by the million).
+struct Codec {
+    compress: zstd::bulk::Compressor<'static>,
+    decompress: zstd::bulk::Decompressor<'static>,
+}
+
+/// Runs `f` with this thread's [`Codec`].
+fn with_codec<T>(f: impl FnOnce(&mut Codec) -> std::io::Result<T>) -> std::io::Result<T> {
+    thread_local! {
+        static CODEC: std::cell::RefCell<Option<Codec>> = const { std::cell::RefCell::new(None) };
+    }
+    CODEC.with(|cell| {
+        let mut slot = cell.borrow_mut();
+        if slot.is_none() {
+            *slot = Some(Codec { compress: zstd::bulk::Compressor::new(ZSTD_LEVEL)?, decompress: zstd::bulk::Decompressor::new()? });
+        }
+        f(slot.as_mut().expect("codec just made"))
+    })
 }
 
 /// Words of one spilled leaf: its values (the mask stays in memory).
