@@ -116,6 +116,11 @@ pub fn kernel_widths(points: &[MaPoint], gamma: f64, mode: DfkerMode, regularize
     points.iter().map(|m| -tree.max_reach(m.pos)).collect()
 }
 
+/// `v` in the order `order` (consumed, so it is freed on return).
+fn permuted<T: Copy>(v: Vec<T>, order: &[u32]) -> Vec<T> {
+    order.iter().map(|&j| v[j as usize]).collect()
+}
+
 /// A k-d tree over weighted points answering max_m (w_m − |p − m|) exactly
 /// (best-first, pruned by each node's largest weight).
 pub struct BallTree {
@@ -189,9 +194,11 @@ impl BallTree {
                 stack.push(left + 1);
             }
         }
-        let pos = order.iter().map(|&j| pos[j as usize]).collect();
-        let weight = order.iter().map(|&j| weight[j as usize]).collect();
-        let sigma = order.iter().map(|&j| sigma[j as usize]).collect();
+        // One array at a time, each dropped once permuted: at 6·10⁶ points
+        // all three copied at once would add 240 MB to the peak.
+        let pos = permuted(pos, &order);
+        let weight = permuted(weight, &order);
+        let sigma = permuted(sigma, &order);
         BallTree { pos, weight, sigma, nodes }
     }
 
