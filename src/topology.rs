@@ -65,16 +65,36 @@ pub fn euler_characteristic(set: &VoxelSet) -> i64 {
         return 0;
     }
     // Every lattice point of a dilation lies in a block whose 2×2×2 lower
-    // neighbourhood holds a block of the set.
-    let mut out: Vec<Coord> = Vec::with_capacity(blocks.len() * 8);
-    for o in &blocks.origins {
-        for d in 0..8 {
-            out.push([o[0] + LEAF_DIM * (d >> 2 & 1), o[1] + LEAF_DIM * (d >> 1 & 1), o[2] + LEAF_DIM * (d & 1)]);
+    // neighbourhood holds a block of the set. The output blocks are taken
+    // one x slab at a time (origins ascend x first): slab x gathers the
+    // candidates of the set's slabs x and x − 8, so only one slab's list is
+    // held (all at once: 96 bytes per block, 190 MB at 2·10⁶ blocks).
+    let mut slabs: Vec<(i32, std::ops::Range<usize>)> = Vec::new();
+    for (i, o) in blocks.origins.iter().enumerate() {
+        match slabs.last_mut() {
+            Some((x, r)) if *x == o[0] => r.end = i + 1,
+            _ => slabs.push((o[0], i..i + 1)),
         }
     }
-    out.sort_unstable();
-    out.dedup();
-    out.par_iter().map(|&o| euler_block(&blocks, o)).sum()
+    let slab = |x: i32| slabs.binary_search_by_key(&x, |s| s.0).ok().map_or(0..0, |k| slabs[k].1.clone());
+    let mut xs: Vec<i32> = slabs.iter().flat_map(|s| [s.0, s.0 + LEAF_DIM]).collect();
+    xs.sort_unstable();
+    xs.dedup();
+    let mut chi = 0;
+    for x in xs {
+        let mut out: Vec<Coord> = Vec::new();
+        for r in [slab(x), slab(x - LEAF_DIM)] {
+            for o in &blocks.origins[r] {
+                for d in 0..4 {
+                    out.push([x, o[1] + LEAF_DIM * (d >> 1 & 1), o[2] + LEAF_DIM * (d & 1)]);
+                }
+            }
+        }
+        out.sort_unstable();
+        out.dedup();
+        chi += out.par_iter().map(|&o| euler_block(&blocks, o)).sum::<i64>();
+    }
+    chi
 }
 
 /// Number of 26-connected components of `set`.
@@ -794,6 +814,11 @@ mod tests {
         let s: VoxelSet = [[1, 0, 0]].into_iter().collect();
         assert_eq!(check_all(&s), b(1, 0, 0));
         assert_eq!(format!("{}", betti(&s)), "(1, 0, 0)");
+        // Voxels whose x slabs are apart, adjacent, and on either side of a
+        // block face (the Euler pass goes one x slab at a time).
+        let s: VoxelSet = [[-1, 3, 3], [0, 3, 3], [7, 0, 0], [8, 0, 0], [40, 5, 5], [-30, 0, 9]].into_iter().collect();
+        assert_eq!(check_all(&s), b(4, 0, 0));
+        assert_eq!(euler_characteristic(&s), 4);
     }
 
     #[test]
