@@ -693,6 +693,8 @@ struct ScratchReport {
     level_set: u64,
     /// The largest zone's level set (each goes when its file is written).
     largest_zone: u64,
+    /// The `ma` grid (kept to the end, written into every file).
+    ma: u64,
 }
 
 /// What the stage cache did in a run.
@@ -831,7 +833,7 @@ fn write_zone_file(
     h: f64,
     z: pipeline::ZoneResult,
     df: TreeRef<'_>,
-    ma: &Tree,
+    ma: TreeRef<'_>,
     meta: Vec<(String, MetaValue)>,
     codec_: Codec,
 ) -> Result<()> {
@@ -842,7 +844,7 @@ fn write_zone_file(
     let mut views = vec![
         view("mz", GridClass::LevelSet, z.level_set.as_ref()),
         view("df", GridClass::LevelSet, df),
-        view("ma", GridClass::Unknown, TreeRef::Memory(ma)),
+        view("ma", GridClass::Unknown, ma),
     ];
     if let Some(k) = &z.kernel {
         views.push(view("mz_kernel", GridClass::FogVolume, TreeRef::Memory(k)));
@@ -904,7 +906,13 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
     let mut base_meta = source.metadata();
     base_meta.push(("medzone_half_width".into(), MetaValue::Double(c.half_width)));
     let h = spec.voxel_size;
-    let ma_grid = pipeline::ma_tree(&prep);
+    // The `ma` grid goes to its own scratch file: its leaves (8³ each,
+    // mostly empty around a thin axis) would sit in memory through every
+    // zone.
+    let ma_spill = Arc::new(Spill::create_in(&out_dir).with_context(|| format!("creating a scratch file in {}", out_dir.display()))?);
+    let mut ma_grid = TreeData::Memory(pipeline::ma_tree(&prep));
+    ma_grid.spill(&ma_spill).with_context(|| format!("writing the medial axis to the scratch file {}", ma_spill.path().display()))?;
+    medzone::memory::release_free();
     let mut zones = Vec::new();
     let mut stage_seconds: std::collections::BTreeMap<String, f64> = prep.timings.iter().cloned().collect();
     let mut stage_peak_rss_bytes: std::collections::BTreeMap<String, u64> = prep.stage_peaks.iter().cloned().collect();
@@ -937,7 +945,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         let tw = Instant::now();
         let mut meta = base_meta.clone();
         meta.extend(zone_metadata(&cfg, g));
-        write_zone_file(&path, h, z, prep.level_set.as_ref(), &ma_grid, meta, codec(c.codec))?;
+        write_zone_file(&path, h, z, prep.level_set.as_ref(), ma_grid.as_ref(), meta, codec(c.codec))?;
         medzone::memory::release_free();
         if let Some(r) = &zone_records {
             r.store(g, &zone_params, &path, &summary).with_context(|| format!("recording {} in the cache", path.display()))?;
@@ -1003,6 +1011,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
                     TreeData::Memory(_) => 0,
                 },
                 largest_zone: zone_scratch,
+                ma: ma_spill.len(),
             },
             df_active_voxels: prep.sdf_stats.active_voxels,
             domain_voxels: prep.domain.len(),

@@ -443,9 +443,63 @@ pub struct DepthField {
 /// Where a [`DepthField`]'s blocks are.
 enum DepthBlocks {
     /// In memory, ascending by origin, with an index.
-    Memory { blocks: Vec<DepthBlock>, index: HashMap<Coord, usize> },
+    Memory { blocks: Vec<DepthBlock>, index: BlockIndex },
     /// In a scratch file, one record per block, read through a cache.
-    Spilled { spill: Arc<Spill>, index: HashMap<Coord, SpillRef>, cache: BlockCache, error: Mutex<Option<StoreError>> },
+    Spilled { spill: Arc<Spill>, refs: Vec<(Coord, SpillRef)>, index: BlockIndex, cache: BlockCache, error: Mutex<Option<StoreError>> },
+}
+
+/// Block origin → position in a list of blocks: a dense directory over the
+/// blocks' bounding box (4 bytes per 8³ of the box, and a lookup is index
+/// arithmetic, not a hash: thinning looks DF up once per queued voxel),
+/// or a hash map when the blocks fill less than an eighth of their box.
+enum BlockIndex {
+    Dense { lo: Coord, n: [usize; 3], slot: Vec<u32> },
+    Sparse(HashMap<Coord, usize>),
+}
+
+impl BlockIndex {
+    fn new(origins: &[Coord]) -> Self {
+        let b = LEAF_DIM;
+        let (Some(lo), Some(hi)) = (
+            origins.iter().copied().reduce(|a, c| [0, 1, 2].map(|k| a[k].min(c[k]))),
+            origins.iter().copied().reduce(|a, c| [0, 1, 2].map(|k| a[k].max(c[k]))),
+        ) else {
+            return BlockIndex::Sparse(HashMap::new());
+        };
+        let n = [0, 1, 2].map(|k| ((hi[k] - lo[k]) / b) as usize + 1);
+        let cells = n.iter().try_fold(1usize, |a, &v| a.checked_mul(v));
+        match cells {
+            Some(cells) if cells / 8 <= origins.len() && origins.len() < u32::MAX as usize => {
+                let mut slot = vec![u32::MAX; cells];
+                for (i, o) in origins.iter().enumerate() {
+                    let d = [0, 1, 2].map(|k| ((o[k] - lo[k]) / b) as usize);
+                    slot[(d[0] * n[1] + d[1]) * n[2] + d[2]] = i as u32;
+                }
+                BlockIndex::Dense { lo, n, slot }
+            }
+            _ => BlockIndex::Sparse(origins.iter().enumerate().map(|(i, o)| (*o, i)).collect()),
+        }
+    }
+
+    /// Position of the block at origin `o`.
+    #[inline]
+    fn get(&self, o: Coord) -> Option<usize> {
+        match self {
+            BlockIndex::Dense { lo, n, slot } => {
+                let mut at = 0;
+                for k in 0..3 {
+                    let d = o[k].checked_sub(lo[k])? / LEAF_DIM;
+                    if d < 0 || d as usize >= n[k] {
+                        return None;
+                    }
+                    at = at * n[k] + d as usize;
+                }
+                let s = slot[at];
+                (s != u32::MAX).then_some(s as usize)
+            }
+            BlockIndex::Sparse(map) => map.get(&o).copied(),
+        }
+    }
 }
 
 /// Slots of the direct-mapped block cache of a spilled [`DepthField`]: at
@@ -477,13 +531,13 @@ impl BlockCache {
 impl DepthField {
     fn new(mut blocks: Vec<DepthBlock>, voxel_size: f64) -> Self {
         blocks.sort_by_key(|b| b.origin);
-        let index = blocks.iter().enumerate().map(|(i, b)| (b.origin, i)).collect();
+        let index = BlockIndex::new(&blocks.iter().map(|b| b.origin).collect::<Vec<_>>());
         DepthField { voxel_size, blocks: DepthBlocks::Memory { blocks, index } }
     }
 
     fn spilled(refs: Vec<(Coord, SpillRef)>, spill: Arc<Spill>, voxel_size: f64) -> Self {
-        let index = refs.into_iter().collect();
-        DepthField { voxel_size, blocks: DepthBlocks::Spilled { spill, index, cache: BlockCache::new(), error: Mutex::new(None) } }
+        let index = BlockIndex::new(&refs.iter().map(|r| r.0).collect::<Vec<_>>());
+        DepthField { voxel_size, blocks: DepthBlocks::Spilled { spill, refs, index, cache: BlockCache::new(), error: Mutex::new(None) } }
     }
 
     /// The DF of a whole interior field.
@@ -509,11 +563,11 @@ impl DepthField {
         let n = leaf_offset(c);
         match &self.blocks {
             DepthBlocks::Memory { blocks, index } => {
-                let b = &blocks[*index.get(&o)?];
+                let b = &blocks[index.get(o)?];
                 b.inside.get(n).then(|| b.get(n, self.voxel_size))
             }
-            DepthBlocks::Spilled { spill, index, cache, error } => {
-                let r = index.get(&o)?;
+            DepthBlocks::Spilled { spill, refs, index, cache, error } => {
+                let r = &refs[index.get(o)?].1;
                 let mut slot = cache.slots[BlockCache::slot(o)].lock().unwrap_or_else(|e| e.into_inner());
                 if slot.as_ref().is_none_or(|b| b.origin != o) {
                     match spill.get(r) {
@@ -953,7 +1007,10 @@ pub fn thin(
             set = crate::thinning::erode_shallow(&set, &|c| df(c) / h, rim as f32).0;
         }
     }
-    let mut points: Vec<MaPoint> = set.iter().map(|c| MaPoint { coord: c, pos: spec.world(c), df: df(c) as f64 }).collect();
+    // Sized once: collecting by doubling could leave twice the capacity,
+    // and these points live through every zone.
+    let mut points: Vec<MaPoint> = Vec::with_capacity(set.len() as usize);
+    points.extend(set.iter().map(|c| MaPoint { coord: c, pos: spec.world(c), df: df(c) as f64 }));
     // Ascending by voxel, as `extract` gives them (the set iterates by block).
     points.sort_by_key(|m| m.coord);
     points
@@ -1156,7 +1213,7 @@ mod tests {
         }
         let fresh = DepthField::spilled(
             match &disk.blocks {
-                DepthBlocks::Spilled { index, .. } => index.iter().map(|(o, r)| (*o, *r)).collect(),
+                DepthBlocks::Spilled { refs, .. } => refs.clone(),
                 DepthBlocks::Memory { .. } => unreachable!(),
             },
             spill,
