@@ -133,8 +133,8 @@ pub fn prepare(
 /// a cache; the file goes with [`Prepared::release_depth`]) and moving the
 /// level set's leaves to another once Ω is extracted (or, for a rule that
 /// reads the level set, once the medial stage is done): so neither is ever
-/// whole in memory for thinning and the zones. Fails only when creating, writing or reading a scratch file
-/// fails.
+/// whole in memory for thinning and the zones. Fails only when creating,
+/// writing or reading a scratch file fails.
 #[allow(clippy::too_many_arguments)]
 pub fn prepare_resumable(
     source: &Source,

@@ -761,10 +761,13 @@ impl Grid {
     #[inline]
     fn set(&self, l: Layer, i: usize, on: bool) {
         let (p, b) = self.page_of(i);
-        if self.page(p).is_none() && (self.word(l, p, b / 64) >> (b % 64) & 1 == 1) == on {
-            return;
-        }
-        let w = &self.live(p).bits[l as usize][b / 64];
+        let page = match self.page(p) {
+            Some(page) => page,
+            // An unallocated page reads all ones in `X` when full, else zeros.
+            None if (l == Layer::X && self.full[p].load(Relaxed)) == on => return,
+            None => self.live(p),
+        };
+        let w = &page.bits[l as usize][b / 64];
         if on {
             w.fetch_or(1 << (b % 64), Relaxed);
         } else {
