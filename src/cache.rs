@@ -36,7 +36,6 @@ use xxhash_rust::xxh3::xxh3_64;
 
 use crate::distance::SdfStats;
 use crate::medial::MaPoint;
-use crate::distance::GridSpec;
 use crate::store::{io_err, StoreError, TileStore};
 use crate::store::TreeRef;
 use crate::topology::Betti;
@@ -221,19 +220,19 @@ impl StageCache {
     }
 
     /// Reads the entry, checking every tile.
-    pub fn load(&self, spec: &GridSpec) -> Lookup {
+    pub fn load(&self) -> Lookup {
         let dir = self.dir();
         if !dir.join("index.mzi").exists() {
             return Lookup::Miss;
         }
-        match self.read(&dir, spec) {
+        match self.read(&dir) {
             Ok(Some(c)) => Lookup::Hit(Box::new(c)),
             Ok(None) => Lookup::Miss,
             Err(e) => Lookup::Corrupt(e.to_string()),
         }
     }
 
-    fn read(&self, dir: &Path, spec: &GridSpec) -> Result<Option<Cached>, StoreError> {
+    fn read(&self, dir: &Path) -> Result<Option<Cached>, StoreError> {
         let store = TileStore::open(dir)?;
         let Some(meta) = store.get::<u8>(KIND_META, [0; 3])? else {
             return Err(corrupt("cache entry without its figures"));
@@ -254,7 +253,7 @@ impl StageCache {
                 if align(coord, MA_CELL) != cell {
                     return Err(corrupt(format!("MA cell {cell:?} holds voxel {coord:?}")));
                 }
-                ma.push(MaPoint { coord, pos: spec.world(coord), df: f32::from_bits(p[3]) as f64 });
+                ma.push(MaPoint { coord, df: f32::from_bits(p[3]) });
             }
         }
         if ma.len() != meta.ma_points {
@@ -300,7 +299,7 @@ impl StageCache {
             let mut cells: std::collections::BTreeMap<Coord, Vec<u32>> = Default::default();
             for m in ma {
                 let w = cells.entry(align(m.coord, MA_CELL)).or_default();
-                w.extend([m.coord[0] as u32, m.coord[1] as u32, m.coord[2] as u32, (m.df as f32).to_bits()]);
+                w.extend([m.coord[0] as u32, m.coord[1] as u32, m.coord[2] as u32, m.df.to_bits()]);
             }
             for (cell, words) in &cells {
                 store.put(KIND_MA, *cell, words)?;
@@ -540,11 +539,6 @@ fn read_tree(store: &TileStore, background: f32) -> Result<Tree, StoreError> {
 mod tests {
     use super::*;
 
-    fn spec() -> GridSpec {
-        let b = crate::geom::Aabb { min: glam::DVec3::splat(-1.0), max: glam::DVec3::splat(1.0) };
-        GridSpec::with_resolution(b, 40, 4)
-    }
-
     fn sample_tree() -> Tree {
         let mut leaves = Vec::new();
         for (i, o) in [[0, 0, 0], [8, 0, 0], [-8, 16, 120], [128, 0, -8]].into_iter().enumerate() {
@@ -573,10 +567,9 @@ mod tests {
     }
 
     fn ma() -> Vec<MaPoint> {
-        let s = spec();
         [[0, 0, 0], [70, -3, 2], [-65, 1, 1], [1, 2, 3]]
             .into_iter()
-            .map(|c| MaPoint { coord: c, pos: s.world(c), df: c[0] as f64 * 0.125 + 2.0 })
+            .map(|c| MaPoint { coord: c, df: c[0] as f32 * 0.125 + 2.0 })
             .collect()
     }
 
@@ -590,13 +583,13 @@ mod tests {
     fn entry_round_trips_exactly() {
         let dir = tempfile::tempdir().unwrap();
         let cache = StageCache::new(dir.path(), key("a"));
-        assert!(matches!(cache.load(&spec()), Lookup::Miss));
+        assert!(matches!(cache.load(), Lookup::Miss));
         let tree = sample_tree();
         let betti = Betti { b0: 1, b1: 2, b2: 0 };
         let stats = SdfStats { tiles: 3, leaves: 4, active_voxels: 5, evaluations: 6, sign_queries: 7 };
         let mut points = ma();
         cache.save(TreeRef::Memory(&tree), stats, betti, 42, &points, &[("distance".into(), 1.5)]).unwrap();
-        let Lookup::Hit(c) = cache.load(&spec()) else { panic!("no hit") };
+        let Lookup::Hit(c) = cache.load() else { panic!("no hit") };
         assert_eq!(c.level_set.uppers, tree.uppers);
         assert_eq!(c.level_set.root_tiles, tree.root_tiles);
         assert_eq!(c.level_set.background, tree.background);
@@ -605,7 +598,7 @@ mod tests {
         assert_eq!((c.sdf_stats, c.domain_betti, c.marked_voxels), (stats, betti, 42));
         assert_eq!(c.timings, vec![("distance".to_string(), 1.5)]);
         // Another key is another entry.
-        assert!(matches!(StageCache::new(dir.path(), key("b")).load(&spec()), Lookup::Miss));
+        assert!(matches!(StageCache::new(dir.path(), key("b")).load(), Lookup::Miss));
     }
 
     #[test]
@@ -626,13 +619,13 @@ mod tests {
                 let mut bad = good.clone();
                 bad[at] ^= 0x10;
                 std::fs::write(&seg, &bad).unwrap();
-                assert!(matches!(cache.load(&spec()), Lookup::Corrupt(_)), "byte {at} of {}", seg.display());
+                assert!(matches!(cache.load(), Lookup::Corrupt(_)), "byte {at} of {}", seg.display());
             }
             std::fs::write(&seg, &good).unwrap();
         }
-        assert!(matches!(cache.load(&spec()), Lookup::Hit(_)));
+        assert!(matches!(cache.load(), Lookup::Hit(_)));
         cache.remove().unwrap();
-        assert!(matches!(cache.load(&spec()), Lookup::Miss));
+        assert!(matches!(cache.load(), Lookup::Miss));
     }
 
     #[test]
@@ -642,9 +635,9 @@ mod tests {
         let partial = dir.path().join(format!("{}.partial-1", cache.key().hash()));
         std::fs::create_dir_all(&partial).unwrap();
         std::fs::write(partial.join("seg-000001.mzs"), b"half a tile").unwrap();
-        assert!(matches!(cache.load(&spec()), Lookup::Miss));
+        assert!(matches!(cache.load(), Lookup::Miss));
         cache.save(TreeRef::Memory(&sample_tree()), SdfStats::default(), Betti { b0: 1, b1: 0, b2: 0 }, 1, &ma(), &[]).unwrap();
         assert!(!partial.exists());
-        assert!(matches!(cache.load(&spec()), Lookup::Hit(_)));
+        assert!(matches!(cache.load(), Lookup::Hit(_)));
     }
 }

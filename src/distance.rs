@@ -103,7 +103,7 @@ impl GridSpec {
     /// World position of voxel `c`.
     #[inline]
     pub fn world(&self, c: Coord) -> DVec3 {
-        DVec3::new(c[0] as f64, c[1] as f64, c[2] as f64) * self.voxel_size
+        lattice_point(c, self.voxel_size)
     }
 
     /// Origins of the lower-node tiles (128³) that overlap the domain, in
@@ -126,6 +126,13 @@ impl GridSpec {
     pub fn voxel_count(&self) -> u64 {
         (0..3).map(|a| (self.max[a] - self.min[a] + 1) as u64).product()
     }
+}
+
+/// Voxel `c` of a lattice with spacing `h` in world coordinates, `c · h`:
+/// the one place this is computed, so every stage gets the same bits.
+#[inline]
+pub fn lattice_point(c: Coord, h: f64) -> DVec3 {
+    DVec3::new(c[0] as f64, c[1] as f64, c[2] as f64) * h
 }
 
 /// Figures from one distance computation.

@@ -762,7 +762,7 @@ fn prepare_cached(
     };
     let entry = cache.dir().display().to_string();
     let t = Instant::now();
-    let rejected = match cache.load(&spec) {
+    let rejected = match cache.load() {
         medzone::cache::Lookup::Hit(cached) => {
             let mut prep = pipeline::Prepared::from_cached(*cached, spec, c.half_width, t.elapsed().as_secs_f64());
             let spill = Arc::new(Spill::create_in(scratch).with_context(spill_context)?);
@@ -974,12 +974,12 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         let extra: Vec<(String, Vec<f64>)> = gammas
             .iter()
             .enumerate()
-            .map(|(i, &g)| (format!("dfker_{}", i + 1), medzone::zone::kernel_widths(&prep.ma, g, cfg.dfker, cfg.regularize)))
+            .map(|(i, &g)| (format!("dfker_{}", i + 1), medzone::zone::kernel_widths(&prep.ma, prep.spec.voxel_size, g, cfg.dfker, cfg.regularize)))
             .collect();
         let mut comments = vec![format!("medzone {} medial axis of {}", env!("CARGO_PKG_VERSION"), source.label())];
         comments.push(format!("voxel_size {}", spec.voxel_size));
         comments.extend(gammas.iter().enumerate().map(|(i, g)| format!("dfker_{} gamma {g}", i + 1)));
-        medzone::medial::write_ply(ply, &prep.ma, &extra, &comments).with_context(|| format!("writing {}", ply.display()))?;
+        medzone::medial::write_ply(ply, &prep.ma, prep.spec.voxel_size, &extra, &comments).with_context(|| format!("writing {}", ply.display()))?;
         ui.say(format!("wrote {}: {} medial-axis points", ply.display(), prep.ma.len()));
     }
     stage_seconds.insert("zones".into(), zone_secs);
@@ -1019,7 +1019,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
             ma_points: prep.ma.len(),
             ma_accuracy: match (&source, cfg.ma) {
                 (Source::Builtin { name, .. }, MaMethod::Feature { lambda, .. }) => {
-                    medzone::reference::accuracy(name, &prep.ma, spec.voxel_size, lambda)
+                    medzone::reference::accuracy(name, &prep.ma_positions(), spec.voxel_size, lambda)
                 }
                 _ => None,
             },

@@ -229,15 +229,24 @@ impl MaMethod {
     }
 }
 
-/// A medial-axis point: a voxel centre and DF there.
+/// A medial-axis point: a voxel centre and DF there (16 bytes: millions of
+/// them live through every zone).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MaPoint {
     /// The voxel.
     pub coord: Coord,
-    /// Its world position.
-    pub pos: DVec3,
-    /// DF (distance to the boundary) at the voxel.
-    pub df: f64,
+    /// DF (distance to the boundary) at the voxel, as the medial stage
+    /// computes it (f32, like the `df` grid).
+    pub df: f32,
+}
+
+impl MaPoint {
+    /// The voxel's world position on a lattice of spacing `voxel_size`
+    /// (the same bits as [`GridSpec::world`]).
+    #[inline]
+    pub fn pos(&self, voxel_size: f64) -> DVec3 {
+        crate::distance::lattice_point(self.coord, voxel_size)
+    }
 }
 
 const FACE: [Coord; 6] = [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]];
@@ -273,7 +282,7 @@ pub fn extract(field: &InteriorField, level_set: &Tree, method: MaMethod) -> Vec
         .flatten()
         .map(|c| {
             let (df, _) = field.get(c).expect("marked voxel lies in the domain");
-            MaPoint { coord: c, pos: field.spec.world(c), df: df as f64 }
+            MaPoint { coord: c, df }
         })
         .collect();
     pts.sort_by(|a, b| a.coord.cmp(&b.coord));
@@ -666,7 +675,7 @@ fn part_words(p: &Part) -> Vec<u32> {
     w.push(p.1.len() as u32);
     for m in &p.1 {
         w.extend(m.coord.iter().map(|v| *v as u32));
-        w.push((m.df as f32).to_bits());
+        w.push(m.df.to_bits());
     }
     w.push(p.2.len() as u32);
     for (o, b) in &p.2 {
@@ -677,7 +686,7 @@ fn part_words(p: &Part) -> Vec<u32> {
 }
 
 /// The inverse of [`part_words`]; `None` when the words do not parse.
-fn words_part(w: &[u32], spec: &GridSpec) -> Option<Part> {
+fn words_part(w: &[u32]) -> Option<Part> {
     let mut i = 0;
     let mut take = |n: usize| -> Option<&[u32]> {
         let s = w.get(i..i + n)?;
@@ -695,7 +704,7 @@ fn words_part(w: &[u32], spec: &GridSpec) -> Option<Part> {
     for _ in 0..nm {
         let p = take(4)?;
         let c = coord(p);
-        marked.push(MaPoint { coord: c, pos: spec.world(c), df: f32::from_bits(p[3]) as f64 });
+        marked.push(MaPoint { coord: c, df: f32::from_bits(p[3]) });
     }
     let ns = take(1)?[0] as usize;
     let mut sheet = Vec::with_capacity(ns.min(1 << 16));
@@ -768,7 +777,7 @@ pub fn extract_tiled_spilled(
     let parts: Vec<(Depths, Vec<MaPoint>, Vec<(Coord, BitMask<8>)>)> = tiles
         .par_iter()
         .map(|&t| {
-            if let Some(part) = checkpoint.and_then(|k| k.load(t)).and_then(|w| words_part(&w, spec)) {
+            if let Some(part) = checkpoint.and_then(|k| k.load(t)).and_then(|w| words_part(&w)) {
                 resumed.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                 progress.inc(1);
                 return keep(part);
@@ -792,7 +801,7 @@ pub fn extract_tiled_spilled(
                             let (d, cp) = local.get(c).expect("tile voxel of Ω");
                             df[n] = d;
                             if is_medial(&get, spec, level_set, method, c, d, cp) {
-                                marked.push(MaPoint { coord: c, pos: spec.world(c), df: d as f64 });
+                                marked.push(MaPoint { coord: c, df: d });
                             }
                             if sheet_at(&get, spec.voxel_size, lambda, c) {
                                 sheet_bits.set(n, true);
@@ -981,7 +990,7 @@ pub fn thin(
     };
     let anchors = voxel_set(&marked);
     // Exact DF of the survivors: the marked points carry theirs.
-    let mut df_of: HashMap<Coord, f32> = marked.iter().map(|m| (m.coord, m.df as f32)).collect();
+    let mut df_of: HashMap<Coord, f32> = marked.iter().map(|m| (m.coord, m.df)).collect();
     drop(marked);
     let order = |c: Coord| depth.get(c).unwrap_or(0.0);
     let step = 0.25 * spec.voxel_size as f32;
@@ -1010,7 +1019,7 @@ pub fn thin(
     // Sized once: collecting by doubling could leave twice the capacity,
     // and these points live through every zone.
     let mut points: Vec<MaPoint> = Vec::with_capacity(set.len() as usize);
-    points.extend(set.iter().map(|c| MaPoint { coord: c, pos: spec.world(c), df: df(c) as f64 }));
+    points.extend(set.iter().map(|c| MaPoint { coord: c, df: df(c) }));
     // Ascending by voxel, as `extract` gives them (the set iterates by block).
     points.sort_by_key(|m| m.coord);
     points
@@ -1106,6 +1115,7 @@ pub fn voxel_set(points: &[MaPoint]) -> VoxelSet {
 pub fn write_ply(
     path: &std::path::Path,
     points: &[MaPoint],
+    voxel_size: f64,
     extra: &[(String, Vec<f64>)],
     comments: &[String],
 ) -> std::io::Result<()> {
@@ -1127,7 +1137,8 @@ pub fn write_ply(
         let mut w = std::io::BufWriter::new(std::fs::File::create(&tmp)?);
         w.write_all(header.as_bytes())?;
         for (i, m) in points.iter().enumerate() {
-            let mut row = vec![m.pos.x as f32, m.pos.y as f32, m.pos.z as f32, m.df as f32, m.df as f32];
+            let p = m.pos(voxel_size);
+            let mut row = vec![p.x as f32, p.y as f32, p.z as f32, m.df, m.df];
             row.extend(extra.iter().map(|e| e.1[i] as f32));
             for v in row {
                 w.write_all(&v.to_le_bytes())?;

@@ -17,7 +17,7 @@ use crate::store::{Spill, StoreError, TreeData};
 use crate::topology::{self, Betti};
 use crate::tree::{leaf_offset, Leaf, Tree, LEAF_VOXELS};
 use crate::voxelset::VoxelSet;
-use crate::zone::{self, BallTree, DfkerMode, SigmaRule};
+use crate::zone::{self, BallTree, DfkerMode, Lattice, SigmaRule};
 
 /// Parameters of the medial-axis and zone stages.
 #[derive(Clone, Debug)]
@@ -79,6 +79,11 @@ pub struct Prepared {
 }
 
 impl Prepared {
+    /// World positions of the MA voxels, in the order of [`Self::ma`].
+    pub fn ma_positions(&self) -> Vec<glam::DVec3> {
+        self.ma.iter().map(|m| m.pos(self.spec.voxel_size)).collect()
+    }
+
     /// Drops the per-voxel DF once the MA is final (the zones do not read
     /// it), which frees about 1.2 bytes per Ω voxel.
     pub fn release_depth(&mut self) {
@@ -260,20 +265,25 @@ pub struct ZoneSummary {
 /// lying exactly on ∂Ω into a ball of radius DF at γ = 1.
 pub const RADIUS_MARGIN_VOXELS: f64 = 1e-5;
 
-/// Ball radii R_m and Gaussian widths σ_m of the MA kernels for one γ.
+/// Ball radii R_m and Gaussian widths σ_m of the MA kernels for one γ; the
+/// widths only when the `mz_kernel` grid is asked for (`cfg.kernel_grid`),
+/// else an empty list.
 pub fn kernel_radii(prep: &Prepared, gamma: f64, cfg: &ZoneConfig) -> (Vec<f64>, Vec<f64>) {
     let margin = RADIUS_MARGIN_VOXELS * prep.spec.voxel_size;
-    let widths = zone::kernel_widths(&prep.ma, gamma, cfg.dfker, cfg.regularize);
-    let radii = widths.iter().map(|w| (cfg.sigma_rule.radius(*w, cfg.tau) - margin).max(0.0)).collect();
-    let sigma = widths.iter().map(|w| cfg.sigma_rule.sigma(*w, cfg.tau)).collect();
-    (radii, sigma)
+    let mut widths = zone::kernel_widths(&prep.ma, prep.spec.voxel_size, gamma, cfg.dfker, cfg.regularize);
+    let sigma = if cfg.kernel_grid { widths.iter().map(|w| cfg.sigma_rule.sigma(*w, cfg.tau)).collect() } else { Vec::new() };
+    // The radii replace the widths in place: one array of 8 bytes a point.
+    for w in &mut widths {
+        *w = (cfg.sigma_rule.radius(*w, cfg.tau) - margin).max(0.0);
+    }
+    (widths, sigma)
 }
 
 /// The kernel index of the MA for one γ and the largest ball radius.
-pub fn kernels(prep: &Prepared, gamma: f64, cfg: &ZoneConfig) -> (BallTree, f64) {
+pub fn kernels(prep: &Prepared, gamma: f64, cfg: &ZoneConfig) -> (BallTree<Lattice>, f64) {
     let (radii, sigma) = kernel_radii(prep, gamma, cfg);
     let max_radius = radii.iter().copied().fold(0.0, f64::max);
-    (BallTree::with_sigma(prep.ma.iter().map(|m| m.pos).collect(), radii, sigma), max_radius)
+    (BallTree::with_sigma(Lattice::of(&prep.ma, prep.spec.voxel_size), radii, sigma), max_radius)
 }
 
 /// The medial zone for `gamma`, repaired and checked, in memory.
@@ -347,12 +357,12 @@ pub fn zone_spilled(
 
 /// `ma` grid: active voxels on the MA, value DF there (background 0).
 pub fn ma_tree(prep: &Prepared) -> Tree {
-    leaves_from(prep.ma.iter().map(|m| (m.coord, m.df as f32)))
+    leaves_from(prep.ma.iter().map(|m| (m.coord, m.df)))
 }
 
 /// `mz_kernel` grid: max_m G_m(p) on the voxels of Ω (fog volume, active
 /// where it is above 10⁻⁶).
-pub fn kernel_fog(balls: &BallTree, prep: &Prepared) -> Tree {
+pub fn kernel_fog(balls: &BallTree<Lattice>, prep: &Prepared) -> Tree {
     use rayon::prelude::*;
     let blocks: Vec<_> = prep.domain.blocks().map(|(o, b)| (*o, b.clone())).collect();
     let leaves: Vec<Leaf> = blocks

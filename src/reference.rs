@@ -59,7 +59,6 @@ use glam::DVec3;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::medial::MaPoint;
 use crate::zone::BallTree;
 
 /// A sample of a true MA: position, depth (distance to the boundary) and
@@ -299,14 +298,14 @@ pub const SAMPLES_PER_VOXEL: f64 = 4.0;
 /// conservative). `covered` leaves out the samples where the feature rule
 /// removes the MA by design (see the module docs: nearest boundary points
 /// less than λ·h apart) and those within one voxel of the boundary.
-pub fn accuracy(name: &str, ma: &[MaPoint], voxel_size: f64, lambda_voxels: f64) -> Option<MaAccuracy> {
+pub fn accuracy(name: &str, ma: &[DVec3], voxel_size: f64, lambda_voxels: f64) -> Option<MaAccuracy> {
     let h = voxel_size;
     assert!(h > 0.0 && h.is_finite(), "voxel size must be positive");
     let samples = samples(name, h / SAMPLES_PER_VOXEL)?;
     let sample_grid = PointGrid::new(samples.iter().map(|s| s.pos).collect(), h);
-    let dist = sample_grid.nearest_all(&ma.iter().map(|m| m.pos).collect::<Vec<_>>());
+    let dist = sample_grid.nearest_all(ma);
     let within = dist.iter().filter(|&&d| d <= h).count() as u64;
-    let ma_grid = PointGrid::new(ma.iter().map(|m| m.pos).collect(), 1.5 * h);
+    let ma_grid = PointGrid::new(ma.to_vec(), 1.5 * h);
     let lambda = lambda_voxels * h;
     let considered: Vec<&Sample> = samples.iter().filter(|s| s.df >= h && s.spread >= lambda).collect();
     let gap = ma_grid.nearest_all(&considered.iter().map(|s| s.pos).collect::<Vec<_>>());
@@ -595,8 +594,7 @@ mod tests {
     fn accuracy_of_the_true_axis_is_perfect_and_of_a_shifted_one_is_not() {
         let h = 0.02;
         for name in KNOWN {
-            let ma: Vec<MaPoint> =
-                samples(name, h).unwrap().iter().map(|s| MaPoint { coord: [0, 0, 0], pos: s.pos, df: s.df }).collect();
+            let ma: Vec<DVec3> = samples(name, h).unwrap().iter().map(|s| s.pos).collect();
             let a = accuracy(name, &ma, h, 2.0).unwrap();
             assert_eq!(a.within_one_voxel, 1.0, "{name}");
             assert_eq!(a.covered, 1.0, "{name}");
@@ -606,8 +604,7 @@ mod tests {
                 a.samples_considered + a.samples_pruned,
                 samples(name, h / SAMPLES_PER_VOXEL).unwrap().len() as u64
             );
-            let shifted: Vec<MaPoint> =
-                ma.iter().map(|m| MaPoint { pos: m.pos + DVec3::splat(2.0 * h), ..*m }).collect();
+            let shifted: Vec<DVec3> = ma.iter().map(|m| *m + DVec3::splat(2.0 * h)).collect();
             let b = accuracy(name, &shifted, h, 2.0).unwrap();
             assert!(b.within_one_voxel < 1.0 && b.covered < 1.0, "{name}: {b:?}");
             if matches!(name, "torus" | "hollow-sphere" | "capsule") {

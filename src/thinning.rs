@@ -460,10 +460,9 @@ pub fn prune_spurs(set: &VoxelSet, df: &dyn Fn(Coord) -> f32, slack: f64) -> (Vo
     let mut out = set.clone();
     let mut stats = PruneStats::default();
     let voxels: Vec<Coord> = set.iter().collect();
-    let balls = crate::zone::BallTree::new(
-        voxels.iter().map(|c| glam::DVec3::new(c[0] as f64, c[1] as f64, c[2] as f64)).collect(),
-        voxels.iter().map(|&c| df(c) as f64).collect(),
-    );
+    // Coordinates in voxels: a lattice of spacing 1.
+    let weights = voxels.iter().map(|&c| df(c) as f64).collect();
+    let balls = crate::zone::BallTree::new(crate::zone::Lattice::new(voxels.clone(), 1.0), weights);
     let ends: Vec<Coord> = set
         .iter()
         .filter(|&c| {

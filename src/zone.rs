@@ -104,16 +104,17 @@ pub fn dfker(df: f64, max_df: f64, gamma: f64, mode: DfkerMode) -> f64 {
 /// Kernel widths of all MA points for one γ; with `regularize`, replaced by
 /// their largest 1-Lipschitz minorant over the points,
 /// r(m) = min over m' of (r(m') + |m − m'|) (the envelope condition |∇r| ≤ 1).
-pub fn kernel_widths(points: &[MaPoint], gamma: f64, mode: DfkerMode, regularize: bool) -> Vec<f64> {
-    let max_df = points.iter().map(|m| m.df).fold(0.0, f64::max);
-    let w: Vec<f64> = points.iter().map(|m| dfker(m.df, max_df, gamma, mode)).collect();
+/// `voxel_size` places the points' voxels in the world.
+pub fn kernel_widths(points: &[MaPoint], voxel_size: f64, gamma: f64, mode: DfkerMode, regularize: bool) -> Vec<f64> {
+    let max_df = points.iter().map(|m| m.df as f64).fold(0.0, f64::max);
+    let w: Vec<f64> = points.iter().map(|m| dfker(m.df as f64, max_df, gamma, mode)).collect();
     if !regularize {
         return w;
     }
     // min_m' (w' + |m − m'|) = −max_m' (−w' − |m − m'|).
     let neg: Vec<f64> = w.iter().map(|x| -x).collect();
-    let tree = BallTree::new(points.iter().map(|m| m.pos).collect(), neg);
-    points.iter().map(|m| -tree.max_reach(m.pos)).collect()
+    let tree = BallTree::new(Lattice::of(points, voxel_size), neg);
+    points.iter().map(|m| -tree.max_reach(m.pos(voxel_size))).collect()
 }
 
 /// `v` in the order `order` (consumed, so it is freed on return).
@@ -121,11 +122,73 @@ fn permuted<T: Copy>(v: Vec<T>, order: &[u32]) -> Vec<T> {
     order.iter().map(|&j| v[j as usize]).collect()
 }
 
+/// The centres a [`BallTree`] is built over: any points, or voxel centres
+/// stored as their lattice coordinates (12 bytes a point instead of 24).
+pub trait Points: Sync + Send {
+    /// Number of points.
+    fn len(&self) -> usize;
+    /// True when there are none.
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// Point `j` in world coordinates.
+    fn at(&self, j: usize) -> DVec3;
+    /// The points in the order `order`.
+    fn permute(self, order: &[u32]) -> Self;
+}
+
+impl Points for Vec<DVec3> {
+    fn len(&self) -> usize {
+        Vec::len(self)
+    }
+    #[inline]
+    fn at(&self, j: usize) -> DVec3 {
+        self[j]
+    }
+    fn permute(self, order: &[u32]) -> Self {
+        permuted(self, order)
+    }
+}
+
+/// Voxel centres: voxel `c` is the world point `c · voxel_size`, computed
+/// as [`GridSpec::world`] does, so a tree over a lattice answers exactly as
+/// one over the same points in f64.
+pub struct Lattice {
+    coords: Vec<Coord>,
+    voxel_size: f64,
+}
+
+impl Lattice {
+    /// The voxels `coords` of a lattice with spacing `voxel_size`.
+    pub fn new(coords: Vec<Coord>, voxel_size: f64) -> Self {
+        Lattice { coords, voxel_size }
+    }
+
+    /// The voxels of MA points.
+    pub fn of(points: &[MaPoint], voxel_size: f64) -> Self {
+        Self::new(points.iter().map(|m| m.coord).collect(), voxel_size)
+    }
+}
+
+impl Points for Lattice {
+    fn len(&self) -> usize {
+        self.coords.len()
+    }
+    #[inline]
+    fn at(&self, j: usize) -> DVec3 {
+        crate::distance::lattice_point(self.coords[j], self.voxel_size)
+    }
+    fn permute(self, order: &[u32]) -> Self {
+        Lattice { coords: permuted(self.coords, order), voxel_size: self.voxel_size }
+    }
+}
+
 /// A k-d tree over weighted points answering max_m (w_m − |p − m|) exactly
 /// (best-first, pruned by each node's largest weight).
-pub struct BallTree {
-    pos: Vec<DVec3>,
+pub struct BallTree<P: Points = Vec<DVec3>> {
+    pos: P,
     weight: Vec<f64>,
+    /// Empty when the tree was built without Gaussian widths.
     sigma: Vec<f64>,
     nodes: Vec<Node>,
 }
@@ -144,17 +207,18 @@ struct Node {
 
 const LEAF_SIZE: usize = 8;
 
-impl BallTree {
-    /// Builds the tree over `pos` with weights `weight` (ball radii).
-    pub fn new(pos: Vec<DVec3>, weight: Vec<f64>) -> Self {
-        let n = pos.len();
-        Self::with_sigma(pos, weight, vec![0.0; n])
+impl<P: Points> BallTree<P> {
+    /// Builds the tree over `pos` with weights `weight` (ball radii), without
+    /// Gaussian widths ([`Self::max_gaussian`] then panics).
+    pub fn new(pos: P, weight: Vec<f64>) -> Self {
+        Self::with_sigma(pos, weight, Vec::new())
     }
 
-    /// Builds the tree with Gaussian widths `sigma` too (for [`Self::max_gaussian`]).
-    pub fn with_sigma(pos: Vec<DVec3>, weight: Vec<f64>, sigma: Vec<f64>) -> Self {
+    /// Builds the tree with Gaussian widths `sigma` too (for
+    /// [`Self::max_gaussian`]); `sigma` may be empty, as for [`Self::new`].
+    pub fn with_sigma(pos: P, weight: Vec<f64>, sigma: Vec<f64>) -> Self {
         assert_eq!(pos.len(), weight.len());
-        assert_eq!(pos.len(), sigma.len());
+        assert!(sigma.is_empty() || pos.len() == sigma.len());
         let mut order: Vec<u32> = (0..pos.len() as u32).collect();
         let mut nodes = Vec::new();
         if !pos.is_empty() {
@@ -166,10 +230,13 @@ impl BallTree {
                 let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
                 let (mut mw, mut ms) = (f64::NEG_INFINITY, 0.0f64);
                 for &j in idx.iter() {
-                    lo = lo.min(pos[j as usize]);
-                    hi = hi.max(pos[j as usize]);
+                    let q = pos.at(j as usize);
+                    lo = lo.min(q);
+                    hi = hi.max(q);
                     mw = mw.max(weight[j as usize]);
-                    ms = ms.max(sigma[j as usize]);
+                    if let Some(&sj) = sigma.get(j as usize) {
+                        ms = ms.max(sj);
+                    }
                 }
                 nodes[i].lo = lo;
                 nodes[i].hi = hi;
@@ -183,7 +250,7 @@ impl BallTree {
                 let mid = (e - s) / 2;
                 // Ties broken by index so the tree is deterministic.
                 idx.select_nth_unstable_by(mid, |&a, &b| {
-                    pos[a as usize][axis].total_cmp(&pos[b as usize][axis]).then(a.cmp(&b))
+                    pos.at(a as usize)[axis].total_cmp(&pos.at(b as usize)[axis]).then(a.cmp(&b))
                 });
                 let left = nodes.len();
                 nodes[i].left = left as u32;
@@ -196,9 +263,9 @@ impl BallTree {
         }
         // One array at a time, each dropped once permuted: at 6·10⁶ points
         // all three copied at once would add 240 MB to the peak.
-        let pos = permuted(pos, &order);
+        let pos = pos.permute(&order);
         let weight = permuted(weight, &order);
-        let sigma = permuted(sigma, &order);
+        let sigma = if sigma.is_empty() { sigma } else { permuted(sigma, &order) };
         BallTree { pos, weight, sigma, nodes }
     }
 
@@ -228,19 +295,20 @@ impl BallTree {
         let (v, j) = self.best_first(
             f64::NEG_INFINITY,
             |n| n.max_w - Self::box_dist2(n, p).sqrt(),
-            |j| self.weight[j] - (p - self.pos[j]).length(),
+            |j| self.weight[j] - (p - self.pos.at(j)).length(),
         )?;
-        Some((v, self.pos[j], self.weight[j]))
+        Some((v, self.pos.at(j), self.weight[j]))
     }
 
     /// max_m exp(−|p − m|² / 2σ_m²) over the points (0 without points);
     /// points with σ = 0 count only at their own position.
     pub fn max_gaussian(&self, p: DVec3) -> f64 {
+        assert!(self.is_empty() || !self.sigma.is_empty(), "max_gaussian on a tree built without Gaussian widths");
         let gauss = |d2: f64, s: f64| if s > 0.0 { (-d2 / (2.0 * s * s)).exp() } else if d2 == 0.0 { 1.0 } else { 0.0 };
         self.best_first(
             0.0,
             |n| gauss(Self::box_dist2(n, p), n.max_sigma),
-            |j| gauss((p - self.pos[j]).length_squared(), self.sigma[j]),
+            |j| gauss((p - self.pos.at(j)).length_squared(), self.sigma[j]),
         )
         .map_or(0.0, |(v, _)| v)
     }
@@ -299,8 +367,9 @@ impl BallTree {
             }
             if n.end - n.start <= LEAF_SIZE as u32 || n.left == 0 {
                 for j in n.start as usize..n.end as usize {
-                    if self.weight[j] - (p - self.pos[j]).length() >= t {
-                        out.push((self.pos[j], self.weight[j]));
+                    let m = self.pos.at(j);
+                    if self.weight[j] - (p - m).length() >= t {
+                        out.push((m, self.weight[j]));
                     }
                 }
             } else {
@@ -313,7 +382,7 @@ impl BallTree {
 
     /// Brute-force max_m (w_m − |p − m|), the reference for tests.
     pub fn max_reach_brute(&self, p: DVec3) -> f64 {
-        self.pos.iter().zip(&self.weight).map(|(m, w)| w - (p - *m).length()).fold(f64::NEG_INFINITY, f64::max)
+        self.weight.iter().enumerate().map(|(j, w)| w - (p - self.pos.at(j)).length()).fold(f64::NEG_INFINITY, f64::max)
     }
 }
 
@@ -323,15 +392,15 @@ impl BallTree {
 /// [`inside_distance`]. Voxels on a ball's sphere (F = 0, G_m = τ) are in
 /// the zone: their value is −0, inside under the closed-set convention of
 /// [`crate::voxelset::VoxelSet::inside_of`].
-pub fn zone_level_set(kernels: &BallTree, spec: &GridSpec, half_width: f64, progress: &dyn Progress) -> (Tree, SdfStats) {
+pub fn zone_level_set<P: Points>(kernels: &BallTree<P>, spec: &GridSpec, half_width: f64, progress: &dyn Progress) -> (Tree, SdfStats) {
     field_sdf(&ZoneField { balls: kernels, band: half_width * spec.voxel_size }, spec, half_width, progress)
 }
 
 /// [`zone_level_set`] with each lower node's leaves written to `spill` as
 /// it is finished (the PMC per output tile, [`field_sdf_spilled`]); also
 /// gives the zone's voxels (value ≤ 0).
-pub fn zone_level_set_spilled(
-    kernels: &BallTree,
+pub fn zone_level_set_spilled<P: Points>(
+    kernels: &BallTree<P>,
     spec: &GridSpec,
     half_width: f64,
     progress: &dyn Progress,
@@ -462,7 +531,7 @@ pub trait BallSet {
     fn argmax_reach(&self, p: DVec3) -> Option<(f64, DVec3, f64)>;
 }
 
-impl BallSet for BallTree {
+impl<P: Points> BallSet for BallTree<P> {
     fn argmax_reach(&self, p: DVec3) -> Option<(f64, DVec3, f64)> {
         BallTree::argmax_reach(self, p)
     }
@@ -493,15 +562,15 @@ impl BallSet for BallList<'_> {
 /// Inside band voxels then get [`inside_distance`] from a local list: every
 /// ball that can cover a point within the band of the sub-block satisfies
 /// R_m − |c − m| > −(ρ + band), so that list answers all its queries exactly.
-struct ZoneField<'a> {
-    balls: &'a BallTree,
+struct ZoneField<'a, P: Points> {
+    balls: &'a BallTree<P>,
     band: f64,
 }
 
 /// Edge of the sub-blocks a leaf is evaluated by (a divisor of 8).
 const SUB_BLOCK: i32 = 4;
 
-impl Field for ZoneField<'_> {
+impl<P: Points> Field for ZoneField<'_, P> {
     fn value(&self, p: DVec3) -> f64 {
         -self.balls.max_reach(p)
     }
@@ -633,22 +702,25 @@ mod tests {
     #[test]
     fn lipschitz_minorant_matches_brute_force() {
         let mut s = Rng::new(5);
+        // Voxels of a fine lattice spread over a 5 × 5 square.
+        let h = 1e-3;
         let points: Vec<MaPoint> = (0..400)
-            .map(|i| {
-                let pos = DVec3::new(s.unit(), s.unit(), 0.0) * 5.0;
-                MaPoint { coord: [i, 0, 0], pos, df: s.unit() * 3.0 }
+            .map(|_| {
+                let c = [(s.unit() * 5000.0) as i32, (s.unit() * 5000.0) as i32, 0];
+                MaPoint { coord: c, df: (s.unit() * 3.0) as f32 }
             })
             .collect();
-        let raw = kernel_widths(&points, 0.8, DfkerMode::Linear, false);
-        let reg = kernel_widths(&points, 0.8, DfkerMode::Linear, true);
+        let raw = kernel_widths(&points, h, 0.8, DfkerMode::Linear, false);
+        let reg = kernel_widths(&points, h, 0.8, DfkerMode::Linear, true);
         for (i, m) in points.iter().enumerate() {
-            let brute = points.iter().zip(&raw).map(|(q, r)| r + (m.pos - q.pos).length()).fold(f64::INFINITY, f64::min);
+            let brute =
+                points.iter().zip(&raw).map(|(q, r)| r + (m.pos(h) - q.pos(h)).length()).fold(f64::INFINITY, f64::min);
             assert!((reg[i] - brute).abs() < 1e-12);
             assert!(reg[i] <= raw[i]);
         }
         for (i, a) in points.iter().enumerate() {
             for (j, b) in points.iter().enumerate() {
-                assert!(reg[i] - reg[j] <= (a.pos - b.pos).length() + 1e-12, "not 1-Lipschitz");
+                assert!(reg[i] - reg[j] <= (a.pos(h) - b.pos(h)).length() + 1e-12, "not 1-Lipschitz");
             }
         }
     }

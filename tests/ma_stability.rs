@@ -59,8 +59,8 @@ fn builtin_betti(name: &str) -> medzone::topology::Betti {
 /// max over `from` of the distance to the nearest point of `to`, in voxels.
 fn one_way(from: &[MaPoint], to: &[MaPoint], h: f64) -> f64 {
     // Zero-weight balls: max_reach = −(distance to the nearest centre).
-    let tree = BallTree::new(to.iter().map(|m| m.pos).collect(), vec![0.0; to.len()]);
-    from.iter().map(|m| -tree.max_reach(m.pos)).fold(0.0, f64::max) / h
+    let tree = BallTree::new(to.iter().map(|m| m.pos(h)).collect::<Vec<_>>(), vec![0.0; to.len()]);
+    from.iter().map(|m| -tree.max_reach(m.pos(h))).fold(0.0, f64::max) / h
 }
 
 /// Symmetric Hausdorff distance, in voxels.

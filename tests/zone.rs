@@ -117,7 +117,7 @@ fn check_exact(name: &str, prep: &Prepared, gamma: f64) {
         for y in lo[1]..=hi[1] {
             for z in lo[2]..=hi[2] {
                 let p = prep.spec.world([x, y, z]);
-                if prep.ma.iter().zip(&radii).any(|(m, r)| (p - m.pos).length() <= *r) {
+                if prep.ma.iter().zip(&radii).any(|(m, r)| (p - m.pos(prep.spec.voxel_size)).length() <= *r) {
                     brute.insert([x, y, z]);
                 }
             }
