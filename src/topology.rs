@@ -108,7 +108,7 @@ pub fn components(set: &VoxelSet) -> u64 {
     let mut total = 0u32;
     for l in &locals {
         offset.push(total);
-        total = total.checked_add(l.comps.len() as u32).expect("too many local components");
+        total = total.checked_add(l.n).expect("too many local components");
     }
     let mut uf = UnionFind::new(total as usize);
     for_pairs_in_chunks(blocks.len(), &mut uf, |i| {
@@ -191,7 +191,9 @@ pub fn cavity_sets(set: &VoxelSet) -> Vec<VoxelSet> {
         match c.cell_block[cell] {
             ABSENT => push(first, &full, &mut c, &mut out, &mut index),
             b => {
-                let comps = std::mem::take(&mut c.locals[b as usize].comps);
+                let l = &c.locals[b as usize];
+                let mask = set.block(origin).words.map(|w| !w);
+                let comps: Vec<Bits> = (0..l.n).map(|k| l.component(k, &mask)).collect();
                 for (k, m) in comps.iter().enumerate() {
                     push(first + k as u32, &BitMask { words: *m }, &mut c, &mut out, &mut index);
                 }
@@ -212,15 +214,16 @@ const Z0: u64 = 0x0101_0101_0101_0101;
 /// Bits with z = 7 in a slab word.
 const Z7: u64 = Z0 << 7;
 
-/// The non-empty blocks of a set, ascending by origin.
-struct Blocks {
+/// The non-empty blocks of a set, ascending by origin: the origins, and the
+/// bits borrowed from the set (20 bytes a block, not a 76-byte copy).
+struct Blocks<'a> {
     origins: Vec<Coord>,
-    bits: Vec<Bits>,
+    bits: Vec<&'a Bits>,
 }
 
-impl Blocks {
-    fn of(set: &VoxelSet) -> Self {
-        let (origins, bits) = set.blocks().filter(|(_, b)| !b.is_empty()).map(|(o, b)| (*o, b.words)).unzip();
+impl<'a> Blocks<'a> {
+    fn of(set: &'a VoxelSet) -> Self {
+        let (origins, bits) = set.blocks().filter(|(_, b)| !b.is_empty()).map(|(o, b)| (*o, &b.words)).unzip();
         Blocks { origins, bits }
     }
 
@@ -237,7 +240,7 @@ impl Blocks {
     }
 
     fn get(&self, o: Coord) -> Bits {
-        self.find(o).map_or([0; 8], |i| self.bits[i])
+        self.find(o).map_or([0; 8], |i| *self.bits[i])
     }
 }
 
@@ -369,52 +372,53 @@ fn euler_block(blocks: &Blocks, o: Coord) -> i64 {
 // ---------------------------------------------------------------------------
 // Local components and union–find.
 
-/// The connected components of one block's bits.
+/// The connected components of one block's bits: their number and, when
+/// there are several, a label per voxel. A block with one component (the
+/// common case: full blocks deep in a solid) allocates nothing.
 struct Local {
-    /// Component masks, in order of their lowest voxel.
-    comps: Vec<Bits>,
-    /// Component index per voxel; `None` when there is at most one component.
+    /// Number of components.
+    n: u32,
+    /// Component index per voxel, in order of the components' lowest
+    /// voxel; `None` when there is at most one component.
     labels: Option<Box<[u16; 512]>>,
 }
 
 impl Local {
     fn new(mask: &Bits, dilate: fn(&Bits) -> Bits) -> Self {
-        let mut comps = Vec::new();
         if mask.iter().all(|&w| w == u64::MAX) {
-            comps.push(*mask);
-        } else {
-            let mut rest = *mask;
-            while let Some(x) = rest.iter().position(|&w| w != 0) {
-                let mut cur = [0u64; 8];
-                cur[x] = rest[x] & rest[x].wrapping_neg();
-                loop {
-                    let mut next = dilate(&cur);
-                    for (n, r) in next.iter_mut().zip(&rest) {
-                        *n &= r;
-                    }
-                    if next == cur {
-                        break;
-                    }
-                    cur = next;
-                }
-                for (r, c) in rest.iter_mut().zip(&cur) {
-                    *r &= !c;
-                }
-                comps.push(cur);
-            }
+            return Local { n: 1, labels: None };
         }
-        let labels = (comps.len() > 1).then(|| {
-            let mut l = Box::new([0u16; 512]);
-            for (k, c) in comps.iter().enumerate() {
-                for (x, &w) in c.iter().enumerate() {
-                    for b in ones(w) {
-                        l[x * 64 + b] = k as u16;
-                    }
+        let mut rest = *mask;
+        let mut n = 0u32;
+        let mut labels: Option<Box<[u16; 512]>> = None;
+        while let Some(x) = rest.iter().position(|&w| w != 0) {
+            let mut cur = [0u64; 8];
+            cur[x] = rest[x] & rest[x].wrapping_neg();
+            loop {
+                let mut next = dilate(&cur);
+                for (n, r) in next.iter_mut().zip(&rest) {
+                    *n &= r;
+                }
+                if next == cur {
+                    break;
+                }
+                cur = next;
+            }
+            for (r, c) in rest.iter_mut().zip(&cur) {
+                *r &= !c;
+            }
+            if n == 0 && rest.iter().all(|&w| w == 0) {
+                return Local { n: 1, labels: None };
+            }
+            let l = labels.get_or_insert_with(|| Box::new([0u16; 512]));
+            for (x, &w) in cur.iter().enumerate() {
+                for b in ones(w) {
+                    l[x * 64 + b] = n as u16;
                 }
             }
-            l
-        });
-        Local { comps, labels }
+            n += 1;
+        }
+        Local { n, labels }
     }
 
     #[inline]
@@ -423,7 +427,25 @@ impl Local {
     }
 
     fn single(&self) -> bool {
-        self.comps.len() == 1
+        self.n == 1
+    }
+
+    /// The bits of component `k` of `mask` (the bits this was built from).
+    fn component(&self, k: u32, mask: &Bits) -> Bits {
+        match &self.labels {
+            None => *mask,
+            Some(l) => {
+                let mut out = [0u64; 8];
+                for (x, (o, &w)) in out.iter_mut().zip(mask).enumerate() {
+                    for b in ones(w) {
+                        if l[x * 64 + b] as u32 == k {
+                            *o |= 1 << b;
+                        }
+                    }
+                }
+                out
+            }
+        }
     }
 }
 
@@ -574,7 +596,7 @@ impl Complement {
         let mut total = 0u32;
         for &b in &cell_block {
             node_offset.push(total);
-            let n = if b == ABSENT { 1 } else { locals[b as usize].comps.len() as u32 };
+            let n = if b == ABSENT { 1 } else { locals[b as usize].n };
             total = total.checked_add(n).expect("too many complement components");
         }
         let outside = total;
@@ -611,7 +633,7 @@ impl Complement {
             b => {
                 let l = &self.locals[b as usize];
                 let s = !slab(&blocks.bits[b as usize], axis, side);
-                if s == 0 || l.comps.is_empty() {
+                if s == 0 || l.n == 0 {
                     return;
                 }
                 if l.single() {
