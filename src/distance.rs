@@ -651,6 +651,32 @@ fn index_range(b: &Aabb, h: f64) -> ([i32; 3], [i32; 3]) {
 
 /// Narrow-band level set of a mesh with half-width `half_width` voxels (≥ 1).
 pub fn mesh_sdf(md: &MeshDistance, spec: &GridSpec, half_width: f64, progress: &dyn Progress) -> (Tree, SdfStats) {
+    let background = (half_width * spec.voxel_size) as f32;
+    with_mesh_tiles(md, spec, half_width, |tile| assemble(spec, background, progress, "distance", tile))
+}
+
+/// [`mesh_sdf`] with every lower node's leaves written to `spill` as soon as
+/// the node is computed, and the voxels where it is ≤ 0, as
+/// [`field_sdf_spilled`] gives them.
+pub fn mesh_sdf_spilled(
+    md: &MeshDistance,
+    spec: &GridSpec,
+    half_width: f64,
+    progress: &dyn Progress,
+    spill: &Arc<Spill>,
+) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
+    let background = (half_width * spec.voxel_size) as f32;
+    with_mesh_tiles(md, spec, half_width, |tile| assemble_spilled(spec, background, progress, "distance", tile, spill))
+}
+
+/// Calls `run` with the per-tile work of [`mesh_sdf`]: the lower node at an
+/// origin, from the triangles binned to that tile.
+fn with_mesh_tiles<R>(
+    md: &MeshDistance,
+    spec: &GridSpec,
+    half_width: f64,
+    run: impl FnOnce(&(dyn Fn(Coord) -> (TileOut, SdfStats) + Sync)) -> R,
+) -> R {
     assert!(half_width >= 1.0, "half-width below one voxel");
     let h = spec.voxel_size;
     let band = half_width * h;
@@ -677,7 +703,7 @@ pub fn mesh_sdf(md: &MeshDistance, spec: &GridSpec, half_width: f64, progress: &
     let leaf_reach = 3.5 * 3f64.sqrt() * h;
     let inside_far = |c: Coord| md.inside_far(spec.world(c));
 
-    assemble(spec, background, progress, "distance", |origin| {
+    run(&|origin| {
         let mut stats = SdfStats::default();
         let Some(list) = per_tile.get(&origin) else {
             stats.sign_queries += 1;
@@ -830,9 +856,22 @@ pub fn field_sdf_spilled(
 ) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
     assert!(half_width >= 1.0, "half-width below one voxel");
     let background = (half_width * spec.voxel_size) as f32;
-    let tile = field_tile(field, spec, half_width);
+    assemble_spilled(spec, background, progress, "distance", field_tile(field, spec, half_width), spill)
+}
+
+/// [`assemble`], writing each lower node's leaves to `spill` as soon as
+/// `tile` has computed it; also gives the voxels where the tree is ≤ 0,
+/// taken from each node before it is spilled.
+fn assemble_spilled(
+    spec: &GridSpec,
+    background: f32,
+    progress: &dyn Progress,
+    stage: &str,
+    tile: impl Fn(Coord) -> (TileOut, SdfStats) + Sync,
+    spill: &Arc<Spill>,
+) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
     let tiles = spec.tiles();
-    progress.start("distance", tiles.len() as u64);
+    progress.start(stage, tiles.len() as u64);
     let outs: Vec<(Coord, SpilledOut, SdfStats)> = tiles
         .par_iter()
         .map(|&o| {

@@ -2,17 +2,20 @@
 //! `builtin:NAME` — into a [`Source`] that the distance stage can sample.
 
 use std::path::PathBuf;
+use std::sync::Arc;
 
 use crate::builtin::{self, BuiltinParams, Solid};
-use crate::distance::{field_sdf, mesh_sdf, FnField, GridSpec, MeshDistance, SdfStats, SignMode};
+use crate::distance::{field_sdf, field_sdf_spilled, mesh_sdf, mesh_sdf_spilled, FnField, GridSpec, MeshDistance, SdfStats, SignMode};
 use crate::error::Result;
 use crate::geom::Aabb;
 use glam::DVec3;
 use crate::medial::ClosestPoint;
 use crate::mesh::{self, LoadedMesh};
 use crate::progress::Progress;
+use crate::store::{Spill, SpilledTree, StoreError};
 use crate::tree::Tree;
 use crate::vdb::MetaValue;
+use crate::voxelset::VoxelSet;
 
 /// Prefix that names a builtin solid instead of a file.
 pub const BUILTIN_PREFIX: &str = "builtin:";
@@ -106,6 +109,25 @@ impl Source {
             Source::Builtin { solid, .. } => {
                 let field = FnField { f: |p| solid.sdf(p), lipschitz: solid.lipschitz() };
                 field_sdf(&field, spec, half_width, progress)
+            }
+        }
+    }
+
+    /// [`Self::level_set`] with each lower node's leaves written to `spill`
+    /// as soon as it is computed (the leaves of the whole level set are
+    /// never in memory at once), and Ω: the voxels where it is ≤ 0.
+    pub fn level_set_spilled(
+        &self,
+        spec: &GridSpec,
+        half_width: f64,
+        progress: &dyn Progress,
+        spill: &Arc<Spill>,
+    ) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
+        match self {
+            Source::Mesh { distance, .. } => mesh_sdf_spilled(distance, spec, half_width, progress, spill),
+            Source::Builtin { solid, .. } => {
+                let field = FnField { f: |p| solid.sdf(p), lipschitz: solid.lipschitz() };
+                field_sdf_spilled(&field, spec, half_width, progress, spill)
             }
         }
     }

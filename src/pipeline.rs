@@ -162,13 +162,22 @@ pub fn prepare_resumable(
         stage_peaks.push((name.to_string(), crate::memory::take_stage_peak()));
         *t = Instant::now();
     };
-    let (level_set, sdf_stats) = source.level_set(&spec, half_width, progress);
+    // With a scratch file the level set's leaves go to disk as soon as the
+    // last stage that reads them is done: as each tile is computed (Ω is
+    // taken from it first), or after the medial stage for a rule that reads
+    // the level set.
+    let (mut level_set, sdf_stats, domain) = match &ls_spill {
+        Some(spill) if !ma.reads_level_set() => {
+            let (tree, stats, domain) = source.level_set_spilled(&spec, half_width, progress, spill)?;
+            (TreeData::Spilled(tree), stats, domain)
+        }
+        _ => {
+            let (tree, stats) = source.level_set(&spec, half_width, progress);
+            let domain = VoxelSet::inside_of(&tree);
+            (TreeData::Memory(tree), stats, domain)
+        }
+    };
     lap("distance", &mut t);
-    let domain = VoxelSet::inside_of(&level_set);
-    let mut level_set = TreeData::Memory(level_set);
-    // The level set's leaves go to disk as soon as the last stage that
-    // reads them is done: Ω's extraction, or the medial stage for a rule
-    // that reads it.
     let spill_level_set = |level_set: &mut TreeData| -> Result<(), StoreError> {
         if let Some(spill) = &ls_spill {
             level_set.spill(spill)?;
@@ -176,9 +185,6 @@ pub fn prepare_resumable(
         }
         Ok(())
     };
-    if !ma.reads_level_set() {
-        spill_level_set(&mut level_set)?;
-    }
     let domain_betti = topology::betti(&domain);
     lap("domain_topology", &mut t);
     let marks =

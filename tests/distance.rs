@@ -178,3 +178,38 @@ fn builtin_level_sets_match_closed_forms() {
         assert!(n > 1000, "{name}: {n} active voxels");
     }
 }
+
+/// The distance stage written to a scratch file tile by tile gives the same
+/// tree, figures and Ω as in memory, for a mesh and for a field (a ball big
+/// enough to hold whole 128³ tiles, which stay constant inside).
+#[test]
+fn spilled_level_sets_equal_the_ones_in_memory() {
+    use medzone::distance::{field_sdf, field_sdf_spilled, mesh_sdf_spilled, FnField};
+    use medzone::store::Spill;
+    use medzone::voxelset::VoxelSet;
+    let dir = tempfile::tempdir().unwrap();
+    let check = |what: &str, memory: (Tree, medzone::distance::SdfStats), spilled: (medzone::store::SpilledTree, medzone::distance::SdfStats, VoxelSet)| {
+        let (tree, stats) = memory;
+        let (disk, disk_stats, domain) = spilled;
+        assert_eq!(disk_stats, stats, "{what}: figures");
+        assert_eq!(domain, VoxelSet::inside_of(&tree), "{what}: Ω");
+        assert!(disk.spilled_bytes() > 0 && disk.skeleton().leaf_count() == 0, "{what}: leaves not on disk");
+        let back = disk.to_tree().unwrap();
+        assert_eq!(back.leaf_count(), tree.leaf_count(), "{what}");
+        for (a, b) in back.leaves().zip(tree.leaves()) {
+            assert_eq!((a.origin, &a.active, &a.values[..]), (b.origin, &b.active, &b.values[..]), "{what}: leaf");
+        }
+        for c in [[0, 0, 0], [3, -70, 12], [200, 5, -9], [-130, 140, 2], [60, 60, 60], [-290, 0, 0]] {
+            assert_eq!(back.get(c), tree.get(c), "{what} at {c:?}: tiles");
+        }
+    };
+    let mesh = torus(1.0, 0.35, 48, 24);
+    let md = MeshDistance::new(&mesh.0, &mesh.1, SignMode::Auto, true);
+    let spec = GridSpec::with_resolution(bounds(&mesh), 300, 4);
+    let spill = std::sync::Arc::new(Spill::create_in(dir.path()).unwrap());
+    check("mesh", mesh_sdf(&md, &spec, 3.0, &NoProgress), mesh_sdf_spilled(&md, &spec, 3.0, &NoProgress, &spill).unwrap());
+    let ball = FnField { f: |p: DVec3| p.length() - 0.9, lipschitz: 1.0 };
+    let spec = GridSpec::with_resolution(Aabb { min: DVec3::splat(-1.0), max: DVec3::splat(1.0) }, 600, 4);
+    let spill = std::sync::Arc::new(Spill::create_in(dir.path()).unwrap());
+    check("field", field_sdf(&ball, &spec, 3.0, &NoProgress), field_sdf_spilled(&ball, &spec, 3.0, &NoProgress, &spill).unwrap());
+}
