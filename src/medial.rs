@@ -989,9 +989,7 @@ pub fn thin(
         Thinning::Full => crate::thinning::Protect::AnchorsEndsAndSurfaces,
     };
     let anchors = voxel_set(&marked);
-    // Exact DF of the survivors: the marked points carry theirs.
-    let mut df_of: HashMap<Coord, f32> = marked.iter().map(|m| (m.coord, m.df)).collect();
-    drop(marked);
+    debug_assert!(marked.windows(2).all(|w| w[0].coord < w[1].coord), "marked points ascend by voxel");
     let order = |c: Coord| depth.get(c).unwrap_or(0.0);
     let step = 0.25 * spec.voxel_size as f32;
     let mut set = crate::thinning::thin_with_sheets(domain, &anchors, &order, protect, &|c| sheet.contains(c), step).set;
@@ -999,9 +997,16 @@ pub fn thin(
     // The rounded DF has served: the rest reads exact values.
     depth.drop_cache();
     crate::memory::release_free();
-    let connectors: Vec<Coord> = set.iter().filter(|c| !df_of.contains_key(c)).collect();
-    df_of.extend(connectors.par_iter().map(|&c| (c, exact(c))).collect::<Vec<_>>());
-    let df = |c: Coord| df_of.get(&c).copied().expect("thinned voxel has an exact DF");
+    // Exact DF of the survivors, ascending by voxel (16 bytes a point, where
+    // a hash map took 20–40): the marked points carry theirs, the few
+    // connectors thinning kept get theirs computed.
+    let marked_at = |c: Coord| marked.binary_search_by_key(&c, |m| m.coord).is_ok();
+    let connectors: Vec<Coord> = set.iter().filter(|&c| !marked_at(c)).collect();
+    let mut extra: Vec<MaPoint> = connectors.par_iter().map(|&c| MaPoint { coord: c, df: exact(c) }).collect();
+    drop(connectors);
+    extra.sort_by_key(|m| m.coord);
+    let known = merge_sorted(marked, extra);
+    let df = |c: Coord| known[known.binary_search_by_key(&c, |m| m.coord).expect("thinned voxel has an exact DF")].df;
     if thinning == Thinning::Full {
         let h = spec.voxel_size as f32;
         loop {
@@ -1017,12 +1022,32 @@ pub fn thin(
         }
     }
     // Sized once: collecting by doubling could leave twice the capacity,
-    // and these points live through every zone.
+    // and these points live through every zone. Ascending by voxel, as
+    // `extract` gives them.
     let mut points: Vec<MaPoint> = Vec::with_capacity(set.len() as usize);
-    points.extend(set.iter().map(|c| MaPoint { coord: c, df: df(c) }));
-    // Ascending by voxel, as `extract` gives them (the set iterates by block).
-    points.sort_by_key(|m| m.coord);
+    points.extend(known.iter().filter(|m| set.contains(m.coord)));
     points
+}
+
+/// The union of two lists ascending by voxel with no voxel in both, ascending.
+fn merge_sorted(a: Vec<MaPoint>, b: Vec<MaPoint>) -> Vec<MaPoint> {
+    if b.is_empty() {
+        return a;
+    }
+    let mut out = Vec::with_capacity(a.len() + b.len());
+    let (mut i, mut j) = (0, 0);
+    while i < a.len() && j < b.len() {
+        if a[i].coord < b[j].coord {
+            out.push(a[i]);
+            i += 1;
+        } else {
+            out.push(b[j]);
+            j += 1;
+        }
+    }
+    out.extend_from_slice(&a[i..]);
+    out.extend_from_slice(&b[j..]);
+    out
 }
 
 /// Exact DF at voxel `c` of Ω, as the medial stage computes it (for

@@ -207,6 +207,34 @@ struct Node {
 
 const LEAF_SIZE: usize = 8;
 
+/// Nodes of a [`BallTree`] over `n` points: nodes of more than
+/// [`LEAF_SIZE`] points split at `n / 2`. Only O(log n) sizes occur, each
+/// at most two per level.
+fn node_count(n: usize) -> usize {
+    if n == 0 {
+        return 0;
+    }
+    // (size, how many nodes of that size) on the current level.
+    let mut level: Vec<(usize, usize)> = vec![(n, 1)];
+    let mut total = 0;
+    while !level.is_empty() {
+        let mut next: Vec<(usize, usize)> = Vec::new();
+        for &(size, count) in &level {
+            total += count;
+            if size > LEAF_SIZE {
+                for half in [size / 2, size - size / 2] {
+                    match next.iter_mut().find(|(s, _)| *s == half) {
+                        Some(e) => e.1 += count,
+                        None => next.push((half, count)),
+                    }
+                }
+            }
+        }
+        level = next;
+    }
+    total
+}
+
 impl<P: Points> BallTree<P> {
     /// Builds the tree over `pos` with weights `weight` (ball radii), without
     /// Gaussian widths ([`Self::max_gaussian`] then panics).
@@ -220,7 +248,9 @@ impl<P: Points> BallTree<P> {
         assert_eq!(pos.len(), weight.len());
         assert!(sigma.is_empty() || pos.len() == sigma.len());
         let mut order: Vec<u32> = (0..pos.len() as u32).collect();
-        let mut nodes = Vec::new();
+        // Sized once: grown by doubling, the node list (80 bytes a node, a
+        // node per three points or so) could hold twice its size.
+        let mut nodes = Vec::with_capacity(node_count(pos.len()));
         if !pos.is_empty() {
             nodes.push(Node { lo: DVec3::ZERO, hi: DVec3::ZERO, max_w: 0.0, max_sigma: 0.0, start: 0, end: pos.len() as u32, left: 0 });
             let mut stack = vec![0usize];
@@ -640,6 +670,17 @@ mod tests {
         let r = SigmaRule::Exact.sigma(2.0, tau) * (-2.0 * tau.ln()).sqrt();
         assert!((r - 2.0).abs() < 1e-12);
         assert!((SigmaRule::Thesis.radius(1.0, tau) - 1.0116).abs() < 1e-3);
+    }
+
+    #[test]
+    fn node_count_is_the_tree_size() {
+        let mut s = Rng::new(3);
+        for n in [0usize, 1, 8, 9, 17, 100, 1000, 4097] {
+            let pos: Vec<DVec3> = (0..n).map(|_| DVec3::new(s.unit(), s.unit(), s.unit())).collect();
+            let t = BallTree::new(pos, vec![1.0; n]);
+            assert_eq!(t.nodes.len(), node_count(n), "{n} points");
+            assert_eq!(t.nodes.capacity(), t.nodes.len(), "{n} points");
+        }
     }
 
     #[test]
