@@ -34,6 +34,14 @@ struct Cli {
     /// Worker threads (default: all cores).
     #[arg(long, global = true, value_name = "N")]
     threads: Option<usize>,
+    /// Memory budget: `512MiB`, `2GiB`, `1.5GiB`, `3G` (K, M, G, T alone
+    /// are binary units; KB, MB, GB decimal; a bare number is bytes). The
+    /// block caches are sized from it, and a run whose resident memory goes
+    /// over it stops at once with exit status 3, leaving no partial file
+    /// (family members already written stay, and `--cache` resumes the
+    /// rest). `0` for no limit.
+    #[arg(long, global = true, value_name = "SIZE", default_value = "2GiB", value_parser = parse_memory)]
+    memory_limit: u64,
     #[command(subcommand)]
     command: Command,
 }
@@ -286,7 +294,68 @@ fn error_chain(e: &anyhow::Error) -> String {
     msg
 }
 
+/// Exit status of a run stopped by `--memory-limit`.
+const EXIT_MEMORY_LIMIT: i32 = 3;
+
+/// Smallest budget `--memory-limit` accepts (the process itself takes a few
+/// MiB before any work).
+const MIN_MEMORY_LIMIT: u64 = 16 << 20;
+
+/// Parses `--memory-limit`.
+fn parse_memory(s: &str) -> std::result::Result<u64, String> {
+    let t = s.trim();
+    if t == "0" {
+        return Ok(0);
+    }
+    // K, M, G, T alone mean KiB … TiB, as memory limits usually do
+    // (bytesize reads them as decimal units).
+    let binary = match t.chars().last() {
+        Some(u @ ('k' | 'K' | 'm' | 'M' | 'g' | 'G' | 't' | 'T')) => Some(format!("{}{}iB", &t[..t.len() - 1], u.to_ascii_uppercase())),
+        _ => None,
+    };
+    let bytes = binary
+        .as_deref()
+        .unwrap_or(t)
+        .parse::<bytesize::ByteSize>()
+        .map_err(|_| format!("`{s}` is not a size: write e.g. 512MiB, 2GiB or 3G"))?
+        .as_u64();
+    if bytes < MIN_MEMORY_LIMIT {
+        return Err(format!("`{s}` is below the smallest budget, 16 MiB (0 for no limit)"));
+    }
+    Ok(bytes)
+}
+
+/// Temporary files of outputs being written, removed if the run is
+/// stopped for going over `--memory-limit`.
+static TEMPORARIES: std::sync::Mutex<Vec<PathBuf>> = std::sync::Mutex::new(Vec::new());
+
+/// Notes that `tmp` may exist while an output is written.
+fn note_temporary(tmp: PathBuf) {
+    TEMPORARIES.lock().unwrap_or_else(|e| e.into_inner()).push(tmp);
+}
+
+/// Stops the run when its resident memory goes over `--memory-limit`
+/// (called from the sampler thread): removes the temporary files, says
+/// why, and exits with [`EXIT_MEMORY_LIMIT`]. Scratch files are unlinked
+/// already; finished outputs stay.
+fn stop_over_limit(o: medzone::memory::OverLimit) {
+    for p in TEMPORARIES.lock().unwrap_or_else(|e| e.into_inner()).iter() {
+        let _ = std::fs::remove_file(p);
+    }
+    let mib = |b: u64| b as f64 / (1u64 << 20) as f64;
+    eprintln!(
+        "\nerror: the run needed more memory than --memory-limit {:.0} MiB allows ({:.0} MiB resident during the {} stage) and stopped; \
+         no partial output was left. Raise --memory-limit, or lower --resolution",
+        mib(o.limit),
+        mib(o.resident),
+        o.stage
+    );
+    std::process::exit(EXIT_MEMORY_LIMIT);
+}
+
 fn run(cli: Cli) -> Result<()> {
+    medzone::memory::set_limit(cli.memory_limit);
+    medzone::memory::on_over_limit(stop_over_limit);
     medzone::memory::start_sampler();
     if let Some(n) = cli.threads {
         if n == 0 {
@@ -438,6 +507,7 @@ fn sdf(ui: &Ui, a: &SdfArgs) -> Result<()> {
     let mut meta = source.metadata();
     meta.push(("medzone_half_width".into(), MetaValue::Double(a.half_width)));
     let grid = grid("df", GridClass::LevelSet, tree, spec.voxel_size, meta);
+    note_temporary(vdb::tmp_path(&a.output));
     vdb::write_file(&a.output, &[&grid], &WriteOptions { codec: codec(a.codec), ..WriteOptions::default() })
         .with_context(|| format!("writing {}", a.output.display()))?;
     let t3 = Instant::now();
@@ -669,6 +739,8 @@ struct RunReport {
     stage_seconds: std::collections::BTreeMap<String, f64>,
     total_seconds: f64,
     peak_rss_bytes: Option<u64>,
+    /// `--memory-limit` in bytes (`None` for no limit).
+    memory_limit_bytes: Option<u64>,
     /// Peak resident set size sampled during each stage (every 20 ms).
     stage_peak_rss_bytes: std::collections::BTreeMap<String, u64>,
     /// Bytes written to scratch files.
@@ -934,6 +1006,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
             continue;
         }
         let tz = Instant::now();
+        medzone::memory::set_stage("zones");
         // A scratch file per zone, gone with it once its file is written.
         let zone_spill = Arc::new(Spill::create_in(&out_dir).with_context(|| format!("creating a scratch file in {}", out_dir.display()))?);
         let z = pipeline::zone_spilled(&prep, g, &cfg, progress.as_ref(), Some(&zone_spill))
@@ -945,6 +1018,8 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         let tw = Instant::now();
         let mut meta = base_meta.clone();
         meta.extend(zone_metadata(&cfg, g));
+        medzone::memory::set_stage("writing");
+        note_temporary(vdb::tmp_path(&path));
         write_zone_file(&path, h, z, prep.level_set.as_ref(), ma_grid.as_ref(), meta, codec(c.codec))?;
         medzone::memory::release_free();
         if let Some(r) = &zone_records {
@@ -979,6 +1054,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         let mut comments = vec![format!("medzone {} medial axis of {}", env!("CARGO_PKG_VERSION"), source.label())];
         comments.push(format!("voxel_size {}", spec.voxel_size));
         comments.extend(gammas.iter().enumerate().map(|(i, g)| format!("dfker_{} gamma {g}", i + 1)));
+        note_temporary(ply.with_extension("ply.tmp"));
         medzone::medial::write_ply(ply, &prep.ma, prep.spec.voxel_size, &extra, &comments).with_context(|| format!("writing {}", ply.display()))?;
         ui.say(format!("wrote {}: {} medial-axis points", ply.display(), prep.ma.len()));
     }
@@ -1003,6 +1079,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
             stage_seconds,
             total_seconds: t0.elapsed().as_secs_f64(),
             peak_rss_bytes: medzone::memory::peak_rss(),
+            memory_limit_bytes: medzone::memory::limit(),
             stage_peak_rss_bytes,
             scratch_bytes: ScratchReport {
                 depth: prep.depth_scratch_bytes,
@@ -1035,6 +1112,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
 /// Writes `bytes` to `path` through a temporary file and a rename.
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let tmp = path.with_extension("json.tmp");
+    note_temporary(tmp.clone());
     std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
     Ok(())

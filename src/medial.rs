@@ -523,17 +523,30 @@ struct BlockCache {
     slots: Vec<Mutex<Option<Box<DepthBlock>>>>,
 }
 
+/// Bytes a cached block takes: the boxed block and its slot.
+const CACHED_BLOCK_BYTES: u64 = (std::mem::size_of::<DepthBlock>() + 24) as u64;
+
 impl BlockCache {
+    /// [`CACHE_SLOTS`] slots, fewer (a power of two, at least 2¹⁰) when they
+    /// would take more than a sixteenth of the memory budget.
     fn new() -> Self {
-        BlockCache { slots: (0..CACHE_SLOTS).map(|_| Mutex::new(None)).collect() }
+        let fit = crate::memory::budget_share(16).map_or(CACHE_SLOTS, |b| (b / CACHED_BLOCK_BYTES) as usize);
+        let n = if fit >= CACHE_SLOTS { CACHE_SLOTS } else { (fit + 1).next_power_of_two() / 2 }.max(1 << 10);
+        BlockCache { slots: (0..n).map(|_| Mutex::new(None)).collect() }
+    }
+
+    /// The slot block `o` maps to.
+    #[inline]
+    fn slot(&self, o: Coord) -> &Mutex<Option<Box<DepthBlock>>> {
+        &self.slots[Self::hash(o) % self.slots.len()]
     }
 
     #[inline]
-    fn slot(o: Coord) -> usize {
+    fn hash(o: Coord) -> usize {
         let h = ((o[0] >> 3) as u32 as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
             ^ ((o[1] >> 3) as u32 as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
             ^ ((o[2] >> 3) as u32 as u64).wrapping_mul(0x1656_67B1_9E37_79F9);
-        (h >> 40) as usize % CACHE_SLOTS
+        (h >> 40) as usize
     }
 }
 
@@ -577,7 +590,7 @@ impl DepthField {
             }
             DepthBlocks::Spilled { spill, refs, index, cache, error } => {
                 let r = &refs[index.get(o)?].1;
-                let mut slot = cache.slots[BlockCache::slot(o)].lock().unwrap_or_else(|e| e.into_inner());
+                let mut slot = cache.slot(o).lock().unwrap_or_else(|e| e.into_inner());
                 if slot.as_ref().is_none_or(|b| b.origin != o) {
                     match spill.get(r) {
                         Ok(w) if w.len() == DEPTH_BLOCK_WORDS => *slot = Some(Box::new(DepthBlock::from_words(&w))),

@@ -7,8 +7,14 @@
 //! reads it every [`SAMPLE_INTERVAL`] and keeps the largest value since the
 //! last [`take_stage_peak`]. Peaks shorter than the interval can be missed
 //! by the stage figures, never by [`peak_rss`].
+//!
+//! **Budget.** [`set_limit`] gives the run a memory budget: the sampler calls
+//! the handler set with [`on_over_limit`] as soon as the resident set
+//! exceeds it (the binary stops the run there), and the structures whose size
+//! is a choice (the DF block cache, [`budget_share`]) are sized from it.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering::Relaxed};
+use std::sync::Mutex;
 use std::time::Duration;
 
 /// How often the sampler reads the resident set size.
@@ -16,6 +22,51 @@ pub const SAMPLE_INTERVAL: Duration = Duration::from_millis(20);
 
 static STAGE_PEAK: AtomicU64 = AtomicU64::new(0);
 static SAMPLER: AtomicBool = AtomicBool::new(false);
+/// The budget in bytes; 0 for none.
+static LIMIT: AtomicU64 = AtomicU64::new(0);
+/// What the sampler calls, once, when the resident set exceeds [`LIMIT`].
+static OVER_LIMIT: Mutex<Option<fn(OverLimit)>> = Mutex::new(None);
+/// The stage running now, for [`OverLimit::stage`].
+static STAGE: Mutex<&'static str> = Mutex::new("setup");
+
+/// What [`on_over_limit`]'s handler is told.
+#[derive(Clone, Copy, Debug)]
+pub struct OverLimit {
+    /// The budget, bytes.
+    pub limit: u64,
+    /// The resident set size that exceeded it, bytes.
+    pub resident: u64,
+    /// The stage that was running ([`set_stage`]).
+    pub stage: &'static str,
+}
+
+/// Sets the memory budget (bytes; 0 for none).
+pub fn set_limit(bytes: u64) {
+    LIMIT.store(bytes, Relaxed);
+}
+
+/// The memory budget in bytes, if one is set.
+pub fn limit() -> Option<u64> {
+    Some(LIMIT.load(Relaxed)).filter(|&l| l > 0)
+}
+
+/// `1 / divisor` of the budget, for a structure whose size is a choice
+/// (`None` without a budget).
+pub fn budget_share(divisor: u64) -> Option<u64> {
+    limit().map(|l| l / divisor.max(1))
+}
+
+/// Sets the handler the sampler calls (once, from its own thread) when the
+/// resident set exceeds the budget. The handler should not return: the
+/// binary's removes its temporary files and exits.
+pub fn on_over_limit(handler: fn(OverLimit)) {
+    *OVER_LIMIT.lock().unwrap_or_else(|e| e.into_inner()) = Some(handler);
+}
+
+/// Names the stage running now (for the over-limit report).
+pub fn set_stage(name: &'static str) {
+    *STAGE.lock().unwrap_or_else(|e| e.into_inner()) = name;
+}
 
 /// Peak resident set size of this process in bytes (`VmHWM`), if known.
 pub fn peak_rss() -> Option<u64> {
@@ -44,6 +95,13 @@ pub fn start_sampler() {
         .spawn(|| loop {
             if let Some(r) = current_rss() {
                 STAGE_PEAK.fetch_max(r, Relaxed);
+                if let Some(limit) = limit().filter(|&l| r > l) {
+                    let handler = OVER_LIMIT.lock().unwrap_or_else(|e| e.into_inner()).take();
+                    if let Some(h) = handler {
+                        let stage = *STAGE.lock().unwrap_or_else(|e| e.into_inner());
+                        h(OverLimit { limit, resident: r, stage });
+                    }
+                }
             }
             std::thread::sleep(SAMPLE_INTERVAL);
         })

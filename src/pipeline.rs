@@ -157,11 +157,14 @@ pub fn prepare_resumable(
     let mut stage_peaks = Vec::new();
     let mut t = Instant::now();
     crate::memory::take_stage_peak();
-    let mut lap = |name: &str, t: &mut Instant| {
+    // Ends stage `name` (its time and peak) and names the next one.
+    let mut lap = |name: &str, next: &'static str, t: &mut Instant| {
         timings.push((name.to_string(), t.elapsed().as_secs_f64()));
         stage_peaks.push((name.to_string(), crate::memory::take_stage_peak()));
+        crate::memory::set_stage(next);
         *t = Instant::now();
     };
+    crate::memory::set_stage("distance");
     // With a scratch file the level set's leaves go to disk as soon as the
     // last stage that reads them is done: as each tile is computed (Ω is
     // taken from it first), or after the medial stage for a rule that reads
@@ -177,7 +180,7 @@ pub fn prepare_resumable(
             (TreeData::Memory(tree), stats, domain)
         }
     };
-    lap("distance", &mut t);
+    lap("distance", "domain topology", &mut t);
     let spill_level_set = |level_set: &mut TreeData| -> Result<(), StoreError> {
         if let Some(spill) = &ls_spill {
             level_set.spill(spill)?;
@@ -186,21 +189,21 @@ pub fn prepare_resumable(
         Ok(())
     };
     let domain_betti = topology::betti(&domain);
-    lap("domain_topology", &mut t);
+    lap("domain_topology", "medial axis", &mut t);
     let marks =
         medial::extract_tiled_spilled(source, &domain, &spec, level_set.in_memory(), ma, progress, checkpoint, df_spill.as_ref())?;
     let depth_scratch_bytes = df_spill.as_ref().map_or(0, |s| s.len());
     let resumed_tiles = marks.resumed_tiles;
     let marked_voxels = marks.marked.len();
     spill_level_set(&mut level_set)?;
-    lap("medial_axis", &mut t);
+    lap("medial_axis", "thinning", &mut t);
     let exact = |c| medial::exact_df(source, &spec, c);
     let ma_points = medial::thin(&marks.depth, &marks.sheet, &domain, marks.marked, thinning, ma, &spec, &exact);
     if let Some(e) = marks.depth.take_error() {
         return Err(e);
     }
     let ma_set = medial::voxel_set(&ma_points);
-    lap("thinning", &mut t);
+    lap("thinning", "zones", &mut t);
     Ok(Prepared {
         spec,
         half_width,

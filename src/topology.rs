@@ -117,7 +117,7 @@ pub fn components(set: &VoxelSet) -> u64 {
             let o = blocks.origins[i];
             let n = [o[0] + LEAF_DIM * d[0], o[1] + LEAF_DIM * d[1], o[2] + LEAF_DIM * d[2]];
             if let Some(j) = blocks.find(n) {
-                contacts26(&blocks.bits[i], &blocks.bits[j], d, &locals[i], &locals[j], |a, b| {
+                contacts26(blocks.bits[i], blocks.bits[j], d, &locals[i], &locals[j], |a, b| {
                     out.push((offset[i] + a, offset[j] + b))
                 });
             }
@@ -632,7 +632,7 @@ impl Complement {
             ABSENT => f(first),
             b => {
                 let l = &self.locals[b as usize];
-                let s = !slab(&blocks.bits[b as usize], axis, side);
+                let s = !slab(blocks.bits[b as usize], axis, side);
                 if s == 0 || l.n == 0 {
                     return;
                 }
@@ -674,7 +674,7 @@ impl Complement {
                 (_, ABSENT) => self.touching(blocks, cell, axis, 7, |n| out.push((n, nb))),
                 _ => {
                     let (la, lb) = (&self.locals[ba as usize], &self.locals[bb as usize]);
-                    let contact = !slab(&blocks.bits[ba as usize], axis, 7) & !slab(&blocks.bits[bb as usize], axis, 0);
+                    let contact = !slab(blocks.bits[ba as usize], axis, 7) & !slab(blocks.bits[bb as usize], axis, 0);
                     if contact == 0 {
                         continue;
                     }

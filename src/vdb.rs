@@ -378,7 +378,8 @@ pub fn write_views(path: &Path, grids: &[GridView<'_>], opts: &WriteOptions) -> 
     result
 }
 
-fn tmp_path(path: &Path) -> PathBuf {
+/// The temporary name [`write_file`] writes `path` under before the rename.
+pub fn tmp_path(path: &Path) -> PathBuf {
     let mut s = path.as_os_str().to_owned();
     s.push(".tmp");
     PathBuf::from(s)

@@ -253,3 +253,35 @@ fn medial_axis_point_cloud() {
         assert!((f(e, "dfker_2") - f(e, "df")).abs() <= 1e-6 * f(e, "df").abs());
     }
 }
+
+/// `--memory-limit` (issue #4): a run under a small budget that fits
+/// completes and records the budget, its peak under it; one that does not
+/// fit stops with exit status 3 and a clear message, leaving neither the
+/// output nor a temporary file; bad sizes are refused.
+#[test]
+fn memory_limit_is_honoured() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let fits = medzone(&["run", "builtin:soccer-ball", "-r", "160", "--gamma", "0.5", "-q", "--memory-limit", "200MiB", "-o", "fits.vdb", "--report", "fits.json"], d);
+    ok(&fits);
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(d.join("fits.json")).unwrap()).unwrap();
+    assert_eq!(report["memory_limit_bytes"], 200u64 << 20);
+    assert!(report["peak_rss_bytes"].as_u64().unwrap() <= 200 << 20);
+    assert!(d.join("fits.vdb").exists());
+    // The same solid at 256³ needs more than 40 MiB (about 55).
+    let over = medzone(&["run", "builtin:soccer-ball", "-r", "256", "--gamma", "0.3,0.6", "--memory-limit", "40MiB", "-o", "over.vdb", "--report", "over.json"], d);
+    let err = String::from_utf8_lossy(&over.stderr);
+    assert_eq!(over.status.code(), Some(3), "exit status; stderr {err}");
+    assert!(err.contains("--memory-limit 40 MiB") && err.contains("stopped"), "{err}");
+    for name in ["over_0001.vdb", "over_0002.vdb", "over.json"] {
+        assert!(!d.join(name).exists(), "{name} was written");
+    }
+    let leftovers: Vec<_> = std::fs::read_dir(d).unwrap().filter_map(|e| e.ok()).filter(|e| e.file_name().to_string_lossy().ends_with(".tmp")).collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+    for (size, expect) in [("lots", "not a size"), ("1MiB", "smallest budget"), ("12 apples", "not a size")] {
+        let out = medzone(&["run", "builtin:box", "-r", "16", "--memory-limit", size, "-o", "x.vdb"], d);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{size}: {err}");
+        assert!(err.contains(expect), "{size}: {err}");
+    }
+}
