@@ -7,10 +7,40 @@ use std::collections::BTreeMap;
 use crate::tree::{align, leaf_offset, BitMask, Coord, Tree, LEAF_DIM, LEAF_VOXELS};
 
 /// A set of voxels, stored as 8³ bit blocks (block origin → bits in
-/// [`leaf_offset`] order). Empty blocks are never stored.
+/// [`leaf_offset`] order). Empty blocks are never stored; full ones (most
+/// of a solid) are a tag without bits: 28 bytes of map entry instead of 76.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct VoxelSet {
-    blocks: BTreeMap<Coord, BitMask<8>>,
+    blocks: BTreeMap<Coord, Block>,
+}
+
+/// One stored block: full, or some of its bits (never all, never none).
+#[derive(Clone, Debug, PartialEq, Eq)]
+enum Block {
+    Full,
+    Bits(Box<BitMask<8>>),
+}
+
+/// The bits of a full block, for [`VoxelSet::blocks`].
+static FULL: BitMask<8> = BitMask { words: [u64::MAX; 8] };
+
+impl Block {
+    /// The block holding `bits` (not empty).
+    fn of(bits: BitMask<8>) -> Block {
+        if bits.words.iter().all(|&w| w == u64::MAX) {
+            Block::Full
+        } else {
+            Block::Bits(Box::new(bits))
+        }
+    }
+
+    #[inline]
+    fn bits(&self) -> &BitMask<8> {
+        match self {
+            Block::Full => &FULL,
+            Block::Bits(b) => b,
+        }
+    }
 }
 
 impl VoxelSet {
@@ -21,24 +51,28 @@ impl VoxelSet {
 
     /// Adds voxel `c`.
     pub fn insert(&mut self, c: Coord) {
-        self.blocks.entry(align(c, LEAF_DIM)).or_default().set(leaf_offset(c), true);
+        let mut one = BitMask::<8>::new();
+        one.set(leaf_offset(c), true);
+        self.insert_block(align(c, LEAF_DIM), &one);
     }
 
     /// Removes voxel `c`.
     pub fn remove(&mut self, c: Coord) {
         let o = align(c, LEAF_DIM);
-        if let Some(b) = self.blocks.get_mut(&o) {
-            b.set(leaf_offset(c), false);
-            if b.is_empty() {
-                self.blocks.remove(&o);
-            }
+        let Some(b) = self.blocks.get_mut(&o) else { return };
+        let mut bits = b.bits().clone();
+        bits.set(leaf_offset(c), false);
+        if bits.is_empty() {
+            self.blocks.remove(&o);
+        } else {
+            *b = Block::of(bits);
         }
     }
 
     /// Whether voxel `c` is in the set.
     #[inline]
     pub fn contains(&self, c: Coord) -> bool {
-        self.blocks.get(&align(c, LEAF_DIM)).is_some_and(|b| b.get(leaf_offset(c)))
+        self.blocks.get(&align(c, LEAF_DIM)).is_some_and(|b| b.bits().get(leaf_offset(c)))
     }
 
     /// Adds every voxel of block `origin` that is set in `bits`.
@@ -47,25 +81,35 @@ impl VoxelSet {
         if bits.is_empty() {
             return;
         }
-        let b = self.blocks.entry(origin).or_default();
-        for (w, x) in b.words.iter_mut().zip(bits.words) {
-            *w |= x;
+        match self.blocks.entry(origin) {
+            std::collections::btree_map::Entry::Vacant(e) => {
+                e.insert(Block::of(bits.clone()));
+            }
+            std::collections::btree_map::Entry::Occupied(mut e) => {
+                if let Block::Bits(b) = e.get_mut() {
+                    let mut m = (**b).clone();
+                    for (w, x) in m.words.iter_mut().zip(bits.words) {
+                        *w |= x;
+                    }
+                    *e.get_mut() = Block::of(m);
+                }
+            }
         }
     }
 
     /// The bits of block `origin` (all clear when absent).
     pub fn block(&self, origin: Coord) -> BitMask<8> {
-        self.blocks.get(&origin).cloned().unwrap_or_default()
+        self.blocks.get(&origin).map(|b| b.bits().clone()).unwrap_or_default()
     }
 
     /// Non-empty blocks, ascending by origin.
     pub fn blocks(&self) -> impl Iterator<Item = (&Coord, &BitMask<8>)> + '_ {
-        self.blocks.iter()
+        self.blocks.iter().map(|(o, b)| (o, b.bits()))
     }
 
     /// Number of voxels.
     pub fn len(&self) -> u64 {
-        self.blocks.values().map(|b| b.count_ones() as u64).sum()
+        self.blocks.values().map(|b| b.bits().count_ones() as u64).sum()
     }
 
     /// True when the set has no voxel.
@@ -75,9 +119,7 @@ impl VoxelSet {
 
     /// Every voxel, ascending by block then by offset.
     pub fn iter(&self) -> impl Iterator<Item = Coord> + '_ {
-        self.blocks.iter().flat_map(|(o, b)| {
-            b.iter_ones().map(move |n| crate::tree::leaf_voxel(*o, n))
-        })
+        self.blocks().flat_map(|(o, b)| b.iter_ones().map(move |n| crate::tree::leaf_voxel(*o, n)))
     }
 
     /// Inclusive bounding box, `None` when empty.
@@ -96,8 +138,8 @@ impl VoxelSet {
     /// Voxels in both sets.
     pub fn intersection(&self, o: &VoxelSet) -> VoxelSet {
         let mut r = VoxelSet::new();
-        for (k, b) in &self.blocks {
-            if let Some(c) = o.blocks.get(k) {
+        for (k, b) in self.blocks() {
+            if let Some(c) = o.blocks.get(k).map(Block::bits) {
                 let mut m = BitMask::<8>::new();
                 for i in 0..8 {
                     m.words[i] = b.words[i] & c.words[i];
@@ -111,7 +153,7 @@ impl VoxelSet {
     /// Voxels of `self` not in `o`.
     pub fn difference(&self, o: &VoxelSet) -> VoxelSet {
         let mut r = VoxelSet::new();
-        for (k, b) in &self.blocks {
+        for (k, b) in self.blocks() {
             let c = o.block(*k);
             let mut m = BitMask::<8>::new();
             for i in 0..8 {
@@ -258,5 +300,34 @@ mod tests {
         let t: VoxelSet = [[0, 0, 0]].into_iter().collect();
         assert_eq!(s.difference(&t).len(), 1);
         assert_eq!(s.intersection(&t).len(), 1);
+    }
+
+    /// Full blocks are stored as a tag: filling a block bit by bit, or whole,
+    /// or by two halves gives equal sets, and removing a voxel of a full block
+    /// keeps the other 511.
+    #[test]
+    fn full_blocks_are_tags() {
+        let by_voxel: VoxelSet = (0..512).map(|n| crate::tree::leaf_voxel([8, -8, 0], n)).collect();
+        let mut whole = VoxelSet::new();
+        whole.insert_block([8, -8, 0], &BitMask::full());
+        let mut halves = VoxelSet::new();
+        let (mut a, mut b) = (BitMask::<8>::new(), BitMask::<8>::new());
+        for n in 0..512 {
+            if n % 2 == 0 { a.set(n, true) } else { b.set(n, true) }
+        }
+        halves.insert_block([8, -8, 0], &a);
+        halves.insert_block([8, -8, 0], &b);
+        assert_eq!(by_voxel, whole);
+        assert_eq!(halves, whole);
+        assert!(matches!(whole.blocks.get(&[8, -8, 0]), Some(Block::Full)));
+        assert_eq!(whole.len(), 512);
+        whole.remove([9, -3, 7]);
+        assert_eq!(whole.len(), 511);
+        assert!(!whole.contains([9, -3, 7]) && whole.contains([9, -3, 6]));
+        whole.insert([9, -3, 7]);
+        assert_eq!(whole, by_voxel);
+        assert_eq!(whole.difference(&halves).len(), 0);
+        assert_eq!(whole.intersection(&halves).len(), 512);
+        assert_eq!(whole.block([8, -8, 0]), BitMask::full());
     }
 }
