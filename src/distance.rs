@@ -872,6 +872,9 @@ fn assemble_spilled(
 ) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
     let tiles = spec.tiles();
     progress.start(stage, tiles.len() as u64);
+    // Each tile's inside blocks go into the set as soon as it is done (a
+    // set does not depend on the order), not all into one list first.
+    let inside = std::sync::Mutex::new(VoxelSet::new());
     let outs: Vec<(Coord, SpilledOut, SdfStats)> = tiles
         .par_iter()
         .map(|&o| {
@@ -882,9 +885,14 @@ fn assemble_spilled(
                     s.leaves += n.children.len() as u64;
                     s.active_voxels += n.children.iter().map(|l| l.active.count_ones() as u64).sum::<u64>()
                         + n.value_mask.count_ones() as u64 * (LEAF_DIM as u64).pow(3);
-                    let mut inside = Vec::new();
-                    VoxelSet::inside_blocks_of_lower(&n, &mut inside);
-                    SpilledOut::Node(HollowLower::new(n, spill)?, inside)
+                    let mut blocks = Vec::new();
+                    VoxelSet::inside_blocks_of_lower(&n, &mut blocks);
+                    let mut set = inside.lock().unwrap_or_else(|e| e.into_inner());
+                    for (b, m) in &blocks {
+                        set.insert_block(*b, m);
+                    }
+                    drop(set);
+                    SpilledOut::Node(HollowLower::new(n, spill)?)
                 }
             };
             progress.inc(1);
@@ -895,7 +903,7 @@ fn assemble_spilled(
     let mut stats = SdfStats::default();
     let mut lowers = Vec::new();
     let mut inside_tiles = Vec::new();
-    let mut inside = VoxelSet::new();
+    let mut inside = inside.into_inner().unwrap_or_else(|e| e.into_inner());
     for (o, t, s) in outs {
         stats += s;
         stats.tiles += 1;
@@ -905,12 +913,7 @@ fn assemble_spilled(
                 inside.insert_region(o, LOWER_SPAN);
             }
             SpilledOut::Constant(false) => {}
-            SpilledOut::Node(n, blocks) => {
-                for (b, m) in &blocks {
-                    inside.insert_block(*b, m);
-                }
-                lowers.push(n);
-            }
+            SpilledOut::Node(n) => lowers.push(n),
         }
     }
     let tree = SpilledTree::from_hollow(background, lowers, &inside_tiles, spill.clone());
@@ -921,7 +924,7 @@ fn assemble_spilled(
 /// What one tile of [`field_sdf_spilled`] became.
 enum SpilledOut {
     Constant(bool),
-    Node(HollowLower, Vec<(Coord, BitMask<8>)>),
+    Node(HollowLower),
 }
 
 /// The per-tile work of [`field_sdf`]: the lower node at `origin`.

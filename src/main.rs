@@ -909,16 +909,20 @@ fn write_zone_file(
     meta: Vec<(String, MetaValue)>,
     codec_: Codec,
 ) -> Result<()> {
+    // The zone's voxel set is not written: it goes before the file is.
+    let pipeline::ZoneResult { level_set, kernel, set, .. } = z;
+    drop(set);
+    medzone::memory::release_free();
     let mut meta = meta;
     meta.push(("medzone_version".to_string(), MetaValue::String(env!("CARGO_PKG_VERSION").into())));
     let transform = Transform::uniform(h);
     let view = |name, class, values| GridView { name, class, transform: &transform, values, metadata: &meta };
     let mut views = vec![
-        view("mz", GridClass::LevelSet, z.level_set.as_ref()),
+        view("mz", GridClass::LevelSet, level_set.as_ref()),
         view("df", GridClass::LevelSet, df),
         view("ma", GridClass::Unknown, ma),
     ];
-    if let Some(k) = &z.kernel {
+    if let Some(k) = &kernel {
         views.push(view("mz_kernel", GridClass::FogVolume, TreeRef::Memory(k)));
     }
     vdb::write_views(path, &views, &WriteOptions { codec: codec_, ..WriteOptions::default() })

@@ -57,7 +57,7 @@ pub struct Prepared {
     /// DF on Ω (`None` when the stages came from the cache or after
     /// [`Prepared::release_depth`]: the zones do not need it).
     pub depth: Option<DepthField>,
-    /// Ω's voxels where the axis is sheet-like (empty from the cache).
+    /// Ω's voxels where the axis is sheet-like (empty from the cache and after [`Prepared::release_depth`]).
     pub sheet: VoxelSet,
     /// Voxels the MA rule marked, before thinning.
     pub marked_voxels: usize,
@@ -84,10 +84,13 @@ impl Prepared {
         self.ma.iter().map(|m| m.pos(self.spec.voxel_size)).collect()
     }
 
-    /// Drops the per-voxel DF once the MA is final (the zones do not read
-    /// it), which frees about 1.2 bytes per Ω voxel.
+    /// Drops the per-voxel DF and the sheet set once the MA is final (the
+    /// zones read neither), which frees about 1.2 bytes per Ω voxel and the
+    /// sheet set's blocks.
     pub fn release_depth(&mut self) {
         self.depth = None;
+        // Only thinning reads the sheet set.
+        self.sheet = VoxelSet::new();
         crate::memory::release_free();
     }
 
