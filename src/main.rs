@@ -943,12 +943,6 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         ui.warn(w);
     }
     let spec = grid_spec(&source, &c.sampling, c.half_width)?;
-    if spec.voxel_count() > 600_000_000 {
-        ui.warn(format!(
-            "{} voxels in the domain box: the in-memory engine may need a lot of memory at this resolution",
-            spec.voxel_count()
-        ));
-    }
     let progress = ui.progress();
     // Scratch file for the level set's leaves, beside the output (a disk
     // the output must fit on anyway; unlinked at once, so nothing is left
