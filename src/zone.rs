@@ -193,12 +193,15 @@ pub struct BallTree<P: Points = Vec<DVec3>> {
     nodes: Vec<Node>,
 }
 
+/// A node: its points' box and largest weight and σ, in f32 rounded outwards
+/// (44 bytes, not 80): the bounds stay upper bounds, so no point that can win
+/// is skipped, and every value is computed in f64 from the points themselves.
 #[derive(Clone, Copy, Debug)]
 struct Node {
-    lo: DVec3,
-    hi: DVec3,
-    max_w: f64,
-    max_sigma: f64,
+    lo: [f32; 3],
+    hi: [f32; 3],
+    max_w: f32,
+    max_sigma: f32,
     /// Leaf: points `start..end`; inner: children at `left`, `left + 1`.
     start: u32,
     end: u32,
@@ -206,6 +209,36 @@ struct Node {
 }
 
 const LEAF_SIZE: usize = 8;
+
+/// The largest f32 not above `x`.
+fn f32_down(x: f64) -> f32 {
+    let f = x as f32;
+    if (f as f64) > x {
+        f32_step(f, false)
+    } else {
+        f
+    }
+}
+
+/// The smallest f32 not below `x`.
+fn f32_up(x: f64) -> f32 {
+    let f = x as f32;
+    if (f as f64) < x {
+        f32_step(f, true)
+    } else {
+        f
+    }
+}
+
+/// The f32 next to finite `f`, upwards or downwards.
+fn f32_step(f: f32, up: bool) -> f32 {
+    if f == 0.0 {
+        let tiny = f32::from_bits(1);
+        return if up { tiny } else { -tiny };
+    }
+    let away = (f > 0.0) == up;
+    f32::from_bits(if away { f.to_bits() + 1 } else { f.to_bits() - 1 })
+}
 
 /// Nodes of a [`BallTree`] over `n` points: nodes of more than
 /// [`LEAF_SIZE`] points split at `n / 2`. Only O(log n) sizes occur, each
@@ -248,11 +281,11 @@ impl<P: Points> BallTree<P> {
         assert_eq!(pos.len(), weight.len());
         assert!(sigma.is_empty() || pos.len() == sigma.len());
         let mut order: Vec<u32> = (0..pos.len() as u32).collect();
-        // Sized once: grown by doubling, the node list (80 bytes a node, a
+        // Sized once: grown by doubling, the node list (44 bytes a node, a
         // node per three points or so) could hold twice its size.
         let mut nodes = Vec::with_capacity(node_count(pos.len()));
         if !pos.is_empty() {
-            nodes.push(Node { lo: DVec3::ZERO, hi: DVec3::ZERO, max_w: 0.0, max_sigma: 0.0, start: 0, end: pos.len() as u32, left: 0 });
+            nodes.push(Node { lo: [0.0; 3], hi: [0.0; 3], max_w: 0.0, max_sigma: 0.0, start: 0, end: pos.len() as u32, left: 0 });
             let mut stack = vec![0usize];
             while let Some(i) = stack.pop() {
                 let (s, e) = (nodes[i].start as usize, nodes[i].end as usize);
@@ -268,10 +301,10 @@ impl<P: Points> BallTree<P> {
                         ms = ms.max(sj);
                     }
                 }
-                nodes[i].lo = lo;
-                nodes[i].hi = hi;
-                nodes[i].max_w = mw;
-                nodes[i].max_sigma = ms;
+                nodes[i].lo = lo.to_array().map(f32_down);
+                nodes[i].hi = hi.to_array().map(f32_up);
+                nodes[i].max_w = f32_up(mw);
+                nodes[i].max_sigma = f32_up(ms);
                 if e - s <= LEAF_SIZE {
                     continue;
                 }
@@ -310,7 +343,8 @@ impl<P: Points> BallTree<P> {
     }
 
     fn box_dist2(n: &Node, p: DVec3) -> f64 {
-        (n.lo - p).max(DVec3::ZERO).max(p - n.hi).length_squared()
+        let (lo, hi) = (DVec3::from(n.lo.map(f64::from)), DVec3::from(n.hi.map(f64::from)));
+        (lo - p).max(DVec3::ZERO).max(p - hi).length_squared()
     }
 
     /// max_m (w_m − |p − m|), or −∞ without points. Exact.
@@ -324,7 +358,7 @@ impl<P: Points> BallTree<P> {
     pub fn argmax_reach(&self, p: DVec3) -> Option<(f64, DVec3, f64)> {
         let (v, j) = self.best_first(
             f64::NEG_INFINITY,
-            |n| n.max_w - Self::box_dist2(n, p).sqrt(),
+            |n| n.max_w as f64 - Self::box_dist2(n, p).sqrt(),
             |j| self.weight[j] - (p - self.pos.at(j)).length(),
         )?;
         Some((v, self.pos.at(j), self.weight[j]))
@@ -337,7 +371,7 @@ impl<P: Points> BallTree<P> {
         let gauss = |d2: f64, s: f64| if s > 0.0 { (-d2 / (2.0 * s * s)).exp() } else if d2 == 0.0 { 1.0 } else { 0.0 };
         self.best_first(
             0.0,
-            |n| gauss(Self::box_dist2(n, p), n.max_sigma),
+            |n| gauss(Self::box_dist2(n, p), n.max_sigma as f64),
             |j| gauss((p - self.pos.at(j)).length_squared(), self.sigma[j]),
         )
         .map_or(0.0, |(v, _)| v)
@@ -392,7 +426,7 @@ impl<P: Points> BallTree<P> {
         let mut stack = vec![0usize];
         while let Some(i) = stack.pop() {
             let n = &self.nodes[i];
-            if n.max_w - Self::box_dist2(n, p).sqrt() < t {
+            if (n.max_w as f64) - Self::box_dist2(n, p).sqrt() < t {
                 continue;
             }
             if n.end - n.start <= LEAF_SIZE as u32 || n.left == 0 {
@@ -670,6 +704,20 @@ mod tests {
         let r = SigmaRule::Exact.sigma(2.0, tau) * (-2.0 * tau.ln()).sqrt();
         assert!((r - 2.0).abs() < 1e-12);
         assert!((SigmaRule::Thesis.radius(1.0, tau) - 1.0116).abs() < 1e-3);
+    }
+
+    #[test]
+    fn f32_bounds_round_outwards() {
+        let mut s = Rng::new(11);
+        for _ in 0..10_000 {
+            let x = (s.unit() - 0.5) * 10f64.powi((s.unit() * 12.0) as i32 - 6);
+            let (d, u) = (f32_down(x), f32_up(x));
+            assert!((d as f64) <= x && (u as f64) >= x, "{x}: {d} {u}");
+            assert!(u == d || f32_step(d, true) == u, "{x}: not adjacent");
+        }
+        for x in [0.0, 1.0, -1.0, 0.1, -0.1, 1e-300, -1e-300] {
+            assert!((f32_down(x) as f64) <= x && (f32_up(x) as f64) >= x, "{x}");
+        }
     }
 
     #[test]
