@@ -153,7 +153,7 @@ def run_medzone(solid, n, a):
         rep = os.path.join(d, "r.json")
         code, wall, rss, _, err = measured(
             [a.medzone, "run", f"builtin:{solid}", "--resolution", str(n), "--gamma", a.gamma,
-             "-o", os.path.join(d, "out.vdb"), "--report", rep, "-q"])
+             "-o", os.path.join(d, "out.vdb"), "--report", rep, "-q", "--memory-limit", "0"])
         row.update(wall_seconds=wall, peak_rss_bytes=rss, exit_code=code)
         if code != 0:
             row.update(status="failed", stderr_tail=err[-2000:])

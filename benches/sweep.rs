@@ -13,7 +13,7 @@
 //! ```
 //!
 //! **Sweep** (the default): for every (input, resolution) it runs the release
-//! binary, `medzone run INPUT --resolution N --gamma G -o … --report … -q`,
+//! binary, `medzone run INPUT --resolution N --gamma G -o … --report … -q --memory-limit 0`,
 //! as a child process, reaped with `wait4` so its own peak RSS and CPU times
 //! come with it, reads the run report, and appends one JSON line to
 //! `DIR/sweep.jsonl` (default `target/sweep`): sweep id, timestamp, git
@@ -262,6 +262,9 @@ fn run_one(
         "--report".into(),
         report.display().to_string(),
         "-q".into(),
+        // Measure the peak, never stop at the default budget.
+        "--memory-limit".into(),
+        "0".into(),
     ];
     let mut cmd = Command::new(medzone);
     cmd.args(&args).stdin(Stdio::null()).stdout(Stdio::null()).stderr(File::create(&stderr_path)?);
