@@ -268,8 +268,8 @@ fn memory_limit_is_honoured() {
     assert_eq!(report["memory_limit_bytes"], 200u64 << 20);
     assert!(report["peak_rss_bytes"].as_u64().unwrap() <= 200 << 20);
     assert!(d.join("fits.vdb").exists());
-    // The same solid at 256³ needs more than 40 MiB (about 55).
-    let over = medzone(&["run", "builtin:soccer-ball", "-r", "256", "--gamma", "0.3,0.6", "--memory-limit", "40MiB", "-o", "over.vdb", "--report", "over.json"], d);
+    // The same solid at 320³ needs well over 40 MiB (51 MiB at 256³).
+    let over = medzone(&["run", "builtin:soccer-ball", "-r", "320", "--gamma", "0.3,0.6", "--memory-limit", "40MiB", "-o", "over.vdb", "--report", "over.json"], d);
     let err = String::from_utf8_lossy(&over.stderr);
     assert_eq!(over.status.code(), Some(3), "exit status; stderr {err}");
     assert!(err.contains("--memory-limit 40 MiB") && err.contains("stopped"), "{err}");
