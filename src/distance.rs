@@ -41,7 +41,7 @@ use obvhs::bvh2::Bvh2;
 use obvhs::BvhBuildParams;
 use rayon::prelude::*;
 
-use crate::geom::{closest_point_on_triangle, Aabb, Feature};
+use crate::geom::{closest_point_on_triangle, f32_down, f32_up, Aabb, Feature};
 use crate::progress::Progress;
 use crate::store::{HollowLower, Spill, SpilledTree, StoreError};
 use crate::voxelset::VoxelSet;
@@ -485,19 +485,11 @@ fn solid_angle(t: [DVec3; 3], p: DVec3) -> f64 {
 }
 
 fn round_down(v: DVec3) -> Vec3A {
-    let f = |x: f64| {
-        let y = x as f32;
-        if (y as f64) > x { y.next_down() } else { y }
-    };
-    Vec3A::new(f(v.x), f(v.y), f(v.z))
+    Vec3A::new(f32_down(v.x), f32_down(v.y), f32_down(v.z))
 }
 
 fn round_up(v: DVec3) -> Vec3A {
-    let f = |x: f64| {
-        let y = x as f32;
-        if (y as f64) < x { y.next_up() } else { y }
-    };
-    Vec3A::new(f(v.x), f(v.y), f(v.z))
+    Vec3A::new(f32_up(v.x), f32_up(v.y), f32_up(v.z))
 }
 
 /// What one tile became.

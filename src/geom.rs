@@ -165,9 +165,45 @@ fn closest_on_edges(p: DVec3, a: DVec3, b: DVec3, c: DVec3) -> (DVec3, Feature) 
     best
 }
 
+/// The largest f32 not above `x` (for conservative f32 bounds of f64 values).
+#[inline]
+pub fn f32_down(x: f64) -> f32 {
+    let y = x as f32;
+    if (y as f64) > x {
+        y.next_down()
+    } else {
+        y
+    }
+}
+
+/// The smallest f32 not below `x`.
+#[inline]
+pub fn f32_up(x: f64) -> f32 {
+    let y = x as f32;
+    if (y as f64) < x {
+        y.next_up()
+    } else {
+        y
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn f32_bounds_round_outwards() {
+        let mut s = crate::test_util::Rng::new(11);
+        for _ in 0..10_000 {
+            let x = (s.unit() - 0.5) * 10f64.powi((s.unit() * 12.0) as i32 - 6);
+            let (d, u) = (f32_down(x), f32_up(x));
+            assert!((d as f64) <= x && (u as f64) >= x, "{x}: {d} {u}");
+            assert!(u == d || d.next_up() == u, "{x}: not adjacent");
+        }
+        for x in [0.0, 1.0, -1.0, 0.1, -0.1, 1e-300, -1e-300] {
+            assert!((f32_down(x) as f64) <= x && (f32_up(x) as f64) >= x, "{x}");
+        }
+    }
 
     fn brute(p: DVec3, a: DVec3, b: DVec3, c: DVec3) -> f64 {
         // Dense barycentric sampling; good to ~1e-3 of the edge length.

@@ -21,6 +21,7 @@ use glam::DVec3;
 use std::sync::Arc;
 
 use crate::distance::{field_sdf, field_sdf_spilled, Field, GridSpec, SdfStats};
+use crate::geom::{f32_down, f32_up};
 use crate::store::{Spill, SpilledTree, StoreError};
 use crate::voxelset::VoxelSet;
 use crate::medial::MaPoint;
@@ -209,36 +210,6 @@ struct Node {
 }
 
 const LEAF_SIZE: usize = 8;
-
-/// The largest f32 not above `x`.
-fn f32_down(x: f64) -> f32 {
-    let f = x as f32;
-    if (f as f64) > x {
-        f32_step(f, false)
-    } else {
-        f
-    }
-}
-
-/// The smallest f32 not below `x`.
-fn f32_up(x: f64) -> f32 {
-    let f = x as f32;
-    if (f as f64) < x {
-        f32_step(f, true)
-    } else {
-        f
-    }
-}
-
-/// The f32 next to finite `f`, upwards or downwards.
-fn f32_step(f: f32, up: bool) -> f32 {
-    if f == 0.0 {
-        let tiny = f32::from_bits(1);
-        return if up { tiny } else { -tiny };
-    }
-    let away = (f > 0.0) == up;
-    f32::from_bits(if away { f.to_bits() + 1 } else { f.to_bits() - 1 })
-}
 
 /// Nodes of a [`BallTree`] over `n` points: nodes of more than
 /// [`LEAF_SIZE`] points split at `n / 2`. Only O(log n) sizes occur, each
@@ -704,20 +675,6 @@ mod tests {
         let r = SigmaRule::Exact.sigma(2.0, tau) * (-2.0 * tau.ln()).sqrt();
         assert!((r - 2.0).abs() < 1e-12);
         assert!((SigmaRule::Thesis.radius(1.0, tau) - 1.0116).abs() < 1e-3);
-    }
-
-    #[test]
-    fn f32_bounds_round_outwards() {
-        let mut s = Rng::new(11);
-        for _ in 0..10_000 {
-            let x = (s.unit() - 0.5) * 10f64.powi((s.unit() * 12.0) as i32 - 6);
-            let (d, u) = (f32_down(x), f32_up(x));
-            assert!((d as f64) <= x && (u as f64) >= x, "{x}: {d} {u}");
-            assert!(u == d || f32_step(d, true) == u, "{x}: not adjacent");
-        }
-        for x in [0.0, 1.0, -1.0, 0.1, -0.1, 1e-300, -1e-300] {
-            assert!((f32_down(x) as f64) <= x && (f32_up(x) as f64) >= x, "{x}");
-        }
     }
 
     #[test]
