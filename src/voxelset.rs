@@ -60,12 +60,18 @@ impl VoxelSet {
     pub fn remove(&mut self, c: Coord) {
         let o = align(c, LEAF_DIM);
         let Some(b) = self.blocks.get_mut(&o) else { return };
-        let mut bits = b.bits().clone();
-        bits.set(leaf_offset(c), false);
-        if bits.is_empty() {
-            self.blocks.remove(&o);
-        } else {
-            *b = Block::of(bits);
+        match b {
+            Block::Full => {
+                let mut bits = FULL.clone();
+                bits.set(leaf_offset(c), false);
+                *b = Block::Bits(Box::new(bits));
+            }
+            Block::Bits(bits) => {
+                bits.set(leaf_offset(c), false);
+                if bits.is_empty() {
+                    self.blocks.remove(&o);
+                }
+            }
         }
     }
 
@@ -87,11 +93,12 @@ impl VoxelSet {
             }
             std::collections::btree_map::Entry::Occupied(mut e) => {
                 if let Block::Bits(b) = e.get_mut() {
-                    let mut m = (**b).clone();
-                    for (w, x) in m.words.iter_mut().zip(bits.words) {
+                    for (w, x) in b.words.iter_mut().zip(bits.words) {
                         *w |= x;
                     }
-                    *e.get_mut() = Block::of(m);
+                    if b.words.iter().all(|&w| w == u64::MAX) {
+                        *e.get_mut() = Block::Full;
+                    }
                 }
             }
         }
