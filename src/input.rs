@@ -17,6 +17,11 @@ use crate::tree::Tree;
 use crate::vdb::MetaValue;
 use crate::voxelset::VoxelSet;
 
+/// A builtin's signed distance as the field the distance stage samples.
+fn solid_field(solid: &dyn Solid) -> FnField<impl Fn(DVec3) -> f64 + Sync + '_> {
+    FnField { f: move |p| solid.sdf(p), lipschitz: solid.lipschitz() }
+}
+
 /// Prefix that names a builtin solid instead of a file.
 pub const BUILTIN_PREFIX: &str = "builtin:";
 
@@ -106,10 +111,7 @@ impl Source {
     pub fn level_set(&self, spec: &GridSpec, half_width: f64, progress: &dyn Progress) -> (Tree, SdfStats) {
         match self {
             Source::Mesh { distance, .. } => mesh_sdf(distance, spec, half_width, progress),
-            Source::Builtin { solid, .. } => {
-                let field = FnField { f: |p| solid.sdf(p), lipschitz: solid.lipschitz() };
-                field_sdf(&field, spec, half_width, progress)
-            }
+            Source::Builtin { solid, .. } => field_sdf(&solid_field(solid.as_ref()), spec, half_width, progress),
         }
     }
 
@@ -125,10 +127,7 @@ impl Source {
     ) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
         match self {
             Source::Mesh { distance, .. } => mesh_sdf_spilled(distance, spec, half_width, progress, spill),
-            Source::Builtin { solid, .. } => {
-                let field = FnField { f: |p| solid.sdf(p), lipschitz: solid.lipschitz() };
-                field_sdf_spilled(&field, spec, half_width, progress, spill)
-            }
+            Source::Builtin { solid, .. } => field_sdf_spilled(&solid_field(solid.as_ref()), spec, half_width, progress, spill),
         }
     }
 

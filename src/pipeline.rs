@@ -138,9 +138,10 @@ pub fn prepare(
 /// and resuming from those it holds ([`medial::extract_tiled_resumable`]),
 /// and, given a `scratch` folder, writing DF to a scratch file there tile
 /// by tile as the medial stage finishes it (thinning reads it back through
-/// a cache; the file goes with [`Prepared::release_depth`]) and moving the
-/// level set's leaves to another once Ω is extracted (or, for a rule that
-/// reads the level set, once the medial stage is done): so neither is ever
+/// a cache; the file goes with [`Prepared::release_depth`]) and the level
+/// set's leaves to another tile by tile as the distance stage finishes them
+/// (or, for a rule that reads the level set, once the medial stage is
+/// done): so neither is ever
 /// whole in memory for thinning and the zones. Fails only when creating,
 /// writing or reading a scratch file fails.
 #[allow(clippy::too_many_arguments)]

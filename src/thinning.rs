@@ -462,7 +462,7 @@ pub fn prune_spurs(set: &VoxelSet, df: &dyn Fn(Coord) -> f32, slack: f64) -> (Vo
     let voxels: Vec<Coord> = set.iter().collect();
     // Coordinates in voxels: a lattice of spacing 1.
     let weights = voxels.iter().map(|&c| df(c) as f64).collect();
-    let balls = crate::zone::BallTree::new(crate::zone::Lattice::new(voxels.clone(), 1.0), weights);
+    let balls = crate::zone::BallTree::new(crate::zone::Lattice::new(voxels, 1.0), weights);
     let ends: Vec<Coord> = set
         .iter()
         .filter(|&c| {

@@ -27,7 +27,7 @@ static FULL: BitMask<8> = BitMask { words: [u64::MAX; 8] };
 impl Block {
     /// The block holding `bits` (not empty).
     fn of(bits: BitMask<8>) -> Block {
-        if bits.words.iter().all(|&w| w == u64::MAX) {
+        if bits.is_full() {
             Block::Full
         } else {
             Block::Bits(Box::new(bits))
@@ -96,7 +96,7 @@ impl VoxelSet {
                     for (w, x) in b.words.iter_mut().zip(bits.words) {
                         *w |= x;
                     }
-                    if b.words.iter().all(|&w| w == u64::MAX) {
+                    if b.is_full() {
                         *e.get_mut() = Block::Full;
                     }
                 }
