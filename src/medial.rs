@@ -42,7 +42,7 @@ use glam::DVec3;
 use rayon::prelude::*;
 
 use crate::distance::GridSpec;
-use crate::store::{Spill, SpillRef, StoreError};
+use crate::store::{Spill, StoreError};
 use crate::tree::{leaf_offset, BitMask, Coord, Tree, LEAF_DIM, LEAF_VOXELS};
 use crate::voxelset::VoxelSet;
 
@@ -453,22 +453,80 @@ pub struct DepthField {
 enum DepthBlocks {
     /// In memory, ascending by origin, with an index.
     Memory { blocks: Vec<DepthBlock>, index: BlockIndex },
-    /// In a scratch file, one record per block, read through a cache.
-    Spilled { spill: Arc<Spill>, refs: Vec<(Coord, SpillRef)>, index: BlockIndex, cache: BlockCache, error: Mutex<Option<StoreError>> },
+    /// In a scratch file, one record per medial tile, ascending by tile
+    /// origin with an index, read block by block through a cache.
+    Spilled { spill: Arc<Spill>, tiles: Vec<SpilledTile>, index: BlockIndex, cache: BlockCache, error: Mutex<Option<StoreError>> },
 }
 
-/// Block origin → position in a list of blocks: a dense directory over the
-/// blocks' bounding box (4 bytes per 8³ of the box, and a lookup is index
-/// arithmetic, not a hash: thinning looks DF up once per queued voxel),
-/// or a hash map when the blocks fill less than an eighth of their box.
+/// Blocks along a [`MEDIAL_TILE`] edge.
+const TILE_BLOCKS: usize = (MEDIAL_TILE / LEAF_DIM) as usize;
+
+/// Where one medial tile's DF blocks are in a spill: one record of frames
+/// ([`Spill::put_frames`]), a frame per block in slot order. 2 bytes per
+/// block slot of the tile stay in memory (1 KiB a tile, 32³ of them at
+/// 2048³), where a directory entry per block took 44.
+#[derive(Clone)]
+pub struct SpilledTile {
+    origin: Coord,
+    offset: u64,
+    /// Compressed length of the frame of each block slot
+    /// (`(x·8 + y)·8 + z` in blocks from the tile's origin); 0 when the
+    /// tile has no block there.
+    lens: Box<[u16]>,
+}
+
+impl SpilledTile {
+    /// Writes `blocks` (one tile's, ascending by origin) to `spill`.
+    fn write(tile: Coord, blocks: &[DepthBlock], spill: &Spill) -> Result<Self, StoreError> {
+        let words: Vec<Vec<u32>> = blocks
+            .iter()
+            .map(|b| {
+                let mut w = Vec::with_capacity(DEPTH_BLOCK_WORDS);
+                b.to_words(&mut w);
+                w
+            })
+            .collect();
+        let (offset, frame_lens) = spill.put_frames(words.iter().map(|w| w.as_slice()))?;
+        let mut lens = vec![0u16; TILE_BLOCKS.pow(3)].into_boxed_slice();
+        let mut last = None;
+        for (b, len) in blocks.iter().zip(frame_lens) {
+            let s = Self::slot(tile, b.origin);
+            debug_assert!(last < Some(s), "blocks of a tile ascending");
+            last = Some(s);
+            // A frame of 636 raw bytes compresses to well under 64 KiB.
+            lens[s] = u16::try_from(len).expect("a DF block's frame fits 16 bits");
+        }
+        Ok(SpilledTile { origin: tile, offset, lens })
+    }
+
+    /// The slot of block `o` in tile `tile`.
+    #[inline]
+    fn slot(tile: Coord, o: Coord) -> usize {
+        let d = [0, 1, 2].map(|k| ((o[k] - tile[k]) / LEAF_DIM) as usize);
+        (d[0] * TILE_BLOCKS + d[1]) * TILE_BLOCKS + d[2]
+    }
+
+    /// The offset and length of slot `s`'s frame, if the tile has one.
+    #[inline]
+    fn frame(&self, s: usize) -> Option<(u64, u32)> {
+        let len = self.lens[s];
+        (len != 0).then(|| (self.offset + self.lens[..s].iter().map(|&l| l as u64).sum::<u64>(), len as u32))
+    }
+}
+
+/// Cell origin → position in a list of cells of edge `step` (8³ blocks or
+/// medial tiles): a dense directory over the cells' bounding box (4 bytes
+/// per cell of the box, and a lookup is index arithmetic, not a hash:
+/// thinning looks DF up once per queued voxel), or a hash map when the
+/// cells fill less than an eighth of their box.
 enum BlockIndex {
-    Dense { lo: Coord, n: [usize; 3], slot: Vec<u32> },
+    Dense { lo: Coord, n: [usize; 3], step: i32, slot: Vec<u32> },
     Sparse(HashMap<Coord, usize>),
 }
 
 impl BlockIndex {
-    fn new(origins: &[Coord]) -> Self {
-        let b = LEAF_DIM;
+    fn new(origins: &[Coord], step: i32) -> Self {
+        let b = step;
         let (Some(lo), Some(hi)) = (
             origins.iter().copied().reduce(|a, c| [0, 1, 2].map(|k| a[k].min(c[k]))),
             origins.iter().copied().reduce(|a, c| [0, 1, 2].map(|k| a[k].max(c[k]))),
@@ -484,7 +542,7 @@ impl BlockIndex {
                     let d = [0, 1, 2].map(|k| ((o[k] - lo[k]) / b) as usize);
                     slot[(d[0] * n[1] + d[1]) * n[2] + d[2]] = i as u32;
                 }
-                BlockIndex::Dense { lo, n, slot }
+                BlockIndex::Dense { lo, n, step, slot }
             }
             _ => BlockIndex::Sparse(origins.iter().enumerate().map(|(i, o)| (*o, i)).collect()),
         }
@@ -494,10 +552,10 @@ impl BlockIndex {
     #[inline]
     fn get(&self, o: Coord) -> Option<usize> {
         match self {
-            BlockIndex::Dense { lo, n, slot } => {
+            BlockIndex::Dense { lo, n, step, slot } => {
                 let mut at = 0;
                 for k in 0..3 {
-                    let d = o[k].checked_sub(lo[k])? / LEAF_DIM;
+                    let d = o[k].checked_sub(lo[k])? / step;
                     if d < 0 || d as usize >= n[k] {
                         return None;
                     }
@@ -553,13 +611,15 @@ impl BlockCache {
 impl DepthField {
     fn new(mut blocks: Vec<DepthBlock>, voxel_size: f64) -> Self {
         blocks.sort_by_key(|b| b.origin);
-        let index = BlockIndex::new(&blocks.iter().map(|b| b.origin).collect::<Vec<_>>());
+        let index = BlockIndex::new(&blocks.iter().map(|b| b.origin).collect::<Vec<_>>(), LEAF_DIM);
         DepthField { voxel_size, blocks: DepthBlocks::Memory { blocks, index } }
     }
 
-    fn spilled(refs: Vec<(Coord, SpillRef)>, spill: Arc<Spill>, voxel_size: f64) -> Self {
-        let index = BlockIndex::new(&refs.iter().map(|r| r.0).collect::<Vec<_>>());
-        DepthField { voxel_size, blocks: DepthBlocks::Spilled { spill, refs, index, cache: BlockCache::new(), error: Mutex::new(None) } }
+    /// The field of spilled `tiles` (any order).
+    fn spilled(mut tiles: Vec<SpilledTile>, spill: Arc<Spill>, voxel_size: f64) -> Self {
+        tiles.sort_by_key(|t| t.origin);
+        let index = BlockIndex::new(&tiles.iter().map(|t| t.origin).collect::<Vec<_>>(), MEDIAL_TILE);
+        DepthField { voxel_size, blocks: DepthBlocks::Spilled { spill, tiles, index, cache: BlockCache::new(), error: Mutex::new(None) } }
     }
 
     /// The DF of a whole interior field.
@@ -588,17 +648,18 @@ impl DepthField {
                 let b = &blocks[index.get(o)?];
                 b.inside.get(n).then(|| b.get(n, self.voxel_size))
             }
-            DepthBlocks::Spilled { spill, refs, index, cache, error } => {
-                let r = &refs[index.get(o)?].1;
+            DepthBlocks::Spilled { spill, tiles, index, cache, error } => {
+                let t = crate::tree::align(c, MEDIAL_TILE);
+                let tile = &tiles[index.get(t)?];
+                let s = SpilledTile::slot(t, o);
+                if tile.lens[s] == 0 {
+                    return None;
+                }
                 let mut slot = cache.slot(o).lock().unwrap_or_else(|e| e.into_inner());
                 if slot.as_ref().is_none_or(|b| b.origin != o) {
-                    match spill.get(r) {
-                        Ok(w) if w.len() == DEPTH_BLOCK_WORDS => *slot = Some(Box::new(DepthBlock::from_words(&w))),
-                        Ok(_) => {
-                            let what = "spilled DF block of the wrong size".to_string();
-                            error.lock().unwrap_or_else(|e| e.into_inner()).get_or_insert(StoreError::Corrupt { what, path: spill.path().to_path_buf(), offset: 0 });
-                            return None;
-                        }
+                    let (at, len) = tile.frame(s).expect("slot has a frame");
+                    match spill.get_frame(at, len, DEPTH_BLOCK_WORDS) {
+                        Ok(w) => *slot = Some(Box::new(DepthBlock::from_words(&w))),
                         Err(e) => {
                             error.lock().unwrap_or_else(|e| e.into_inner()).get_or_insert(e);
                             return None;
@@ -774,16 +835,8 @@ pub fn extract_tiled_spilled(
         let (blocks, marked, sheet) = part;
         let depths = match spill {
             None => Depths::Blocks(blocks),
-            Some(spill) => Depths::Refs(
-                blocks
-                    .iter()
-                    .map(|b| {
-                        let mut w = Vec::with_capacity(DEPTH_BLOCK_WORDS);
-                        b.to_words(&mut w);
-                        spill.put(&w).map(|r| (b.origin, r))
-                    })
-                    .collect::<Result<_, _>>()?,
-            ),
+            Some(_) if blocks.is_empty() => Depths::Blocks(blocks),
+            Some(spill) => Depths::Tile(SpilledTile::write(crate::tree::align(blocks[0].origin, MEDIAL_TILE), &blocks, spill)?),
         };
         Ok((depths, marked, sheet))
     };
@@ -838,19 +891,18 @@ pub fn extract_tiled_spilled(
     progress.finish();
     // Sized once: growing by doubling would hold up to three copies of
     // DF at the last reallocation.
-    let blocks = |d: &Depths| match d {
-        Depths::Blocks(b) => b.len(),
-        Depths::Refs(r) => r.len(),
-    };
-    let total = parts.iter().map(|p| blocks(&p.0)).sum();
-    let mut all_blocks = Vec::with_capacity(if spill.is_none() { total } else { 0 });
-    let mut all_refs = Vec::with_capacity(if spill.is_some() { total } else { 0 });
+    let (total, spilled) = parts.iter().fold((0, 0), |(b, t), p| match &p.0 {
+        Depths::Blocks(v) => (b + v.len(), t),
+        Depths::Tile(_) => (b, t + 1),
+    });
+    let mut all_blocks = Vec::with_capacity(total);
+    let mut all_tiles = Vec::with_capacity(spilled);
     let mut marked = Vec::with_capacity(parts.iter().map(|p| p.1.len()).sum());
     let mut sheet = VoxelSet::new();
     for (d, m, s) in parts {
         match d {
             Depths::Blocks(b) => all_blocks.extend(b),
-            Depths::Refs(r) => all_refs.extend(r),
+            Depths::Tile(t) => all_tiles.push(t),
         }
         marked.extend(m);
         for (o, b) in s {
@@ -860,7 +912,7 @@ pub fn extract_tiled_spilled(
     marked.sort_by_key(|m| m.coord);
     let depth = match spill {
         None => DepthField::new(all_blocks, spec.voxel_size),
-        Some(spill) => DepthField::spilled(all_refs, spill.clone(), spec.voxel_size),
+        Some(spill) => DepthField::spilled(all_tiles, spill.clone(), spec.voxel_size),
     };
     Ok(Marks { depth, marked, sheet, resumed_tiles: resumed.into_inner() })
 }
@@ -868,7 +920,7 @@ pub fn extract_tiled_spilled(
 /// One finished tile's DF, in memory or spilled.
 enum Depths {
     Blocks(Vec<DepthBlock>),
-    Refs(Vec<(Coord, SpillRef)>),
+    Tile(SpilledTile),
 }
 
 /// DF and closest points of one medial tile and its one-voxel halo.
@@ -1236,18 +1288,22 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let spill = Arc::new(Spill::create_in(dir.path()).unwrap());
         let mut blocks = Vec::new();
-        let mut refs = Vec::new();
         for k in 0..40 {
             let o = [8 * k, -16, 8 * (k % 3)];
             let (inside, df) = block(|c| (c[0] + 2 * c[1] + c[2] + 300) as f32 * 0.1);
-            let b = DepthBlock::encode(o, inside, &df, h);
-            let mut w = Vec::new();
-            b.to_words(&mut w);
-            refs.push((o, spill.put(&w).unwrap()));
-            blocks.push(b);
+            blocks.push(DepthBlock::encode(o, inside, &df, h));
         }
+        blocks.sort_by_key(|b| b.origin);
+        // One record per medial tile, the tiles written out of order.
+        let mut by_tile: std::collections::BTreeMap<Coord, Vec<DepthBlock>> = Default::default();
+        for b in &blocks {
+            by_tile.entry(crate::tree::align(b.origin, MEDIAL_TILE)).or_default().push(b.clone());
+        }
+        assert!(by_tile.len() >= 5);
+        let tiles: Vec<SpilledTile> =
+            by_tile.iter().rev().map(|(t, bs)| SpilledTile::write(*t, bs, &spill).unwrap()).collect();
         let mem = DepthField::new(blocks, h);
-        let disk = DepthField::spilled(refs, spill.clone(), h);
+        let disk = DepthField::spilled(tiles, spill.clone(), h);
         for k in 0..40 {
             for n in (0..LEAF_VOXELS).step_by(5) {
                 let c = crate::tree::leaf_voxel([8 * k, -16, 8 * (k % 3)], n);
@@ -1255,6 +1311,9 @@ mod tests {
             }
         }
         assert_eq!(disk.get([1000, 1000, 1000]), None);
+        // A block missing from a tile that is there.
+        assert_eq!(disk.get([8, -16, 16]), None);
+        assert_eq!(mem.get([8, -16, 16]), None);
         assert!(disk.take_error().is_none());
         // Damage every record; blocks still cached read fine, the others fail.
         for at in (0..spill.len()).step_by(7) {
@@ -1262,7 +1321,7 @@ mod tests {
         }
         let fresh = DepthField::spilled(
             match &disk.blocks {
-                DepthBlocks::Spilled { refs, .. } => refs.clone(),
+                DepthBlocks::Spilled { tiles, .. } => tiles.clone(),
                 DepthBlocks::Memory { .. } => unreachable!(),
             },
             spill,

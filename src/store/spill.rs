@@ -82,6 +82,53 @@ impl Spill {
         Ok(SpillRef { offset, len: frame.len() as u64, raw_len: raw.len() as u64, checksum: xxh3_64(raw) })
     }
 
+    /// Appends `frames` as one record of separately compressed frames, each
+    /// carrying the xxh3 of its words, so that one frame can be read back
+    /// alone ([`Spill::get_frame`]) while the caller keeps only the record's
+    /// offset and the frames' lengths (frame `i` starts at the offset plus
+    /// the lengths before it).
+    pub fn put_frames<'a>(&self, frames: impl IntoIterator<Item = &'a [u32]>) -> Result<(u64, Vec<u32>), StoreError> {
+        let mut record = Vec::new();
+        let mut lens = Vec::new();
+        let mut raw = Vec::new();
+        for words in frames {
+            raw.clear();
+            raw.extend_from_slice(bytemuck::cast_slice(words));
+            let sum = xxh3_64(&raw);
+            raw.extend_from_slice(&sum.to_le_bytes());
+            let frame = with_codec(|c| c.compress.compress(&raw)).map_err(io_err(&self.path))?;
+            lens.push(frame.len() as u32);
+            record.extend_from_slice(&frame);
+        }
+        let offset = {
+            let mut end = self.end.lock().unwrap_or_else(|e| e.into_inner());
+            let at = *end;
+            *end += record.len() as u64;
+            at
+        };
+        self.file.write_all_at(&record, offset).map_err(io_err(&self.path))?;
+        Ok((offset, lens))
+    }
+
+    /// The `words` words of the frame of `len` bytes at `offset` written by
+    /// [`Spill::put_frames`], checked against its checksum.
+    pub fn get_frame(&self, offset: u64, len: u32, words: usize) -> Result<Vec<u32>, StoreError> {
+        let corrupt = |what: &str| StoreError::Corrupt { what: what.into(), path: self.path.clone(), offset };
+        let mut frame = vec![0u8; len as usize];
+        self.file.read_exact_at(&mut frame, offset).map_err(io_err(&self.path))?;
+        let raw_len = 4 * words + 8;
+        let raw = with_codec(|c| c.decompress.decompress(&frame, raw_len))
+            .map_err(|_| corrupt("spill frame does not decompress"))?;
+        if raw.len() != raw_len {
+            return Err(corrupt("spill frame has the wrong size"));
+        }
+        let (data, sum) = raw.split_at(4 * words);
+        if xxh3_64(data).to_le_bytes() != sum {
+            return Err(corrupt("spill frame fails its checksum"));
+        }
+        Ok(data.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
+    }
+
     /// Flips bits of byte `at` of the file (tests of damaged spills).
     #[cfg(test)]
     pub(crate) fn damage(&self, at: u64) {
@@ -524,6 +571,28 @@ mod tests {
         for (a, b) in back.leaves().zip(tree.leaves()) {
             assert_eq!((a.origin, &a.active, &a.values[..]), (b.origin, &b.active, &b.values[..]));
         }
+    }
+
+    #[test]
+    fn frames_read_back_alone_and_damage_is_caught() {
+        let dir = tempfile::tempdir().unwrap();
+        let spill = Spill::create_in(dir.path()).unwrap();
+        spill.put(&[7, 8, 9]).unwrap();
+        let frames: Vec<Vec<u32>> = (0..5u32).map(|k| (0..100).map(|v| v * k + 3).collect()).collect();
+        let (offset, lens) = spill.put_frames(frames.iter().map(|f| f.as_slice())).unwrap();
+        assert_eq!(lens.len(), 5);
+        let mut at = offset;
+        for (f, &len) in frames.iter().zip(&lens) {
+            assert_eq!(&spill.get_frame(at, len, 100).unwrap(), f);
+            at += len as u64;
+        }
+        assert_eq!(at, spill.len());
+        // A wrong length, a wrong word count and a flipped byte are errors.
+        assert!(spill.get_frame(offset, lens[0], 99).is_err());
+        assert!(spill.get_frame(offset + 1, lens[1], 100).is_err());
+        spill.damage(offset + lens[0] as u64 / 2);
+        assert!(matches!(spill.get_frame(offset, lens[0], 100), Err(StoreError::Corrupt { .. })));
+        assert_eq!(spill.get_frame(offset + lens[0] as u64, lens[1], 100).unwrap(), frames[1]);
     }
 
     #[test]
