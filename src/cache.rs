@@ -140,9 +140,23 @@ impl ZoneRecords {
     }
 }
 
-/// xxh3-64 of a file's bytes, in hex (the input part of a key).
+/// xxh3-64 of a file's bytes, in hex (the input part of a key, and the
+/// record of a finished output). Read in 1 MiB pieces: outputs at 2048³
+/// are gigabytes.
 pub fn file_hash(path: &Path) -> std::io::Result<String> {
-    Ok(format!("{:016x}", xxh3_64(&std::fs::read(path)?)))
+    use std::io::Read;
+    let mut file = std::fs::File::open(path)?;
+    let mut hasher = xxhash_rust::xxh3::Xxh3::new();
+    let mut buf = vec![0u8; 1 << 20];
+    loop {
+        match file.read(&mut buf) {
+            Ok(0) => break,
+            Ok(n) => hasher.update(&buf[..n]),
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(format!("{:016x}", hasher.digest()))
 }
 
 /// Figures of the cached stages, stored beside the tiles.
@@ -577,6 +591,18 @@ mod tests {
         let mut k = CacheKey::new();
         k.push("test", extra);
         k
+    }
+
+    #[test]
+    fn file_hash_is_the_xxh3_of_the_whole_file() {
+        let dir = tempfile::tempdir().unwrap();
+        for len in [0usize, 5, (1 << 20) - 1, 1 << 20, (1 << 20) + 7, 3 << 20] {
+            let bytes: Vec<u8> = (0..len).map(|i| (i * 31 % 251) as u8).collect();
+            let p = dir.path().join(format!("f{len}"));
+            std::fs::write(&p, &bytes).unwrap();
+            assert_eq!(file_hash(&p).unwrap(), format!("{:016x}", xxh3_64(&bytes)), "{len} bytes");
+        }
+        assert!(file_hash(&dir.path().join("missing")).is_err());
     }
 
     #[test]
