@@ -190,6 +190,7 @@ pub fn cavity_sets(set: &VoxelSet) -> Vec<VoxelSet> {
         };
         match c.cell_block[cell] {
             ABSENT => push(first, &full, &mut c, &mut out, &mut index),
+            FULL_CELL => {}
             b => {
                 let l = &c.locals[b as usize];
                 let mask = set.block(origin).words.map(|w| !w);
@@ -551,17 +552,23 @@ impl UnionFind {
 
 /// `cell_block` value of a block absent from the set.
 const ABSENT: u32 = u32::MAX;
+/// `cell_block` value of a full block (no complement voxel; most of a
+/// solid's cells, which then cost nothing beyond their cell).
+const FULL_CELL: u32 = u32::MAX - 1;
 
-struct Complement {
+struct Complement<'a> {
     /// Origin of the first cell.
     base: Coord,
     /// Cells per axis.
     dims: [usize; 3],
-    /// Per cell (x-major, z fastest): index into `locals`, or [`ABSENT`].
+    /// Per cell (x-major, z fastest): index into `bits` and `locals`, or
+    /// [`ABSENT`] or [`FULL_CELL`].
     cell_block: Vec<u32>,
     /// Per cell: its first node.
     node_offset: Vec<u32>,
-    /// Per present block: the 6-components of its complement.
+    /// The set's blocks that are neither empty nor full, ascending.
+    bits: Vec<&'a Bits>,
+    /// Per such block: the 6-components of its complement.
     locals: Vec<Local>,
     /// Classes over all nodes; node `outside` stands for everything beyond
     /// the box.
@@ -569,34 +576,35 @@ struct Complement {
     outside: u32,
 }
 
-impl Complement {
-    fn new(set: &VoxelSet) -> Option<Self> {
-        let blocks = Blocks::of(set);
-        if blocks.is_empty() {
-            return None;
-        }
-        let mut lo = [i32::MAX; 3];
-        let mut hi = [i32::MIN; 3];
-        for o in &blocks.origins {
-            for k in 0..3 {
-                lo[k] = lo[k].min(o[k]);
-                hi[k] = hi[k].max(o[k]);
-            }
-        }
+impl<'a> Complement<'a> {
+    fn new(set: &'a VoxelSet) -> Option<Self> {
+        let (lo, hi) = set.bbox()?;
+        let (lo, hi) = (crate::tree::align(lo, LEAF_DIM), crate::tree::align(hi, LEAF_DIM));
         let dims = [0, 1, 2].map(|k| ((hi[k] as i64 - lo[k] as i64) / LEAF_DIM as i64 + 1) as usize);
         let cells = dims.iter().try_fold(1usize, |a, &d| a.checked_mul(d)).filter(|&n| n < u32::MAX as usize / 2);
         let cells = cells.unwrap_or_else(|| panic!("block bounding box {dims:?} too large for the cavity search"));
         let mut cell_block = vec![ABSENT; cells];
-        for (i, o) in blocks.origins.iter().enumerate() {
+        let mut bits = Vec::new();
+        for (o, b) in set.blocks() {
             let c = [0, 1, 2].map(|k| ((o[k] - lo[k]) / LEAF_DIM) as usize);
-            cell_block[(c[0] * dims[1] + c[1]) * dims[2] + c[2]] = i as u32;
+            let cell = &mut cell_block[(c[0] * dims[1] + c[1]) * dims[2] + c[2]];
+            if b.is_full() {
+                *cell = FULL_CELL;
+            } else if !b.is_empty() {
+                *cell = bits.len() as u32;
+                bits.push(&b.words);
+            }
         }
-        let locals: Vec<Local> = blocks.bits.par_iter().map(|m| Local::new(&m.map(|w| !w), dilate6)).collect();
+        let locals: Vec<Local> = bits.par_iter().map(|m| Local::new(&m.map(|w| !w), dilate6)).collect();
         let mut node_offset = Vec::with_capacity(cells);
         let mut total = 0u32;
         for &b in &cell_block {
             node_offset.push(total);
-            let n = if b == ABSENT { 1 } else { locals[b as usize].n };
+            let n = match b {
+                ABSENT => 1,
+                FULL_CELL => 0,
+                b => locals[b as usize].n,
+            };
             total = total.checked_add(n).expect("too many complement components");
         }
         let outside = total;
@@ -605,12 +613,13 @@ impl Complement {
             dims,
             cell_block,
             node_offset,
+            bits,
             locals,
             uf: UnionFind::new(total as usize + 1),
             outside,
         };
         let mut uf = std::mem::replace(&mut c.uf, UnionFind::new(0));
-        for_pairs_in_chunks(cells, &mut uf, |cell| c.cell_pairs(&blocks, cell));
+        for_pairs_in_chunks(cells, &mut uf, |cell| c.cell_pairs(cell));
         c.uf = uf;
         Some(c)
     }
@@ -626,13 +635,14 @@ impl Complement {
 
     /// Calls `f(node)` for each complement node of `cell` that has a voxel on
     /// the slab at `axis` coordinate `side` (0 or 7).
-    fn touching(&self, blocks: &Blocks, cell: usize, axis: usize, side: usize, mut f: impl FnMut(u32)) {
+    fn touching(&self, cell: usize, axis: usize, side: usize, mut f: impl FnMut(u32)) {
         let first = self.node_offset[cell];
         match self.cell_block[cell] {
             ABSENT => f(first),
+            FULL_CELL => {}
             b => {
                 let l = &self.locals[b as usize];
-                let s = !slab(blocks.bits[b as usize], axis, side);
+                let s = !slab(self.bits[b as usize], axis, side);
                 if s == 0 || l.n == 0 {
                     return;
                 }
@@ -653,28 +663,29 @@ impl Complement {
 
     /// Node pairs joined across the +x, +y, +z faces of `cell`, and to the
     /// outside across the faces of the box.
-    fn cell_pairs(&self, blocks: &Blocks, cell: usize) -> Vec<(u32, u32)> {
+    fn cell_pairs(&self, cell: usize) -> Vec<(u32, u32)> {
         let mut out = Vec::new();
         let c = self.cell_coord(cell);
         let stride = [self.dims[1] * self.dims[2], self.dims[2], 1];
         for axis in 0..3 {
             if c[axis] == 0 {
-                self.touching(blocks, cell, axis, 0, |n| out.push((n, self.outside)));
+                self.touching(cell, axis, 0, |n| out.push((n, self.outside)));
             }
             if c[axis] + 1 == self.dims[axis] {
-                self.touching(blocks, cell, axis, 7, |n| out.push((n, self.outside)));
+                self.touching(cell, axis, 7, |n| out.push((n, self.outside)));
                 continue;
             }
             let next = cell + stride[axis];
             let (ba, bb) = (self.cell_block[cell], self.cell_block[next]);
             let (na, nb) = (self.node_offset[cell], self.node_offset[next]);
             match (ba, bb) {
+                (FULL_CELL, _) | (_, FULL_CELL) => {}
                 (ABSENT, ABSENT) => out.push((na, nb)),
-                (ABSENT, _) => self.touching(blocks, next, axis, 0, |n| out.push((na, n))),
-                (_, ABSENT) => self.touching(blocks, cell, axis, 7, |n| out.push((n, nb))),
+                (ABSENT, _) => self.touching(next, axis, 0, |n| out.push((na, n))),
+                (_, ABSENT) => self.touching(cell, axis, 7, |n| out.push((n, nb))),
                 _ => {
                     let (la, lb) = (&self.locals[ba as usize], &self.locals[bb as usize]);
-                    let contact = !slab(blocks.bits[ba as usize], axis, 7) & !slab(blocks.bits[bb as usize], axis, 0);
+                    let contact = !slab(self.bits[ba as usize], axis, 7) & !slab(self.bits[bb as usize], axis, 0);
                     if contact == 0 {
                         continue;
                     }

@@ -129,14 +129,24 @@ impl VoxelSet {
         self.blocks().flat_map(|(o, b)| b.iter_ones().map(move |n| crate::tree::leaf_voxel(*o, n)))
     }
 
-    /// Inclusive bounding box, `None` when empty.
+    /// Inclusive bounding box, `None` when empty. Visits the voxels of
+    /// partial blocks only; a full block is its corners.
     pub fn bbox(&self) -> Option<(Coord, Coord)> {
         let mut lo = [i32::MAX; 3];
         let mut hi = [i32::MIN; 3];
-        for c in self.iter() {
+        let mut grow = |c: Coord| {
             for a in 0..3 {
                 lo[a] = lo[a].min(c[a]);
                 hi[a] = hi[a].max(c[a]);
+            }
+        };
+        for (o, b) in &self.blocks {
+            match b {
+                Block::Full => {
+                    grow(*o);
+                    grow(o.map(|v| v + LEAF_DIM - 1));
+                }
+                Block::Bits(bits) => bits.iter_ones().for_each(|n| grow(crate::tree::leaf_voxel(*o, n))),
             }
         }
         (lo[0] <= hi[0]).then_some((lo, hi))
@@ -328,6 +338,15 @@ mod tests {
         assert_eq!(halves, whole);
         assert!(matches!(whole.blocks.get(&[8, -8, 0]), Some(Block::Full)));
         assert_eq!(whole.len(), 512);
+        // The box of full and partial blocks, against the voxels'.
+        let mut mixed = whole.clone();
+        mixed.insert([-3, 20, 5]);
+        mixed.insert([30, -9, -1]);
+        let brute = mixed.iter().fold(([i32::MAX; 3], [i32::MIN; 3]), |(lo, hi), c| {
+            ([0, 1, 2].map(|a| lo[a].min(c[a])), [0, 1, 2].map(|a| hi[a].max(c[a])))
+        });
+        assert_eq!(mixed.bbox(), Some(brute));
+        assert_eq!(whole.bbox(), Some(([8, -8, 0], [15, -1, 7])));
         whole.remove([9, -3, 7]);
         assert_eq!(whole.len(), 511);
         assert!(!whole.contains([9, -3, 7]) && whole.contains([9, -3, 6]));
