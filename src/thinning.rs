@@ -1072,6 +1072,12 @@ impl Grid {
                 }
             }
         }
+        // A heap keeps its largest size otherwise, and the front passes
+        // every tile once: the capacities left behind would add up to the
+        // whole front's history rather than the front.
+        if heap.capacity() > 2 * heap.len() + 64 {
+            heap.shrink_to_fit();
+        }
         (deleted, pops, frozen)
     }
 }
