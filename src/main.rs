@@ -980,8 +980,10 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
     // mostly empty around a thin axis) would sit in memory through every
     // zone.
     let ma_spill = Arc::new(Spill::create_in(&out_dir).with_context(|| format!("creating a scratch file in {}", out_dir.display()))?);
-    let mut ma_grid = TreeData::Memory(pipeline::ma_tree(&prep));
-    ma_grid.spill(&ma_spill).with_context(|| format!("writing the medial axis to the scratch file {}", ma_spill.path().display()))?;
+    let ma_grid = TreeData::Spilled(
+        pipeline::ma_tree_spilled(&prep, &ma_spill)
+            .with_context(|| format!("writing the medial axis to the scratch file {}", ma_spill.path().display()))?,
+    );
     medzone::memory::release_free();
     let mut zones = Vec::new();
     let mut stage_seconds: std::collections::BTreeMap<String, f64> = prep.timings.iter().cloned().collect();

@@ -13,7 +13,7 @@ use crate::distance::{GridSpec, SdfStats};
 use crate::input::Source;
 use crate::medial::{self, DepthField, MaMethod, MaPoint, Thinning};
 use crate::progress::Progress;
-use crate::store::{Spill, StoreError, TreeData};
+use crate::store::{HollowLower, Spill, SpilledTree, StoreError, TreeData};
 use crate::topology::{self, Betti};
 use crate::tree::{leaf_offset, Leaf, Tree, LEAF_VOXELS};
 use crate::voxelset::VoxelSet;
@@ -326,6 +326,11 @@ pub fn zone_spilled(
             (TreeData::Spilled(tree), set)
         }
     };
+    // The kernel index goes before the topology passes: it is the largest
+    // structure of the stage (about 35 bytes a point), and they need none of it.
+    let kernel = cfg.kernel_grid.then(|| kernel_fog(&balls, prep));
+    drop(balls);
+    crate::memory::release_free();
     let pmc_seconds = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
 
@@ -348,7 +353,6 @@ pub fn zone_spilled(
     level_set.set_voxels(&fill, fill_value, true)?;
     let betti = topology::betti(&set);
     let check_seconds = t1.elapsed().as_secs_f64();
-    let kernel = cfg.kernel_grid.then(|| kernel_fog(&balls, prep));
     let inside = set.len();
     let summary = ZoneSummary {
         gamma,
@@ -371,6 +375,32 @@ pub fn zone_spilled(
 /// `ma` grid: active voxels on the MA, value DF there (background 0).
 pub fn ma_tree(prep: &Prepared) -> Tree {
     leaves_from(prep.ma.iter().map(|m| (m.coord, m.df)))
+}
+
+/// [`ma_tree`], its leaves written to `spill` one 128-voxel slab of x at a
+/// time: a thin axis touches many mostly empty 8³ leaves (2.1 KiB each;
+/// 200 MB for the soccer ball at 1024³), and only one slab's are held.
+/// The same tree as [`ma_tree`] spilled whole (tested).
+pub fn ma_tree_spilled(prep: &Prepared, spill: &Arc<Spill>) -> Result<SpilledTree, StoreError> {
+    use crate::tree::{align, LowerNode, LEAF_DIM, LOWER_SLOTS, LOWER_SPAN};
+    debug_assert!(prep.ma.windows(2).all(|w| w[0].coord < w[1].coord), "MA ascending by voxel");
+    let mut hollow = Vec::new();
+    for slab in prep.ma.chunk_by(|a, b| align(a.coord, LOWER_SPAN)[0] == align(b.coord, LOWER_SPAN)[0]) {
+        let mut by_lower: std::collections::BTreeMap<crate::tree::Coord, std::collections::BTreeMap<crate::tree::Coord, Leaf>> =
+            Default::default();
+        for m in slab {
+            let o = align(m.coord, LEAF_DIM);
+            let leaf = by_lower.entry(align(o, LOWER_SPAN)).or_default().entry(o).or_insert_with(|| Leaf::filled(o, 0.0));
+            let n = leaf_offset(m.coord);
+            leaf.values[n] = m.df;
+            leaf.active.set(n, true);
+        }
+        for (o, leaves) in by_lower {
+            let node = LowerNode::from_parts(o, Box::new([0.0; LOWER_SLOTS]), crate::tree::BitMask::new(), leaves.into_values().collect());
+            hollow.push(HollowLower::new(node, spill)?);
+        }
+    }
+    Ok(SpilledTree::from_hollow(0.0, hollow, &[], spill.clone()))
 }
 
 /// `mz_kernel` grid: max_m G_m(p) on the voxels of Ω (fog volume, active
