@@ -830,17 +830,24 @@ pub fn extract_tiled_spilled(
     let lambda = sheet_lambda(method);
     progress.start("medial axis", tiles.len() as u64);
     let resumed = std::sync::atomic::AtomicU64::new(0);
-    // A finished tile's DF: its blocks, or where they went in the spill.
-    let keep = |part: Part| -> Result<(Depths, Vec<MaPoint>, Vec<(Coord, BitMask<8>)>), StoreError> {
+    // A finished tile's DF and marked points: in memory, or where they
+    // went in the spill (so that the merge below holds one copy of them).
+    let keep = |part: Part| -> Result<(Depths, Marked, Vec<(Coord, BitMask<8>)>), StoreError> {
         let (blocks, marked, sheet) = part;
-        let depths = match spill {
-            None => Depths::Blocks(blocks),
-            Some(_) if blocks.is_empty() => Depths::Blocks(blocks),
-            Some(spill) => Depths::Tile(SpilledTile::write(crate::tree::align(blocks[0].origin, MEDIAL_TILE), &blocks, spill)?),
+        let (depths, marked) = match spill {
+            None => (Depths::Blocks(blocks), Marked::Points(marked)),
+            Some(spill) => {
+                let depths = match blocks.first() {
+                    None => Depths::Blocks(blocks),
+                    Some(b) => Depths::Tile(SpilledTile::write(crate::tree::align(b.origin, MEDIAL_TILE), &blocks, spill)?),
+                };
+                let words: Vec<u32> = marked.iter().flat_map(|m| [m.coord[0] as u32, m.coord[1] as u32, m.coord[2] as u32, m.df.to_bits()]).collect();
+                (depths, Marked::Spilled(marked.len(), spill.put(&words)?))
+            }
         };
         Ok((depths, marked, sheet))
     };
-    let parts: Vec<(Depths, Vec<MaPoint>, Vec<(Coord, BitMask<8>)>)> = tiles
+    let parts: Vec<(Depths, Marked, Vec<(Coord, BitMask<8>)>)> = tiles
         .par_iter()
         .map(|&t| {
             if let Some(part) = checkpoint.and_then(|k| k.load(t)).and_then(|w| words_part(&w)) {
@@ -904,7 +911,17 @@ pub fn extract_tiled_spilled(
             Depths::Blocks(b) => all_blocks.extend(b),
             Depths::Tile(t) => all_tiles.push(t),
         }
-        marked.extend(m);
+        match m {
+            Marked::Points(m) => marked.extend(m),
+            Marked::Spilled(n, r) => {
+                let spill = spill.expect("spilled points come from a spill");
+                let w = spill.get(&r)?;
+                if w.len() != 4 * n {
+                    return Err(StoreError::Corrupt { what: "spilled MA points of the wrong size".into(), path: spill.path().to_path_buf(), offset: 0 });
+                }
+                marked.extend(w.chunks_exact(4).map(|p| MaPoint { coord: [p[0] as i32, p[1] as i32, p[2] as i32], df: f32::from_bits(p[3]) }));
+            }
+        }
         for (o, b) in s {
             sheet.insert_block(o, &b);
         }
@@ -915,6 +932,22 @@ pub fn extract_tiled_spilled(
         Some(spill) => DepthField::spilled(all_tiles, spill.clone(), spec.voxel_size),
     };
     Ok(Marks { depth, marked, sheet, resumed_tiles: resumed.into_inner() })
+}
+
+/// One finished tile's marked points, in memory or spilled (how many, and
+/// where: four words a point).
+enum Marked {
+    Points(Vec<MaPoint>),
+    Spilled(usize, crate::store::SpillRef),
+}
+
+impl Marked {
+    fn len(&self) -> usize {
+        match self {
+            Marked::Points(m) => m.len(),
+            Marked::Spilled(n, _) => *n,
+        }
+    }
 }
 
 /// One finished tile's DF, in memory or spilled.

@@ -253,7 +253,8 @@ fn tiled_medial_stage_matches_the_whole_field() {
                 assert_eq!(tiled.sheet, sheets.sheet_set(&domain), "{input}");
                 assert!(!tiled.sheet.is_empty());
             }
-            // DF written to a scratch file tile by tile reads back the same.
+            // DF and the marked points written to a scratch file tile by
+            // tile read back the same.
             let dir = tempfile::tempdir().unwrap();
             let spill = std::sync::Arc::new(medzone::store::Spill::create_in(dir.path()).unwrap());
             let spilled = medial::extract_tiled_spilled(&source, &domain, &spec, Some(&tree), method, &NoProgress, None, Some(&spill)).unwrap();
