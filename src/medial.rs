@@ -81,7 +81,7 @@ pub struct InteriorField {
 impl InteriorField {
     /// Samples `source` at every voxel of `domain` (in parallel over blocks).
     pub fn compute(source: &dyn ClosestPoint, domain: &VoxelSet, spec: &GridSpec) -> Self {
-        let origins: Vec<(Coord, BitMask<8>)> = domain.blocks().map(|(o, b)| (*o, b.clone())).collect();
+        let origins: Vec<(Coord, BitMask<8>)> = domain.blocks().map(|(o, b)| (o, b.clone())).collect();
         let blocks: Vec<FieldBlock> = origins
             .par_iter()
             .map(|(o, inside)| {
@@ -823,7 +823,7 @@ pub fn extract_tiled_spilled(
 ) -> Result<Marks, StoreError> {
     let tiles: Vec<Coord> = domain
         .blocks()
-        .map(|(o, _)| crate::tree::align(*o, MEDIAL_TILE))
+        .map(|(o, _)| crate::tree::align(o, MEDIAL_TILE))
         .collect::<std::collections::BTreeSet<_>>()
         .into_iter()
         .collect();

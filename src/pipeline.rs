@@ -407,7 +407,7 @@ pub fn ma_tree_spilled(prep: &Prepared, spill: &Arc<Spill>) -> Result<SpilledTre
 /// where it is above 10⁻⁶).
 pub fn kernel_fog(balls: &BallTree<Lattice>, prep: &Prepared) -> Tree {
     use rayon::prelude::*;
-    let blocks: Vec<_> = prep.domain.blocks().map(|(o, b)| (*o, b.clone())).collect();
+    let blocks: Vec<_> = prep.domain.blocks().map(|(o, b)| (o, b.clone())).collect();
     let leaves: Vec<Leaf> = blocks
         .par_iter()
         .filter_map(|(o, bits)| {

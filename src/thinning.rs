@@ -302,10 +302,10 @@ pub fn thin_with_sheets(
     // full pages.
     let mut full_blocks = vec![0u8; g.pages.len()];
     for (o, b) in domain.blocks() {
-        full_blocks[g.block_place(*o).0] += b.is_full() as u8;
+        full_blocks[g.block_place(o).0] += b.is_full() as u8;
     }
     for (o, b) in anchors.blocks() {
-        let d = domain.block(*o);
+        let d = domain.block(o);
         let mut m = BitMask::<8>::new();
         for w in 0..8 {
             m.words[w] = b.words[w] & d.words[w];
@@ -313,18 +313,18 @@ pub fn thin_with_sheets(
         if m.is_empty() {
             continue;
         }
-        full_blocks[g.block_place(*o).0] = 0;
-        stats.anchors += g.load_block(Layer::Anchor, *o, &m) as u64;
+        full_blocks[g.block_place(o).0] = 0;
+        stats.anchors += g.load_block(Layer::Anchor, o, &m) as u64;
     }
     let per_page = (PAGE / LEAF_DIM as usize).pow(3) as u8;
     for (f, &n) in g.full.iter_mut().zip(&full_blocks) {
         *f.get_mut() = n == per_page;
     }
     for (o, b) in domain.blocks() {
-        stats.domain += if full_blocks[g.block_place(*o).0] == per_page {
+        stats.domain += if full_blocks[g.block_place(o).0] == per_page {
             b.count_ones() as u64
         } else {
-            g.load_block(Layer::X, *o, b) as u64
+            g.load_block(Layer::X, o, b) as u64
         };
     }
     drop(full_blocks);
@@ -343,7 +343,7 @@ pub fn thin_with_sheets(
             continue;
         }
         for n in b.iter_ones() {
-            let c = crate::tree::leaf_voxel(*o, n);
+            let c = crate::tree::leaf_voxel(o, n);
             let i = g.index(c);
             if !g.get(Layer::Anchor, i) && g.is_border(i) {
                 g.queue_initial(&mut heap, i, df(c));
@@ -357,9 +357,9 @@ pub fn thin_with_sheets(
         let mode = if protect == Protect::AnchorsEndsAndSurfaces { Mode::EndsAndSurfaces } else { Mode::Ends };
         let mut heap = g.tile_lists();
         for (o, b) in domain.blocks() {
-            let left = g.read_block(*o, b);
+            let left = g.read_block(o, b);
             for n in left.iter_ones() {
-                let c = crate::tree::leaf_voxel(*o, n);
+                let c = crate::tree::leaf_voxel(o, n);
                 let i = g.index(c);
                 if mode == Mode::EndsAndSurfaces && topological_numbers(g.neighbourhood(i)).1 >= 2 && sheet(c) {
                     g.set(Layer::Frozen, i, true);
@@ -377,9 +377,9 @@ pub fn thin_with_sheets(
     // Read back, block by block of the domain.
     let mut set = VoxelSet::new();
     for (o, b) in domain.blocks() {
-        let m = g.read_block(*o, b);
-        set.insert_block(*o, &m);
-        let a = anchors.block(*o);
+        let m = g.read_block(o, b);
+        set.insert_block(o, &m);
+        let a = anchors.block(o);
         for w in 0..8 {
             stats.kept += m.words[w].count_ones() as u64;
             stats.connectors += (m.words[w] & !a.words[w]).count_ones() as u64;

@@ -224,7 +224,7 @@ struct Blocks<'a> {
 
 impl<'a> Blocks<'a> {
     fn of(set: &'a VoxelSet) -> Self {
-        let (origins, bits) = set.blocks().filter(|(_, b)| !b.is_empty()).map(|(o, b)| (*o, &b.words)).unzip();
+        let (origins, bits) = set.blocks().filter(|(_, b)| !b.is_empty()).map(|(o, b)| (o, &b.words)).unzip();
         Blocks { origins, bits }
     }
 

@@ -7,46 +7,95 @@ use std::collections::BTreeMap;
 use crate::tree::{align, leaf_offset, BitMask, Coord, Tree, LEAF_DIM, LEAF_VOXELS};
 
 /// A set of voxels, stored as 8³ bit blocks (block origin → bits in
-/// [`leaf_offset`] order). Empty blocks are never stored; full ones (most
-/// of a solid) are a tag without bits: 28 bytes of map entry instead of 76.
+/// [`leaf_offset`] order). Empty blocks are never stored. Full blocks (most
+/// of a solid) are kept as runs along z without bits: one map entry for a
+/// row of full blocks, where each block took 28 bytes of map entry (200 MB
+/// for Ω of the soccer ball at 2048³).
+///
+/// The form is canonical: every run is maximal (no full block, stored
+/// alone or in a run, sits right after a run on its row), so sets with the
+/// same voxels are stored alike and compare equal however they were built.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct VoxelSet {
     blocks: BTreeMap<Coord, Block>,
 }
 
-/// One stored block: full, or some of its bits (never all, never none).
+/// One stored entry: `n` full blocks from its key along +z, or some of one
+/// block's bits (never all, never none).
 #[derive(Clone, Debug, PartialEq, Eq)]
 enum Block {
-    Full,
+    Full(u32),
     Bits(Box<BitMask<8>>),
 }
 
 /// The bits of a full block, for [`VoxelSet::blocks`].
 static FULL: BitMask<8> = BitMask { words: [u64::MAX; 8] };
 
-impl Block {
-    /// The block holding `bits` (not empty).
-    fn of(bits: BitMask<8>) -> Block {
-        if bits.is_full() {
-            Block::Full
-        } else {
-            Block::Bits(Box::new(bits))
-        }
-    }
+/// Block `k` of the run from `o` along z.
+#[inline]
+fn along(o: Coord, k: u32) -> Coord {
+    [o[0], o[1], o[2] + LEAF_DIM * k as i32]
+}
 
-    #[inline]
-    fn bits(&self) -> &BitMask<8> {
-        match self {
-            Block::Full => &FULL,
-            Block::Bits(b) => b,
-        }
-    }
+/// Where block `o` is stored.
+enum Place {
+    /// Nowhere: the block is empty.
+    Absent,
+    /// In the run keyed `key`.
+    Run { key: Coord, n: u32 },
+    /// As bits under its own origin.
+    Bits,
 }
 
 impl VoxelSet {
     /// The empty set.
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// Where block `o` (aligned) is stored. A run covering `o` is the last
+    /// entry at or before it: entries never overlap.
+    #[inline]
+    fn place(&self, o: Coord) -> Place {
+        match self.blocks.range(..=o).next_back() {
+            Some((k, Block::Bits(_))) if *k == o => Place::Bits,
+            Some((k, &Block::Full(n))) if k[0] == o[0] && k[1] == o[1] && o[2] < k[2] + LEAF_DIM * n as i32 => {
+                Place::Run { key: *k, n }
+            }
+            _ => Place::Absent,
+        }
+    }
+
+    /// The bits of block `o` as stored, when not empty.
+    #[inline]
+    fn find(&self, o: Coord) -> Option<&BitMask<8>> {
+        match self.place(o) {
+            Place::Absent => None,
+            Place::Run { .. } => Some(&FULL),
+            Place::Bits => match self.blocks.get(&o) {
+                Some(Block::Bits(b)) => Some(b),
+                _ => unreachable!("a bits entry at its origin"),
+            },
+        }
+    }
+
+    /// Stores block `o`, not stored before, as full: it joins the run
+    /// ending just before it and the run starting just after it.
+    fn insert_full(&mut self, o: Coord) {
+        let mut key = o;
+        let mut n = 1;
+        if let Some((k, &Block::Full(m))) = self.blocks.range(..o).next_back() {
+            if k[0] == o[0] && k[1] == o[1] && k[2] + LEAF_DIM * m as i32 == o[2] {
+                key = *k;
+                n += m;
+            }
+        }
+        let next = along(o, 1);
+        if let Some(&Block::Full(m)) = self.blocks.get(&next) {
+            self.blocks.remove(&next);
+            n += m;
+        }
+        self.blocks.insert(key, Block::Full(n));
     }
 
     /// Adds voxel `c`.
@@ -59,18 +108,29 @@ impl VoxelSet {
     /// Removes voxel `c`.
     pub fn remove(&mut self, c: Coord) {
         let o = align(c, LEAF_DIM);
-        let Some(b) = self.blocks.get_mut(&o) else { return };
-        match b {
-            Block::Full => {
-                let mut bits = FULL.clone();
-                bits.set(leaf_offset(c), false);
-                *b = Block::Bits(Box::new(bits));
-            }
-            Block::Bits(bits) => {
+        match self.place(o) {
+            Place::Absent => {}
+            Place::Bits => {
+                let Some(Block::Bits(bits)) = self.blocks.get_mut(&o) else { unreachable!("a bits entry at its origin") };
                 bits.set(leaf_offset(c), false);
                 if bits.is_empty() {
                     self.blocks.remove(&o);
                 }
+            }
+            Place::Run { key, n } => {
+                // Split the run: the blocks before `o`, `o` as bits, the rest.
+                let at = ((o[2] - key[2]) / LEAF_DIM) as u32;
+                if at == 0 {
+                    self.blocks.remove(&key);
+                } else {
+                    self.blocks.insert(key, Block::Full(at));
+                }
+                if at + 1 < n {
+                    self.blocks.insert(along(key, at + 1), Block::Full(n - at - 1));
+                }
+                let mut bits = FULL.clone();
+                bits.set(leaf_offset(c), false);
+                self.blocks.insert(o, Block::Bits(Box::new(bits)));
             }
         }
     }
@@ -78,7 +138,7 @@ impl VoxelSet {
     /// Whether voxel `c` is in the set.
     #[inline]
     pub fn contains(&self, c: Coord) -> bool {
-        self.blocks.get(&align(c, LEAF_DIM)).is_some_and(|b| b.bits().get(leaf_offset(c)))
+        self.find(align(c, LEAF_DIM)).is_some_and(|b| b.get(leaf_offset(c)))
     }
 
     /// Adds every voxel of block `origin` that is set in `bits`.
@@ -87,18 +147,20 @@ impl VoxelSet {
         if bits.is_empty() {
             return;
         }
-        match self.blocks.entry(origin) {
-            std::collections::btree_map::Entry::Vacant(e) => {
-                e.insert(Block::of(bits.clone()));
+        match self.place(origin) {
+            Place::Run { .. } => {}
+            Place::Absent if bits.is_full() => self.insert_full(origin),
+            Place::Absent => {
+                self.blocks.insert(origin, Block::Bits(Box::new(bits.clone())));
             }
-            std::collections::btree_map::Entry::Occupied(mut e) => {
-                if let Block::Bits(b) = e.get_mut() {
-                    for (w, x) in b.words.iter_mut().zip(bits.words) {
-                        *w |= x;
-                    }
-                    if b.is_full() {
-                        *e.get_mut() = Block::Full;
-                    }
+            Place::Bits => {
+                let Some(Block::Bits(b)) = self.blocks.get_mut(&origin) else { unreachable!("a bits entry at its origin") };
+                for (w, x) in b.words.iter_mut().zip(bits.words) {
+                    *w |= x;
+                }
+                if b.is_full() {
+                    self.blocks.remove(&origin);
+                    self.insert_full(origin);
                 }
             }
         }
@@ -106,17 +168,29 @@ impl VoxelSet {
 
     /// The bits of block `origin` (all clear when absent).
     pub fn block(&self, origin: Coord) -> BitMask<8> {
-        self.blocks.get(&origin).map(|b| b.bits().clone()).unwrap_or_default()
+        self.find(origin).cloned().unwrap_or_default()
     }
 
     /// Non-empty blocks, ascending by origin.
-    pub fn blocks(&self) -> impl Iterator<Item = (&Coord, &BitMask<8>)> + '_ {
-        self.blocks.iter().map(|(o, b)| (o, b.bits()))
+    pub fn blocks(&self) -> impl Iterator<Item = (Coord, &BitMask<8>)> + '_ {
+        self.blocks.iter().flat_map(|(o, b)| {
+            let (n, bits) = match b {
+                Block::Full(n) => (*n, &FULL),
+                Block::Bits(b) => (1, &**b),
+            };
+            (0..n).map(move |k| (along(*o, k), bits))
+        })
     }
 
     /// Number of voxels.
     pub fn len(&self) -> u64 {
-        self.blocks.values().map(|b| b.bits().count_ones() as u64).sum()
+        self.blocks
+            .values()
+            .map(|b| match b {
+                Block::Full(n) => *n as u64 * LEAF_VOXELS as u64,
+                Block::Bits(b) => b.count_ones() as u64,
+            })
+            .sum()
     }
 
     /// True when the set has no voxel.
@@ -126,7 +200,7 @@ impl VoxelSet {
 
     /// Every voxel, ascending by block then by offset.
     pub fn iter(&self) -> impl Iterator<Item = Coord> + '_ {
-        self.blocks().flat_map(|(o, b)| b.iter_ones().map(move |n| crate::tree::leaf_voxel(*o, n)))
+        self.blocks().flat_map(|(o, b)| b.iter_ones().map(move |n| crate::tree::leaf_voxel(o, n)))
     }
 
     /// Inclusive bounding box, `None` when empty. Visits the voxels of
@@ -142,9 +216,9 @@ impl VoxelSet {
         };
         for (o, b) in &self.blocks {
             match b {
-                Block::Full => {
+                &Block::Full(n) => {
                     grow(*o);
-                    grow(o.map(|v| v + LEAF_DIM - 1));
+                    grow([o[0] + LEAF_DIM - 1, o[1] + LEAF_DIM - 1, o[2] + LEAF_DIM * n as i32 - 1]);
                 }
                 Block::Bits(bits) => bits.iter_ones().for_each(|n| grow(crate::tree::leaf_voxel(*o, n))),
             }
@@ -156,12 +230,12 @@ impl VoxelSet {
     pub fn intersection(&self, o: &VoxelSet) -> VoxelSet {
         let mut r = VoxelSet::new();
         for (k, b) in self.blocks() {
-            if let Some(c) = o.blocks.get(k).map(Block::bits) {
+            if let Some(c) = o.find(k) {
                 let mut m = BitMask::<8>::new();
                 for i in 0..8 {
                     m.words[i] = b.words[i] & c.words[i];
                 }
-                r.insert_block(*k, &m);
+                r.insert_block(k, &m);
             }
         }
         r
@@ -171,12 +245,12 @@ impl VoxelSet {
     pub fn difference(&self, o: &VoxelSet) -> VoxelSet {
         let mut r = VoxelSet::new();
         for (k, b) in self.blocks() {
-            let c = o.block(*k);
+            let c = o.block(k);
             let mut m = BitMask::<8>::new();
             for i in 0..8 {
                 m.words[i] = b.words[i] & !c.words[i];
             }
-            r.insert_block(*k, &m);
+            r.insert_block(k, &m);
         }
         r
     }
@@ -319,6 +393,84 @@ mod tests {
         assert_eq!(s.intersection(&t).len(), 1);
     }
 
+    /// Runs stay maximal whatever the order of the edits.
+    fn assert_canonical(s: &VoxelSet) {
+        let mut last_run_end: Option<Coord> = None;
+        for (k, b) in &s.blocks {
+            if let Block::Full(n) = b {
+                assert!(*n >= 1);
+                assert_ne!(last_run_end, Some(*k), "run at {k:?} continues the one before");
+            }
+            if let Block::Bits(bits) = b {
+                assert!(!bits.is_empty() && !bits.is_full(), "bits entry at {k:?} empty or full");
+            }
+            last_run_end = match b {
+                Block::Full(n) => Some(along(*k, *n)),
+                Block::Bits(_) => None,
+            };
+        }
+        // A full bits block right after a run would also be a missed merge;
+        // none exists since bits are never full.
+    }
+
+    proptest::proptest! {
+        /// Random block and voxel edits on a few rows of blocks, in any
+        /// order, against a brute-force set: same voxels, same block
+        /// queries, and the canonical form (so equal sets compare equal).
+        #[test]
+        fn runs_match_a_brute_force_set(ops in proptest::collection::vec((0u8..4, 0i32..3, 0i32..2, 0i32..12, 0usize..512), 1..120)) {
+            let mut s = VoxelSet::new();
+            let mut brute = std::collections::BTreeSet::new();
+            for &(op, x, y, z, n) in &ops {
+                let o = [8 * x - 8, 8 * y, 8 * z - 40];
+                let c = crate::tree::leaf_voxel(o, n);
+                match op {
+                    0 => {
+                        s.insert_block(o, &BitMask::full());
+                        brute.extend((0..512).map(|m| crate::tree::leaf_voxel(o, m)));
+                    }
+                    1 => {
+                        s.insert(c);
+                        brute.insert(c);
+                    }
+                    2 => {
+                        s.remove(c);
+                        brute.remove(&c);
+                    }
+                    _ => {
+                        // Fill the block's other voxels one by one: it must
+                        // turn into (part of) a run.
+                        for m in 0..512 {
+                            s.insert(crate::tree::leaf_voxel(o, m));
+                            brute.insert(crate::tree::leaf_voxel(o, m));
+                        }
+                    }
+                }
+                assert_canonical(&s);
+            }
+            proptest::prop_assert_eq!(s.len(), brute.len() as u64);
+            // Ascending by block, then by offset: sorted, it is the brute set.
+            let mut voxels: Vec<Coord> = s.iter().collect();
+            voxels.sort();
+            proptest::prop_assert!(voxels == brute.iter().copied().collect::<Vec<_>>(), "voxels differ");
+            let rebuilt: VoxelSet = brute.iter().rev().copied().collect();
+            proptest::prop_assert_eq!(&rebuilt, &s);
+            for x in -2..4 {
+                for z in -7..8 {
+                    let o = [8 * x - 8, 0, 8 * z - 40];
+                    let mut m = BitMask::<8>::new();
+                    for k in 0..512 {
+                        m.set(k, brute.contains(&crate::tree::leaf_voxel(o, k)));
+                    }
+                    proptest::prop_assert_eq!(s.block(o), m.clone());
+                    proptest::prop_assert_eq!(s.contains(crate::tree::leaf_voxel(o, 77)), m.get(77));
+                }
+            }
+            let blocks: Vec<Coord> = s.blocks().map(|(o, _)| o).collect();
+            proptest::prop_assert!(blocks.windows(2).all(|w| w[0] < w[1]), "blocks ascending");
+        }
+    }
+
     /// Full blocks are stored as a tag: filling a block bit by bit, or whole,
     /// or by two halves gives equal sets, and removing a voxel of a full block
     /// keeps the other 511.
@@ -336,7 +488,7 @@ mod tests {
         halves.insert_block([8, -8, 0], &b);
         assert_eq!(by_voxel, whole);
         assert_eq!(halves, whole);
-        assert!(matches!(whole.blocks.get(&[8, -8, 0]), Some(Block::Full)));
+        assert!(matches!(whole.blocks.get(&[8, -8, 0]), Some(Block::Full(1))));
         assert_eq!(whole.len(), 512);
         // The box of full and partial blocks, against the voxels'.
         let mut mixed = whole.clone();
