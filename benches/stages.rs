@@ -75,11 +75,10 @@ fn medial_axis(c: &mut Criterion) {
         b.iter(|| medial::extract(&field, &tree, MaMethod::feature(2.0)))
     });
     let marked = medial::extract(&field, &tree, MaMethod::feature(2.0));
-    let depth = medial::DepthField::from_field(&field);
-    let sheet = medial::SheetTest { field: &field, lambda: 2.0 }.sheet_set(&domain);
+    let depth = medial::DepthField::from_field(&field, 2.0);
     let exact = |c| medial::exact_df(&source, &field.spec, c);
     g.bench_function("thin_full_torus_96", |b| {
-        b.iter(|| medial::thin(&depth, &sheet, &domain, marked.clone(), Thinning::Full, MaMethod::feature(2.0), &field.spec, &exact))
+        b.iter(|| medial::thin(&depth, &domain, marked.clone(), Thinning::Full, MaMethod::feature(2.0), &field.spec, &exact))
     });
     g.finish();
 }

@@ -355,13 +355,18 @@ pub const DEPTH_STEPS_PER_VOXEL: f64 = 48.0;
 /// 1-Lipschitz, so an octant spans at most 3√3 voxels = 250 steps and the
 /// shift is 0 (it grows only where a builtin's field at α < 1 is steeper).
 /// The value is DF rounded to the nearest step; exact DF is kept only for
-/// the voxels the MA keeps ([`thin`]).
+/// the voxels the MA keeps ([`thin`]). The block also carries the voxels
+/// where [`SheetTest`] holds, which thinning reads beside DF (as a set of
+/// their own they could outgrow the rest of the stage: at 2048³ most blocks
+/// of the soccer ball hold some).
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct DepthBlock {
     /// Block origin.
     pub origin: Coord,
     /// Its Ω voxels.
     pub inside: BitMask<8>,
+    /// Its voxels where the axis is sheet-like ([`SheetTest`]).
+    pub sheet: BitMask<8>,
     base: [u32; 8],
     shift: [u8; 8],
     code: [u8; LEAF_VOXELS],
@@ -374,9 +379,9 @@ fn octant(n: usize) -> usize {
 }
 
 impl DepthBlock {
-    /// Encodes DF (world units) of the `inside` voxels of block `origin`,
-    /// `h` the voxel size.
-    pub fn encode(origin: Coord, inside: BitMask<8>, df: &[f32; LEAF_VOXELS], h: f64) -> Self {
+    /// Encodes DF (world units) of the `inside` voxels of block `origin`
+    /// and their `sheet` voxels, `h` the voxel size.
+    pub fn encode(origin: Coord, inside: BitMask<8>, sheet: BitMask<8>, df: &[f32; LEAF_VOXELS], h: f64) -> Self {
         let steps = |d: f32| (d as f64 * DEPTH_STEPS_PER_VOXEL / h).round().clamp(0.0, u32::MAX as f64) as u32;
         let mut lo = [u32::MAX; 8];
         let mut hi = [0u32; 8];
@@ -400,7 +405,7 @@ impl DepthBlock {
             let o = octant(n);
             code[n] = ((steps(df[n]) - lo[o]) >> shift[o]) as u8;
         }
-        DepthBlock { origin, inside, base: lo, shift, code }
+        DepthBlock { origin, inside, sheet, base: lo, shift, code }
     }
 
     /// The encoded DF at block offset `n` (world units), `h` the voxel size.
@@ -411,28 +416,32 @@ impl DepthBlock {
         (steps as f64 * h / DEPTH_STEPS_PER_VOXEL) as f32
     }
 
-    /// As words: origin (3), mask (16), bases (8), shifts (2), codes (128).
+    /// As words: origin (3), mask (16), sheet voxels (16), bases (8),
+    /// shifts (2), codes (128).
     fn to_words(&self, w: &mut Vec<u32>) {
         w.extend(self.origin.iter().map(|v| *v as u32));
         w.extend(self.inside.to_u32_words());
+        w.extend(self.sheet.to_u32_words());
         w.extend(self.base);
         w.extend(self.shift.chunks(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])));
         w.extend(self.code.chunks(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])));
     }
 
-    /// The inverse of [`DepthBlock::to_words`] over exactly its 157 words.
+    /// The inverse of [`DepthBlock::to_words`] over exactly its
+    /// [`DEPTH_BLOCK_WORDS`] words.
     fn from_words(w: &[u32]) -> Self {
         let mut b = DepthBlock {
             origin: [w[0] as i32, w[1] as i32, w[2] as i32],
             inside: BitMask::<8>::from_u32_words(&w[3..19]),
-            base: w[19..27].try_into().expect("8 bases"),
+            sheet: BitMask::<8>::from_u32_words(&w[19..35]),
+            base: w[35..43].try_into().expect("8 bases"),
             shift: [0; 8],
             code: [0; LEAF_VOXELS],
         };
-        for (c, v) in b.shift.chunks_mut(4).zip(&w[27..29]) {
+        for (c, v) in b.shift.chunks_mut(4).zip(&w[43..45]) {
             c.copy_from_slice(&v.to_le_bytes());
         }
-        for (c, v) in b.code.chunks_mut(4).zip(&w[29..DEPTH_BLOCK_WORDS]) {
+        for (c, v) in b.code.chunks_mut(4).zip(&w[45..DEPTH_BLOCK_WORDS]) {
             c.copy_from_slice(&v.to_le_bytes());
         }
         b
@@ -440,7 +449,7 @@ impl DepthBlock {
 }
 
 /// Words of a [`DepthBlock`] in a checkpointed tile.
-const DEPTH_BLOCK_WORDS: usize = 3 + 16 + 8 + 2 + LEAF_VOXELS / 4;
+const DEPTH_BLOCK_WORDS: usize = 3 + 16 + 16 + 8 + 2 + LEAF_VOXELS / 4;
 
 /// DF per voxel of Ω as thinning orders it ([`DepthBlock`]s, about 1.2
 /// bytes per voxel), with an index by block origin.
@@ -622,10 +631,23 @@ impl DepthField {
         DepthField { voxel_size, blocks: DepthBlocks::Spilled { spill, tiles, index, cache: BlockCache::new(), error: Mutex::new(None) } }
     }
 
-    /// The DF of a whole interior field.
-    pub fn from_field(field: &InteriorField) -> Self {
+    /// The DF of a whole interior field, with the sheet test at pruning
+    /// length `lambda` (voxels).
+    pub fn from_field(field: &InteriorField, lambda: f64) -> Self {
         let h = field.spec.voxel_size;
-        DepthField::new(field.blocks.iter().map(|b| DepthBlock::encode(b.origin, b.inside.clone(), &b.df, h)).collect(), h)
+        let test = SheetTest { field, lambda };
+        let blocks = field
+            .blocks
+            .iter()
+            .map(|b| {
+                let mut sheet = BitMask::<8>::new();
+                for n in b.inside.iter_ones() {
+                    sheet.set(n, test.is_sheet(crate::tree::leaf_voxel(b.origin, n)));
+                }
+                DepthBlock::encode(b.origin, b.inside.clone(), sheet, &b.df, h)
+            })
+            .collect();
+        DepthField::new(blocks, h)
     }
 
     /// The blocks ascending by origin, when they are in memory.
@@ -641,13 +663,24 @@ impl DepthField {
     /// recorded for [`DepthField::take_error`].
     #[inline]
     pub fn get(&self, c: Coord) -> Option<f32> {
+        let h = self.voxel_size;
+        self.with_block(c, |b, n| b.inside.get(n).then(|| b.get(n, h))).flatten()
+    }
+
+    /// Whether the axis is sheet-like at voxel `c` ([`SheetTest`]; false
+    /// outside Ω, and for a spilled block that cannot be read back).
+    #[inline]
+    pub fn sheet(&self, c: Coord) -> bool {
+        self.with_block(c, |b, n| b.sheet.get(n)).unwrap_or(false)
+    }
+
+    /// `f(block, offset)` for the block holding `c`, if there is one.
+    #[inline]
+    fn with_block<T>(&self, c: Coord, f: impl FnOnce(&DepthBlock, usize) -> T) -> Option<T> {
         let o = crate::tree::align(c, LEAF_DIM);
         let n = leaf_offset(c);
         match &self.blocks {
-            DepthBlocks::Memory { blocks, index } => {
-                let b = &blocks[index.get(o)?];
-                b.inside.get(n).then(|| b.get(n, self.voxel_size))
-            }
+            DepthBlocks::Memory { blocks, index } => Some(f(&blocks[index.get(o)?], n)),
             DepthBlocks::Spilled { spill, tiles, index, cache, error } => {
                 let t = crate::tree::align(c, MEDIAL_TILE);
                 let tile = &tiles[index.get(t)?];
@@ -666,8 +699,7 @@ impl DepthField {
                         }
                     }
                 }
-                let b = slot.as_ref().expect("slot just filled");
-                b.inside.get(n).then(|| b.get(n, self.voxel_size))
+                Some(f(slot.as_ref().expect("slot just filled"), n))
             }
         }
     }
@@ -697,8 +729,6 @@ pub struct Marks {
     pub depth: DepthField,
     /// The voxels the MA rule marked, ascending.
     pub marked: Vec<MaPoint>,
-    /// The Ω voxels where the axis is sheet-like ([`SheetTest`]).
-    pub sheet: VoxelSet,
     /// Tiles taken from a checkpoint instead of computed.
     pub resumed_tiles: u64,
 }
@@ -734,13 +764,11 @@ pub trait TileCheckpoint: Sync {
     fn save(&self, tile: Coord, words: &[u32]);
 }
 
-/// One tile's results: DF blocks, marked points, sheet voxels (as bits per
-/// 8³ block, origin first: a tile's sheet voxels can be most of its Ω).
-type Part = (Vec<DepthBlock>, Vec<MaPoint>, Vec<(Coord, BitMask<8>)>);
+/// One tile's results: DF blocks (with their sheet voxels) and marked points.
+type Part = (Vec<DepthBlock>, Vec<MaPoint>);
 
 /// A part as words: block count, then the blocks
-/// ([`DepthBlock::to_words`]); marked count, then per point coord (3) and DF bits;
-/// sheet block count, then per block its origin (3) and bits (16).
+/// ([`DepthBlock::to_words`]); marked count, then per point coord (3) and DF bits.
 fn part_words(p: &Part) -> Vec<u32> {
     let mut w = vec![p.0.len() as u32];
     for b in &p.0 {
@@ -750,11 +778,6 @@ fn part_words(p: &Part) -> Vec<u32> {
     for m in &p.1 {
         w.extend(m.coord.iter().map(|v| *v as u32));
         w.push(m.df.to_bits());
-    }
-    w.push(p.2.len() as u32);
-    for (o, b) in &p.2 {
-        w.extend(o.iter().map(|v| *v as u32));
-        w.extend(b.to_u32_words());
     }
     w
 }
@@ -767,7 +790,6 @@ fn words_part(w: &[u32]) -> Option<Part> {
         i += n;
         Some(s)
     };
-    let coord = |s: &[u32]| [s[0] as i32, s[1] as i32, s[2] as i32];
     let nb = take(1)?[0] as usize;
     let mut blocks = Vec::with_capacity(nb.min(4096));
     for _ in 0..nb {
@@ -777,16 +799,9 @@ fn words_part(w: &[u32]) -> Option<Part> {
     let mut marked = Vec::with_capacity(nm.min(1 << 20));
     for _ in 0..nm {
         let p = take(4)?;
-        let c = coord(p);
-        marked.push(MaPoint { coord: c, df: f32::from_bits(p[3]) });
+        marked.push(MaPoint { coord: [p[0] as i32, p[1] as i32, p[2] as i32], df: f32::from_bits(p[3]) });
     }
-    let ns = take(1)?[0] as usize;
-    let mut sheet = Vec::with_capacity(ns.min(1 << 16));
-    for _ in 0..ns {
-        let o = coord(take(3)?);
-        sheet.push((o, BitMask::from_u32_words(take(16)?)));
-    }
-    (i == w.len()).then_some((blocks, marked, sheet))
+    (i == w.len()).then_some((blocks, marked))
 }
 
 /// [`extract_tiled`], keeping every finished tile in `checkpoint` and taking
@@ -832,8 +847,8 @@ pub fn extract_tiled_spilled(
     let resumed = std::sync::atomic::AtomicU64::new(0);
     // A finished tile's DF and marked points: in memory, or where they
     // went in the spill (so that the merge below holds one copy of them).
-    let keep = |part: Part| -> Result<(Depths, Marked, Vec<(Coord, BitMask<8>)>), StoreError> {
-        let (blocks, marked, sheet) = part;
+    let keep = |part: Part| -> Result<(Depths, Marked), StoreError> {
+        let (blocks, marked) = part;
         let (depths, marked) = match spill {
             None => (Depths::Blocks(blocks), Marked::Points(marked)),
             Some(spill) => {
@@ -845,9 +860,9 @@ pub fn extract_tiled_spilled(
                 (depths, Marked::Spilled(marked.len(), spill.put(&words)?))
             }
         };
-        Ok((depths, marked, sheet))
+        Ok((depths, marked))
     };
-    let parts: Vec<(Depths, Marked, Vec<(Coord, BitMask<8>)>)> = tiles
+    let parts: Vec<(Depths, Marked)> = tiles
         .par_iter()
         .map(|&t| {
             if let Some(part) = checkpoint.and_then(|k| k.load(t)).and_then(|w| words_part(&w)) {
@@ -857,7 +872,7 @@ pub fn extract_tiled_spilled(
             }
             let local = LocalField::compute(source, domain, spec, t);
             let get = |c: Coord| local.get(c);
-            let (mut blocks, mut marked, mut sheet) = (Vec::new(), Vec::new(), Vec::new());
+            let (mut blocks, mut marked) = (Vec::new(), Vec::new());
             let step = LEAF_DIM as usize;
             for bx in (0..MEDIAL_TILE).step_by(step) {
                 for by in (0..MEDIAL_TILE).step_by(step) {
@@ -880,14 +895,11 @@ pub fn extract_tiled_spilled(
                                 sheet_bits.set(n, true);
                             }
                         }
-                        if !sheet_bits.is_empty() {
-                            sheet.push((o, sheet_bits));
-                        }
-                        blocks.push(DepthBlock::encode(o, inside, &df, spec.voxel_size));
+                        blocks.push(DepthBlock::encode(o, inside, sheet_bits, &df, spec.voxel_size));
                     }
                 }
             }
-            let part = (blocks, marked, sheet);
+            let part = (blocks, marked);
             if let Some(k) = checkpoint {
                 k.save(t, &part_words(&part));
             }
@@ -905,8 +917,7 @@ pub fn extract_tiled_spilled(
     let mut all_blocks = Vec::with_capacity(total);
     let mut all_tiles = Vec::with_capacity(spilled);
     let mut marked = Vec::with_capacity(parts.iter().map(|p| p.1.len()).sum());
-    let mut sheet = VoxelSet::new();
-    for (d, m, s) in parts {
+    for (d, m) in parts {
         match d {
             Depths::Blocks(b) => all_blocks.extend(b),
             Depths::Tile(t) => all_tiles.push(t),
@@ -922,16 +933,13 @@ pub fn extract_tiled_spilled(
                 marked.extend(w.chunks_exact(4).map(|p| MaPoint { coord: [p[0] as i32, p[1] as i32, p[2] as i32], df: f32::from_bits(p[3]) }));
             }
         }
-        for (o, b) in s {
-            sheet.insert_block(o, &b);
-        }
     }
     marked.sort_by_key(|m| m.coord);
     let depth = match spill {
         None => DepthField::new(all_blocks, spec.voxel_size),
         Some(spill) => DepthField::spilled(all_tiles, spill.clone(), spec.voxel_size),
     };
-    Ok(Marks { depth, marked, sheet, resumed_tiles: resumed.into_inner() })
+    Ok(Marks { depth, marked, resumed_tiles: resumed.into_inner() })
 }
 
 /// One finished tile's marked points, in memory or spilled (how many, and
@@ -1063,16 +1071,15 @@ impl Thinning {
 /// [`DepthBlock`]), carrying exact DF: the marked points' own, and for the
 /// few connectors thinning adds, `exact(c)` (the closest-point query the
 /// medial stage made, repeated).
-/// [`Thinning::Full`] freezes surface points only on `sheet` (where
+/// [`Thinning::Full`] freezes surface points only where
 /// [`SheetTest`], with the λ of `ma`, 1 voxel for the Laplacian, finds the
-/// axis sheet-like: [`Marks::sheet`]), and ends with the nested-spur pruning at the slack
+/// axis sheet-like: [`DepthField::sheet`]), and ends with the nested-spur pruning at the slack
 /// [`MaMethod::spur_tolerance`], repeated until no spur is left, and, when
 /// noise is declared, the erosion of the rims shallower than
 /// [`MaMethod::rim_depth`]; both read exact DF.
 #[allow(clippy::too_many_arguments)]
 pub fn thin(
     depth: &DepthField,
-    sheet: &VoxelSet,
     domain: &VoxelSet,
     marked: Vec<MaPoint>,
     thinning: Thinning,
@@ -1090,7 +1097,7 @@ pub fn thin(
     debug_assert!(marked.windows(2).all(|w| w[0].coord < w[1].coord), "marked points ascend by voxel");
     let order = |c: Coord| depth.get(c).unwrap_or(0.0);
     let step = 0.25 * spec.voxel_size as f32;
-    let mut set = crate::thinning::thin_with_sheets(domain, &anchors, &order, protect, &|c| sheet.contains(c), step).set;
+    let mut set = crate::thinning::thin_with_sheets(domain, &anchors, &order, protect, &|c| depth.sheet(c), step).set;
     drop(anchors);
     // The rounded DF has served: the rest reads exact values.
     depth.drop_cache();
@@ -1298,7 +1305,12 @@ mod tests {
         for (slope, tol_steps) in [(1.0f64, 0.5), (40.0, 64.0)] {
             let f = |c: Coord| ((3.0 + slope * (c[0] as f64 + 0.3 * c[1] as f64 + 0.1 * c[2] as f64)) * h) as f32;
             let (inside, df) = block(f);
-            let b = DepthBlock::encode([8, 16, -8], inside.clone(), &df, h);
+            // Some sheet voxels, to see them survive the words.
+            let mut sheet = BitMask::<8>::new();
+            for n in inside.iter_ones().filter(|n| n % 7 == 3) {
+                sheet.set(n, true);
+            }
+            let b = DepthBlock::encode([8, 16, -8], inside.clone(), sheet, &df, h);
             for n in inside.iter_ones() {
                 let err = (b.get(n, h) - df[n]).abs() as f64 / (h / DEPTH_STEPS_PER_VOXEL);
                 assert!(err <= tol_steps * 1.001, "slope {slope}: {err} steps off at {n}");
@@ -1324,7 +1336,11 @@ mod tests {
         for k in 0..40 {
             let o = [8 * k, -16, 8 * (k % 3)];
             let (inside, df) = block(|c| (c[0] + 2 * c[1] + c[2] + 300) as f32 * 0.1);
-            blocks.push(DepthBlock::encode(o, inside, &df, h));
+            let mut sheet = BitMask::<8>::new();
+            for n in inside.iter_ones().filter(|n| n % (k as usize + 2) == 0) {
+                sheet.set(n, true);
+            }
+            blocks.push(DepthBlock::encode(o, inside, sheet, &df, h));
         }
         blocks.sort_by_key(|b| b.origin);
         // One record per medial tile, the tiles written out of order.
@@ -1341,8 +1357,10 @@ mod tests {
             for n in (0..LEAF_VOXELS).step_by(5) {
                 let c = crate::tree::leaf_voxel([8 * k, -16, 8 * (k % 3)], n);
                 assert_eq!(disk.get(c), mem.get(c));
+                assert_eq!(disk.sheet(c), mem.sheet(c));
             }
         }
+        assert!(mem.sheet(crate::tree::leaf_voxel([0, -16, 0], 0)) && !mem.sheet(crate::tree::leaf_voxel([0, -16, 0], 1)));
         assert_eq!(disk.get([1000, 1000, 1000]), None);
         // A block missing from a tile that is there.
         assert_eq!(disk.get([8, -16, 16]), None);
@@ -1370,7 +1388,7 @@ mod tests {
         let h = 1.0;
         let f = |c: Coord| (c[0] as f32 * 1.1 + c[1] as f32 * 0.25 + c[2] as f32 / 48.0).abs();
         let (inside, df) = block(f);
-        let b = DepthBlock::encode([8, 16, -8], inside.clone(), &df, h);
+        let b = DepthBlock::encode([8, 16, -8], inside.clone(), BitMask::new(), &df, h);
         let ones: Vec<usize> = inside.iter_ones().collect();
         for &i in &ones {
             for &j in &ones {

@@ -54,11 +54,10 @@ pub struct Prepared {
     pub domain: VoxelSet,
     /// Betti numbers of Ω.
     pub domain_betti: Betti,
-    /// DF on Ω (`None` when the stages came from the cache or after
-    /// [`Prepared::release_depth`]: the zones do not need it).
+    /// DF on Ω, with the sheet test's voxels (`None` when the stages came
+    /// from the cache or after [`Prepared::release_depth`]: the zones do not
+    /// need it).
     pub depth: Option<DepthField>,
-    /// Ω's voxels where the axis is sheet-like (empty from the cache and after [`Prepared::release_depth`]).
-    pub sheet: VoxelSet,
     /// Voxels the MA rule marked, before thinning.
     pub marked_voxels: usize,
     /// The medial axis.
@@ -84,13 +83,10 @@ impl Prepared {
         self.ma.iter().map(|m| m.pos(self.spec.voxel_size)).collect()
     }
 
-    /// Drops the per-voxel DF and the sheet set once the MA is final (the
-    /// zones read neither), which frees about 1.2 bytes per Ω voxel and the
-    /// sheet set's blocks.
+    /// Drops the per-voxel DF once the MA is final (the zones do not read
+    /// it): its scratch file, or about 1.3 bytes per Ω voxel in memory.
     pub fn release_depth(&mut self) {
         self.depth = None;
-        // Only thinning reads the sheet set.
-        self.sheet = VoxelSet::new();
         crate::memory::release_free();
     }
 
@@ -108,7 +104,6 @@ impl Prepared {
             domain,
             domain_betti: c.domain_betti,
             depth: None,
-            sheet: VoxelSet::new(),
             marked_voxels: c.marked_voxels,
             ma: c.ma,
             ma_set,
@@ -202,7 +197,7 @@ pub fn prepare_resumable(
     spill_level_set(&mut level_set)?;
     lap("medial_axis", "thinning", &mut t);
     let exact = |c| medial::exact_df(source, &spec, c);
-    let ma_points = medial::thin(&marks.depth, &marks.sheet, &domain, marks.marked, thinning, ma, &spec, &exact);
+    let ma_points = medial::thin(&marks.depth, &domain, marks.marked, thinning, ma, &spec, &exact);
     if let Some(e) = marks.depth.take_error() {
         return Err(e);
     }
@@ -216,7 +211,6 @@ pub fn prepare_resumable(
         domain,
         domain_betti,
         depth: Some(marks.depth),
-        sheet: marks.sheet,
         marked_voxels,
         ma: ma_points,
         ma_set,

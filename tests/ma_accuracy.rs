@@ -60,7 +60,7 @@ fn measure(name: &str, resolution: u32) -> Vec<Row> {
     let mut rows: Vec<Row> = Vec::new();
     for thinning in MODES {
         let exact = |c| medial::exact_df(&source, &prep.spec, c);
-        let ma = medial::thin(prep.depth.as_ref().unwrap(), &prep.sheet, &prep.domain, marked.clone(), thinning, config(thinning).ma, &prep.spec, &exact);
+        let ma = medial::thin(prep.depth.as_ref().unwrap(), &prep.domain, marked.clone(), thinning, config(thinning).ma, &prep.spec, &exact);
         let same = ma == prep.ma;
         prep.ma = ma;
         prep.ma_set = medial::voxel_set(&prep.ma);
@@ -249,9 +249,11 @@ fn tiled_medial_stage_matches_the_whole_field() {
             let tiled = medial::extract_tiled(&source, &domain, &spec, &tree, method, &NoProgress);
             assert_eq!(tiled.marked, medial::extract(&whole, &tree, method), "{input}: {method:?}");
             if let MaMethod::Feature { lambda, .. } = method {
-                let sheets = medial::SheetTest { field: &whole, lambda };
-                assert_eq!(tiled.sheet, sheets.sheet_set(&domain), "{input}");
-                assert!(!tiled.sheet.is_empty());
+                let sheets = medial::SheetTest { field: &whole, lambda }.sheet_set(&domain);
+                assert!(!sheets.is_empty());
+                for c in domain.iter() {
+                    assert_eq!(tiled.depth.sheet(c), sheets.contains(c), "{input} at {c:?}: sheet test");
+                }
             }
             // DF and the marked points written to a scratch file tile by
             // tile read back the same.
@@ -259,12 +261,18 @@ fn tiled_medial_stage_matches_the_whole_field() {
             let spill = std::sync::Arc::new(medzone::store::Spill::create_in(dir.path()).unwrap());
             let spilled = medial::extract_tiled_spilled(&source, &domain, &spec, Some(&tree), method, &NoProgress, None, Some(&spill)).unwrap();
             assert!(spilled.depth.blocks().is_none() && spill.len() > 0);
-            assert_eq!((&spilled.marked, &spilled.sheet), (&tiled.marked, &tiled.sheet), "{input}: spilled marks");
+            assert_eq!(&spilled.marked, &tiled.marked, "{input}: spilled marks");
             for c in domain.iter() {
                 assert_eq!(spilled.depth.get(c), tiled.depth.get(c), "{input} at {c:?}: spilled DF");
+                assert_eq!(spilled.depth.sheet(c), tiled.depth.sheet(c), "{input} at {c:?}: spilled sheet test");
             }
             assert!(spilled.depth.take_error().is_none());
-            let whole_depth = medial::DepthField::from_field(&whole);
+            // The sheet test runs at the rule's λ, one voxel for the Laplacian.
+            let lambda = match method {
+                MaMethod::Feature { lambda, .. } => lambda,
+                MaMethod::Laplacian { .. } => 1.0,
+            };
+            let whole_depth = medial::DepthField::from_field(&whole, lambda);
             assert!(tiled.depth.blocks() == whole_depth.blocks(), "{input}: DF blocks differ");
             for c in domain.iter() {
                 let (exact, approx) = (whole.get(c).unwrap().0, tiled.depth.get(c).unwrap());
