@@ -194,6 +194,15 @@ fn failing_writes_are_clear_errors_and_leave_nothing() {
         }
         cmd.output().expect("spawning medzone")
     };
+    // At 64³, not the other tests' 112³: the cache segment (level set and
+    // MA) grows with the surface, the DF scratch file (every Ω block) with
+    // the volume, and the last part below needs the segment the larger.
+    let run_args = |out: &Path, gammas: &str, extra: &[&str]| {
+        let mut a = run_args(out, gammas, extra);
+        let r = a.iter().position(|x| x == "-r").expect("a resolution") + 1;
+        a[r] = "64".into();
+        a
+    };
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     // How large the scratch file and the output get without a limit.
