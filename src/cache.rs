@@ -40,7 +40,7 @@ use crate::store::{io_err, StoreError, TileStore};
 use crate::store::TreeRef;
 use crate::topology::Betti;
 use crate::tree::{
-    align, BitMask, Coord, Leaf, LowerNode, RootTile, Tree, UpperNode, LEAF_VOXELS, LOWER_SLOTS, UPPER_SLOTS,
+    align, BitMask, Coord, Leaf, LowerNode, RootTile, Tree, UpperNode, UPPER_SLOTS,
 };
 
 /// Version of the cache's tile layout (2: medial checkpoints hold
@@ -447,8 +447,6 @@ impl crate::medial::TileCheckpoint for Checkpoint {
     }
 }
 
-const LOWER_HEAD: usize = LOWER_SLOTS + 2 * 2 * 64;
-const LEAF_WORDS: usize = LEAF_VOXELS + 2 * 8;
 const UPPER_WORDS: usize = UPPER_SLOTS + 2 * 2 * 512;
 
 /// Stores every node of `values` (see the module docs); a spilled tree's
@@ -478,15 +476,7 @@ fn write_tree(store: &TileStore, values: TreeRef<'_>) -> Result<(), StoreError> 
                 }
             };
             lower += 1;
-            let mut w = Vec::with_capacity(LOWER_HEAD + leaves.len() * LEAF_WORDS);
-            w.extend(low.values.iter().map(|v| v.to_bits()));
-            w.extend(low.value_mask.to_u32_words());
-            w.extend(low.child_mask.to_u32_words());
-            for leaf in leaves {
-                w.extend(leaf.values.iter().map(|v| v.to_bits()));
-                w.extend(leaf.active.to_u32_words());
-            }
-            store.put(KIND_LOWER, low.origin, &w)?;
+            store.put(KIND_LOWER, low.origin, &low.words_with(leaves))?;
         }
     }
     Ok(())
@@ -517,28 +507,7 @@ fn read_tree(store: &TileStore, background: f32) -> Result<Tree, StoreError> {
         for s in up.child_mask.iter_ones() {
             let lo = up.slot_origin(s);
             let w = store.get::<u32>(KIND_LOWER, lo)?.ok_or_else(|| corrupt(format!("lower node {lo:?} missing")))?;
-            if w.len() < LOWER_HEAD {
-                return Err(corrupt(format!("lower node {lo:?}: {} words", w.len())));
-            }
-            let mut low = LowerNode::filled(lo, background);
-            for (v, b) in low.values.iter_mut().zip(&w[..LOWER_SLOTS]) {
-                *v = f32::from_bits(*b);
-            }
-            low.value_mask = BitMask::from_u32_words(&w[LOWER_SLOTS..LOWER_SLOTS + 128]);
-            low.child_mask = BitMask::from_u32_words(&w[LOWER_SLOTS + 128..LOWER_HEAD]);
-            let slots: Vec<usize> = low.child_mask.iter_ones().collect();
-            if w.len() != LOWER_HEAD + slots.len() * LEAF_WORDS {
-                return Err(corrupt(format!("lower node {lo:?}: {} words for {} leaves", w.len(), slots.len())));
-            }
-            for (k, s) in slots.into_iter().enumerate() {
-                let lw = &w[LOWER_HEAD + k * LEAF_WORDS..LOWER_HEAD + (k + 1) * LEAF_WORDS];
-                let mut leaf = Leaf::filled(low.slot_origin(s), background);
-                for (v, b) in leaf.values.iter_mut().zip(&lw[..LEAF_VOXELS]) {
-                    *v = f32::from_bits(*b);
-                }
-                leaf.active = BitMask::from_u32_words(&lw[LEAF_VOXELS..]);
-                low.children.push(leaf);
-            }
+            let low = LowerNode::from_words(lo, background, &w).map_err(|e| corrupt(format!("lower node {lo:?}: {e}")))?;
             up.children.push(low);
         }
         uppers.push(up);
@@ -552,6 +521,7 @@ fn read_tree(store: &TileStore, background: f32) -> Result<Tree, StoreError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::tree::{LEAF_VOXELS, LOWER_SLOTS};
 
     fn sample_tree() -> Tree {
         let mut leaves = Vec::new();

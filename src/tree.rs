@@ -220,6 +220,11 @@ pub struct LowerNode {
     pub children: Vec<Leaf>,
 }
 
+/// Words of a lower node's head in [`LowerNode::words_with`].
+const LOWER_HEAD_WORDS: usize = LOWER_SLOTS + 2 * 2 * 64;
+/// Words of one leaf in [`LowerNode::words_with`].
+const LEAF_RECORD_WORDS: usize = LEAF_VOXELS + 2 * 8;
+
 impl LowerNode {
     /// A node whose every slot is an inactive tile of `value`.
     pub fn filled(origin: Coord, value: f32) -> Self {
@@ -254,6 +259,51 @@ impl LowerNode {
     /// Origin of slot `n`.
     pub fn slot_origin(&self, n: usize) -> Coord {
         slot_coord(self.origin, n, LOWER_LOG2, LEAF_DIM)
+    }
+
+    /// The node as words, with `leaves` for its children (its own, or ones
+    /// read back from a spill): tile values (4096), value mask (128), child
+    /// mask (128), then per leaf its values (512) and active mask (16). The
+    /// layout of the stage cache and the distance checkpoints.
+    pub fn words_with(&self, leaves: &[Leaf]) -> Vec<u32> {
+        let mut w = Vec::with_capacity(LOWER_HEAD_WORDS + leaves.len() * LEAF_RECORD_WORDS);
+        w.extend(self.values.iter().map(|v| v.to_bits()));
+        w.extend(self.value_mask.to_u32_words());
+        w.extend(self.child_mask.to_u32_words());
+        for leaf in leaves {
+            w.extend(leaf.values.iter().map(|v| v.to_bits()));
+            w.extend(leaf.active.to_u32_words());
+        }
+        w
+    }
+
+    /// The inverse of [`LowerNode::words_with`] for the node at `origin`
+    /// (leaves not in slot order, a child count that does not match, or
+    /// the wrong length are an error naming what is wrong).
+    pub fn from_words(origin: Coord, background: f32, w: &[u32]) -> Result<Self, String> {
+        if w.len() < LOWER_HEAD_WORDS {
+            return Err(format!("{} words", w.len()));
+        }
+        let mut low = LowerNode::filled(origin, background);
+        for (v, b) in low.values.iter_mut().zip(&w[..LOWER_SLOTS]) {
+            *v = f32::from_bits(*b);
+        }
+        low.value_mask = BitMask::from_u32_words(&w[LOWER_SLOTS..LOWER_SLOTS + 128]);
+        low.child_mask = BitMask::from_u32_words(&w[LOWER_SLOTS + 128..LOWER_HEAD_WORDS]);
+        let slots: Vec<usize> = low.child_mask.iter_ones().collect();
+        if w.len() != LOWER_HEAD_WORDS + slots.len() * LEAF_RECORD_WORDS {
+            return Err(format!("{} words for {} leaves", w.len(), slots.len()));
+        }
+        for (k, s) in slots.into_iter().enumerate() {
+            let lw = &w[LOWER_HEAD_WORDS + k * LEAF_RECORD_WORDS..LOWER_HEAD_WORDS + (k + 1) * LEAF_RECORD_WORDS];
+            let mut leaf = Leaf::filled(low.slot_origin(s), background);
+            for (v, b) in leaf.values.iter_mut().zip(&lw[..LEAF_VOXELS]) {
+                *v = f32::from_bits(*b);
+            }
+            leaf.active = BitMask::from_u32_words(&lw[LEAF_VOXELS..]);
+            low.children.push(leaf);
+        }
+        Ok(low)
     }
 
     /// The leaf in slot `n`, if any.
