@@ -376,22 +376,13 @@ pub fn ma_tree(prep: &Prepared) -> Tree {
 /// 200 MB for the soccer ball at 1024³), and only one slab's are held.
 /// The same tree as [`ma_tree`] spilled whole (tested).
 pub fn ma_tree_spilled(prep: &Prepared, spill: &Arc<Spill>) -> Result<SpilledTree, StoreError> {
-    use crate::tree::{align, LowerNode, LEAF_DIM, LOWER_SLOTS, LOWER_SPAN};
+    use crate::tree::{align, LOWER_SPAN};
     debug_assert!(prep.ma.windows(2).all(|w| w[0].coord < w[1].coord), "MA ascending by voxel");
     let mut hollow = Vec::new();
     for slab in prep.ma.chunk_by(|a, b| align(a.coord, LOWER_SPAN)[0] == align(b.coord, LOWER_SPAN)[0]) {
-        let mut by_lower: std::collections::BTreeMap<crate::tree::Coord, std::collections::BTreeMap<crate::tree::Coord, Leaf>> =
-            Default::default();
-        for m in slab {
-            let o = align(m.coord, LEAF_DIM);
-            let leaf = by_lower.entry(align(o, LOWER_SPAN)).or_default().entry(o).or_insert_with(|| Leaf::filled(o, 0.0));
-            let n = leaf_offset(m.coord);
-            leaf.values[n] = m.df;
-            leaf.active.set(n, true);
-        }
-        for (o, leaves) in by_lower {
-            let node = LowerNode::from_parts(o, Box::new([0.0; LOWER_SLOTS]), crate::tree::BitMask::new(), leaves.into_values().collect());
-            hollow.push(HollowLower::new(node, spill)?);
+        let part = leaves_from(slab.iter().map(|m| (m.coord, m.df)));
+        for low in part.uppers.into_iter().flat_map(|u| u.children) {
+            hollow.push(HollowLower::new(low, spill)?);
         }
     }
     Ok(SpilledTree::from_hollow(0.0, hollow, &[], spill.clone()))
