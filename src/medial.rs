@@ -357,8 +357,8 @@ pub const DEPTH_STEPS_PER_VOXEL: f64 = 48.0;
 /// The value is DF rounded to the nearest step; exact DF is kept only for
 /// the voxels the MA keeps ([`thin`]). The block also carries the voxels
 /// where [`SheetTest`] holds, which thinning reads beside DF (as a set of
-/// their own they could outgrow the rest of the stage: at 2048³ most blocks
-/// of the soccer ball hold some).
+/// their own they took a map entry and bits for 38 % of the soccer ball's
+/// Ω blocks at 256³).
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct DepthBlock {
     /// Block origin.
