@@ -259,15 +259,15 @@ impl StageCache {
         let mut ma = Vec::with_capacity(meta.ma_points);
         for cell in store.keys(KIND_MA) {
             let words = store.get::<u32>(KIND_MA, cell)?.ok_or_else(|| corrupt("MA cell vanished"))?;
-            if words.len() % 4 != 0 {
+            if words.len() % MaPoint::WORDS != 0 {
                 return Err(corrupt(format!("MA cell {cell:?}: {} words", words.len())));
             }
-            for p in words.chunks_exact(4) {
-                let coord = [p[0] as i32, p[1] as i32, p[2] as i32];
-                if align(coord, MA_CELL) != cell {
-                    return Err(corrupt(format!("MA cell {cell:?} holds voxel {coord:?}")));
+            for p in words.chunks_exact(MaPoint::WORDS) {
+                let m = MaPoint::from_words(p);
+                if align(m.coord, MA_CELL) != cell {
+                    return Err(corrupt(format!("MA cell {cell:?} holds voxel {:?}", m.coord)));
                 }
-                ma.push(MaPoint { coord, df: f32::from_bits(p[3]) });
+                ma.push(m);
             }
         }
         if ma.len() != meta.ma_points {
@@ -313,7 +313,7 @@ impl StageCache {
             let mut cells: std::collections::BTreeMap<Coord, Vec<u32>> = Default::default();
             for m in ma {
                 let w = cells.entry(align(m.coord, MA_CELL)).or_default();
-                w.extend([m.coord[0] as u32, m.coord[1] as u32, m.coord[2] as u32, m.df.to_bits()]);
+                w.extend(m.to_words());
             }
             for (cell, words) in &cells {
                 store.put(KIND_MA, *cell, words)?;

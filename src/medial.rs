@@ -241,6 +241,22 @@ pub struct MaPoint {
 }
 
 impl MaPoint {
+    /// Words of a point in [`MaPoint::to_words`].
+    pub const WORDS: usize = 4;
+
+    /// The point as words: its voxel (3) and the bits of its DF; the
+    /// layout of checkpoints, scratch files and the stage cache.
+    #[inline]
+    pub fn to_words(&self) -> [u32; Self::WORDS] {
+        [self.coord[0] as u32, self.coord[1] as u32, self.coord[2] as u32, self.df.to_bits()]
+    }
+
+    /// The inverse of [`MaPoint::to_words`] (`w` holds at least 4 words).
+    #[inline]
+    pub fn from_words(w: &[u32]) -> Self {
+        MaPoint { coord: [w[0] as i32, w[1] as i32, w[2] as i32], df: f32::from_bits(w[3]) }
+    }
+
     /// The voxel's world position on a lattice of spacing `voxel_size`
     /// (the same bits as [`GridSpec::world`]).
     #[inline]
@@ -776,8 +792,7 @@ fn part_words(p: &Part) -> Vec<u32> {
     }
     w.push(p.1.len() as u32);
     for m in &p.1 {
-        w.extend(m.coord.iter().map(|v| *v as u32));
-        w.push(m.df.to_bits());
+        w.extend(m.to_words());
     }
     w
 }
@@ -798,8 +813,7 @@ fn words_part(w: &[u32]) -> Option<Part> {
     let nm = take(1)?[0] as usize;
     let mut marked = Vec::with_capacity(nm.min(1 << 20));
     for _ in 0..nm {
-        let p = take(4)?;
-        marked.push(MaPoint { coord: [p[0] as i32, p[1] as i32, p[2] as i32], df: f32::from_bits(p[3]) });
+        marked.push(MaPoint::from_words(take(MaPoint::WORDS)?));
     }
     (i == w.len()).then_some((blocks, marked))
 }
@@ -856,7 +870,7 @@ pub fn extract_tiled_spilled(
                     None => Depths::Blocks(blocks),
                     Some(b) => Depths::Tile(SpilledTile::write(crate::tree::align(b.origin, MEDIAL_TILE), &blocks, spill)?),
                 };
-                let words: Vec<u32> = marked.iter().flat_map(|m| [m.coord[0] as u32, m.coord[1] as u32, m.coord[2] as u32, m.df.to_bits()]).collect();
+                let words: Vec<u32> = marked.iter().flat_map(MaPoint::to_words).collect();
                 (depths, Marked::Spilled(marked.len(), spill.put(&words)?))
             }
         };
@@ -927,10 +941,10 @@ pub fn extract_tiled_spilled(
             Marked::Spilled(n, r) => {
                 let spill = spill.expect("spilled points come from a spill");
                 let w = spill.get(&r)?;
-                if w.len() != 4 * n {
+                if w.len() != MaPoint::WORDS * n {
                     return Err(StoreError::Corrupt { what: "spilled MA points of the wrong size".into(), path: spill.path().to_path_buf(), offset: 0 });
                 }
-                marked.extend(w.chunks_exact(4).map(|p| MaPoint { coord: [p[0] as i32, p[1] as i32, p[2] as i32], df: f32::from_bits(p[3]) }));
+                marked.extend(w.chunks_exact(MaPoint::WORDS).map(MaPoint::from_words));
             }
         }
     }

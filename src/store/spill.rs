@@ -68,17 +68,24 @@ impl Spill {
         self.len() == 0
     }
 
+    /// Appends `bytes` at the end (the place is taken under the lock, the
+    /// write done outside it); returns where they start.
+    fn append(&self, bytes: &[u8]) -> Result<u64, StoreError> {
+        let offset = {
+            let mut end = self.end.lock().unwrap_or_else(|e| e.into_inner());
+            let at = *end;
+            *end += bytes.len() as u64;
+            at
+        };
+        self.file.write_all_at(bytes, offset).map_err(io_err(&self.path))?;
+        Ok(offset)
+    }
+
     /// Appends the words `data`, compressed.
     pub fn put(&self, data: &[u32]) -> Result<SpillRef, StoreError> {
         let raw: &[u8] = bytemuck::cast_slice(data);
         let frame = with_codec(|c| c.compress.compress(raw)).map_err(io_err(&self.path))?;
-        let offset = {
-            let mut end = self.end.lock().unwrap_or_else(|e| e.into_inner());
-            let at = *end;
-            *end += frame.len() as u64;
-            at
-        };
-        self.file.write_all_at(&frame, offset).map_err(io_err(&self.path))?;
+        let offset = self.append(&frame)?;
         Ok(SpillRef { offset, len: frame.len() as u64, raw_len: raw.len() as u64, checksum: xxh3_64(raw) })
     }
 
@@ -100,14 +107,7 @@ impl Spill {
             lens.push(frame.len() as u32);
             record.extend_from_slice(&frame);
         }
-        let offset = {
-            let mut end = self.end.lock().unwrap_or_else(|e| e.into_inner());
-            let at = *end;
-            *end += record.len() as u64;
-            at
-        };
-        self.file.write_all_at(&record, offset).map_err(io_err(&self.path))?;
-        Ok((offset, lens))
+        Ok((self.append(&record)?, lens))
     }
 
     /// The `words` words of the frame of `len` bytes at `offset` written by
@@ -126,7 +126,7 @@ impl Spill {
         if xxh3_64(data).to_le_bytes() != sum {
             return Err(corrupt("spill frame fails its checksum"));
         }
-        Ok(data.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
+        Ok(le_words(data))
     }
 
     /// Flips bits of byte `at` of the file (tests of damaged spills).
@@ -147,8 +147,13 @@ impl Spill {
         if raw.len() as u64 != r.raw_len || raw.len() % 4 != 0 || xxh3_64(&raw) != r.checksum {
             return Err(corrupt("spill record fails its checksum"));
         }
-        Ok(raw.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
+        Ok(le_words(&raw))
     }
+}
+
+/// Little-endian `u32` words of `bytes` (a multiple of 4 long).
+fn le_words(bytes: &[u8]) -> Vec<u32> {
+    bytes.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
 }
 
 /// A thread's zstd contexts: creating one per record cost more than the
