@@ -53,30 +53,33 @@ impl VoxelSet {
         Self::default()
     }
 
-    /// Where block `o` (aligned) is stored. A run covering `o` is the last
-    /// entry at or before it: entries never overlap.
+    /// The entry holding block `o` (aligned), if any. A run covering `o` is
+    /// the last entry at or before it: entries never overlap.
+    #[inline]
+    fn entry(&self, o: Coord) -> Option<(&Coord, &Block)> {
+        self.blocks.range(..=o).next_back().filter(|(k, b)| match b {
+            Block::Bits(_) => **k == o,
+            &&Block::Full(n) => k[0] == o[0] && k[1] == o[1] && o[2] < k[2] + LEAF_DIM * n as i32,
+        })
+    }
+
+    /// Where block `o` (aligned) is stored.
     #[inline]
     fn place(&self, o: Coord) -> Place {
-        match self.blocks.range(..=o).next_back() {
-            Some((k, Block::Bits(_))) if *k == o => Place::Bits,
-            Some((k, &Block::Full(n))) if k[0] == o[0] && k[1] == o[1] && o[2] < k[2] + LEAF_DIM * n as i32 => {
-                Place::Run { key: *k, n }
-            }
-            _ => Place::Absent,
+        match self.entry(o) {
+            None => Place::Absent,
+            Some((_, Block::Bits(_))) => Place::Bits,
+            Some((k, &Block::Full(n))) => Place::Run { key: *k, n },
         }
     }
 
     /// The bits of block `o` as stored, when not empty.
     #[inline]
     fn find(&self, o: Coord) -> Option<&BitMask<8>> {
-        match self.place(o) {
-            Place::Absent => None,
-            Place::Run { .. } => Some(&FULL),
-            Place::Bits => match self.blocks.get(&o) {
-                Some(Block::Bits(b)) => Some(b),
-                _ => unreachable!("a bits entry at its origin"),
-            },
-        }
+        self.entry(o).map(|(_, b)| match b {
+            Block::Bits(b) => &**b,
+            Block::Full(_) => &FULL,
+        })
     }
 
     /// Stores block `o`, not stored before, as full: it joins the run
