@@ -578,8 +578,10 @@ struct Complement<'a> {
 
 impl<'a> Complement<'a> {
     fn new(set: &'a VoxelSet) -> Option<Self> {
-        let (lo, hi) = set.bbox()?;
-        let (lo, hi) = (crate::tree::align(lo, LEAF_DIM), crate::tree::align(hi, LEAF_DIM));
+        // The box of block origins (no voxel of a block needs visiting).
+        let (lo, hi) = set.blocks().fold(None, |acc: Option<(Coord, Coord)>, (o, _)| {
+            Some(acc.map_or((o, o), |(lo, hi)| ([0, 1, 2].map(|k| lo[k].min(o[k])), [0, 1, 2].map(|k| hi[k].max(o[k])))))
+        })?;
         let dims = [0, 1, 2].map(|k| ((hi[k] as i64 - lo[k] as i64) / LEAF_DIM as i64 + 1) as usize);
         let cells = dims.iter().try_fold(1usize, |a, &d| a.checked_mul(d)).filter(|&n| n < u32::MAX as usize / 2);
         let cells = cells.unwrap_or_else(|| panic!("block bounding box {dims:?} too large for the cavity search"));
