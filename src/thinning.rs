@@ -51,9 +51,12 @@
 //! 16³ voxels allocated on demand over the domain's bounding box padded by
 //! one voxel: a page wholly inside the domain and free of anchors starts
 //! unallocated, as a *full* page, and a page found empty after a round of
-//! tiles is freed. So the bits cost about 2 KiB per page near the thinning
-//! front and per page the result still crosses, not four bits per box
-//! voxel (a 256³ ball peaks at under half of the pages it covers; tested).
+//! tiles is freed. Within a page only `X` is always there (512 bytes); the
+//! other layers are allocated when a bit of them is set and freed when
+//! found empty, and the anchor layer goes once the first phase is done. So
+//! the bits cost about 1 KiB per page near the thinning front and per page
+//! the result still crosses, not four bits per box voxel (a 256³ ball
+//! peaks at under half of the pages it covers; tested).
 //! Heaps hold 8-byte keys `(ordered df bits << 32) | index in the tile`,
 //! in practice about the size of the front; the page directory is 9 bytes
 //! per 16³ of the box. `df` is called once each time a voxel is queued.
@@ -237,8 +240,10 @@ pub struct ThinStats {
     pub connectors: u64,
     /// Heap pops (simple-point tests on popped voxels), both phases.
     pub pops: u64,
-    /// Most bit pages (16³ voxels, four layers: 2 KiB) allocated at once.
+    /// Most bit pages (16³ voxels) allocated at once.
     pub peak_pages: u64,
+    /// Most bytes of bit pages and their layers allocated at once.
+    pub peak_page_bytes: u64,
 }
 
 /// The result of [`thin_with_stats`].
@@ -352,8 +357,9 @@ pub fn thin_with_sheets(
     }
     stats.deleted = g.run(heap, df, sheet, Mode::Anchored, &mut stats.pops, &mut stats.frozen);
 
-    // Phase 2: thin the anchors too.
+    // Phase 2: thin the anchors too (the anchor bits are not read again).
     if protect != Protect::Anchors {
+        g.drop_layer(Layer::Anchor);
         let mode = if protect == Protect::AnchorsEndsAndSurfaces { Mode::EndsAndSurfaces } else { Mode::Ends };
         let mut heap = g.tile_lists();
         for (o, b) in domain.blocks() {
@@ -386,6 +392,7 @@ pub fn thin_with_sheets(
         }
     }
     stats.peak_pages = g.peak.load(Relaxed) as u64;
+    stats.peak_page_bytes = g.peak_bytes.load(Relaxed) as u64;
     Thinned { set, stats }
 }
 
@@ -591,25 +598,96 @@ const AXIS_MASK: usize = (1 << AXIS_BITS) - 1;
 const SX: usize = 1 << (2 * AXIS_BITS);
 const SY: usize = 1 << AXIS_BITS;
 
-/// The four layers of one 16³ page, bit `(lx·16 + ly)·16 + lz` of each:
-/// a z row is 16 consecutive bits, never split across words.
+/// One layer of a 16³ page: bit `(lx·16 + ly)·16 + lz`, so a z row is 16
+/// consecutive bits, never split across words.
+type Bits = [AtomicU64; PAGE_WORDS];
+
+/// Bytes of a page's `X` layer and layer table, and of each other layer.
+const PAGE_BYTES: usize = std::mem::size_of::<Page>();
+const LAYER_BYTES: usize = std::mem::size_of::<Bits>();
+
+/// One 16³ page: its `X` bits, and the other layers (anchor, queued,
+/// frozen), each allocated only once a bit of it is set. Most pages use
+/// one other layer at a time: anchors behind the front, queued voxels on
+/// it, frozen ones in the second phase.
 struct Page {
-    bits: [[AtomicU64; PAGE_WORDS]; 4],
+    x: Bits,
+    layers: [AtomicPtr<Bits>; 3],
 }
 
 impl Page {
     /// A page with no bits set, or with all of `X` set.
     fn new(full: bool) -> Box<Page> {
         let fill = if full { u64::MAX } else { 0 };
-        let mut bits: [[AtomicU64; PAGE_WORDS]; 4] = std::array::from_fn(|_| std::array::from_fn(|_| AtomicU64::new(0)));
-        for w in &mut bits[Layer::X as usize] {
-            *w.get_mut() = fill;
-        }
-        Box::new(Page { bits })
+        Box::new(Page {
+            x: std::array::from_fn(|_| AtomicU64::new(fill)),
+            layers: std::array::from_fn(|_| AtomicPtr::new(std::ptr::null_mut())),
+        })
     }
 
-    fn is_empty(&mut self) -> bool {
-        self.bits.iter_mut().flatten().all(|w| *w.get_mut() == 0)
+    /// Layer `l`, when it has been allocated (`X` always is).
+    #[inline]
+    fn layer(&self, l: Layer) -> Option<&Bits> {
+        if l == Layer::X {
+            return Some(&self.x);
+        }
+        let ptr = self.layers[l as usize - 1].load(Acquire);
+        // SAFETY: a published layer lives until `trim` or `drop`, both of
+        // which take `&mut self`, so it outlives this borrow.
+        (!ptr.is_null()).then(|| unsafe { &*ptr })
+    }
+
+    /// Layer `l`, allocated (zeroed) if it was not; the bytes allocated.
+    fn live_layer(&self, l: Layer) -> (&Bits, usize) {
+        if let Some(bits) = self.layer(l) {
+            return (bits, 0);
+        }
+        let new = Box::into_raw(Box::new(std::array::from_fn::<AtomicU64, PAGE_WORDS, _>(|_| AtomicU64::new(0))));
+        match self.layers[l as usize - 1].compare_exchange(std::ptr::null_mut(), new, AcqRel, Acquire) {
+            // SAFETY: just published; see `layer`.
+            Ok(_) => (unsafe { &*new }, LAYER_BYTES),
+            Err(current) => {
+                // SAFETY: `new` was never published; `current` was, by
+                // the thread that won (see `layer`).
+                drop(unsafe { Box::from_raw(new) });
+                (unsafe { &*current }, 0)
+            }
+        }
+    }
+
+    /// Frees the layers other than `X` that hold no bit, and layer `drop`
+    /// whatever it holds; returns the bytes freed and whether the page is
+    /// now empty.
+    fn trim(&mut self, drop_layer: Option<Layer>) -> (usize, bool) {
+        let mut freed = 0;
+        for (j, slot) in self.layers.iter_mut().enumerate() {
+            let ptr = *slot.get_mut();
+            if ptr.is_null() {
+                continue;
+            }
+            // SAFETY: `&mut self`: no borrow of the layer is alive.
+            let zero = unsafe { (*ptr).iter().all(|w| w.load(Relaxed) == 0) };
+            if zero || drop_layer.is_some_and(|l| l as usize == j + 1) {
+                *slot.get_mut() = std::ptr::null_mut();
+                // SAFETY: allocated by `live_layer`, unpublished above.
+                drop(unsafe { Box::from_raw(ptr) });
+                freed += LAYER_BYTES;
+            }
+        }
+        let empty = self.x.iter_mut().all(|w| *w.get_mut() == 0) && self.layers.iter_mut().all(|s| s.get_mut().is_null());
+        (freed, empty)
+    }
+}
+
+impl Drop for Page {
+    fn drop(&mut self) {
+        for slot in &mut self.layers {
+            let ptr = *slot.get_mut();
+            if !ptr.is_null() {
+                // SAFETY: allocated by `live_layer`, freed once.
+                drop(unsafe { Box::from_raw(ptr) });
+            }
+        }
     }
 }
 
@@ -642,6 +720,9 @@ struct Grid {
     full: Vec<AtomicBool>,
     allocated: AtomicUsize,
     peak: AtomicUsize,
+    /// Bytes of the pages and layers allocated, and their most at once.
+    bytes: AtomicUsize,
+    peak_bytes: AtomicUsize,
 }
 
 impl Drop for Grid {
@@ -682,6 +763,8 @@ impl Grid {
             full: (0..npages).map(|_| AtomicBool::new(false)).collect(),
             allocated: AtomicUsize::new(0),
             peak: AtomicUsize::new(0),
+            bytes: AtomicUsize::new(0),
+            peak_bytes: AtomicUsize::new(0),
         }
     }
 
@@ -729,6 +812,7 @@ impl Grid {
             Ok(_) => {
                 let n = self.allocated.fetch_add(1, Relaxed) + 1;
                 self.peak.fetch_max(n, Relaxed);
+                self.count_bytes(PAGE_BYTES);
                 // SAFETY: just published; see `page`.
                 unsafe { &*new }
             }
@@ -741,11 +825,28 @@ impl Grid {
         }
     }
 
+    /// Counts `n` bytes more allocated.
+    #[inline]
+    fn count_bytes(&self, n: usize) {
+        if n > 0 {
+            let b = self.bytes.fetch_add(n, Relaxed) + n;
+            self.peak_bytes.fetch_max(b, Relaxed);
+        }
+    }
+
+    /// Layer `l` of page `p`, allocated if it was not.
+    #[inline]
+    fn live_layer(&self, l: Layer, p: usize) -> &Bits {
+        let (bits, n) = self.live(p).live_layer(l);
+        self.count_bytes(n);
+        bits
+    }
+
     /// Word `w` of layer `l` of page `p`.
     #[inline]
     fn word(&self, l: Layer, p: usize, w: usize) -> u64 {
         match self.page(p) {
-            Some(page) => page.bits[l as usize][w].load(Relaxed),
+            Some(page) => page.layer(l).map_or(0, |bits| bits[w].load(Relaxed)),
             None if l == Layer::X && self.full[p].load(Relaxed) => u64::MAX,
             None => 0,
         }
@@ -760,13 +861,15 @@ impl Grid {
     #[inline]
     fn set(&self, l: Layer, i: usize, on: bool) {
         let (p, b) = self.page_of(i);
-        let page = match self.page(p) {
-            Some(page) => page,
-            // An unallocated page reads all ones in `X` when full, else zeros.
+        let bits = match self.page(p).map(|page| page.layer(l)) {
+            Some(Some(bits)) => bits,
+            // An unallocated layer reads zeros (or all ones in the `X` of a
+            // full page).
+            Some(None) if !on => return,
             None if (l == Layer::X && self.full[p].load(Relaxed)) == on => return,
-            None => self.live(p),
+            _ => self.live_layer(l, p),
         };
-        let w = &page.bits[l as usize][b / 64];
+        let w = &bits[b / 64];
         if on {
             w.fetch_or(1 << (b % 64), Relaxed);
         } else {
@@ -783,14 +886,14 @@ impl Grid {
     /// Sets the voxels of block `o` given by `b`; returns how many.
     fn load_block(&self, l: Layer, o: Coord, b: &BitMask<8>) -> u32 {
         let (p, b0) = self.block_place(o);
-        let page = self.live(p);
+        let bits = self.live_layer(l, p);
         let mut n = 0;
         for (lx, &word) in b.words.iter().enumerate() {
             for ly in 0..8 {
                 let byte = (word >> (ly * 8)) & 0xFF;
                 if byte != 0 {
                     let bit = b0 + (lx * PAGE + ly) * PAGE;
-                    page.bits[l as usize][bit / 64].fetch_or(byte << (bit % 64), Relaxed);
+                    bits[bit / 64].fetch_or(byte << (bit % 64), Relaxed);
                     n += byte.count_ones();
                 }
             }
@@ -837,7 +940,7 @@ impl Grid {
             let Some(page) = self.page(p) else {
                 return if self.full[p].load(Relaxed) { FULL27 } else { 0 };
             };
-            let x = &page.bits[Layer::X as usize];
+            let x = &page.x;
             let mut m = 0;
             for a in 0..3 {
                 for c in 0..3 {
@@ -905,7 +1008,27 @@ impl Grid {
         vec![Vec::new(); self.tiles.iter().product::<usize>()]
     }
 
-    /// Frees the allocated pages that overlap tiles `ts` and hold no bit.
+    /// Frees the layers of page `p` that hold no bit (and layer `drop`, if
+    /// given), and the page itself once it holds none.
+    fn trim(&mut self, p: usize, drop_layer: Option<Layer>) {
+        let ptr = *self.pages[p].get_mut();
+        if ptr.is_null() {
+            return;
+        }
+        // SAFETY: `&mut self`: no page borrow is alive.
+        let (mut freed, empty) = unsafe { (*ptr).trim(drop_layer) };
+        if empty {
+            *self.pages[p].get_mut() = std::ptr::null_mut();
+            *self.full[p].get_mut() = false;
+            *self.allocated.get_mut() -= 1;
+            freed += PAGE_BYTES;
+            // SAFETY: allocated by `live`, unpublished above.
+            drop(unsafe { Box::from_raw(ptr) });
+        }
+        *self.bytes.get_mut() -= freed;
+    }
+
+    /// [`Grid::trim`]s the pages that overlap tiles `ts`.
     fn free_empty(&mut self, ts: &[usize]) {
         for &t in ts {
             let (tz, r) = (t % self.tiles[2], t / self.tiles[2]);
@@ -914,22 +1037,22 @@ impl Grid {
                 let lo = tc * TILE + self.tile_shift[a];
                 (lo / PAGE)..((lo + TILE - 1) / PAGE + 1).min(self.pages_n[a])
             };
-            for px in range(tx, 0) {
-                for py in range(ty, 1) {
-                    for pz in range(tz, 2) {
-                        let p = (px * self.pages_n[1] + py) * self.pages_n[2] + pz;
-                        let ptr = *self.pages[p].get_mut();
-                        // SAFETY: `&mut self`: no page borrow is alive.
-                        if !ptr.is_null() && unsafe { (*ptr).is_empty() } {
-                            *self.pages[p].get_mut() = std::ptr::null_mut();
-                            *self.full[p].get_mut() = false;
-                            *self.allocated.get_mut() -= 1;
-                            // SAFETY: allocated by `live`, unpublished above.
-                            drop(unsafe { Box::from_raw(ptr) });
-                        }
+            let (rx, ry, rz) = (range(tx, 0), range(ty, 1), range(tz, 2));
+            for px in rx {
+                for py in ry.clone() {
+                    for pz in rz.clone() {
+                        self.trim((px * self.pages_n[1] + py) * self.pages_n[2] + pz, None);
                     }
                 }
             }
+        }
+    }
+
+    /// Frees layer `l` of every page (and the pages left empty).
+    fn drop_layer(&mut self, l: Layer) {
+        debug_assert!(l != Layer::X);
+        for p in 0..self.pages.len() {
+            self.trim(p, Some(l));
         }
     }
 
@@ -1654,6 +1777,10 @@ mod tests {
         let touched: std::collections::HashSet<Coord> = s.iter().map(|c| c.map(|v| v.div_euclid(PAGE as i32))).collect();
         eprintln!("pages: {} touched by the ball, at most {} allocated", touched.len(), t.stats.peak_pages);
         assert!(t.stats.peak_pages > 0 && t.stats.peak_pages * 2 < touched.len() as u64, "{} of {} pages", t.stats.peak_pages, touched.len());
+        // Layers other than `X` only where used: here the queued bits, and
+        // the anchor layer of one page (nothing is frozen in this mode).
+        let most = t.stats.peak_pages as usize * (PAGE_BYTES + LAYER_BYTES) + LAYER_BYTES;
+        assert!(t.stats.peak_page_bytes > 0 && t.stats.peak_page_bytes as usize <= most, "{} bytes, {most} at most", t.stats.peak_page_bytes);
     }
 
     /// A sheet (z = 0, df 10) with a spur along +z from its centre.
