@@ -737,6 +737,52 @@ impl DepthField {
             DepthBlocks::Spilled { error, .. } => error.lock().unwrap_or_else(|e| e.into_inner()).take(),
         }
     }
+
+    /// Puts `points` aside while they are not needed: into this field's
+    /// scratch file, in records of [`PARK_POINTS`], when it has one (the
+    /// memory goes back at once), else kept as they are.
+    fn park(&self, points: Vec<MaPoint>) -> Result<Parked, StoreError> {
+        let DepthBlocks::Spilled { spill, .. } = &self.blocks else {
+            return Ok(Parked::Memory(points));
+        };
+        let records = points
+            .chunks(PARK_POINTS)
+            .map(|c| spill.put(&c.iter().flat_map(MaPoint::to_words).collect::<Vec<u32>>()))
+            .collect::<Result<_, _>>()?;
+        Ok(Parked::Spilled { n: points.len(), records })
+    }
+
+    /// The points [`DepthField::park`] put aside, in their order.
+    fn unpark(&self, parked: Parked) -> Result<Vec<MaPoint>, StoreError> {
+        let (n, records) = match parked {
+            Parked::Memory(points) => return Ok(points),
+            Parked::Spilled { n, records } => (n, records),
+        };
+        let DepthBlocks::Spilled { spill, .. } = &self.blocks else {
+            unreachable!("points are parked in a spill only by a spilled field");
+        };
+        let mut points = Vec::with_capacity(n);
+        for r in &records {
+            let w = spill.get(r)?;
+            if w.len() % MaPoint::WORDS != 0 {
+                return Err(StoreError::Corrupt { what: "parked MA points of the wrong size".into(), path: spill.path().to_path_buf(), offset: 0 });
+            }
+            points.extend(w.chunks_exact(MaPoint::WORDS).map(MaPoint::from_words));
+        }
+        if points.len() != n {
+            return Err(StoreError::Corrupt { what: "parked MA points of the wrong count".into(), path: spill.path().to_path_buf(), offset: 0 });
+        }
+        Ok(points)
+    }
+}
+
+/// Points per scratch record of [`DepthField::park`] (16 MiB of words).
+const PARK_POINTS: usize = 1 << 20;
+
+/// MA points put aside by [`DepthField::park`].
+enum Parked {
+    Memory(Vec<MaPoint>),
+    Spilled { n: usize, records: Vec<crate::store::SpillRef> },
 }
 
 /// What the medial stage hands to thinning.
@@ -1090,7 +1136,9 @@ impl Thinning {
 /// axis sheet-like: [`DepthField::sheet`]), and ends with the nested-spur pruning at the slack
 /// [`MaMethod::spur_tolerance`], repeated until no spur is left, and, when
 /// noise is declared, the erosion of the rims shallower than
-/// [`MaMethod::rim_depth`]; both read exact DF.
+/// [`MaMethod::rim_depth`]; both read exact DF. While thinning runs the
+/// marked points wait in `depth`'s scratch file, when it has one. Fails
+/// only when that file does.
 #[allow(clippy::too_many_arguments)]
 pub fn thin(
     depth: &DepthField,
@@ -1100,15 +1148,18 @@ pub fn thin(
     ma: MaMethod,
     spec: &GridSpec,
     exact: &(dyn Fn(Coord) -> f32 + Sync),
-) -> Vec<MaPoint> {
+) -> Result<Vec<MaPoint>, StoreError> {
     let spur_tolerance = ma.spur_tolerance();
     let protect = match thinning {
-        Thinning::Off => return marked,
+        Thinning::Off => return Ok(marked),
         Thinning::Anchored => crate::thinning::Protect::Anchors,
         Thinning::Full => crate::thinning::Protect::AnchorsEndsAndSurfaces,
     };
     let anchors = voxel_set(&marked);
     debug_assert!(marked.windows(2).all(|w| w[0].coord < w[1].coord), "marked points ascend by voxel");
+    // Thinning reads DF from `depth` and the marks from `anchors`: the
+    // points wait in the scratch file meanwhile.
+    let parked = depth.park(marked)?;
     let order = |c: Coord| depth.get(c).unwrap_or(0.0);
     let step = 0.25 * spec.voxel_size as f32;
     let mut set = crate::thinning::thin_with_sheets(domain, &anchors, &order, protect, &|c| depth.sheet(c), step).set;
@@ -1116,6 +1167,7 @@ pub fn thin(
     // The rounded DF has served: the rest reads exact values.
     depth.drop_cache();
     crate::memory::release_free();
+    let marked = depth.unpark(parked)?;
     // Exact DF of the survivors, ascending by voxel (16 bytes a point, where
     // a hash map took 20–40): the marked points carry theirs, the few
     // connectors thinning kept get theirs computed.
@@ -1145,7 +1197,7 @@ pub fn thin(
     // `extract` gives them.
     let mut points: Vec<MaPoint> = Vec::with_capacity(set.len() as usize);
     points.extend(known.iter().filter(|m| set.contains(m.coord)));
-    points
+    Ok(points)
 }
 
 /// The union of two lists ascending by voxel with no voxel in both, ascending.

@@ -201,6 +201,7 @@ pub fn prepare_resumable(
     if let Some(e) = marks.depth.take_error() {
         return Err(e);
     }
+    let ma_points = ma_points?;
     let ma_set = medial::voxel_set(&ma_points);
     lap("thinning", "zones", &mut t);
     Ok(Prepared {

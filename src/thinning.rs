@@ -584,6 +584,10 @@ enum Mode {
 /// Edge of the thinning tiles, voxels (see [`Grid::run`]).
 const TILE: usize = 32;
 
+/// Distance buckets between two returns of freed memory to the system
+/// ([`crate::memory::release_free`]).
+const TRIM_EVERY: u64 = 32;
+
 /// Edge of a bit page, voxels (a multiple of the 8³ blocks of a
 /// [`VoxelSet`], so a block lies in one page).
 const PAGE: usize = 16;
@@ -1098,8 +1102,16 @@ impl Grid {
         }
         let top = |t: usize| queues[t].lock().expect("thinning heap").peek().map(|k| !k);
         let mut deleted = 0;
+        let mut buckets = 0u64;
         // Each bucket starts at the smallest queued distance.
         while let Some(first) = (0..ntiles).filter_map(top).min() {
+            // Pages, layers, heap capacity and cached DF blocks come and go
+            // as the front moves; the allocator keeps what is freed unless
+            // told (at 1024³ a third of the resident set was such memory).
+            buckets += 1;
+            if buckets % TRIM_EVERY == 0 {
+                crate::memory::release_free();
+            }
             let bound = key(key_distance(first) + self.step, u32::MAX as usize);
             loop {
                 let mut ran = false;

@@ -219,3 +219,19 @@ fn ma_grid_spilled_by_slabs_equals_the_grid_in_memory() {
         assert!(p.origin == q.origin && p.values[..] == q.values[..] && p.value_mask == q.value_mask && p.child_mask == q.child_mask);
     }
 }
+
+#[test]
+fn spilled_shared_stages_equal_the_ones_in_memory() {
+    // With a scratch folder DF, the level set's leaves and the marked
+    // points (parked while thinning runs) go through scratch files.
+    for (name, n) in [("builtin:soccer-ball", 80), ("builtin:torus", 96)] {
+        let source = open(name);
+        let spec = GridSpec::with_resolution(source.bounds(), n, 4);
+        let a = pipeline::prepare(&source, spec, 3.0, config().ma, config().thinning, &NoProgress);
+        let dir = tempfile::tempdir().unwrap();
+        let b = pipeline::prepare_resumable(&source, spec, 3.0, config().ma, config().thinning, &NoProgress, None, Some(dir.path())).unwrap();
+        assert!(b.depth_scratch_bytes > 0, "{name}: nothing went to the scratch file");
+        assert!(!a.ma.is_empty() && a.ma.len() < a.marked_voxels, "{name}: thinning removed nothing");
+        assert_eq!((&b.ma, b.marked_voxels, b.domain_betti), (&a.ma, a.marked_voxels, a.domain_betti), "{name}");
+    }
+}
