@@ -56,6 +56,7 @@ const KIND_UPPER: u16 = 3;
 const KIND_LOWER: u16 = 4;
 const KIND_MA: u16 = 5;
 const KIND_MEDIAL_TILE: u16 = 6;
+const KIND_THIN: u16 = 7;
 /// Finished medial tiles between two commits of a [`Checkpoint`].
 const COMMIT_EVERY: usize = 32;
 
@@ -364,6 +365,14 @@ pub struct Checkpoint {
     since_commit: std::sync::Mutex<usize>,
     failed: std::sync::atomic::AtomicBool,
     rejected: std::sync::atomic::AtomicU64,
+    /// Thinning time between two snapshots.
+    snapshot_interval: std::time::Duration,
+    /// The last complete thinning snapshot (`thin/`, or `thin.new/` when a
+    /// run was killed between finishing one and renaming it), once opened.
+    snapshot: std::sync::Mutex<Option<Option<TileStore>>>,
+    /// The snapshot being written, in `thin.new/`.
+    writing: std::sync::Mutex<Option<TileStore>>,
+    resumed_thinning: std::sync::atomic::AtomicBool,
 }
 
 impl StageCache {
@@ -393,12 +402,28 @@ impl StageCache {
             since_commit: std::sync::Mutex::new(0),
             failed: Default::default(),
             rejected: Default::default(),
+            snapshot_interval: std::time::Duration::from_secs(300),
+            snapshot: Default::default(),
+            writing: Default::default(),
+            resumed_thinning: Default::default(),
         })
     }
 }
 
 impl Checkpoint {
-    /// Tiles that failed their check and were computed again.
+    /// Sets the thinning time between two snapshots (default 5 minutes).
+    pub fn with_snapshot_interval(mut self, interval: std::time::Duration) -> Self {
+        self.snapshot_interval = interval;
+        self
+    }
+
+    /// Whether thinning resumed from a snapshot of an earlier run.
+    pub fn resumed_thinning(&self) -> bool {
+        self.resumed_thinning.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    /// Tiles (and thinning snapshot records) that failed their check and
+    /// were computed again.
     pub fn rejected(&self) -> u64 {
         self.rejected.load(std::sync::atomic::Ordering::Relaxed)
     }
@@ -427,6 +452,10 @@ impl crate::medial::TileCheckpoint for Checkpoint {
         }
     }
 
+    fn thin_snapshots(&self) -> Option<&dyn crate::thinning::ThinSnapshots> {
+        Some(self)
+    }
+
     fn save(&self, tile: Coord, words: &[u32]) {
         use std::sync::atomic::Ordering::Relaxed;
         if self.failed.load(Relaxed) {
@@ -444,6 +473,62 @@ impl crate::medial::TileCheckpoint for Checkpoint {
                 self.failed.store(true, Relaxed);
             }
         }
+    }
+}
+
+/// Thinning snapshots live in `thin/` inside the checkpoint; one is
+/// written into `thin.new/`, committed, and renamed over the last.
+impl crate::thinning::ThinSnapshots for Checkpoint {
+    fn interval(&self) -> std::time::Duration {
+        self.snapshot_interval
+    }
+
+    fn record(&self, i: u32) -> Option<Vec<u32>> {
+        let mut snapshot = self.snapshot.lock().unwrap_or_else(|e| e.into_inner());
+        let store = snapshot.get_or_insert_with(|| {
+            ["thin", "thin.new"].iter().find_map(|d| TileStore::open(&self.dir.join(d)).ok().filter(|st| st.contains(KIND_THIN, [0; 3])))
+        });
+        match store.as_ref()?.get::<u32>(KIND_THIN, [i as i32, 0, 0]) {
+            Ok(w) => w,
+            Err(_) => {
+                self.rejected.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                None
+            }
+        }
+    }
+
+    fn begin(&self) -> bool {
+        // The last snapshot is not read again once a new one is written.
+        *self.snapshot.lock().unwrap_or_else(|e| e.into_inner()) = Some(None);
+        let new = self.dir.join("thin.new");
+        if new.exists() && std::fs::remove_dir_all(&new).is_err() {
+            return false;
+        }
+        let st = TileStore::create(&new).ok();
+        let ok = st.is_some();
+        *self.writing.lock().unwrap_or_else(|e| e.into_inner()) = st;
+        ok
+    }
+
+    fn put(&self, i: u32, words: &[u32]) -> bool {
+        let writing = self.writing.lock().unwrap_or_else(|e| e.into_inner());
+        writing.as_ref().is_some_and(|st| st.put(KIND_THIN, [i as i32, 0, 0], words).is_ok())
+    }
+
+    fn finish(&self) -> bool {
+        let Some(st) = self.writing.lock().unwrap_or_else(|e| e.into_inner()).take() else {
+            return false;
+        };
+        if st.commit().is_err() {
+            return false;
+        }
+        drop(st);
+        let (last, new) = (self.dir.join("thin"), self.dir.join("thin.new"));
+        (!last.exists() || std::fs::remove_dir_all(&last).is_ok()) && std::fs::rename(&new, &last).is_ok()
+    }
+
+    fn resumed(&self) {
+        self.resumed_thinning.store(true, std::sync::atomic::Ordering::Relaxed);
     }
 }
 

@@ -161,6 +161,11 @@ struct RunArgs {
     /// recomputed.
     #[arg(long, value_name = "DIR")]
     cache: Option<PathBuf>,
+    /// With `--cache`: seconds of thinning between two snapshots of its
+    /// state, from which a killed run resumes (0: between every two
+    /// distance buckets, which slows thinning down)
+    #[arg(long, value_name = "SECS", default_value_t = 300.0)]
+    snapshot_interval: f64,
 }
 
 #[derive(Args, Clone)]
@@ -782,8 +787,11 @@ struct CacheReport {
     rejected: Option<String>,
     /// Medial-stage tiles resumed from a killed run's checkpoint.
     resumed_medial_tiles: u64,
-    /// Checkpointed tiles that failed their check and were computed again.
+    /// Checkpointed tiles (and thinning snapshot records) that failed their
+    /// check and were computed again.
     rejected_medial_tiles: u64,
+    /// Whether thinning resumed from a killed run's snapshot.
+    resumed_thinning: bool,
     /// γ values whose output an earlier run had finished (kept, not recomputed).
     resumed_zones: u64,
 }
@@ -849,6 +857,7 @@ fn prepare_cached(
                 rejected: None,
                 resumed_medial_tiles: 0,
                 rejected_medial_tiles: 0,
+                resumed_thinning: false,
                 resumed_zones: 0,
             };
             return Ok((prep, Some(report)));
@@ -861,7 +870,7 @@ fn prepare_cached(
         }
     };
     let checkpoint = match cache.checkpoint() {
-        Ok(k) => Some(k),
+        Ok(k) => Some(k.with_snapshot_interval(std::time::Duration::from_secs_f64(a.snapshot_interval))),
         Err(e) => {
             ui.warn(format!("no resume checkpoints for this run: {e}"));
             None
@@ -873,6 +882,10 @@ fn prepare_cached(
     prep.release_depth();
     if prep.resumed_tiles > 0 {
         ui.say(format!("resumed {} medial-axis tiles of an earlier run", prep.resumed_tiles));
+    }
+    let resumed_thinning = checkpoint.as_ref().is_some_and(|k| k.resumed_thinning());
+    if resumed_thinning {
+        ui.say("resumed thinning from a snapshot of an earlier run");
     }
     let rejected_tiles = checkpoint.as_ref().map_or(0, |k| k.rejected());
     if rejected_tiles > 0 {
@@ -891,6 +904,7 @@ fn prepare_cached(
         rejected,
         resumed_medial_tiles: prep.resumed_tiles,
         rejected_medial_tiles: rejected_tiles,
+        resumed_thinning,
         resumed_zones: 0,
     };
     Ok((prep, Some(report)))
@@ -934,6 +948,9 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
     let c = &a.common;
     if !(c.half_width >= 1.0 && c.half_width <= 64.0) {
         bail!("--half-width must be between 1 and 64 voxels, got {}", c.half_width);
+    }
+    if !(a.snapshot_interval >= 0.0 && a.snapshot_interval <= 1e9) {
+        bail!("--snapshot-interval must be a number of seconds ≥ 0, got {}", a.snapshot_interval);
     }
     let gammas = parse_gammas(&a.zone.gamma)?;
     let cfg = zone_config(&a.zone)?;
@@ -1167,6 +1184,7 @@ fn demo(ui: &Ui, output: &Path) -> Result<()> {
         report: None,
         ma_points: None,
         cache: None,
+        snapshot_interval: 300.0,
     };
     run_family(ui, &args)?;
     let first = numbered(output, 1);

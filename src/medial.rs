@@ -824,6 +824,10 @@ pub trait TileCheckpoint: Sync {
     fn load(&self, tile: Coord) -> Option<Vec<u32>>;
     /// Keeps a finished tile (best effort: a failure only loses the resume).
     fn save(&self, tile: Coord, words: &[u32]);
+    /// Where thinning keeps its snapshots, if anywhere.
+    fn thin_snapshots(&self) -> Option<&dyn crate::thinning::ThinSnapshots> {
+        None
+    }
 }
 
 /// One tile's results: DF blocks (with their sheet voxels) and marked points.
@@ -1137,7 +1141,9 @@ impl Thinning {
 /// [`MaMethod::spur_tolerance`], repeated until no spur is left, and, when
 /// noise is declared, the erosion of the rims shallower than
 /// [`MaMethod::rim_depth`]; both read exact DF. While thinning runs the
-/// marked points wait in `depth`'s scratch file, when it has one. Fails
+/// marked points wait in `depth`'s scratch file, when it has one; thinning
+/// snapshots its state into `snapshots` and resumes from the last one
+/// there ([`crate::thinning::thin_resumable`]). Fails
 /// only when that file does.
 #[allow(clippy::too_many_arguments)]
 pub fn thin(
@@ -1148,6 +1154,7 @@ pub fn thin(
     ma: MaMethod,
     spec: &GridSpec,
     exact: &(dyn Fn(Coord) -> f32 + Sync),
+    snapshots: Option<&dyn crate::thinning::ThinSnapshots>,
 ) -> Result<Vec<MaPoint>, StoreError> {
     let spur_tolerance = ma.spur_tolerance();
     let protect = match thinning {
@@ -1162,7 +1169,7 @@ pub fn thin(
     let parked = depth.park(marked)?;
     let order = |c: Coord| depth.get(c).unwrap_or(0.0);
     let step = 0.25 * spec.voxel_size as f32;
-    let mut set = crate::thinning::thin_with_sheets(domain, &anchors, &order, protect, &|c| depth.sheet(c), step).set;
+    let mut set = crate::thinning::thin_resumable(domain, &anchors, &order, protect, &|c| depth.sheet(c), step, snapshots).set;
     drop(anchors);
     // The rounded DF has served: the rest reads exact values.
     depth.drop_cache();

@@ -73,7 +73,8 @@ pub struct Prepared {
     pub from_cache: bool,
     /// Medial-stage tiles taken from a checkpoint of an earlier, killed run.
     pub resumed_tiles: u64,
-    /// Bytes of DF written to a scratch file (0 in memory).
+    /// Bytes of DF (and of the marked points parked while thinning ran)
+    /// written to a scratch file (0 in memory).
     pub depth_scratch_bytes: u64,
 }
 
@@ -191,17 +192,17 @@ pub fn prepare_resumable(
     lap("domain_topology", "medial axis", &mut t);
     let marks =
         medial::extract_tiled_spilled(source, &domain, &spec, level_set.in_memory(), ma, progress, checkpoint, df_spill.as_ref())?;
-    let depth_scratch_bytes = df_spill.as_ref().map_or(0, |s| s.len());
     let resumed_tiles = marks.resumed_tiles;
     let marked_voxels = marks.marked.len();
     spill_level_set(&mut level_set)?;
     lap("medial_axis", "thinning", &mut t);
     let exact = |c| medial::exact_df(source, &spec, c);
-    let ma_points = medial::thin(&marks.depth, &domain, marks.marked, thinning, ma, &spec, &exact);
+    let ma_points = medial::thin(&marks.depth, &domain, marks.marked, thinning, ma, &spec, &exact, checkpoint.and_then(|k| k.thin_snapshots()));
     if let Some(e) = marks.depth.take_error() {
         return Err(e);
     }
     let ma_points = ma_points?;
+    let depth_scratch_bytes = df_spill.as_ref().map_or(0, |s| s.len());
     let ma_set = medial::voxel_set(&ma_points);
     lap("thinning", "zones", &mut t);
     Ok(Prepared {

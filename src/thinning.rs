@@ -298,11 +298,121 @@ pub fn thin_with_sheets(
     sheet: &(dyn Fn([i32; 3]) -> bool + Sync),
     step: f32,
 ) -> Thinned {
+    thin_resumable(domain, anchors, df, protect, sheet, step, None)
+}
+
+/// Where [`thin_resumable`] keeps snapshots of its state, so that a run
+/// killed part-way resumes from the last one (implemented by the stage
+/// cache's [`crate::cache::Checkpoint`]). A snapshot is a list of records
+/// of `u32` words, numbered from 0; writing one is best effort (a failure
+/// only loses the resume).
+pub trait ThinSnapshots: Sync {
+    /// Thinning time between two snapshots.
+    fn interval(&self) -> std::time::Duration;
+    /// Record `i` of the last complete snapshot, if there is one and the
+    /// record is intact.
+    fn record(&self, i: u32) -> Option<Vec<u32>>;
+    /// Starts a new snapshot; the last complete one stays until
+    /// [`ThinSnapshots::finish`]. False when it cannot be written.
+    fn begin(&self) -> bool;
+    /// Writes record `i` of the snapshot begun.
+    fn put(&self, i: u32, words: &[u32]) -> bool;
+    /// Completes the snapshot begun: it replaces the last one.
+    fn finish(&self) -> bool;
+    /// Told that a run resumed from the last snapshot.
+    fn resumed(&self);
+}
+
+/// [`thin_with_sheets`], snapshotting its state into `snapshots` between
+/// distance buckets (every [`ThinSnapshots::interval`]) and, when they hold
+/// a snapshot of a run on the same domain box and bucket width, resuming
+/// from it. The state at a bucket boundary is the whole state (bits,
+/// heaps, counters), so the result is the one an uninterrupted run gives
+/// (tested). The caller must pass the same inputs as the run that wrote
+/// the snapshot (the stage cache keys them).
+pub fn thin_resumable(
+    domain: &VoxelSet,
+    anchors: &VoxelSet,
+    df: &(dyn Fn([i32; 3]) -> f32 + Sync),
+    protect: Protect,
+    sheet: &(dyn Fn([i32; 3]) -> bool + Sync),
+    step: f32,
+    snapshots: Option<&dyn ThinSnapshots>,
+) -> Thinned {
     let Some((lo, hi)) = domain.bbox() else {
         return Thinned { set: VoxelSet::new(), stats: ThinStats::default() };
     };
-    let mut g = Grid::new(lo, hi, step);
-    let mut stats = ThinStats::default();
+    let mut snap = snapshots.map(|s| Snapshotter { to: s, last: std::time::Instant::now() });
+    let (mut g, mut stats, phase, heap) = match snapshots.and_then(|s| Snapshot::load(s, lo, hi, step)) {
+        Some(r) => {
+            snapshots.expect("loaded from it").resumed();
+            r
+        }
+        None => {
+            let mut g = Grid::new(lo, hi, step);
+            let mut stats = ThinStats::default();
+            let heap = initial_state(&mut g, &mut stats, domain, anchors, df);
+            (g, stats, 1, heap)
+        }
+    };
+    // The heap of the phase a snapshot was taken in.
+    let mut heap = Some(heap);
+    if phase == 1 {
+        g.run(heap.take().expect("phase 1 heap"), df, sheet, Mode::Anchored, &mut stats, 1, snap.as_mut());
+    }
+    // Phase 2: thin the anchors too (the anchor bits are not read again).
+    if protect != Protect::Anchors {
+        let mode = if protect == Protect::AnchorsEndsAndSurfaces { Mode::EndsAndSurfaces } else { Mode::Ends };
+        let heap = if let Some(heap) = heap.take() {
+            heap
+        } else {
+            g.drop_layer(Layer::Anchor);
+            let mut heap = g.tile_lists();
+            for (o, b) in domain.blocks() {
+                let left = g.read_block(o, b);
+                for n in left.iter_ones() {
+                    let c = crate::tree::leaf_voxel(o, n);
+                    let i = g.index(c);
+                    if mode == Mode::EndsAndSurfaces && topological_numbers(g.neighbourhood(i)).1 >= 2 && sheet(c) {
+                        g.set(Layer::Frozen, i, true);
+                        stats.frozen += 1;
+                        continue;
+                    }
+                    if g.is_border(i) {
+                        g.queue_initial(&mut heap, i, df(c));
+                    }
+                }
+            }
+            heap
+        };
+        g.run(heap, df, sheet, mode, &mut stats, 2, snap.as_mut());
+    }
+
+    // Read back, block by block of the domain.
+    let mut set = VoxelSet::new();
+    for (o, b) in domain.blocks() {
+        let m = g.read_block(o, b);
+        set.insert_block(o, &m);
+        let a = anchors.block(o);
+        for w in 0..8 {
+            stats.kept += m.words[w].count_ones() as u64;
+            stats.connectors += (m.words[w] & !a.words[w]).count_ones() as u64;
+        }
+    }
+    stats.peak_pages = g.peak.load(Relaxed) as u64;
+    stats.peak_page_bytes = g.peak_bytes.load(Relaxed) as u64;
+    Thinned { set, stats }
+}
+
+/// Loads the domain and the anchors into a new grid and queues the first
+/// phase's border voxels; returns their heap keys, one list per tile.
+fn initial_state(
+    g: &mut Grid,
+    stats: &mut ThinStats,
+    domain: &VoxelSet,
+    anchors: &VoxelSet,
+    df: &(dyn Fn([i32; 3]) -> f32 + Sync),
+) -> Vec<Vec<u64>> {
     // Pages wholly in the domain and free of anchors stay unallocated, as
     // full pages.
     let mut full_blocks = vec![0u8; g.pages.len()];
@@ -355,45 +465,7 @@ pub fn thin_with_sheets(
             }
         }
     }
-    stats.deleted = g.run(heap, df, sheet, Mode::Anchored, &mut stats.pops, &mut stats.frozen);
-
-    // Phase 2: thin the anchors too (the anchor bits are not read again).
-    if protect != Protect::Anchors {
-        g.drop_layer(Layer::Anchor);
-        let mode = if protect == Protect::AnchorsEndsAndSurfaces { Mode::EndsAndSurfaces } else { Mode::Ends };
-        let mut heap = g.tile_lists();
-        for (o, b) in domain.blocks() {
-            let left = g.read_block(o, b);
-            for n in left.iter_ones() {
-                let c = crate::tree::leaf_voxel(o, n);
-                let i = g.index(c);
-                if mode == Mode::EndsAndSurfaces && topological_numbers(g.neighbourhood(i)).1 >= 2 && sheet(c) {
-                    g.set(Layer::Frozen, i, true);
-                    stats.frozen += 1;
-                    continue;
-                }
-                if g.is_border(i) {
-                    g.queue_initial(&mut heap, i, df(c));
-                }
-            }
-        }
-        stats.deleted_second = g.run(heap, df, sheet, mode, &mut stats.pops, &mut stats.frozen);
-    }
-
-    // Read back, block by block of the domain.
-    let mut set = VoxelSet::new();
-    for (o, b) in domain.blocks() {
-        let m = g.read_block(o, b);
-        set.insert_block(o, &m);
-        let a = anchors.block(o);
-        for w in 0..8 {
-            stats.kept += m.words[w].count_ones() as u64;
-            stats.connectors += (m.words[w] & !a.words[w]).count_ones() as u64;
-        }
-    }
-    stats.peak_pages = g.peak.load(Relaxed) as u64;
-    stats.peak_page_bytes = g.peak_bytes.load(Relaxed) as u64;
-    Thinned { set, stats }
+    heap
 }
 
 /// Deletes, in order of increasing `df` and until none is left, every simple
@@ -716,6 +788,8 @@ struct Grid {
     tiles: [usize; 3],
     /// Width of the distance buckets (units of `df`).
     step: f32,
+    /// The domain's box the grid was made for.
+    domain_box: (Coord, Coord),
     /// Packed-index offsets of the 27 neighbourhood positions (centre
     /// included).
     offsets: [isize; 27],
@@ -762,6 +836,7 @@ impl Grid {
             pages_n,
             tiles: [0, 1, 2].map(|a| (hi[a] as i64 + 2 - tile_lo[a] as i64) as usize).map(|v| v.div_ceil(TILE)),
             step,
+            domain_box: (lo, hi),
             offsets,
             pages: (0..npages).map(|_| AtomicPtr::new(std::ptr::null_mut())).collect(),
             full: (0..npages).map(|_| AtomicBool::new(false)).collect(),
@@ -1061,8 +1136,10 @@ impl Grid {
     }
 
     /// Deletes per `mode` until no queued voxel is left, starting from the
-    /// heap keys `initial` (one list per tile, [`Grid::tile_lists`]);
-    /// returns the number of voxels deleted.
+    /// heap keys `initial` (one list per tile, [`Grid::tile_lists`]),
+    /// counting into `stats` (deletions as those of `phase`, 1 or 2), and
+    /// snapshotting the state between buckets to `snap` when its interval
+    /// has passed.
     ///
     /// **Schedule.** The box is cut into tiles of [`TILE`]³ voxels, each with
     /// its own heap, and coloured by the parities of its tile coordinates
@@ -1079,15 +1156,17 @@ impl Grid {
     /// other tiles on those tiles' heaps. With one tile this is exactly the
     /// sequential distance order. After each round the pages of the tiles
     /// that ran are freed if they hold nothing.
+    #[allow(clippy::too_many_arguments)]
     fn run(
         &mut self,
         initial: Vec<Vec<u64>>,
         df: &(dyn Fn([i32; 3]) -> f32 + Sync),
         sheet: &(dyn Fn([i32; 3]) -> bool + Sync),
         mode: Mode,
-        pops: &mut u64,
-        frozen: &mut u64,
-    ) -> u64 {
+        stats: &mut ThinStats,
+        phase: u32,
+        mut snap: Option<&mut Snapshotter>,
+    ) {
         let ntiles = self.tiles.iter().product::<usize>();
         debug_assert_eq!(initial.len(), ntiles);
         let queues: Vec<Mutex<BinaryHeap<u64>>> = initial.into_iter().map(|h| Mutex::new(BinaryHeap::from(h))).collect();
@@ -1101,7 +1180,6 @@ impl Grid {
             }
         }
         let top = |t: usize| queues[t].lock().expect("thinning heap").peek().map(|k| !k);
-        let mut deleted = 0;
         let mut buckets = 0u64;
         // Each bucket starts at the smallest queued distance.
         while let Some(first) = (0..ntiles).filter_map(top).min() {
@@ -1111,6 +1189,12 @@ impl Grid {
             buckets += 1;
             if buckets % TRIM_EVERY == 0 {
                 crate::memory::release_free();
+            }
+            if let Some(s) = snap.as_deref_mut() {
+                if s.last.elapsed() >= s.to.interval() {
+                    Snapshot::save(self, s.to, stats, phase, &queues);
+                    s.last = std::time::Instant::now();
+                }
             }
             let bound = key(key_distance(first) + self.step, u32::MAX as usize);
             loop {
@@ -1126,9 +1210,9 @@ impl Grid {
                         .par_iter()
                         .map(|&t| grid.run_tile(t, &queues, bound, df, sheet, mode))
                         .reduce(|| (0, 0, 0), |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2));
-                    deleted += d;
-                    *pops += p;
-                    *frozen += f;
+                    *if phase == 1 { &mut stats.deleted } else { &mut stats.deleted_second } += d;
+                    stats.pops += p;
+                    stats.frozen += f;
                     self.free_empty(&active);
                 }
                 if !ran {
@@ -1136,7 +1220,6 @@ impl Grid {
                 }
             }
         }
-        deleted
     }
 
     /// Pops tile `t`'s heap while its keys are at most `bound`, deleting
@@ -1216,6 +1299,219 @@ impl Grid {
         (deleted, pops, frozen)
     }
 }
+
+/// A [`ThinSnapshots`] and when it last took a snapshot.
+struct Snapshotter<'a> {
+    to: &'a dyn ThinSnapshots,
+    last: std::time::Instant,
+}
+
+/// The layout of a thinning snapshot: record 0 a header (written last, so
+/// a snapshot without one is incomplete), record 1 the full-page flags,
+/// then the allocated pages and the heaps in chunks.
+struct Snapshot;
+
+const SNAPSHOT_MAGIC: u32 = u32::from_le_bytes(*b"MZTH");
+const SNAPSHOT_VERSION: u32 = 1;
+/// Words of the header: magic, version, phase, the domain box (6), the
+/// bucket width, then as u64: pages, tiles, the end of the page records,
+/// the end of all records, the two peaks and six counters.
+const SNAPSHOT_HEADER_WORDS: usize = 10 + 2 * 12;
+/// Pages per snapshot record (about 2 MiB), and heap keys (8 MiB).
+const SNAPSHOT_PAGES: usize = 2048;
+const SNAPSHOT_KEYS: usize = 1 << 20;
+
+fn push64(w: &mut Vec<u32>, v: u64) {
+    w.extend([v as u32, (v >> 32) as u32]);
+}
+
+fn take64(w: &[u32], at: &mut usize) -> Option<u64> {
+    let v = *w.get(*at)? as u64 | (*w.get(*at + 1)? as u64) << 32;
+    *at += 2;
+    Some(v)
+}
+
+impl Snapshot {
+    /// Writes the state of `g` between two buckets of phase `phase`.
+    fn save(g: &Grid, to: &dyn ThinSnapshots, stats: &ThinStats, phase: u32, queues: &[Mutex<BinaryHeap<u64>>]) {
+        let write = || -> bool {
+            if !to.begin() {
+                return false;
+            }
+            let mut full = vec![0u32; g.pages.len().div_ceil(32)];
+            for (p, f) in g.full.iter().enumerate() {
+                full[p / 32] |= (f.load(Relaxed) as u32) << (p % 32);
+            }
+            if !to.put(1, &full) {
+                return false;
+            }
+            drop(full);
+            let mut next = 2;
+            let mut w = vec![0];
+            let mut flush = |w: &mut Vec<u32>, last: bool| -> bool {
+                if w[0] == 0 || (!last && w[0] < SNAPSHOT_PAGES as u32) {
+                    return true;
+                }
+                let ok = to.put(next, w);
+                next += 1;
+                w.clear();
+                w.push(0);
+                ok
+            };
+            for p in 0..g.pages.len() {
+                let Some(page) = g.page(p) else { continue };
+                push64(&mut w, p as u64);
+                let mask = (1..4).filter(|&l| page.layer(LAYERS[l]).is_some()).fold(0, |m, l| m | 1 << l);
+                w.push(mask);
+                for l in (0..4).filter(|&l| l == 0 || mask >> l & 1 == 1) {
+                    for word in page.layer(LAYERS[l]).expect("layer in the mask") {
+                        push64(&mut w, word.load(Relaxed));
+                    }
+                }
+                w[0] += 1;
+                if !flush(&mut w, false) {
+                    return false;
+                }
+            }
+            if !flush(&mut w, true) {
+                return false;
+            }
+            let pages_end = next;
+            let mut keys = 0;
+            for (t, q) in queues.iter().enumerate() {
+                let heap = q.lock().expect("thinning heap");
+                if heap.is_empty() {
+                    continue;
+                }
+                push64(&mut w, t as u64);
+                w.push(heap.len() as u32);
+                for &k in heap.iter() {
+                    push64(&mut w, k);
+                }
+                w[0] += 1;
+                keys += heap.len();
+                if keys >= SNAPSHOT_KEYS {
+                    keys = 0;
+                    if !to.put(next, &w) {
+                        return false;
+                    }
+                    next += 1;
+                    w.clear();
+                    w.push(0);
+                }
+            }
+            if w[0] > 0 {
+                if !to.put(next, &w) {
+                    return false;
+                }
+                next += 1;
+            }
+            let mut h = vec![SNAPSHOT_MAGIC, SNAPSHOT_VERSION, phase];
+            let (lo, hi) = g.domain_box;
+            h.extend(lo.iter().chain(&hi).map(|&v| v as u32));
+            h.push(g.step.to_bits());
+            for v in [g.pages.len(), queues.len(), pages_end as usize, next as usize] {
+                push64(&mut h, v as u64);
+            }
+            for v in [g.peak.load(Relaxed), g.peak_bytes.load(Relaxed)] {
+                push64(&mut h, v as u64);
+            }
+            for v in [stats.domain, stats.anchors, stats.deleted, stats.deleted_second, stats.frozen, stats.pops] {
+                push64(&mut h, v);
+            }
+            to.put(0, &h) && to.finish()
+        };
+        // Best effort: a snapshot that could not be written is skipped.
+        let _ = write();
+    }
+
+    /// The state of the last complete snapshot in `from`, if it is of a
+    /// run on the domain box `lo..=hi` with buckets `step` wide: the grid,
+    /// the counters, the phase and its heap keys (one list per tile).
+    fn load(from: &dyn ThinSnapshots, lo: Coord, hi: Coord, step: f32) -> Option<(Grid, ThinStats, u32, Vec<Vec<u64>>)> {
+        let h = from.record(0)?;
+        if h.len() != SNAPSHOT_HEADER_WORDS || h[0] != SNAPSHOT_MAGIC || h[1] != SNAPSHOT_VERSION || !(1..=2).contains(&h[2]) {
+            return None;
+        }
+        let phase = h[2];
+        let boxed: Vec<i32> = lo.iter().chain(&hi).copied().collect();
+        if h[3..9].iter().map(|&v| v as i32).ne(boxed) || h[9] != step.to_bits() {
+            return None;
+        }
+        let mut at = 10;
+        let mut next = || take64(&h, &mut at);
+        let (npages, ntiles, pages_end, end) = (next()? as usize, next()? as usize, next()? as u32, next()? as u32);
+        let (peak, peak_bytes) = (next()? as usize, next()? as usize);
+        let mut stats = ThinStats::default();
+        for v in [&mut stats.domain, &mut stats.anchors, &mut stats.deleted, &mut stats.deleted_second, &mut stats.frozen, &mut stats.pops] {
+            *v = next()?;
+        }
+        let mut g = Grid::new(lo, hi, step);
+        if g.pages.len() != npages || g.tiles.iter().product::<usize>() != ntiles {
+            return None;
+        }
+        let full = from.record(1)?;
+        if full.len() != npages.div_ceil(32) {
+            return None;
+        }
+        for (p, f) in g.full.iter_mut().enumerate() {
+            *f.get_mut() = full[p / 32] >> (p % 32) & 1 == 1;
+        }
+        drop(full);
+        let words64 = |w: &[u32], at: &mut usize, bits: &Bits| -> Option<()> {
+            for word in bits {
+                word.store(take64(w, at)?, Relaxed);
+            }
+            Some(())
+        };
+        for r in 2..pages_end {
+            let w = from.record(r)?;
+            let mut at = 1;
+            for _ in 0..*w.first()? {
+                let p = take64(&w, &mut at)? as usize;
+                let mask = *w.get(at)?;
+                at += 1;
+                if p >= npages || mask & !0b1110 != 0 || g.page(p).is_some() {
+                    return None;
+                }
+                let page = g.live(p);
+                words64(&w, &mut at, &page.x)?;
+                for l in (1..4).filter(|&l| mask >> l & 1 == 1) {
+                    let (bits, n) = page.live_layer(LAYERS[l]);
+                    g.count_bytes(n);
+                    words64(&w, &mut at, bits)?;
+                }
+            }
+            if at != w.len() {
+                return None;
+            }
+        }
+        let mut heaps = g.tile_lists();
+        for r in pages_end..end {
+            let w = from.record(r)?;
+            let mut at = 1;
+            for _ in 0..*w.first()? {
+                let t = take64(&w, &mut at)? as usize;
+                let n = *w.get(at)? as usize;
+                at += 1;
+                let list = heaps.get_mut(t)?;
+                list.reserve_exact(n);
+                for _ in 0..n {
+                    list.push(take64(&w, &mut at)?);
+                }
+            }
+            if at != w.len() {
+                return None;
+            }
+        }
+        g.peak.fetch_max(peak, Relaxed);
+        g.peak_bytes.fetch_max(peak_bytes, Relaxed);
+        Some((g, stats, phase, heaps))
+    }
+}
+
+/// The layers by number.
+const LAYERS: [Layer; 4] = [Layer::X, Layer::Anchor, Layer::Queued, Layer::Frozen];
 
 // Block layout sanity: the loader relies on 8-voxel z rows, and a block
 // must lie in one page and a page row in one word.
@@ -1593,18 +1889,26 @@ mod tests {
         assert_eq!(t.set.len(), 1);
     }
 
-    #[test]
-    fn torus_thins_to_a_closed_curve() {
-        let (big, small) = (16.0f32, 5.0f32);
-        let domain = raster([-22, -22, -6], [22, 22, 6], |x, y, z| {
+    /// A solid torus about the z axis (radii `big`, `small`, voxels) and
+    /// its exact depth.
+    fn torus(big: f32, small: f32) -> (VoxelSet, impl Fn([i32; 3]) -> f32 + Sync) {
+        let (r, h) = ((big + small) as i32 + 1, small as i32 + 1);
+        let domain = raster([-r, -r, -h], [r, r, h], |x, y, z| {
             let q = ((x * x + y * y) as f32).sqrt() - big;
             q * q + (z * z) as f32 <= small * small
         });
-        assert_eq!(betti(&domain), b(1, 1, 0));
-        let df = |c: [i32; 3]| {
+        let df = move |c: [i32; 3]| {
             let q = ((c[0] * c[0] + c[1] * c[1]) as f32).sqrt() - big;
             small - (q * q + (c[2] * c[2]) as f32).sqrt()
         };
+        (domain, df)
+    }
+
+    #[test]
+    fn torus_thins_to_a_closed_curve() {
+        let big = 16.0f32;
+        let (domain, df) = torus(big, 5.0);
+        assert_eq!(betti(&domain), b(1, 1, 0));
         let t = check(&domain, &VoxelSet::new(), &df, Protect::Anchors);
         assert_eq!(betti(&t.set), b(1, 1, 0));
         // A thin closed curve near the core circle: every voxel has two or
@@ -1763,6 +2067,82 @@ mod tests {
             })
         };
         assert_eq!(run(1), run(2));
+    }
+
+    /// Snapshots in memory: every complete one is kept, and the one
+    /// [`ThinSnapshots::record`] reads is chosen by the test.
+    #[derive(Default)]
+    struct Memory {
+        every: bool,
+        pending: Mutex<std::collections::HashMap<u32, Vec<u32>>>,
+        history: Mutex<Vec<std::collections::HashMap<u32, Vec<u32>>>>,
+        chosen: Option<std::collections::HashMap<u32, Vec<u32>>>,
+        resumed: AtomicBool,
+    }
+
+    impl ThinSnapshots for Memory {
+        fn interval(&self) -> std::time::Duration {
+            if self.every { std::time::Duration::ZERO } else { std::time::Duration::MAX }
+        }
+        fn record(&self, i: u32) -> Option<Vec<u32>> {
+            self.chosen.as_ref()?.get(&i).cloned()
+        }
+        fn begin(&self) -> bool {
+            self.pending.lock().unwrap().clear();
+            true
+        }
+        fn put(&self, i: u32, words: &[u32]) -> bool {
+            self.pending.lock().unwrap().insert(i, words.to_vec());
+            true
+        }
+        fn finish(&self) -> bool {
+            let done = std::mem::take(&mut *self.pending.lock().unwrap());
+            self.history.lock().unwrap().push(done);
+            true
+        }
+        fn resumed(&self) {
+            self.resumed.store(true, Relaxed);
+        }
+    }
+
+    #[test]
+    fn resumes_from_any_snapshot_to_the_same_result() {
+        // A thick torus over several thinning tiles, anchors scattered in
+        // it, both phases.
+        let (domain, df) = torus(30.0, 9.0);
+        let anchors: VoxelSet = domain.iter().step_by(97).collect();
+        let sheet = |c: [i32; 3]| c[0] > 0;
+        for protect in [Protect::Anchors, Protect::AnchorsEndsAndSurfaces] {
+            let want = thin_resumable(&domain, &anchors, &df, protect, &sheet, 0.25, None);
+            let every = Memory { every: true, ..Memory::default() };
+            let got = thin_resumable(&domain, &anchors, &df, protect, &sheet, 0.25, Some(&every));
+            assert_eq!(got, want, "snapshotting changed the result");
+            assert!(!every.resumed.load(Relaxed));
+            let history = every.history.into_inner().unwrap();
+            assert!(history.len() > 20, "{} snapshots", history.len());
+            let phases: std::collections::BTreeSet<u32> = history.iter().map(|h| h[&0][2]).collect();
+            let want_phases = if protect == Protect::Anchors { vec![1] } else { vec![1, 2] };
+            assert_eq!(phases.into_iter().collect::<Vec<_>>(), want_phases);
+            for k in [0, 1, history.len() / 3, history.len() / 2, history.len() - 1] {
+                let from = Memory { chosen: Some(history[k].clone()), ..Memory::default() };
+                let got = thin_resumable(&domain, &anchors, &df, protect, &sheet, 0.25, Some(&from));
+                assert!(from.resumed.load(Relaxed), "snapshot {k} not used");
+                assert_eq!(got, want, "resumed from snapshot {k} of {}", history.len());
+            }
+            // A snapshot of another box, or one without its header (not
+            // finished), or with a damaged record, is not used.
+            let mut other = history[history.len() / 2].clone();
+            other.get_mut(&0).unwrap()[3] += 1;
+            let mut headless = history[history.len() / 2].clone();
+            headless.remove(&0);
+            let mut damaged = history[history.len() / 2].clone();
+            damaged.get_mut(&2).unwrap().pop();
+            for bad in [other, headless, damaged] {
+                let from = Memory { chosen: Some(bad), ..Memory::default() };
+                assert_eq!(thin_resumable(&domain, &anchors, &df, protect, &sheet, 0.25, Some(&from)), want);
+                assert!(!from.resumed.load(Relaxed));
+            }
+        }
     }
 
     /// A 256³ ball with its centre voxel as the only anchor.

@@ -114,6 +114,37 @@ fn killed_runs_resume_to_identical_output() {
     }
 }
 
+/// SIGKILL the spawned binary as soon as thinning has finished a snapshot
+/// of its state (`--snapshot-interval 0`: one between every two distance
+/// buckets), then start it again: thinning resumes from the snapshot (the
+/// report says so) and the output is byte-identical to the reference.
+#[test]
+fn killed_in_thinning_resumes_from_its_snapshot() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (want, _) = reference(d);
+    let cache = d.join("cache");
+    let out = d.join("thin.vdb");
+    let rep = d.join("thin.json");
+    let args = run_args(&out, GAMMAS, &["--cache", cache.to_str().unwrap(), "--snapshot-interval", "0", "--report", rep.to_str().unwrap()]);
+    let mut child = bin().args(&args).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    let snapshot = || {
+        std::fs::read_dir(&cache).into_iter().flatten().any(|e| e.unwrap().path().join("thin").is_dir())
+    };
+    while !snapshot() {
+        assert!(child.try_wait().unwrap().is_none(), "the run finished before thinning wrote a snapshot");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let _ = child.kill(); // SIGKILL on Unix
+    child.wait().unwrap();
+    assert!(!rep.exists());
+    ok(run(&args));
+    let r = report(&rep);
+    assert_eq!(r["cache"]["resumed_thinning"], true, "{r}");
+    assert_eq!(r["cache"]["hit"], false, "{r}");
+    assert_eq!(bytes(&outputs(&out)), want);
+}
+
 #[test]
 fn flipped_byte_in_a_cached_tile_is_caught_and_recomputed() {
     let dir = tempfile::tempdir().unwrap();
@@ -197,12 +228,13 @@ fn failing_writes_are_clear_errors_and_leave_nothing() {
     // At 64³, not the other tests' 112³: the cache segment (level set and
     // MA) grows with the surface, the DF scratch file (every Ω block) with
     // the volume, and the last part below needs the segment the larger.
-    let run_args = |out: &Path, gammas: &str, extra: &[&str]| {
+    let at = |n: &str, out: &Path, gammas: &str, extra: &[&str]| {
         let mut a = run_args(out, gammas, extra);
         let r = a.iter().position(|x| x == "-r").expect("a resolution") + 1;
-        a[r] = "64".into();
+        a[r] = n.into();
         a
     };
+    let run_args = |out: &Path, gammas: &str, extra: &[&str]| at("64", out, gammas, extra);
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     // How large the scratch file and the output get without a limit.
@@ -228,8 +260,13 @@ fn failing_writes_are_clear_errors_and_leave_nothing() {
     // The cache entry does not fit: a limit under its largest file
     // (a segment holding the level set's nodes and leaves and the MA, so
     // larger than the level set's part of the scratch file, written first).
+    // At 48³: the DF scratch file also holds the marked points while
+    // thinning runs, and at 64³ it outgrew the segment.
+    let run_args = |out: &Path, gammas: &str, extra: &[&str]| at("48", out, gammas, extra);
     let sized = d.join("sized");
-    ok(run(&run_args(&out, "0.5", &["--cache", sized.to_str().unwrap()])));
+    ok(run(&run_args(&out, "0.5", &["--cache", sized.to_str().unwrap(), "--report", report.to_str().unwrap()])));
+    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+    let sizes = ["depth", "level_set"].map(|k| r["scratch_bytes"][k].as_u64().unwrap());
     let largest = walk(&sized).iter().filter(|p| !p.to_string_lossy().contains(".wip")).map(|p| std::fs::metadata(p).unwrap().len()).max().unwrap();
     std::fs::remove_dir_all(&sized).unwrap();
     std::fs::remove_file(&out).unwrap();
