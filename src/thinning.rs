@@ -536,12 +536,14 @@ fn set_neighbourhood(set: &VoxelSet, c: Coord) -> u32 {
 /// Coordinates, `df` and `slack` are in voxels. One pass; callers repeat it
 /// while it removes something.
 pub fn prune_spurs(set: &VoxelSet, df: &dyn Fn(Coord) -> f32, slack: f64) -> (VoxelSet, PruneStats) {
+    prune_spurs_indexed(set, df, slack, true)
+}
+
+/// [`prune_spurs`], its covering balls indexed over only the voxels that
+/// can cover a branch (`near`) or over the whole set (the reference).
+fn prune_spurs_indexed(set: &VoxelSet, df: &dyn Fn(Coord) -> f32, slack: f64, near: bool) -> (VoxelSet, PruneStats) {
     let mut out = set.clone();
     let mut stats = PruneStats::default();
-    let voxels: Vec<Coord> = set.iter().collect();
-    // Coordinates in voxels: a lattice of spacing 1.
-    let weights = voxels.iter().map(|&c| df(c) as f64).collect();
-    let balls = crate::zone::BallTree::new(crate::zone::Lattice::new(voxels, 1.0), weights);
     let ends: Vec<Coord> = set
         .iter()
         .filter(|&c| {
@@ -556,6 +558,7 @@ pub fn prune_spurs(set: &VoxelSet, df: &dyn Fn(Coord) -> f32, slack: f64) -> (Vo
     let adjacent = |a: Coord, b: Coord| (0..3).all(|k| (a[k] - b[k]).abs() <= 1);
     // A layer continues a curve when it is one voxel or two adjacent ones.
     let curve_like = |l: &[Coord]| l.len() == 1 || (l.len() == 2 && adjacent(l[0], l[1]));
+    let mut branches = Vec::new();
     for e in ends {
         stats.ends += 1;
         // Walk from the end by geodesic layers while they stay curve-like.
@@ -592,9 +595,30 @@ pub fn prune_spurs(set: &VoxelSet, df: &dyn Fn(Coord) -> f32, slack: f64) -> (Vo
             }
             path.truncate(path.len() - layer.len());
         }
+        branches.push(path);
+    }
+    // Only a voxel m whose ball reaches far enough can cover a branch voxel
+    // v: w_m − |v − m| ≥ w_v − slack, that is max_v ((slack − w_v) − |m − v|)
+    // ≥ −w_m. The index holds those voxels alone, not the whole set (a
+    // tolerance far above rounding keeps every one of them), so covering
+    // is decided as over the whole set.
+    if branches.is_empty() {
+        return (out, stats);
+    }
+    let at = |c: Coord| glam::DVec3::new(c[0] as f64, c[1] as f64, c[2] as f64);
+    let balls = {
+        let on_branches: Vec<Coord> = branches.iter().flatten().copied().collect();
+        let reach = on_branches.iter().map(|&v| slack - df(v) as f64).collect();
+        // Coordinates in voxels: a lattice of spacing 1.
+        let probe = crate::zone::BallTree::new(crate::zone::Lattice::new(on_branches, 1.0), reach);
+        let coverers: Vec<Coord> = set.iter().filter(|&m| !near || probe.max_reach(at(m)) >= -(df(m) as f64) - 1e-6).collect();
+        let weights = coverers.iter().map(|&c| df(c) as f64).collect();
+        crate::zone::BallTree::new(crate::zone::Lattice::new(coverers, 1.0), weights)
+    };
+    for path in branches {
+        let on_path: std::collections::HashSet<Coord> = path.iter().copied().collect();
         let covered = |v: Coord| {
-            let p = glam::DVec3::new(v[0] as f64, v[1] as f64, v[2] as f64);
-            balls.reaching(p, df(v) as f64 - slack).iter().any(|(m, _)| !on_path.contains(&[m.x as i32, m.y as i32, m.z as i32]))
+            balls.reaching(at(v), df(v) as f64 - slack).iter().any(|(m, _)| !on_path.contains(&[m.x as i32, m.y as i32, m.z as i32]))
         };
         if !path.iter().all(|&v| covered(v)) {
             continue;
@@ -2201,6 +2225,45 @@ mod tests {
         assert_eq!(stats.voxels, 5);
         assert!(out.contains([0, 0, 1]) && !out.contains([0, 0, 2]));
         assert_eq!(betti(&out), betti(&set));
+    }
+
+    #[test]
+    fn pruning_indexes_only_the_balls_that_can_cover() {
+        // A plate (df 10 at its centre, falling outwards) with random spurs
+        // going up from it, their df falling at random rates: some are
+        // nested in the plate's balls and go, some stick out and stay. At
+        // every slack the result is that of the index over the whole set.
+        let mut rng = Rng::new(77);
+        let (mut pruned, mut kept) = (0, 0);
+        for case in 0..16 {
+            let mut set = VoxelSet::new();
+            let mut spur = std::collections::HashMap::new();
+            for x in -10..=10 {
+                for y in -10..=10 {
+                    set.insert([x, y, 0]);
+                }
+            }
+            for _ in 0..6 {
+                let (x, y) = ((rng.next() % 17) as i32 - 8, (rng.next() % 17) as i32 - 8);
+                let rate = (rng.next() % 5) as f32 * 0.5;
+                for z in 1..=(2 + (rng.next() % 6) as i32) {
+                    set.insert([x, y, z]);
+                    spur.insert([x, y, z], rate);
+                }
+            }
+            let df = |c: Coord| {
+                let plate = 10.0 - ((c[0] * c[0] + c[1] * c[1]) as f32).sqrt() * 0.5;
+                spur.get(&[c[0], c[1], c[2]]).map_or(plate, |&r| plate + 1.0 - r * c[2] as f32)
+            };
+            for slack in [0.0, 0.5, 2.0] {
+                let (out, stats) = prune_spurs(&set, &df, slack);
+                pruned += stats.branches;
+                kept += stats.ends - stats.branches;
+                assert_eq!((out.clone(), stats), prune_spurs_indexed(&set, &df, slack, false), "case {case}, slack {slack}");
+                assert_eq!(betti(&out), betti(&set));
+            }
+        }
+        assert!(pruned > 10 && kept > 10, "{pruned} branches pruned, {kept} ends kept");
     }
 
     /// A one-voxel sheet (a 21 × 13 plate) with a curve hanging off it and
