@@ -78,7 +78,7 @@ fn medial_axis(c: &mut Criterion) {
     let depth = medial::DepthField::from_field(&field, 2.0);
     let exact = |c| medial::exact_df(&source, &field.spec, c);
     g.bench_function("thin_full_torus_96", |b| {
-        b.iter(|| medial::thin(&depth, &domain, marked.clone(), Thinning::Full, MaMethod::feature(2.0), &field.spec, &exact))
+        b.iter(|| medial::thin(&depth, &domain, marked.clone(), Thinning::Full, MaMethod::feature(2.0), &field.spec, &exact, None))
     });
     g.finish();
 }
