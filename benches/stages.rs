@@ -76,9 +76,8 @@ fn medial_axis(c: &mut Criterion) {
     });
     let marked = medial::extract(&field, &tree, MaMethod::feature(2.0));
     let depth = medial::DepthField::from_field(&field, 2.0);
-    let exact = |c| medial::exact_df(&source, &field.spec, c);
     g.bench_function("thin_full_torus_96", |b| {
-        b.iter(|| medial::thin(&depth, &domain, marked.clone(), Thinning::Full, MaMethod::feature(2.0), &field.spec, &exact, None))
+        b.iter(|| medial::thin(&depth, &domain, marked.clone(), Thinning::Full, MaMethod::feature(2.0), &field.spec, &source, None))
     });
     g.finish();
 }

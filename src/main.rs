@@ -183,7 +183,9 @@ struct ZoneArgs {
     lambda_growth: f64,
     /// Boundary noise amplitude ε the input is known to carry, in voxels
     /// (e.g. scan noise): the feature rule then ignores closest-point jumps
-    /// up to 4·√(ε·depth) that such noise causes. 0 = exact input.
+    /// up to 4·√(ε·depth) that such noise causes, and full thinning erodes
+    /// the curve ends and sheet rims shallower than where that decision is
+    /// unstable (9ε, deeper at obtuse edges: up to 80ε). 0 = exact input.
     #[arg(long, default_value_t = 0.0, value_name = "EPS")]
     noise: f64,
     /// Threshold of the laplacian rule (voxel units; a small negative number).

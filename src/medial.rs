@@ -198,22 +198,43 @@ impl MaMethod {
         }
     }
 
-    /// Depth (voxels) above which [`Thinning::Full`] erodes the axis when
-    /// boundary noise ε is declared: 10·ε (0 without noise, and for the
-    /// Laplacian). With noise the rule keeps the sheet of a convex edge whose
-    /// normals differ by φ from the depth d where 2·sin(φ/2)·d = 4·√(ε·d),
-    /// i.e. d = 4ε / sin²(φ/2) (8ε at a right angle): there the decision
-    /// flips under any perturbation and the rim moves by voxels. Deleting
-    /// the simple voxels shallower than 10ε (curve ends and sheet rims,
-    /// [`crate::thinning::erode_shallow`]) removes that band and keeps the
-    /// topology. Measured on box, torus and gear meshes with 0.3-voxel
-    /// noise, seeds 1, 2, 3 and 7: Hausdorff distance to the clean axis at
-    /// most 1.73 voxels (2.45 without the erosion).
-    pub fn rim_depth(&self) -> f64 {
+    /// Depth (voxels) above which [`Thinning::Full`] erodes the axis at a
+    /// voxel when boundary noise ε is declared, `spread` the spread of the
+    /// spokes there ([`spoke_spread`]): max(9ε, 20ε / max(spread, ½)²)
+    /// (0 without noise, and for the Laplacian).
+    ///
+    /// With noise the rule keeps the sheet of a convex edge whose normals
+    /// differ by φ from the depth d where its feet, 2·sin(φ/2)·d apart,
+    /// clear the noise bound 4·√(ε·d): d = 16ε / s² with s = 2·sin(φ/2),
+    /// the spread of the spokes on that sheet (8ε at a right angle, 31ε
+    /// between the soccer ball's faces, 42° apart). Around that depth the
+    /// rule's decision flips under any perturbation and the rim moves by
+    /// voxels, the more the more obtuse the edge: the margin s·d − 4·√(εd)
+    /// grows only at s/2 per voxel there. Deleting the simple voxels (curve
+    /// ends and sheet rims, [`crate::thinning::erode_shallow`]) shallower
+    /// than 1.25 times that depth removes that band and keeps the topology.
+    /// Spreads under ½ (edges flatter than 29°, and the spurs noise grows on
+    /// a face, whose spokes are all but parallel) count as ½: at most 80ε.
+    /// The floor 9ε covers corners where three faces meet (the gear's tooth
+    /// tips), whose sheets end near 8ε whatever the spread reads.
+    ///
+    /// Both constants are measured on meshes with 0.3-voxel noise
+    /// (`tests/ma_stability.rs`): with the factor 1.25 the soccer ball's
+    /// axis moved by 1.73 voxels, with 1.5 and 1.75 by 2.24, with 2 by 2.45,
+    /// with no spread term (10ε alone) by 3.74. The gear moved by 2.45
+    /// with a floor of 8ε and 1.73 with 9ε; the gasket, a plate whose
+    /// mid-sheet lies 3.2 voxels deep, by 4.24 with 10ε (the erosion eats
+    /// the sheet) and 1.41 with 9ε.
+    pub fn rim_depth(&self, spread: f64) -> f64 {
         match self {
-            MaMethod::Feature { noise, .. } => 10.0 * noise,
+            MaMethod::Feature { noise, .. } => (9.0 * noise).max(20.0 * noise / spread.max(0.5).powi(2)),
             MaMethod::Laplacian { .. } => 0.0,
         }
+    }
+
+    /// The largest [`MaMethod::rim_depth`] at any spread.
+    pub fn max_rim_depth(&self) -> f64 {
+        self.rim_depth(0.0)
     }
 
     /// Tolerance (voxels) of the nested-spur pruning after full thinning
@@ -1153,9 +1174,10 @@ pub fn thin(
     thinning: Thinning,
     ma: MaMethod,
     spec: &GridSpec,
-    exact: &(dyn Fn(Coord) -> f32 + Sync),
+    source: &dyn ClosestPoint,
     snapshots: Option<&dyn crate::thinning::ThinSnapshots>,
 ) -> Result<Vec<MaPoint>, StoreError> {
+    let exact = |c| exact_df(source, spec, c);
     let spur_tolerance = ma.spur_tolerance();
     let protect = match thinning {
         Thinning::Off => return Ok(marked),
@@ -1194,9 +1216,10 @@ pub fn thin(
                 break;
             }
         }
-        let rim = ma.rim_depth();
-        if rim > 0.0 {
-            set = crate::thinning::erode_shallow(&set, &|c| df(c) / h, rim as f32).0;
+        let cap = ma.max_rim_depth();
+        if cap > 0.0 {
+            let depth_at = |c| ma.rim_depth(spoke_spread(source, domain, spec, c)) as f32;
+            set = crate::thinning::erode_shallow(&set, &|c| df(c) / h, cap as f32, &depth_at).0;
         }
     }
     // Sized once: collecting by doubling could leave twice the capacity,
@@ -1232,6 +1255,59 @@ fn merge_sorted(a: Vec<MaPoint>, b: Vec<MaPoint>) -> Vec<MaPoint> {
 /// [`thin`]'s connectors).
 pub fn exact_df(source: &dyn ClosestPoint, spec: &GridSpec, c: Coord) -> f32 {
     source.interior_closest(spec.world(c), f64::INFINITY).0 as f32
+}
+
+/// Half the side of the box of voxels [`spoke_spread`] reads (7³ voxels).
+pub const SPOKE_RADIUS: i32 = 3;
+
+/// The spread of the spokes around voxel `c` of Ω: the spokes (unit
+/// vectors from the closest boundary point to the voxel) of the Ω voxels
+/// within [`SPOKE_RADIUS`] (Chebyshev) split into two sides by 2-means,
+/// seeded with `c`'s own spoke and the one farthest from it; the spread is
+/// the distance between the two sides' mean directions. On the sheet of a
+/// convex edge whose faces' normals differ by φ it is 2·sin(φ/2), the rate
+/// at which the two sides' feet part with depth; around a curve-like axis
+/// (spokes all round) about 2; near one face only, the noise's spread.
+/// Averaging some 170 spokes a side is what makes it stable under boundary
+/// noise, where a single pair of feet is not. Reads exact closest points.
+pub fn spoke_spread(source: &dyn ClosestPoint, domain: &VoxelSet, spec: &GridSpec, c: Coord) -> f64 {
+    let r = SPOKE_RADIUS;
+    let mut spokes = Vec::with_capacity(((2 * r + 1) as usize).pow(3));
+    for dx in -r..=r {
+        for dy in -r..=r {
+            for dz in -r..=r {
+                let u = [c[0] + dx, c[1] + dy, c[2] + dz];
+                if !domain.contains(u) {
+                    continue;
+                }
+                let p = spec.world(u);
+                let (_, foot) = source.interior_closest(p, f64::INFINITY);
+                if let Some(w) = (p - foot).try_normalize() {
+                    spokes.push(w);
+                }
+            }
+        }
+    }
+    let p = spec.world(c);
+    let Some(own) = (p - source.interior_closest(p, f64::INFINITY).1).try_normalize() else { return 0.0 };
+    let far = spokes.iter().copied().max_by(|x, y| (*x - own).length_squared().total_cmp(&(*y - own).length_squared())).unwrap_or(own);
+    let (mut a, mut b) = (own, far);
+    for _ in 0..8 {
+        let (mut sa, mut sb) = (DVec3::ZERO, DVec3::ZERO);
+        for &w in &spokes {
+            if (w - a).length_squared() <= (w - b).length_squared() {
+                sa += w;
+            } else {
+                sb += w;
+            }
+        }
+        let (na, nb) = (sa.try_normalize().unwrap_or(a), sb.try_normalize().unwrap_or(a));
+        if na == a && nb == b {
+            break;
+        }
+        (a, b) = (na, nb);
+    }
+    (a - b).length()
 }
 
 /// Most clusters of feet a sheet-like voxel sees: two on a sheet, three or
@@ -1359,6 +1435,60 @@ pub fn write_ply(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A convex wedge along z (outward normals `n1`, `n2`, `phi` apart,
+    /// interior towards −x): its closest boundary point is the foot on the
+    /// nearer face.
+    struct Wedge {
+        n1: DVec3,
+        n2: DVec3,
+    }
+
+    impl Wedge {
+        fn new(phi: f64) -> Self {
+            let (s, c) = (phi / 2.0).sin_cos();
+            Wedge { n1: DVec3::new(c, s, 0.0), n2: DVec3::new(c, -s, 0.0) }
+        }
+
+        fn inside(&self, p: DVec3) -> bool {
+            self.n1.dot(p) < 0.0 && self.n2.dot(p) < 0.0
+        }
+    }
+
+    impl ClosestPoint for Wedge {
+        fn interior_closest(&self, p: DVec3, _: f64) -> (f64, DVec3) {
+            let (d1, d2) = (-self.n1.dot(p), -self.n2.dot(p));
+            if d1 <= d2 { (d1, p + d1 * self.n1) } else { (d2, p + d2 * self.n2) }
+        }
+    }
+
+    /// On the sheet of a convex edge the spread of the spokes is
+    /// 2·sin(φ/2), whatever the depth; beside one face only, 0.
+    #[test]
+    fn spoke_spread_is_the_edge_angle() {
+        let spec = GridSpec { voxel_size: 0.5, min: [-60, -40, -8], max: [0, 40, 8] };
+        for phi in [30f64, 42.0, 90.0, 150.0] {
+            let wedge = Wedge::new(phi.to_radians());
+            let mut domain = VoxelSet::new();
+            for x in spec.min[0]..=spec.max[0] {
+                for y in spec.min[1]..=spec.max[1] {
+                    for z in spec.min[2]..=spec.max[2] {
+                        if wedge.inside(spec.world([x, y, z])) {
+                            domain.insert([x, y, z]);
+                        }
+                    }
+                }
+            }
+            let want = 2.0 * (phi.to_radians() / 2.0).sin();
+            for x in [-12, -30] {
+                let s = spoke_spread(&wedge, &domain, &spec, [x, 0, 0]);
+                assert!((s - want).abs() < 1e-9, "φ = {phi}°, x = {x}: spread {s}, want {want}");
+            }
+            // Far from the bisector every spoke in the box points off face 2.
+            let s = spoke_spread(&wedge, &domain, &spec, [-50, -10, 0]);
+            assert!(s < 1e-9, "φ = {phi}°: spread {s} beside one face");
+        }
+    }
 
     /// DF of a block from `f`, over every voxel but a few.
     fn block(f: impl Fn(Coord) -> f32) -> (BitMask<8>, [f32; LEAF_VOXELS]) {

@@ -196,8 +196,7 @@ pub fn prepare_resumable(
     let marked_voxels = marks.marked.len();
     spill_level_set(&mut level_set)?;
     lap("medial_axis", "thinning", &mut t);
-    let exact = |c| medial::exact_df(source, &spec, c);
-    let ma_points = medial::thin(&marks.depth, &domain, marks.marked, thinning, ma, &spec, &exact, checkpoint.and_then(|k| k.thin_snapshots()));
+    let ma_points = medial::thin(&marks.depth, &domain, marks.marked, thinning, ma, &spec, source, checkpoint.and_then(|k| k.thin_snapshots()));
     if let Some(e) = marks.depth.take_error() {
         return Err(e);
     }

@@ -469,18 +469,26 @@ fn initial_state(
 }
 
 /// Deletes, in order of increasing `df` and until none is left, every simple
-/// voxel of `set` with `df` below `depth` (voxels): curve ends and sheet rims
-/// shallower than `depth` go, the topology stays. Returns the set and the
+/// voxel `c` of `set` with `df(c)` below `depth(c)` (voxels): curve ends and
+/// sheet rims shallower than their depth go, the topology stays. `depth` is
+/// asked only of simple voxels shallower than `cap` (its upper bound), once
+/// each and mostly in parallel, so it may be costly. Returns the set and the
 /// number of voxels deleted.
-pub fn erode_shallow(set: &VoxelSet, df: &dyn Fn(Coord) -> f32, depth: f32) -> (VoxelSet, u64) {
+pub fn erode_shallow(set: &VoxelSet, df: &dyn Fn(Coord) -> f32, cap: f32, depth: &(dyn Fn(Coord) -> f32 + Sync)) -> (VoxelSet, u64) {
     let mut out = set.clone();
-    let mut shallow: Vec<(f32, Coord)> = set.iter().map(|c| (df(c), c)).filter(|(d, _)| *d < depth).collect();
+    let mut shallow: Vec<(f32, Coord)> = set.iter().map(|c| (df(c), c)).filter(|(d, _)| *d < cap).collect();
     shallow.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    let mut known: std::collections::HashMap<Coord, f32> = std::collections::HashMap::new();
     let mut deleted = 0;
     loop {
+        // The depths a pass will ask for first, found in parallel: the
+        // simple voxels now. Deletions during the pass expose a few more.
+        let ask: Vec<Coord> =
+            shallow.iter().map(|&(_, c)| c).filter(|&c| out.contains(c) && !known.contains_key(&c) && is_simple(set_neighbourhood(&out, c))).collect();
+        known.extend(ask.par_iter().map(|&c| (c, depth(c))).collect::<Vec<_>>());
         let before = deleted;
-        for &(_, c) in &shallow {
-            if out.contains(c) && is_simple(set_neighbourhood(&out, c)) {
+        for &(d, c) in &shallow {
+            if out.contains(c) && is_simple(set_neighbourhood(&out, c)) && d < *known.entry(c).or_insert_with(|| depth(c)) {
                 out.remove(c);
                 deleted += 1;
             }
@@ -2278,7 +2286,7 @@ mod tests {
         let set: VoxelSet = plate.iter().chain(tail.iter()).chain(ring.iter()).chain(stem.iter()).collect();
         // Depth grows away from the plate's rim; the tail and the ring are shallow.
         let df = |c: Coord| if c[2] == 0 && c[0] <= 10 { (10 - c[0].abs()).min(6 - c[1].abs()) as f32 + 1.0 } else { 1.0 };
-        let (out, deleted) = erode_shallow(&set, &df, 3.0);
+        let (out, deleted) = erode_shallow(&set, &df, 3.0, &|_| 3.0);
         assert_eq!(betti(&out), betti(&set));
         assert_eq!(betti(&out), b(1, 1, 0));
         assert!(tail.iter().all(|c| !out.contains(c)), "the shallow tail goes");
@@ -2287,7 +2295,33 @@ mod tests {
         assert!(raster([-10, -6, 0], [10, 6, 0], |x, y, _| x.abs() == 10 || y.abs() == 6).iter().all(|c| !out.contains(c)));
         assert_eq!(deleted, set.len() - out.len());
         // Nothing is shallower than 0: nothing goes.
-        assert_eq!(erode_shallow(&set, &df, 0.0).0, set);
+        assert_eq!(erode_shallow(&set, &df, 0.0, &|_| 0.0).0, set);
+    }
+
+    /// A depth of its own per voxel: the plate's right half erodes to depth
+    /// 5, its left half to 3, and each voxel is asked once.
+    #[test]
+    fn shallow_rims_erode_to_each_voxels_depth() {
+        let plate = raster([-10, -6, 0], [10, 6, 0], |_, _, _| true);
+        let df = |c: Coord| (10 - c[0].abs()).min(6 - c[1].abs()) as f32 + 1.0;
+        let asked = std::sync::Mutex::new(Vec::new());
+        let depth = |c: Coord| {
+            asked.lock().unwrap().push(c);
+            if c[0] >= 0 { 5.0 } else { 3.0 }
+        };
+        let (out, deleted) = erode_shallow(&plate, &df, 5.0, &depth);
+        assert_eq!(betti(&out), b(1, 0, 0));
+        assert_eq!(deleted, plate.len() - out.len());
+        for c in plate.iter() {
+            let keep = df(c) >= if c[0] >= 0 { 5.0 } else { 3.0 };
+            assert_eq!(out.contains(c), keep, "{c:?} (df {})", df(c));
+        }
+        let mut asked = asked.into_inner().unwrap();
+        let n = asked.len();
+        asked.sort();
+        asked.dedup();
+        assert_eq!(asked.len(), n, "each voxel's depth is asked once");
+        assert!(asked.iter().all(|&c| df(c) < 5.0), "only voxels shallower than the cap are asked");
     }
 
     #[test]

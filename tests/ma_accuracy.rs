@@ -59,8 +59,7 @@ fn measure(name: &str, resolution: u32) -> Vec<Row> {
     let marked = prep.ma.clone();
     let mut rows: Vec<Row> = Vec::new();
     for thinning in MODES {
-        let exact = |c| medial::exact_df(&source, &prep.spec, c);
-        let ma = medial::thin(prep.depth.as_ref().unwrap(), &prep.domain, marked.clone(), thinning, config(thinning).ma, &prep.spec, &exact, None).expect("in-memory thinning does no I/O");
+        let ma = medial::thin(prep.depth.as_ref().unwrap(), &prep.domain, marked.clone(), thinning, config(thinning).ma, &prep.spec, &source, None).expect("in-memory thinning does no I/O");
         let same = ma == prep.ma;
         prep.ma = ma;
         prep.ma_set = medial::voxel_set(&prep.ma);

@@ -1,16 +1,20 @@
 //! Stability of the medial axis under boundary noise (issue #6, item 3).
 //!
-//! Each builtin is polygonized (cell = one voxel) and the mesh's vertices
-//! are moved along their normals by up to 0.3 voxel. With the default λ, the
-//! noise declared (`--noise 0.3`) and full thinning (which ends with the
-//! nested-spur pruning and, with the noise declared, the erosion of rims
-//! shallower than 10·ε), the medial axis of the noisy mesh lies within
+//! Box, torus, gear, soccer ball, gasket and genus3 are polygonized (cell =
+//! one voxel) and the mesh's vertices are moved along their normals by up
+//! to 0.3 voxel. With the default λ, the noise declared (`--noise 0.3`) and
+//! full thinning (which ends with the nested-spur pruning and, with the
+//! noise declared, the erosion of the rims shallower than where the rule's
+//! decision is unstable, 9ε and deeper at obtuse edges:
+//! `MaMethod::rim_depth`), the medial axis of the noisy mesh lies within
 //! 2 voxels (symmetric Hausdorff distance) of the clean solid's (the builtin
 //! itself, exact distances, same parameters and lattice). Without
 //! any pruning (λ = 0, no declared noise, so no spur tolerance either) the
 //! noisy axis grows spurious branches out to the surface: more than
 //! 2 voxels, far more on most shapes. Both figures are printed (and quoted
-//! in the README).
+//! in the README). The capsule is the builtin where the bound does not hold
+//! yet (4 voxels: the noisy axis's free end bends off towards a bump, and
+//! free curves are not pruned); the README says so.
 
 use medzone::builtin::{builtin, BuiltinParams};
 use medzone::distance::{GridSpec, SignMode};
@@ -68,10 +72,11 @@ fn hausdorff(a: &[MaPoint], b: &[MaPoint], h: f64) -> f64 {
     one_way(a, b, h).max(one_way(b, a, h))
 }
 
-/// The pruned axis may move by at most 2 voxels (Hausdorff). The default
+/// The pruned axis may move by at most 2 voxels (Hausdorff). When
+/// `spurs_without_pruning`, the unpruned one must move by more. The default
 /// rule without the noise declared is measured and printed too (not
 /// asserted).
-fn check(name: &str) {
+fn check(name: &str, spurs_without_pruning: bool) {
     let bound = 2.0;
     let dir = tempfile::tempdir().unwrap();
     let pruned = MaMethod::Feature { lambda: MaMethod::DEFAULT_LAMBDA, growth: MaMethod::DEFAULT_LAMBDA_GROWTH, noise: NOISE };
@@ -95,20 +100,45 @@ fn check(name: &str) {
         noisy_undeclared.len()
     );
     assert!(d <= bound + 1e-9, "{name}: the pruned axis moved {d:.2} voxels under {NOISE}-voxel noise (bound {bound})");
-    assert!(d0 > 2.0, "{name}: the unpruned axis moved only {d0:.2} voxels: no spurious branches?");
+    if spurs_without_pruning {
+        assert!(d0 > 2.0, "{name}: the unpruned axis moved only {d0:.2} voxels: no spurious branches?");
+    }
 }
 
 #[test]
 fn box_axis_is_stable_under_noise() {
-    check("box");
+    check("box", true);
 }
 
 #[test]
 fn torus_axis_is_stable_under_noise() {
-    check("torus");
+    check("torus", true);
 }
 
 #[test]
 fn gear_axis_is_stable_under_noise() {
-    check("gear");
+    check("gear", true);
+}
+
+/// The soccer ball's sheets come from obtuse edges (normals 42° apart), the
+/// hard case of the noise-declared rule: their rims lie about 9 voxels deep,
+/// where the decision flips (`MaMethod::rim_depth`). Without pruning
+/// (λ = 0) thinning collapses the clean ball's axis to 2 voxels, and the
+/// noisy one's too with this seed (seeds 1 and 3 grow 41–53-voxel axes 36–46
+/// voxels away): the unpruned figure is printed, not asserted.
+#[test]
+fn soccer_ball_axis_is_stable_under_noise() {
+    check("soccer-ball", false);
+}
+
+/// A plate whose mid-sheet lies 3.2 voxels deep: the rim erosion's floor
+/// must stay under that (with 10ε it ate the sheet: 4.24 voxels).
+#[test]
+fn gasket_axis_is_stable_under_noise() {
+    check("gasket", true);
+}
+
+#[test]
+fn genus3_axis_is_stable_under_noise() {
+    check("genus3", true);
 }
