@@ -185,7 +185,8 @@ struct ZoneArgs {
     /// (e.g. scan noise): the feature rule then ignores closest-point jumps
     /// up to 4·√(ε·depth) that such noise causes, and full thinning erodes
     /// the curve ends and sheet rims shallower than where that decision is
-    /// unstable (9ε, deeper at obtuse edges: up to 80ε). 0 = exact input.
+    /// unstable (9ε, deeper at obtuse edges: up to 80ε) and the curve ends
+    /// whose balls lie within ε of another. 0 = exact input.
     #[arg(long, default_value_t = 0.0, value_name = "EPS")]
     noise: f64,
     /// Threshold of the laplacian rule (voxel units; a small negative number).

@@ -1161,7 +1161,9 @@ impl Thinning {
 /// axis sheet-like: [`DepthField::sheet`]), and ends with the nested-spur pruning at the slack
 /// [`MaMethod::spur_tolerance`], repeated until no spur is left, and, when
 /// noise is declared, the erosion of the rims shallower than
-/// [`MaMethod::rim_depth`]; both read exact DF. While thinning runs the
+/// [`MaMethod::rim_depth`] of their [`spoke_spread`] and the trimming of
+/// curve ends nested within ε; these read exact DF (and the spread exact
+/// closest points from `source`). While thinning runs the
 /// marked points wait in `depth`'s scratch file, when it has one; thinning
 /// snapshots its state into `snapshots` and resumes from the last one
 /// there ([`crate::thinning::thin_resumable`]). Fails
@@ -1220,6 +1222,10 @@ pub fn thin(
         if cap > 0.0 {
             let depth_at = |c| ma.rim_depth(spoke_spread(source, domain, spec, c)) as f32;
             set = crate::thinning::erode_shallow(&set, &|c| df(c) / h, cap as f32, &depth_at).0;
+            // DF is uncertain by ε under the noise: an end whose ball sticks
+            // out of another by less is not shape (the erosion can expose
+            // such an end, so this comes after it).
+            set = crate::thinning::trim_nested_ends(&set, &|c| df(c) / h, ma.noise()).0;
         }
     }
     // Sized once: collecting by doubling could leave twice the capacity,

@@ -197,6 +197,14 @@ pub fn is_simple(neighbourhood: u32) -> bool {
     grow(x & x.wrapping_neg(), x, dilate26) == x
 }
 
+/// Whether the centre of a neighbourhood ends a branch: one 26-neighbour,
+/// or two that touch each other (a curve's end turning a corner).
+#[inline]
+fn is_branch_end(neighbourhood: u32) -> bool {
+    let n = neighbourhood & N26_STAR;
+    n.count_ones() == 1 || (n.count_ones() == 2 && grow(n & n.wrapping_neg(), n, dilate26) == n)
+}
+
 /// Whether the centre of a neighbourhood is a curve end point: exactly one
 /// 26-neighbour in `X`.
 #[inline]
@@ -500,6 +508,60 @@ pub fn erode_shallow(set: &VoxelSet, df: &dyn Fn(Coord) -> f32, cap: f32, depth:
     (out, deleted)
 }
 
+/// Half the side of the box in which [`trim_nested_ends`] looks for a ball
+/// that holds an end's (13³ voxels).
+const TRIM_REACH: i32 = 6;
+
+/// Trims curve ends whose ball is nested, up to `slack`, in another ball of
+/// the set: deletes, until none is left, every simple end `e` (one
+/// 26-neighbour, or two that touch) with `df(e) ≤ max_m (df(m) − |e − m|) + slack` over the
+/// other voxels `m` of the set within [`TRIM_REACH`] (Chebyshev). Where
+/// [`prune_spurs`] removes whole branches hanging from a junction, this
+/// goes voxel by voxel and reaches the ends of free curves too. With a
+/// slack under 1 a curve of constant depth keeps its length (its end sticks
+/// out of its neighbour's ball by a voxel), while a chain of balls each
+/// nested in the next (depth dropping by a voxel per voxel: where a bump on
+/// the boundary pulls a curve's end) goes. Coordinates, `df` and `slack` in
+/// voxels. Returns the set and the number of voxels deleted.
+pub fn trim_nested_ends(set: &VoxelSet, df: &dyn Fn(Coord) -> f32, slack: f64) -> (VoxelSet, u64) {
+    let mut out = set.clone();
+    let mut deleted = 0;
+    let nested = |out: &VoxelSet, e: Coord| {
+        let r = TRIM_REACH;
+        let need = df(e) as f64 - slack;
+        for dx in -r..=r {
+            for dy in -r..=r {
+                for dz in -r..=r {
+                    let m = [e[0] + dx, e[1] + dy, e[2] + dz];
+                    if m == e || !out.contains(m) {
+                        continue;
+                    }
+                    let dist = ((dx * dx + dy * dy + dz * dz) as f64).sqrt();
+                    if df(m) as f64 - dist >= need {
+                        return true;
+                    }
+                }
+            }
+        }
+        false
+    };
+    loop {
+        let ends: Vec<Coord> = out.iter().filter(|&c| is_branch_end(set_neighbourhood(&out, c))).collect();
+        let before = deleted;
+        for e in ends {
+            let n = set_neighbourhood(&out, e);
+            if is_branch_end(n) && is_simple(n) && nested(&out, e) {
+                out.remove(e);
+                deleted += 1;
+            }
+        }
+        if deleted == before {
+            break;
+        }
+    }
+    (out, deleted)
+}
+
 /// Counters from [`prune_spurs`].
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct PruneStats {
@@ -554,10 +616,7 @@ fn prune_spurs_indexed(set: &VoxelSet, df: &dyn Fn(Coord) -> f32, slack: f64, ne
     let mut stats = PruneStats::default();
     let ends: Vec<Coord> = set
         .iter()
-        .filter(|&c| {
-            let n = set_neighbourhood(set, c) & N26_STAR;
-            n.count_ones() == 1 || (n.count_ones() == 2 && grow(n & n.wrapping_neg(), n, dilate26) == n)
-        })
+        .filter(|&c| is_branch_end(set_neighbourhood(set, c)))
         .collect();
     let nbrs = |c: Coord| {
         let n = set_neighbourhood(set, c) & N26_STAR;
@@ -2296,6 +2355,25 @@ mod tests {
         assert_eq!(deleted, set.len() - out.len());
         // Nothing is shallower than 0: nothing goes.
         assert_eq!(erode_shallow(&set, &df, 0.0, &|_| 0.0).0, set);
+    }
+
+    /// A free curve of constant depth keeps its length; a chain of balls
+    /// each nested in the next, bent off its end, goes; a loop stays.
+    #[test]
+    fn nested_ends_of_free_curves_are_trimmed() {
+        let line = raster([0, 0, 0], [20, 0, 0], |_, _, _| true);
+        let chain = raster([20, 1, 0], [20, 4, 0], |_, _, _| true);
+        // Out of the line's balls (whose corners, nested, would go).
+        let ring = raster([-3, -3, 20], [3, 3, 20], |x, y, _| x.abs() == 3 || y.abs() == 3);
+        let set: VoxelSet = line.iter().chain(chain.iter()).chain(ring.iter()).collect();
+        let df = |c: Coord| if c[2] == 0 { 10.0 - c[1] as f32 } else { 2.0 };
+        let (out, deleted) = trim_nested_ends(&set, &df, 0.3);
+        let want: VoxelSet = line.iter().chain(ring.iter()).collect();
+        assert_eq!(out, want);
+        assert_eq!(deleted, chain.len());
+        // Depth falling by less than 1 − slack a voxel: the end stays.
+        let slope = |c: Coord| if c[2] == 0 { 10.0 - 0.6 * c[1] as f32 } else { 2.0 };
+        assert_eq!(trim_nested_ends(&set, &slope, 0.3).0, set);
     }
 
     /// A depth of its own per voxel: the plate's right half erodes to depth

@@ -1,20 +1,18 @@
 //! Stability of the medial axis under boundary noise (issue #6, item 3).
 //!
-//! Box, torus, gear, soccer ball, gasket and genus3 are polygonized (cell =
-//! one voxel) and the mesh's vertices are moved along their normals by up
-//! to 0.3 voxel. With the default λ, the noise declared (`--noise 0.3`) and
-//! full thinning (which ends with the nested-spur pruning and, with the
-//! noise declared, the erosion of the rims shallower than where the rule's
-//! decision is unstable, 9ε and deeper at obtuse edges:
-//! `MaMethod::rim_depth`), the medial axis of the noisy mesh lies within
-//! 2 voxels (symmetric Hausdorff distance) of the clean solid's (the builtin
-//! itself, exact distances, same parameters and lattice). Without
-//! any pruning (λ = 0, no declared noise, so no spur tolerance either) the
-//! noisy axis grows spurious branches out to the surface: more than
-//! 2 voxels, far more on most shapes. Both figures are printed (and quoted
-//! in the README). The capsule is the builtin where the bound does not hold
-//! yet (4 voxels: the noisy axis's free end bends off towards a bump, and
-//! free curves are not pruned); the README says so.
+//! Each builtin is polygonized (cell = one voxel) and the mesh's vertices
+//! are moved along their normals by up to 0.3 voxel. With the default λ,
+//! the noise declared (`--noise 0.3`) and full thinning (which ends with
+//! the nested-spur pruning and, with the noise declared, the erosion of the
+//! rims shallower than where the rule's decision is unstable, 9ε and deeper
+//! at obtuse edges: `MaMethod::rim_depth`, then the trimming of ends nested
+//! within ε), the medial axis of the noisy mesh lies within 2 voxels
+//! (symmetric Hausdorff distance) of the clean solid's (the builtin itself,
+//! exact distances, same parameters and lattice). Without any pruning
+//! (λ = 0, no declared noise, so no spur tolerance either) the noisy axis
+//! grows spurious branches out to the surface: more than 2 voxels, far more
+//! on most shapes. Both figures are printed (and quoted
+//! in the README). Every builtin is checked.
 
 use medzone::builtin::{builtin, BuiltinParams};
 use medzone::distance::{GridSpec, SignMode};
@@ -141,4 +139,33 @@ fn gasket_axis_is_stable_under_noise() {
 #[test]
 fn genus3_axis_is_stable_under_noise() {
     check("genus3", true);
+}
+
+#[test]
+fn lblock_axis_is_stable_under_noise() {
+    check("lblock", true);
+}
+
+#[test]
+fn cylinder_axis_is_stable_under_noise() {
+    check("cylinder", true);
+}
+
+#[test]
+fn hollow_sphere_axis_is_stable_under_noise() {
+    check("hollow-sphere", true);
+}
+
+#[test]
+fn fin_axis_is_stable_under_noise() {
+    check("fin", true);
+}
+
+/// The capsule's axis is a free curve (no junction), which the nested-spur
+/// pruning leaves alone; under noise its end bent off towards a bump for
+/// 4 voxels until ends nested within ε were trimmed. Without pruning its
+/// axis does not move (the segment is all there is): not asserted.
+#[test]
+fn capsule_axis_is_stable_under_noise() {
+    check("capsule", false);
 }
