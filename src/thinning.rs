@@ -514,8 +514,9 @@ const TRIM_REACH: i32 = 6;
 
 /// Trims curve ends whose ball is nested, up to `slack`, in another ball of
 /// the set: deletes, until none is left, every simple end `e` (one
-/// 26-neighbour, or two that touch) with `df(e) ≤ max_m (df(m) − |e − m|) + slack` over the
-/// other voxels `m` of the set within [`TRIM_REACH`] (Chebyshev). Where
+/// 26-neighbour, or two that touch) with
+/// `df(e) ≤ max_m (df(m) − |e − m|) + slack` over the other voxels `m` of
+/// the set within [`TRIM_REACH`] (Chebyshev). Where
 /// [`prune_spurs`] removes whole branches hanging from a junction, this
 /// goes voxel by voxel and reaches the ends of free curves too. With a
 /// slack under 1 a curve of constant depth keeps its length (its end sticks
