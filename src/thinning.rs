@@ -510,7 +510,7 @@ pub fn erode_shallow(set: &VoxelSet, df: &dyn Fn(Coord) -> f32, cap: f32, depth:
 
 /// Half the side of the box in which [`trim_nested_ends`] looks for a ball
 /// that holds an end's (13³ voxels).
-const TRIM_REACH: i32 = 6;
+pub const TRIM_REACH: i32 = 6;
 
 /// Trims curve ends whose ball is nested, up to `slack`, in another ball of
 /// the set: deletes, until none is left, every simple end `e` (one
