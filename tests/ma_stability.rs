@@ -11,8 +11,9 @@
 //! exact distances, same parameters and lattice). Without any pruning
 //! (λ = 0, no declared noise, so no spur tolerance either) the noisy axis
 //! grows spurious branches out to the surface: more than 2 voxels, far more
-//! on most shapes. Both figures are printed (and quoted
-//! in the README). Every builtin is checked.
+//! on most shapes. Both figures are printed (and quoted in the README,
+//! whose table `MEDZONE_ALL_FIGURES=1 cargo test --test ma_stability --
+//! --nocapture` prints whole). Every builtin is checked.
 
 use medzone::builtin::{builtin, BuiltinParams};
 use medzone::distance::{GridSpec, SignMode};
@@ -71,36 +72,35 @@ fn hausdorff(a: &[MaPoint], b: &[MaPoint], h: f64) -> f64 {
 }
 
 /// The pruned axis may move by at most 2 voxels (Hausdorff). When
-/// `spurs_without_pruning`, the unpruned one must move by more. The default
-/// rule without the noise declared is measured and printed too (not
-/// asserted).
+/// `spurs_without_pruning`, the unpruned one must move by more. The figures
+/// nothing asserts (the default rule without the noise declared, and the
+/// unpruned axis where it is not asserted) are measured and printed only
+/// with `MEDZONE_ALL_FIGURES` set, as for the README's table.
 fn check(name: &str, spurs_without_pruning: bool) {
     let bound = 2.0;
+    let all_figures = std::env::var_os("MEDZONE_ALL_FIGURES").is_some();
     let dir = tempfile::tempdir().unwrap();
     let pruned = MaMethod::Feature { lambda: MaMethod::DEFAULT_LAMBDA, growth: MaMethod::DEFAULT_LAMBDA_GROWTH, noise: NOISE };
     let unpruned = MaMethod::Feature { lambda: 0.0, growth: 0.0, noise: 0.0 };
     let (clean, h) = medial_axis(dir.path(), name, None, pruned);
     let (noisy, _) = medial_axis(dir.path(), name, Some(NOISE), pruned);
-    let (clean0, _) = medial_axis(dir.path(), name, None, unpruned);
-    let (noisy0, _) = medial_axis(dir.path(), name, Some(NOISE), unpruned);
     let d = hausdorff(&clean, &noisy, h);
-    let d0 = hausdorff(&clean0, &noisy0, h);
-    let (noisy_undeclared, _) = medial_axis(dir.path(), name, Some(NOISE), MaMethod::feature(MaMethod::DEFAULT_LAMBDA));
-    let du = hausdorff(&clean, &noisy_undeclared, h);
-    eprintln!(
-        "{name}: pruned (λ = {}, ε = {NOISE}) Hausdorff {d:.2} voxels ({} → {} points); \
-         unpruned (λ = 0) {d0:.2} voxels ({} → {} points); noise not declared {du:.2} voxels ({} points)",
-        MaMethod::DEFAULT_LAMBDA,
-        clean.len(),
-        noisy.len(),
-        clean0.len(),
-        noisy0.len(),
-        noisy_undeclared.len()
-    );
-    assert!(d <= bound + 1e-9, "{name}: the pruned axis moved {d:.2} voxels under {NOISE}-voxel noise (bound {bound})");
-    if spurs_without_pruning {
-        assert!(d0 > 2.0, "{name}: the unpruned axis moved only {d0:.2} voxels: no spurious branches?");
+    eprintln!("{name}: pruned (λ = {}, ε = {NOISE}) Hausdorff {d:.2} voxels ({} → {} points)", MaMethod::DEFAULT_LAMBDA, clean.len(), noisy.len());
+    if spurs_without_pruning || all_figures {
+        let (clean0, _) = medial_axis(dir.path(), name, None, unpruned);
+        let (noisy0, _) = medial_axis(dir.path(), name, Some(NOISE), unpruned);
+        let d0 = hausdorff(&clean0, &noisy0, h);
+        eprintln!("{name}: unpruned (λ = 0) {d0:.2} voxels ({} → {} points)", clean0.len(), noisy0.len());
+        if spurs_without_pruning {
+            assert!(d0 > 2.0, "{name}: the unpruned axis moved only {d0:.2} voxels: no spurious branches?");
+        }
     }
+    if all_figures {
+        let (undeclared, _) = medial_axis(dir.path(), name, Some(NOISE), MaMethod::feature(MaMethod::DEFAULT_LAMBDA));
+        let du = hausdorff(&clean, &undeclared, h);
+        eprintln!("{name}: noise not declared {du:.2} voxels ({} points)", undeclared.len());
+    }
+    assert!(d <= bound + 1e-9, "{name}: the pruned axis moved {d:.2} voxels under {NOISE}-voxel noise (bound {bound})");
 }
 
 #[test]
