@@ -808,6 +808,14 @@ pub trait Field: Sync {
             *v = self.value(spec.world(c));
         }
     }
+
+    /// The same field for the work on the lower node at `origin` alone,
+    /// when the field has one of its own there (the medial zone maps its
+    /// kernels per tile); `None`: this one.
+    fn for_tile(&self, origin: Coord) -> Option<Box<dyn Field + '_>> {
+        let _ = origin;
+        None
+    }
 }
 
 /// A [`Field`] from a closure and its Lipschitz bound.
@@ -928,6 +936,8 @@ fn field_tile<'a>(field: &'a dyn Field, spec: &'a GridSpec, half_width: f64) -> 
     let leaf_reach = 3.5 * 3f64.sqrt() * h;
     let tile_reach = 63.5 * 3f64.sqrt() * h;
     move |origin| {
+        let local = field.for_tile(origin);
+        let field = local.as_deref().unwrap_or(field);
         let mut stats = SdfStats::default();
         let centre = spec.world(origin) + DVec3::splat(63.5 * h);
         let fc = field.value(centre);

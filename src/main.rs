@@ -775,6 +775,9 @@ struct ScratchReport {
     largest_zone: u64,
     /// The `ma` grid (kept to the end, written into every file).
     ma: u64,
+    /// The MA's kernel index (kept to the end; each γ's kernels, 8 bytes a
+    /// node and 8 a point more, 16 with `--kernel-grid`, go with the zone).
+    kernel_index: u64,
 }
 
 /// What the stage cache did in a run.
@@ -847,7 +850,7 @@ fn prepare_cached(
     let t = Instant::now();
     let rejected = match cache.load() {
         medzone::cache::Lookup::Hit(cached) => {
-            let mut prep = pipeline::Prepared::from_cached(*cached, spec, c.half_width, t.elapsed().as_secs_f64());
+            let mut prep = pipeline::Prepared::from_cached(*cached, spec, c.half_width, t.elapsed().as_secs_f64(), Some(scratch));
             let spill = Arc::new(Spill::create_in(scratch).with_context(spill_context)?);
             prep.level_set.spill(&spill).with_context(spill_context)?;
             medzone::memory::release_free();
@@ -1109,6 +1112,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
                 },
                 largest_zone: zone_scratch,
                 ma: ma_spill.len(),
+                kernel_index: prep.kernel_index.get().map_or(0, |i| i.scratch_bytes()),
             },
             df_active_voxels: prep.sdf_stats.active_voxels,
             domain_voxels: prep.domain.len(),

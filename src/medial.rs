@@ -251,8 +251,9 @@ impl MaMethod {
 }
 
 /// A medial-axis point: a voxel centre and DF there (16 bytes: millions of
-/// them live through every zone).
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// them live through every zone; `Pod`, the layout of the kernel index's file).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct MaPoint {
     /// The voxel.
     pub coord: Coord,

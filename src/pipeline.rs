@@ -3,8 +3,8 @@
 //! widths, the exact kernel PMC, the topological repair and the checks of
 //! DESIGN §5 (containment and Betti numbers).
 
-use std::path::Path;
-use std::sync::Arc;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, OnceLock};
 use std::time::Instant;
 
 use serde::Serialize;
@@ -17,7 +17,7 @@ use crate::store::{HollowLower, Spill, SpilledTree, StoreError, TreeData};
 use crate::topology::{self, Betti};
 use crate::tree::{leaf_offset, Leaf, Tree, LEAF_VOXELS};
 use crate::voxelset::VoxelSet;
-use crate::zone::{self, BallTree, DfkerMode, Lattice, SigmaRule};
+use crate::zone::{self, DfkerMode, KernelIndex, KernelRule, Kernels, SigmaRule};
 
 /// Parameters of the medial-axis and zone stages.
 #[derive(Clone, Debug)]
@@ -36,6 +36,21 @@ pub struct ZoneConfig {
     pub regularize: bool,
     /// Also compute the `mz_kernel` fog volume.
     pub kernel_grid: bool,
+}
+
+impl ZoneConfig {
+    /// The kernel rule for `gamma` on a lattice of spacing `voxel_size`.
+    pub fn rule(&self, gamma: f64, voxel_size: f64) -> KernelRule {
+        KernelRule {
+            gamma,
+            mode: self.dfker,
+            sigma_rule: self.sigma_rule,
+            tau: self.tau,
+            margin: RADIUS_MARGIN_VOXELS * voxel_size,
+            regularize: self.regularize,
+            with_sigma: self.kernel_grid,
+        }
+    }
 }
 
 /// Everything computed once per (input, lattice, MA rule) and shared by
@@ -64,6 +79,13 @@ pub struct Prepared {
     pub ma: Vec<MaPoint>,
     /// The medial axis as a voxel set.
     pub ma_set: VoxelSet,
+    /// The MA's kernel index, in a scratch file when the run has a folder
+    /// for them ([`Self::scratch`]); built by the first zone
+    /// ([`Self::kernel_index`]), after the stage cache is saved.
+    pub kernel_index: OnceLock<KernelIndex>,
+    /// The folder of the run's scratch files, if any (the kernel index and
+    /// each γ's kernels go there).
+    pub scratch: Option<PathBuf>,
     /// Wall times of the stages, seconds.
     pub timings: Vec<(String, f64)>,
     /// Peak resident set size sampled during each stage, bytes
@@ -94,7 +116,14 @@ impl Prepared {
     /// The shared stages' results read from the cache (`load_seconds`: the
     /// time reading them took). Ω and the MA voxel set are rebuilt from the
     /// level set and the MA points.
-    pub fn from_cached(c: crate::cache::Cached, spec: GridSpec, half_width: f64, load_seconds: f64) -> Self {
+    /// The kernel index will go to `scratch` when given.
+    pub fn from_cached(
+        c: crate::cache::Cached,
+        spec: GridSpec,
+        half_width: f64,
+        load_seconds: f64,
+        scratch: Option<&Path>,
+    ) -> Self {
         let domain = VoxelSet::inside_of(&c.level_set);
         let ma_set = medial::voxel_set(&c.ma);
         Prepared {
@@ -108,12 +137,24 @@ impl Prepared {
             marked_voxels: c.marked_voxels,
             ma: c.ma,
             ma_set,
+            kernel_index: OnceLock::new(),
+            scratch: scratch.map(Path::to_path_buf),
             timings: vec![("cache_load".to_string(), load_seconds)],
             stage_peaks: vec![("cache_load".to_string(), crate::memory::take_stage_peak())],
             from_cache: true,
             resumed_tiles: 0,
             depth_scratch_bytes: 0,
         }
+    }
+
+    /// The MA's kernel index, built on first use (in [`Self::scratch`] when
+    /// given). Fails only when writing its file does.
+    pub fn kernel_index(&self) -> Result<&KernelIndex, StoreError> {
+        if let Some(index) = self.kernel_index.get() {
+            return Ok(index);
+        }
+        let built = KernelIndex::build(&self.ma, self.spec.voxel_size, self.scratch.as_deref())?;
+        Ok(self.kernel_index.get_or_init(|| built))
     }
 }
 
@@ -215,6 +256,8 @@ pub fn prepare_resumable(
         marked_voxels,
         ma: ma_points,
         ma_set,
+        kernel_index: OnceLock::new(),
+        scratch: scratch.map(Path::to_path_buf),
         timings,
         stage_peaks,
         from_cache: false,
@@ -273,25 +316,26 @@ pub struct ZoneSummary {
 /// lying exactly on ∂Ω into a ball of radius DF at γ = 1.
 pub const RADIUS_MARGIN_VOXELS: f64 = 1e-5;
 
-/// Ball radii R_m and Gaussian widths σ_m of the MA kernels for one γ; the
-/// widths only when the `mz_kernel` grid is asked for (`cfg.kernel_grid`),
-/// else an empty list.
+/// Ball radii R_m and Gaussian widths σ_m of the MA kernels for one γ, in
+/// the order of [`Prepared::ma`], from [`zone::kernel_widths`] (the
+/// reference the kernel index is tested against); the widths only when the
+/// `mz_kernel` grid is asked for (`cfg.kernel_grid`), else an empty list.
 pub fn kernel_radii(prep: &Prepared, gamma: f64, cfg: &ZoneConfig) -> (Vec<f64>, Vec<f64>) {
-    let margin = RADIUS_MARGIN_VOXELS * prep.spec.voxel_size;
+    let rule = cfg.rule(gamma, prep.spec.voxel_size);
     let mut widths = zone::kernel_widths(&prep.ma, prep.spec.voxel_size, gamma, cfg.dfker, cfg.regularize);
-    let sigma = if cfg.kernel_grid { widths.iter().map(|w| cfg.sigma_rule.sigma(*w, cfg.tau)).collect() } else { Vec::new() };
+    let sigma = if cfg.kernel_grid { widths.iter().map(|w| rule.sigma(*w)).collect() } else { Vec::new() };
     // The radii replace the widths in place: one array of 8 bytes a point.
     for w in &mut widths {
-        *w = (cfg.sigma_rule.radius(*w, cfg.tau) - margin).max(0.0);
+        *w = rule.radius(*w);
     }
     (widths, sigma)
 }
 
-/// The kernel index of the MA for one γ and the largest ball radius.
-pub fn kernels(prep: &Prepared, gamma: f64, cfg: &ZoneConfig) -> (BallTree<Lattice>, f64) {
-    let (radii, sigma) = kernel_radii(prep, gamma, cfg);
-    let max_radius = radii.iter().copied().fold(0.0, f64::max);
-    (BallTree::with_sigma(Lattice::of(&prep.ma, prep.spec.voxel_size), radii, sigma), max_radius)
+/// The MA's kernels for one γ over [`Prepared::kernel_index`], in a scratch
+/// file when the run has a folder for them. Fails only when writing it (or
+/// the index) does.
+pub fn kernels<'a>(prep: &'a Prepared, gamma: f64, cfg: &ZoneConfig) -> Result<Kernels<'a>, StoreError> {
+    prep.kernel_index()?.kernels(cfg.rule(gamma, prep.spec.voxel_size), prep.scratch.as_deref())
 }
 
 /// The medial zone for `gamma`, repaired and checked, in memory.
@@ -309,10 +353,11 @@ pub fn zone_spilled(
     spill: Option<&Arc<Spill>>,
 ) -> Result<ZoneResult, StoreError> {
     let t0 = Instant::now();
-    let (balls, max_radius) = kernels(prep, gamma, cfg);
+    let balls = kernels(prep, gamma, cfg)?;
+    let max_radius = balls.max_radius();
     let (mut level_set, mut set) = match spill {
         None => {
-            let (tree, _) = zone::zone_level_set(&balls, &prep.spec, prep.half_width, progress);
+            let (tree, _) = zone::zone_level_set(&balls, &prep.spec, prep.half_width, progress)?;
             let set = VoxelSet::inside_of(&tree);
             (TreeData::Memory(tree), set)
         }
@@ -321,9 +366,9 @@ pub fn zone_spilled(
             (TreeData::Spilled(tree), set)
         }
     };
-    // The kernel index goes before the topology passes: it is the largest
-    // structure of the stage (about 35 bytes a point), and they need none of it.
-    let kernel = cfg.kernel_grid.then(|| kernel_fog(&balls, prep));
+    // The γ's kernels go before the topology passes, which need none of
+    // them (24 bytes a point, 8 a node in memory without a scratch folder).
+    let kernel = cfg.kernel_grid.then(|| kernel_fog(&balls, prep)).transpose()?;
     drop(balls);
     crate::memory::release_free();
     let pmc_seconds = t0.elapsed().as_secs_f64();
@@ -390,25 +435,33 @@ pub fn ma_tree_spilled(prep: &Prepared, spill: &Arc<Spill>) -> Result<SpilledTre
 }
 
 /// `mz_kernel` grid: max_m G_m(p) on the voxels of Ω (fog volume, active
-/// where it is above 10⁻⁶).
-pub fn kernel_fog(balls: &BallTree<Lattice>, prep: &Prepared) -> Tree {
+/// where it is above 10⁻⁶), from 512 blocks of Ω at a time, each run with a
+/// view of the kernels of its own. Fails only when mapping one does.
+pub fn kernel_fog(balls: &Kernels, prep: &Prepared) -> Result<Tree, StoreError> {
     use rayon::prelude::*;
-    let blocks: Vec<_> = prep.domain.blocks().map(|(o, b)| (o, b.clone())).collect();
-    let leaves: Vec<Leaf> = blocks
-        .par_iter()
-        .filter_map(|(o, bits)| {
-            let mut leaf = Leaf::filled(*o, 0.0);
-            for n in bits.iter_ones() {
-                let g = balls.max_gaussian(prep.spec.world(leaf.coord(n)));
-                if g > 1e-6 {
-                    leaf.values[n] = g as f32;
-                    leaf.active.set(n, true);
+    let origins: Vec<_> = prep.domain.blocks().map(|(o, _)| o).collect();
+    let leaves: Vec<Vec<Leaf>> = origins
+        .par_chunks(512)
+        .map(|chunk| -> Result<Vec<Leaf>, StoreError> {
+            let view = balls.view()?;
+            let mut out = Vec::new();
+            for &o in chunk {
+                let mut leaf = Leaf::filled(o, 0.0);
+                for n in prep.domain.block(o).iter_ones() {
+                    let g = view.max_gaussian(prep.spec.world(leaf.coord(n)));
+                    if g > 1e-6 {
+                        leaf.values[n] = g as f32;
+                        leaf.active.set(n, true);
+                    }
+                }
+                if !leaf.active.is_empty() {
+                    out.push(leaf);
                 }
             }
-            (!leaf.active.is_empty()).then_some(leaf)
+            Ok(out)
         })
-        .collect();
-    Tree::from_leaves(0.0, leaves)
+        .collect::<Result<_, _>>()?;
+    Ok(Tree::from_leaves(0.0, leaves.into_iter().flatten().collect()))
 }
 
 /// A tree whose active voxels are `values` (background 0).

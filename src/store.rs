@@ -48,7 +48,7 @@ use xxhash_rust::xxh3::xxh3_64;
 use crate::tree::Coord;
 
 pub mod spill;
-pub use spill::{HollowLower, Spill, SpillRef, SpilledTree, TreeData, TreeRef};
+pub use spill::{scratch_file, HollowLower, Spill, SpillRef, SpilledTree, TreeData, TreeRef};
 
 /// Record and index format version this build writes and reads.
 pub const FORMAT_VERSION: u32 = 1;

@@ -28,6 +28,9 @@ use crate::medial::MaPoint;
 use crate::progress::Progress;
 use crate::tree::{Coord, Tree, LEAF_VOXELS};
 
+mod index;
+pub use index::{IndexView, KernelIndex, KernelRule, KernelView, Kernels};
+
 /// Kernel width rule.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum DfkerMode {
@@ -194,19 +197,33 @@ pub struct BallTree<P: Points = Vec<DVec3>> {
     nodes: Vec<Node>,
 }
 
-/// A node: its points' box and largest weight and σ, in f32 rounded outwards
-/// (44 bytes, not 80): the bounds stay upper bounds, so no point that can win
-/// is skipped, and every value is computed in f64 from the points themselves.
-#[derive(Clone, Copy, Debug)]
+/// A node: its points' box and two bounds over them, in f32 rounded
+/// outwards (44 bytes, not 80): the bounds stay bounds, so no point that can
+/// win is skipped, and every value is computed in f64 from the points
+/// themselves. A [`BallTree`]'s `bound` is (largest weight, largest σ); a
+/// [`KernelIndex`]'s is (largest DF, smallest DF), exact.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
 struct Node {
     lo: [f32; 3],
     hi: [f32; 3],
-    max_w: f32,
-    max_sigma: f32,
+    bound: [f32; 2],
     /// Leaf: points `start..end`; inner: children at `left`, `left + 1`.
     start: u32,
     end: u32,
     left: u32,
+}
+
+impl Node {
+    fn is_leaf(&self) -> bool {
+        self.end - self.start <= LEAF_SIZE as u32 || self.left == 0
+    }
+
+    /// Squared distance from `p` to the node's box.
+    fn box_dist2(&self, p: DVec3) -> f64 {
+        let (lo, hi) = (DVec3::from(self.lo.map(f64::from)), DVec3::from(self.hi.map(f64::from)));
+        (lo - p).max(DVec3::ZERO).max(p - hi).length_squared()
+    }
 }
 
 const LEAF_SIZE: usize = 8;
@@ -251,50 +268,16 @@ impl<P: Points> BallTree<P> {
     pub fn with_sigma(pos: P, weight: Vec<f64>, sigma: Vec<f64>) -> Self {
         assert_eq!(pos.len(), weight.len());
         assert!(sigma.is_empty() || pos.len() == sigma.len());
-        let mut order: Vec<u32> = (0..pos.len() as u32).collect();
-        // Sized once: grown by doubling, the node list (44 bytes a node, a
-        // node per three points or so) could hold twice its size.
-        let mut nodes = Vec::with_capacity(node_count(pos.len()));
-        if !pos.is_empty() {
-            nodes.push(Node { lo: [0.0; 3], hi: [0.0; 3], max_w: 0.0, max_sigma: 0.0, start: 0, end: pos.len() as u32, left: 0 });
-            let mut stack = vec![0usize];
-            while let Some(i) = stack.pop() {
-                let (s, e) = (nodes[i].start as usize, nodes[i].end as usize);
-                let idx = &mut order[s..e];
-                let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
-                let (mut mw, mut ms) = (f64::NEG_INFINITY, 0.0f64);
-                for &j in idx.iter() {
-                    let q = pos.at(j as usize);
-                    lo = lo.min(q);
-                    hi = hi.max(q);
-                    mw = mw.max(weight[j as usize]);
-                    if let Some(&sj) = sigma.get(j as usize) {
-                        ms = ms.max(sj);
-                    }
+        let (nodes, order) = build_nodes(&pos, |idx| {
+            let (mut mw, mut ms) = (f64::NEG_INFINITY, 0.0f64);
+            for &j in idx {
+                mw = mw.max(weight[j as usize]);
+                if let Some(&sj) = sigma.get(j as usize) {
+                    ms = ms.max(sj);
                 }
-                nodes[i].lo = lo.to_array().map(f32_down);
-                nodes[i].hi = hi.to_array().map(f32_up);
-                nodes[i].max_w = f32_up(mw);
-                nodes[i].max_sigma = f32_up(ms);
-                if e - s <= LEAF_SIZE {
-                    continue;
-                }
-                let ext = hi - lo;
-                let axis = if ext.x >= ext.y && ext.x >= ext.z { 0 } else if ext.y >= ext.z { 1 } else { 2 };
-                let mid = (e - s) / 2;
-                // Ties broken by index so the tree is deterministic.
-                idx.select_nth_unstable_by(mid, |&a, &b| {
-                    pos.at(a as usize)[axis].total_cmp(&pos.at(b as usize)[axis]).then(a.cmp(&b))
-                });
-                let left = nodes.len();
-                nodes[i].left = left as u32;
-                let m = (s + mid) as u32;
-                nodes.push(Node { start: s as u32, end: m, ..nodes[i] });
-                nodes.push(Node { start: m, end: e as u32, ..nodes[i] });
-                stack.push(left);
-                stack.push(left + 1);
             }
-        }
+            [f32_up(mw), f32_up(ms)]
+        });
         // One array at a time, each dropped once permuted: at 6·10⁶ points
         // all three copied at once would add 240 MB to the peak.
         let pos = pos.permute(&order);
@@ -313,11 +296,6 @@ impl<P: Points> BallTree<P> {
         self.pos.is_empty()
     }
 
-    fn box_dist2(n: &Node, p: DVec3) -> f64 {
-        let (lo, hi) = (DVec3::from(n.lo.map(f64::from)), DVec3::from(n.hi.map(f64::from)));
-        (lo - p).max(DVec3::ZERO).max(p - hi).length_squared()
-    }
-
     /// max_m (w_m − |p − m|), or −∞ without points. Exact.
     pub fn max_reach(&self, p: DVec3) -> f64 {
         self.argmax_reach(p).map_or(f64::NEG_INFINITY, |(v, _, _)| v)
@@ -327,9 +305,10 @@ impl<P: Points> BallTree<P> {
     /// `(value, m, w_m)`; `None` without points. Ties go to the point the
     /// (deterministic) traversal meets first.
     pub fn argmax_reach(&self, p: DVec3) -> Option<(f64, DVec3, f64)> {
-        let (v, j) = self.best_first(
+        let (v, j) = best_first(
+            &self.nodes,
             f64::NEG_INFINITY,
-            |n| n.max_w as f64 - Self::box_dist2(n, p).sqrt(),
+            |_, n| n.bound[0] as f64 - n.box_dist2(p).sqrt(),
             |j| self.weight[j] - (p - self.pos.at(j)).length(),
         )?;
         Some((v, self.pos.at(j), self.weight[j]))
@@ -339,79 +318,24 @@ impl<P: Points> BallTree<P> {
     /// points with σ = 0 count only at their own position.
     pub fn max_gaussian(&self, p: DVec3) -> f64 {
         assert!(self.is_empty() || !self.sigma.is_empty(), "max_gaussian on a tree built without Gaussian widths");
-        let gauss = |d2: f64, s: f64| if s > 0.0 { (-d2 / (2.0 * s * s)).exp() } else if d2 == 0.0 { 1.0 } else { 0.0 };
-        self.best_first(
+        best_first(
+            &self.nodes,
             0.0,
-            |n| gauss(Self::box_dist2(n, p), n.max_sigma as f64),
+            |_, n| gauss(n.box_dist2(p), n.bound[1] as f64),
             |j| gauss((p - self.pos.at(j)).length_squared(), self.sigma[j]),
         )
         .map_or(0.0, |(v, _)| v)
     }
 
-    /// Exact maximum of `value` over the points, best first: a node is
-    /// skipped when its `bound` (an upper bound of `value` over the node)
-    /// cannot beat the best found so far, starting from `floor`. Returns
-    /// (max, index), or `None` when nothing exceeds `floor`.
-    fn best_first(&self, floor: f64, bound: impl Fn(&Node) -> f64, value: impl Fn(usize) -> f64) -> Option<(f64, usize)> {
-        if self.nodes.is_empty() {
-            return None;
-        }
-        let mut best = floor;
-        let mut arg = None;
-        let mut stack: Vec<(usize, f64)> = vec![(0, bound(&self.nodes[0]))];
-        while let Some((i, b)) = stack.pop() {
-            if b <= best {
-                continue;
-            }
-            let n = &self.nodes[i];
-            if n.end - n.start <= LEAF_SIZE as u32 || n.left == 0 {
-                for j in n.start as usize..n.end as usize {
-                    let v = value(j);
-                    if v > best {
-                        best = v;
-                        arg = Some(j);
-                    }
-                }
-                continue;
-            }
-            let (l, r) = (n.left as usize, n.left as usize + 1);
-            let (bl, br) = (bound(&self.nodes[l]), bound(&self.nodes[r]));
-            // Push the weaker child first so the stronger is popped next.
-            if bl > br {
-                stack.push((r, br));
-                stack.push((l, bl));
-            } else {
-                stack.push((l, bl));
-                stack.push((r, br));
-            }
-        }
-        arg.map(|j| (best, j))
-    }
-
     /// Every point with w_m − |p − m| ≥ `t`, as (position, weight), in tree order.
     pub fn reaching(&self, p: DVec3, t: f64) -> Vec<(DVec3, f64)> {
         let mut out = Vec::new();
-        if self.nodes.is_empty() {
-            return out;
-        }
-        let mut stack = vec![0usize];
-        while let Some(i) = stack.pop() {
-            let n = &self.nodes[i];
-            if (n.max_w as f64) - Self::box_dist2(n, p).sqrt() < t {
-                continue;
+        in_tree_order(&self.nodes, |_, n| (n.bound[0] as f64) - n.box_dist2(p).sqrt() >= t, |j| {
+            let m = self.pos.at(j);
+            if self.weight[j] - (p - m).length() >= t {
+                out.push((m, self.weight[j]));
             }
-            if n.end - n.start <= LEAF_SIZE as u32 || n.left == 0 {
-                for j in n.start as usize..n.end as usize {
-                    let m = self.pos.at(j);
-                    if self.weight[j] - (p - m).length() >= t {
-                        out.push((m, self.weight[j]));
-                    }
-                }
-            } else {
-                stack.push(n.left as usize + 1);
-                stack.push(n.left as usize);
-            }
-        }
+        });
         out
     }
 
@@ -421,27 +345,151 @@ impl<P: Points> BallTree<P> {
     }
 }
 
-/// Narrow-band level set of the union of balls held by `kernels` (weights =
-/// radii): outside, −F where F = max_m (R_m − |p − m|) is the exact distance
-/// to the union; inside, the distance to its boundary from
-/// [`inside_distance`]. Voxels on a ball's sphere (F = 0, G_m = τ) are in
-/// the zone: their value is −0, inside under the closed-set convention of
-/// [`crate::voxelset::VoxelSet::inside_of`].
-pub fn zone_level_set<P: Points>(kernels: &BallTree<P>, spec: &GridSpec, half_width: f64, progress: &dyn Progress) -> (Tree, SdfStats) {
-    field_sdf(&ZoneField { balls: kernels, band: half_width * spec.voxel_size }, spec, half_width, progress)
+/// exp(−d² / 2σ²) for a squared distance `d2`; with σ = 0, 1 at the
+/// centre and 0 elsewhere.
+fn gauss(d2: f64, s: f64) -> f64 {
+    if s > 0.0 {
+        (-d2 / (2.0 * s * s)).exp()
+    } else if d2 == 0.0 {
+        1.0
+    } else {
+        0.0
+    }
+}
+
+/// The nodes of a k-d tree over `pos` and the points' order in it: a node
+/// of more than [`LEAF_SIZE`] points splits at the median of its box's
+/// longest axis (ties by index, so the tree is deterministic); `bound`
+/// gives a node's two bounds from its points' indices.
+fn build_nodes<P: Points>(pos: &P, bound: impl Fn(&[u32]) -> [f32; 2]) -> (Vec<Node>, Vec<u32>) {
+    let mut order: Vec<u32> = (0..pos.len() as u32).collect();
+    // Sized once: grown by doubling, the node list (44 bytes a node, a
+    // node per three points or so) could hold twice its size.
+    let mut nodes = Vec::with_capacity(node_count(pos.len()));
+    if pos.is_empty() {
+        return (nodes, order);
+    }
+    nodes.push(Node { lo: [0.0; 3], hi: [0.0; 3], bound: [0.0; 2], start: 0, end: pos.len() as u32, left: 0 });
+    let mut stack = vec![0usize];
+    while let Some(i) = stack.pop() {
+        let (s, e) = (nodes[i].start as usize, nodes[i].end as usize);
+        let idx = &mut order[s..e];
+        let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
+        for &j in idx.iter() {
+            let q = pos.at(j as usize);
+            lo = lo.min(q);
+            hi = hi.max(q);
+        }
+        nodes[i].lo = lo.to_array().map(f32_down);
+        nodes[i].hi = hi.to_array().map(f32_up);
+        nodes[i].bound = bound(idx);
+        if e - s <= LEAF_SIZE {
+            continue;
+        }
+        let ext = hi - lo;
+        let axis = if ext.x >= ext.y && ext.x >= ext.z { 0 } else if ext.y >= ext.z { 1 } else { 2 };
+        let mid = (e - s) / 2;
+        idx.select_nth_unstable_by(mid, |&a, &b| pos.at(a as usize)[axis].total_cmp(&pos.at(b as usize)[axis]).then(a.cmp(&b)));
+        let left = nodes.len();
+        nodes[i].left = left as u32;
+        let m = (s + mid) as u32;
+        nodes.push(Node { start: s as u32, end: m, ..nodes[i] });
+        nodes.push(Node { start: m, end: e as u32, ..nodes[i] });
+        stack.push(left);
+        stack.push(left + 1);
+    }
+    (nodes, order)
+}
+
+/// Exact maximum of `value` over the points of `nodes`, best first: a node
+/// is skipped when its `bound` (an upper bound of `value` over the node)
+/// cannot beat the best found so far, starting from `floor`. Returns
+/// (max, index), or `None` when nothing exceeds `floor`. Ties go to the
+/// point met first.
+fn best_first(nodes: &[Node], floor: f64, bound: impl Fn(usize, &Node) -> f64, value: impl Fn(usize) -> f64) -> Option<(f64, usize)> {
+    if nodes.is_empty() {
+        return None;
+    }
+    let mut best = floor;
+    let mut arg = None;
+    let mut stack: Vec<(usize, f64)> = vec![(0, bound(0, &nodes[0]))];
+    while let Some((i, b)) = stack.pop() {
+        if b <= best {
+            continue;
+        }
+        let n = &nodes[i];
+        if n.is_leaf() {
+            for j in n.start as usize..n.end as usize {
+                let v = value(j);
+                if v > best {
+                    best = v;
+                    arg = Some(j);
+                }
+            }
+            continue;
+        }
+        let (l, r) = (n.left as usize, n.left as usize + 1);
+        let (bl, br) = (bound(l, &nodes[l]), bound(r, &nodes[r]));
+        // Push the weaker child first so the stronger is popped next.
+        if bl > br {
+            stack.push((r, br));
+            stack.push((l, bl));
+        } else {
+            stack.push((l, bl));
+            stack.push((r, br));
+        }
+    }
+    arg.map(|j| (best, j))
+}
+
+/// Calls `visit` with every point of the leaves that `keep` lets through,
+/// descending only into kept nodes, in tree order (left before right).
+fn in_tree_order(nodes: &[Node], keep: impl Fn(usize, &Node) -> bool, mut visit: impl FnMut(usize)) {
+    if nodes.is_empty() {
+        return;
+    }
+    let mut stack = vec![0usize];
+    while let Some(i) = stack.pop() {
+        let n = &nodes[i];
+        if !keep(i, n) {
+            continue;
+        }
+        if n.is_leaf() {
+            (n.start as usize..n.end as usize).for_each(&mut visit);
+        } else {
+            stack.push(n.left as usize + 1);
+            stack.push(n.left as usize);
+        }
+    }
+}
+
+/// Narrow-band level set of the union of one γ's kernel balls: outside,
+/// −F where F = max_m (R_m − |p − m|) is the exact distance to the union;
+/// inside, the distance to its boundary from [`inside_distance`]. Voxels on
+/// a ball's sphere (F = 0, G_m = τ) are in the zone: their value is −0,
+/// inside under the closed-set convention of
+/// [`crate::voxelset::VoxelSet::inside_of`]. Each tile of the search takes
+/// its own view of the kernels; fails only when mapping one does.
+pub fn zone_level_set(kernels: &Kernels, spec: &GridSpec, half_width: f64, progress: &dyn Progress) -> Result<(Tree, SdfStats), StoreError> {
+    let field = ZoneField::new(kernels, half_width * spec.voxel_size);
+    let out = field_sdf(&field, spec, half_width, progress);
+    field.finish().map(|()| out)
 }
 
 /// [`zone_level_set`] with each lower node's leaves written to `spill` as
 /// it is finished (the PMC per output tile, [`field_sdf_spilled`]); also
 /// gives the zone's voxels (value ≤ 0).
-pub fn zone_level_set_spilled<P: Points>(
-    kernels: &BallTree<P>,
+pub fn zone_level_set_spilled(
+    kernels: &Kernels,
     spec: &GridSpec,
     half_width: f64,
     progress: &dyn Progress,
     spill: &Arc<Spill>,
 ) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
-    field_sdf_spilled(&ZoneField { balls: kernels, band: half_width * spec.voxel_size }, spec, half_width, progress, spill)
+    let field = ZoneField::new(kernels, half_width * spec.voxel_size);
+    let out = field_sdf_spilled(&field, spec, half_width, progress, spill);
+    field.finish()?;
+    out
 }
 
 /// Distance from `p`, inside the union of balls, to the union's boundary.
@@ -588,7 +636,57 @@ impl BallSet for BallList<'_> {
     }
 }
 
-/// −F as a [`Field`], with a whole-leaf evaluation by sub-blocks: with F(c)
+/// −F as a [`Field`] over one γ's kernels; every tile gets a
+/// [`TileZone`] with a view of its own. The first failure to map a view is
+/// kept (the tile is then taken as outside) and returned by
+/// [`ZoneField::finish`].
+struct ZoneField<'a> {
+    kernels: &'a Kernels<'a>,
+    band: f64,
+    error: std::sync::Mutex<Option<StoreError>>,
+}
+
+impl<'a> ZoneField<'a> {
+    fn new(kernels: &'a Kernels<'a>, band: f64) -> Self {
+        ZoneField { kernels, band, error: std::sync::Mutex::new(None) }
+    }
+
+    fn fail(&self, e: StoreError) {
+        self.error.lock().unwrap_or_else(|e| e.into_inner()).get_or_insert(e);
+    }
+
+    fn finish(self) -> Result<(), StoreError> {
+        self.error.into_inner().unwrap_or_else(|e| e.into_inner()).map_or(Ok(()), Err)
+    }
+}
+
+impl Field for ZoneField<'_> {
+    fn value(&self, p: DVec3) -> f64 {
+        match self.kernels.view() {
+            Ok(view) => -view.max_reach(p),
+            Err(e) => {
+                self.fail(e);
+                f64::INFINITY
+            }
+        }
+    }
+
+    fn lipschitz(&self) -> f64 {
+        1.0
+    }
+
+    fn for_tile(&self, _origin: Coord) -> Option<Box<dyn Field + '_>> {
+        match self.kernels.view() {
+            Ok(view) => Some(Box::new(TileZone { kernels: view, band: self.band })),
+            Err(e) => {
+                self.fail(e);
+                Some(Box::new(crate::distance::FnField { f: |_| f64::INFINITY, lipschitz: 1.0 }))
+            }
+        }
+    }
+}
+
+/// −F for one tile, with a whole-leaf evaluation by sub-blocks: with F(c)
 /// at a sub-block's centre and every voxel of it within ρ of c, only kernels with
 /// R_m − |c − m| ≥ F(c) − 2ρ can attain the maximum at any voxel of the leaf
 /// (F(v) ≥ F(c) − ρ and R_m − |v − m| ≤ R_m − |c − m| + ρ), so those are
@@ -597,17 +695,17 @@ impl BallSet for BallList<'_> {
 /// Inside band voxels then get [`inside_distance`] from a local list: every
 /// ball that can cover a point within the band of the sub-block satisfies
 /// R_m − |c − m| > −(ρ + band), so that list answers all its queries exactly.
-struct ZoneField<'a, P: Points> {
-    balls: &'a BallTree<P>,
+struct TileZone<'a> {
+    kernels: KernelView<'a>,
     band: f64,
 }
 
 /// Edge of the sub-blocks a leaf is evaluated by (a divisor of 8).
 const SUB_BLOCK: i32 = 4;
 
-impl<P: Points> Field for ZoneField<'_, P> {
+impl Field for TileZone<'_> {
     fn value(&self, p: DVec3) -> f64 {
-        -self.balls.max_reach(p)
+        -self.kernels.max_reach(p)
     }
 
     fn lipschitz(&self) -> f64 {
@@ -624,8 +722,8 @@ impl<P: Points> Field for ZoneField<'_, P> {
         for sub in 0..per * per * per {
             let o = [origin[0] + S * (sub / (per * per)), origin[1] + S * (sub / per % per), origin[2] + S * (sub % per)];
             let c = spec.world(o) + DVec3::splat(half * h);
-            let fc = self.balls.max_reach(c);
-            let cand = self.balls.reaching(c, fc - 2.0 * rho - 1e-9 * h);
+            let fc = self.kernels.max_reach(c);
+            let cand = self.kernels.reaching(c, fc - 2.0 * rho - 1e-9 * h);
             let mut near: Option<Vec<(DVec3, f64)>> = None;
             for x in 0..S {
                 for y in 0..S {
@@ -634,7 +732,7 @@ impl<P: Points> Field for ZoneField<'_, P> {
                         let p = spec.world(v);
                         let best = cand.iter().map(|&(m, w)| w - (p - m).length()).fold(f64::NEG_INFINITY, f64::max);
                         let value = if best > 0.0 && best < self.band {
-                            let list = near.get_or_insert_with(|| self.balls.reaching(c, -(rho + self.band) - 1e-9 * h));
+                            let list = near.get_or_insert_with(|| self.kernels.reaching(c, -(rho + self.band) - 1e-9 * h));
                             -inside_distance(&BallList(list), p, 1e-7 * h)
                         } else {
                             -best

@@ -242,7 +242,7 @@ fn failing_writes_are_clear_errors_and_leave_nothing() {
     let out = d.join("big.vdb");
     ok(run(&run_args(&out, "0.5", &["--report", report.to_str().unwrap()])));
     let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
-    let sizes = ["depth", "level_set", "largest_zone", "ma"].map(|k| r["scratch_bytes"][k].as_u64().unwrap());
+    let sizes = ["depth", "level_set", "largest_zone", "ma", "kernel_index"].map(|k| r["scratch_bytes"][k].as_u64().unwrap());
     let (scratch, smallest) = (*sizes.iter().max().unwrap(), *sizes.iter().min().unwrap());
     let output = std::fs::metadata(&out).unwrap().len();
     assert!(smallest > 0 && scratch + 4096 < output, "scratch {sizes:?} B, output {output} B");

@@ -107,8 +107,8 @@ fn volume_ratio_grows_with_resolution() {
 /// voxel, over the whole domain box.
 fn check_exact(name: &str, prep: &Prepared, gamma: f64) {
     let cfg = config();
-    let (balls, _) = pipeline::kernels(prep, gamma, &cfg);
-    let (tree, _) = zone::zone_level_set(&balls, &prep.spec, 3.0, &NoProgress);
+    let balls = pipeline::kernels(prep, gamma, &cfg).unwrap();
+    let (tree, _) = zone::zone_level_set(&balls, &prep.spec, 3.0, &NoProgress).unwrap();
     let indexed = VoxelSet::inside_of(&tree);
     let (radii, _) = pipeline::kernel_radii(prep, gamma, &cfg);
     let (lo, hi) = (prep.spec.min, prep.spec.max);
@@ -148,8 +148,8 @@ fn indexed_search_equals_brute_force() {
 fn zone_shrinks_to_the_medial_axis() {
     let source = open("builtin:box");
     let prep = prepare(&source, 64, config().ma);
-    let (balls, _) = pipeline::kernels(&prep, 0.0, &config());
-    let (tree, _) = zone::zone_level_set(&balls, &prep.spec, 3.0, &NoProgress);
+    let balls = pipeline::kernels(&prep, 0.0, &config()).unwrap();
+    let (tree, _) = zone::zone_level_set(&balls, &prep.spec, 3.0, &NoProgress).unwrap();
     assert_eq!(VoxelSet::inside_of(&tree), prep.ma_set, "γ = 0 must give exactly the MA voxels");
 }
 
@@ -168,15 +168,26 @@ fn spilled_zone_equals_the_zone_in_memory() {
     // The kernel search writes each lower node's leaves to disk as it is
     // done; the cavity repair then edits spilled nodes. Same set, same
     // figures, same tree as the zone computed in memory. (The soccer ball
-    // at 80³ and γ = 0.25 has a one-off cavity to fill.)
+    // at 80³ and γ = 0.25 has a one-off cavity to fill.) The spilled run
+    // also maps its kernel index and its γ's kernels from scratch files,
+    // tile by tile; the `mz_kernel` grid comes out the same too.
     let source = open("builtin:soccer-ball");
-    let prep = prepare(&source, 80, config().ma);
+    let mut prep = prepare(&source, 80, config().ma);
+    let cfg = ZoneConfig { kernel_grid: true, ..config() };
+    let mem = pipeline::zone(&prep, 0.25, &cfg, &NoProgress);
     let dir = tempfile::tempdir().unwrap();
+    prep.kernel_index = medzone::zone::KernelIndex::build(&prep.ma, prep.spec.voxel_size, Some(dir.path())).unwrap().into();
+    prep.scratch = Some(dir.path().to_path_buf());
+    assert!(prep.kernel_index().unwrap().scratch_bytes() > 16 * prep.ma.len() as u64);
     let spill = std::sync::Arc::new(medzone::store::Spill::create_in(dir.path()).unwrap());
-    let mem = pipeline::zone(&prep, 0.25, &config(), &NoProgress);
-    let disk = pipeline::zone_spilled(&prep, 0.25, &config(), &NoProgress, Some(&spill)).unwrap();
+    let disk = pipeline::zone_spilled(&prep, 0.25, &cfg, &NoProgress, Some(&spill)).unwrap();
     assert!(mem.summary.filled_cavity_voxels > 0, "the case should exercise the repair");
     assert_eq!(disk.set, mem.set);
+    let (fog_mem, fog_disk) = (mem.kernel.as_ref().unwrap(), disk.kernel.as_ref().unwrap());
+    assert!(fog_mem.active_voxel_count() > 0 && fog_mem.active_voxel_count() == fog_disk.active_voxel_count());
+    for (p, q) in fog_mem.leaves().zip(fog_disk.leaves()) {
+        assert!(p.origin == q.origin && p.active == q.active && p.values[..] == q.values[..], "fog leaf {:?} differs", p.origin);
+    }
     assert_eq!(
         (disk.summary.inside_voxels, disk.summary.filled_cavity_voxels, disk.summary.betti),
         (mem.summary.inside_voxels, mem.summary.filled_cavity_voxels, mem.summary.betti)

@@ -29,6 +29,18 @@ pub struct SpillRef {
     checksum: u64,
 }
 
+/// A new, empty file in `dir` for this process alone, opened for reading
+/// and writing and unlinked at once (`.medzone-{what}-{pid}-{n}.tmp`, the
+/// name it had): its space goes back when the handle is dropped or the
+/// process dies, even by SIGKILL, and nothing is left behind.
+pub fn scratch_file(dir: &Path, what: &str) -> Result<(PathBuf, File), StoreError> {
+    let n = SPILL_SERIAL.fetch_add(1, Relaxed);
+    let path = dir.join(format!(".medzone-{what}-{}-{n}.tmp", std::process::id()));
+    let file = OpenOptions::new().read(true).write(true).create_new(true).open(&path).map_err(io_err(&path))?;
+    std::fs::remove_file(&path).map_err(io_err(&path))?;
+    Ok((path, file))
+}
+
 /// A scratch file of zstd-compressed records. Its name is unlinked as soon
 /// as it is created, so the space goes back when the handle is dropped or
 /// the process dies, even by SIGKILL, and nothing is left behind. Records
@@ -46,10 +58,7 @@ impl Spill {
     /// A new, empty spill file in `dir` (a hidden name holding the process
     /// id, so runs sharing a folder never collide).
     pub fn create_in(dir: &Path) -> Result<Self, StoreError> {
-        let n = SPILL_SERIAL.fetch_add(1, Relaxed);
-        let path = dir.join(format!(".medzone-spill-{}-{n}.tmp", std::process::id()));
-        let file = OpenOptions::new().read(true).write(true).create_new(true).open(&path).map_err(io_err(&path))?;
-        std::fs::remove_file(&path).map_err(io_err(&path))?;
+        let (path, file) = scratch_file(dir, "spill")?;
         Ok(Spill { path, file, end: Mutex::new(0) })
     }
 
