@@ -57,6 +57,7 @@ const KIND_LOWER: u16 = 4;
 const KIND_MA: u16 = 5;
 const KIND_MEDIAL_TILE: u16 = 6;
 const KIND_THIN: u16 = 7;
+const KIND_DISTANCE_TILE: u16 = 8;
 /// Finished medial tiles between two commits of a [`Checkpoint`].
 const COMMIT_EVERY: usize = 32;
 
@@ -373,6 +374,7 @@ pub struct Checkpoint {
     /// The snapshot being written, in `thin.new/`.
     writing: std::sync::Mutex<Option<TileStore>>,
     resumed_thinning: std::sync::atomic::AtomicBool,
+    resumed_distance: std::sync::atomic::AtomicU64,
 }
 
 impl StageCache {
@@ -406,6 +408,7 @@ impl StageCache {
             snapshot: Default::default(),
             writing: Default::default(),
             resumed_thinning: Default::default(),
+            resumed_distance: Default::default(),
         })
     }
 }
@@ -415,6 +418,11 @@ impl Checkpoint {
     pub fn with_snapshot_interval(mut self, interval: std::time::Duration) -> Self {
         self.snapshot_interval = interval;
         self
+    }
+
+    /// Distance-stage tiles taken from the checkpoint of an earlier run.
+    pub fn resumed_distance_tiles(&self) -> u64 {
+        self.resumed_distance.load(std::sync::atomic::Ordering::Relaxed)
     }
 
     /// Whether thinning resumed from a snapshot of an earlier run.
@@ -441,9 +449,11 @@ impl Checkpoint {
     }
 }
 
-impl crate::medial::TileCheckpoint for Checkpoint {
-    fn load(&self, tile: Coord) -> Option<Vec<u32>> {
-        match self.store.get::<u32>(KIND_MEDIAL_TILE, tile) {
+impl Checkpoint {
+    /// Tile `tile` of `kind`, if kept and intact (a damaged one counts as
+    /// rejected).
+    fn load_kind(&self, kind: u16, tile: Coord) -> Option<Vec<u32>> {
+        match self.store.get::<u32>(kind, tile) {
             Ok(w) => w,
             Err(_) => {
                 self.rejected.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
@@ -452,16 +462,14 @@ impl crate::medial::TileCheckpoint for Checkpoint {
         }
     }
 
-    fn thin_snapshots(&self) -> Option<&dyn crate::thinning::ThinSnapshots> {
-        Some(self)
-    }
-
-    fn save(&self, tile: Coord, words: &[u32]) {
+    /// Keeps tile `tile` of `kind`, committing every [`COMMIT_EVERY`] tiles;
+    /// after a failure nothing more is kept (only the resume is lost).
+    fn save_kind(&self, kind: u16, tile: Coord, words: &[u32]) {
         use std::sync::atomic::Ordering::Relaxed;
         if self.failed.load(Relaxed) {
             return;
         }
-        if self.store.put(KIND_MEDIAL_TILE, tile, words).is_err() {
+        if self.store.put(kind, tile, words).is_err() {
             self.failed.store(true, Relaxed);
             return;
         }
@@ -473,6 +481,32 @@ impl crate::medial::TileCheckpoint for Checkpoint {
                 self.failed.store(true, Relaxed);
             }
         }
+    }
+}
+
+impl crate::medial::TileCheckpoint for Checkpoint {
+    fn load(&self, tile: Coord) -> Option<Vec<u32>> {
+        self.load_kind(KIND_MEDIAL_TILE, tile)
+    }
+
+    fn save(&self, tile: Coord, words: &[u32]) {
+        self.save_kind(KIND_MEDIAL_TILE, tile, words)
+    }
+
+    fn thin_snapshots(&self) -> Option<&dyn crate::thinning::ThinSnapshots> {
+        Some(self)
+    }
+
+    fn load_distance(&self, tile: Coord) -> Option<Vec<u32>> {
+        let w = self.load_kind(KIND_DISTANCE_TILE, tile);
+        if w.is_some() {
+            self.resumed_distance.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        }
+        w
+    }
+
+    fn save_distance(&self, tile: Coord, words: &[u32]) {
+        self.save_kind(KIND_DISTANCE_TILE, tile, words)
     }
 }
 

@@ -42,6 +42,7 @@ use obvhs::BvhBuildParams;
 use rayon::prelude::*;
 
 use crate::geom::{closest_point_on_triangle, f32_down, f32_up, Aabb, Feature};
+use crate::medial::TileCheckpoint;
 use crate::progress::Progress;
 use crate::store::{HollowLower, Spill, SpilledTree, StoreError};
 use crate::voxelset::VoxelSet;
@@ -650,15 +651,18 @@ pub fn mesh_sdf(md: &MeshDistance, spec: &GridSpec, half_width: f64, progress: &
 /// [`mesh_sdf`] with every lower node's leaves written to `spill` as soon as
 /// the node is computed, and the voxels where it is ≤ 0, as
 /// [`field_sdf_spilled`] gives them.
+/// With a `checkpoint`, every finished tile is kept there and a tile it
+/// already holds is taken from it instead of being computed.
 pub fn mesh_sdf_spilled(
     md: &MeshDistance,
     spec: &GridSpec,
     half_width: f64,
     progress: &dyn Progress,
     spill: &Arc<Spill>,
+    checkpoint: Option<&dyn TileCheckpoint>,
 ) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
     let background = (half_width * spec.voxel_size) as f32;
-    with_mesh_tiles(md, spec, half_width, |tile| assemble_spilled(spec, background, progress, "distance", tile, spill))
+    with_mesh_tiles(md, spec, half_width, |tile| assemble_spilled(spec, background, progress, "distance", tile, spill, checkpoint))
 }
 
 /// Calls `run` with the per-tile work of [`mesh_sdf`]: the lower node at an
@@ -847,16 +851,18 @@ pub fn field_sdf(field: &dyn Field, spec: &GridSpec, half_width: f64, progress: 
 /// as the node is computed, so that the leaves of the whole level set are
 /// never in memory at once; also gives the voxels where it is ≤ 0
 /// ([`VoxelSet::inside_of`]), taken from each node before it is spilled.
+/// With a `checkpoint`, as [`mesh_sdf_spilled`].
 pub fn field_sdf_spilled(
     field: &dyn Field,
     spec: &GridSpec,
     half_width: f64,
     progress: &dyn Progress,
     spill: &Arc<Spill>,
+    checkpoint: Option<&dyn TileCheckpoint>,
 ) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
     assert!(half_width >= 1.0, "half-width below one voxel");
     let background = (half_width * spec.voxel_size) as f32;
-    assemble_spilled(spec, background, progress, "distance", field_tile(field, spec, half_width), spill)
+    assemble_spilled(spec, background, progress, "distance", field_tile(field, spec, half_width), spill, checkpoint)
 }
 
 /// [`assemble`], writing each lower node's leaves to `spill` as soon as
@@ -869,6 +875,7 @@ fn assemble_spilled(
     stage: &str,
     tile: impl Fn(Coord) -> (TileOut, SdfStats) + Sync,
     spill: &Arc<Spill>,
+    checkpoint: Option<&dyn TileCheckpoint>,
 ) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
     let tiles = spec.tiles();
     progress.start(stage, tiles.len() as u64);
@@ -878,7 +885,7 @@ fn assemble_spilled(
     let outs: Vec<(Coord, SpilledOut, SdfStats)> = tiles
         .par_iter()
         .map(|&o| {
-            let (t, mut s) = tile(o);
+            let (t, mut s) = checkpointed(checkpoint, o, background, || tile(o));
             let out = match t {
                 TileOut::Constant(inside) => SpilledOut::Constant(inside),
                 TileOut::Node(n) => {
@@ -919,6 +926,52 @@ fn assemble_spilled(
     let tree = SpilledTree::from_hollow(background, lowers, &inside_tiles, spill.clone());
     debug_assert_eq!(stats.leaves, tree.leaf_count() as u64);
     Ok((tree, stats, inside))
+}
+
+/// `compute`'s tile at `origin`, or the one `checkpoint` holds for it; a
+/// computed tile is kept there. A kept tile is words: its kind (0 outside,
+/// 1 inside, 2 a node), its figures (five u64, low word first), then for a
+/// node [`LowerNode::words_with`] its own leaves; one that does not parse
+/// is computed again.
+fn checkpointed(
+    checkpoint: Option<&dyn TileCheckpoint>,
+    origin: Coord,
+    background: f32,
+    compute: impl FnOnce() -> (TileOut, SdfStats),
+) -> (TileOut, SdfStats) {
+    let Some(k) = checkpoint else { return compute() };
+    if let Some(kept) = k.load_distance(origin).and_then(|w| tile_from_words(origin, background, &w)) {
+        return kept;
+    }
+    let (t, s) = compute();
+    let stats = [s.tiles, s.leaves, s.active_voxels, s.evaluations, s.sign_queries];
+    let mut w = vec![match &t {
+        TileOut::Constant(false) => 0,
+        TileOut::Constant(true) => 1,
+        TileOut::Node(_) => 2,
+    }];
+    w.extend(stats.iter().flat_map(|v| [*v as u32, (*v >> 32) as u32]));
+    if let TileOut::Node(n) = &t {
+        w.extend(n.words_with(&n.children));
+    }
+    k.save_distance(origin, &w);
+    (t, s)
+}
+
+/// The inverse of the words [`checkpointed`] keeps.
+fn tile_from_words(origin: Coord, background: f32, w: &[u32]) -> Option<(TileOut, SdfStats)> {
+    if w.len() < 11 {
+        return None;
+    }
+    let v = |i: usize| w[1 + 2 * i] as u64 | (w[2 + 2 * i] as u64) << 32;
+    let s = SdfStats { tiles: v(0), leaves: v(1), active_voxels: v(2), evaluations: v(3), sign_queries: v(4) };
+    let t = match (w[0], w.len()) {
+        (0, 11) => TileOut::Constant(false),
+        (1, 11) => TileOut::Constant(true),
+        (2, _) => TileOut::Node(LowerNode::from_words(origin, background, &w[11..]).ok()?),
+        _ => return None,
+    };
+    Some((t, s))
 }
 
 /// What one tile of [`field_sdf_spilled`] became.

@@ -117,17 +117,22 @@ impl Source {
 
     /// [`Self::level_set`] with each lower node's leaves written to `spill`
     /// as soon as it is computed (the leaves of the whole level set are
-    /// never in memory at once), and Ω: the voxels where it is ≤ 0.
+    /// never in memory at once), and Ω: the voxels where it is ≤ 0; each
+    /// finished tile kept in `checkpoint`, and the tiles it holds taken
+    /// from it.
     pub fn level_set_spilled(
         &self,
         spec: &GridSpec,
         half_width: f64,
         progress: &dyn Progress,
         spill: &Arc<Spill>,
+        checkpoint: Option<&dyn crate::medial::TileCheckpoint>,
     ) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
         match self {
-            Source::Mesh { distance, .. } => mesh_sdf_spilled(distance, spec, half_width, progress, spill),
-            Source::Builtin { solid, .. } => field_sdf_spilled(&solid_field(solid.as_ref()), spec, half_width, progress, spill),
+            Source::Mesh { distance, .. } => mesh_sdf_spilled(distance, spec, half_width, progress, spill, checkpoint),
+            Source::Builtin { solid, .. } => {
+                field_sdf_spilled(&solid_field(solid.as_ref()), spec, half_width, progress, spill, checkpoint)
+            }
         }
     }
 

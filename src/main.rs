@@ -791,6 +791,8 @@ struct CacheReport {
     skipped_stages: Vec<String>,
     /// Why an entry found was not used (failed check), if so.
     rejected: Option<String>,
+    /// Distance-stage tiles (128³) resumed from a killed run's checkpoint.
+    resumed_distance_tiles: u64,
     /// Medial-stage tiles resumed from a killed run's checkpoint.
     resumed_medial_tiles: u64,
     /// Checkpointed tiles (and thinning snapshot records) that failed their
@@ -861,6 +863,7 @@ fn prepare_cached(
                 hit: true,
                 skipped_stages: skipped,
                 rejected: None,
+                resumed_distance_tiles: 0,
                 resumed_medial_tiles: 0,
                 rejected_medial_tiles: 0,
                 resumed_thinning: false,
@@ -889,6 +892,10 @@ fn prepare_cached(
     if prep.resumed_tiles > 0 {
         ui.say(format!("resumed {} medial-axis tiles of an earlier run", prep.resumed_tiles));
     }
+    let resumed_distance_tiles = checkpoint.as_ref().map_or(0, |k| k.resumed_distance_tiles());
+    if resumed_distance_tiles > 0 {
+        ui.say(format!("resumed {resumed_distance_tiles} distance tiles of an earlier run"));
+    }
     let resumed_thinning = checkpoint.as_ref().is_some_and(|k| k.resumed_thinning());
     if resumed_thinning {
         ui.say("resumed thinning from a snapshot of an earlier run");
@@ -908,6 +915,7 @@ fn prepare_cached(
         hit: false,
         skipped_stages: Vec::new(),
         rejected,
+        resumed_distance_tiles,
         resumed_medial_tiles: prep.resumed_tiles,
         rejected_medial_tiles: rejected_tiles,
         resumed_thinning,

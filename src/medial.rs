@@ -850,6 +850,16 @@ pub trait TileCheckpoint: Sync {
     fn thin_snapshots(&self) -> Option<&dyn crate::thinning::ThinSnapshots> {
         None
     }
+    /// The words of a finished tile of the distance stage (a 128³ lower
+    /// node, [`crate::distance`]), if kept and intact.
+    fn load_distance(&self, tile: Coord) -> Option<Vec<u32>> {
+        let _ = tile;
+        None
+    }
+    /// Keeps a finished tile of the distance stage (best effort).
+    fn save_distance(&self, tile: Coord, words: &[u32]) {
+        let _ = (tile, words);
+    }
 }
 
 /// One tile's results: DF blocks (with their sheet voxels) and marked points.

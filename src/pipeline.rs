@@ -212,7 +212,7 @@ pub fn prepare_resumable(
     // the level set.
     let (mut level_set, sdf_stats, domain) = match &ls_spill {
         Some(spill) if !ma.reads_level_set() => {
-            let (tree, stats, domain) = source.level_set_spilled(&spec, half_width, progress, spill)?;
+            let (tree, stats, domain) = source.level_set_spilled(&spec, half_width, progress, spill, checkpoint)?;
             (TreeData::Spilled(tree), stats, domain)
         }
         _ => {

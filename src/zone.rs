@@ -487,7 +487,7 @@ pub fn zone_level_set_spilled(
     spill: &Arc<Spill>,
 ) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
     let field = ZoneField::new(kernels, half_width * spec.voxel_size);
-    let out = field_sdf_spilled(&field, spec, half_width, progress, spill);
+    let out = field_sdf_spilled(&field, spec, half_width, progress, spill, None);
     field.finish()?;
     out
 }

@@ -303,9 +303,10 @@ fn walk(dir: &Path) -> Vec<std::path::PathBuf> {
     out
 }
 
-/// The medial stage's per-tile checkpoint: a run that stopped after
-/// committing its tiles resumes from all of them with the same result, and
-/// a damaged checkpointed tile is computed again, never used.
+/// The per-tile checkpoints of the distance and medial stages: a run that
+/// stopped after committing its tiles resumes from all of them with the
+/// same result (level set, Ω, figures, MA), and a damaged checkpointed tile
+/// is computed again, never used.
 #[test]
 fn medial_tiles_resume_from_a_checkpoint() {
     use medzone::cache::{CacheKey, StageCache};
@@ -333,8 +334,20 @@ fn medial_tiles_resume_from_a_checkpoint() {
     let second = cache.checkpoint().unwrap();
     let b = prep(&second);
     assert!(b.resumed_tiles >= 8, "{} tiles resumed", b.resumed_tiles);
+    let tiles = a.sdf_stats.tiles;
+    assert!(tiles >= 8 && second.resumed_distance_tiles() == tiles, "{} of {tiles} distance tiles resumed", second.resumed_distance_tiles());
     assert_eq!(second.rejected(), 0);
     assert_eq!((&b.ma, b.marked_voxels), (&a.ma, a.marked_voxels));
+    assert_eq!((&b.domain, b.sdf_stats), (&a.domain, a.sdf_stats));
+    let leaves = |p: &pipeline::Prepared| {
+        let t = match &p.level_set {
+            medzone::store::TreeData::Spilled(t) => t.to_tree().unwrap(),
+            medzone::store::TreeData::Memory(_) => panic!("the level set should be spilled"),
+        };
+        t.leaves().map(|l| (l.origin, l.active.clone(), l.values.to_vec())).collect::<Vec<_>>()
+    };
+    assert_eq!(leaves(&b), leaves(&a));
+    let resumed_b = b.resumed_tiles + second.resumed_distance_tiles();
     drop(second);
     // Damage the largest segment of the checkpoint.
     let wip = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().path()).find(|p| p.to_string_lossy().ends_with(".wip")).unwrap();
@@ -351,8 +364,9 @@ fn medial_tiles_resume_from_a_checkpoint() {
     let third = cache.checkpoint().unwrap();
     let c = prep(&third);
     assert!(third.rejected() >= 1);
-    assert!(c.resumed_tiles < b.resumed_tiles);
+    assert!(c.resumed_tiles + third.resumed_distance_tiles() < resumed_b);
     assert_eq!(&c.ma, &a.ma);
+    assert_eq!(leaves(&c), leaves(&a));
     third.finish();
     assert!(!wip.exists());
 }
