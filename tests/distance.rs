@@ -207,9 +207,9 @@ fn spilled_level_sets_equal_the_ones_in_memory() {
     let md = MeshDistance::new(&mesh.0, &mesh.1, SignMode::Auto, true);
     let spec = GridSpec::with_resolution(bounds(&mesh), 300, 4);
     let spill = std::sync::Arc::new(Spill::create_in(dir.path()).unwrap());
-    check("mesh", mesh_sdf(&md, &spec, 3.0, &NoProgress), mesh_sdf_spilled(&md, &spec, 3.0, &NoProgress, &spill).unwrap());
+    check("mesh", mesh_sdf(&md, &spec, 3.0, &NoProgress), mesh_sdf_spilled(&md, &spec, 3.0, &NoProgress, &spill, None).unwrap());
     let ball = FnField { f: |p: DVec3| p.length() - 0.9, lipschitz: 1.0 };
     let spec = GridSpec::with_resolution(Aabb { min: DVec3::splat(-1.0), max: DVec3::splat(1.0) }, 600, 4);
     let spill = std::sync::Arc::new(Spill::create_in(dir.path()).unwrap());
-    check("field", field_sdf(&ball, &spec, 3.0, &NoProgress), field_sdf_spilled(&ball, &spec, 3.0, &NoProgress, &spill).unwrap());
+    check("field", field_sdf(&ball, &spec, 3.0, &NoProgress), field_sdf_spilled(&ball, &spec, 3.0, &NoProgress, &spill, None).unwrap());
 }
