@@ -543,12 +543,15 @@ mod tests {
 
     #[test]
     fn empty_index() {
-        let index = KernelIndex::build(&[], 1.0, None).unwrap();
-        let kernels = index.kernels(rule(true, DfkerMode::Linear), None).unwrap();
-        let view = kernels.view().unwrap();
-        assert_eq!(view.max_reach(DVec3::ZERO), f64::NEG_INFINITY);
-        assert!(view.reaching(DVec3::ZERO, -1e9).is_empty());
-        assert_eq!(view.max_gaussian(DVec3::ZERO), 0.0);
-        assert_eq!(kernels.max_radius(), 0.0);
+        let dir = tempfile::tempdir().unwrap();
+        for in_dir in [None, Some(dir.path())] {
+            let index = KernelIndex::build(&[], 1.0, in_dir).unwrap();
+            let kernels = index.kernels(rule(true, DfkerMode::Linear), in_dir).unwrap();
+            let view = kernels.view().unwrap();
+            assert_eq!(view.max_reach(DVec3::ZERO), f64::NEG_INFINITY);
+            assert!(view.reaching(DVec3::ZERO, -1e9).is_empty());
+            assert_eq!(view.max_gaussian(DVec3::ZERO), 0.0);
+            assert_eq!(kernels.max_radius(), 0.0);
+        }
     }
 }
