@@ -508,6 +508,13 @@ impl crate::medial::TileCheckpoint for Checkpoint {
     fn save_distance(&self, tile: Coord, words: &[u32]) {
         self.save_kind(KIND_DISTANCE_TILE, tile, words)
     }
+
+    fn flush(&self) {
+        use std::sync::atomic::Ordering::Relaxed;
+        if !self.failed.load(Relaxed) && self.store.commit().is_err() {
+            self.failed.store(true, Relaxed);
+        }
+    }
 }
 
 /// Thinning snapshots live in `thin/` inside the checkpoint; one is

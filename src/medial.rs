@@ -860,6 +860,9 @@ pub trait TileCheckpoint: Sync {
     fn save_distance(&self, tile: Coord, words: &[u32]) {
         let _ = (tile, words);
     }
+    /// Makes every tile kept so far survive a kill (best effort; called at
+    /// the end of the distance and medial stages).
+    fn flush(&self) {}
 }
 
 /// One tile's results: DF blocks (with their sheet voxels) and marked points.

@@ -221,6 +221,9 @@ pub fn prepare_resumable(
             (TreeData::Memory(tree), stats, domain)
         }
     };
+    if let Some(k) = checkpoint {
+        k.flush();
+    }
     lap("distance", "domain topology", &mut t);
     let spill_level_set = |level_set: &mut TreeData| -> Result<(), StoreError> {
         if let Some(spill) = &ls_spill {
@@ -233,6 +236,9 @@ pub fn prepare_resumable(
     lap("domain_topology", "medial axis", &mut t);
     let marks =
         medial::extract_tiled_spilled(source, &domain, &spec, level_set.in_memory(), ma, progress, checkpoint, df_spill.as_ref())?;
+    if let Some(k) = checkpoint {
+        k.flush();
+    }
     let resumed_tiles = marks.resumed_tiles;
     let marked_voxels = marks.marked.len();
     spill_level_set(&mut level_set)?;

@@ -329,11 +329,17 @@ fn medial_tiles_resume_from_a_checkpoint() {
     let first = cache.checkpoint().unwrap();
     let a = prep(&first);
     assert_eq!(a.resumed_tiles, 0);
-    first.commit().unwrap();
-    drop(first); // as if killed after the commit
+    drop(first); // as if killed once the medial stage had committed its tiles
     let second = cache.checkpoint().unwrap();
     let b = prep(&second);
-    assert!(b.resumed_tiles >= 8, "{} tiles resumed", b.resumed_tiles);
+    // Every tile: the last ones were committed at the end of the stage.
+    let medial_tiles = a
+        .domain
+        .blocks()
+        .map(|(o, _)| medzone::tree::align(o, medzone::medial::MEDIAL_TILE))
+        .collect::<std::collections::BTreeSet<_>>()
+        .len() as u64;
+    assert!(medial_tiles >= 8 && b.resumed_tiles == medial_tiles, "{} of {medial_tiles} tiles resumed", b.resumed_tiles);
     let tiles = a.sdf_stats.tiles;
     assert!(tiles >= 8 && second.resumed_distance_tiles() == tiles, "{} of {tiles} distance tiles resumed", second.resumed_distance_tiles());
     assert_eq!(second.rejected(), 0);
