@@ -73,6 +73,23 @@ pub trait Solid: Send + Sync {
     /// An upper bound `L` of `|∇sdf|` (1 for α = 1), so `|sdf(c)| > L·r`
     /// proves that the zero set does not come within `r` of `c`.
     fn lipschitz(&self) -> f64;
+
+    /// The pieces (ascending) that alone give [`sdf`](Self::sdf) and
+    /// [`closest`](Self::closest) at every point within `radius` of
+    /// `centre`, into `out`, when there are at most `limit`: the medial
+    /// stage's coarse cells use them. The default knows none (`false`).
+    fn pieces_within(&self, centre: DVec3, radius: f64, limit: usize, out: &mut Vec<u32>) -> bool {
+        let _ = (centre, radius, limit, out);
+        false
+    }
+
+    /// `(|sdf|, closest)` at `p` from `pieces` alone: equal bit for bit to
+    /// `(|sdf(p)|, closest(p))` where [`pieces_within`](Self::pieces_within)
+    /// gave them for a ball holding `p`.
+    fn closest_among(&self, pieces: &[u32], p: DVec3) -> (f64, DVec3) {
+        let _ = pieces;
+        (self.sdf(p).abs(), self.closest(p))
+    }
 }
 
 /// Parameters of the built-in solids.
@@ -716,6 +733,48 @@ impl Solid for Intersection {
     fn lipschitz(&self) -> f64 {
         self.lipschitz
     }
+
+    /// A lone piece always; at α = 1, the pieces within `2·radius` of the
+    /// largest SDF at `centre`. All pieces are 1-Lipschitz, so any other
+    /// stays strictly below one of these over the ball: `max` of these is
+    /// `max` of all (the same f64), and the first of them reaching it is the
+    /// first of all. Below α = 1 every piece blends in: `false`.
+    fn pieces_within(&self, centre: DVec3, radius: f64, limit: usize, out: &mut Vec<u32>) -> bool {
+        out.clear();
+        if self.pieces.len() == 1 {
+            out.push(0);
+            return true;
+        }
+        if self.alpha < 1.0 {
+            return false;
+        }
+        let s: Vec<f64> = self.pieces.iter().map(|piece| piece.sdf(centre)).collect();
+        let lead = s.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        // Round-off of the piece SDFs is far below this slack.
+        let floor = lead - 2.0 * radius - 1e-9 * (1.0 + radius + centre.abs().max_element());
+        for (i, &si) in s.iter().enumerate() {
+            if si >= floor {
+                if out.len() == limit {
+                    return false;
+                }
+                out.push(i as u32);
+            }
+        }
+        true
+    }
+
+    fn closest_among(&self, pieces: &[u32], p: DVec3) -> (f64, DVec3) {
+        // `sdf` and `active` over the candidates, in the same order.
+        let (mut best, mut active) = (f64::NEG_INFINITY, pieces[0] as usize);
+        for &i in pieces {
+            let s = self.pieces[i as usize].sdf(p);
+            if s > best {
+                (best, active) = (s, i as usize);
+            }
+        }
+        let _ = best;
+        (self.pieces[active].sdf(p).abs(), self.pieces[active].eval(p).1)
+    }
 }
 
 // ---------------------------------------------------------------------------
@@ -902,15 +961,11 @@ mod tests {
 
     /// Test helpers on the shared generator.
     trait Draw {
-        fn range(&mut self, a: f64, b: f64) -> f64;
         fn in_box(&mut self, b: Aabb) -> DVec3;
         fn dir(&mut self) -> DVec3;
     }
 
     impl Draw for Rng {
-        fn range(&mut self, a: f64, b: f64) -> f64 {
-            a + (b - a) * self.unit()
-        }
         fn in_box(&mut self, b: Aabb) -> DVec3 {
             DVec3::new(self.range(b.min.x, b.max.x), self.range(b.min.y, b.max.y), self.range(b.min.z, b.max.z))
         }
@@ -1092,6 +1147,46 @@ mod tests {
             }
         }
         out
+    }
+
+    /// Every piece is 1-Lipschitz (what `pieces_within` relies on), and a
+    /// ball's candidate pieces give `sdf` and `closest` bit for bit at
+    /// points throughout it, at α = 1; at α < 1 there are none.
+    #[test]
+    fn candidate_pieces_give_the_same_bits() {
+        let mut rng = Rng::new(11);
+        for name in names() {
+            let s = shape(name, 1.0);
+            for _ in 0..2000 {
+                let (p, q) = (rng.in_box(s.bounds()), rng.in_box(s.bounds()));
+                for piece in s.pieces() {
+                    assert!((piece.sdf(p) - piece.sdf(q)).abs() <= (p - q).length() * (1.0 + 1e-12) + 1e-12, "{name}: a piece is not 1-Lipschitz");
+                }
+            }
+            let (mut out, mut tested, mut several) = (Vec::new(), 0, 0);
+            for _ in 0..3000 {
+                let centre = rng.in_box(s.bounds());
+                let radius = rng.range(0.0, 0.15);
+                if !s.pieces_within(centre, radius, 8, &mut out) {
+                    continue;
+                }
+                tested += 1;
+                several += (out.len() > 1) as usize;
+                for _ in 0..20 {
+                    // Points on and within the ball's surface.
+                    let p = centre + rng.dir() * radius * rng.range(0.0, 1.0).sqrt().max(0.999 * (rng.next() % 2) as f64);
+                    let (d, c) = s.closest_among(&out, p);
+                    assert_eq!(d.to_bits(), s.sdf(p).abs().to_bits(), "{name}: DF at {p} from {out:?}");
+                    assert_eq!(c.to_array().map(f64::to_bits), s.closest(p).to_array().map(f64::to_bits), "{name}: closest point at {p}");
+                }
+            }
+            assert!(tested > 1000, "{name}: {tested} balls had few pieces");
+            if s.pieces().len() > 1 {
+                assert!(several > 10, "{name}: {several} balls had several pieces");
+            }
+        }
+        let mut out = Vec::new();
+        assert!(!shape("gear", 0.5).pieces_within(DVec3::ZERO, 0.01, 8, &mut out), "α < 1 blends every piece");
     }
 
     #[test]

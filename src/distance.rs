@@ -347,12 +347,14 @@ impl MeshDistance {
     }
 
     /// Exact closest point of the mesh to `p` (best-first BVH descent).
-    /// `None` only for an empty mesh.
+    /// `None` only for an empty mesh. Among equidistant triangles the one
+    /// with the lowest index wins, so the answer is the minimum of
+    /// `(distance², triangle)` whatever the traversal and the bound.
     pub fn closest(&self, p: DVec3) -> Option<Hit> {
         self.closest_within(p, f64::INFINITY)
     }
 
-    /// Exact closest point if it is closer than `sqrt(max_d2)`.
+    /// Exact closest point if it is no farther than `sqrt(max_d2)`.
     pub fn closest_within(&self, p: DVec3, max_d2: f64) -> Option<Hit> {
         if self.bvh.nodes.is_empty() {
             return None;
@@ -362,18 +364,16 @@ impl MeshDistance {
         let mut stack: Vec<(usize, f64)> = Vec::with_capacity(64);
         stack.push((0, self.node_box[0].distance_squared(p)));
         while let Some((i, d2)) = stack.pop() {
-            if d2 >= best_d2 {
+            // A node as far as the best may still hold a tie of lower index.
+            if d2 > best_d2 {
                 continue;
             }
             let n = &self.bvh.nodes[i];
             if n.prim_count > 0 {
                 for t in self.leaf_prims(i) {
-                    let [a, b, c] = self.tris[t];
-                    let (q, f) = closest_point_on_triangle(p, a, b, c);
-                    let dq = (p - q).length_squared();
-                    if dq < best_d2 {
-                        best_d2 = dq;
-                        best = Some(Hit { distance2: dq, point: q, triangle: t as u32, feature: f });
+                    if let Some(hit) = self.better_hit(p, t, best.as_ref(), best_d2) {
+                        best_d2 = hit.distance2;
+                        best = Some(hit);
                     }
                 }
             } else {
@@ -387,6 +387,82 @@ impl MeshDistance {
                     stack.push((l, dl));
                     stack.push((l + 1, dr));
                 }
+            }
+        }
+        best
+    }
+
+    /// Triangle `t`'s closest point to `p` if it beats `best` (or, with no
+    /// best yet, lies within `sqrt(max_d2)`): nearer, or as near with a
+    /// lower index.
+    #[inline]
+    fn better_hit(&self, p: DVec3, t: usize, best: Option<&Hit>, max_d2: f64) -> Option<Hit> {
+        let [a, b, c] = self.tris[t];
+        let (q, f) = closest_point_on_triangle(p, a, b, c);
+        let dq = (p - q).length_squared();
+        let better = match best {
+            None => dq <= max_d2,
+            Some(h) => dq < h.distance2 || (dq == h.distance2 && (t as u32) < h.triangle),
+        };
+        better.then_some(Hit { distance2: dq, point: q, triangle: t as u32, feature: f })
+    }
+
+    /// The triangles that lie within `sqrt(max_d2)` of `p`, as (squared
+    /// distance, triangle) into `out` (cleared first, in no set order);
+    /// `false`, with `out` unspecified, as soon as there are more than
+    /// `limit`.
+    pub fn triangles_within(&self, p: DVec3, max_d2: f64, limit: usize, out: &mut Vec<(f64, u32)>) -> bool {
+        out.clear();
+        if self.bvh.nodes.is_empty() {
+            return true;
+        }
+        let mut stack: Vec<usize> = Vec::with_capacity(64);
+        stack.push(0);
+        while let Some(i) = stack.pop() {
+            if self.node_box[i].distance_squared(p) > max_d2 {
+                continue;
+            }
+            let n = &self.bvh.nodes[i];
+            if n.prim_count > 0 {
+                for t in self.leaf_prims(i) {
+                    let [a, b, c] = self.tris[t];
+                    let (q, _) = closest_point_on_triangle(p, a, b, c);
+                    let d2 = (p - q).length_squared();
+                    if d2 <= max_d2 {
+                        if out.len() == limit {
+                            return false;
+                        }
+                        out.push((d2, t as u32));
+                    }
+                }
+            } else {
+                let l = n.first_index as usize;
+                stack.push(l + 1);
+                stack.push(l);
+            }
+        }
+        true
+    }
+
+    /// The closest point of `p` among `triangles`: what
+    /// [`closest`](Self::closest) gives wherever every triangle that can be
+    /// nearest to `p` is in the list. `near[k]`, ascending, is triangle
+    /// `k`'s distance from `centre`; the rest of the list is skipped once
+    /// `near[k] − |p − centre|` (a lower bound of its distance from `p`)
+    /// exceeds the best found, with a margin for round-off so that a tie
+    /// of lower index is never skipped.
+    pub fn closest_among(&self, p: DVec3, triangles: &[u32], near: &[f64], centre: DVec3) -> Option<Hit> {
+        let offset = (p - centre).length();
+        let mut best: Option<Hit> = None;
+        for (k, &t) in triangles.iter().enumerate() {
+            if let Some(b) = &best {
+                let d = b.distance2.sqrt();
+                if near[k] - offset > d + 1e-9 * (1.0 + d + offset + centre.abs().max_element()) {
+                    break;
+                }
+            }
+            if let Some(hit) = self.better_hit(p, t as usize, best.as_ref(), f64::INFINITY) {
+                best = Some(hit);
             }
         }
         best
@@ -1061,6 +1137,49 @@ mod tests {
             assert!((md.winding_number(DVec3::new(0.1, 0.1, 0.1)) - 1.0).abs() < 1e-9);
             assert!(md.winding_number(DVec3::new(3.0, 1.0, 0.0)).abs() < 1e-2);
         }
+    }
+
+    /// Equidistant triangles go to the lowest index whatever the bound and
+    /// the traversal; a cell's candidate list (`triangles_within`, nearest
+    /// first) gives the same hit as the full search at points in its ball.
+    #[test]
+    fn ties_go_to_the_lowest_index_and_candidates_agree() {
+        let (v, t) = octahedron();
+        // Every triangle twice: each point ties between a triangle and its copy.
+        let doubled: Vec<[u32; 3]> = t.iter().chain(t.iter()).copied().collect();
+        let md = MeshDistance::new(&v, &doubled, SignMode::Winding, false);
+        let mut rng = crate::test_util::Rng::new(5);
+        let mut found = Vec::new();
+        for _ in 0..500 {
+            let p = DVec3::new(rng.range(-1.5, 1.5), rng.range(-1.5, 1.5), rng.range(-1.5, 1.5));
+            let hit = md.closest(p).unwrap();
+            assert!(hit.triangle < 8, "the original, not its copy, at {p}");
+            // The octahedron's centre ties between all eight faces.
+            assert_eq!(md.closest(DVec3::ZERO).unwrap().triangle, 0);
+            let bounded = md.closest_within(p, hit.distance2 * (1.0 + 1e-9)).unwrap();
+            assert_eq!((bounded.triangle, bounded.point), (hit.triangle, hit.point), "bounded search at {p}");
+            // Candidates of a ball around p, as the medial stage finds them.
+            let radius = rng.range(0.0, 0.3);
+            let reach = hit.distance2.sqrt() + 2.0 * radius;
+            assert!(md.triangles_within(p, reach * reach * (1.0 + 1e-9), 16, &mut found));
+            let brute: Vec<u32> = (0..16).filter(|&i| {
+                let [a, b, c] = md.tris[i as usize];
+                (p - closest_point_on_triangle(p, a, b, c).0).length_squared() <= reach * reach * (1.0 + 1e-9)
+            }).collect();
+            let mut ids: Vec<u32> = found.iter().map(|f| f.1).collect();
+            ids.sort_unstable();
+            assert_eq!(ids, brute, "triangles within reach of {p}");
+            found.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            let ids: Vec<u32> = found.iter().map(|f| f.1).collect();
+            let near: Vec<f64> = found.iter().map(|f| f.0.sqrt()).collect();
+            for _ in 0..10 {
+                let x = p + DVec3::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), rng.range(-1.0, 1.0)).clamp_length_max(1.0) * radius;
+                let (full, among) = (md.closest(x).unwrap(), md.closest_among(x, &ids, &near, p).unwrap());
+                assert_eq!((among.triangle, among.point, among.distance2), (full.triangle, full.point, full.distance2), "at {x}");
+            }
+        }
+        // Too many: the list gives up.
+        assert!(!md.triangles_within(DVec3::ZERO, 4.0, 15, &mut found));
     }
 
     #[test]

@@ -9,7 +9,7 @@ use crate::distance::{field_sdf, field_sdf_spilled, mesh_sdf, mesh_sdf_spilled, 
 use crate::error::Result;
 use crate::geom::Aabb;
 use glam::DVec3;
-use crate::medial::ClosestPoint;
+use crate::medial::{CellFeatures, ClosestPoint};
 use crate::mesh::{self, LoadedMesh};
 use crate::progress::Progress;
 use crate::store::{Spill, SpilledTree, StoreError};
@@ -166,6 +166,47 @@ impl ClosestPoint for Source {
                 (hit.distance2.sqrt(), hit.point)
             }
             Source::Builtin { solid, .. } => (solid.sdf(p).abs(), solid.closest(p)),
+        }
+    }
+
+    fn refines(&self) -> bool {
+        true
+    }
+
+    /// A mesh: the triangles within `d + 2·radius` of `centre` (`d` its
+    /// distance), where every point of the ball finds its closest triangle
+    /// (`|x − c| ≤ r` gives `dist(t*, c) ≤ d(x) + r ≤ d + 2r`). A builtin:
+    /// the pieces that alone give the SDF over the ball
+    /// ([`crate::builtin::Solid::pieces_within`]).
+    fn cell_features(&self, centre: DVec3, radius: f64, limit: usize, out: &mut CellFeatures) -> bool {
+        out.centre = centre;
+        out.ids.clear();
+        out.near.clear();
+        match self {
+            Source::Mesh { distance, .. } => {
+                let Some(hit) = distance.closest(centre) else { return false };
+                let reach = hit.distance2.sqrt() + 2.0 * radius;
+                let mut found = Vec::new();
+                if !distance.triangles_within(centre, reach * reach * (1.0 + 1e-9) + 1e-300, limit, &mut found) {
+                    return false;
+                }
+                // Nearest first, so that a point stops early.
+                found.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+                out.ids.extend(found.iter().map(|f| f.1));
+                out.near.extend(found.iter().map(|f| f.0.sqrt()));
+                !out.ids.is_empty()
+            }
+            Source::Builtin { solid, .. } => solid.pieces_within(centre, radius, limit, &mut out.ids) && !out.ids.is_empty(),
+        }
+    }
+
+    fn closest_among(&self, p: DVec3, cell: &CellFeatures) -> (f64, DVec3) {
+        match self {
+            Source::Mesh { distance, .. } => {
+                let hit = distance.closest_among(p, &cell.ids, &cell.near, cell.centre).expect("a cell has a candidate triangle");
+                (hit.distance2.sqrt(), hit.point)
+            }
+            Source::Builtin { solid, .. } => solid.closest_among(&cell.ids, p),
         }
     }
 }

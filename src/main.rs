@@ -166,6 +166,11 @@ struct RunArgs {
     /// distance buckets, which slows thinning down)
     #[arg(long, value_name = "SECS", default_value_t = 300.0)]
     snapshot_interval: f64,
+    /// Search the closest boundary feature at every interior voxel instead
+    /// of refining coarse cells only where it is not known: the dense
+    /// computation, for comparison (the output is the same, only slower).
+    #[arg(long)]
+    no_refine: bool,
 }
 
 #[derive(Args, Clone)]
@@ -757,11 +762,31 @@ struct RunReport {
     domain_voxels: u64,
     domain_betti: topology::Betti,
     ma_points: usize,
+    /// How many closest-feature searches the medial stage's refinement made
+    /// against a dense run (`None` when the stages came from the cache).
+    refinement: Option<RefinementReport>,
     /// Against the closed-form medial axis, for builtins that have one.
     ma_accuracy: Option<medzone::reference::MaAccuracy>,
     /// The stage cache, when `--cache` was given.
     cache: Option<CacheReport>,
     zones: Vec<ZoneReport>,
+}
+
+/// The medial stage's refinement against a dense computation.
+#[derive(serde::Serialize)]
+struct RefinementReport {
+    /// Closest-feature searches a dense run makes: every Ω voxel of each
+    /// computed medial tile and its one-voxel halo.
+    dense_searches: u64,
+    /// Searches this run made: one per coarse cell tested, one per voxel
+    /// of the cells refined to single voxels.
+    searches: u64,
+    /// `searches / dense_searches`.
+    fraction: f64,
+    /// Coarse cells tested (8³, and the 4³ cells of those refined).
+    cells: u64,
+    /// Cells evaluated through their few closest features, not searched.
+    coherent_cells: u64,
 }
 
 /// Bytes a run wrote to its scratch files.
@@ -843,7 +868,7 @@ fn prepare_cached(
     let c = &a.common;
     let spill_context = || format!("using a scratch file in {}", scratch.display());
     let Some(cache) = cache else {
-        let mut prep = pipeline::prepare_resumable(source, spec, c.half_width, cfg.ma, cfg.thinning, progress, None, Some(scratch))
+        let mut prep = pipeline::prepare_resumable(source, spec, c.half_width, cfg.ma, cfg.thinning, !a.no_refine, progress, None, Some(scratch))
             .with_context(spill_context)?;
         prep.release_depth();
         return Ok((prep, None));
@@ -886,7 +911,7 @@ fn prepare_cached(
         }
     };
     let k = checkpoint.as_ref().map(|k| k as &dyn medial::TileCheckpoint);
-    let mut prep = pipeline::prepare_resumable(source, spec, c.half_width, cfg.ma, cfg.thinning, progress, k, Some(scratch))
+    let mut prep = pipeline::prepare_resumable(source, spec, c.half_width, cfg.ma, cfg.thinning, !a.no_refine, progress, k, Some(scratch))
         .with_context(spill_context)?;
     prep.release_depth();
     if prep.resumed_tiles > 0 {
@@ -1126,6 +1151,16 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
             domain_voxels: prep.domain.len(),
             domain_betti: prep.domain_betti,
             ma_points: prep.ma.len(),
+            refinement: (!prep.from_cache).then(|| {
+                let r = prep.refinement;
+                RefinementReport {
+                    dense_searches: r.voxels,
+                    searches: r.searches,
+                    fraction: if r.voxels > 0 { r.searches as f64 / r.voxels as f64 } else { 0.0 },
+                    cells: r.cells,
+                    coherent_cells: r.coherent_cells,
+                }
+            }),
             ma_accuracy: match (&source, cfg.ma) {
                 (Source::Builtin { name, .. }, MaMethod::Feature { lambda, .. }) => {
                     medzone::reference::accuracy(name, &prep.ma_positions(), spec.voxel_size, lambda)
@@ -1200,6 +1235,7 @@ fn demo(ui: &Ui, output: &Path) -> Result<()> {
         ma_points: None,
         cache: None,
         snapshot_interval: 300.0,
+        no_refine: false,
     };
     run_family(ui, &args)?;
     let first = numbered(output, 1);

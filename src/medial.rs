@@ -54,7 +54,125 @@ pub trait ClosestPoint: Sync {
     /// of Ω. `bound` is an upper bound of that distance the caller knows
     /// (for pruning); implementations may ignore it.
     fn interior_closest(&self, p: DVec3, bound: f64) -> (f64, DVec3);
+
+    /// Whether [`cell_features`](Self::cell_features) can ever succeed
+    /// (the default: no, and every voxel is searched).
+    fn refines(&self) -> bool {
+        false
+    }
+
+    /// The coarse step of the medial stage's refinement: the features
+    /// (triangles, pieces) among which the closest one lies at every point
+    /// within `radius` of `centre`, into `out`, when there are at most
+    /// `limit`; `false` when there are more or the source cannot tell (the
+    /// default). The cell is then refined.
+    fn cell_features(&self, centre: DVec3, radius: f64, limit: usize, out: &mut CellFeatures) -> bool {
+        let _ = (centre, radius, limit, out);
+        false
+    }
+
+    /// [`interior_closest`](Self::interior_closest) at `p` from `cell`'s
+    /// features alone, as [`cell_features`](Self::cell_features) gave them
+    /// for a ball holding `p`: equal to it bit for bit.
+    fn closest_among(&self, p: DVec3, cell: &CellFeatures) -> (f64, DVec3) {
+        let _ = cell;
+        self.interior_closest(p, f64::INFINITY)
+    }
 }
+
+/// A coarse cell's candidate features, as [`ClosestPoint::cell_features`]
+/// finds them.
+#[derive(Clone, Debug, Default)]
+pub struct CellFeatures {
+    /// The centre of the cell's ball.
+    pub centre: DVec3,
+    /// The features, in the order they are tried.
+    pub ids: Vec<u32>,
+    /// Each feature's distance from `centre`, ascending, when the source
+    /// orders them so: a point `x` then stops once `near − |x − centre|`
+    /// exceeds the best distance it has. Empty: every feature is tried.
+    pub near: Vec<f64>,
+}
+
+/// A source searched at every voxel: the dense computation that the
+/// medial stage's refinement must equal (`--no-refine`).
+pub struct Dense<'a>(pub &'a dyn ClosestPoint);
+
+impl ClosestPoint for Dense<'_> {
+    fn interior_closest(&self, p: DVec3, bound: f64) -> (f64, DVec3) {
+        self.0.interior_closest(p, bound)
+    }
+}
+
+/// How much of the medial stage's interior the refinement searched.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Refinement {
+    /// Voxels whose closest point was needed (Ω in each computed tile and
+    /// its halo): what a dense run searches.
+    pub voxels: u64,
+    /// Full closest-feature searches made: one per coarse cell tested, and
+    /// one per voxel of the cells that were refined.
+    pub searches: u64,
+    /// Cells tested, 8³ and 4³.
+    pub cells: u64,
+    /// Cells evaluated through their few features without a search.
+    pub coherent_cells: u64,
+}
+
+impl std::ops::AddAssign for Refinement {
+    fn add_assign(&mut self, o: Self) {
+        self.voxels += o.voxels;
+        self.searches += o.searches;
+        self.cells += o.cells;
+        self.coherent_cells += o.coherent_cells;
+    }
+}
+
+/// When a tile's coarse cells keep failing their test (a finely
+/// tessellated mesh, where a cell's ball reaches too many triangles), the
+/// test is skipped for 1, 2, 4 … up to 63 cells after each failure, and
+/// tried on every cell again after a success: a failed test costs a search
+/// and more. Which cells are tested never changes a value, only the time.
+#[derive(Debug, Default)]
+struct Backoff {
+    wait: u32,
+    skip: u32,
+}
+
+/// The state [`LocalField::fill`] carries from cell to cell.
+struct Fill {
+    refines: bool,
+    features: CellFeatures,
+    voxels: Vec<usize>,
+    backoff: Backoff,
+    /// The last voxel evaluated and its distance.
+    prev: Option<(DVec3, f64)>,
+    stats: Refinement,
+}
+
+impl Backoff {
+    /// Whether to test this cell.
+    fn test(&mut self) -> bool {
+        if self.skip > 0 {
+            self.skip -= 1;
+            return false;
+        }
+        true
+    }
+
+    fn hit(&mut self) {
+        self.wait = 0;
+    }
+
+    fn miss(&mut self) {
+        self.wait = (self.wait * 2 + 1).min(63);
+        self.skip = self.wait;
+    }
+}
+
+/// Most features a coarse cell may have and still be evaluated through
+/// them without a search.
+const CELL_FEATURES: usize = 16;
 
 /// Interior distance and closest point of one 8³ block of Ω.
 #[derive(Clone, Debug)]
@@ -815,6 +933,8 @@ pub struct Marks {
     pub marked: Vec<MaPoint>,
     /// Tiles taken from a checkpoint instead of computed.
     pub resumed_tiles: u64,
+    /// What the refinement searched in the tiles computed.
+    pub refinement: Refinement,
 }
 
 /// Edge of the medial stage's tiles, voxels: each is computed with a
@@ -944,6 +1064,7 @@ pub fn extract_tiled_spilled(
     let lambda = sheet_lambda(method);
     progress.start("medial axis", tiles.len() as u64);
     let resumed = std::sync::atomic::AtomicU64::new(0);
+    let refinement = Mutex::new(Refinement::default());
     // A finished tile's DF and marked points: in memory, or where they
     // went in the spill (so that the merge below holds one copy of them).
     let keep = |part: Part| -> Result<(Depths, Marked), StoreError> {
@@ -969,7 +1090,8 @@ pub fn extract_tiled_spilled(
                 progress.inc(1);
                 return keep(part);
             }
-            let local = LocalField::compute(source, domain, spec, t);
+            let (local, searched) = LocalField::compute(source, domain, spec, t);
+            *refinement.lock().unwrap_or_else(|e| e.into_inner()) += searched;
             let get = |c: Coord| local.get(c);
             let (mut blocks, mut marked) = (Vec::new(), Vec::new());
             let step = LEAF_DIM as usize;
@@ -1038,7 +1160,8 @@ pub fn extract_tiled_spilled(
         None => DepthField::new(all_blocks, spec.voxel_size),
         Some(spill) => DepthField::spilled(all_tiles, spill.clone(), spec.voxel_size),
     };
-    Ok(Marks { depth, marked, resumed_tiles: resumed.into_inner() })
+    let refinement = refinement.into_inner().unwrap_or_else(|e| e.into_inner());
+    Ok(Marks { depth, marked, resumed_tiles: resumed.into_inner(), refinement })
 }
 
 /// One finished tile's marked points, in memory or spilled (how many, and
@@ -1074,7 +1197,7 @@ struct LocalField {
 const LOCAL_SPAN: usize = MEDIAL_TILE as usize + 2;
 
 impl LocalField {
-    fn compute(source: &dyn ClosestPoint, domain: &VoxelSet, spec: &GridSpec, tile: Coord) -> Self {
+    fn compute(source: &dyn ClosestPoint, domain: &VoxelSet, spec: &GridSpec, tile: Coord) -> (Self, Refinement) {
         let lo = tile.map(|v| v - 1);
         let n = LOCAL_SPAN * LOCAL_SPAN * LOCAL_SPAN;
         let mut f = LocalField { lo, inside: vec![false; n], df: vec![0.0; n], closest: vec![[0.0; 3]; n] };
@@ -1094,26 +1217,105 @@ impl LocalField {
                 }
             }
         }
-        // Closest points row by row; the previous voxel's distance plus the
-        // step bounds this one's (1-Lipschitz).
-        for x in 0..LOCAL_SPAN {
-            for y in 0..LOCAL_SPAN {
-                let mut prev: Option<(DVec3, f64)> = None;
-                for z in 0..LOCAL_SPAN {
-                    let i = (x * LOCAL_SPAN + y) * LOCAL_SPAN + z;
-                    if !f.inside[i] {
-                        continue;
-                    }
-                    let p = spec.world([lo[0] + x as i32, lo[1] + y as i32, lo[2] + z as i32]);
-                    let bound = prev.map_or(f64::INFINITY, |(q, d)| d + (p - q).length() + 1e-9);
-                    let (d, cp) = source.interior_closest(p, bound);
-                    f.df[i] = d as f32;
-                    f.closest[i] = cp.as_vec3().to_array();
-                    prev = Some((p, d));
+        let refinement = f.fill(source, spec);
+        (f, refinement)
+    }
+
+    /// Closest points of every Ω voxel of the box, coarse first: an 8³ cell
+    /// of the lattice whose closest features are few (`cell_features` over
+    /// the ball holding its voxel centres) is evaluated through them alone;
+    /// any other is split into 4³ cells, tested the same way, and what is
+    /// left is searched voxel by voxel. A voxel's closest feature lies among
+    /// a cell's candidates, so the values are those of a search at every
+    /// voxel, bit for bit (tested against [`Dense`]).
+    fn fill(&mut self, source: &dyn ClosestPoint, spec: &GridSpec) -> Refinement {
+        let (lo, span) = (self.lo, LOCAL_SPAN as i32);
+        let mut st = Fill {
+            refines: source.refines(),
+            features: CellFeatures::default(),
+            voxels: Vec::with_capacity(LEAF_VOXELS),
+            backoff: Backoff::default(),
+            prev: None,
+            stats: Refinement::default(),
+        };
+        let step = LEAF_DIM;
+        let b0 = crate::tree::align(lo, step);
+        for bx in (b0[0]..lo[0] + span).step_by(step as usize) {
+            for by in (b0[1]..lo[1] + span).step_by(step as usize) {
+                for bz in (b0[2]..lo[2] + span).step_by(step as usize) {
+                    self.fill_cell(source, spec, [bx, by, bz], LEAF_DIM, &mut st);
                 }
             }
         }
-        f
+        st.stats
+    }
+
+    /// [`fill`](Self::fill) for the cell of edge `edge` at `o`.
+    fn fill_cell(&mut self, source: &dyn ClosestPoint, spec: &GridSpec, o: Coord, edge: i32, st: &mut Fill) {
+        let h = spec.voxel_size;
+        st.voxels.clear();
+        for x in o[0]..o[0] + edge {
+            for y in o[1]..o[1] + edge {
+                for z in o[2]..o[2] + edge {
+                    if let Some(i) = self.index([x, y, z]).filter(|&i| self.inside[i]) {
+                        st.voxels.push(i);
+                    }
+                }
+            }
+        }
+        if st.voxels.is_empty() {
+            return;
+        }
+        if edge == LEAF_DIM {
+            st.stats.voxels += st.voxels.len() as u64;
+        }
+        let lo = self.lo;
+        let world = |i: usize| {
+            let span = LOCAL_SPAN;
+            let (x, y, z) = (i / (span * span), i / span % span, i % span);
+            spec.world([lo[0] + x as i32, lo[1] + y as i32, lo[2] + z as i32])
+        };
+        let test = st.refines && st.backoff.test();
+        if test {
+            // The ball around the cell's voxel centres, a hair generous.
+            let half = (edge - 1) as f64 * 0.5;
+            let centre = spec.world(o) + DVec3::splat(half * h);
+            let radius = half * 3f64.sqrt() * h * (1.0 + 1e-9) + 1e-12 * h;
+            st.stats.cells += 1;
+            st.stats.searches += 1;
+            if source.cell_features(centre, radius, CELL_FEATURES, &mut st.features) && !st.features.ids.is_empty() {
+                st.stats.coherent_cells += 1;
+                st.backoff.hit();
+                for &i in st.voxels.iter() {
+                    let p = world(i);
+                    let (d, cp) = source.closest_among(p, &st.features);
+                    self.df[i] = d as f32;
+                    self.closest[i] = cp.as_vec3().to_array();
+                    st.prev = Some((p, d));
+                }
+                return;
+            }
+            st.backoff.miss();
+            if edge > LEAF_DIM / 2 {
+                // Refined: the eight sub-cells in turn (each gathers its own voxels).
+                let e = edge / 2;
+                for (dx, dy, dz) in (0..8).map(|k| (k >> 2 & 1, k >> 1 & 1, k & 1)) {
+                    self.fill_cell(source, spec, [o[0] + dx * e, o[1] + dy * e, o[2] + dz * e], e, st);
+                }
+                return;
+            }
+        }
+        // Searched voxel by voxel; the last voxel's distance plus the step
+        // bounds this one's (1-Lipschitz).
+        st.stats.searches += st.voxels.len() as u64;
+        for &i in st.voxels.iter() {
+            let p = world(i);
+            let bound = st.prev.map_or(f64::INFINITY, |(q, d)| d + (p - q).length() + 1e-9);
+            let (d, cp) = source.interior_closest(p, bound);
+            self.df[i] = d as f32;
+            self.closest[i] = cp.as_vec3().to_array();
+            st.prev = Some((p, d));
+        }
     }
 
     #[inline]

@@ -95,6 +95,9 @@ pub struct Prepared {
     pub from_cache: bool,
     /// Medial-stage tiles taken from a checkpoint of an earlier, killed run.
     pub resumed_tiles: u64,
+    /// What the medial stage's refinement searched, against a dense run
+    /// (zero when the stages came from the cache).
+    pub refinement: medial::Refinement,
     /// Bytes of DF (and of the marked points parked while thinning ran)
     /// written to a scratch file (0 in memory).
     pub depth_scratch_bytes: u64,
@@ -143,6 +146,7 @@ impl Prepared {
             stage_peaks: vec![("cache_load".to_string(), crate::memory::take_stage_peak())],
             from_cache: true,
             resumed_tiles: 0,
+            refinement: medial::Refinement::default(),
             depth_scratch_bytes: 0,
         }
     }
@@ -167,7 +171,7 @@ pub fn prepare(
     thinning: Thinning,
     progress: &dyn Progress,
 ) -> Prepared {
-    prepare_resumable(source, spec, half_width, ma, thinning, progress, None, None)
+    prepare_resumable(source, spec, half_width, ma, thinning, true, progress, None, None)
         .expect("without a spill file the shared stages do no I/O")
 }
 
@@ -179,7 +183,10 @@ pub fn prepare(
 /// set's leaves to another tile by tile as the distance stage finishes them
 /// (or, for a rule that reads the level set, once the medial stage is
 /// done): so neither is ever
-/// whole in memory for thinning and the zones. Fails only when creating,
+/// whole in memory for thinning and the zones. With `refine` the medial
+/// stage searches closest points only where a coarse cell's closest
+/// feature is not known (the result is the same either way; without it,
+/// every voxel is searched: [`medial::Dense`]). Fails only when creating,
 /// writing or reading a scratch file fails.
 #[allow(clippy::too_many_arguments)]
 pub fn prepare_resumable(
@@ -188,6 +195,7 @@ pub fn prepare_resumable(
     half_width: f64,
     ma: MaMethod,
     thinning: Thinning,
+    refine: bool,
     progress: &dyn Progress,
     checkpoint: Option<&dyn medial::TileCheckpoint>,
     scratch: Option<&Path>,
@@ -234,12 +242,15 @@ pub fn prepare_resumable(
     };
     let domain_betti = topology::betti(&domain);
     lap("domain_topology", "medial axis", &mut t);
+    let dense = medial::Dense(source);
+    let closest: &dyn medial::ClosestPoint = if refine { source } else { &dense };
     let marks =
-        medial::extract_tiled_spilled(source, &domain, &spec, level_set.in_memory(), ma, progress, checkpoint, df_spill.as_ref())?;
+        medial::extract_tiled_spilled(closest, &domain, &spec, level_set.in_memory(), ma, progress, checkpoint, df_spill.as_ref())?;
     if let Some(k) = checkpoint {
         k.flush();
     }
     let resumed_tiles = marks.resumed_tiles;
+    let refinement = marks.refinement;
     let marked_voxels = marks.marked.len();
     spill_level_set(&mut level_set)?;
     lap("medial_axis", "thinning", &mut t);
@@ -268,6 +279,7 @@ pub fn prepare_resumable(
         stage_peaks,
         from_cache: false,
         resumed_tiles,
+        refinement,
         depth_scratch_bytes,
     })
 }

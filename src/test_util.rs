@@ -25,6 +25,11 @@ impl Rng {
     pub(crate) fn unit(&mut self) -> f64 {
         self.0.random::<f64>()
     }
+
+    /// A uniform value in [a, b).
+    pub(crate) fn range(&mut self, a: f64, b: f64) -> f64 {
+        a + (b - a) * self.unit()
+    }
 }
 
 /// The voxels of the box `lo..=hi` where `f(x, y, z)` holds.

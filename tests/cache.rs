@@ -323,7 +323,7 @@ fn medial_tiles_resume_from_a_checkpoint() {
     let source = Source::open("builtin:soccer-ball", &opts).unwrap();
     let spec = GridSpec::with_resolution(source.bounds(), 150, 4);
     let prep = |k: &dyn TileCheckpoint| {
-        pipeline::prepare_resumable(&source, spec, 3.0, MaMethod::feature(2.0), Thinning::Full, &NoProgress, Some(k), Some(dir.path()))
+        pipeline::prepare_resumable(&source, spec, 3.0, MaMethod::feature(2.0), Thinning::Full, true, &NoProgress, Some(k), Some(dir.path()))
             .unwrap()
     };
     let first = cache.checkpoint().unwrap();

@@ -240,7 +240,7 @@ fn spilled_shared_stages_equal_the_ones_in_memory() {
         let spec = GridSpec::with_resolution(source.bounds(), n, 4);
         let a = pipeline::prepare(&source, spec, 3.0, config().ma, config().thinning, &NoProgress);
         let dir = tempfile::tempdir().unwrap();
-        let b = pipeline::prepare_resumable(&source, spec, 3.0, config().ma, config().thinning, &NoProgress, None, Some(dir.path())).unwrap();
+        let b = pipeline::prepare_resumable(&source, spec, 3.0, config().ma, config().thinning, true, &NoProgress, None, Some(dir.path())).unwrap();
         assert!(b.depth_scratch_bytes > 0, "{name}: nothing went to the scratch file");
         assert!(!a.ma.is_empty() && a.ma.len() < a.marked_voxels, "{name}: thinning removed nothing");
         assert_eq!((&b.ma, b.marked_voxels, b.domain_betti), (&a.ma, a.marked_voxels, a.domain_betti), "{name}");
