@@ -41,7 +41,7 @@ use std::sync::{Arc, Mutex};
 use glam::DVec3;
 use rayon::prelude::*;
 
-use crate::distance::GridSpec;
+use crate::distance::{lattice_point, GridSpec};
 use crate::store::{Spill, StoreError};
 use crate::tree::{leaf_offset, BitMask, Coord, Tree, LEAF_DIM, LEAF_VOXELS};
 use crate::voxelset::VoxelSet;
@@ -455,6 +455,10 @@ type Feet<'a> = dyn Fn(Coord) -> Option<(f32, [f32; 3])> + 'a;
 #[allow(clippy::too_many_arguments)]
 fn feature_medial(get: &Feet, spec: &GridSpec, c: Coord, cp: [f32; 3], lambda: f64, growth: f64, noise: f64) -> bool {
     let h = spec.voxel_size;
+    // Under declared noise a one-voxel layer is within what the noise makes.
+    if noise == 0.0 && in_layer(get, h, c, cp) {
+        return true;
+    }
     let p = spec.world(c);
     let cp = v3(cp);
     let depth = (p - cp).length() / h;
@@ -474,6 +478,25 @@ fn feature_medial(get: &Feet, spec: &GridSpec, c: Coord, cp: [f32; 3], lambda: f
         }
     }
     false
+}
+
+/// Whether `c` (closest point `cp`) lies in a layer of Ω one voxel thick:
+/// both face neighbours along some axis are outside, and the spoke from the
+/// foot to `c` runs along that axis (within 45°). No face-neighbour pair of
+/// Ω straddles the medial sheet there (a plate one voxel thick), but the
+/// sheet passes within half a voxel of `c`. Where a row of voxels just
+/// grazes a curved surface it holds one voxel too, but there the spoke is
+/// across the row: not a layer.
+fn in_layer(get: &Feet, h: f64, c: Coord, cp: [f32; 3]) -> bool {
+    let spoke = lattice_point(c, h) - v3(cp);
+    let len = spoke.length();
+    len > 0.0
+        && (0..3).any(|a| {
+            let (mut lo, mut hi) = (c, c);
+            lo[a] -= 1;
+            hi[a] += 1;
+            spoke[a].abs() >= std::f64::consts::FRAC_1_SQRT_2 * len && get(lo).is_none() && get(hi).is_none()
+        })
 }
 
 /// The Laplacian rule at voxel `c` (DF `f`): neighbours outside Ω read −sdf
@@ -1062,6 +1085,9 @@ pub fn extract_tiled_spilled(
         .into_iter()
         .collect();
     let lambda = sheet_lambda(method);
+    // One-voxel layers count as sheets on exact input only, as they count
+    // as medial (`feature_medial`).
+    let layers = method.noise() == 0.0;
     progress.start("medial axis", tiles.len() as u64);
     let resumed = std::sync::atomic::AtomicU64::new(0);
     let refinement = Mutex::new(Refinement::default());
@@ -1112,7 +1138,7 @@ pub fn extract_tiled_spilled(
                             if is_medial(&get, spec, level_set, method, c, d, cp) {
                                 marked.push(MaPoint { coord: c, df: d });
                             }
-                            if sheet_at(&get, spec.voxel_size, lambda, c) {
+                            if sheet_at(&get, spec.voxel_size, lambda, layers, c) {
                                 sheet_bits.set(n, true);
                             }
                         }
@@ -1543,9 +1569,13 @@ const MAX_SHEET_CLUSTERS: usize = 4;
 /// sheet-like when farthest-point clustering (Gonzalez) seeded with the
 /// voxel's own foot covers every foot with at most
 /// [`MAX_SHEET_CLUSTERS`] balls of radius 3h, and some seed lies more than
-/// λ from the first. Thinning freezes surface points only where this holds
-/// ([`crate::thinning::thin_with_sheets`]), so the transient ribbons that
-/// appear while a thick tube is peeled are not frozen into patches.
+/// λ from the first. Feet whose spokes (foot to voxel) point more than
+/// 120° apart are never one cluster, so the two sides of a plate thinner
+/// than the clusters' radius stay apart; a one-voxel layer (see
+/// `in_layer`) is sheet-like too. Thinning freezes surface points only
+/// where this holds ([`crate::thinning::thin_with_sheets`]), so the
+/// transient ribbons that appear while a thick tube is peeled are not
+/// frozen into patches.
 pub struct SheetTest<'a> {
     /// The interior field.
     pub field: &'a InteriorField,
@@ -1556,7 +1586,7 @@ pub struct SheetTest<'a> {
 impl SheetTest<'_> {
     /// The test at voxel `c` (false outside Ω).
     pub fn is_sheet(&self, c: Coord) -> bool {
-        sheet_at(&|q| self.field.get(q), self.field.spec.voxel_size, self.lambda, c)
+        sheet_at(&|q| self.field.get(q), self.field.spec.voxel_size, self.lambda, true, c)
     }
 
     /// Every voxel of `domain` where the test holds.
@@ -1566,31 +1596,48 @@ impl SheetTest<'_> {
 }
 
 /// [`SheetTest`] at voxel `c` over `get` (`h` the voxel size).
-fn sheet_at(get: &Feet, h: f64, lambda: f64, c: Coord) -> bool {
+fn sheet_at(get: &Feet, h: f64, lambda: f64, layers: bool, c: Coord) -> bool {
     let Some((_, a)) = get(c) else { return false };
+    // A one-voxel layer is a sheet whose two sides' feet are within a voxel.
+    if layers && in_layer(get, h, c, a) {
+        return true;
+    }
+    let own = (lattice_point(c, h) - v3(a)).normalize_or_zero();
     let a = v3(a);
-    let mut feet = [DVec3::ZERO; 27];
+    // Each foot with its spoke (unit, foot to voxel; zero on the boundary).
+    let mut feet = [(DVec3::ZERO, DVec3::ZERO); 27];
     let mut n = 0;
     for dx in -1..=1 {
         for dy in -1..=1 {
             for dz in -1..=1 {
-                if let Some((_, f)) = get(add(c, [dx, dy, dz])) {
-                    feet[n] = v3(f);
+                let q = add(c, [dx, dy, dz]);
+                if let Some((_, f)) = get(q) {
+                    let f = v3(f);
+                    feet[n] = (f, (lattice_point(q, h) - f).normalize_or_zero());
                     n += 1;
                 }
             }
         }
     }
     let feet = &feet[..n];
-    // Farthest-point clustering (Gonzalez) from the voxel's own foot.
+    // Farthest-point clustering (Gonzalez) from the voxel's own foot. Feet
+    // whose spokes point more than 120° apart are never one cluster: they
+    // lie on the two sides of a plate thinner than the clusters' radius.
     let tol = 3.0 * h;
-    let mut seeds = [a; MAX_SHEET_CLUSTERS];
+    let apart = |f: &(DVec3, DVec3), s: &(DVec3, DVec3)| {
+        if f.1.dot(s.1) < -0.5 {
+            f64::INFINITY
+        } else {
+            (f.0 - s.0).length()
+        }
+    };
+    let mut seeds = [(a, own); MAX_SHEET_CLUSTERS];
     let mut k = 1;
     loop {
         let (far, dist) = feet
             .iter()
-            .map(|f| (*f, seeds[..k].iter().map(|s| (*f - *s).length()).fold(f64::INFINITY, f64::min)))
-            .fold((a, 0.0), |m, x| if x.1 > m.1 { x } else { m });
+            .map(|f| (*f, seeds[..k].iter().map(|s| apart(f, s)).fold(f64::INFINITY, f64::min)))
+            .fold(((a, own), 0.0), |m, x| if x.1 > m.1 { x } else { m });
         if dist <= tol {
             break;
         }
@@ -1600,7 +1647,7 @@ fn sheet_at(get: &Feet, h: f64, lambda: f64, c: Coord) -> bool {
         seeds[k] = far;
         k += 1;
     }
-    k >= 2 && seeds[1..k].iter().any(|s| (*s - a).length() > lambda.max(1.0) * h)
+    k >= 2 && seeds[1..k].iter().any(|s| (s.0 - a).length() > lambda.max(1.0) * h)
 }
 
 /// The MA points as a voxel set.

@@ -123,8 +123,12 @@ fn refined_medial_axis_equals_dense_on_every_builtin() {
 }
 
 /// `fin` with its plate one voxel thick at the test resolution, and 2.5
-/// voxels thick: refined and dense agree, and the plate is in Ω (one voxel
-/// plane x = 0 above the block, or three).
+/// voxels thick: refined and dense agree, the plate is in Ω (one voxel
+/// plane x = 0 above the block, or three), and its mid-plane is on the MA:
+/// the one-voxel plate through the feature rule's one-voxel layers (no
+/// face-neighbour pair of Ω straddles its mid-plane), the thicker one
+/// through the sheet test, whose clusters never join feet on the plate's
+/// two sides, though they are closer than the clusters' radius.
 #[test]
 fn refined_medial_axis_keeps_a_one_voxel_fin() {
     let resolution = 100;
@@ -161,6 +165,8 @@ fn refined_medial_axis_keeps_a_one_voxel_fin() {
             omega.len()
         );
         assert!(mid * planes as usize == omega.len());
+        let mid_on_ma = prep.ma.iter().filter(|m| in_plate(m.coord) && m.coord[0] == 0).count();
+        assert!(mid_on_ma * 100 >= mid * 85, "{mid_on_ma} of the {voxels}-voxel plate's {mid} mid-plane voxels on the MA");
     }
 }
 
