@@ -130,24 +130,13 @@ impl std::ops::AddAssign for Refinement {
 
 /// When a tile's coarse cells keep failing their test (a finely
 /// tessellated mesh, where a cell's ball reaches too many triangles), the
-/// test is skipped for 1, 2, 4 … up to 63 cells after each failure, and
+/// test is skipped for 1, 3, 7 … up to 63 cells after each failure, and
 /// tried on every cell again after a success: a failed test costs a search
 /// and more. Which cells are tested never changes a value, only the time.
 #[derive(Debug, Default)]
 struct Backoff {
     wait: u32,
     skip: u32,
-}
-
-/// The state [`LocalField::fill`] carries from cell to cell.
-struct Fill {
-    refines: bool,
-    features: CellFeatures,
-    voxels: Vec<usize>,
-    backoff: Backoff,
-    /// The last voxel evaluated and its distance.
-    prev: Option<(DVec3, f64)>,
-    stats: Refinement,
 }
 
 impl Backoff {
@@ -168,6 +157,17 @@ impl Backoff {
         self.wait = (self.wait * 2 + 1).min(63);
         self.skip = self.wait;
     }
+}
+
+/// The state [`LocalField::fill`] carries from cell to cell.
+struct Fill {
+    refines: bool,
+    features: CellFeatures,
+    voxels: Vec<usize>,
+    backoff: Backoff,
+    /// The last voxel evaluated and its distance.
+    prev: Option<(DVec3, f64)>,
+    stats: Refinement,
 }
 
 /// Most features a coarse cell may have and still be evaluated through
