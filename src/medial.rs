@@ -490,7 +490,10 @@ fn feature_medial(get: &Feet, spec: &GridSpec, c: Coord, cp: [f32; 3], lambda: f
 fn in_layer(get: &Feet, h: f64, c: Coord, cp: [f32; 3]) -> bool {
     let spoke = lattice_point(c, h) - v3(cp);
     let len = spoke.length();
+    // A neighbour outside puts the boundary within a voxel: deeper voxels
+    // (nearly all) are never in a layer.
     len > 0.0
+        && len <= h * (1.0 + 1e-6)
         && (0..3).any(|a| {
             let (mut lo, mut hi) = (c, c);
             lo[a] -= 1;
@@ -1597,12 +1600,18 @@ impl SheetTest<'_> {
 
 /// [`SheetTest`] at voxel `c` over `get` (`h` the voxel size).
 fn sheet_at(get: &Feet, h: f64, lambda: f64, layers: bool, c: Coord) -> bool {
-    let Some((_, a)) = get(c) else { return false };
+    let Some((df, a)) = get(c) else { return false };
     // A one-voxel layer is a sheet whose two sides' feet are within a voxel.
     if layers && in_layer(get, h, c, a) {
         return true;
     }
-    let own = (lattice_point(c, h) - v3(a)).normalize_or_zero();
+    // Two neighbours q₁, q₂ whose feet are within 3h with spokes more than
+    // 120° apart have |d₁u₁ − d₂u₂| ≤ |q₁ − q₂| + 3h ≤ (2√3 + 3)h, so
+    // d₁² + d₂² + d₁d₂ ≤ 41.8h², both DF ≤ 6.5h and DF(c) ≤ 8.2h: deeper,
+    // the spokes change nothing and are not computed (left zero).
+    let spokes = df as f64 <= 9.0 * h;
+    let spoke = |q: Coord, f: DVec3| if spokes { (lattice_point(q, h) - f).normalize_or_zero() } else { DVec3::ZERO };
+    let own = spoke(c, v3(a));
     let a = v3(a);
     // Each foot with its spoke (unit, foot to voxel; zero on the boundary).
     let mut feet = [(DVec3::ZERO, DVec3::ZERO); 27];
@@ -1613,7 +1622,7 @@ fn sheet_at(get: &Feet, h: f64, lambda: f64, layers: bool, c: Coord) -> bool {
                 let q = add(c, [dx, dy, dz]);
                 if let Some((_, f)) = get(q) {
                     let f = v3(f);
-                    feet[n] = (f, (lattice_point(q, h) - f).normalize_or_zero());
+                    feet[n] = (f, spoke(q, f));
                     n += 1;
                 }
             }
@@ -1621,14 +1630,16 @@ fn sheet_at(get: &Feet, h: f64, lambda: f64, layers: bool, c: Coord) -> bool {
     }
     let feet = &feet[..n];
     // Farthest-point clustering (Gonzalez) from the voxel's own foot. Feet
-    // whose spokes point more than 120° apart are never one cluster: they
-    // lie on the two sides of a plate thinner than the clusters' radius.
+    // whose spokes point more than 120° apart are never one cluster (they
+    // lie on the two sides of a plate thinner than the clusters' radius):
+    // within the radius they count as just beyond it.
     let tol = 3.0 * h;
     let apart = |f: &(DVec3, DVec3), s: &(DVec3, DVec3)| {
-        if f.1.dot(s.1) < -0.5 {
-            f64::INFINITY
+        let d = (f.0 - s.0).length();
+        if d <= tol && f.1.dot(s.1) < -0.5 {
+            tol.next_up()
         } else {
-            (f.0 - s.0).length()
+            d
         }
     };
     let mut seeds = [(a, own); MAX_SHEET_CLUSTERS];
