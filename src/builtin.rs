@@ -764,7 +764,8 @@ impl Solid for Intersection {
     }
 
     fn closest_among(&self, pieces: &[u32], p: DVec3) -> (f64, DVec3) {
-        // `sdf` and `active` over the candidates, in the same order.
+        // `sdf` and `active` over the candidates, in the same order: the
+        // largest value is the active piece's own SDF.
         let (mut best, mut active) = (f64::NEG_INFINITY, pieces[0] as usize);
         for &i in pieces {
             let s = self.pieces[i as usize].sdf(p);
@@ -772,8 +773,7 @@ impl Solid for Intersection {
                 (best, active) = (s, i as usize);
             }
         }
-        let _ = best;
-        (self.pieces[active].sdf(p).abs(), self.pieces[active].eval(p).1)
+        (best.abs(), self.pieces[active].eval(p).1)
     }
 }
 
