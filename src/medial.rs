@@ -1473,33 +1473,41 @@ pub fn thin(
             set = crate::thinning::trim_nested_ends(&set, &|c| df(c) / h, ma.noise()).0;
         }
     }
-    // Sized once: collecting by doubling could leave twice the capacity,
-    // and these points live through every zone. Ascending by voxel, as
-    // `extract` gives them.
-    let mut points: Vec<MaPoint> = Vec::with_capacity(set.len() as usize);
-    points.extend(known.iter().filter(|m| set.contains(m.coord)));
+    // The survivors, compacted in place (a second list beside `known` was
+    // the thinning stage's peak at 2048³) and trimmed to size: these points
+    // live through every zone. Ascending by voxel, as `extract` gives them.
+    let mut points = known;
+    points.retain(|m| set.contains(m.coord));
+    points.shrink_to_fit();
     Ok(points)
 }
 
-/// The union of two lists ascending by voxel with no voxel in both, ascending.
-fn merge_sorted(a: Vec<MaPoint>, b: Vec<MaPoint>) -> Vec<MaPoint> {
+/// The union of two lists ascending by voxel with no voxel in both,
+/// ascending, merged in `a`'s allocation from the back: `a` grows by
+/// `b.len()` and no second copy of it is made (a copy of the soccer ball's
+/// marked points at 2048³ is 300 MiB).
+fn merge_sorted(mut a: Vec<MaPoint>, b: Vec<MaPoint>) -> Vec<MaPoint> {
     if b.is_empty() {
         return a;
     }
-    let mut out = Vec::with_capacity(a.len() + b.len());
-    let (mut i, mut j) = (0, 0);
-    while i < a.len() && j < b.len() {
-        if a[i].coord < b[j].coord {
-            out.push(a[i]);
-            i += 1;
+    let (n, m) = (a.len(), b.len());
+    a.reserve_exact(m);
+    a.resize(n + m, MaPoint { coord: [0; 3], df: 0.0 });
+    // Fill slot `k` from the larger of the two tails; `i` and `j` count
+    // what is left of `a` and `b`. Slots above `i + j` are free, so the
+    // writes never overtake the unread part of `a`.
+    let (mut i, mut j) = (n, m);
+    while j > 0 {
+        let k = i + j - 1;
+        if i > 0 && a[i - 1].coord > b[j - 1].coord {
+            a[k] = a[i - 1];
+            i -= 1;
         } else {
-            out.push(b[j]);
-            j += 1;
+            a[k] = b[j - 1];
+            j -= 1;
         }
     }
-    out.extend_from_slice(&a[i..]);
-    out.extend_from_slice(&b[j..]);
-    out
+    a
 }
 
 /// Exact DF at voxel `c` of Ω, as the medial stage computes it (for
@@ -1613,20 +1621,35 @@ fn sheet_at(get: &Feet, h: f64, lambda: f64, layers: bool, c: Coord) -> bool {
     let spoke = |q: Coord, f: DVec3| if spokes { (lattice_point(q, h) - f).normalize_or_zero() } else { DVec3::ZERO };
     let own = spoke(c, v3(a));
     let a = v3(a);
-    // Each foot with its spoke (unit, foot to voxel; zero on the boundary).
+    // The answer needs a cluster seed, which is a neighbour's foot, farther
+    // than `reach` from the voxel's own: without such a foot it is no
+    // (most of Ω, where the feet lie on one patch), and the spokes and the
+    // clustering are skipped.
+    let reach = lambda.max(1.0) * h;
+    let mut voxels = [[0i32; 3]; 27];
     let mut feet = [(DVec3::ZERO, DVec3::ZERO); 27];
     let mut n = 0;
+    let mut beyond = false;
     for dx in -1..=1 {
         for dy in -1..=1 {
             for dz in -1..=1 {
                 let q = add(c, [dx, dy, dz]);
                 if let Some((_, f)) = get(q) {
                     let f = v3(f);
-                    feet[n] = (f, spoke(q, f));
+                    beyond |= (f - a).length() > reach;
+                    voxels[n] = q;
+                    feet[n].0 = f;
                     n += 1;
                 }
             }
         }
+    }
+    if !beyond {
+        return false;
+    }
+    // Each foot with its spoke (unit, foot to voxel; zero on the boundary).
+    for (f, &q) in feet[..n].iter_mut().zip(&voxels) {
+        f.1 = spoke(q, f.0);
     }
     let feet = &feet[..n];
     // Farthest-point clustering (Gonzalez) from the voxel's own foot. Feet
@@ -1658,7 +1681,7 @@ fn sheet_at(get: &Feet, h: f64, lambda: f64, layers: bool, c: Coord) -> bool {
         seeds[k] = far;
         k += 1;
     }
-    k >= 2 && seeds[1..k].iter().any(|s| (s.0 - a).length() > lambda.max(1.0) * h)
+    k >= 2 && seeds[1..k].iter().any(|s| (s.0 - a).length() > reach)
 }
 
 /// The MA points as a voxel set.
@@ -1715,6 +1738,26 @@ pub fn write_ply(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn merge_in_place_equals_sorting_the_union() {
+        let mut rng = crate::test_util::Rng::new(17);
+        for (n, m) in [(0, 0), (5, 0), (0, 5), (1, 1), (40, 3), (3, 40), (200, 200)] {
+            // Distinct voxels, split at random between the two lists.
+            let mut all: Vec<MaPoint> = Vec::new();
+            while all.len() < n + m {
+                let c = [0, 1, 2].map(|_| (rng.next() % 16) as i32);
+                if !all.iter().any(|p| p.coord == c) {
+                    all.push(MaPoint { coord: c, df: all.len() as f32 });
+                }
+            }
+            let (mut a, mut b) = (all[..n].to_vec(), all[n..].to_vec());
+            a.sort_by_key(|p| p.coord);
+            b.sort_by_key(|p| p.coord);
+            all.sort_by_key(|p| p.coord);
+            assert_eq!(merge_sorted(a, b), all, "{n} + {m}");
+        }
+    }
 
     /// A convex wedge along z (outward normals `n1`, `n2`, `phi` apart,
     /// interior towards −x): its closest boundary point is the foot on the
