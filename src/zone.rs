@@ -627,13 +627,31 @@ impl BallSet for BallList<'_> {
     fn argmax_reach(&self, p: DVec3) -> Option<(f64, DVec3, f64)> {
         let mut best: Option<(f64, DVec3, f64)> = None;
         for &(m, r) in self.0 {
-            let v = r - (p - m).length();
+            let d2 = (p - m).length_squared();
+            if best.is_some_and(|b| !may_exceed(r, d2, b.0)) {
+                continue;
+            }
+            let v = r - d2.sqrt();
             if best.is_none_or(|b| v > b.0) {
                 best = Some((v, m, r));
             }
         }
         best
     }
+}
+
+/// False only when `r − √d2`, as f64 computes it, is at most `b`: the ball
+/// (radius `r`, squared distance `d2`) cannot beat `b`, and its square root
+/// need not be taken. `r ≤ b` settles it (the length is never negative);
+/// otherwise `t = r − b > 0` (a difference of distinct floats keeps its
+/// sign, and is within 2⁻⁵³ of the exact r − b), and a rounded √d2 of at
+/// least t(1 + 2⁻⁵²) makes the rounded `r − √d2` at most `b`, which
+/// `d2 > t²(1 + 10⁻¹²)` guarantees with a wide margin for every rounding on
+/// the way (not used for `t` so small that `t²` underflows).
+#[inline]
+fn may_exceed(r: f64, d2: f64, b: f64) -> bool {
+    let t = r - b;
+    t > 0.0 && (t < 1e-100 || d2 <= t * t * (1.0 + 1e-12))
 }
 
 /// −F as a [`Field`] over one γ's kernels; every tile gets a
@@ -765,6 +783,28 @@ mod tests {
         let at_max = dfker(4.0, 4.0, g, DfkerMode::Mixed { k: 2.0 });
         assert!((at_max - g * (g * g + 0.49) * 4.0).abs() < 1e-12);
         assert_eq!(dfker(1.7, 4.0, 1.0, DfkerMode::Mixed { k: 2.0 }), 1.7);
+    }
+
+    #[test]
+    fn a_skipped_ball_never_beats_the_best() {
+        // Around the boundary d2 = (r − b)², where the skip is decided, and
+        // at random: whenever `may_exceed` says no, the rounded r − √d2 is
+        // at most b.
+        let mut s = Rng::new(11);
+        for i in 0..200_000 {
+            let r = s.range(0.0, 2.0) * 10f64.powi((i % 7) as i32 - 3);
+            let b = if i % 3 == 0 { r - s.unit() * 1e-9 } else { s.range(-1.0, 1.0) * r };
+            let t = r - b;
+            let d2 = match i % 4 {
+                0 => t * t,
+                1 => f64::from_bits((t * t).to_bits().wrapping_add(s.next() % 9).wrapping_sub(4)),
+                2 => t * t * (1.0 + s.range(-1e-11, 1e-11)),
+                _ => s.range(0.0, 4.0) * t * t,
+            };
+            if !may_exceed(r, d2, b) {
+                assert!(r - d2.sqrt() <= b, "r {r:e}, b {b:e}, d2 {d2:e}");
+            }
+        }
     }
 
     #[test]
