@@ -1473,9 +1473,10 @@ pub fn thin(
             set = crate::thinning::trim_nested_ends(&set, &|c| df(c) / h, ma.noise()).0;
         }
     }
-    // The survivors, compacted in place (a second list beside `known` was
-    // the thinning stage's peak at 2048³) and trimmed to size: these points
-    // live through every zone. Ascending by voxel, as `extract` gives them.
+    // The survivors, compacted in place (a second list beside `known` held
+    // the MA twice: 250 MiB more for the soccer ball at 2048³) and trimmed
+    // to size: these points live through every zone. Ascending by voxel, as
+    // `extract` gives them.
     let mut points = known;
     points.retain(|m| set.contains(m.coord));
     points.shrink_to_fit();
@@ -1485,7 +1486,7 @@ pub fn thin(
 /// The union of two lists ascending by voxel with no voxel in both,
 /// ascending, merged in `a`'s allocation from the back: `a` grows by
 /// `b.len()` and no second copy of it is made (a copy of the soccer ball's
-/// marked points at 2048³ is 300 MiB).
+/// 16·10⁶ marked points at 2048³ is 250 MiB).
 fn merge_sorted(mut a: Vec<MaPoint>, b: Vec<MaPoint>) -> Vec<MaPoint> {
     if b.is_empty() {
         return a;
