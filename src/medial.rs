@@ -1620,7 +1620,6 @@ fn sheet_at(get: &Feet, h: f64, lambda: f64, layers: bool, c: Coord) -> bool {
     // the spokes change nothing and are not computed (left zero).
     let spokes = df as f64 <= 9.0 * h;
     let spoke = |q: Coord, f: DVec3| if spokes { (lattice_point(q, h) - f).normalize_or_zero() } else { DVec3::ZERO };
-    let own = spoke(c, v3(a));
     let a = v3(a);
     // The answer needs a cluster seed, which is a neighbour's foot, farther
     // than `reach` from the voxel's own: without such a foot it is no
@@ -1649,6 +1648,7 @@ fn sheet_at(get: &Feet, h: f64, lambda: f64, layers: bool, c: Coord) -> bool {
         return false;
     }
     // Each foot with its spoke (unit, foot to voxel; zero on the boundary).
+    let own = spoke(c, a);
     for (f, &q) in feet[..n].iter_mut().zip(&voxels) {
         f.1 = spoke(q, f.0);
     }
