@@ -800,6 +800,9 @@ struct ScratchReport {
     largest_zone: u64,
     /// The `ma` grid (kept to the end, written into every file).
     ma: u64,
+    /// The MA's points (kept to the end, for the `ma` grid, the kernel
+    /// index, `--ma-points` and the report).
+    ma_points: u64,
     /// The MA's kernel index (kept to the end; each γ's kernels, 8 bytes a
     /// node and 8 a point more, 16 with `--kernel-grid`, go with the zone).
     kernel_index: u64,
@@ -877,7 +880,8 @@ fn prepare_cached(
     let t = Instant::now();
     let rejected = match cache.load() {
         medzone::cache::Lookup::Hit(cached) => {
-            let mut prep = pipeline::Prepared::from_cached(*cached, spec, c.half_width, t.elapsed().as_secs_f64(), Some(scratch));
+            let mut prep = pipeline::Prepared::from_cached(*cached, spec, c.half_width, t.elapsed().as_secs_f64(), Some(scratch))
+                .with_context(spill_context)?;
             let spill = Arc::new(Spill::create_in(scratch).with_context(spill_context)?);
             prep.level_set.spill(&spill).with_context(spill_context)?;
             medzone::memory::release_free();
@@ -930,7 +934,14 @@ fn prepare_cached(
         ui.warn(format!("{rejected_tiles} checkpointed tiles were damaged and were computed again"));
     }
     cache
-        .save(prep.level_set.as_ref(), prep.sdf_stats, prep.domain_betti, prep.marked_voxels, &prep.ma, &prep.timings)
+        .save(
+            prep.level_set.as_ref(),
+            prep.sdf_stats,
+            prep.domain_betti,
+            prep.marked_voxels,
+            &prep.ma.view().with_context(spill_context)?,
+            &prep.timings,
+        )
         .with_context(|| format!("writing the cache entry {entry}"))?;
     if let Some(k) = checkpoint {
         k.finish();
@@ -1102,16 +1113,17 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         zones.push(ZoneReport { output: path.display().to_string(), summary });
     }
     if let Some(ply) = &a.ma_points {
+        let ma = prep.ma.view().with_context(|| format!("reading the medial axis from its scratch file in {}", out_dir.display()))?;
         let extra: Vec<(String, Vec<f64>)> = gammas
             .iter()
             .enumerate()
-            .map(|(i, &g)| (format!("dfker_{}", i + 1), medzone::zone::kernel_widths(&prep.ma, prep.spec.voxel_size, g, cfg.dfker, cfg.regularize)))
+            .map(|(i, &g)| (format!("dfker_{}", i + 1), medzone::zone::kernel_widths(&ma, prep.spec.voxel_size, g, cfg.dfker, cfg.regularize)))
             .collect();
         let mut comments = vec![format!("medzone {} medial axis of {}", env!("CARGO_PKG_VERSION"), source.label())];
         comments.push(format!("voxel_size {}", spec.voxel_size));
         comments.extend(gammas.iter().enumerate().map(|(i, g)| format!("dfker_{} gamma {g}", i + 1)));
         note_temporary(ply.with_extension("ply.tmp"));
-        medzone::medial::write_ply(ply, &prep.ma, prep.spec.voxel_size, &extra, &comments).with_context(|| format!("writing {}", ply.display()))?;
+        medzone::medial::write_ply(ply, &ma, prep.spec.voxel_size, &extra, &comments).with_context(|| format!("writing {}", ply.display()))?;
         ui.say(format!("wrote {}: {} medial-axis points", ply.display(), prep.ma.len()));
     }
     stage_seconds.insert("zones".into(), zone_secs);
@@ -1145,6 +1157,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
                 },
                 largest_zone: zone_scratch,
                 ma: ma_spill.len(),
+                ma_points: prep.ma.scratch_bytes(),
                 kernel_index: prep.kernel_index.get().map_or(0, |i| i.scratch_bytes()),
             },
             df_active_voxels: prep.sdf_stats.active_voxels,
@@ -1163,7 +1176,8 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
             }),
             ma_accuracy: match (&source, cfg.ma) {
                 (Source::Builtin { name, .. }, MaMethod::Feature { lambda, .. }) => {
-                    medzone::reference::accuracy(name, &prep.ma_positions(), spec.voxel_size, lambda)
+                    let positions = prep.ma_positions().with_context(|| format!("reading the medial axis from its scratch file in {}", out_dir.display()))?;
+                    medzone::reference::accuracy(name, &positions, spec.voxel_size, lambda)
                 }
                 _ => None,
             },

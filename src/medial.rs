@@ -405,6 +405,93 @@ impl MaPoint {
     }
 }
 
+/// The medial axis's points, ascending by voxel: in memory, or in a
+/// scratch file that each pass over them maps on its own
+/// ([`MaPoints::view`]), so that between passes (the zones' kernel search
+/// and topology passes) they take no memory: 16 bytes a point, 250 MiB for
+/// the soccer ball at 2048³.
+pub enum MaPoints {
+    /// In memory.
+    Memory(Vec<MaPoint>),
+    /// In a scratch file ([`crate::store::Scratch`]), `len` points.
+    Scratch {
+        /// The file's bytes.
+        bytes: crate::store::Scratch,
+        /// Number of points.
+        len: usize,
+    },
+}
+
+impl MaPoints {
+    /// `points`, written to a scratch file in `dir` (and freed) when given,
+    /// else kept in memory. Fails when writing the file does.
+    pub fn new(points: Vec<MaPoint>, dir: Option<&std::path::Path>) -> Result<Self, StoreError> {
+        let Some(dir) = dir.filter(|_| !points.is_empty()) else {
+            return Ok(MaPoints::Memory(points));
+        };
+        let len = points.len();
+        let bytes = crate::store::Scratch::write(Some(dir), "ma-points", std::mem::size_of_val(&points[..]), |w| {
+            w.write_all(bytemuck::cast_slice(&points))
+        })?;
+        Ok(MaPoints::Scratch { bytes, len })
+    }
+
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        match self {
+            MaPoints::Memory(v) => v.len(),
+            MaPoints::Scratch { len, .. } => *len,
+        }
+    }
+
+    /// True without points.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Bytes of the scratch file (0 in memory).
+    pub fn scratch_bytes(&self) -> u64 {
+        match self {
+            MaPoints::Memory(_) => 0,
+            MaPoints::Scratch { bytes, .. } => bytes.scratch_bytes(),
+        }
+    }
+
+    /// The points for one pass: borrowed, or mapped; what the pass touched
+    /// leaves the resident set with the view. Fails only when mapping the
+    /// file does.
+    pub fn view(&self) -> Result<MaView<'_>, StoreError> {
+        Ok(match self {
+            MaPoints::Memory(v) => MaView::Memory(v),
+            MaPoints::Scratch { bytes, len } => MaView::Mapped(bytes.view()?, *len),
+        })
+    }
+}
+
+impl From<Vec<MaPoint>> for MaPoints {
+    fn from(points: Vec<MaPoint>) -> Self {
+        MaPoints::Memory(points)
+    }
+}
+
+/// The points of a [`MaPoints`] for one pass (derefs to the slice).
+pub enum MaView<'a> {
+    /// Borrowed from memory.
+    Memory(&'a [MaPoint]),
+    /// A mapping of the scratch file and the number of points in it.
+    Mapped(crate::store::ScratchView<'a>, usize),
+}
+
+impl std::ops::Deref for MaView<'_> {
+    type Target = [MaPoint];
+    fn deref(&self) -> &[MaPoint] {
+        match self {
+            MaView::Memory(v) => v,
+            MaView::Mapped(bytes, len) => bytemuck::cast_slice(&bytes[..len * std::mem::size_of::<MaPoint>()]),
+        }
+    }
+}
+
 const FACE: [Coord; 6] = [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]];
 
 fn add(a: Coord, b: Coord) -> Coord {

@@ -11,7 +11,7 @@ use serde::Serialize;
 
 use crate::distance::{GridSpec, SdfStats};
 use crate::input::Source;
-use crate::medial::{self, DepthField, MaMethod, MaPoint, Thinning};
+use crate::medial::{self, DepthField, MaMethod, MaPoints, Thinning};
 use crate::progress::Progress;
 use crate::store::{HollowLower, Spill, SpilledTree, StoreError, TreeData};
 use crate::topology::{self, Betti};
@@ -75,8 +75,9 @@ pub struct Prepared {
     pub depth: Option<DepthField>,
     /// Voxels the MA rule marked, before thinning.
     pub marked_voxels: usize,
-    /// The medial axis.
-    pub ma: Vec<MaPoint>,
+    /// The medial axis, in a scratch file in [`Self::scratch`] when the run
+    /// has a folder for them (each pass over it maps it on its own).
+    pub ma: MaPoints,
     /// The medial axis as a voxel set.
     pub ma_set: VoxelSet,
     /// The MA's kernel index, in a scratch file when the run has a folder
@@ -105,8 +106,9 @@ pub struct Prepared {
 
 impl Prepared {
     /// World positions of the MA voxels, in the order of [`Self::ma`].
-    pub fn ma_positions(&self) -> Vec<glam::DVec3> {
-        self.ma.iter().map(|m| m.pos(self.spec.voxel_size)).collect()
+    /// Fails only when mapping its scratch file does.
+    pub fn ma_positions(&self) -> Result<Vec<glam::DVec3>, StoreError> {
+        Ok(self.ma.view()?.iter().map(|m| m.pos(self.spec.voxel_size)).collect())
     }
 
     /// Drops the per-voxel DF once the MA is final (the zones do not read
@@ -119,17 +121,20 @@ impl Prepared {
     /// The shared stages' results read from the cache (`load_seconds`: the
     /// time reading them took). Ω and the MA voxel set are rebuilt from the
     /// level set and the MA points.
-    /// The kernel index will go to `scratch` when given.
+    /// The MA points and the kernel index go to `scratch` when given;
+    /// fails only when writing there does.
     pub fn from_cached(
         c: crate::cache::Cached,
         spec: GridSpec,
         half_width: f64,
         load_seconds: f64,
         scratch: Option<&Path>,
-    ) -> Self {
+    ) -> Result<Self, StoreError> {
         let domain = VoxelSet::inside_of(&c.level_set);
         let ma_set = medial::voxel_set(&c.ma);
-        Prepared {
+        let ma = MaPoints::new(c.ma, scratch)?;
+        crate::memory::release_free();
+        Ok(Prepared {
             spec,
             half_width,
             level_set: TreeData::Memory(c.level_set),
@@ -138,7 +143,7 @@ impl Prepared {
             domain_betti: c.domain_betti,
             depth: None,
             marked_voxels: c.marked_voxels,
-            ma: c.ma,
+            ma,
             ma_set,
             kernel_index: OnceLock::new(),
             scratch: scratch.map(Path::to_path_buf),
@@ -148,7 +153,7 @@ impl Prepared {
             resumed_tiles: 0,
             refinement: medial::Refinement::default(),
             depth_scratch_bytes: 0,
-        }
+        })
     }
 
     /// The MA's kernel index, built on first use (in [`Self::scratch`] when
@@ -157,7 +162,7 @@ impl Prepared {
         if let Some(index) = self.kernel_index.get() {
             return Ok(index);
         }
-        let built = KernelIndex::build(&self.ma, self.spec.voxel_size, self.scratch.as_deref())?;
+        let built = KernelIndex::build(&self.ma.view()?, self.spec.voxel_size, self.scratch.as_deref())?;
         Ok(self.kernel_index.get_or_init(|| built))
     }
 }
@@ -261,6 +266,10 @@ pub fn prepare_resumable(
     let ma_points = ma_points?;
     let depth_scratch_bytes = df_spill.as_ref().map_or(0, |s| s.len());
     let ma_set = medial::voxel_set(&ma_points);
+    // The points go to a scratch file (when there is a folder for them)
+    // for the zones, which read them only in a few passes.
+    let ma = MaPoints::new(ma_points, scratch)?;
+    crate::memory::release_free();
     lap("thinning", "zones", &mut t);
     Ok(Prepared {
         spec,
@@ -271,7 +280,7 @@ pub fn prepare_resumable(
         domain_betti,
         depth: Some(marks.depth),
         marked_voxels,
-        ma: ma_points,
+        ma,
         ma_set,
         kernel_index: OnceLock::new(),
         scratch: scratch.map(Path::to_path_buf),
@@ -338,15 +347,16 @@ pub const RADIUS_MARGIN_VOXELS: f64 = 1e-5;
 /// the order of [`Prepared::ma`], from [`zone::kernel_widths`] (the
 /// reference the kernel index is tested against); the widths only when the
 /// `mz_kernel` grid is asked for (`cfg.kernel_grid`), else an empty list.
-pub fn kernel_radii(prep: &Prepared, gamma: f64, cfg: &ZoneConfig) -> (Vec<f64>, Vec<f64>) {
+/// Fails only when mapping the points' scratch file does.
+pub fn kernel_radii(prep: &Prepared, gamma: f64, cfg: &ZoneConfig) -> Result<(Vec<f64>, Vec<f64>), StoreError> {
     let rule = cfg.rule(gamma, prep.spec.voxel_size);
-    let mut widths = zone::kernel_widths(&prep.ma, prep.spec.voxel_size, gamma, cfg.dfker, cfg.regularize);
+    let mut widths = zone::kernel_widths(&prep.ma.view()?, prep.spec.voxel_size, gamma, cfg.dfker, cfg.regularize);
     let sigma = if cfg.kernel_grid { widths.iter().map(|w| rule.sigma(*w)).collect() } else { Vec::new() };
     // The radii replace the widths in place: one array of 8 bytes a point.
     for w in &mut widths {
         *w = rule.radius(*w);
     }
-    (widths, sigma)
+    Ok((widths, sigma))
 }
 
 /// The MA's kernels for one γ over [`Prepared::kernel_index`], in a scratch
@@ -431,8 +441,9 @@ pub fn zone_spilled(
 }
 
 /// `ma` grid: active voxels on the MA, value DF there (background 0).
-pub fn ma_tree(prep: &Prepared) -> Tree {
-    leaves_from(prep.ma.iter().map(|m| (m.coord, m.df)))
+/// Fails only when mapping the points' scratch file does.
+pub fn ma_tree(prep: &Prepared) -> Result<Tree, StoreError> {
+    Ok(leaves_from(prep.ma.view()?.iter().map(|m| (m.coord, m.df))))
 }
 
 /// [`ma_tree`], its leaves written to `spill` one 128-voxel slab of x at a
@@ -441,9 +452,10 @@ pub fn ma_tree(prep: &Prepared) -> Tree {
 /// The same tree as [`ma_tree`] spilled whole (tested).
 pub fn ma_tree_spilled(prep: &Prepared, spill: &Arc<Spill>) -> Result<SpilledTree, StoreError> {
     use crate::tree::{align, LOWER_SPAN};
-    debug_assert!(prep.ma.windows(2).all(|w| w[0].coord < w[1].coord), "MA ascending by voxel");
+    let ma = prep.ma.view()?;
+    debug_assert!(ma.windows(2).all(|w| w[0].coord < w[1].coord), "MA ascending by voxel");
     let mut hollow = Vec::new();
-    for slab in prep.ma.chunk_by(|a, b| align(a.coord, LOWER_SPAN)[0] == align(b.coord, LOWER_SPAN)[0]) {
+    for slab in ma.chunk_by(|a, b| align(a.coord, LOWER_SPAN)[0] == align(b.coord, LOWER_SPAN)[0]) {
         let part = leaves_from(slab.iter().map(|m| (m.coord, m.df)));
         for low in part.uppers.into_iter().flat_map(|u| u.children) {
             hollow.push(HollowLower::new(low, spill)?);

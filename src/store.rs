@@ -47,7 +47,9 @@ use xxhash_rust::xxh3::xxh3_64;
 
 use crate::tree::Coord;
 
+pub mod scratch;
 pub mod spill;
+pub use scratch::{Scratch, ScratchView};
 pub use spill::{scratch_file, HollowLower, Spill, SpillRef, SpilledTree, TreeData, TreeRef};
 
 /// Record and index format version this build writes and reads.

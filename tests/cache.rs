@@ -242,7 +242,7 @@ fn failing_writes_are_clear_errors_and_leave_nothing() {
     let out = d.join("big.vdb");
     ok(run(&run_args(&out, "0.5", &["--report", report.to_str().unwrap()])));
     let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
-    let sizes = ["depth", "level_set", "largest_zone", "ma", "kernel_index"].map(|k| r["scratch_bytes"][k].as_u64().unwrap());
+    let sizes = ["depth", "level_set", "largest_zone", "ma", "ma_points", "kernel_index"].map(|k| r["scratch_bytes"][k].as_u64().unwrap());
     let (scratch, smallest) = (*sizes.iter().max().unwrap(), *sizes.iter().min().unwrap());
     let output = std::fs::metadata(&out).unwrap().len();
     assert!(smallest > 0 && scratch + 4096 < output, "scratch {sizes:?} B, output {output} B");
@@ -343,7 +343,7 @@ fn medial_tiles_resume_from_a_checkpoint() {
     let tiles = a.sdf_stats.tiles;
     assert!(tiles >= 8 && second.resumed_distance_tiles() == tiles, "{} of {tiles} distance tiles resumed", second.resumed_distance_tiles());
     assert_eq!(second.rejected(), 0);
-    assert_eq!((&b.ma, b.marked_voxels), (&a.ma, a.marked_voxels));
+    assert_eq!((&b.ma.view().unwrap()[..], b.marked_voxels), (&a.ma.view().unwrap()[..], a.marked_voxels));
     assert_eq!((&b.domain, b.sdf_stats), (&a.domain, a.sdf_stats));
     let leaves = |p: &pipeline::Prepared| {
         let t = match &p.level_set {
@@ -371,7 +371,7 @@ fn medial_tiles_resume_from_a_checkpoint() {
     let c = prep(&third);
     assert!(third.rejected() >= 1);
     assert!(c.resumed_tiles + third.resumed_distance_tiles() < resumed_b);
-    assert_eq!(&c.ma, &a.ma);
+    assert_eq!(&c.ma.view().unwrap()[..], &a.ma.view().unwrap()[..]);
     assert_eq!(leaves(&c), leaves(&a));
     third.finish();
     assert!(!wip.exists());

@@ -56,14 +56,14 @@ fn measure(name: &str, resolution: u32) -> Vec<Row> {
     let spec = GridSpec::with_resolution(source.bounds(), resolution, 4);
     let h = spec.voxel_size;
     let mut prep = pipeline::prepare(&source, spec, 3.0, config(Thinning::Off).ma, Thinning::Off, &NoProgress);
-    let marked = prep.ma.clone();
+    let marked = prep.ma.view().unwrap().to_vec();
     let mut rows: Vec<Row> = Vec::new();
     for thinning in MODES {
         let ma = medial::thin(prep.depth.as_ref().unwrap(), &prep.domain, marked.clone(), thinning, config(thinning).ma, &prep.spec, &source, None).expect("in-memory thinning does no I/O");
-        let same = ma == prep.ma;
-        prep.ma = ma;
-        prep.ma_set = medial::voxel_set(&prep.ma);
-        let acc = reference::accuracy(name, &prep.ma_positions(), h, LAMBDA).unwrap();
+        let same = ma[..] == prep.ma.view().unwrap()[..];
+        prep.ma_set = medial::voxel_set(&ma);
+        prep.ma = ma.into();
+        let acc = reference::accuracy(name, &prep.ma_positions().unwrap(), h, LAMBDA).unwrap();
         // The zone depends on the MA only: reuse it when thinning changed nothing.
         let volume_ratio = match rows.last() {
             Some(last) if same => last.volume_ratio,
@@ -194,7 +194,7 @@ fn prepared(name: &str, resolution: u32, thinning: Thinning) -> pipeline::Prepar
 #[test]
 fn torus_ma_stays_thin_at_512() {
     let prep = prepared("torus", 512, Thinning::Full);
-    let acc = reference::accuracy("torus", &prep.ma_positions(), prep.spec.voxel_size, LAMBDA).unwrap();
+    let acc = reference::accuracy("torus", &prep.ma_positions().unwrap(), prep.spec.voxel_size, LAMBDA).unwrap();
     eprintln!("torus at 512³: {} marked, {acc:?}", prep.marked_voxels);
     check("torus", &acc, 512, true);
     assert!(prep.marked_voxels < 100_000, "{} marked", prep.marked_voxels);

@@ -51,7 +51,8 @@ fn medial_axis(dir: &std::path::Path, name: &str, noise: Option<f64>, ma: MaMeth
     let spec = GridSpec::with_voxel_size(b, h, 4);
     let prep = pipeline::prepare(&source, spec, 3.0, ma, Thinning::Full, &NoProgress);
     assert_eq!(prep.domain_betti, builtin_betti(name), "{name} (noise {noise:?}): the voxel domain has the wrong topology");
-    (prep.ma, h)
+    let ma = prep.ma.view().unwrap().to_vec();
+    (ma, h)
 }
 
 fn builtin_betti(name: &str) -> medzone::topology::Betti {

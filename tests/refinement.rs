@@ -74,7 +74,7 @@ fn check(label: &str, source: &Source, resolution: u32) -> f64 {
     );
     assert!(!refined.ma.is_empty(), "{label}: an MA");
     assert!(
-        refined.ma == dense.ma,
+        refined.ma.view().unwrap()[..] == dense.ma.view().unwrap()[..],
         "{label}: the thinned MA differs from the dense run's"
     );
     let fraction = r.searches as f64 / r.voxels as f64;
@@ -159,13 +159,14 @@ fn refined_medial_axis_keeps_a_one_voxel_fin() {
             omega.len()
         );
         let mid = omega.iter().filter(|c| c[0] == 0).count();
-        let on_ma = prep.ma.iter().filter(|m| in_plate(m.coord)).count();
+        let ma = prep.ma.view().unwrap();
+        let on_ma = ma.iter().filter(|m| in_plate(m.coord)).count();
         eprintln!(
             "{voxels}-voxel plate: {} voxels of Ω, {mid} at x = 0, {on_ma} on the MA",
             omega.len()
         );
         assert!(mid * planes as usize == omega.len());
-        let mid_on_ma = prep.ma.iter().filter(|m| in_plate(m.coord) && m.coord[0] == 0).count();
+        let mid_on_ma = ma.iter().filter(|m| in_plate(m.coord) && m.coord[0] == 0).count();
         assert!(mid_on_ma * 100 >= mid * 85, "{mid_on_ma} of the {voxels}-voxel plate's {mid} mid-plane voxels on the MA");
     }
 }

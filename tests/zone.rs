@@ -110,14 +110,15 @@ fn check_exact(name: &str, prep: &Prepared, gamma: f64) {
     let balls = pipeline::kernels(prep, gamma, &cfg).unwrap();
     let (tree, _) = zone::zone_level_set(&balls, &prep.spec, 3.0, &NoProgress).unwrap();
     let indexed = VoxelSet::inside_of(&tree);
-    let (radii, _) = pipeline::kernel_radii(prep, gamma, &cfg);
+    let (radii, _) = pipeline::kernel_radii(prep, gamma, &cfg).unwrap();
+    let ma = prep.ma.view().unwrap();
     let (lo, hi) = (prep.spec.min, prep.spec.max);
     let mut brute = VoxelSet::new();
     for x in lo[0]..=hi[0] {
         for y in lo[1]..=hi[1] {
             for z in lo[2]..=hi[2] {
                 let p = prep.spec.world([x, y, z]);
-                if prep.ma.iter().zip(&radii).any(|(m, r)| (p - m.pos(prep.spec.voxel_size)).length() <= *r) {
+                if ma.iter().zip(&radii).any(|(m, r)| (p - m.pos(prep.spec.voxel_size)).length() <= *r) {
                     brute.insert([x, y, z]);
                 }
             }
@@ -176,7 +177,7 @@ fn spilled_zone_equals_the_zone_in_memory() {
     let cfg = ZoneConfig { kernel_grid: true, ..config() };
     let mem = pipeline::zone(&prep, 0.25, &cfg, &NoProgress);
     let dir = tempfile::tempdir().unwrap();
-    prep.kernel_index = medzone::zone::KernelIndex::build(&prep.ma, prep.spec.voxel_size, Some(dir.path())).unwrap().into();
+    prep.kernel_index = medzone::zone::KernelIndex::build(&prep.ma.view().unwrap(), prep.spec.voxel_size, Some(dir.path())).unwrap().into();
     prep.scratch = Some(dir.path().to_path_buf());
     assert!(prep.kernel_index().unwrap().scratch_bytes() > 16 * prep.ma.len() as u64);
     let spill = std::sync::Arc::new(medzone::store::Spill::create_in(dir.path()).unwrap());
@@ -212,10 +213,11 @@ fn ma_grid_spilled_by_slabs_equals_the_grid_in_memory() {
     // 128 voxels and several lower nodes.
     let source = open("builtin:soccer-ball");
     let prep = prepare(&source, 80, config().ma);
-    assert!(prep.ma.first().unwrap().coord[0] < 0 && prep.ma.last().unwrap().coord[0] >= 0);
+    let ma = prep.ma.view().unwrap();
+    assert!(ma.first().unwrap().coord[0] < 0 && ma.last().unwrap().coord[0] >= 0);
     let dir = tempfile::tempdir().unwrap();
     let spill = std::sync::Arc::new(medzone::store::Spill::create_in(dir.path()).unwrap());
-    let a = pipeline::ma_tree(&prep);
+    let a = pipeline::ma_tree(&prep).unwrap();
     let disk = pipeline::ma_tree_spilled(&prep, &spill).unwrap();
     assert!(disk.spilled_bytes() > 0 && disk.skeleton().leaf_count() == 0, "leaves not on disk");
     assert_eq!((disk.active_voxel_count(), disk.active_bbox(), disk.leaf_count()), (a.active_voxel_count(), a.active_bbox(), a.leaf_count()));
@@ -243,6 +245,8 @@ fn spilled_shared_stages_equal_the_ones_in_memory() {
         let b = pipeline::prepare_resumable(&source, spec, 3.0, config().ma, config().thinning, true, &NoProgress, None, Some(dir.path())).unwrap();
         assert!(b.depth_scratch_bytes > 0, "{name}: nothing went to the scratch file");
         assert!(!a.ma.is_empty() && a.ma.len() < a.marked_voxels, "{name}: thinning removed nothing");
-        assert_eq!((&b.ma, b.marked_voxels, b.domain_betti), (&a.ma, a.marked_voxels, a.domain_betti), "{name}");
+        assert!(b.ma.scratch_bytes() == 16 * b.ma.len() as u64 && a.ma.scratch_bytes() == 0, "{name}: the MA points not in a scratch file");
+        let (ma_a, ma_b) = (a.ma.view().unwrap(), b.ma.view().unwrap());
+        assert_eq!((&ma_b[..], b.marked_voxels, b.domain_betti), (&ma_a[..], a.marked_voxels, a.domain_betti), "{name}");
     }
 }

@@ -22,18 +22,16 @@
 //! σ (f64 each) when asked for.
 
 use std::fs::File;
-use std::io::{BufWriter, Write};
 use std::os::unix::fs::FileExt;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use glam::DVec3;
-use memmap2::Mmap;
 use rayon::prelude::*;
 
 use super::{best_first, build_nodes, dfker, in_tree_order, DfkerMode, Lattice, Node, SigmaRule};
 use crate::geom::f32_up;
 use crate::medial::MaPoint;
-use crate::store::{io_err, scratch_file, StoreError};
+use crate::store::{io_err, Scratch, ScratchView, StoreError};
 
 const MAGIC: [u8; 8] = *b"MZKINDEX";
 const VERSION: u32 = 1;
@@ -61,73 +59,6 @@ fn align(n: usize, to: usize) -> usize {
     n.div_ceil(to) * to
 }
 
-/// Bytes in memory (8-aligned, so every part casts), or a scratch file.
-enum Backing {
-    Memory(Vec<u64>),
-    File { file: File, path: PathBuf, len: usize },
-}
-
-impl Backing {
-    /// `bytes` in memory, or written to a new scratch file in `dir`.
-    fn write(dir: Option<&Path>, what: &str, len: usize, fill: impl FnOnce(&mut dyn Write) -> std::io::Result<()>) -> Result<Self, StoreError> {
-        match dir {
-            None => {
-                let mut words = vec![0u64; len.div_ceil(8)];
-                let mut bytes: &mut [u8] = &mut bytemuck::cast_slice_mut(&mut words)[..len];
-                fill(&mut bytes).expect("the buffer is sized to the layout");
-                Ok(Backing::Memory(words))
-            }
-            Some(dir) => {
-                let (path, file) = scratch_file(dir, what)?;
-                let mut w = BufWriter::with_capacity(1 << 20, &file);
-                fill(&mut w).and_then(|_| w.flush()).map_err(io_err(&path))?;
-                drop(w);
-                let written = file.metadata().map_err(io_err(&path))?.len();
-                if written != len as u64 {
-                    return Err(StoreError::Corrupt { what: format!("{written} bytes written, {len} expected"), path, offset: 0 });
-                }
-                Ok(Backing::File { file, path, len })
-            }
-        }
-    }
-
-    /// A file of `len` bytes to be filled by positioned writes, or zeroed memory.
-    fn sized(dir: Option<&Path>, what: &str, len: usize) -> Result<Self, StoreError> {
-        match dir {
-            None => Ok(Backing::Memory(vec![0u64; len.div_ceil(8)])),
-            Some(dir) => {
-                let (path, file) = scratch_file(dir, what)?;
-                file.set_len(len as u64).map_err(io_err(&path))?;
-                Ok(Backing::File { file, path, len })
-            }
-        }
-    }
-
-    fn view(&self) -> Result<Bytes<'_>, StoreError> {
-        match self {
-            Backing::Memory(words) => Ok(Bytes::Memory(bytemuck::cast_slice(words))),
-            Backing::File { file, path, len } => {
-                // SAFETY: the file is this process's own unlinked scratch file
-                // (no other process can open it); it is written in full before
-                // any view is taken and never written or truncated while a view
-                // lives (the views borrow `self`), so the bytes stay unchanged.
-                let map = unsafe { Mmap::map(file) }.map_err(io_err(path))?;
-                if map.len() != *len {
-                    return Err(StoreError::Corrupt { what: format!("{} bytes mapped, {len} expected", map.len()), path: path.clone(), offset: 0 });
-                }
-                Ok(Bytes::Mapped(map))
-            }
-        }
-    }
-
-    fn scratch_bytes(&self) -> u64 {
-        match self {
-            Backing::Memory(_) => 0,
-            Backing::File { len, .. } => *len as u64,
-        }
-    }
-}
-
 /// Where the passes of [`KernelIndex::kernels`] put their parts.
 enum Sink<'a> {
     Memory(std::sync::Mutex<&'a mut [u8]>),
@@ -146,25 +77,9 @@ impl Sink<'_> {
     }
 }
 
-/// The bytes of one view: borrowed memory or a mapping of its own.
-enum Bytes<'a> {
-    Memory(&'a [u8]),
-    Mapped(Mmap),
-}
-
-impl std::ops::Deref for Bytes<'_> {
-    type Target = [u8];
-    fn deref(&self) -> &[u8] {
-        match self {
-            Bytes::Memory(b) => b,
-            Bytes::Mapped(m) => m,
-        }
-    }
-}
-
 /// The MA's kernel index, γ-independent; see the module doc.
 pub struct KernelIndex {
-    backing: Backing,
+    backing: Scratch,
     nodes: usize,
     points: usize,
     voxel_size: f64,
@@ -197,7 +112,7 @@ impl KernelIndex {
         };
         let points_at = align(HEADER_BYTES + nodes.len() * std::mem::size_of::<Node>(), 16);
         let len = points_at + std::mem::size_of_val(points);
-        let backing = Backing::write(dir, "kernels", len, |w| {
+        let backing = Scratch::write(dir, "kernels", len, |w| {
             w.write_all(bytemuck::bytes_of(&header))?;
             w.write_all(bytemuck::cast_slice(&nodes))?;
             w.write_all(&[0u8; 16][..points_at - HEADER_BYTES - nodes.len() * std::mem::size_of::<Node>()])?;
@@ -239,11 +154,7 @@ impl KernelIndex {
         let bytes = self.backing.view()?;
         let header: Header = bytemuck::pod_read_unaligned(&bytes[..HEADER_BYTES]);
         if header.magic != MAGIC || header.version != VERSION || header.nodes != self.nodes as u64 || header.points != self.points as u64 {
-            let path = match &self.backing {
-                Backing::File { path, .. } => path.clone(),
-                Backing::Memory(_) => PathBuf::from("<memory>"),
-            };
-            return Err(StoreError::Corrupt { what: "kernel index header does not match".into(), path, offset: 0 });
+            return Err(StoreError::Corrupt { what: "kernel index header does not match".into(), path: self.backing.path(), offset: 0 });
         }
         Ok(IndexView { bytes, nodes: self.nodes, points_at: self.points_at(), points: self.points, voxel_size: self.voxel_size })
     }
@@ -254,10 +165,10 @@ impl KernelIndex {
     /// a view of its own.
     pub fn kernels(&self, rule: KernelRule, dir: Option<&Path>) -> Result<Kernels<'_>, StoreError> {
         let layout = GammaLayout::new(self.nodes, self.points, rule.with_sigma);
-        let mut backing = Backing::sized(dir, "gamma", layout.len)?;
+        let mut backing = Scratch::sized(dir, "gamma", layout.len)?;
         let sink = match &mut backing {
-            Backing::Memory(words) => Sink::Memory(std::sync::Mutex::new(bytemuck::cast_slice_mut(words))),
-            Backing::File { file, path, .. } => Sink::File(file, path),
+            Scratch::Memory(words) => Sink::Memory(std::sync::Mutex::new(bytemuck::cast_slice_mut(words))),
+            Scratch::File { file, path, .. } => Sink::File(file, path),
         };
         let max_radius = self.fill_gamma(&rule, layout, &sink)?;
         Ok(Kernels { index: self, backing, layout, max_radius, with_sigma: rule.with_sigma })
@@ -364,7 +275,7 @@ impl GammaLayout {
 
 /// The index for one piece of work.
 pub struct IndexView<'a> {
-    bytes: Bytes<'a>,
+    bytes: ScratchView<'a>,
     nodes: usize,
     points_at: usize,
     points: usize,
@@ -399,7 +310,7 @@ impl IndexView<'_> {
 /// One γ's kernels over a [`KernelIndex`].
 pub struct Kernels<'a> {
     index: &'a KernelIndex,
-    backing: Backing,
+    backing: Scratch,
     layout: GammaLayout,
     max_radius: f64,
     with_sigma: bool,
@@ -437,7 +348,7 @@ impl Kernels<'_> {
 /// [`super::BallTree`] over the same balls does, exactly.
 pub struct KernelView<'a> {
     index: IndexView<'a>,
-    gamma: Bytes<'a>,
+    gamma: ScratchView<'a>,
     layout: GammaLayout,
     with_sigma: bool,
 }
