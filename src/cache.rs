@@ -124,6 +124,19 @@ impl ZoneRecords {
         self.dir.join(format!("{:016x}.json", xxh3_64(id.as_bytes())))
     }
 
+    /// Per-tile checkpoints of the kernel search of one γ (zone parameters
+    /// `params`), in `DIR/<hash>.zones/<id>.wip/`: a killed run started
+    /// again takes the zone's finished tiles from it
+    /// ([`crate::medial::TileCheckpoint::load_distance`]; the zone's level
+    /// set is computed tile by tile as the distance stage's is). Remove it
+    /// with [`Checkpoint::finish`] once the γ's record is stored.
+    pub fn checkpoint(&self, gamma: f64, params: &str) -> Result<Checkpoint, StoreError> {
+        let description = format!("{}\n{params}\ngamma = {:?}\nzone kernel search", self.base, gamma);
+        let dir = self.dir.join(format!("{:016x}.wip", xxh3_64(description.as_bytes())));
+        std::fs::create_dir_all(&self.dir).map_err(io_err(&self.dir))?;
+        Checkpoint::open(dir, description)
+    }
+
     /// The summary of a finished γ whose output is in place, if any.
     pub fn lookup<T: serde::de::DeserializeOwned>(&self, gamma: f64, params: &str, output: &Path) -> Option<T> {
         let record: ZoneRecord<T> = serde_json::from_slice(&std::fs::read(self.path(gamma, params, output)).ok()?).ok()?;
@@ -355,8 +368,9 @@ impl StageCache {
     }
 }
 
-/// Per-tile checkpoints of the medial stage for one key, in
-/// `DIR/<hash>.wip/` (a tile store holding the key's description). Tiles
+/// Per-tile checkpoints of the distance, medial and thinning stages for one
+/// key, in `DIR/<hash>.wip/` (a tile store holding the key's description),
+/// or of one γ's kernel search ([`ZoneRecords::checkpoint`]). Tiles
 /// are committed every [`COMMIT_EVERY`]; those finished after the last
 /// commit before a kill are computed again. A tile that fails its checksum
 /// is computed again too (and counted). Removed once the entry is saved.
@@ -381,8 +395,14 @@ impl StageCache {
     /// Opens this key's checkpoint (resuming a killed run's finished
     /// tiles) or starts an empty one.
     pub fn checkpoint(&self) -> Result<Checkpoint, StoreError> {
-        let dir = self.root.join(format!("{}.wip", self.key.hash()));
-        let description = self.key.description();
+        Checkpoint::open(self.root.join(format!("{}.wip", self.key.hash())), self.key.description())
+    }
+}
+
+impl Checkpoint {
+    /// The checkpoint in `dir` if it was made for `description` (else it is
+    /// removed), or a new one there.
+    fn open(dir: PathBuf, description: String) -> Result<Self, StoreError> {
         let reusable = TileStore::open(&dir)
             .ok()
             .filter(|st| st.get::<u8>(KIND_META, [0; 3]).ok().flatten().is_some_and(|d| d == description.as_bytes()));
@@ -411,16 +431,15 @@ impl StageCache {
             resumed_distance: Default::default(),
         })
     }
-}
 
-impl Checkpoint {
     /// Sets the thinning time between two snapshots (default 5 minutes).
     pub fn with_snapshot_interval(mut self, interval: std::time::Duration) -> Self {
         self.snapshot_interval = interval;
         self
     }
 
-    /// Distance-stage tiles taken from the checkpoint of an earlier run.
+    /// Distance-stage tiles (or, for a zone's checkpoint, kernel-search
+    /// tiles) taken from the checkpoint of an earlier run.
     pub fn resumed_distance_tiles(&self) -> u64 {
         self.resumed_distance.load(std::sync::atomic::Ordering::Relaxed)
     }

@@ -13,7 +13,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use medzone::builtin::{self, BuiltinParams};
 use medzone::distance::{GridSpec, SignMode};
 use medzone::input::{InputOptions, Source, BUILTIN_PREFIX};
-use medzone::medial::{self, MaMethod, Thinning};
+use medzone::medial::{self, MaMethod, Thinning, TileCheckpoint};
 use medzone::mesh;
 use medzone::pipeline::{self, ZoneConfig, ZoneSummary};
 use medzone::progress::{NoProgress, Progress};
@@ -830,6 +830,9 @@ struct CacheReport {
     resumed_thinning: bool,
     /// γ values whose output an earlier run had finished (kept, not recomputed).
     resumed_zones: u64,
+    /// Tiles of the zones' kernel search taken from the checkpoints of an
+    /// earlier, killed run.
+    resumed_zone_tiles: u64,
 }
 
 /// The cache key of a run: the input's content and every parameter the
@@ -897,6 +900,7 @@ fn prepare_cached(
                 rejected_medial_tiles: 0,
                 resumed_thinning: false,
                 resumed_zones: 0,
+                resumed_zone_tiles: 0,
             };
             return Ok((prep, Some(report)));
         }
@@ -956,6 +960,7 @@ fn prepare_cached(
         rejected_medial_tiles: rejected_tiles,
         resumed_thinning,
         resumed_zones: 0,
+        resumed_zone_tiles: 0,
     };
     Ok((prep, Some(report)))
 }
@@ -1076,8 +1081,30 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         medzone::memory::set_stage("zones");
         // A scratch file per zone, gone with it once its file is written.
         let zone_spill = Arc::new(Spill::create_in(&out_dir).with_context(|| format!("creating a scratch file in {}", out_dir.display()))?);
-        let z = pipeline::zone_spilled(&prep, g, &cfg, progress.as_ref(), Some(&zone_spill))
+        // With a cache the kernel search keeps its finished tiles, so a
+        // killed run started again takes them instead of searching again.
+        let checkpoint = zone_records.as_ref().and_then(|r| match r.checkpoint(g, &zone_params) {
+            Ok(k) => Some(k),
+            Err(e) => {
+                ui.warn(format!("γ {g}: no resume checkpoints for its kernel search: {e}"));
+                None
+            }
+        });
+        let z = pipeline::zone_spilled(&prep, g, &cfg, progress.as_ref(), Some(&zone_spill), checkpoint.as_ref().map(|k| k as &dyn medial::TileCheckpoint))
             .with_context(|| format!("writing the zone's leaves to the scratch file {}", zone_spill.path().display()))?;
+        if let Some(k) = &checkpoint {
+            k.flush();
+            let (resumed, rejected) = (k.resumed_distance_tiles(), k.rejected());
+            if resumed > 0 {
+                ui.say(format!("γ {g:.3}: resumed {resumed} kernel-search tiles of an earlier run"));
+            }
+            if rejected > 0 {
+                ui.warn(format!("γ {g}: {rejected} checkpointed kernel-search tiles were damaged and were computed again"));
+            }
+            if let Some(r) = cache_report.as_mut() {
+                r.resumed_zone_tiles += resumed;
+            }
+        }
         zone_scratch = zone_scratch.max(zone_spill.len());
         zone_secs += tz.elapsed().as_secs_f64();
         zone_peak = zone_peak.max(medzone::memory::take_stage_peak());
@@ -1091,6 +1118,9 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         medzone::memory::release_free();
         if let Some(r) = &zone_records {
             r.store(g, &zone_params, &path, &summary).with_context(|| format!("recording {} in the cache", path.display()))?;
+        }
+        if let Some(k) = checkpoint {
+            k.finish();
         }
         write_secs += tw.elapsed().as_secs_f64();
         write_peak = write_peak.max(medzone::memory::take_stage_peak());

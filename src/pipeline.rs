@@ -368,17 +368,20 @@ pub fn kernels<'a>(prep: &'a Prepared, gamma: f64, cfg: &ZoneConfig) -> Result<K
 
 /// The medial zone for `gamma`, repaired and checked, in memory.
 pub fn zone(prep: &Prepared, gamma: f64, cfg: &ZoneConfig, progress: &dyn Progress) -> ZoneResult {
-    zone_spilled(prep, gamma, cfg, progress, None).expect("without a spill file the zone stage does no I/O")
+    zone_spilled(prep, gamma, cfg, progress, None, None).expect("without a spill file the zone stage does no I/O")
 }
 
 /// [`zone`], writing the level set's leaves to `spill` tile by tile as the
-/// kernel search finishes them, when given. Fails only when the spill does.
+/// kernel search finishes them, when given, and keeping them in
+/// `checkpoint` (or taking those an earlier, killed run kept) when both
+/// are ([`zone::zone_level_set_spilled`]). Fails only when the spill does.
 pub fn zone_spilled(
     prep: &Prepared,
     gamma: f64,
     cfg: &ZoneConfig,
     progress: &dyn Progress,
     spill: Option<&Arc<Spill>>,
+    checkpoint: Option<&dyn medial::TileCheckpoint>,
 ) -> Result<ZoneResult, StoreError> {
     let t0 = Instant::now();
     let balls = kernels(prep, gamma, cfg)?;
@@ -390,7 +393,7 @@ pub fn zone_spilled(
             (TreeData::Memory(tree), set)
         }
         Some(spill) => {
-            let (tree, _, set) = zone::zone_level_set_spilled(&balls, &prep.spec, prep.half_width, progress, spill)?;
+            let (tree, _, set) = zone::zone_level_set_spilled(&balls, &prep.spec, prep.half_width, progress, spill, checkpoint)?;
             (TreeData::Spilled(tree), set)
         }
     };

@@ -478,16 +478,19 @@ pub fn zone_level_set(kernels: &Kernels, spec: &GridSpec, half_width: f64, progr
 
 /// [`zone_level_set`] with each lower node's leaves written to `spill` as
 /// it is finished (the PMC per output tile, [`field_sdf_spilled`]); also
-/// gives the zone's voxels (value ≤ 0).
+/// gives the zone's voxels (value ≤ 0). With a `checkpoint`, every
+/// finished tile is kept there and a tile kept by an earlier, killed run is
+/// taken from it instead of searched again (as the distance stage's are).
 pub fn zone_level_set_spilled(
     kernels: &Kernels,
     spec: &GridSpec,
     half_width: f64,
     progress: &dyn Progress,
     spill: &Arc<Spill>,
+    checkpoint: Option<&dyn crate::medial::TileCheckpoint>,
 ) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
     let field = ZoneField::new(kernels, half_width * spec.voxel_size);
-    let out = field_sdf_spilled(&field, spec, half_width, progress, spill, None);
+    let out = field_sdf_spilled(&field, spec, half_width, progress, spill, checkpoint);
     field.finish()?;
     out
 }

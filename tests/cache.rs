@@ -406,3 +406,140 @@ fn finished_family_members_are_kept() {
     assert_eq!(report(&rep)["cache"]["resumed_zones"], 1, "only the untouched second file is kept");
     assert_eq!(bytes(&files), want);
 }
+
+/// A γ's kernel search keeps its finished tiles in the γ's checkpoint: a
+/// zone computed again after the checkpoint was committed takes every tile
+/// from it and comes out the same (level set, voxels, figures); another γ
+/// has a checkpoint of its own; a damaged tile is searched again, never
+/// used.
+#[test]
+fn zone_tiles_resume_from_a_checkpoint() {
+    use medzone::cache::{CacheKey, StageCache};
+    use medzone::distance::{GridSpec, SignMode};
+    use medzone::input::{InputOptions, Source};
+    use medzone::medial::{MaMethod, Thinning, TileCheckpoint};
+    use medzone::pipeline::{self, ZoneConfig};
+    use medzone::progress::NoProgress;
+    use medzone::zone::{DfkerMode, SigmaRule};
+    let dir = tempfile::tempdir().unwrap();
+    let mut key = CacheKey::new();
+    key.push("test", "zone resume");
+    let records = StageCache::new(dir.path(), key).zone_records();
+    let opts = InputOptions { sign: SignMode::Auto, builtin: Default::default() };
+    let source = Source::open("builtin:soccer-ball", &opts).unwrap();
+    let spec = GridSpec::with_resolution(source.bounds(), 96, 4);
+    let ma = MaMethod::feature(2.0);
+    let prep = pipeline::prepare_resumable(&source, spec, 3.0, ma, Thinning::Full, true, &NoProgress, None, Some(dir.path())).unwrap();
+    let cfg = ZoneConfig {
+        ma,
+        thinning: Thinning::Full,
+        dfker: DfkerMode::Mixed { k: 2.0 },
+        tau: 0.01,
+        sigma_rule: SigmaRule::Exact,
+        regularize: false,
+        kernel_grid: false,
+    };
+    let zone = |gamma: f64, k: &dyn TileCheckpoint| {
+        let spill = std::sync::Arc::new(medzone::store::Spill::create_in(dir.path()).unwrap());
+        let z = pipeline::zone_spilled(&prep, gamma, &cfg, &NoProgress, Some(&spill), Some(k)).unwrap();
+        k.flush();
+        let t = match &z.level_set {
+            medzone::store::TreeData::Spilled(t) => t.to_tree().unwrap(),
+            medzone::store::TreeData::Memory(_) => panic!("the zone should be spilled"),
+        };
+        let leaves: Vec<_> = t.leaves().map(|l| (l.origin, l.active.clone(), l.values.to_vec())).collect();
+        (leaves, z.set, z.summary.inside_voxels, z.summary.betti, z.summary.filled_cavity_voxels)
+    };
+    let tiles = spec.tiles().len() as u64;
+    assert!(tiles >= 8, "{tiles} tiles");
+    let first = records.checkpoint(0.5, "params").unwrap();
+    let a = zone(0.5, &first);
+    assert_eq!(first.resumed_distance_tiles(), 0);
+    drop(first); // as if killed once the search had committed its tiles
+    let second = records.checkpoint(0.5, "params").unwrap();
+    let b = zone(0.5, &second);
+    assert_eq!((second.resumed_distance_tiles(), second.rejected()), (tiles, 0));
+    assert!(b == a, "the resumed zone differs");
+    drop(second);
+    // Another γ, or other zone parameters, start afresh.
+    for (gamma, params) in [(0.25, "params"), (0.5, "other params")] {
+        let other = records.checkpoint(gamma, params).unwrap();
+        assert_eq!(other.resumed_distance_tiles(), 0);
+        other.finish();
+    }
+    // Damage the largest segment of the γ's checkpoint.
+    let zones = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().path()).find(|p| p.to_string_lossy().ends_with(".zones")).unwrap();
+    let wips: Vec<_> = std::fs::read_dir(&zones).unwrap().map(|e| e.unwrap().path()).collect();
+    assert_eq!(wips.len(), 1, "{wips:?}");
+    let seg = std::fs::read_dir(&wips[0])
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "mzs"))
+        .max_by_key(|p| std::fs::metadata(p).unwrap().len())
+        .unwrap();
+    let mut bytes = std::fs::read(&seg).unwrap();
+    let at = bytes.len() / 2;
+    bytes[at] ^= 0x40;
+    std::fs::write(&seg, &bytes).unwrap();
+    let third = records.checkpoint(0.5, "params").unwrap();
+    let c = zone(0.5, &third);
+    assert!(third.rejected() >= 1 && third.resumed_distance_tiles() < tiles, "{} rejected", third.rejected());
+    assert!(c == a, "the zone with a damaged checkpoint differs");
+    third.finish();
+    assert!(!wips[0].exists());
+}
+
+/// SIGKILL the spawned binary while a γ's checkpoint holds its finished
+/// kernel-search tiles (the process is stopped first, and killed only if
+/// the checkpoint is still there, so the kill lands inside that zone),
+/// then start it again: the search takes the tiles (the report says so)
+/// and the output is byte-identical to the reference.
+#[test]
+fn killed_in_a_zone_resumes_its_kernel_search() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (want, _) = reference(d);
+    // A zone checkpoint with at least one tile committed (the index holds
+    // its 16-byte head and 36 bytes per entry, the description's included).
+    let committed = |cache: &Path| {
+        let zones = std::fs::read_dir(cache).into_iter().flatten().map(|e| e.unwrap().path()).filter(|p| p.to_string_lossy().ends_with(".zones"));
+        zones.flat_map(|z| std::fs::read_dir(z).into_iter().flatten()).any(|w| {
+            std::fs::metadata(w.unwrap().path().join("index.mzi")).is_ok_and(|m| m.len() >= 16 + 36 * 2)
+        })
+    };
+    let signal = |pid: u32, sig: &str| {
+        let s = Command::new("kill").args([sig, &pid.to_string()]).status().expect("running kill");
+        assert!(s.success(), "kill {sig} {pid}");
+    };
+    for attempt in 0..5 {
+        let cache = d.join(format!("cache{attempt}"));
+        let out = d.join(format!("zone{attempt}.vdb"));
+        let rep = d.join(format!("zone{attempt}.json"));
+        let args = run_args(&out, GAMMAS, &["--cache", cache.to_str().unwrap(), "--report", rep.to_str().unwrap()]);
+        let mut child = bin().args(&args).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+        let mut killed = false;
+        while child.try_wait().unwrap().is_none() {
+            if committed(&cache) {
+                signal(child.id(), "-STOP");
+                if committed(&cache) {
+                    let _ = child.kill(); // SIGKILL on Unix
+                    killed = true;
+                    break;
+                }
+                signal(child.id(), "-CONT");
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        child.wait().unwrap();
+        if !killed {
+            continue; // the run went past both zones' windows; try again
+        }
+        assert!(!rep.exists());
+        ok(run(&args));
+        let r = report(&rep);
+        assert!(r["cache"]["resumed_zone_tiles"].as_u64().unwrap() > 0, "{r}");
+        assert_eq!(bytes(&outputs(&out)), want);
+        return;
+    }
+    panic!("five runs finished before a zone's checkpoint could be seen");
+}

@@ -181,7 +181,7 @@ fn spilled_zone_equals_the_zone_in_memory() {
     prep.scratch = Some(dir.path().to_path_buf());
     assert!(prep.kernel_index().unwrap().scratch_bytes() > 16 * prep.ma.len() as u64);
     let spill = std::sync::Arc::new(medzone::store::Spill::create_in(dir.path()).unwrap());
-    let disk = pipeline::zone_spilled(&prep, 0.25, &cfg, &NoProgress, Some(&spill)).unwrap();
+    let disk = pipeline::zone_spilled(&prep, 0.25, &cfg, &NoProgress, Some(&spill), None).unwrap();
     assert!(mem.summary.filled_cavity_voxels > 0, "the case should exercise the repair");
     assert_eq!(disk.set, mem.set);
     let (fog_mem, fog_disk) = (mem.kernel.as_ref().unwrap(), disk.kernel.as_ref().unwrap());
