@@ -584,13 +584,14 @@ fn assemble(
     progress: &dyn Progress,
     stage: &str,
     tile: impl Fn(Coord) -> (TileOut, SdfStats) + Sync,
+    checkpoint: Option<&dyn TileCheckpoint>,
 ) -> (Tree, SdfStats) {
     let tiles = spec.tiles();
     progress.start(stage, tiles.len() as u64);
     let outs: Vec<(Coord, TileOut, SdfStats)> = tiles
         .par_iter()
         .map(|&o| {
-            let (t, s) = tile(o);
+            let (t, s) = checkpointed(checkpoint, o, background, || tile(o));
             progress.inc(1);
             (o, t, s)
         })
@@ -720,8 +721,19 @@ fn index_range(b: &Aabb, h: f64) -> ([i32; 3], [i32; 3]) {
 
 /// Narrow-band level set of a mesh with half-width `half_width` voxels (≥ 1).
 pub fn mesh_sdf(md: &MeshDistance, spec: &GridSpec, half_width: f64, progress: &dyn Progress) -> (Tree, SdfStats) {
+    mesh_sdf_resumable(md, spec, half_width, progress, None)
+}
+
+/// [`mesh_sdf`] with a `checkpoint`, as [`field_sdf_resumable`].
+pub fn mesh_sdf_resumable(
+    md: &MeshDistance,
+    spec: &GridSpec,
+    half_width: f64,
+    progress: &dyn Progress,
+    checkpoint: Option<&dyn TileCheckpoint>,
+) -> (Tree, SdfStats) {
     let background = (half_width * spec.voxel_size) as f32;
-    with_mesh_tiles(md, spec, half_width, |tile| assemble(spec, background, progress, "distance", tile))
+    with_mesh_tiles(md, spec, half_width, |tile| assemble(spec, background, progress, "distance", tile, checkpoint))
 }
 
 /// [`mesh_sdf`] with every lower node's leaves written to `spill` as soon as
@@ -918,9 +930,22 @@ impl<F: Fn(DVec3) -> f64 + Sync> Field for FnField<F> {
 /// Narrow-band level set of a field (negative inside). Tiles and leaves are
 /// skipped where |f(centre)| rules the band out (|f(v)| ≥ |f(c)| − L·|v − c|).
 pub fn field_sdf(field: &dyn Field, spec: &GridSpec, half_width: f64, progress: &dyn Progress) -> (Tree, SdfStats) {
+    field_sdf_resumable(field, spec, half_width, progress, None)
+}
+
+/// [`field_sdf`], keeping every finished tile in `checkpoint` and taking a
+/// tile it already holds from it instead of computing it, as
+/// [`field_sdf_spilled`] does.
+pub fn field_sdf_resumable(
+    field: &dyn Field,
+    spec: &GridSpec,
+    half_width: f64,
+    progress: &dyn Progress,
+    checkpoint: Option<&dyn TileCheckpoint>,
+) -> (Tree, SdfStats) {
     assert!(half_width >= 1.0, "half-width below one voxel");
     let background = (half_width * spec.voxel_size) as f32;
-    assemble(spec, background, progress, "distance", field_tile(field, spec, half_width))
+    assemble(spec, background, progress, "distance", field_tile(field, spec, half_width), checkpoint)
 }
 
 /// [`field_sdf`] with every lower node's leaves written to `spill` as soon

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use crate::builtin::{self, BuiltinParams, Solid};
-use crate::distance::{field_sdf, field_sdf_spilled, mesh_sdf, mesh_sdf_spilled, FnField, GridSpec, MeshDistance, SdfStats, SignMode};
+use crate::distance::{field_sdf_resumable, field_sdf_spilled, mesh_sdf_resumable, mesh_sdf_spilled, FnField, GridSpec, MeshDistance, SdfStats, SignMode};
 use crate::error::Result;
 use crate::geom::Aabb;
 use glam::DVec3;
@@ -109,9 +109,21 @@ impl Source {
 
     /// Narrow-band level set with half-width `half_width` voxels on `spec`.
     pub fn level_set(&self, spec: &GridSpec, half_width: f64, progress: &dyn Progress) -> (Tree, SdfStats) {
+        self.level_set_resumable(spec, half_width, progress, None)
+    }
+
+    /// [`Self::level_set`], each finished tile kept in `checkpoint`, and the
+    /// tiles it holds taken from it.
+    pub fn level_set_resumable(
+        &self,
+        spec: &GridSpec,
+        half_width: f64,
+        progress: &dyn Progress,
+        checkpoint: Option<&dyn crate::medial::TileCheckpoint>,
+    ) -> (Tree, SdfStats) {
         match self {
-            Source::Mesh { distance, .. } => mesh_sdf(distance, spec, half_width, progress),
-            Source::Builtin { solid, .. } => field_sdf(&solid_field(solid.as_ref()), spec, half_width, progress),
+            Source::Mesh { distance, .. } => mesh_sdf_resumable(distance, spec, half_width, progress, checkpoint),
+            Source::Builtin { solid, .. } => field_sdf_resumable(&solid_field(solid.as_ref()), spec, half_width, progress, checkpoint),
         }
     }
 

@@ -229,7 +229,7 @@ pub fn prepare_resumable(
             (TreeData::Spilled(tree), stats, domain)
         }
         _ => {
-            let (tree, stats) = source.level_set(&spec, half_width, progress);
+            let (tree, stats) = source.level_set_resumable(&spec, half_width, progress, checkpoint);
             let domain = VoxelSet::inside_of(&tree);
             (TreeData::Memory(tree), stats, domain)
         }

@@ -47,6 +47,22 @@ fn report(path: &Path) -> serde_json::Value {
     serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap()
 }
 
+/// Flips `bit` in the middle byte of the largest data segment of the tile
+/// store in `dir`; gives the segment's path.
+fn flip_a_byte_of_the_largest_segment(dir: &Path, bit: u8) -> PathBuf {
+    let seg = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "mzs"))
+        .max_by_key(|p| std::fs::metadata(p).unwrap().len())
+        .unwrap();
+    let mut bytes = std::fs::read(&seg).unwrap();
+    let at = bytes.len() / 2;
+    bytes[at] ^= bit;
+    std::fs::write(&seg, &bytes).unwrap();
+    seg
+}
+
 /// The reference run (no cache): its output bytes and wall time.
 fn reference(dir: &Path) -> (Vec<Vec<u8>>, Duration) {
     let out = dir.join("ref.vdb");
@@ -157,16 +173,7 @@ fn flipped_byte_in_a_cached_tile_is_caught_and_recomputed() {
     // entry is the folder named by the bare key; `KEY.zones` beside it
     // records the finished family members.)
     let entry = std::fs::read_dir(&cache).unwrap().map(|e| e.unwrap().path()).find(|p| p.is_dir() && p.extension().is_none()).unwrap();
-    let seg = std::fs::read_dir(&entry)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "mzs"))
-        .max_by_key(|p| std::fs::metadata(p).unwrap().len())
-        .unwrap();
-    let mut b = std::fs::read(&seg).unwrap();
-    let at = b.len() / 2;
-    b[at] ^= 0x01;
-    std::fs::write(&seg, &b).unwrap();
+    let seg = flip_a_byte_of_the_largest_segment(&entry, 0x01);
     let out = d.join("after.vdb");
     let rep = d.join("after.json");
     // Not quiet: warnings are printed then (`-q` keeps only errors).
@@ -357,16 +364,7 @@ fn medial_tiles_resume_from_a_checkpoint() {
     drop(second);
     // Damage the largest segment of the checkpoint.
     let wip = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().path()).find(|p| p.to_string_lossy().ends_with(".wip")).unwrap();
-    let seg = std::fs::read_dir(&wip)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "mzs"))
-        .max_by_key(|p| std::fs::metadata(p).unwrap().len())
-        .unwrap();
-    let mut bytes = std::fs::read(&seg).unwrap();
-    let at = bytes.len() / 2;
-    bytes[at] ^= 0x40;
-    std::fs::write(&seg, &bytes).unwrap();
+    flip_a_byte_of_the_largest_segment(&wip, 0x40);
     let third = cache.checkpoint().unwrap();
     let c = prep(&third);
     assert!(third.rejected() >= 1);
@@ -471,16 +469,7 @@ fn zone_tiles_resume_from_a_checkpoint() {
     let zones = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().path()).find(|p| p.to_string_lossy().ends_with(".zones")).unwrap();
     let wips: Vec<_> = std::fs::read_dir(&zones).unwrap().map(|e| e.unwrap().path()).collect();
     assert_eq!(wips.len(), 1, "{wips:?}");
-    let seg = std::fs::read_dir(&wips[0])
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "mzs"))
-        .max_by_key(|p| std::fs::metadata(p).unwrap().len())
-        .unwrap();
-    let mut bytes = std::fs::read(&seg).unwrap();
-    let at = bytes.len() / 2;
-    bytes[at] ^= 0x40;
-    std::fs::write(&seg, &bytes).unwrap();
+    flip_a_byte_of_the_largest_segment(&wips[0], 0x40);
     let third = records.checkpoint(0.5, "params").unwrap();
     let c = zone(0.5, &third);
     assert!(third.rejected() >= 1 && third.resumed_distance_tiles() < tiles, "{} rejected", third.rejected());
@@ -542,4 +531,50 @@ fn killed_in_a_zone_resumes_its_kernel_search() {
         return;
     }
     panic!("five runs finished before a zone's checkpoint could be seen");
+}
+
+/// Under the Laplacian rule, whose distance stage keeps the level set in
+/// memory for the medial stage, the distance stage is checkpointed too: a
+/// run that stopped after committing its tiles takes every one of them and
+/// gives the same level set, Ω and MA.
+#[test]
+fn laplacian_distance_tiles_resume_from_a_checkpoint() {
+    use medzone::cache::{CacheKey, StageCache};
+    use medzone::distance::{GridSpec, SignMode};
+    use medzone::input::{InputOptions, Source};
+    use medzone::medial::{MaMethod, Thinning, TileCheckpoint};
+    use medzone::pipeline;
+    use medzone::progress::NoProgress;
+    let dir = tempfile::tempdir().unwrap();
+    let mut key = CacheKey::new();
+    key.push("test", "laplacian resume");
+    let cache = StageCache::new(dir.path(), key);
+    let opts = InputOptions { sign: SignMode::Auto, builtin: Default::default() };
+    let source = Source::open("builtin:torus", &opts).unwrap();
+    let spec = GridSpec::with_resolution(source.bounds(), 96, 4);
+    let ma = MaMethod::Laplacian { threshold: MaMethod::DEFAULT_LAPLACIAN_THRESHOLD };
+    assert!(ma.reads_level_set());
+    let prep = |k: &dyn TileCheckpoint| {
+        pipeline::prepare_resumable(&source, spec, 3.0, ma, Thinning::Full, true, &NoProgress, Some(k), Some(dir.path())).unwrap()
+    };
+    let leaves = |p: &pipeline::Prepared| {
+        let t = match &p.level_set {
+            medzone::store::TreeData::Spilled(t) => t.to_tree().unwrap(),
+            medzone::store::TreeData::Memory(t) => t.clone(),
+        };
+        t.leaves().map(|l| (l.origin, l.active.clone(), l.values.to_vec())).collect::<Vec<_>>()
+    };
+    let first = cache.checkpoint().unwrap();
+    let a = prep(&first);
+    assert_eq!(first.resumed_distance_tiles(), 0);
+    drop(first);
+    let second = cache.checkpoint().unwrap();
+    let b = prep(&second);
+    let tiles = a.sdf_stats.tiles;
+    assert!(tiles >= 8 && second.resumed_distance_tiles() == tiles, "{} of {tiles} distance tiles resumed", second.resumed_distance_tiles());
+    assert_eq!((&b.domain, b.sdf_stats), (&a.domain, a.sdf_stats));
+    assert_eq!(leaves(&b), leaves(&a));
+    assert!(!a.ma.is_empty());
+    assert_eq!(&b.ma.view().unwrap()[..], &a.ma.view().unwrap()[..]);
+    second.finish();
 }
