@@ -162,7 +162,7 @@ impl Prepared {
         if let Some(index) = self.kernel_index.get() {
             return Ok(index);
         }
-        let built = KernelIndex::build(&self.ma.view()?, self.spec.voxel_size, self.scratch.as_deref())?;
+        let built = KernelIndex::build_from(&self.ma, self.spec.voxel_size, self.scratch.as_deref())?;
         Ok(self.kernel_index.get_or_init(|| built))
     }
 }

@@ -30,7 +30,7 @@ use rayon::prelude::*;
 
 use super::{best_first, build_nodes, dfker, in_tree_order, DfkerMode, Lattice, Node, SigmaRule};
 use crate::geom::f32_up;
-use crate::medial::MaPoint;
+use crate::medial::{MaPoint, MaPoints};
 use crate::store::{io_err, Scratch, ScratchView, StoreError};
 
 const MAGIC: [u8; 8] = *b"MZKINDEX";
@@ -91,38 +91,65 @@ impl KernelIndex {
     /// [`super::BallTree`] over the same points in the same order), in a
     /// scratch file in `dir`, or in memory without one.
     pub fn build(points: &[MaPoint], voxel_size: f64, dir: Option<&Path>) -> Result<Self, StoreError> {
-        let (nodes, order) = build_nodes(&Lattice::of(points, voxel_size), |idx| {
+        Self::build_with(points.len(), |s, e| Ok(points[s..e].to_vec()), voxel_size, dir)
+    }
+
+    /// [`Self::build`] over the MA's points, read [`CHUNK`] at a time, each
+    /// chunk through a view of its own: the points' scratch file is never
+    /// resident as a whole beside the copy the build makes (their voxels
+    /// and DF, 16 bytes a point; 250 MiB for the soccer ball at 2048³).
+    /// Fails when mapping the file, or writing the index's, does.
+    pub fn build_from(points: &MaPoints, voxel_size: f64, dir: Option<&Path>) -> Result<Self, StoreError> {
+        Self::build_with(points.len(), |s, e| Ok(points.view()?[s..e].to_vec()), voxel_size, dir)
+    }
+
+    /// The build over `n` points that `read(s, e)` gives in chunks.
+    fn build_with(
+        n: usize,
+        read: impl Fn(usize, usize) -> Result<Vec<MaPoint>, StoreError>,
+        voxel_size: f64,
+        dir: Option<&Path>,
+    ) -> Result<Self, StoreError> {
+        let (mut coords, mut df) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        for s in (0..n).step_by(CHUNK) {
+            for m in read(s, (s + CHUNK).min(n))? {
+                coords.push(m.coord);
+                df.push(m.df);
+            }
+        }
+        let lattice = Lattice::new(coords, voxel_size);
+        let (nodes, order) = build_nodes(&lattice, |idx| {
             let (mut hi, mut lo) = (f32::NEG_INFINITY, f32::INFINITY);
             for &j in idx {
-                hi = hi.max(points[j as usize].df);
-                lo = lo.min(points[j as usize].df);
+                hi = hi.max(df[j as usize]);
+                lo = lo.min(df[j as usize]);
             }
             [hi, lo]
         });
-        let max_df = points.iter().map(|m| m.df).fold(0.0, f32::max);
+        let max_df = df.iter().copied().fold(0.0, f32::max);
         let header = Header {
             magic: MAGIC,
             version: VERSION,
             node_bytes: std::mem::size_of::<Node>() as u32,
             nodes: nodes.len() as u64,
-            points: points.len() as u64,
+            points: n as u64,
             voxel_size,
             max_df,
             reserved: [0; 5],
         };
         let points_at = align(HEADER_BYTES + nodes.len() * std::mem::size_of::<Node>(), 16);
-        let len = points_at + std::mem::size_of_val(points);
+        let len = points_at + n * std::mem::size_of::<MaPoint>();
         let backing = Scratch::write(dir, "kernels", len, |w| {
             w.write_all(bytemuck::bytes_of(&header))?;
             w.write_all(bytemuck::cast_slice(&nodes))?;
             w.write_all(&[0u8; 16][..points_at - HEADER_BYTES - nodes.len() * std::mem::size_of::<Node>()])?;
             for chunk in order.chunks(CHUNK) {
-                let part: Vec<MaPoint> = chunk.iter().map(|&j| points[j as usize]).collect();
+                let part: Vec<MaPoint> = chunk.iter().map(|&j| MaPoint { coord: lattice.coords[j as usize], df: df[j as usize] }).collect();
                 w.write_all(bytemuck::cast_slice(&part))?;
             }
             Ok(())
         })?;
-        Ok(KernelIndex { backing, nodes: nodes.len(), points: points.len(), voxel_size, max_df })
+        Ok(KernelIndex { backing, nodes: nodes.len(), points: n, voxel_size, max_df })
     }
 
     /// Number of points.
