@@ -1142,8 +1142,9 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         }
         zones.push(ZoneReport { output: path.display().to_string(), summary });
     }
+    let ma_context = || format!("reading the medial axis from its scratch file in {}", out_dir.display());
     if let Some(ply) = &a.ma_points {
-        let ma = prep.ma.view().with_context(|| format!("reading the medial axis from its scratch file in {}", out_dir.display()))?;
+        let ma = prep.ma.view().with_context(ma_context)?;
         let extra: Vec<(String, Vec<f64>)> = gammas
             .iter()
             .enumerate()
@@ -1206,7 +1207,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
             }),
             ma_accuracy: match (&source, cfg.ma) {
                 (Source::Builtin { name, .. }, MaMethod::Feature { lambda, .. }) => {
-                    let positions = prep.ma_positions().with_context(|| format!("reading the medial axis from its scratch file in {}", out_dir.display()))?;
+                    let positions = prep.ma_positions().with_context(ma_context)?;
                     medzone::reference::accuracy(name, &positions, spec.voxel_size, lambda)
                 }
                 _ => None,

@@ -413,13 +413,8 @@ impl MaPoint {
 pub enum MaPoints {
     /// In memory.
     Memory(Vec<MaPoint>),
-    /// In a scratch file ([`crate::store::Scratch`]), `len` points.
-    Scratch {
-        /// The file's bytes.
-        bytes: crate::store::Scratch,
-        /// Number of points.
-        len: usize,
-    },
+    /// In a scratch file ([`crate::store::Scratch`]), 16 bytes a point.
+    Scratch(crate::store::Scratch),
 }
 
 impl MaPoints {
@@ -429,18 +424,17 @@ impl MaPoints {
         let Some(dir) = dir.filter(|_| !points.is_empty()) else {
             return Ok(MaPoints::Memory(points));
         };
-        let len = points.len();
         let bytes = crate::store::Scratch::write(Some(dir), "ma-points", std::mem::size_of_val(&points[..]), |w| {
             w.write_all(bytemuck::cast_slice(&points))
         })?;
-        Ok(MaPoints::Scratch { bytes, len })
+        Ok(MaPoints::Scratch(bytes))
     }
 
     /// Number of points.
     pub fn len(&self) -> usize {
         match self {
             MaPoints::Memory(v) => v.len(),
-            MaPoints::Scratch { len, .. } => *len,
+            MaPoints::Scratch(bytes) => bytes.scratch_bytes() as usize / std::mem::size_of::<MaPoint>(),
         }
     }
 
@@ -453,7 +447,7 @@ impl MaPoints {
     pub fn scratch_bytes(&self) -> u64 {
         match self {
             MaPoints::Memory(_) => 0,
-            MaPoints::Scratch { bytes, .. } => bytes.scratch_bytes(),
+            MaPoints::Scratch(bytes) => bytes.scratch_bytes(),
         }
     }
 
@@ -463,7 +457,7 @@ impl MaPoints {
     pub fn view(&self) -> Result<MaView<'_>, StoreError> {
         Ok(match self {
             MaPoints::Memory(v) => MaView::Memory(v),
-            MaPoints::Scratch { bytes, len } => MaView::Mapped(bytes.view()?, *len),
+            MaPoints::Scratch(bytes) => MaView::Mapped(bytes.view()?),
         })
     }
 }
@@ -478,8 +472,8 @@ impl From<Vec<MaPoint>> for MaPoints {
 pub enum MaView<'a> {
     /// Borrowed from memory.
     Memory(&'a [MaPoint]),
-    /// A mapping of the scratch file and the number of points in it.
-    Mapped(crate::store::ScratchView<'a>, usize),
+    /// A mapping of the scratch file (its points, nothing else).
+    Mapped(crate::store::ScratchView<'a>),
 }
 
 impl std::ops::Deref for MaView<'_> {
@@ -487,7 +481,7 @@ impl std::ops::Deref for MaView<'_> {
     fn deref(&self) -> &[MaPoint] {
         match self {
             MaView::Memory(v) => v,
-            MaView::Mapped(bytes, len) => bytemuck::cast_slice(&bytes[..len * std::mem::size_of::<MaPoint>()]),
+            MaView::Mapped(bytes) => bytemuck::cast_slice(bytes),
         }
     }
 }
