@@ -58,8 +58,12 @@ const KIND_MA: u16 = 5;
 const KIND_MEDIAL_TILE: u16 = 6;
 const KIND_THIN: u16 = 7;
 const KIND_DISTANCE_TILE: u16 = 8;
-/// Finished medial tiles between two commits of a [`Checkpoint`].
+/// Finished tiles between two commits of a [`Checkpoint`] at most.
 const COMMIT_EVERY: usize = 32;
+/// Time after a commit of a [`Checkpoint`] from which the next saved tile
+/// is committed at once: a run killed loses the tiles saved in at most this
+/// time (and at most [`COMMIT_EVERY`] of them), however long a tile takes.
+const COMMIT_INTERVAL: std::time::Duration = std::time::Duration::from_secs(10);
 
 /// What a cache entry depends on, as `name = value` lines.
 #[derive(Clone, Debug, Default)]
@@ -135,6 +139,16 @@ impl ZoneRecords {
         let dir = self.dir.join(format!("{:016x}.wip", xxh3_64(description.as_bytes())));
         std::fs::create_dir_all(&self.dir).map_err(io_err(&self.dir))?;
         Checkpoint::open(dir, description)
+    }
+
+    /// Locks one γ (zone parameters `params`) of this key against other
+    /// runs while this one searches, writes and records it; see
+    /// [`StageCache::lock`]. A run that waited finds the γ recorded when its
+    /// output path is the same.
+    pub fn lock(&self, gamma: f64, params: &str, on_wait: impl FnOnce()) -> Result<EntryLock, StoreError> {
+        let description = format!("{}\n{params}\ngamma = {:?}\nzone kernel search", self.base, gamma);
+        std::fs::create_dir_all(&self.dir).map_err(io_err(&self.dir))?;
+        EntryLock::acquire(&self.dir.join(format!("{:016x}.lock", xxh3_64(description.as_bytes()))), on_wait)
     }
 
     /// The summary of a finished γ whose output is in place, if any.
@@ -213,6 +227,33 @@ pub enum Lookup {
     Corrupt(String),
 }
 
+/// An exclusive lock on a cache entry (or on one γ of it), held by one run
+/// at a time so that two runs sharing a cache folder never write the same
+/// checkpoint or entry at once; released when dropped, and by the system
+/// when the process dies (an advisory `flock` on a small file beside the
+/// entry, which stays).
+#[derive(Debug)]
+pub struct EntryLock {
+    _file: std::fs::File,
+}
+
+impl EntryLock {
+    /// Locks `path` (created if missing), calling `on_wait` first when
+    /// another process holds it, then waiting for it.
+    fn acquire(path: &Path, on_wait: impl FnOnce()) -> Result<EntryLock, StoreError> {
+        let file = std::fs::OpenOptions::new().create(true).truncate(false).write(true).open(path).map_err(io_err(path))?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => {
+                on_wait();
+                file.lock().map_err(io_err(path))?;
+            }
+            Err(std::fs::TryLockError::Error(e)) => return Err(io_err(path)(e)),
+        }
+        Ok(EntryLock { _file: file })
+    }
+}
+
 /// The cache entry of one key under a cache directory.
 pub struct StageCache {
     root: PathBuf,
@@ -246,6 +287,15 @@ impl StageCache {
         let probe = self.root.join(format!(".probe-{}", std::process::id()));
         std::fs::write(&probe, b"medzone").map_err(io_err(&probe))?;
         std::fs::remove_file(&probe).map_err(io_err(&probe))
+    }
+
+    /// Locks this key's entry and checkpoint against other runs, for as long
+    /// as the result lives: call it before [`StageCache::load`] and keep it
+    /// until the entry is saved. When another run holds it, `on_wait` is
+    /// called and the call waits; that run's entry is then a hit.
+    pub fn lock(&self, on_wait: impl FnOnce()) -> Result<EntryLock, StoreError> {
+        std::fs::create_dir_all(&self.root).map_err(io_err(&self.root))?;
+        EntryLock::acquire(&self.root.join(format!("{}.lock", self.key.hash())), on_wait)
     }
 
     /// Reads the entry, checking every tile.
@@ -371,13 +421,17 @@ impl StageCache {
 /// Per-tile checkpoints of the distance, medial and thinning stages for one
 /// key, in `DIR/<hash>.wip/` (a tile store holding the key's description),
 /// or of one γ's kernel search ([`ZoneRecords::checkpoint`]). Tiles
-/// are committed every [`COMMIT_EVERY`]; those finished after the last
-/// commit before a kill are computed again. A tile that fails its checksum
+/// are committed every [`COMMIT_EVERY`] tiles or [`COMMIT_INTERVAL`],
+/// whichever comes first; those finished after the last commit before a
+/// kill are computed again. A tile that fails its checksum
 /// is computed again too (and counted). Removed once the entry is saved.
 pub struct Checkpoint {
     store: TileStore,
     dir: PathBuf,
-    since_commit: std::sync::Mutex<usize>,
+    /// Tiles saved since the last commit, and when that commit was.
+    since_commit: std::sync::Mutex<(usize, std::time::Instant)>,
+    /// A save this long after the last commit commits.
+    commit_interval: std::time::Duration,
     failed: std::sync::atomic::AtomicBool,
     rejected: std::sync::atomic::AtomicU64,
     /// Thinning time between two snapshots.
@@ -421,7 +475,8 @@ impl Checkpoint {
         Ok(Checkpoint {
             store,
             dir,
-            since_commit: std::sync::Mutex::new(0),
+            since_commit: std::sync::Mutex::new((0, std::time::Instant::now())),
+            commit_interval: COMMIT_INTERVAL,
             failed: Default::default(),
             rejected: Default::default(),
             snapshot_interval: std::time::Duration::from_secs(300),
@@ -435,6 +490,13 @@ impl Checkpoint {
     /// Sets the thinning time between two snapshots (default 5 minutes).
     pub fn with_snapshot_interval(mut self, interval: std::time::Duration) -> Self {
         self.snapshot_interval = interval;
+        self
+    }
+
+    /// Sets the time after a commit from which the next save commits
+    /// (default [`COMMIT_INTERVAL`]; zero commits every tile).
+    pub fn with_commit_interval(mut self, interval: std::time::Duration) -> Self {
+        self.commit_interval = interval;
         self
     }
 
@@ -455,7 +517,8 @@ impl Checkpoint {
         self.rejected.load(std::sync::atomic::Ordering::Relaxed)
     }
 
-    /// Commits the tiles saved so far (also done every [`COMMIT_EVERY`]).
+    /// Commits the tiles saved so far (also done every [`COMMIT_EVERY`]
+    /// tiles or [`COMMIT_INTERVAL`]).
     pub fn commit(&self) -> Result<(), StoreError> {
         self.store.commit()
     }
@@ -481,7 +544,9 @@ impl Checkpoint {
         }
     }
 
-    /// Keeps tile `tile` of `kind`, committing every [`COMMIT_EVERY`] tiles;
+    /// Keeps tile `tile` of `kind`, committing every [`COMMIT_EVERY`] tiles
+    /// and at the first save once the commit interval has passed since the
+    /// last commit;
     /// after a failure nothing more is kept (only the resume is lost).
     fn save_kind(&self, kind: u16, tile: Coord, words: &[u32]) {
         use std::sync::atomic::Ordering::Relaxed;
@@ -492,10 +557,12 @@ impl Checkpoint {
             self.failed.store(true, Relaxed);
             return;
         }
-        let mut n = self.since_commit.lock().unwrap_or_else(|e| e.into_inner());
+        let mut since = self.since_commit.lock().unwrap_or_else(|e| e.into_inner());
+        let (n, last) = &mut *since;
         *n += 1;
-        if *n >= COMMIT_EVERY {
+        if *n >= COMMIT_EVERY || last.elapsed() >= self.commit_interval {
             *n = 0;
+            *last = std::time::Instant::now();
             if self.store.commit().is_err() {
                 self.failed.store(true, Relaxed);
             }
@@ -780,5 +847,59 @@ mod tests {
         cache.save(TreeRef::Memory(&sample_tree()), SdfStats::default(), Betti { b0: 1, b1: 0, b2: 0 }, 1, &ma(), &[]).unwrap();
         assert!(!partial.exists());
         assert!(matches!(cache.load(), Lookup::Hit(_)));
+    }
+
+    #[test]
+    fn a_save_after_the_commit_interval_is_committed_at_once() {
+        use crate::medial::TileCheckpoint;
+        let dir = tempfile::tempdir().unwrap();
+        let cache = StageCache::new(dir.path(), key("a"));
+        let visible = |interval: std::time::Duration, tile: Coord| {
+            let writer = cache.checkpoint().unwrap().with_commit_interval(interval);
+            writer.save(tile, &[7, 8, 9]);
+            // Another process's view: only what is committed.
+            let reader = TileStore::open(&dir.path().join(format!("{}.wip", cache.key().hash()))).unwrap();
+            let seen = reader.get::<u32>(KIND_MEDIAL_TILE, tile).unwrap();
+            drop(writer);
+            seen
+        };
+        // One tile, far from COMMIT_EVERY: kept back by a long interval ...
+        assert_eq!(visible(std::time::Duration::from_secs(3600), [0, 0, 0]), None);
+        // ... and committed with its save once the interval has passed.
+        assert_eq!(visible(std::time::Duration::ZERO, [64, 0, 0]), Some(vec![7, 8, 9]));
+    }
+
+    #[test]
+    fn a_locked_entry_waits_for_its_holder() {
+        let dir = tempfile::tempdir().unwrap();
+        let cache = StageCache::new(dir.path(), key("a"));
+        let held = cache.lock(|| panic!("nobody holds it yet")).unwrap();
+        // Other keys and other γ are not held.
+        let _other = StageCache::new(dir.path(), key("b")).lock(|| panic!("another key waited")).unwrap();
+        let records = cache.zone_records();
+        let gamma = records.lock(0.5, "p", || panic!("a γ waited")).unwrap();
+        let _other_gamma = records.lock(0.25, "p", || panic!("another γ waited")).unwrap();
+        let _other_params = records.lock(0.5, "q", || panic!("other parameters waited")).unwrap();
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::scope(|s| {
+            let waiter = s.spawn(|| {
+                let tx2 = tx.clone();
+                let l = cache.lock(move || tx2.send("waiting").unwrap()).unwrap();
+                tx.send("locked").unwrap();
+                l
+            });
+            assert_eq!(rx.recv_timeout(std::time::Duration::from_secs(30)), Ok("waiting"));
+            assert!(rx.recv_timeout(std::time::Duration::from_millis(300)).is_err(), "took a held lock");
+            drop(held);
+            assert_eq!(rx.recv_timeout(std::time::Duration::from_secs(30)), Ok("locked"));
+            drop(waiter.join().unwrap());
+        });
+        // The same γ waits as well.
+        std::thread::scope(|s| {
+            let waiter = s.spawn(|| records.lock(0.5, "p", || tx.send("waiting").unwrap()).unwrap());
+            assert_eq!(rx.recv_timeout(std::time::Duration::from_secs(30)), Ok("waiting"));
+            drop(gamma);
+            drop(waiter.join().unwrap());
+        });
     }
 }

@@ -158,7 +158,8 @@ struct RunArgs {
     /// parameter they depend on. A later run with the same key and other γ
     /// values, or one started again after it was killed, reads them instead
     /// of recomputing (the report says so). Corrupt entries are reported and
-    /// recomputed.
+    /// recomputed. Runs may share DIR: one of the same key waits for the
+    /// other and then reads what it stored.
     #[arg(long, value_name = "DIR")]
     cache: Option<PathBuf>,
     /// With `--cache`: seconds of thinning between two snapshots of its
@@ -859,6 +860,16 @@ fn cache_key(c: &SdfArgs, spec: &GridSpec, cfg: &ZoneConfig) -> Result<medzone::
     Ok(k)
 }
 
+/// The lock, or a warning that this run goes on without one (a file system
+/// without `flock`): runs sharing the entry are then not kept apart.
+fn lock_or_warn(
+    ui: &Ui,
+    what: &str,
+    lock: Result<medzone::cache::EntryLock, medzone::store::StoreError>,
+) -> Option<medzone::cache::EntryLock> {
+    lock.map_err(|e| ui.warn(format!("could not lock {what} ({e}); runs sharing it are not kept apart"))).ok()
+}
+
 /// The shared stages: from the cache when it holds them, else computed
 /// (and stored when a cache is given).
 fn prepare_cached(
@@ -1032,8 +1043,15 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         }
         None => None,
     };
+    // Another run sharing the cache entry finishes its shared stages (and
+    // stores them) before this one reads the entry.
+    let entry_lock = stage_cache.as_ref().and_then(|k| {
+        let entry = k.dir().display().to_string();
+        lock_or_warn(ui, &entry, k.lock(|| ui.say(format!("waiting for another run using the cache entry {entry}"))))
+    });
     let (prep, mut cache_report) =
         prepare_cached(ui, a, &source, spec, &cfg, progress.as_ref(), stage_cache.as_ref(), &out_dir)?;
+    drop(entry_lock);
     let zone_records = stage_cache.as_ref().map(|k| k.zone_records());
     // Everything besides the shared stages' key that a family member's bytes depend on.
     let zone_params = format!("{cfg:?}\ncodec = {:?}", codec(c.codec));
@@ -1069,6 +1087,13 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         }
+        // Held until this γ is written and recorded: a run computing the
+        // same γ of the same entry waits, then finds it recorded when it
+        // writes the same file.
+        let _gamma_lock = zone_records.as_ref().and_then(|r| {
+            let what = format!("γ {g:.3} of the cache entry");
+            lock_or_warn(ui, &what, r.lock(g, &zone_params, || ui.say(format!("γ {g:.3}: waiting for another run computing it"))))
+        });
         if let Some(summary) = zone_records.as_ref().and_then(|r| r.lookup::<ZoneSummary>(g, &zone_params, &path)) {
             ui.say(format!("γ {g:.3}: {} (finished by an earlier run, kept)", path.display()));
             if let Some(r) = cache_report.as_mut() {

@@ -63,6 +63,12 @@ fn flip_a_byte_of_the_largest_segment(dir: &Path, bit: u8) -> PathBuf {
     seg
 }
 
+/// Sends `sig` (`-STOP`, `-CONT`) to process `pid`.
+fn signal(pid: u32, sig: &str) {
+    let s = Command::new("kill").args([sig, &pid.to_string()]).status().expect("running kill");
+    assert!(s.success(), "kill {sig} {pid}");
+}
+
 /// The reference run (no cache): its output bytes and wall time.
 fn reference(dir: &Path) -> (Vec<Vec<u8>>, Duration) {
     let out = dir.join("ref.vdb");
@@ -290,10 +296,12 @@ fn failing_writes_are_clear_errors_and_leave_nothing() {
     assert!(err.starts_with("error:") && err.contains("cache entry"), "{err}");
     assert!(!out.exists());
     // No entry and no partial one; at most the resume checkpoint (`.wip`),
-    // whose tiles are committed and checksummed.
+    // whose tiles are committed and checksummed, and the entry's lock (an
+    // empty file).
     let entries: Vec<String> =
         std::fs::read_dir(&cache).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
-    assert!(entries.iter().all(|e| e.ends_with(".wip")), "cache left: {entries:?}");
+    let empty = |e: &str| std::fs::metadata(cache.join(e)).unwrap().len() == 0;
+    assert!(entries.iter().all(|e| e.ends_with(".wip") || (e.ends_with(".lock") && empty(e))), "cache left: {entries:?}");
 }
 
 /// Every file under `dir`.
@@ -496,10 +504,6 @@ fn killed_in_a_zone_resumes_its_kernel_search() {
             std::fs::metadata(w.unwrap().path().join("index.mzi")).is_ok_and(|m| m.len() >= 16 + 36 * 2)
         })
     };
-    let signal = |pid: u32, sig: &str| {
-        let s = Command::new("kill").args([sig, &pid.to_string()]).status().expect("running kill");
-        assert!(s.success(), "kill {sig} {pid}");
-    };
     for attempt in 0..5 {
         let cache = d.join(format!("cache{attempt}"));
         let out = d.join(format!("zone{attempt}.vdb"));
@@ -577,4 +581,62 @@ fn laplacian_distance_tiles_resume_from_a_checkpoint() {
     assert!(!a.ma.is_empty());
     assert_eq!(&b.ma.view().unwrap()[..], &a.ma.view().unwrap()[..]);
     second.finish();
+}
+
+/// Two runs of the same key at once: the second waits for the first's
+/// lock (it says so), then takes the shared stages from the entry the first
+/// stored; each γ is computed by one of them and found recorded by the
+/// other (which of them gets to a γ first is theirs to race for).
+#[test]
+fn runs_sharing_a_cache_entry_take_turns() {
+    use std::io::BufRead;
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (want, _) = reference(d);
+    let cache = d.join("cache");
+    let out = d.join("shared.vdb");
+    let args = run_args(&out, GAMMAS, &["--cache", cache.to_str().unwrap()]);
+    let first_rep = d.join("first.json");
+    let first_args = [args.clone(), vec!["--report".to_string(), first_rep.to_str().unwrap().to_string()]].concat();
+    let mut first = bin().args(&first_args).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    // The first run holds the lock once its checkpoint exists; stop it there.
+    let has_checkpoint = || std::fs::read_dir(&cache).into_iter().flatten().any(|e| e.unwrap().path().extension().is_some_and(|x| x == "wip"));
+    let t = Instant::now();
+    while !has_checkpoint() {
+        assert!(first.try_wait().unwrap().is_none(), "the first run ended before its checkpoint was seen");
+        assert!(t.elapsed() < Duration::from_secs(120));
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    signal(first.id(), "-STOP");
+    let rep = d.join("second.json");
+    let mut second_args: Vec<String> = args.iter().filter(|a| *a != "-q").cloned().collect();
+    second_args.extend(["--report".to_string(), rep.to_str().unwrap().to_string()]);
+    let mut second = bin().args(&second_args).stdout(Stdio::piped()).stderr(Stdio::null()).spawn().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let stdout = second.stdout.take().unwrap();
+    let reader = std::thread::spawn(move || {
+        for line in std::io::BufReader::new(stdout).lines() {
+            let _ = tx.send(line.unwrap());
+        }
+    });
+    let waiting = loop {
+        match rx.recv_timeout(Duration::from_secs(120)) {
+            Ok(line) if line.contains("waiting for another run") => break line,
+            Ok(_) => {}
+            Err(e) => panic!("the second run never said it waits ({e})"),
+        }
+    };
+    assert!(waiting.contains("cache entry"), "{waiting}");
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(second.try_wait().unwrap().is_none(), "the second run went on while the first held the entry");
+    signal(first.id(), "-CONT");
+    assert!(first.wait().unwrap().success());
+    assert!(second.wait().unwrap().success());
+    reader.join().unwrap();
+    let (r1, r2) = (report(&first_rep), report(&rep));
+    assert_eq!(r1["cache"]["hit"], false, "{r1}");
+    assert_eq!(r2["cache"]["hit"], true, "{r2}");
+    let kept = |r: &serde_json::Value| r["cache"]["resumed_zones"].as_u64().unwrap();
+    assert_eq!(kept(&r1) + kept(&r2), 2, "a γ computed twice or by neither: {r1} {r2}");
+    assert_eq!(bytes(&outputs(&out)), want);
 }
