@@ -584,11 +584,15 @@ impl crate::medial::TileCheckpoint for Checkpoint {
     }
 
     fn load_distance(&self, tile: Coord) -> Option<Vec<u32>> {
-        let w = self.load_kind(KIND_DISTANCE_TILE, tile);
-        if w.is_some() {
-            self.resumed_distance.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-        }
-        w
+        self.load_kind(KIND_DISTANCE_TILE, tile)
+    }
+
+    fn note_resumed_distance(&self) {
+        self.resumed_distance.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    fn note_unreadable(&self) {
+        self.rejected.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     }
 
     fn save_distance(&self, tile: Coord, words: &[u32]) {

@@ -1041,8 +1041,13 @@ fn checkpointed(
     compute: impl FnOnce() -> (TileOut, SdfStats),
 ) -> (TileOut, SdfStats) {
     let Some(k) = checkpoint else { return compute() };
-    if let Some(kept) = k.load_distance(origin).and_then(|w| tile_from_words(origin, background, &w)) {
-        return kept;
+    match k.load_distance(origin).map(|w| tile_from_words(origin, background, &w)) {
+        Some(Some(kept)) => {
+            k.note_resumed_distance();
+            return kept;
+        }
+        Some(None) => k.note_unreadable(),
+        None => {}
     }
     let (t, s) = compute();
     let stats = [s.tiles, s.leaves, s.active_voxels, s.evaluations, s.sign_queries];

@@ -1087,6 +1087,12 @@ pub trait TileCheckpoint: Sync {
     fn save_distance(&self, tile: Coord, words: &[u32]) {
         let _ = (tile, words);
     }
+    /// Counts a distance-stage tile taken from the checkpoint (its words
+    /// read back into a tile).
+    fn note_resumed_distance(&self) {}
+    /// Counts a kept tile whose words passed their checksum but did not
+    /// read back into a tile; it is computed again.
+    fn note_unreadable(&self) {}
     /// Makes every tile kept so far survive a kill (best effort; called at
     /// the end of the distance and medial stages).
     fn flush(&self) {}
@@ -1195,10 +1201,16 @@ pub fn extract_tiled_spilled(
     let parts: Vec<(Depths, Marked)> = tiles
         .par_iter()
         .map(|&t| {
-            if let Some(part) = checkpoint.and_then(|k| k.load(t)).and_then(|w| words_part(&w)) {
-                resumed.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                progress.inc(1);
-                return keep(part);
+            if let Some(k) = checkpoint {
+                match k.load(t).map(|w| words_part(&w)) {
+                    Some(Some(part)) => {
+                        resumed.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        progress.inc(1);
+                        return keep(part);
+                    }
+                    Some(None) => k.note_unreadable(),
+                    None => {}
+                }
             }
             let (local, searched) = LocalField::compute(source, domain, spec, t);
             *refinement.lock().unwrap_or_else(|e| e.into_inner()) += searched;

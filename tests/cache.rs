@@ -580,7 +580,17 @@ fn laplacian_distance_tiles_resume_from_a_checkpoint() {
     assert_eq!(leaves(&b), leaves(&a));
     assert!(!a.ma.is_empty());
     assert_eq!(&b.ma.view().unwrap()[..], &a.ma.view().unwrap()[..]);
-    second.finish();
+    // A kept tile whose words pass their checksum but do not read back as a
+    // tile is computed again and counted as rejected, not as resumed.
+    let tile = medzone::tree::align(leaves(&a)[0].0, 128);
+    second.save_distance(tile, &[7]);
+    second.flush();
+    drop(second);
+    let third = cache.checkpoint().unwrap();
+    let c = prep(&third);
+    assert_eq!((third.resumed_distance_tiles(), third.rejected()), (tiles - 1, 1));
+    assert_eq!(leaves(&c), leaves(&a));
+    third.finish();
 }
 
 /// Two runs of the same key at once: the second waits for the first's
