@@ -1003,7 +1003,7 @@ fn write_zone_file(
         view("ma", GridClass::Unknown, ma),
     ];
     if let Some(k) = &kernel {
-        views.push(view("mz_kernel", GridClass::FogVolume, TreeRef::Memory(k)));
+        views.push(view("mz_kernel", GridClass::FogVolume, k.as_ref()));
     }
     vdb::write_views(path, &views, &WriteOptions { codec: codec_, ..WriteOptions::default() })
         .with_context(|| format!("writing {}", path.display()))

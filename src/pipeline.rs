@@ -299,8 +299,9 @@ pub struct ZoneResult {
     pub gamma: f64,
     /// Level set of the zone (`mz` grid), in memory or spilled.
     pub level_set: TreeData,
-    /// Fog volume max_m G_m (`mz_kernel` grid), when asked for.
-    pub kernel: Option<Tree>,
+    /// Fog volume max_m G_m (`mz_kernel` grid), when asked for; spilled
+    /// with the level set when that is.
+    pub kernel: Option<TreeData>,
     /// The zone's voxels (after repair).
     pub set: VoxelSet,
     /// Summary figures.
@@ -399,7 +400,11 @@ pub fn zone_spilled(
     };
     // The γ's kernels go before the topology passes, which need none of
     // them (24 bytes a point, 8 a node in memory without a scratch folder).
-    let kernel = cfg.kernel_grid.then(|| kernel_fog(&balls, prep)).transpose()?;
+    let kernel = match (cfg.kernel_grid, spill) {
+        (false, _) => None,
+        (true, None) => Some(TreeData::Memory(kernel_fog(&balls, prep)?)),
+        (true, Some(spill)) => Some(TreeData::Spilled(kernel_fog_spilled(&balls, prep, spill)?)),
+    };
     drop(balls);
     crate::memory::release_free();
     let pmc_seconds = t0.elapsed().as_secs_f64();
@@ -473,28 +478,59 @@ pub fn ma_tree_spilled(prep: &Prepared, spill: &Arc<Spill>) -> Result<SpilledTre
 pub fn kernel_fog(balls: &Kernels, prep: &Prepared) -> Result<Tree, StoreError> {
     use rayon::prelude::*;
     let origins: Vec<_> = prep.domain.blocks().map(|(o, _)| o).collect();
-    let leaves: Vec<Vec<Leaf>> = origins
-        .par_chunks(512)
-        .map(|chunk| -> Result<Vec<Leaf>, StoreError> {
-            let view = balls.view()?;
-            let mut out = Vec::new();
-            for &o in chunk {
-                let mut leaf = Leaf::filled(o, 0.0);
-                for n in prep.domain.block(o).iter_ones() {
-                    let g = view.max_gaussian(prep.spec.world(leaf.coord(n)));
-                    if g > 1e-6 {
-                        leaf.values[n] = g as f32;
-                        leaf.active.set(n, true);
-                    }
-                }
-                if !leaf.active.is_empty() {
-                    out.push(leaf);
-                }
-            }
-            Ok(out)
-        })
-        .collect::<Result<_, _>>()?;
+    let leaves: Vec<Vec<Leaf>> =
+        origins.par_chunks(512).map(|chunk| Ok(fog_leaves(&balls.view()?, prep, chunk))).collect::<Result<_, StoreError>>()?;
     Ok(Tree::from_leaves(0.0, leaves.into_iter().flatten().collect()))
+}
+
+/// [`kernel_fog`] with its leaves written to `spill` one lower node (128³)
+/// at a time, as they are computed: the fog covers nearly all of Ω (a
+/// leaf of 2 KiB per 8³ block of it, 17 GB for the soccer ball at 2048³),
+/// and only a 128-voxel slab of x's block origins and the lower nodes in
+/// progress are held, besides the spilled tree's leaf masks (64 bytes a
+/// leaf). The same tree as [`kernel_fog`] (tested).
+pub fn kernel_fog_spilled(balls: &Kernels, prep: &Prepared, spill: &Arc<Spill>) -> Result<SpilledTree, StoreError> {
+    use crate::tree::{align, LOWER_SPAN};
+    use rayon::prelude::*;
+    let mut hollow = Vec::new();
+    let mut blocks = prep.domain.blocks().map(|(o, _)| o).peekable();
+    while let Some(&first) = blocks.peek() {
+        let x = align(first, LOWER_SPAN)[0];
+        let mut by_lower: std::collections::BTreeMap<crate::tree::Coord, Vec<crate::tree::Coord>> = Default::default();
+        while let Some(o) = blocks.next_if(|o| align(*o, LOWER_SPAN)[0] == x) {
+            by_lower.entry(align(o, LOWER_SPAN)).or_default().push(o);
+        }
+        let nodes: Vec<Option<HollowLower>> = by_lower
+            .into_par_iter()
+            .map(|(_, origins)| {
+                let leaves = fog_leaves(&balls.view()?, prep, &origins);
+                let tree = Tree::from_leaves(0.0, leaves);
+                tree.uppers.into_iter().flat_map(|u| u.children).next().map(|low| HollowLower::new(low, spill)).transpose()
+            })
+            .collect::<Result<_, StoreError>>()?;
+        hollow.extend(nodes.into_iter().flatten());
+    }
+    Ok(SpilledTree::from_hollow(0.0, hollow, &[], spill.clone()))
+}
+
+/// The fog's leaves over the Ω blocks at `origins` (those with a voxel
+/// above 10⁻⁶).
+fn fog_leaves(view: &zone::KernelView<'_>, prep: &Prepared, origins: &[crate::tree::Coord]) -> Vec<Leaf> {
+    let mut out = Vec::new();
+    for &o in origins {
+        let mut leaf = Leaf::filled(o, 0.0);
+        for n in prep.domain.block(o).iter_ones() {
+            let g = view.max_gaussian(prep.spec.world(leaf.coord(n)));
+            if g > 1e-6 {
+                leaf.values[n] = g as f32;
+                leaf.active.set(n, true);
+            }
+        }
+        if !leaf.active.is_empty() {
+            out.push(leaf);
+        }
+    }
+    out
 }
 
 /// A tree whose active voxels are `values` (background 0).

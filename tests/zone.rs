@@ -184,7 +184,12 @@ fn spilled_zone_equals_the_zone_in_memory() {
     let disk = pipeline::zone_spilled(&prep, 0.25, &cfg, &NoProgress, Some(&spill), None).unwrap();
     assert!(mem.summary.filled_cavity_voxels > 0, "the case should exercise the repair");
     assert_eq!(disk.set, mem.set);
-    let (fog_mem, fog_disk) = (mem.kernel.as_ref().unwrap(), disk.kernel.as_ref().unwrap());
+    let (Some(medzone::store::TreeData::Memory(fog_mem)), Some(medzone::store::TreeData::Spilled(fog_disk))) = (&mem.kernel, &disk.kernel) else {
+        panic!("expected the fog in memory, then spilled")
+    };
+    let fog_disk = &fog_disk.to_tree().unwrap();
+    fog_disk.validate().unwrap();
+    assert_eq!(fog_disk.uppers, fog_mem.uppers);
     assert!(fog_mem.active_voxel_count() > 0 && fog_mem.active_voxel_count() == fog_disk.active_voxel_count());
     for (p, q) in fog_mem.leaves().zip(fog_disk.leaves()) {
         assert!(p.origin == q.origin && p.active == q.active && p.values[..] == q.values[..], "fog leaf {:?} differs", p.origin);
