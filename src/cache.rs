@@ -135,10 +135,17 @@ impl ZoneRecords {
     /// set is computed tile by tile as the distance stage's is). Remove it
     /// with [`Checkpoint::finish`] once the γ's record is stored.
     pub fn checkpoint(&self, gamma: f64, params: &str) -> Result<Checkpoint, StoreError> {
+        let (description, id) = self.search(gamma, params)?;
+        Checkpoint::open(self.dir.join(format!("{id}.wip")), description)
+    }
+
+    /// What one γ's kernel search depends on, and its id (the name of its
+    /// checkpoint and lock); creates the records' folder.
+    fn search(&self, gamma: f64, params: &str) -> Result<(String, String), StoreError> {
         let description = format!("{}\n{params}\ngamma = {:?}\nzone kernel search", self.base, gamma);
-        let dir = self.dir.join(format!("{:016x}.wip", xxh3_64(description.as_bytes())));
         std::fs::create_dir_all(&self.dir).map_err(io_err(&self.dir))?;
-        Checkpoint::open(dir, description)
+        let id = format!("{:016x}", xxh3_64(description.as_bytes()));
+        Ok((description, id))
     }
 
     /// Locks one γ (zone parameters `params`) of this key against other
@@ -146,9 +153,8 @@ impl ZoneRecords {
     /// [`StageCache::lock`]. A run that waited finds the γ recorded when its
     /// output path is the same.
     pub fn lock(&self, gamma: f64, params: &str, on_wait: impl FnOnce()) -> Result<EntryLock, StoreError> {
-        let description = format!("{}\n{params}\ngamma = {:?}\nzone kernel search", self.base, gamma);
-        std::fs::create_dir_all(&self.dir).map_err(io_err(&self.dir))?;
-        EntryLock::acquire(&self.dir.join(format!("{:016x}.lock", xxh3_64(description.as_bytes()))), on_wait)
+        let (_, id) = self.search(gamma, params)?;
+        EntryLock::acquire(&self.dir.join(format!("{id}.lock")), on_wait)
     }
 
     /// The summary of a finished γ whose output is in place, if any.
