@@ -46,7 +46,7 @@ use crate::tree::{
 /// Version of the cache's tile layout (2: medial checkpoints hold
 /// [`crate::medial::DepthBlock`]s; 3: and their sheet voxels as bits per
 /// block; 4: the sheet voxels inside the DF blocks); part of every key.
-pub const CACHE_FORMAT: u32 = 4;
+pub const CACHE_FORMAT: u32 = 5;
 /// Edge of the cells MA points are stored in, voxels.
 pub const MA_CELL: i32 = 64;
 

@@ -712,6 +712,26 @@ fn propagate_leaf_sign(leaf: &mut Leaf, background: f32) {
     }
 }
 
+/// The smallest magnitude of an inside value on a lattice of spacing `h`:
+/// 2⁻¹⁰ voxel (at least the smallest normal f32).
+pub fn inside_floor(h: f64) -> f32 {
+    ((h / 1024.0) as f32).max(f32::MIN_POSITIVE)
+}
+
+/// The value a level set stores for the distance `v` of a voxel: a voxel
+/// counts as inside when `v ≤ 0` (the solid is closed, so a voxel exactly
+/// on its surface is in it), and it is written strictly below zero, at
+/// least `floor` ([`inside_floor`]) below, because OpenVDB's mesher reads
+/// inside as `< 0`.
+#[inline]
+pub fn strictly_inside(v: f32, floor: f32) -> f32 {
+    if v <= 0.0 {
+        v.min(-floor)
+    } else {
+        v
+    }
+}
+
 /// Index range `[lo, hi]` of lattice points inside world box `b`.
 fn index_range(b: &Aabb, h: f64) -> ([i32; 3], [i32; 3]) {
     let lo = (b.min / h).ceil();
@@ -766,6 +786,7 @@ fn with_mesh_tiles<R>(
     let band = half_width * h;
     let band2 = band * band;
     let background = band as f32;
+    let floor = inside_floor(h);
     // Grown triangle boxes and their tile ranges.
     let grown: Vec<Aabb> = md.tris.iter().map(|t| Aabb::from_points(t.iter().copied()).expand(band)).collect();
     let mut per_tile: HashMap<Coord, Vec<u32>> = HashMap::new();
@@ -867,7 +888,7 @@ fn with_mesh_tiles<R>(
                 let (q, f) = closest_point_on_triangle(p, p0, p1, p2);
                 let hit = Hit { distance2: best_d2[n], point: q, triangle: t, feature: f };
                 let d = best_d2[n].sqrt();
-                leaf.values[n] = if md.inside_with_hit(p, &hit) { -d as f32 } else { d as f32 };
+                leaf.values[n] = strictly_inside(if md.inside_with_hit(p, &hit) { -d as f32 } else { d as f32 }, floor);
                 leaf.active.set(n, true);
             }
             if leaf.active.is_empty() {
@@ -1091,6 +1112,7 @@ fn field_tile<'a>(field: &'a dyn Field, spec: &'a GridSpec, half_width: f64) -> 
     let h = spec.voxel_size;
     let band = half_width * h;
     let background = band as f32;
+    let floor = inside_floor(h);
     let lipschitz = field.lipschitz();
     let leaf_reach = 3.5 * 3f64.sqrt() * h;
     let tile_reach = 63.5 * 3f64.sqrt() * h;
@@ -1120,7 +1142,7 @@ fn field_tile<'a>(field: &'a dyn Field, spec: &'a GridSpec, half_width: f64) -> 
             let mut leaf = Leaf::filled(lo, background);
             for (n, &d) in values.iter().enumerate() {
                 if d.abs() < band {
-                    leaf.values[n] = d as f32;
+                    leaf.values[n] = strictly_inside(d as f32, floor);
                     leaf.active.set(n, true);
                 } else {
                     leaf.values[n] = if d < 0.0 { -background } else { background };
