@@ -10,6 +10,7 @@ pub mod memory;
 pub mod mesh;
 pub mod pipeline;
 pub mod reference;
+pub mod repair;
 pub mod store;
 pub mod progress;
 #[cfg(test)]

@@ -728,6 +728,20 @@ fn zone_metadata(cfg: &ZoneConfig, gamma: f64) -> Vec<(String, MetaValue)> {
     m
 }
 
+/// A zone's repairs and topology checks, for the grid metadata.
+fn zone_figures(s: &ZoneSummary) -> Vec<(String, MetaValue)> {
+    let int = |v: u64| MetaValue::Int64(v.min(i64::MAX as u64) as i64);
+    vec![
+        ("medzone_repair_cavity_voxels".into(), int(s.repairs.cavity_voxels)),
+        ("medzone_repair_tunnel_voxels".into(), int(s.repairs.tunnel_voxels)),
+        ("medzone_repair_joint_voxels".into(), int(s.repairs.joint_voxels)),
+        ("medzone_repair_joints_left".into(), int(s.repairs.joints_left)),
+        ("medzone_betti_matches_domain".into(), MetaValue::Bool(s.betti_matches_domain)),
+        ("medzone_mesh_shells".into(), int(s.mesh.shells)),
+        ("medzone_mesh_euler".into(), MetaValue::Int64(s.mesh.euler)),
+    ]
+}
+
 #[derive(serde::Serialize)]
 struct ZoneReport {
     output: String,
@@ -762,6 +776,10 @@ struct RunReport {
     df_active_voxels: u64,
     domain_voxels: u64,
     domain_betti: topology::Betti,
+    /// OpenVDB's mesh of the `df` grid: where it has critical cells the
+    /// solid is thinner than the lattice shows, and a mesher may separate
+    /// it there.
+    domain_mesh: topology::MeshTopology,
     ma_points: usize,
     /// How many closest-feature searches the medial stage's refinement made
     /// against a dense run (`None` when the stages came from the cache).
@@ -1063,6 +1081,12 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         prep.ma.len(),
         cfg.ma.name()
     ));
+    if prep.domain_mesh.critical_cells > 0 {
+        ui.warn(format!(
+            "the solid is thinner than the lattice shows in {} cells (voxels touching only at an edge or a corner): a mesher (Blender, Houdini) may separate it there",
+            prep.domain_mesh.critical_cells
+        ));
+    }
     let mut base_meta = source.metadata();
     base_meta.push(("medzone_half_width".into(), MetaValue::Double(c.half_width)));
     let h = spec.voxel_size;
@@ -1137,6 +1161,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         let tw = Instant::now();
         let mut meta = base_meta.clone();
         meta.extend(zone_metadata(&cfg, g));
+        meta.extend(zone_figures(&summary));
         medzone::memory::set_stage("writing");
         note_temporary(vdb::tmp_path(&path));
         write_zone_file(&path, h, z, prep.level_set.as_ref(), ma_grid.as_ref(), meta, codec(c.codec))?;
@@ -1150,15 +1175,26 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         write_secs += tw.elapsed().as_secs_f64();
         write_peak = write_peak.max(medzone::memory::take_stage_peak());
         let flag = if summary.betti_matches_domain { "" } else { "  <-- Betti differs from the domain" };
+        let r = &summary.repairs;
         ui.say(format!(
-            "γ {:.3}: {} ({} voxels, {:.1}% of Ω, Betti {}, {} cavity voxels filled){flag}",
+            "γ {:.3}: {} ({} voxels, {:.1}% of Ω, Betti {}, mesh {} shells χ {}; added {} cavity, {} tunnel, {} joint voxels){flag}",
             g,
             path.display(),
             summary.inside_voxels,
             summary.volume_ratio * 100.0,
             summary.betti,
-            summary.filled_cavity_voxels
+            summary.mesh.shells,
+            summary.mesh.euler,
+            r.cavity_voxels,
+            r.tunnel_voxels,
+            r.joint_voxels,
         ));
+        if r.joints_left > 0 {
+            ui.warn(format!(
+                "γ {g}: {} cells where zone voxels touch only at an edge or a corner could not be joined with voxels of Ω; a mesher may separate them there",
+                r.joints_left
+            ));
+        }
         if summary.ma_outside_mz > 0 || summary.mz_outside_domain > 0 {
             ui.warn(format!(
                 "γ {g}: containment violated: {} MA voxels outside the zone, {} zone voxels outside Ω",
@@ -1219,6 +1255,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
             df_active_voxels: prep.sdf_stats.active_voxels,
             domain_voxels: prep.domain.len(),
             domain_betti: prep.domain_betti,
+            domain_mesh: prep.domain_mesh,
             ma_points: prep.ma.len(),
             refinement: (!prep.from_cache).then(|| {
                 let r = prep.refinement;

@@ -14,7 +14,8 @@ use crate::input::Source;
 use crate::medial::{self, DepthField, MaMethod, MaPoints, Thinning};
 use crate::progress::Progress;
 use crate::store::{HollowLower, Spill, SpilledTree, StoreError, TreeData};
-use crate::topology::{self, Betti};
+use crate::repair::Repairs;
+use crate::topology::{self, Betti, MeshTopology};
 use crate::tree::{leaf_offset, Leaf, Tree, LEAF_VOXELS};
 use crate::voxelset::VoxelSet;
 use crate::zone::{self, DfkerMode, KernelIndex, KernelRule, Kernels, SigmaRule};
@@ -69,6 +70,8 @@ pub struct Prepared {
     pub domain: VoxelSet,
     /// Betti numbers of Ω.
     pub domain_betti: Betti,
+    /// OpenVDB's mesh of the `df` grid ([`topology::mesh_topology`] of Ω).
+    pub domain_mesh: MeshTopology,
     /// DF on Ω, with the sheet test's voxels (`None` when the stages came
     /// from the cache or after [`Prepared::release_depth`]: the zones do not
     /// need it).
@@ -80,6 +83,9 @@ pub struct Prepared {
     pub ma: MaPoints,
     /// The medial axis as a voxel set.
     pub ma_set: VoxelSet,
+    /// The medial axis with the voxels of Ω that make it well-composed
+    /// ([`crate::repair::joined_axis`]): in every zone.
+    pub ma_joined: VoxelSet,
     /// The MA's kernel index, in a scratch file when the run has a folder
     /// for them ([`Self::scratch`]); built by the first zone
     /// ([`Self::kernel_index`]), after the stage cache is saved.
@@ -131,7 +137,9 @@ impl Prepared {
         scratch: Option<&Path>,
     ) -> Result<Self, StoreError> {
         let domain = VoxelSet::inside_of(&c.level_set);
+        let domain_mesh = topology::mesh_topology(&domain, c.domain_betti);
         let ma_set = medial::voxel_set(&c.ma);
+        let ma_joined = crate::repair::joined_axis(&ma_set, &domain);
         let ma = MaPoints::new(c.ma, scratch)?;
         crate::memory::release_free();
         Ok(Prepared {
@@ -141,10 +149,12 @@ impl Prepared {
             sdf_stats: c.sdf_stats,
             domain,
             domain_betti: c.domain_betti,
+            domain_mesh,
             depth: None,
             marked_voxels: c.marked_voxels,
             ma,
             ma_set,
+            ma_joined,
             kernel_index: OnceLock::new(),
             scratch: scratch.map(Path::to_path_buf),
             timings: vec![("cache_load".to_string(), load_seconds)],
@@ -246,6 +256,7 @@ pub fn prepare_resumable(
         Ok(())
     };
     let domain_betti = topology::betti(&domain);
+    let domain_mesh = topology::mesh_topology(&domain, domain_betti);
     lap("domain_topology", "medial axis", &mut t);
     let dense = medial::Dense(source);
     let closest: &dyn medial::ClosestPoint = if refine { source } else { &dense };
@@ -266,6 +277,7 @@ pub fn prepare_resumable(
     let ma_points = ma_points?;
     let depth_scratch_bytes = df_spill.as_ref().map_or(0, |s| s.len());
     let ma_set = medial::voxel_set(&ma_points);
+    let ma_joined = crate::repair::joined_axis(&ma_set, &domain);
     // The points go to a scratch file (when there is a folder for them)
     // for the zones, which read them only in a few passes.
     let ma = MaPoints::new(ma_points, scratch)?;
@@ -278,10 +290,12 @@ pub fn prepare_resumable(
         sdf_stats,
         domain,
         domain_betti,
+        domain_mesh,
         depth: Some(marks.depth),
         marked_voxels,
         ma,
         ma_set,
+        ma_joined,
         kernel_index: OnceLock::new(),
         scratch: scratch.map(Path::to_path_buf),
         timings,
@@ -325,15 +339,17 @@ pub struct ZoneSummary {
     pub ma_outside_mz: u64,
     /// Zone voxels outside Ω.
     pub mz_outside_domain: u64,
-    /// Voxels of spurious one-off cavities filled by the topological repair.
-    pub filled_cavity_voxels: u64,
-    /// Number of cavities filled.
-    pub filled_cavities: u64,
+    /// What the repairs added: cavities, tunnels, joints ([`repair`]).
+    pub repairs: Repairs,
+    /// OpenVDB's mesh of the `mz` grid as written: shells, Euler
+    /// characteristic and the critical cells left ([`topology::mesh_topology`]).
+    pub mesh: MeshTopology,
     /// Inside voxels of the zone over those of Ω.
     pub volume_ratio: f64,
     /// Wall time of the kernel search (PMC), seconds.
     pub pmc_seconds: f64,
-    /// Wall time of the repair and the checks (topology, containment), seconds.
+    /// Wall time of the repairs and the checks (topology, the mesh's
+    /// figures, containment), seconds.
     pub check_seconds: f64,
     /// Wall time of this γ, seconds.
     pub seconds: f64,
@@ -410,24 +426,11 @@ pub fn zone_spilled(
     let pmc_seconds = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
 
-    // Topological repair: cavities of the zone lying wholly inside Ω are
-    // not Ω's own cavities (those are outside Ω); fill them.
-    let mut filled_voxels = 0;
-    let mut filled = 0;
-    let fill_value = -(prep.spec.voxel_size as f32) * 0.5;
-    let mut fill = Vec::new();
-    for cavity in topology::cavity_sets(&set) {
-        if cavity.difference(&prep.domain).is_empty() {
-            filled += 1;
-            fill.extend(cavity.iter());
-        }
-    }
-    for &c in &fill {
-        set.insert(c);
-    }
-    filled_voxels += fill.len() as u64;
-    level_set.set_voxels(&fill, fill_value, true)?;
-    let betti = topology::betti(&set);
+    // Repairs: voxels of Ω added until the zone has Ω's topology, also as
+    // OpenVDB's mesher reads it; each is written strictly inside.
+    let (repairs, added, betti) = crate::repair::repair(&mut set, &prep.domain, prep.domain_betti, &prep.ma_joined);
+    level_set.set_voxels(&added, -(prep.spec.voxel_size as f32) * 0.5, true)?;
+    let mesh = topology::mesh_topology(&set, betti);
     let check_seconds = t1.elapsed().as_secs_f64();
     let inside = set.len();
     let summary = ZoneSummary {
@@ -438,8 +441,8 @@ pub fn zone_spilled(
         betti_matches_domain: betti == prep.domain_betti,
         ma_outside_mz: prep.ma_set.difference(&set).len(),
         mz_outside_domain: set.difference(&prep.domain).len(),
-        filled_cavity_voxels: filled_voxels,
-        filled_cavities: filled,
+        repairs,
+        mesh,
         volume_ratio: inside as f64 / prep.domain.len().max(1) as f64,
         pmc_seconds,
         check_seconds,

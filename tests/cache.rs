@@ -454,7 +454,7 @@ fn zone_tiles_resume_from_a_checkpoint() {
             medzone::store::TreeData::Memory(_) => panic!("the zone should be spilled"),
         };
         let leaves: Vec<_> = t.leaves().map(|l| (l.origin, l.active.clone(), l.values.to_vec())).collect();
-        (leaves, z.set, z.summary.inside_voxels, z.summary.betti, z.summary.filled_cavity_voxels)
+        (leaves, z.set, z.summary.inside_voxels, z.summary.betti, z.summary.repairs.cavity_voxels)
     };
     let tiles = spec.tiles().len() as u64;
     assert!(tiles >= 8, "{tiles} tiles");

@@ -177,8 +177,10 @@ fn family_files_report_and_topology() {
     // The topology command agrees with the report.
     let t = ok(&medzone(&["topology", "fam/torus_0002.vdb"], d));
     assert!(t.contains("b0 = 1") && t.contains("b1 = 1") && t.contains("b2 = 0"), "{t}");
-    // The fog volume: max G ≥ τ exactly on the zone (no cavity was filled here).
-    assert_eq!(zones[1]["filled_cavity_voxels"], 0);
+    // The fog volume: max G ≥ τ exactly on the zone (no repair added a voxel here).
+    for added in ["cavity_voxels", "tunnel_voxels", "joint_voxels"] {
+        assert_eq!(zones[1]["repairs"][added], 0, "{added}");
+    }
     let f = read_file(&d.join("fam/torus_0002.vdb")).unwrap();
     let tree = |n: &str| f.grids.iter().find(|g| g.info.name == n).unwrap().tree.clone().unwrap();
     let (mz, kernel) = (tree("mz"), tree("mz_kernel"));

@@ -182,7 +182,7 @@ fn spilled_zone_equals_the_zone_in_memory() {
     assert!(prep.kernel_index().unwrap().scratch_bytes() > 16 * prep.ma.len() as u64);
     let spill = std::sync::Arc::new(medzone::store::Spill::create_in(dir.path()).unwrap());
     let disk = pipeline::zone_spilled(&prep, 0.25, &cfg, &NoProgress, Some(&spill), None).unwrap();
-    assert!(mem.summary.filled_cavity_voxels > 0, "the case should exercise the repair");
+    assert!(mem.summary.repairs.cavity_voxels > 0, "the case should exercise the repair");
     assert_eq!(disk.set, mem.set);
     let (Some(medzone::store::TreeData::Memory(fog_mem)), Some(medzone::store::TreeData::Spilled(fog_disk))) = (&mem.kernel, &disk.kernel) else {
         panic!("expected the fog in memory, then spilled")
@@ -195,8 +195,8 @@ fn spilled_zone_equals_the_zone_in_memory() {
         assert!(p.origin == q.origin && p.active == q.active && p.values[..] == q.values[..], "fog leaf {:?} differs", p.origin);
     }
     assert_eq!(
-        (disk.summary.inside_voxels, disk.summary.filled_cavity_voxels, disk.summary.betti),
-        (mem.summary.inside_voxels, mem.summary.filled_cavity_voxels, mem.summary.betti)
+        (disk.summary.inside_voxels, disk.summary.repairs.cavity_voxels, disk.summary.betti),
+        (mem.summary.inside_voxels, mem.summary.repairs.cavity_voxels, mem.summary.betti)
     );
     let (medzone::store::TreeData::Memory(a), medzone::store::TreeData::Spilled(b)) = (&mem.level_set, &disk.level_set) else {
         panic!("expected one zone in memory and one spilled")

@@ -1,0 +1,489 @@
+//! Repairs of a medial zone: voxels of Ω added to the union of kernel balls
+//! so that the zone has Ω's topology, as our Betti numbers count it and as
+//! OpenVDB's mesher (Blender, Houdini) sees it. Nothing is ever removed.
+//!
+//! In order:
+//! 1. **Cavities.** A bounded component of the zone's complement lying
+//!    wholly inside Ω is not one of Ω's cavities (those hold voxels outside
+//!    Ω): it is filled.
+//! 2. **Tunnels.** Where the zone's Betti numbers still differ from Ω's (the
+//!    balls closed a loop Ω does not have, or missed a shallow bridge), a
+//!    band `B` of Ω around the zone is thinned homotopically, anchored at
+//!    the zone, deleting the voxels farthest from the zone first. The result
+//!    `S` has `zone ⊆ S ⊆ B` and `S ≃ B`; `S ∖ zone` are thin patches across
+//!    the spurious loops. The band is the zone grown by [`TUNNEL_REACH`]
+//!    voxels within Ω; when `B` itself lacks Ω's Betti numbers (a hole wider
+//!    than the band) the next reach is tried, and finally `B = Ω`, where
+//!    `S ≃ Ω` always holds (the zone contains the medial axis, whose
+//!    inclusion in Ω is a homotopy equivalence, so the zone only ever has
+//!    extra classes, and the thinning removes exactly those).
+//! 3. **Joints.** In a critical cell (zone voxels touching only at an edge
+//!    or a corner, where the mesher may separate them:
+//!    [`topology::is_critical`]) a voxel of Ω is added, one that is a simple
+//!    point (so the Betti numbers stay) and, where one exists, one that
+//!    leaves the cell uncritical at once; critical cells around the
+//!    additions are visited next, until none is left or none can be fixed
+//!    with voxels of Ω (then counted as left). The zone is then
+//!    well-composed as the mesher needs it.
+//!
+//! Each step costs nothing when it has nothing to do beyond its check: the
+//! cavity search and the Betti numbers (which the zone's report needs
+//! anyway), and one scan for critical cells.
+
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use crate::thinning::{self, Protect};
+use crate::topology::{self, Betti};
+use crate::tree::{align, leaf_offset, BitMask, Coord, LEAF_DIM};
+use crate::voxelset::VoxelSet;
+
+/// Reaches (voxels) of the bands the tunnel repair thins, in order; after
+/// the last, all of Ω.
+pub const TUNNEL_REACH: [u32; 2] = [2, 6];
+
+/// What the repairs of one zone added.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Repairs {
+    /// Cavities filled.
+    pub cavities: u64,
+    /// Voxels they held.
+    pub cavity_voxels: u64,
+    /// Tunnels closed (b1 before the tunnel repair minus b1 after).
+    pub tunnels: u64,
+    /// Voxels the tunnel repair added.
+    pub tunnel_voxels: u64,
+    /// Reach of the band that gave Ω's Betti numbers (voxels; 0: no tunnel
+    /// repair ran; `u32::MAX`: the whole of Ω).
+    pub tunnel_reach: u32,
+    /// Critical cells fixed (joints), counted as they were fixed.
+    pub joints: u64,
+    /// Voxels the joint repair added.
+    pub joint_voxels: u64,
+    /// Critical cells left that no voxel of Ω could fix.
+    pub joints_left: u64,
+    /// Wall time of the repairs, seconds (their checks included).
+    pub seconds: f64,
+}
+
+impl Repairs {
+    /// Voxels added in all.
+    pub fn voxels(&self) -> u64 {
+        self.cavity_voxels + self.tunnel_voxels + self.joint_voxels
+    }
+}
+
+/// `axis` (a subset of `domain`) with the voxels of `domain` its joint
+/// repair adds: the core every zone of a family contains ([`repair`]), so
+/// that what makes a thin axis well-composed is the same for every γ and
+/// the zones stay nested.
+pub fn joined_axis(axis: &VoxelSet, domain: &VoxelSet) -> VoxelSet {
+    let mut out = axis.clone();
+    fix_joints(&mut out, domain);
+    out
+}
+
+/// The zone `set` repaired in place (see the module docs) against the
+/// domain `domain` of Betti numbers `domain_betti`, after `core` (the
+/// medial axis with its joints, [`joined_axis`]) is added to it. Returns
+/// what was done (the core's voxels count as joint voxels), the voxels
+/// added (ascending) and the zone's Betti numbers afterwards.
+pub fn repair(set: &mut VoxelSet, domain: &VoxelSet, domain_betti: Betti, core: &VoxelSet) -> (Repairs, Vec<Coord>, Betti) {
+    let t0 = Instant::now();
+    let mut r = Repairs::default();
+    let mut added = core.difference(set);
+    r.joint_voxels = added.len();
+    for (o, b) in added.blocks() {
+        set.insert_block(o, b);
+    }
+
+    for cavity in topology::cavity_sets(set) {
+        if cavity.difference(domain).is_empty() {
+            r.cavities += 1;
+            r.cavity_voxels += cavity.len();
+            for (o, b) in cavity.blocks() {
+                set.insert_block(o, b);
+                added.insert_block(o, b);
+            }
+        }
+    }
+
+    let mut betti = topology::betti(set);
+    if betti != domain_betti {
+        let before = betti;
+        let (closed, reach) = close_tunnels(set, domain, domain_betti);
+        let new = closed.difference(set);
+        r.tunnel_voxels = new.len();
+        r.tunnel_reach = reach;
+        for (o, b) in new.blocks() {
+            added.insert_block(o, b);
+        }
+        *set = closed;
+        betti = topology::betti(set);
+        r.tunnels = before.b1.saturating_sub(betti.b1);
+    }
+
+    let (joints, joint_voxels, left) = fix_joints(set, domain);
+    r.joints = joints;
+    r.joint_voxels += joint_voxels.len() as u64;
+    r.joints_left = left;
+    for c in joint_voxels {
+        added.insert(c);
+    }
+    r.seconds = t0.elapsed().as_secs_f64();
+    (r, added.iter().collect(), betti)
+}
+
+/// The zone `set` with patches of Ω across its extra loops: the thinning of
+/// a band of Ω around it (see the module docs). Returns the result and the
+/// reach of the band used.
+fn close_tunnels(set: &VoxelSet, domain: &VoxelSet, domain_betti: Betti) -> (VoxelSet, u32) {
+    // Layers of Ω around the zone: layers[k] holds the voxels first reached
+    // by the (k + 1)-th growth (26-neighbours within Ω).
+    let mut band = set.clone();
+    let mut layers: Vec<VoxelSet> = Vec::new();
+    for &reach in &TUNNEL_REACH {
+        while (layers.len() as u32) < reach {
+            let new = dilate26(&band).intersection(domain).difference(&band);
+            if new.is_empty() {
+                // Every voxel of Ω the zone can reach is in the band.
+                return (thin_band(&band, set, &layers), u32::MAX);
+            }
+            band = union(&band, &new);
+            layers.push(new);
+        }
+        if topology::betti(&band) == domain_betti {
+            return (thin_band(&band, set, &layers), reach);
+        }
+    }
+    // The whole of Ω: beyond the layers, voxels go first, in the thinning's
+    // own order.
+    (thin_band(&union(domain, set), set, &layers), u32::MAX)
+}
+
+/// `band` thinned homotopically, anchored at `zone`, the voxels of later
+/// `layers` (and those beyond them) first.
+fn thin_band(band: &VoxelSet, zone: &VoxelSet, layers: &[VoxelSet]) -> VoxelSet {
+    let beyond = layers.len() as f32 + 1.0;
+    let order = |c: Coord| -> f32 {
+        match layers.iter().position(|l| l.contains(c)) {
+            Some(k) => -(k as f32 + 1.0),
+            None => -beyond,
+        }
+    };
+    thinning::thin(band, zone, &order, Protect::Anchors)
+}
+
+/// The union of two sets.
+fn union(a: &VoxelSet, b: &VoxelSet) -> VoxelSet {
+    let mut out = a.clone();
+    for (o, m) in b.blocks() {
+        out.insert_block(o, m);
+    }
+    out
+}
+
+type Words = [u64; 8];
+const Z0: u64 = 0x0101_0101_0101_0101;
+const Z7: u64 = Z0 << 7;
+
+/// `set` grown by one step of 26-adjacency (separably: along z, y, then x,
+/// each from the block's two neighbours on that axis).
+fn dilate26(set: &VoxelSet) -> VoxelSet {
+    let mut cur: BTreeMap<Coord, Words> = set.blocks().map(|(o, b)| (o, b.words)).collect();
+    for axis in [2usize, 1, 0] {
+        let mut keys: Vec<Coord> = cur
+            .keys()
+            .flat_map(|&o| {
+                [-1, 0, 1].map(|d| {
+                    let mut n = o;
+                    n[axis] += d * LEAF_DIM;
+                    n
+                })
+            })
+            .collect();
+        keys.sort_unstable();
+        keys.dedup();
+        let get = |o: Coord, d: i32| -> Words {
+            let mut n = o;
+            n[axis] += d * LEAF_DIM;
+            cur.get(&n).copied().unwrap_or([0; 8])
+        };
+        let mut next = BTreeMap::new();
+        for o in keys {
+            let (m, lo, hi) = (get(o, 0), get(o, -1), get(o, 1));
+            let mut out = [0u64; 8];
+            for x in 0..8 {
+                out[x] = match axis {
+                    2 => m[x] | ((m[x] << 1) & !Z0) | ((m[x] >> 1) & !Z7) | ((lo[x] >> 7) & Z0) | ((hi[x] << 7) & Z7),
+                    1 => m[x] | (m[x] << 8) | (m[x] >> 8) | (lo[x] >> 56) | (hi[x] << 56),
+                    _ => {
+                        let below = if x == 0 { lo[7] } else { m[x - 1] };
+                        let above = if x == 7 { hi[0] } else { m[x + 1] };
+                        m[x] | below | above
+                    }
+                };
+            }
+            if out.iter().any(|&w| w != 0) {
+                next.insert(o, out);
+            }
+        }
+        cur = next;
+    }
+    let mut out = VoxelSet::new();
+    for (o, words) in cur {
+        out.insert_block(o, &BitMask { words });
+    }
+    out
+}
+
+/// The 27-bit neighbourhood of `c` in `set` (bit `(dx+1)·9 + (dy+1)·3 +
+/// (dz+1)`, the layout of [`thinning::is_simple`]).
+fn neighbourhood(set: &VoxelSet, c: Coord) -> u32 {
+    let mut m = 0u32;
+    let o = align(c, LEAF_DIM);
+    let inner = (0..3).all(|k| c[k] > o[k] && c[k] < o[k] + LEAF_DIM - 1);
+    let block = inner.then(|| set.block(o));
+    for n in 0..27u32 {
+        let d = [n as i32 / 9 - 1, n as i32 / 3 % 3 - 1, n as i32 % 3 - 1];
+        let p = [c[0] + d[0], c[1] + d[1], c[2] + d[2]];
+        let inside = match &block {
+            Some(b) => b.get(leaf_offset(p)),
+            None => set.contains(p),
+        };
+        m |= (inside as u32) << n;
+    }
+    m
+}
+
+/// Adds simple voxels of `domain` to `set` until it has no critical cell, or
+/// none of those left can be fixed. Returns the joints fixed, the voxels
+/// added (in the order added) and the critical cells left.
+fn fix_joints(set: &mut VoxelSet, domain: &VoxelSet) -> (u64, Vec<Coord>, u64) {
+    let mut cells = topology::critical_cells(set);
+    let mut added = Vec::new();
+    let mut fixed = 0u64;
+    let mut left = 0u64;
+    let mut copied = std::collections::HashSet::new();
+    while !cells.is_empty() {
+        let mut round = Vec::new();
+        let mut stuck = Vec::new();
+        for &cell in &cells {
+            let cfg = topology::cell_config(set, cell);
+            if !topology::is_critical(cfg) {
+                continue;
+            }
+            // The outside corners that are simple voxels of Ω; one that
+            // makes the cell uncritical at once first, then the lowest corner.
+            let mut best: Option<(bool, Coord)> = None;
+            for i in 0..8 {
+                if cfg >> i & 1 == 1 {
+                    continue;
+                }
+                let v = [cell[0] + (i >> 2 & 1), cell[1] + (i >> 1 & 1), cell[2] + (i & 1)];
+                if !domain.contains(v) || !thinning::is_simple(neighbourhood(set, v)) {
+                    continue;
+                }
+                let at_once = !topology::is_critical(cfg | 1 << i);
+                if best.is_none_or(|(b, _)| at_once && !b) {
+                    best = Some((at_once, v));
+                }
+            }
+            match best {
+                Some((at_once, v)) => {
+                    set.insert(v);
+                    added.push(v);
+                    round.push(v);
+                    if at_once {
+                        fixed += 1;
+                    } else {
+                        stuck.push(cell);
+                    }
+                }
+                None => stuck.push(cell),
+            }
+        }
+        if round.is_empty() {
+            stuck.retain(|&c| topology::is_critical(topology::cell_config(set, c)));
+            // Where Ω itself forces the contact, the mesher decides it from
+            // the cells around it: make those look like Ω's (once per
+            // cell), so that the zone comes apart there only where the
+            // solid does; what that adds is visited like any addition.
+            let fresh: Vec<Coord> = stuck.iter().copied().filter(|c| copied.insert(*c)).collect();
+            round = copy_domain_around(set, domain, &fresh);
+            if round.is_empty() {
+                left = stuck.len() as u64;
+                break;
+            }
+            added.extend(&round);
+        }
+        // Next: the cells an addition touched, and those still critical.
+        let mut next: Vec<Coord> = stuck;
+        for v in round {
+            for i in 0..8 {
+                next.push([v[0] - (i >> 2 & 1), v[1] - (i >> 1 & 1), v[2] - (i & 1)]);
+            }
+        }
+        next.sort_unstable();
+        next.dedup();
+        next.retain(|&c| topology::is_critical(topology::cell_config(set, c)));
+        cells = next;
+    }
+    (fixed, added, left)
+}
+
+/// Adds to `set` the voxels of `domain` around each of `cells` (the 4³
+/// voxels of the cell and its neighbours) that are simple points, in
+/// passes until none is added. Returns them in the order added.
+const AROUND: i32 = 6;
+fn copy_domain_around(set: &mut VoxelSet, domain: &VoxelSet, cells: &[Coord]) -> Vec<Coord> {
+    let mut added = Vec::new();
+    for &cell in cells {
+        loop {
+            let mut any = false;
+            for n in 0..AROUND * AROUND * AROUND {
+                let r = (AROUND - 2) / 2;
+                let v = [cell[0] - r + n / (AROUND * AROUND), cell[1] - r + n / AROUND % AROUND, cell[2] - r + n % AROUND];
+                if !set.contains(v) && domain.contains(v) && thinning::is_simple(neighbourhood(set, v)) {
+                    set.insert(v);
+                    added.push(v);
+                    any = true;
+                }
+            }
+            if !any {
+                break;
+            }
+        }
+    }
+    added
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::test_util::{ball, raster, Rng};
+
+    fn dense_dilate(s: &VoxelSet) -> VoxelSet {
+        let mut out = VoxelSet::new();
+        for c in s.iter() {
+            for n in 0..27 {
+                out.insert([c[0] + n / 9 - 1, c[1] + n / 3 % 3 - 1, c[2] + n % 3 - 1]);
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn dilation_equals_the_dense_one() {
+        let mut rng = Rng::new(3);
+        for _ in 0..20 {
+            let s = raster([-9, -3, 5], [9, 12, 20], |_, _, _| rng.unit() < 0.05);
+            assert_eq!(dilate26(&s), dense_dilate(&s));
+        }
+        let full = raster([0, 0, 0], [23, 15, 15], |_, _, _| true);
+        assert_eq!(dilate26(&full), dense_dilate(&full));
+    }
+
+    /// Ω a box and the zone a ring of balls inside it: the ring has a tunnel Ω has not; the repair closes it with a
+    /// patch of Ω and keeps every zone voxel.
+    #[test]
+    fn a_ring_of_balls_in_a_box_gets_its_tunnel_closed() {
+        let domain = raster([-14, -14, -6], [14, 14, 6], |_, _, _| true);
+        let mut zone = VoxelSet::new();
+        for k in 0..24 {
+            let a = k as f64 * std::f64::consts::TAU / 24.0;
+            let b = ball([9.0 * a.cos(), 9.0 * a.sin(), 0.0], 2.6);
+            zone = union(&zone, &b);
+        }
+        let domain_betti = topology::betti(&domain);
+        assert_eq!(topology::betti(&zone).b1, 1);
+        let before = zone.clone();
+        let (r, added, betti) = repair(&mut zone, &domain, domain_betti, &VoxelSet::new());
+        assert_eq!(betti, domain_betti);
+        assert_eq!(topology::betti(&zone), domain_betti);
+        assert_eq!(r.tunnels, 1);
+        assert!(before.difference(&zone).is_empty(), "no zone voxel removed");
+        assert!(zone.difference(&domain).is_empty(), "only voxels of Ω added");
+        assert_eq!(added.len() as u64, r.voxels());
+        assert_eq!(zone.difference(&before).len(), r.voxels());
+        // The patch is thin: far fewer voxels than the disc inside the ring.
+        assert!(r.tunnel_voxels < 600, "{r:?}");
+        assert!(topology::critical_cells(&zone).is_empty());
+    }
+
+    #[test]
+    fn a_diagonal_contact_is_joined_through_a_simple_voxel() {
+        let domain = raster([0, 0, 0], [7, 7, 7], |_, _, _| true);
+        // Two blobs touching along an edge only.
+        let mut zone = raster([1, 1, 1], [3, 3, 5], |_, _, _| true);
+        zone = union(&zone, &raster([4, 4, 1], [6, 6, 5], |_, _, _| true));
+        let b = topology::betti(&zone);
+        assert!(!topology::critical_cells(&zone).is_empty());
+        let (r, _, betti) = repair(&mut zone, &domain, topology::betti(&domain), &VoxelSet::new());
+        assert_eq!(betti, b);
+        assert_eq!(r.joints_left, 0);
+        assert!(r.joint_voxels > 0);
+        assert!(topology::critical_cells(&zone).is_empty());
+        assert_eq!(topology::mesh_topology(&zone, betti), topology::MeshTopology::of_betti(betti));
+    }
+
+    #[test]
+    fn a_joint_outside_the_domain_is_left_and_counted() {
+        // Ω is the two blobs themselves: nothing can join them.
+        let mut zone = raster([1, 1, 1], [3, 3, 3], |_, _, _| true);
+        zone = union(&zone, &raster([4, 4, 4], [6, 6, 6], |_, _, _| true));
+        let domain = zone.clone();
+        let (r, added, _) = repair(&mut zone, &domain, topology::betti(&domain), &VoxelSet::new());
+        assert!(added.is_empty());
+        assert_eq!(r.joints_left, 1);
+    }
+
+    /// Random unions of balls inside random solids (the property the zone
+    /// stage relies on): after repair the zone keeps every ball voxel, stays
+    /// in Ω, has Ω's Betti numbers, and has no critical cell unless Ω's own
+    /// voxels force it.
+    #[test]
+    fn random_unions_of_balls_get_the_domains_topology() {
+        let mut rng = Rng::new(11);
+        let mut total = Repairs::default();
+        for trial in 0..40 {
+            // Ω: a box minus a few balls (cavities or dents), or plus a handle.
+            let n = 12 + (rng.next() % 8) as i32;
+            let mut holes = Vec::new();
+            for _ in 0..(rng.next() % 4) {
+                holes.push(([rng.range(-6.0, 6.0), rng.range(-6.0, 6.0), rng.range(-6.0, 6.0)], rng.range(1.0, 3.5)));
+            }
+            let domain = raster([-n, -n, -n / 2], [n, n, n / 2], |x, y, z| {
+                holes.iter().all(|(c, r)| {
+                    let d = [x as f64 - c[0], y as f64 - c[1], z as f64 - c[2]];
+                    d[0] * d[0] + d[1] * d[1] + d[2] * d[2] > r * r
+                })
+            });
+            let domain_betti = topology::betti(&domain);
+            // A medial-axis stand-in that carries Ω's topology: Ω thinned.
+            let df = |c: Coord| (n - c[0].abs()).min(n - c[1].abs()).min(n / 2 - c[2].abs()) as f32;
+            let axis = thinning::thin(&domain, &VoxelSet::new(), &df, Protect::AnchorsAndEnds);
+            assert_eq!(topology::betti(&axis), domain_betti);
+            let mut zone = axis.clone();
+            for c in axis.iter().step_by(3 + (rng.next() % 5) as usize) {
+                let r = rng.range(0.5, 4.5);
+                let b = ball([c[0] as f64, c[1] as f64, c[2] as f64], r).intersection(&domain);
+                zone = union(&zone, &b);
+            }
+            let before = zone.clone();
+            let (r, _, betti) = repair(&mut zone, &domain, domain_betti, &VoxelSet::new());
+            assert_eq!(betti, domain_betti, "trial {trial}: {r:?}");
+            assert_eq!(topology::betti(&zone), domain_betti);
+            assert!(before.difference(&zone).is_empty());
+            assert!(zone.difference(&domain).is_empty());
+            let critical = topology::critical_cells(&zone).len() as u64;
+            assert_eq!(critical, r.joints_left, "trial {trial}");
+            total.tunnels += r.tunnels;
+            total.joints += r.joints;
+        }
+        // The trials exercise the tunnel and joint repairs (cavities: tests/zone.rs).
+        assert!(total.tunnels > 0 && total.joints > 0, "{total:?}");
+    }
+}
