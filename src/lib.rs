@@ -8,6 +8,7 @@ pub mod input;
 pub mod medial;
 pub mod memory;
 pub mod mesh;
+pub mod output;
 pub mod pipeline;
 pub mod reference;
 pub mod store;

@@ -1,6 +1,7 @@
 //! The `medzone` command line: a thin layer over the library. Exit codes:
 //! 0 success, 2 error (one line on stderr), clap's own 2 for usage errors.
 
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -339,23 +340,12 @@ fn parse_memory(s: &str) -> std::result::Result<u64, String> {
     Ok(bytes)
 }
 
-/// Temporary files of outputs being written, removed if the run is
-/// stopped for going over `--memory-limit`.
-static TEMPORARIES: std::sync::Mutex<Vec<PathBuf>> = std::sync::Mutex::new(Vec::new());
-
-/// Notes that `tmp` may exist while an output is written.
-fn note_temporary(tmp: PathBuf) {
-    TEMPORARIES.lock().unwrap_or_else(|e| e.into_inner()).push(tmp);
-}
-
 /// Stops the run when its resident memory goes over `--memory-limit`
 /// (called from the sampler thread): removes the temporary files, says
 /// why, and exits with [`EXIT_MEMORY_LIMIT`]. Scratch files are unlinked
 /// already; finished outputs stay.
 fn stop_over_limit(o: medzone::memory::OverLimit) {
-    for p in TEMPORARIES.lock().unwrap_or_else(|e| e.into_inner()).iter() {
-        let _ = std::fs::remove_file(p);
-    }
+    medzone::output::abandon();
     let mib = |b: u64| b as f64 / (1u64 << 20) as f64;
     eprintln!(
         "\nerror: the run needed more memory than --memory-limit {:.0} MiB allows ({:.0} MiB resident during the {} stage) and stopped; \
@@ -521,7 +511,6 @@ fn sdf(ui: &Ui, a: &SdfArgs) -> Result<()> {
     let mut meta = source.metadata();
     meta.push(("medzone_half_width".into(), MetaValue::Double(a.half_width)));
     let grid = grid("df", GridClass::LevelSet, tree, spec.voxel_size, meta);
-    note_temporary(vdb::tmp_path(&a.output));
     vdb::write_file(&a.output, &[&grid], &WriteOptions { codec: codec(a.codec), ..WriteOptions::default() })
         .with_context(|| format!("writing {}", a.output.display()))?;
     let t3 = Instant::now();
@@ -1138,7 +1127,6 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         let mut meta = base_meta.clone();
         meta.extend(zone_metadata(&cfg, g));
         medzone::memory::set_stage("writing");
-        note_temporary(vdb::tmp_path(&path));
         write_zone_file(&path, h, z, prep.level_set.as_ref(), ma_grid.as_ref(), meta, codec(c.codec))?;
         medzone::memory::release_free();
         if let Some(r) = &zone_records {
@@ -1178,7 +1166,6 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         let mut comments = vec![format!("medzone {} medial axis of {}", env!("CARGO_PKG_VERSION"), source.label())];
         comments.push(format!("voxel_size {}", spec.voxel_size));
         comments.extend(gammas.iter().enumerate().map(|(i, g)| format!("dfker_{} gamma {g}", i + 1)));
-        note_temporary(ply.with_extension("ply.tmp"));
         medzone::medial::write_ply(ply, &ma, prep.spec.voxel_size, &extra, &comments).with_context(|| format!("writing {}", ply.display()))?;
         ui.say(format!("wrote {}: {} medial-axis points", ply.display(), prep.ma.len()));
     }
@@ -1248,11 +1235,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
 
 /// Writes `bytes` to `path` through a temporary file and a rename.
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = path.with_extension("json.tmp");
-    note_temporary(tmp.clone());
-    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
-    Ok(())
+    medzone::output::write_with(path, |f| f.write_all(bytes)).with_context(|| format!("writing {}", path.display()))
 }
 
 fn print_topology(file: &Path, grid: &str) -> Result<()> {

@@ -1787,7 +1787,7 @@ pub fn voxel_set(points: &[MaPoint]) -> VoxelSet {
 /// `pscale` (= DF, the medial ball radius, which Houdini uses to instance
 /// spheres), `df`, and one float property per entry of `extra` (e.g. DFker
 /// for each γ), with `comments` in the header. Written to a temporary file
-/// and renamed into place.
+/// and renamed into place ([`crate::output`]).
 pub fn write_ply(
     path: &std::path::Path,
     points: &[MaPoint],
@@ -1808,9 +1808,8 @@ pub fn write_ply(
         header.push_str(&format!("property float {p}\n"));
     }
     header.push_str("end_header\n");
-    let tmp = path.with_extension("ply.tmp");
-    let result = (|| {
-        let mut w = std::io::BufWriter::new(std::fs::File::create(&tmp)?);
+    crate::output::write_with(path, |file| {
+        let mut w = std::io::BufWriter::new(file);
         w.write_all(header.as_bytes())?;
         for (i, m) in points.iter().enumerate() {
             let p = m.pos(voxel_size);
@@ -1820,13 +1819,8 @@ pub fn write_ply(
                 w.write_all(&v.to_le_bytes())?;
             }
         }
-        w.into_inner().map_err(|e| e.into_error())?.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
+        w.flush()
+    })
 }
 
 #[cfg(test)]

@@ -408,21 +408,15 @@ pub fn perturb_along_normals(mesh: &mut Mesh, amplitude: f64, seed: u64) {
     }
 }
 
-/// Writes `mesh` as binary STL: first to `<path>.tmp`, then renamed over
-/// `path`, so a failure leaves no partial file.
+/// Writes `mesh` as binary STL through a temporary file renamed over
+/// `path` when complete ([`crate::output`]: `path` must be a regular file
+/// or a new name), so a failure leaves no partial file.
 pub fn write_stl(mesh: &Mesh, path: &Path) -> Result<(), MeshError> {
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = PathBuf::from(tmp);
-    let result = write_stl_file(mesh, &tmp).and_then(|()| fs::rename(&tmp, path));
-    result.map_err(|source| {
-        // Best effort: the error being reported matters more than this one.
-        let _ = fs::remove_file(&tmp);
-        MeshError::Write { path: path.to_owned(), source }
-    })
+    crate::output::write_with(path, |file| write_stl_to(mesh, file))
+        .map_err(|source| MeshError::Write { path: path.to_owned(), source })
 }
 
-fn write_stl_file(mesh: &Mesh, path: &Path) -> io::Result<()> {
+fn write_stl_to(mesh: &Mesh, file: &mut fs::File) -> io::Result<()> {
     if u32::try_from(mesh.triangles.len()).is_err() {
         return Err(io::Error::new(io::ErrorKind::InvalidInput, "binary STL holds at most 2^32 - 1 triangles"));
     }
@@ -432,10 +426,8 @@ fn write_stl_file(mesh: &Mesh, path: &Path) -> io::Result<()> {
         let f32x3 = |v: DVec3| stl_io::Vector::new(v.as_vec3().to_array());
         stl_io::Triangle { normal: f32x3(normal), vertices: [f32x3(a), f32x3(b), f32x3(c)] }
     });
-    let mut file = fs::File::create(path)?;
-    stl_io::write_stl(&mut file, triangles)?;
-    file.flush()?;
-    file.sync_all()
+    stl_io::write_stl(file, triangles)?;
+    file.flush()
 }
 
 // ---------------------------------------------------------------- OBJ
@@ -1103,7 +1095,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("cube.stl");
         write_stl(&cube_mesh(), &path).unwrap();
-        assert!(!dir.path().join("cube.stl.tmp").exists());
+        assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 1, "only the STL, no temporary");
         let loaded = load(&path).unwrap();
         assert_cube(&loaded, MeshFormat::Stl);
         let corners = |m: &Mesh| (0..m.triangles.len()).map(|i| m.triangle(i)).collect::<Vec<_>>();

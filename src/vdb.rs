@@ -31,7 +31,7 @@
 
 use std::fs::File;
 use std::io::{Read, Seek, Write};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use crate::store::TreeRef;
 use crate::tree::Tree;
@@ -341,13 +341,14 @@ pub enum VdbError {
     Spill(String),
 }
 
-/// Writes `grids` to `path`, atomically: the data goes to `"<path>.tmp"`
-/// next to it, is fsynced and then renamed over `path`, so `path` never
-/// holds a partial file. On error the temporary file is removed.
+/// Writes `grids` to `path`, atomically: the data goes to a new temporary
+/// file beside it, is fsynced and then renamed over `path`, so `path` never
+/// holds a partial file ([`crate::output`]: `path` must be a regular file
+/// or a new name). On error the temporary file is removed.
 ///
 /// # Errors
 /// [`VdbError::InvalidInput`] for unwritable grids, [`VdbError::Io`] for
-/// file system errors.
+/// file system errors and refused targets.
 pub fn write_file(path: &Path, grids: &[&Grid], opts: &WriteOptions) -> Result<(), VdbError> {
     let views: Vec<GridView<'_>> = grids.iter().map(|g| GridView::from(*g)).collect();
     write_views(path, &views, opts)
@@ -355,34 +356,7 @@ pub fn write_file(path: &Path, grids: &[&Grid], opts: &WriteOptions) -> Result<(
 
 /// [`write_file`] for grids given as views (some with spilled trees).
 pub fn write_views(path: &Path, grids: &[GridView<'_>], opts: &WriteOptions) -> Result<(), VdbError> {
-    let tmp = tmp_path(path);
-    let result = (|| {
-        let mut f = File::create(&tmp)?;
-        write::write_archive(&mut f, grids, opts)?;
-        f.sync_all()?;
-        drop(f);
-        std::fs::rename(&tmp, path)?;
-        // Make the rename durable too (best effort: not every platform can
-        // open a directory).
-        if let Some(dir) = path.parent() {
-            let dir = if dir.as_os_str().is_empty() { Path::new(".") } else { dir };
-            if let Ok(d) = File::open(dir) {
-                let _ = d.sync_all();
-            }
-        }
-        Ok(())
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
-}
-
-/// The temporary name [`write_file`] writes `path` under before the rename.
-pub fn tmp_path(path: &Path) -> PathBuf {
-    let mut s = path.as_os_str().to_owned();
-    s.push(".tmp");
-    PathBuf::from(s)
+    crate::output::write_with(path, |f| write::write_archive(f, grids, opts))
 }
 
 /// Writes `grids` as a complete `.vdb` archive to `w`, starting at its

@@ -285,3 +285,47 @@ fn memory_limit_is_honoured() {
         assert!(err.contains(expect), "{size}: {err}");
     }
 }
+
+// ------------------------------------------------ where outputs may be written
+
+fn file_type(p: &Path) -> std::fs::FileType {
+    std::fs::symlink_metadata(p).unwrap_or_else(|e| panic!("{}: {e}", p.display())).file_type()
+}
+
+/// The names in `dir`, sorted.
+fn names(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    v.sort();
+    v
+}
+
+/// Files (or links) that happen to have the names temporaries used to get
+/// (`NAME.tmp`, `NAME.ply.tmp`, `NAME.json.tmp`) are neither followed nor
+/// replaced: every writer makes a new temporary of its own.
+#[test]
+fn files_named_like_temporaries_are_left_alone() {
+    use std::os::unix::fs::symlink;
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(d.join("victim.txt"), "keep me").unwrap();
+    let links = ["out.vdb.tmp", "c.vdb.tmp", "ma.ply.tmp", "r.json.tmp", "m.stl.tmp"];
+    for name in links {
+        symlink("victim.txt", d.join(name)).unwrap();
+    }
+    std::fs::write(d.join("mine.vdb.tmp"), "the user's own file").unwrap();
+    ok(&medzone(&["sdf", "builtin:torus", "-r", "16", "-o", "out.vdb"], d));
+    ok(&medzone(&["sdf", "builtin:torus", "-r", "16", "-o", "mine.vdb"], d));
+    ok(&medzone(&["run", "builtin:torus", "-r", "16", "-o", "c.vdb", "--ma-points", "ma.ply", "--report", "r.json"], d));
+    ok(&medzone(&["mesh", "builtin:torus", "--resolution", "8", "-o", "m.stl"], d));
+    assert_eq!(std::fs::read_to_string(d.join("victim.txt")).unwrap(), "keep me");
+    assert_eq!(std::fs::read_to_string(d.join("mine.vdb.tmp")).unwrap(), "the user's own file");
+    for name in links {
+        assert!(file_type(&d.join(name)).is_symlink(), "{name} was replaced");
+    }
+    for name in ["out.vdb", "mine.vdb", "c.vdb", "ma.ply", "r.json", "m.stl"] {
+        assert!(file_type(&d.join(name)).is_file(), "{name} is not a regular file");
+    }
+    read_file(&d.join("out.vdb")).unwrap();
+    let _: serde_json::Value = serde_json::from_slice(&std::fs::read(d.join("r.json")).unwrap()).unwrap();
+    assert_eq!(names(d).len(), 13, "{:?}", names(d));
+}

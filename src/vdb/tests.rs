@@ -320,7 +320,7 @@ fn write_file_is_atomic() {
     let path = dir.path().join("out.vdb");
     let g = grid("g", sample_tree(1.0, 8));
     write_file(&path, &[&g], &WriteOptions::default()).unwrap();
-    assert!(!dir.path().join("out.vdb.tmp").exists());
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1, "only the file, no temporary");
     let f = read_file(&path).unwrap();
     assert_trees_equal(&g.tree, f.grids[0].tree.as_ref().unwrap());
     // A failed write leaves neither the file nor its temporary.
@@ -330,7 +330,8 @@ fn write_file_is_atomic() {
     broken.transform.scale = [f64::NAN; 3];
     let p2 = dir.path().join("broken.vdb");
     assert!(write_file(&p2, &[&broken], &WriteOptions::default()).is_err());
-    assert!(!p2.exists() && !dir.path().join("broken.vdb.tmp").exists());
+    assert!(!p2.exists());
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1, "no temporary left");
 }
 
 #[test]
