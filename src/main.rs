@@ -16,6 +16,7 @@ use medzone::distance::{GridSpec, SignMode};
 use medzone::input::{InputOptions, Source, BUILTIN_PREFIX};
 use medzone::medial::{self, MaMethod, Thinning, TileCheckpoint};
 use medzone::mesh;
+use medzone::output::Planned;
 use medzone::pipeline::{self, ZoneConfig, ZoneSummary};
 use medzone::progress::{NoProgress, Progress};
 use medzone::topology;
@@ -294,6 +295,23 @@ fn main() -> ExitCode {
     }
 }
 
+/// Checks a command's outputs before any work ([`medzone::output::prepare`]:
+/// regular files or new names, none the input, no two the same, names
+/// that fit; their folders created) and says which stale temporaries of
+/// killed runs it removed from their folders.
+fn prepare_outputs(ui: &Ui, outputs: &[Planned], input: &str) -> Result<()> {
+    let inputs: Vec<&Path> = if input.starts_with(BUILTIN_PREFIX) { Vec::new() } else { vec![Path::new(input)] };
+    for p in medzone::output::prepare(outputs, &inputs)? {
+        ui.say(format!("removed {}, a temporary file left by a run that was killed", p.display()));
+    }
+    Ok(())
+}
+
+/// An output named in messages by its option: `-o out.vdb`.
+fn planned(option: &str, path: &Path) -> Planned {
+    Planned { label: format!("{option} {}", path.display()), path: path.to_path_buf() }
+}
+
 /// The error and its causes on one line, each cause left out when an outer
 /// message already quotes it (library errors often include their source's
 /// text, which `{:#}` would print twice).
@@ -497,6 +515,7 @@ fn sdf(ui: &Ui, a: &SdfArgs) -> Result<()> {
     if !(a.half_width >= 1.0 && a.half_width <= 64.0) {
         bail!("--half-width must be between 1 and 64 voxels, got {}", a.half_width);
     }
+    prepare_outputs(ui, &[planned("-o", &a.output)], &a.input)?;
     let t0 = Instant::now();
     let opts = InputOptions { sign: sign_mode(a.sign), builtin: builtin_params(&a.solid) };
     let source = Source::open(&a.input, &opts)?;
@@ -539,6 +558,7 @@ fn write_mesh(ui: &Ui, input: &str, output: &Path, resolution: u32, (noise, seed
     if resolution < 4 {
         bail!("--resolution must be at least 4");
     }
+    prepare_outputs(ui, &[planned("-o", output)], input)?;
     let s = builtin::builtin(name, &builtin_params(solid))?;
     let b = s.bounds();
     let cell = b.size().max_element() / resolution as f64;
@@ -1009,6 +1029,15 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
     }
     let gammas = parse_gammas(&a.zone.gamma)?;
     let cfg = zone_config(&a.zone)?;
+    let paths: Vec<PathBuf> = (0..gammas.len()).map(|i| if gammas.len() == 1 { c.output.clone() } else { numbered(&c.output, i + 1) }).collect();
+    let mut outputs: Vec<Planned> = if gammas.len() == 1 {
+        vec![planned("-o", &c.output)]
+    } else {
+        paths.iter().zip(&gammas).map(|(p, g)| Planned { label: format!("{} (the file of γ {g})", p.display()), path: p.clone() }).collect()
+    };
+    outputs.extend(a.report.iter().map(|r| planned("--report", r)));
+    outputs.extend(a.ma_points.iter().map(|m| planned("--ma-points", m)));
+    prepare_outputs(ui, &outputs, &c.input)?;
     let opts = InputOptions { sign: sign_mode(c.sign), builtin: builtin_params(&c.solid) };
     let source = Source::open(&c.input, &opts)?;
     for w in source.warnings() {
@@ -1019,11 +1048,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
     // Scratch file for the level set's leaves, beside the output (a disk
     // the output must fit on anyway; unlinked at once, so nothing is left
     // behind even by a killed run).
-    let out_dir = match c.output.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    std::fs::create_dir_all(&out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
+    let out_dir = medzone::output::folder_of(&c.output).to_path_buf();
     let stage_cache = match &a.cache {
         Some(root) => {
             let cache = medzone::cache::StageCache::new(root, cache_key(c, &spec, &cfg)?);
@@ -1072,10 +1097,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
     let (mut zone_peak, mut write_peak) = (0, medzone::memory::take_stage_peak());
     let mut zone_scratch = 0;
     for (i, &g) in gammas.iter().enumerate() {
-        let path = if gammas.len() == 1 { c.output.clone() } else { numbered(&c.output, i + 1) };
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        }
+        let path = paths[i].clone();
         // Held until this γ is written and recorded: a run computing the
         // same γ of the same entry waits, then finds it recorded when it
         // writes the same file.

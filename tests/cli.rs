@@ -288,8 +288,26 @@ fn memory_limit_is_honoured() {
 
 // ------------------------------------------------ where outputs may be written
 
+/// A refusal before any work: exit status 2, one `error:` line saying
+/// `expect`, nothing on standard output (nothing was computed).
+fn refused(args: &[&str], cwd: &Path, expect: &str) {
+    let out = medzone(args, cwd);
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert_eq!(out.status.code(), Some(2), "{args:?}: exit status; stderr {err}");
+    assert!(err.starts_with("error:") && err.trim_end().lines().count() == 1, "{args:?}: one-line error, got {err:?}");
+    assert!(err.contains(expect), "{args:?}: expected {expect:?} in {err:?}");
+    assert!(out.stdout.is_empty(), "{args:?}: work was done: {}", String::from_utf8_lossy(&out.stdout));
+}
+
 fn file_type(p: &Path) -> std::fs::FileType {
     std::fs::symlink_metadata(p).unwrap_or_else(|e| panic!("{}: {e}", p.display())).file_type()
+}
+
+fn mkfifo(p: &Path) {
+    use std::os::unix::ffi::OsStrExt;
+    let c = std::ffi::CString::new(p.as_os_str().as_bytes()).unwrap();
+    // SAFETY: a valid NUL-terminated path.
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o644) }, 0, "mkfifo {}", p.display());
 }
 
 /// The names in `dir`, sorted.
@@ -297,6 +315,49 @@ fn names(dir: &Path) -> Vec<String> {
     let mut v: Vec<String> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
     v.sort();
     v
+}
+
+/// The temporary files (`*.tmp`) in `dir`.
+fn temporaries(dir: &Path) -> Vec<String> {
+    names(dir).into_iter().filter(|n| n.ends_with(".tmp")).collect()
+}
+
+/// A device, a FIFO, a socket, a folder or a symbolic link (to a file or a
+/// folder) as any output (`sdf -o`, `mesh -o`, `run -o`, `--report`,
+/// `--ma-points`) is refused before any work, and left as it was.
+#[test]
+fn outputs_go_only_to_regular_files_or_new_names() {
+    use std::os::unix::fs::{symlink, FileTypeExt};
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    refused(&["sdf", "builtin:torus", "-r", "16", "-o", "/dev/null"], d, "-o /dev/null is a character device");
+    assert!(file_type(Path::new("/dev/null")).is_char_device(), "/dev/null is no longer a device");
+    refused(&["run", "builtin:torus", "-r", "16", "-o", "t.vdb", "--report", "/dev/null"], d, "character device");
+    assert!(file_type(Path::new("/dev/null")).is_char_device(), "/dev/null is no longer a device");
+    mkfifo(&d.join("fifo"));
+    let _socket = std::os::unix::net::UnixListener::bind(d.join("sock")).unwrap();
+    std::fs::write(d.join("victim.txt"), "keep me").unwrap();
+    symlink("victim.txt", d.join("link.vdb")).unwrap();
+    std::fs::create_dir(d.join("folder")).unwrap();
+    symlink("folder", d.join("dirlink")).unwrap();
+    let before = names(d);
+    for (args, expect) in [
+        (vec!["sdf", "builtin:torus", "-r", "16", "-o", "fifo"], "fifo is a FIFO"),
+        (vec!["mesh", "builtin:torus", "--resolution", "8", "-o", "fifo"], "a FIFO"),
+        (vec!["run", "builtin:torus", "-r", "16", "-o", "t.vdb", "--report", "fifo"], "--report fifo is a FIFO"),
+        (vec!["run", "builtin:torus", "-r", "16", "-o", "t.vdb", "--ma-points", "sock"], "a socket"),
+        (vec!["sdf", "builtin:torus", "-r", "16", "-o", "link.vdb"], "symbolic link"),
+        (vec!["mesh", "builtin:torus", "--resolution", "8", "-o", "link.vdb"], "symbolic link"),
+        (vec!["run", "builtin:torus", "-r", "16", "-o", "dirlink"], "symbolic link"),
+        (vec!["run", "builtin:torus", "-r", "16", "-o", "folder"], "a folder"),
+    ] {
+        refused(&args, d, expect);
+    }
+    assert_eq!(names(d), before, "a file was added or removed");
+    assert!(file_type(&d.join("fifo")).is_fifo() && file_type(&d.join("sock")).is_socket());
+    assert!(file_type(&d.join("link.vdb")).is_symlink() && file_type(&d.join("dirlink")).is_symlink());
+    assert_eq!(std::fs::read_to_string(d.join("victim.txt")).unwrap(), "keep me");
+    assert!(names(&d.join("folder")).is_empty());
 }
 
 /// Files (or links) that happen to have the names temporaries used to get
@@ -328,4 +389,121 @@ fn files_named_like_temporaries_are_left_alone() {
     read_file(&d.join("out.vdb")).unwrap();
     let _: serde_json::Value = serde_json::from_slice(&std::fs::read(d.join("r.json")).unwrap()).unwrap();
     assert_eq!(names(d).len(), 13, "{:?}", names(d));
+}
+
+/// An output may not be the input (however spelled, or a hard link to it),
+/// and no two outputs of a run (the γ family's files, `--report`,
+/// `--ma-points`) may be the same file: refused before any work.
+#[test]
+fn outputs_are_neither_the_input_nor_each_other() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    write(d, "tetra.off", TETRA_OFF.as_bytes());
+    std::fs::create_dir(d.join("sub")).unwrap();
+    std::fs::hard_link(d.join("tetra.off"), d.join("hard.off")).unwrap();
+    let torus = ["run", "builtin:torus", "-r", "16"];
+    let with = |extra: &[&'static str]| -> Vec<&'static str> { torus.iter().chain(extra).copied().collect() };
+    for (args, expect) in [
+        (vec!["sdf", "tetra.off", "-r", "16", "-o", "tetra.off"], "-o tetra.off is the input tetra.off"),
+        (vec!["run", "tetra.off", "-r", "16", "-o", "sub/../tetra.off"], "is the input"),
+        (vec!["sdf", "tetra.off", "-r", "16", "-o", "hard.off"], "is the input"),
+        (vec!["run", "./sub/../tetra.off", "-r", "16", "-o", "x.vdb", "--report", "tetra.off"], "--report tetra.off is the input"),
+        (with(&["-o", "x.vdb", "--report", "x.vdb"]), "-o x.vdb and --report x.vdb are the same file"),
+        (with(&["-o", "x.vdb", "--ma-points", "sub/../x.vdb"]), "the same file"),
+        (with(&["-o", "f.vdb", "--gamma", "0.2,0.5", "--ma-points", "f_0002.vdb"]), "f_0002.vdb (the file of γ 0.5) and --ma-points f_0002.vdb are the same file"),
+        (with(&["-o", "x.vdb", "--report", "r.json", "--ma-points", "r.json"]), "the same file"),
+    ] {
+        refused(&args, d, expect);
+    }
+    assert_eq!(std::fs::read_to_string(d.join("tetra.off")).unwrap(), TETRA_OFF);
+    assert_eq!(names(d), ["hard.off", "sub", "tetra.off"]);
+}
+
+/// Waits until a temporary file of an output appears in `dir` while
+/// `child` runs, stops the child (SIGSTOP) and gives the temporary's name,
+/// or `None` when the child ended first. `want` picks the temporaries
+/// to wait for.
+fn stop_while_writing(child: &mut std::process::Child, dir: &Path, want: &dyn Fn(&str) -> bool) -> Option<String> {
+    loop {
+        if let Some(t) = temporaries(dir).into_iter().find(|t| want(t)) {
+            signal(child.id(), "-STOP");
+            if dir.join(&t).exists() {
+                return Some(t);
+            }
+            signal(child.id(), "-CONT");
+        }
+        if child.try_wait().unwrap().is_some() {
+            return None;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+}
+
+/// Sends `sig` (`-STOP`, `-TERM`, …) to process `pid`.
+fn signal(pid: u32, sig: &str) {
+    let s = Command::new("kill").args([sig, &pid.to_string()]).status().expect("running kill");
+    assert!(s.success(), "kill {sig} {pid}");
+}
+
+/// A run killed (SIGKILL) while it writes an output leaves its temporary;
+/// the next run writing to the same folder removes it and says so.
+#[test]
+fn a_killed_runs_temporary_is_removed_by_the_next_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let args = ["run", "builtin:torus", "-r", "160", "--gamma", "0.2,0.4,0.6,0.8", "-q", "-o", "k.vdb"];
+    let mut child = Command::new(env!("CARGO_BIN_EXE_medzone")).args(args).current_dir(d).spawn().unwrap();
+    // Not the scratch files, which are unlinked the moment they are made.
+    let tmp = stop_while_writing(&mut child, d, &|t| !t.starts_with(".medzone-")).expect("the run ended before a temporary was seen");
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert!(d.join(&tmp).exists(), "{tmp} is gone with the killed run");
+    let said = ok(&medzone(&["sdf", "builtin:torus", "-r", "16", "-o", "other.vdb"], d));
+    assert!(temporaries(d).is_empty(), "{:?} left; stdout {said}", temporaries(d));
+    assert!(said.contains("removed") && said.contains(&tmp), "{said}");
+}
+
+/// `sdf` creates a missing output folder as `run` does, and `run` creates
+/// those of `--report` and `--ma-points` too, before any work.
+#[test]
+fn missing_output_folders_are_created() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    ok(&medzone(&["sdf", "builtin:torus", "-r", "16", "-o", "new/deeper/t.vdb"], d));
+    read_file(&d.join("new/deeper/t.vdb")).unwrap();
+    ok(&medzone(&["mesh", "builtin:torus", "--resolution", "8", "-o", "m/t.stl"], d));
+    ok(&medzone(&["run", "builtin:torus", "-r", "16", "-o", "a/t.vdb", "--report", "b/r.json", "--ma-points", "c/ma.ply"], d));
+    for f in ["m/t.stl", "a/t.vdb", "b/r.json", "c/ma.ply"] {
+        assert!(file_type(&d.join(f)).is_file(), "{f}");
+    }
+}
+
+/// Output names up to 255 bytes work for every writer (the temporaries'
+/// names stay within the limit), and a family whose numbered names would
+/// be longer is refused before any work.
+#[test]
+fn output_names_up_to_the_file_system_limit() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let name = |c: &str, len: usize, ext: &str| c.repeat(len - ext.len()) + ext;
+    let vdb = name("a", 255, ".vdb");
+    ok(&medzone(&["sdf", "builtin:torus", "-r", "16", "-o", &vdb], d));
+    read_file(&d.join(&vdb)).unwrap();
+    let stl = name("m", 255, ".stl");
+    ok(&medzone(&["mesh", "builtin:torus", "--resolution", "8", "-o", &stl], d));
+    let (one, report, ply) = (name("o", 255, ".vdb"), name("r", 255, ".json"), name("p", 255, ".ply"));
+    ok(&medzone(&["run", "builtin:torus", "-r", "16", "-o", &one, "--report", &report, "--ma-points", &ply], d));
+    // `_0001` makes 250 bytes 255.
+    let family = name("f", 250, ".vdb");
+    ok(&medzone(&["run", "builtin:torus", "-r", "16", "--gamma", "0.3,0.6", "-o", &family], d));
+    let numbered = |f: &str, i: usize| f.replace(".vdb", &format!("_{i:04}.vdb"));
+    for i in 1..=2 {
+        read_file(&d.join(numbered(&family, i))).unwrap();
+    }
+    let mut want = vec![vdb, stl, one, report, ply, numbered(&family, 1), numbered(&family, 2)];
+    want.sort();
+    assert_eq!(names(d), want);
+    let long = name("g", 251, ".vdb");
+    refused(&["run", "builtin:torus", "-r", "16", "--gamma", "0.3,0.6", "-o", &long], d, "256 bytes, longer than the 255");
+    assert_eq!(names(d).len(), 7);
 }
