@@ -1,5 +1,18 @@
 //! The `medzone` command line: a thin layer over the library. Exit codes:
-//! 0 success, 2 error (one line on stderr), clap's own 2 for usage errors.
+//! 0 success, 2 error (one line on stderr), clap's own 2 for usage errors,
+//! 3 over `--memory-limit`, [`EXIT_CLOSED_PIPE`] when a command writing
+//! files found its standard output or error closed; SIGINT, SIGTERM and
+//! SIGHUP end it by that signal once its temporary files are removed.
+
+// `println!` and `eprintln!` in this file are these: a line to standard
+// output or error whose failure ends the program cleanly (`print_line`)
+// instead of panicking, e.g. when a pipe's reader (`| head`) has gone.
+macro_rules! println {
+    ($($arg:tt)*) => { crate::print_line(false, format_args!($($arg)*)) };
+}
+macro_rules! eprintln {
+    ($($arg:tt)*) => { crate::print_line(true, format_args!($($arg)*)) };
+}
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -285,14 +298,51 @@ enum CodecArg {
 }
 
 fn main() -> ExitCode {
+    // First, before any thread starts: the signal mask is inherited.
+    if let Err(e) = medzone::output::end_on_signals(report_signal) {
+        eprintln!("warning: SIGINT and SIGTERM will not remove temporary files: {e}");
+    }
     let cli = Cli::parse();
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {}", error_chain(&e));
+            let _ = writeln!(std::io::stderr(), "error: {}", error_chain(&e));
             ExitCode::from(2)
         }
     }
+}
+
+/// Says why the run ends (called on SIGINT, SIGTERM or SIGHUP, once the
+/// temporary files are gone).
+fn report_signal(name: &str) {
+    let _ = writeln!(std::io::stderr(), "\nerror: stopped by {name}; temporary files removed, no partial output left");
+}
+
+/// Exit status of a command that writes files when its standard output or
+/// error was a pipe closed by its reader (128 + SIGPIPE, as a shell reports
+/// a program that SIGPIPE ended): its files are not all written. A command
+/// that only prints exits with 0 then, its reader having read what it
+/// wanted.
+const EXIT_CLOSED_PIPE: i32 = 141;
+
+/// Whether this command writes files (set once its outputs are checked).
+static WRITES_FILES: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Writes one line to standard output (or error). If that fails the
+/// program ends: its temporary files are removed, and it exits quietly
+/// when the stream was a closed pipe ([`EXIT_CLOSED_PIPE`] or 0), with an
+/// error line and status 2 otherwise.
+fn print_line(to_stderr: bool, args: std::fmt::Arguments<'_>) {
+    let written = if to_stderr { writeln!(std::io::stderr().lock(), "{args}") } else { writeln!(std::io::stdout().lock(), "{args}") };
+    let Err(e) = written else { return };
+    medzone::output::abandon();
+    if e.kind() == std::io::ErrorKind::BrokenPipe {
+        std::process::exit(if WRITES_FILES.load(std::sync::atomic::Ordering::Relaxed) { EXIT_CLOSED_PIPE } else { 0 });
+    }
+    if !to_stderr {
+        let _ = writeln!(std::io::stderr(), "error: writing to standard output: {e}");
+    }
+    std::process::exit(2);
 }
 
 /// Checks a command's outputs before any work ([`medzone::output::prepare`]:
@@ -300,6 +350,7 @@ fn main() -> ExitCode {
 /// that fit; their folders created) and says which stale temporaries of
 /// killed runs it removed from their folders.
 fn prepare_outputs(ui: &Ui, outputs: &[Planned], input: &str) -> Result<()> {
+    WRITES_FILES.store(true, std::sync::atomic::Ordering::Relaxed);
     let inputs: Vec<&Path> = if input.starts_with(BUILTIN_PREFIX) { Vec::new() } else { vec![Path::new(input)] };
     for p in medzone::output::prepare(outputs, &inputs)? {
         ui.say(format!("removed {}, a temporary file left by a run that was killed", p.display()));
@@ -365,7 +416,8 @@ fn parse_memory(s: &str) -> std::result::Result<u64, String> {
 fn stop_over_limit(o: medzone::memory::OverLimit) {
     medzone::output::abandon();
     let mib = |b: u64| b as f64 / (1u64 << 20) as f64;
-    eprintln!(
+    let _ = writeln!(
+        std::io::stderr(),
         "\nerror: the run needed more memory than --memory-limit {:.0} MiB allows ({:.0} MiB resident during the {} stage) and stopped; \
          no partial output was left. Raise --memory-limit, or lower --resolution",
         mib(o.limit),

@@ -463,6 +463,94 @@ fn a_killed_runs_temporary_is_removed_by_the_next_run() {
     assert!(said.contains("removed") && said.contains(&tmp), "{said}");
 }
 
+/// SIGTERM or SIGINT while a run writes its second γ's file: the process
+/// ends by that signal, its temporary files are gone, the files in place
+/// are complete, and with `--cache` a run started again keeps the first
+/// γ's file and gives the same bytes as a run never stopped.
+#[test]
+fn signals_remove_temporaries_and_keep_what_resumes() {
+    use std::os::unix::process::ExitStatusExt;
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let run = |out: &str, extra: &[&str]| -> Vec<String> {
+        let mut a: Vec<String> = ["run", "builtin:torus", "-r", "160", "--gamma", "0.3,0.7", "-q", "-o", out].map(String::from).to_vec();
+        a.extend(extra.iter().map(|s| s.to_string()));
+        a
+    };
+    let files = |stem: &str| -> Vec<PathBuf> { (1..=2).map(|i| d.join(format!("{stem}_{i:04}.vdb"))).collect() };
+    ok(&medzone(&run("ref.vdb", &[]).iter().map(String::as_str).collect::<Vec<_>>(), d));
+    let want: Vec<Vec<u8>> = files("ref").iter().map(|p| std::fs::read(p).unwrap()).collect();
+    for (sig, name, number) in [("-TERM", "SIGTERM", libc::SIGTERM), ("-INT", "SIGINT", libc::SIGINT)] {
+        let stem = format!("s{number}");
+        let args = run(&format!("{stem}.vdb"), &["--cache", "cache"]);
+        let mut child = Command::new(env!("CARGO_BIN_EXE_medzone"))
+            .args(&args)
+            .current_dir(d)
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let second = format!("{stem}_0002.vdb");
+        let tmp = stop_while_writing(&mut child, d, &|t| t.contains(&second)).expect("the run ended before its second file was written");
+        signal(child.id(), sig);
+        signal(child.id(), "-CONT");
+        let out = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.signal(), Some(number), "{name}: {:?}; stderr {err}", out.status);
+        assert!(err.contains(&format!("stopped by {name}")), "{name}: {err}");
+        assert!(temporaries(d).is_empty(), "{name}: {:?} left (was writing {tmp})", temporaries(d));
+        for (p, w) in files(&stem).iter().zip(&want) {
+            if p.exists() {
+                assert!(&std::fs::read(p).unwrap() == w, "{name}: {} is partial", p.display());
+            }
+        }
+        let report = format!("{stem}.json");
+        ok(&medzone(&run(&format!("{stem}.vdb"), &["--cache", "cache", "--report", &report]).iter().map(String::as_str).collect::<Vec<_>>(), d));
+        let r: serde_json::Value = serde_json::from_slice(&std::fs::read(d.join(&report)).unwrap()).unwrap();
+        assert!(r["cache"]["resumed_zones"].as_u64().unwrap() >= 1, "{name}: the first γ was not kept: {}", r["cache"]);
+        let got: Vec<Vec<u8>> = files(&stem).iter().map(|p| std::fs::read(p).unwrap()).collect();
+        assert!(got == want, "{name}: the resumed run's files differ from the reference");
+    }
+}
+
+/// A closed pipe ends the program quietly: `inspect`, `topology` and
+/// `builtins` exit 0 with nothing on stderr, as if their reader (`| head`)
+/// had read all it wanted; a command writing files (its stdout closed, or
+/// its stderr when it warns) stops with status 141 and leaves no
+/// temporary or partial file.
+#[test]
+fn closed_pipes_end_quietly() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    write(d, "open.off", b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n");
+    ok(&medzone(&["sdf", "builtin:torus", "-r", "16", "-o", "t.vdb"], d));
+    let closed = || {
+        let (reader, writer) = std::io::pipe().unwrap();
+        drop(reader);
+        std::process::Stdio::from(writer)
+    };
+    for args in [vec!["inspect", "t.vdb"], vec!["topology", "t.vdb", "--grid", "df"], vec!["builtins"]] {
+        let out = Command::new(env!("CARGO_BIN_EXE_medzone")).args(&args).current_dir(d).stdout(closed()).output().unwrap();
+        assert_eq!(out.status.code(), Some(0), "{args:?}: {:?}, stderr {}", out.status, String::from_utf8_lossy(&out.stderr));
+        assert!(out.stderr.is_empty(), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    }
+    let out = Command::new(env!("CARGO_BIN_EXE_medzone"))
+        .args(["run", "builtin:torus", "-r", "32", "-o", "r.vdb"])
+        .current_dir(d)
+        .stdout(closed())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(141), "run: {:?}, stderr {}", out.status, String::from_utf8_lossy(&out.stderr));
+    assert!(out.stderr.is_empty(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = Command::new(env!("CARGO_BIN_EXE_medzone"))
+        .args(["sdf", "open.off", "-r", "16", "-o", "o.vdb"])
+        .current_dir(d)
+        .stderr(closed())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(141), "sdf with a warning: {:?}", out.status);
+    assert_eq!(names(d), ["open.off", "t.vdb"]);
+}
+
 /// `sdf` creates a missing output folder as `run` does, and `run` creates
 /// those of `--report` and `--ma-points` too, before any work.
 #[test]
