@@ -1,6 +1,20 @@
 //! The `medzone` command line: a thin layer over the library. Exit codes:
-//! 0 success, 2 error (one line on stderr), clap's own 2 for usage errors.
+//! 0 success, 2 error (one line on stderr), clap's own 2 for usage errors,
+//! 3 over `--memory-limit`, [`EXIT_CLOSED_PIPE`] when a command writing
+//! files found its standard output or error closed; SIGINT, SIGTERM and
+//! SIGHUP end it by that signal once its temporary files are removed.
 
+// `println!` and `eprintln!` in this file are these: a line to standard
+// output or error whose failure ends the program cleanly (`print_line`)
+// instead of panicking, e.g. when a pipe's reader (`| head`) has gone.
+macro_rules! println {
+    ($($arg:tt)*) => { crate::print_line(false, format_args!($($arg)*)) };
+}
+macro_rules! eprintln {
+    ($($arg:tt)*) => { crate::print_line(true, format_args!($($arg)*)) };
+}
+
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -15,6 +29,7 @@ use medzone::distance::{GridSpec, SignMode};
 use medzone::input::{InputOptions, Source, BUILTIN_PREFIX};
 use medzone::medial::{self, MaMethod, Thinning, TileCheckpoint};
 use medzone::mesh;
+use medzone::output::Planned;
 use medzone::pipeline::{self, ZoneConfig, ZoneSummary};
 use medzone::progress::{NoProgress, Progress};
 use medzone::topology;
@@ -283,14 +298,69 @@ enum CodecArg {
 }
 
 fn main() -> ExitCode {
+    // First, before any thread starts: the signal mask is inherited.
+    if let Err(e) = medzone::output::end_on_signals(report_signal) {
+        eprintln!("warning: SIGINT and SIGTERM will not remove temporary files: {e}");
+    }
     let cli = Cli::parse();
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {}", error_chain(&e));
+            let _ = writeln!(std::io::stderr(), "error: {}", error_chain(&e));
             ExitCode::from(2)
         }
     }
+}
+
+/// Says why the run ends (called on SIGINT, SIGTERM or SIGHUP, once the
+/// temporary files are gone).
+fn report_signal(name: &str) {
+    let _ = writeln!(std::io::stderr(), "\nerror: stopped by {name}; temporary files removed, no partial output left");
+}
+
+/// Exit status of a command that writes files when its standard output or
+/// error was a pipe closed by its reader (128 + SIGPIPE, as a shell reports
+/// a program that SIGPIPE ended): its files are not all written. A command
+/// that only prints exits with 0 then, its reader having read what it
+/// wanted.
+const EXIT_CLOSED_PIPE: i32 = 141;
+
+/// Whether this command writes files (set once its outputs are checked).
+static WRITES_FILES: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Writes one line to standard output (or error). If that fails the
+/// program ends: its temporary files are removed, and it exits quietly
+/// when the stream was a closed pipe ([`EXIT_CLOSED_PIPE`] or 0), with an
+/// error line and status 2 otherwise.
+fn print_line(to_stderr: bool, args: std::fmt::Arguments<'_>) {
+    let written = if to_stderr { writeln!(std::io::stderr().lock(), "{args}") } else { writeln!(std::io::stdout().lock(), "{args}") };
+    let Err(e) = written else { return };
+    medzone::output::abandon();
+    if e.kind() == std::io::ErrorKind::BrokenPipe {
+        std::process::exit(if WRITES_FILES.load(std::sync::atomic::Ordering::Relaxed) { EXIT_CLOSED_PIPE } else { 0 });
+    }
+    if !to_stderr {
+        let _ = writeln!(std::io::stderr(), "error: writing to standard output: {e}");
+    }
+    std::process::exit(2);
+}
+
+/// Checks a command's outputs before any work ([`medzone::output::prepare`]:
+/// regular files or new names, none the input, no two the same, names
+/// that fit; their folders created) and says which stale temporaries of
+/// killed runs it removed from their folders.
+fn prepare_outputs(ui: &Ui, outputs: &[Planned], input: &str) -> Result<()> {
+    WRITES_FILES.store(true, std::sync::atomic::Ordering::Relaxed);
+    let inputs: Vec<&Path> = if input.starts_with(BUILTIN_PREFIX) { Vec::new() } else { vec![Path::new(input)] };
+    for p in medzone::output::prepare(outputs, &inputs)? {
+        ui.say(format!("removed {}, a temporary file left by a run that was killed", p.display()));
+    }
+    Ok(())
+}
+
+/// An output named in messages by its option: `-o out.vdb`.
+fn planned(option: &str, path: &Path) -> Planned {
+    Planned { label: format!("{option} {}", path.display()), path: path.to_path_buf() }
 }
 
 /// The error and its causes on one line, each cause left out when an outer
@@ -339,25 +409,15 @@ fn parse_memory(s: &str) -> std::result::Result<u64, String> {
     Ok(bytes)
 }
 
-/// Temporary files of outputs being written, removed if the run is
-/// stopped for going over `--memory-limit`.
-static TEMPORARIES: std::sync::Mutex<Vec<PathBuf>> = std::sync::Mutex::new(Vec::new());
-
-/// Notes that `tmp` may exist while an output is written.
-fn note_temporary(tmp: PathBuf) {
-    TEMPORARIES.lock().unwrap_or_else(|e| e.into_inner()).push(tmp);
-}
-
 /// Stops the run when its resident memory goes over `--memory-limit`
 /// (called from the sampler thread): removes the temporary files, says
 /// why, and exits with [`EXIT_MEMORY_LIMIT`]. Scratch files are unlinked
 /// already; finished outputs stay.
 fn stop_over_limit(o: medzone::memory::OverLimit) {
-    for p in TEMPORARIES.lock().unwrap_or_else(|e| e.into_inner()).iter() {
-        let _ = std::fs::remove_file(p);
-    }
+    medzone::output::abandon();
     let mib = |b: u64| b as f64 / (1u64 << 20) as f64;
-    eprintln!(
+    let _ = writeln!(
+        std::io::stderr(),
         "\nerror: the run needed more memory than --memory-limit {:.0} MiB allows ({:.0} MiB resident during the {} stage) and stopped; \
          no partial output was left. Raise --memory-limit, or lower --resolution",
         mib(o.limit),
@@ -507,6 +567,7 @@ fn sdf(ui: &Ui, a: &SdfArgs) -> Result<()> {
     if !(a.half_width >= 1.0 && a.half_width <= 64.0) {
         bail!("--half-width must be between 1 and 64 voxels, got {}", a.half_width);
     }
+    prepare_outputs(ui, &[planned("-o", &a.output)], &a.input)?;
     let t0 = Instant::now();
     let opts = InputOptions { sign: sign_mode(a.sign), builtin: builtin_params(&a.solid) };
     let source = Source::open(&a.input, &opts)?;
@@ -521,7 +582,6 @@ fn sdf(ui: &Ui, a: &SdfArgs) -> Result<()> {
     let mut meta = source.metadata();
     meta.push(("medzone_half_width".into(), MetaValue::Double(a.half_width)));
     let grid = grid("df", GridClass::LevelSet, tree, spec.voxel_size, meta);
-    note_temporary(vdb::tmp_path(&a.output));
     vdb::write_file(&a.output, &[&grid], &WriteOptions { codec: codec(a.codec), ..WriteOptions::default() })
         .with_context(|| format!("writing {}", a.output.display()))?;
     let t3 = Instant::now();
@@ -550,6 +610,7 @@ fn write_mesh(ui: &Ui, input: &str, output: &Path, resolution: u32, (noise, seed
     if resolution < 4 {
         bail!("--resolution must be at least 4");
     }
+    prepare_outputs(ui, &[planned("-o", output)], input)?;
     let s = builtin::builtin(name, &builtin_params(solid))?;
     let b = s.bounds();
     let cell = b.size().max_element() / resolution as f64;
@@ -1038,6 +1099,15 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
     }
     let gammas = parse_gammas(&a.zone.gamma)?;
     let cfg = zone_config(&a.zone)?;
+    let paths: Vec<PathBuf> = (0..gammas.len()).map(|i| if gammas.len() == 1 { c.output.clone() } else { numbered(&c.output, i + 1) }).collect();
+    let mut outputs: Vec<Planned> = if gammas.len() == 1 {
+        vec![planned("-o", &c.output)]
+    } else {
+        paths.iter().zip(&gammas).map(|(p, g)| Planned { label: format!("{} (the file of γ {g})", p.display()), path: p.clone() }).collect()
+    };
+    outputs.extend(a.report.iter().map(|r| planned("--report", r)));
+    outputs.extend(a.ma_points.iter().map(|m| planned("--ma-points", m)));
+    prepare_outputs(ui, &outputs, &c.input)?;
     let opts = InputOptions { sign: sign_mode(c.sign), builtin: builtin_params(&c.solid) };
     let source = Source::open(&c.input, &opts)?;
     for w in source.warnings() {
@@ -1048,11 +1118,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
     // Scratch file for the level set's leaves, beside the output (a disk
     // the output must fit on anyway; unlinked at once, so nothing is left
     // behind even by a killed run).
-    let out_dir = match c.output.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    std::fs::create_dir_all(&out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
+    let out_dir = medzone::output::folder_of(&c.output).to_path_buf();
     let stage_cache = match &a.cache {
         Some(root) => {
             let cache = medzone::cache::StageCache::new(root, cache_key(c, &spec, &cfg)?);
@@ -1107,10 +1173,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
     let (mut zone_peak, mut write_peak) = (0, medzone::memory::take_stage_peak());
     let mut zone_scratch = 0;
     for (i, &g) in gammas.iter().enumerate() {
-        let path = if gammas.len() == 1 { c.output.clone() } else { numbered(&c.output, i + 1) };
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        }
+        let path = paths[i].clone();
         // Held until this γ is written and recorded: a run computing the
         // same γ of the same entry waits, then finds it recorded when it
         // writes the same file.
@@ -1163,7 +1226,6 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         meta.extend(zone_metadata(&cfg, g));
         meta.extend(zone_figures(&summary));
         medzone::memory::set_stage("writing");
-        note_temporary(vdb::tmp_path(&path));
         write_zone_file(&path, h, z, prep.level_set.as_ref(), ma_grid.as_ref(), meta, codec(c.codec))?;
         medzone::memory::release_free();
         if let Some(r) = &zone_records {
@@ -1214,7 +1276,6 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         let mut comments = vec![format!("medzone {} medial axis of {}", env!("CARGO_PKG_VERSION"), source.label())];
         comments.push(format!("voxel_size {}", spec.voxel_size));
         comments.extend(gammas.iter().enumerate().map(|(i, g)| format!("dfker_{} gamma {g}", i + 1)));
-        note_temporary(ply.with_extension("ply.tmp"));
         medzone::medial::write_ply(ply, &ma, prep.spec.voxel_size, &extra, &comments).with_context(|| format!("writing {}", ply.display()))?;
         ui.say(format!("wrote {}: {} medial-axis points", ply.display(), prep.ma.len()));
     }
@@ -1285,11 +1346,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
 
 /// Writes `bytes` to `path` through a temporary file and a rename.
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = path.with_extension("json.tmp");
-    note_temporary(tmp.clone());
-    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
-    Ok(())
+    medzone::output::write_with(path, |f| f.write_all(bytes)).with_context(|| format!("writing {}", path.display()))
 }
 
 fn print_topology(file: &Path, grid: &str) -> Result<()> {

@@ -287,3 +287,313 @@ fn memory_limit_is_honoured() {
         assert!(err.contains(expect), "{size}: {err}");
     }
 }
+
+// ------------------------------------------------ where outputs may be written
+
+/// A refusal before any work: exit status 2, one `error:` line saying
+/// `expect`, nothing on standard output (nothing was computed).
+fn refused(args: &[&str], cwd: &Path, expect: &str) {
+    let out = medzone(args, cwd);
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert_eq!(out.status.code(), Some(2), "{args:?}: exit status; stderr {err}");
+    assert!(err.starts_with("error:") && err.trim_end().lines().count() == 1, "{args:?}: one-line error, got {err:?}");
+    assert!(err.contains(expect), "{args:?}: expected {expect:?} in {err:?}");
+    assert!(out.stdout.is_empty(), "{args:?}: work was done: {}", String::from_utf8_lossy(&out.stdout));
+}
+
+fn file_type(p: &Path) -> std::fs::FileType {
+    std::fs::symlink_metadata(p).unwrap_or_else(|e| panic!("{}: {e}", p.display())).file_type()
+}
+
+fn mkfifo(p: &Path) {
+    use std::os::unix::ffi::OsStrExt;
+    let c = std::ffi::CString::new(p.as_os_str().as_bytes()).unwrap();
+    // SAFETY: a valid NUL-terminated path.
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o644) }, 0, "mkfifo {}", p.display());
+}
+
+/// The names in `dir`, sorted.
+fn names(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    v.sort();
+    v
+}
+
+/// The temporary files (`*.tmp`) in `dir`.
+fn temporaries(dir: &Path) -> Vec<String> {
+    names(dir).into_iter().filter(|n| n.ends_with(".tmp")).collect()
+}
+
+/// A device, a FIFO, a socket, a folder or a symbolic link (to a file or a
+/// folder) as any output (`sdf -o`, `mesh -o`, `run -o`, `--report`,
+/// `--ma-points`) is refused before any work, and left as it was.
+#[test]
+fn outputs_go_only_to_regular_files_or_new_names() {
+    use std::os::unix::fs::{symlink, FileTypeExt};
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    refused(&["sdf", "builtin:torus", "-r", "16", "-o", "/dev/null"], d, "-o /dev/null is a character device");
+    assert!(file_type(Path::new("/dev/null")).is_char_device(), "/dev/null is no longer a device");
+    refused(&["run", "builtin:torus", "-r", "16", "-o", "t.vdb", "--report", "/dev/null"], d, "character device");
+    assert!(file_type(Path::new("/dev/null")).is_char_device(), "/dev/null is no longer a device");
+    mkfifo(&d.join("fifo"));
+    let _socket = std::os::unix::net::UnixListener::bind(d.join("sock")).unwrap();
+    std::fs::write(d.join("victim.txt"), "keep me").unwrap();
+    symlink("victim.txt", d.join("link.vdb")).unwrap();
+    std::fs::create_dir(d.join("folder")).unwrap();
+    symlink("folder", d.join("dirlink")).unwrap();
+    let before = names(d);
+    for (args, expect) in [
+        (vec!["sdf", "builtin:torus", "-r", "16", "-o", "fifo"], "fifo is a FIFO"),
+        (vec!["mesh", "builtin:torus", "--resolution", "8", "-o", "fifo"], "a FIFO"),
+        (vec!["run", "builtin:torus", "-r", "16", "-o", "t.vdb", "--report", "fifo"], "--report fifo is a FIFO"),
+        (vec!["run", "builtin:torus", "-r", "16", "-o", "t.vdb", "--ma-points", "sock"], "a socket"),
+        (vec!["sdf", "builtin:torus", "-r", "16", "-o", "link.vdb"], "symbolic link"),
+        (vec!["mesh", "builtin:torus", "--resolution", "8", "-o", "link.vdb"], "symbolic link"),
+        (vec!["run", "builtin:torus", "-r", "16", "-o", "dirlink"], "symbolic link"),
+        (vec!["run", "builtin:torus", "-r", "16", "-o", "folder"], "a folder"),
+    ] {
+        refused(&args, d, expect);
+    }
+    assert_eq!(names(d), before, "a file was added or removed");
+    assert!(file_type(&d.join("fifo")).is_fifo() && file_type(&d.join("sock")).is_socket());
+    assert!(file_type(&d.join("link.vdb")).is_symlink() && file_type(&d.join("dirlink")).is_symlink());
+    assert_eq!(std::fs::read_to_string(d.join("victim.txt")).unwrap(), "keep me");
+    assert!(names(&d.join("folder")).is_empty());
+}
+
+/// Files (or links) that happen to have the names temporaries used to get
+/// (`NAME.tmp`, `NAME.ply.tmp`, `NAME.json.tmp`) are neither followed nor
+/// replaced: every writer makes a new temporary of its own.
+#[test]
+fn files_named_like_temporaries_are_left_alone() {
+    use std::os::unix::fs::symlink;
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(d.join("victim.txt"), "keep me").unwrap();
+    let links = ["out.vdb.tmp", "c.vdb.tmp", "ma.ply.tmp", "r.json.tmp", "m.stl.tmp"];
+    for name in links {
+        symlink("victim.txt", d.join(name)).unwrap();
+    }
+    std::fs::write(d.join("mine.vdb.tmp"), "the user's own file").unwrap();
+    ok(&medzone(&["sdf", "builtin:torus", "-r", "16", "-o", "out.vdb"], d));
+    ok(&medzone(&["sdf", "builtin:torus", "-r", "16", "-o", "mine.vdb"], d));
+    ok(&medzone(&["run", "builtin:torus", "-r", "16", "-o", "c.vdb", "--ma-points", "ma.ply", "--report", "r.json"], d));
+    ok(&medzone(&["mesh", "builtin:torus", "--resolution", "8", "-o", "m.stl"], d));
+    assert_eq!(std::fs::read_to_string(d.join("victim.txt")).unwrap(), "keep me");
+    assert_eq!(std::fs::read_to_string(d.join("mine.vdb.tmp")).unwrap(), "the user's own file");
+    for name in links {
+        assert!(file_type(&d.join(name)).is_symlink(), "{name} was replaced");
+    }
+    for name in ["out.vdb", "mine.vdb", "c.vdb", "ma.ply", "r.json", "m.stl"] {
+        assert!(file_type(&d.join(name)).is_file(), "{name} is not a regular file");
+    }
+    read_file(&d.join("out.vdb")).unwrap();
+    let _: serde_json::Value = serde_json::from_slice(&std::fs::read(d.join("r.json")).unwrap()).unwrap();
+    assert_eq!(names(d).len(), 13, "{:?}", names(d));
+}
+
+/// An output may not be the input (however spelled, or a hard link to it),
+/// and no two outputs of a run (the γ family's files, `--report`,
+/// `--ma-points`) may be the same file: refused before any work.
+#[test]
+fn outputs_are_neither_the_input_nor_each_other() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    write(d, "tetra.off", TETRA_OFF.as_bytes());
+    std::fs::create_dir(d.join("sub")).unwrap();
+    std::fs::hard_link(d.join("tetra.off"), d.join("hard.off")).unwrap();
+    let torus = ["run", "builtin:torus", "-r", "16"];
+    let with = |extra: &[&'static str]| -> Vec<&'static str> { torus.iter().chain(extra).copied().collect() };
+    for (args, expect) in [
+        (vec!["sdf", "tetra.off", "-r", "16", "-o", "tetra.off"], "-o tetra.off is the input tetra.off"),
+        (vec!["run", "tetra.off", "-r", "16", "-o", "sub/../tetra.off"], "is the input"),
+        (vec!["sdf", "tetra.off", "-r", "16", "-o", "hard.off"], "is the input"),
+        (vec!["run", "./sub/../tetra.off", "-r", "16", "-o", "x.vdb", "--report", "tetra.off"], "--report tetra.off is the input"),
+        (with(&["-o", "x.vdb", "--report", "x.vdb"]), "-o x.vdb and --report x.vdb are the same file"),
+        (with(&["-o", "x.vdb", "--ma-points", "sub/../x.vdb"]), "the same file"),
+        (with(&["-o", "f.vdb", "--gamma", "0.2,0.5", "--ma-points", "f_0002.vdb"]), "f_0002.vdb (the file of γ 0.5) and --ma-points f_0002.vdb are the same file"),
+        (with(&["-o", "x.vdb", "--report", "r.json", "--ma-points", "r.json"]), "the same file"),
+    ] {
+        refused(&args, d, expect);
+    }
+    assert_eq!(std::fs::read_to_string(d.join("tetra.off")).unwrap(), TETRA_OFF);
+    assert_eq!(names(d), ["hard.off", "sub", "tetra.off"]);
+}
+
+/// Waits until a temporary file of an output appears in `dir` while
+/// `child` runs, stops the child (SIGSTOP) and gives the temporary's name,
+/// or `None` when the child ended first. `want` picks the temporaries
+/// to wait for.
+fn stop_while_writing(child: &mut std::process::Child, dir: &Path, want: &dyn Fn(&str) -> bool) -> Option<String> {
+    loop {
+        if let Some(t) = temporaries(dir).into_iter().find(|t| want(t)) {
+            signal(child.id(), "-STOP");
+            if dir.join(&t).exists() {
+                return Some(t);
+            }
+            signal(child.id(), "-CONT");
+        }
+        if child.try_wait().unwrap().is_some() {
+            return None;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+}
+
+/// Sends `sig` (`-STOP`, `-TERM`, …) to process `pid`.
+fn signal(pid: u32, sig: &str) {
+    let s = Command::new("kill").args([sig, &pid.to_string()]).status().expect("running kill");
+    assert!(s.success(), "kill {sig} {pid}");
+}
+
+/// A run killed (SIGKILL) while it writes an output leaves its temporary;
+/// the next run writing to the same folder removes it and says so.
+#[test]
+fn a_killed_runs_temporary_is_removed_by_the_next_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let args = ["run", "builtin:torus", "-r", "160", "--gamma", "0.2,0.4,0.6,0.8", "-q", "-o", "k.vdb"];
+    let mut child = Command::new(env!("CARGO_BIN_EXE_medzone")).args(args).current_dir(d).spawn().unwrap();
+    // Not the scratch files, which are unlinked the moment they are made.
+    let tmp = stop_while_writing(&mut child, d, &|t| !t.starts_with(".medzone-")).expect("the run ended before a temporary was seen");
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert!(d.join(&tmp).exists(), "{tmp} is gone with the killed run");
+    let said = ok(&medzone(&["sdf", "builtin:torus", "-r", "16", "-o", "other.vdb"], d));
+    assert!(temporaries(d).is_empty(), "{:?} left; stdout {said}", temporaries(d));
+    assert!(said.contains("removed") && said.contains(&tmp), "{said}");
+}
+
+/// SIGTERM or SIGINT while a run writes its second γ's file: the process
+/// ends by that signal, its temporary files are gone, the files in place
+/// are complete, and with `--cache` a run started again keeps the first
+/// γ's file and gives the same bytes as a run never stopped.
+#[test]
+fn signals_remove_temporaries_and_keep_what_resumes() {
+    use std::os::unix::process::ExitStatusExt;
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let run = |out: &str, extra: &[&str]| -> Vec<String> {
+        let mut a: Vec<String> = ["run", "builtin:torus", "-r", "160", "--gamma", "0.3,0.7", "-q", "-o", out].map(String::from).to_vec();
+        a.extend(extra.iter().map(|s| s.to_string()));
+        a
+    };
+    let files = |stem: &str| -> Vec<PathBuf> { (1..=2).map(|i| d.join(format!("{stem}_{i:04}.vdb"))).collect() };
+    ok(&medzone(&run("ref.vdb", &[]).iter().map(String::as_str).collect::<Vec<_>>(), d));
+    let want: Vec<Vec<u8>> = files("ref").iter().map(|p| std::fs::read(p).unwrap()).collect();
+    for (sig, name, number) in [("-TERM", "SIGTERM", libc::SIGTERM), ("-INT", "SIGINT", libc::SIGINT)] {
+        let stem = format!("s{number}");
+        let args = run(&format!("{stem}.vdb"), &["--cache", "cache"]);
+        let mut child = Command::new(env!("CARGO_BIN_EXE_medzone"))
+            .args(&args)
+            .current_dir(d)
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let second = format!("{stem}_0002.vdb");
+        let tmp = stop_while_writing(&mut child, d, &|t| t.contains(&second)).expect("the run ended before its second file was written");
+        signal(child.id(), sig);
+        signal(child.id(), "-CONT");
+        let out = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.signal(), Some(number), "{name}: {:?}; stderr {err}", out.status);
+        assert!(err.contains(&format!("stopped by {name}")), "{name}: {err}");
+        assert!(temporaries(d).is_empty(), "{name}: {:?} left (was writing {tmp})", temporaries(d));
+        for (p, w) in files(&stem).iter().zip(&want) {
+            if p.exists() {
+                assert!(&std::fs::read(p).unwrap() == w, "{name}: {} is partial", p.display());
+            }
+        }
+        let report = format!("{stem}.json");
+        ok(&medzone(&run(&format!("{stem}.vdb"), &["--cache", "cache", "--report", &report]).iter().map(String::as_str).collect::<Vec<_>>(), d));
+        let r: serde_json::Value = serde_json::from_slice(&std::fs::read(d.join(&report)).unwrap()).unwrap();
+        assert!(r["cache"]["resumed_zones"].as_u64().unwrap() >= 1, "{name}: the first γ was not kept: {}", r["cache"]);
+        let got: Vec<Vec<u8>> = files(&stem).iter().map(|p| std::fs::read(p).unwrap()).collect();
+        assert!(got == want, "{name}: the resumed run's files differ from the reference");
+    }
+}
+
+/// A closed pipe ends the program quietly: `inspect`, `topology` and
+/// `builtins` exit 0 with nothing on stderr, as if their reader (`| head`)
+/// had read all it wanted; a command writing files (its stdout closed, or
+/// its stderr when it warns) stops with status 141 and leaves no
+/// temporary or partial file.
+#[test]
+fn closed_pipes_end_quietly() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    write(d, "open.off", b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n");
+    ok(&medzone(&["sdf", "builtin:torus", "-r", "16", "-o", "t.vdb"], d));
+    let closed = || {
+        let (reader, writer) = std::io::pipe().unwrap();
+        drop(reader);
+        std::process::Stdio::from(writer)
+    };
+    for args in [vec!["inspect", "t.vdb"], vec!["topology", "t.vdb", "--grid", "df"], vec!["builtins"]] {
+        let out = Command::new(env!("CARGO_BIN_EXE_medzone")).args(&args).current_dir(d).stdout(closed()).output().unwrap();
+        assert_eq!(out.status.code(), Some(0), "{args:?}: {:?}, stderr {}", out.status, String::from_utf8_lossy(&out.stderr));
+        assert!(out.stderr.is_empty(), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    }
+    let out = Command::new(env!("CARGO_BIN_EXE_medzone"))
+        .args(["run", "builtin:torus", "-r", "32", "-o", "r.vdb"])
+        .current_dir(d)
+        .stdout(closed())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(141), "run: {:?}, stderr {}", out.status, String::from_utf8_lossy(&out.stderr));
+    assert!(out.stderr.is_empty(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = Command::new(env!("CARGO_BIN_EXE_medzone"))
+        .args(["sdf", "open.off", "-r", "16", "-o", "o.vdb"])
+        .current_dir(d)
+        .stderr(closed())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(141), "sdf with a warning: {:?}", out.status);
+    assert_eq!(names(d), ["open.off", "t.vdb"]);
+}
+
+/// `sdf` creates a missing output folder as `run` does, and `run` creates
+/// those of `--report` and `--ma-points` too, before any work.
+#[test]
+fn missing_output_folders_are_created() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    ok(&medzone(&["sdf", "builtin:torus", "-r", "16", "-o", "new/deeper/t.vdb"], d));
+    read_file(&d.join("new/deeper/t.vdb")).unwrap();
+    ok(&medzone(&["mesh", "builtin:torus", "--resolution", "8", "-o", "m/t.stl"], d));
+    ok(&medzone(&["run", "builtin:torus", "-r", "16", "-o", "a/t.vdb", "--report", "b/r.json", "--ma-points", "c/ma.ply"], d));
+    for f in ["m/t.stl", "a/t.vdb", "b/r.json", "c/ma.ply"] {
+        assert!(file_type(&d.join(f)).is_file(), "{f}");
+    }
+}
+
+/// Output names up to 255 bytes work for every writer (the temporaries'
+/// names stay within the limit), and a family whose numbered names would
+/// be longer is refused before any work.
+#[test]
+fn output_names_up_to_the_file_system_limit() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let name = |c: &str, len: usize, ext: &str| c.repeat(len - ext.len()) + ext;
+    let vdb = name("a", 255, ".vdb");
+    ok(&medzone(&["sdf", "builtin:torus", "-r", "16", "-o", &vdb], d));
+    read_file(&d.join(&vdb)).unwrap();
+    let stl = name("m", 255, ".stl");
+    ok(&medzone(&["mesh", "builtin:torus", "--resolution", "8", "-o", &stl], d));
+    let (one, report, ply) = (name("o", 255, ".vdb"), name("r", 255, ".json"), name("p", 255, ".ply"));
+    ok(&medzone(&["run", "builtin:torus", "-r", "16", "-o", &one, "--report", &report, "--ma-points", &ply], d));
+    // `_0001` makes 250 bytes 255.
+    let family = name("f", 250, ".vdb");
+    ok(&medzone(&["run", "builtin:torus", "-r", "16", "--gamma", "0.3,0.6", "-o", &family], d));
+    let numbered = |f: &str, i: usize| f.replace(".vdb", &format!("_{i:04}.vdb"));
+    for i in 1..=2 {
+        read_file(&d.join(numbered(&family, i))).unwrap();
+    }
+    let mut want = vec![vdb, stl, one, report, ply, numbered(&family, 1), numbered(&family, 2)];
+    want.sort();
+    assert_eq!(names(d), want);
+    let long = name("g", 251, ".vdb");
+    refused(&["run", "builtin:torus", "-r", "16", "--gamma", "0.3,0.6", "-o", &long], d, "256 bytes, longer than the 255");
+    assert_eq!(names(d).len(), 7);
+}
