@@ -1,5 +1,6 @@
 //! The `medzone` command line: a thin layer over the library. Exit codes:
-//! 0 success, 2 error (one line on stderr), clap's own 2 for usage errors.
+//! 0 success, 2 error (one `error:` line on stderr, argument errors too),
+//! 3 over `--memory-limit`.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -32,7 +33,7 @@ struct Cli {
     #[arg(long, short, global = true)]
     quiet: bool,
     /// Worker threads (default: all cores).
-    #[arg(long, global = true, value_name = "N")]
+    #[arg(long, global = true, value_name = "N", allow_negative_numbers = true)]
     threads: Option<usize>,
     /// Memory budget: `512MiB`, `2GiB`, `1.5GiB`, `3G` (K, M, G, T alone
     /// are binary units; KB, MB, GB decimal; a bare number is bytes). The
@@ -74,10 +75,10 @@ enum Command {
         #[arg(short, long)]
         output: PathBuf,
         /// Marching-tetrahedra cells along the longest side.
-        #[arg(long, default_value_t = 128)]
+        #[arg(long, default_value_t = 128, allow_negative_numbers = true)]
         resolution: u32,
         /// Move each vertex along its normal by up to this much (world units).
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
         noise: f64,
         /// Seed of the noise.
         #[arg(long, default_value_t = 1)]
@@ -101,20 +102,20 @@ enum Command {
 #[group(required = true, multiple = false)]
 struct Sampling {
     /// Voxels along the longest side of the input's bounding box.
-    #[arg(long, short = 'r', value_name = "N")]
+    #[arg(long, short = 'r', value_name = "N", allow_negative_numbers = true)]
     resolution: Option<u32>,
     /// Voxel edge in world units.
-    #[arg(long, value_name = "S")]
+    #[arg(long, value_name = "S", allow_negative_numbers = true)]
     voxel_size: Option<f64>,
 }
 
 #[derive(Args, Clone)]
 struct SolidArgs {
     /// R-function parameter α in (0, 1] for builtins: 1 = exact min/max, below 1 smooths creases.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
     alpha: f64,
     /// Plate thickness of `builtin:fin`, world units.
-    #[arg(long, default_value_t = BuiltinParams::default().fin_thickness)]
+    #[arg(long, default_value_t = BuiltinParams::default().fin_thickness, allow_negative_numbers = true)]
     fin_thickness: f64,
 }
 
@@ -128,7 +129,7 @@ struct SdfArgs {
     #[command(flatten)]
     sampling: Sampling,
     /// Narrow-band half-width in voxels (≥ 1).
-    #[arg(long, default_value_t = 3.0)]
+    #[arg(long, default_value_t = 3.0, allow_negative_numbers = true)]
     half_width: f64,
     /// Inside test for meshes.
     #[arg(long, value_enum, default_value_t = SignArg::Auto)]
@@ -165,7 +166,7 @@ struct RunArgs {
     /// With `--cache`: seconds of thinning between two snapshots of its
     /// state, from which a killed run resumes (0: between every two
     /// distance buckets, which slows thinning down)
-    #[arg(long, value_name = "SECS", default_value_t = 300.0)]
+    #[arg(long, value_name = "SECS", default_value_t = 300.0, allow_negative_numbers = true)]
     snapshot_interval: f64,
     /// Search the closest boundary feature at every interior voxel instead
     /// of refining coarse cells only where it is not known: the dense
@@ -180,12 +181,12 @@ struct ZoneArgs {
     #[arg(long, value_enum, default_value_t = MaArg::Feature)]
     ma: MaArg,
     /// Pruning length λ of the feature rule, in voxels.
-    #[arg(long, default_value_t = MaMethod::DEFAULT_LAMBDA)]
+    #[arg(long, default_value_t = MaMethod::DEFAULT_LAMBDA, allow_negative_numbers = true)]
     lambda: f64,
     /// Growth g of the pruning length with depth, per voxel: the length is
     /// λ·max(1, g·depth), which keeps the marked tube around a curve-like
     /// axis a few voxels thick at any resolution. 0 = constant λ.
-    #[arg(long, default_value_t = MaMethod::DEFAULT_LAMBDA_GROWTH, value_name = "G")]
+    #[arg(long, default_value_t = MaMethod::DEFAULT_LAMBDA_GROWTH, value_name = "G", allow_negative_numbers = true)]
     lambda_growth: f64,
     /// Boundary noise amplitude ε the input is known to carry, in voxels
     /// (e.g. scan noise): the feature rule then ignores closest-point jumps
@@ -193,7 +194,7 @@ struct ZoneArgs {
     /// the curve ends and sheet rims shallower than where that decision is
     /// unstable (9ε, deeper at obtuse edges: up to 80ε) and the curve ends
     /// whose balls lie within ε of another. 0 = exact input.
-    #[arg(long, default_value_t = 0.0, value_name = "EPS")]
+    #[arg(long, default_value_t = 0.0, value_name = "EPS", allow_negative_numbers = true)]
     noise: f64,
     /// Threshold of the laplacian rule (voxel units; a small negative number).
     #[arg(long, default_value_t = MaMethod::DEFAULT_LAPLACIAN_THRESHOLD, allow_hyphen_values = true)]
@@ -208,13 +209,13 @@ struct ZoneArgs {
     #[arg(long, value_enum, default_value_t = DfkerArg::Mixed)]
     dfker: DfkerArg,
     /// Exponent k of the mixed rule (≥ 2).
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, default_value_t = 2.0, allow_negative_numbers = true)]
     k: f64,
     /// γ: one value `0.5`, a list `0.2,0.5,0.8` or a range `0:1:0.1` (start:stop:step).
     #[arg(long, default_value = "0.5")]
     gamma: String,
     /// Kernel membership threshold τ in (0, 1).
-    #[arg(long, default_value_t = 0.01)]
+    #[arg(long, default_value_t = 0.01, allow_negative_numbers = true)]
     tau: f64,
     /// σ rule: `exact` makes the ball radius exactly DFker; `thesis` is σ = DFker/3.
     #[arg(long, value_enum, default_value_t = SigmaArg::Exact)]
@@ -283,7 +284,10 @@ enum CodecArg {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => return argument_error(&e),
+    };
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
@@ -291,6 +295,41 @@ fn main() -> ExitCode {
             ExitCode::from(2)
         }
     }
+}
+
+/// Reports a command-line error as one `error:` line with exit status 2;
+/// `--help` and `--version` print in full (on stdout, status 0). clap's
+/// usage and tips are left out: `--help` gives them.
+fn argument_error(e: &clap::Error) -> ExitCode {
+    use clap::error::{ContextKind, ContextValue, ErrorKind};
+    match e.kind() {
+        ErrorKind::DisplayHelp | ErrorKind::DisplayVersion => {
+            let _ = e.print();
+            return ExitCode::SUCCESS;
+        }
+        ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand => {
+            eprintln!("error: a command is needed: `medzone --help` lists them");
+            return ExitCode::from(2);
+        }
+        _ => {}
+    }
+    let strings = |kind| match e.get(kind) {
+        Some(ContextValue::Strings(v)) => v.join(", "),
+        Some(ContextValue::String(v)) => v.clone(),
+        _ => String::new(),
+    };
+    let rendered = e.render().to_string();
+    let first = rendered.lines().next().unwrap_or("error: invalid arguments").trim_end();
+    let line = match e.kind() {
+        // The missing arguments are listed on the lines after the first.
+        ErrorKind::MissingRequiredArgument => format!("{}: {}", first.trim_end_matches(':'), strings(ContextKind::InvalidArg)),
+        ErrorKind::InvalidValue if e.get(ContextKind::ValidValue).is_some() => {
+            format!("{first} (possible values: {})", strings(ContextKind::ValidValue))
+        }
+        _ => first.to_string(),
+    };
+    eprintln!("{line}");
+    ExitCode::from(2)
 }
 
 /// The error and its causes on one line, each cause left out when an outer

@@ -285,3 +285,71 @@ fn memory_limit_is_honoured() {
         assert!(err.contains(expect), "{size}: {err}");
     }
 }
+
+/// Runs the binary, killing it after `secs` seconds: `None` when it was
+/// still running then (a hang, or a cost out of proportion to the input).
+fn medzone_within(args: &[&str], cwd: &Path, secs: u64) -> Option<Output> {
+    use std::process::Stdio;
+    use std::time::{Duration, Instant};
+    let mut child = Command::new(env!("CARGO_BIN_EXE_medzone"))
+        .args(args)
+        .current_dir(cwd)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawning medzone");
+    let deadline = Instant::now() + Duration::from_secs(secs);
+    while child.try_wait().unwrap().is_none() {
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Some(child.wait_with_output().unwrap())
+}
+
+/// `out` ended with exit status 2 and exactly one line on stderr, an
+/// `error:` line containing `expect`; returns that line.
+fn one_error_line(out: &Output, expect: &str, what: &str) -> String {
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert_eq!(out.status.code(), Some(2), "{what}: exit status; stderr {err:?}");
+    assert!(err.starts_with("error: ") && err.trim_end().lines().count() == 1, "{what}: not one error line: {err:?}");
+    assert!(err.contains(expect), "{what}: expected {expect:?} in {err:?}");
+    err
+}
+
+#[test]
+fn argument_errors_are_one_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let tetra = write(d, "tetra.off", TETRA_OFF.as_bytes());
+    let t = tetra.to_str().unwrap();
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (vec!["sdf", t, "-o", "x.vdb", "-r", "-5"], "-5"),
+        (vec!["--memory-limit", "foo", "run", "builtin:box", "-r", "16", "-o", "x.vdb"], "not a size"),
+        (vec!["sdf", t, "-o", "x.vdb", "-r", "abc"], "abc"),
+        (vec!["sdf", t, "-o", "x.vdb"], "--resolution"),
+        (vec!["sdf", t, "-o", "x.vdb", "-r", "16", "--voxel-size", "0.1"], "cannot be used with"),
+        (vec!["sdf", t, "-r", "16"], "--output"),
+        (vec!["sdf"], "required"),
+        (vec!["frobnicate"], "frobnicate"),
+        (vec!["run", "builtin:box", "-o", "x.vdb", "-r", "16", "--ma", "nope"], "nope"),
+        (vec!["run", "builtin:box", "-o", "x.vdb", "-r", "16", "--bogus"], "--bogus"),
+        (vec!["--threads", "many", "run", "builtin:box", "-o", "x.vdb", "-r", "16"], "many"),
+        (vec!["mesh", "builtin:box", "-o", "x.stl", "--resolution", "-3"], "-3"),
+        (vec!["topology"], "required"),
+        (vec!["inspect", "a.vdb", "b.vdb"], "b.vdb"),
+        (vec![], "command"),
+    ];
+    for (args, expect) in &cases {
+        one_error_line(&medzone(args, d), expect, &format!("{args:?}"));
+    }
+    // Help and version still print in full and succeed.
+    for args in [vec!["--help"], vec!["run", "--help"], vec!["help", "sdf"]] {
+        let text = ok(&medzone(&args, d));
+        assert!(text.contains("Usage:"), "{args:?}: {text}");
+    }
+    assert!(ok(&medzone(&["--version"], d)).starts_with("medzone "));
+}
