@@ -347,6 +347,18 @@ fn error_chain(e: &anyhow::Error) -> String {
     msg
 }
 
+/// `--threads` is capped at this many threads per core, and never below
+/// [`MIN_THREAD_CAP`]: more only adds stacks and switching.
+const THREADS_PER_CORE: usize = 4;
+const MIN_THREAD_CAP: usize = 16;
+
+/// The most members a family (`--gamma`) may have.
+const MAX_GAMMAS: usize = 10_000;
+
+/// The smallest voxel size: OpenVDB's scale maps need a determinant
+/// h³ ≥ 3·10⁻¹⁵, about (1.443·10⁻⁵)³, and so does our writer.
+const MIN_VOXEL_DETERMINANT: f64 = 3e-15;
+
 /// Exit status of a run stopped by `--memory-limit`.
 const EXIT_MEMORY_LIMIT: i32 = 3;
 
@@ -410,13 +422,18 @@ fn run(cli: Cli) -> Result<()> {
     medzone::memory::set_limit(cli.memory_limit);
     medzone::memory::on_over_limit(stop_over_limit);
     medzone::memory::start_sampler();
+    let ui = Ui { quiet: cli.quiet };
     if let Some(n) = cli.threads {
         if n == 0 {
             bail!("--threads must be at least 1");
         }
-        rayon::ThreadPoolBuilder::new().num_threads(n).build_global().context("setting up the thread pool")?;
+        let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
+        let cap = (THREADS_PER_CORE * cores).max(MIN_THREAD_CAP);
+        if n > cap {
+            ui.warn(format!("--threads {n} is more than {THREADS_PER_CORE} per core ({cores} cores); using {cap}"));
+        }
+        rayon::ThreadPoolBuilder::new().num_threads(n.min(cap)).build_global().context("setting up the thread pool")?;
     }
-    let ui = Ui { quiet: cli.quiet };
     match cli.command {
         Command::Sdf(args) => sdf(&ui, &args),
         Command::Run(args) => run_family(&ui, &args),
@@ -513,26 +530,46 @@ fn grid_spec(source: &Source, sampling: &Sampling, half_width: f64) -> Result<Gr
     if !(longest > 0.0 && longest.is_finite()) {
         bail!("the input has an empty or infinite bounding box");
     }
-    let spec = match (sampling.resolution, sampling.voxel_size) {
+    // The voxel size is checked before the lattice is made from it.
+    let h = match (sampling.resolution, sampling.voxel_size) {
         (Some(n), None) => {
             if n < 2 {
                 bail!("--resolution must be at least 2");
             }
-            GridSpec::with_resolution(b, n, pad)
+            longest / n as f64
         }
         (None, Some(h)) => {
             if !(h > 0.0 && h.is_finite()) {
-                bail!("--voxel-size must be a positive number");
+                bail!("--voxel-size must be a positive, finite voxel size, got {h}");
             }
-            GridSpec::with_voxel_size(b, h, pad)
+            if longest / h < 2.0 {
+                bail!("--voxel-size {h} gives fewer than 2 voxels along the input's longest side ({longest})");
+            }
+            h
         }
         _ => unreachable!("clap enforces exactly one of --resolution and --voxel-size"),
     };
+    // Every value is an f32 (distances up to the half-width, and world
+    // positions in the files' metadata and the MA points).
+    let reach = b.min.abs().max(b.max.abs()).max_element() + f64::from(pad) * h;
+    if !(reach < f64::from(f32::MAX) / 4.0 && longest < f64::from(f32::MAX) / 4.0) {
+        bail!("the input's coordinates (up to {reach:e}) are too large for the f32 values of a VDB grid");
+    }
+    if !(h * h * h >= MIN_VOXEL_DETERMINANT) {
+        bail!(
+            "voxel size {h:e} is below {:.4e}, the smallest a VDB transform holds (h³ must be at least {MIN_VOXEL_DETERMINANT:e}): scale the input up",
+            MIN_VOXEL_DETERMINANT.cbrt()
+        );
+    }
     // Index coordinates must stay well inside i32 (tile arithmetic adds spans).
     let limit = (1i64 << 30) as f64;
-    if (b.min.abs().max(b.max.abs()).max_element() / spec.voxel_size) > limit {
-        bail!("voxel size {} is too small for this input: index coordinates overflow", spec.voxel_size);
+    if (b.min.abs().max(b.max.abs()).max_element() / h) > limit {
+        bail!("voxel size {h} is too small for this input: index coordinates overflow");
     }
+    let spec = match sampling.resolution {
+        Some(n) => GridSpec::with_resolution(b, n, pad),
+        None => GridSpec::with_voxel_size(b, h, pad),
+    };
     Ok(spec)
 }
 
@@ -674,10 +711,18 @@ fn parse_gammas(spec: &str) -> Result<Vec<f64>> {
         if !(st > 0.0) || b < a {
             bail!("--gamma range {spec:?} needs start ≤ stop and a positive step");
         }
-        let n = ((b - a) / st + 1e-9).floor() as usize;
+        let n = ((b - a) / st + 1e-9).floor();
+        if !(n < MAX_GAMMAS as f64) {
+            bail!("--gamma range {spec:?} gives {} values, more than the {MAX_GAMMAS} a family may have", n + 1.0);
+        }
+        let n = n as usize;
         // Round to 12 digits so 0:1:0.1 gives 0.3, not 0.30000000000000004.
         (0..=n).map(|i| ((a + i as f64 * st) * 1e12).round() / 1e12).collect()
     } else {
+        let n = spec.split(',').count();
+        if n > MAX_GAMMAS {
+            bail!("--gamma lists {n} values, more than the {MAX_GAMMAS} a family may have");
+        }
         spec.split(',').map(num).collect::<Result<_>>()?
     };
     if let Some(g) = v.iter().find(|g| !(0.0..=1.0).contains(*g)) {

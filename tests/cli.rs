@@ -353,3 +353,34 @@ fn argument_errors_are_one_line() {
     }
     assert!(ok(&medzone(&["--version"], d)).starts_with("medzone "));
 }
+
+#[test]
+fn limits_are_checked_before_any_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let run = |args: &[&str]| medzone_within(args, d, 30).unwrap_or_else(|| panic!("{args:?} still running after 30 s"));
+    // Lattices that cannot be represented.
+    for (size, expect) in [("1e300", "fewer than 2 voxels"), ("1e-30", "voxel size"), ("inf", "voxel size"), ("5", "fewer than 2 voxels")] {
+        let out = run(&["sdf", "builtin:box", "-o", "x.vdb", "--voxel-size", size]);
+        one_error_line(&out, expect, size);
+    }
+    let scaled = |s: &str| format!("OFF\n4 4 0\n0 0 0\n{s} 0 0\n0 {s} 0\n0 0 {s}\n3 0 2 1\n3 0 1 3\n3 0 3 2\n3 1 2 3\n");
+    let tiny = write(d, "tiny.off", scaled("1e-30").as_bytes());
+    let out = run(&["run", tiny.to_str().unwrap(), "-o", "x.vdb", "-r", "16", "--report", "r.json"]);
+    one_error_line(&out, "voxel size", "a tetrahedron of size 1e-30");
+    assert!(String::from_utf8_lossy(&out.stdout).is_empty(), "work started: {}", String::from_utf8_lossy(&out.stdout));
+    let huge = write(d, "huge.off", scaled("1e300").as_bytes());
+    one_error_line(&run(&["sdf", huge.to_str().unwrap(), "-o", "x.vdb", "-r", "16"]), "too large", "a tetrahedron of size 1e300");
+    // Families of more than 10,000 members.
+    for g in ["0:1:1e-9", "0:1:0.00001", "0:1:0"] {
+        one_error_line(&run(&["run", "builtin:box", "-o", "x.vdb", "-r", "16", "--gamma", g]), "--gamma", g);
+    }
+    let list = vec!["0.5"; 10_001].join(",");
+    one_error_line(&run(&["run", "builtin:box", "-o", "x.vdb", "-r", "16", "--gamma", &list]), "10000", "a list of 10,001");
+    assert!(!d.join("x.vdb").exists());
+    // Absurd thread counts are capped, with a warning.
+    let out = run(&["--threads", "1000000", "sdf", "builtin:box", "-o", "t.vdb", "-r", "16"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.starts_with("warning: --threads 1000000") && err.lines().count() == 1, "{err}");
+}
