@@ -1348,15 +1348,25 @@ fn print_topology(file: &Path, grid: &str) -> Result<()> {
     let Some(tree) = &g.tree else {
         bail!("{}: grid {grid:?} has a value type medzone does not decode ({})", file.display(), g.info.type_name);
     };
+    let limit = topology_block_limit();
     let (set, what) = if g.info.class == Some(GridClass::LevelSet) {
-        (VoxelSet::inside_of(tree), "inside voxels")
+        (VoxelSet::inside_of_checked(tree, limit), "inside voxels")
     } else {
-        (VoxelSet::active_of(tree), "active voxels")
+        (VoxelSet::active_of_checked(tree, limit), "active voxels")
     };
+    let set = set.map_err(|e| anyhow::anyhow!("{}: grid {grid:?}: {e}", file.display()))?;
     let b = topology::betti(&set);
     println!("{grid}: {} {what}; Betti b0 = {} (components), b1 = {} (tunnels), b2 = {} (cavities)", set.len(), b.b0, b.b1, b.b2);
     println!("(26-connectivity for the set, 6-connectivity for its complement)");
     Ok(())
+}
+
+/// The most 8³ blocks the box of a set may hold for `topology`: its
+/// cavity pass keeps about 16 bytes per block of the box, so as many as
+/// the memory budget allows, and never more than its 32-bit indices reach.
+fn topology_block_limit() -> u64 {
+    let indexable = u64::from(u32::MAX / 2 - 1);
+    medzone::memory::limit().map_or(indexable, |bytes| (bytes / 16).min(indexable))
 }
 
 fn demo(ui: &Ui, output: &Path) -> Result<()> {

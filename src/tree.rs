@@ -612,7 +612,7 @@ impl Tree {
         self.for_each_active(|c, span, _| {
             for a in 0..3 {
                 lo[a] = lo[a].min(c[a]);
-                hi[a] = hi[a].max(c[a] + span - 1);
+                hi[a] = hi[a].max(c[a] + (span - 1));
             }
         });
         (lo[0] <= hi[0]).then_some((lo, hi))

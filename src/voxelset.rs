@@ -59,7 +59,7 @@ impl VoxelSet {
     fn entry(&self, o: Coord) -> Option<(&Coord, &Block)> {
         self.blocks.range(..=o).next_back().filter(|(k, b)| match b {
             Block::Bits(_) => **k == o,
-            &&Block::Full(n) => k[0] == o[0] && k[1] == o[1] && o[2] < k[2] + LEAF_DIM * n as i32,
+            &&Block::Full(n) => k[0] == o[0] && k[1] == o[1] && i64::from(o[2]) < i64::from(k[2]) + i64::from(LEAF_DIM) * i64::from(n),
         })
     }
 
@@ -93,10 +93,12 @@ impl VoxelSet {
                 n += m;
             }
         }
-        let next = along(o, 1);
-        if let Some(&Block::Full(m)) = self.blocks.get(&next) {
-            self.blocks.remove(&next);
-            n += m;
+        if o[2] <= i32::MAX - LEAF_DIM {
+            let next = along(o, 1);
+            if let Some(&Block::Full(m)) = self.blocks.get(&next) {
+                self.blocks.remove(&next);
+                n += m;
+            }
         }
         self.blocks.insert(key, Block::Full(n));
     }
@@ -221,7 +223,7 @@ impl VoxelSet {
             match b {
                 &Block::Full(n) => {
                     grow(*o);
-                    grow([o[0] + LEAF_DIM - 1, o[1] + LEAF_DIM - 1, o[2] + LEAF_DIM * n as i32 - 1]);
+                    grow([o[0] + (LEAF_DIM - 1), o[1] + (LEAF_DIM - 1), o[2] + (LEAF_DIM * n as i32 - 1)]);
                 }
                 Block::Bits(bits) => bits.iter_ones().for_each(|n| grow(crate::tree::leaf_voxel(*o, n))),
             }
@@ -259,16 +261,47 @@ impl VoxelSet {
     }
 
     /// Adds every voxel of the cube of edge `span` (a multiple of 8) at
-    /// `origin` (block-aligned).
+    /// `origin` (block-aligned): one run per row of blocks along z.
     pub fn insert_region(&mut self, origin: Coord, span: i32) {
-        let full = BitMask::<8>::full();
+        let n = (span / LEAF_DIM) as u32;
         for x in (0..span).step_by(LEAF_DIM as usize) {
             for y in (0..span).step_by(LEAF_DIM as usize) {
-                for z in (0..span).step_by(LEAF_DIM as usize) {
-                    self.insert_block([origin[0] + x, origin[1] + y, origin[2] + z], &full);
-                }
+                self.insert_full_run([origin[0] + x, origin[1] + y, origin[2]], n);
             }
         }
+    }
+
+    /// Adds the `n` full blocks from `o` (aligned) along +z. When none of
+    /// them is stored yet they go in as one run, joined to the runs that
+    /// end right before and start right after it (the canonical form);
+    /// otherwise block by block.
+    fn insert_full_run(&mut self, o: Coord, n: u32) {
+        if n == 0 {
+            return;
+        }
+        let last = along(o, n - 1);
+        let free = matches!(self.place(o), Place::Absent) && self.blocks.range(o..=last).next().is_none();
+        if !free {
+            for k in 0..n {
+                self.insert_block(along(o, k), &BitMask::full());
+            }
+            return;
+        }
+        let (mut key, mut len) = (o, n);
+        if let Some((k, &Block::Full(m))) = self.blocks.range(..o).next_back() {
+            if k[0] == o[0] && k[1] == o[1] && k[2] + LEAF_DIM * m as i32 == o[2] {
+                key = *k;
+                len += m;
+            }
+        }
+        if last[2] <= i32::MAX - LEAF_DIM {
+            let next = along(last, 1);
+            if let Some(&Block::Full(m)) = self.blocks.get(&next) {
+                self.blocks.remove(&next);
+                len += m;
+            }
+        }
+        self.blocks.insert(key, Block::Full(len));
     }
 
     /// The 8³ blocks of a level set's lower node where it is ≤ 0 (leaves
@@ -332,16 +365,142 @@ impl VoxelSet {
             if span == 1 {
                 s.insert(c);
             } else {
-                for x in (0..span).step_by(LEAF_DIM as usize) {
-                    for y in (0..span).step_by(LEAF_DIM as usize) {
-                        for z in (0..span).step_by(LEAF_DIM as usize) {
-                            s.insert_block([c[0] + x, c[1] + y, c[2] + z], &BitMask::full());
+                s.insert_region(c, span);
+            }
+        });
+        s
+    }
+
+    /// Whether a level set has any voxel < 0 (in a leaf or a tile): a solid
+    /// with volume, not only surface voxels (value 0, as on a flat sheet).
+    /// Visits the nodes, not the voxels of tiles.
+    pub fn any_strictly_inside(tree: &Tree) -> bool {
+        tree.root_tiles.iter().any(|t| t.value < 0.0)
+            || tree.uppers.iter().any(|up| {
+                (0..crate::tree::UPPER_SLOTS).any(|s| up.child(s).is_none() && up.values[s] < 0.0)
+                    || up.children.iter().any(|lo| {
+                        (0..crate::tree::LOWER_SLOTS).any(|s| lo.child(s).is_none() && lo.values[s] < 0.0)
+                            || lo.children.iter().any(|l| l.values.iter().any(|&v| v < 0.0))
+                    })
+            })
+    }
+
+    /// [`VoxelSet::inside_of`] for a tree read from a file, checked first:
+    /// the background must be a positive distance (else every voxel beyond
+    /// the tree's nodes would be inside), no 4096³ root tile may be inside,
+    /// and the box of the blocks holding inside voxels may count at most
+    /// `max_blocks` 8³ blocks (the topology passes take memory in
+    /// proportion to it). The checks look at the tree's nodes only, before
+    /// any set is built.
+    pub fn inside_of_checked(tree: &Tree, max_blocks: u64) -> Result<VoxelSet, SetError> {
+        let bg = tree.background;
+        if !(bg > 0.0) {
+            return Err(SetError::Background(bg));
+        }
+        if let Some(t) = tree.root_tiles.iter().find(|t| !(t.value > 0.0)) {
+            return Err(SetError::InsideRootTile(t.origin, t.value));
+        }
+        let mut b = BlockBox::default();
+        for up in &tree.uppers {
+            for slot in 0..crate::tree::UPPER_SLOTS {
+                match up.child(slot) {
+                    None if up.values[slot] <= 0.0 => b.region(up.slot_origin(slot), crate::tree::LOWER_SPAN),
+                    None => {}
+                    Some(lo) => {
+                        for ls in 0..crate::tree::LOWER_SLOTS {
+                            match lo.child(ls) {
+                                None if lo.values[ls] <= 0.0 => b.region(lo.slot_origin(ls), LEAF_DIM),
+                                None => {}
+                                Some(leaf) if leaf.values.iter().any(|&v| v <= 0.0) => b.region(leaf.origin, LEAF_DIM),
+                                Some(_) => {}
+                            }
                         }
                     }
                 }
             }
+        }
+        b.check(max_blocks)?;
+        Ok(Self::inside_of(tree))
+    }
+
+    /// [`VoxelSet::active_of`] with the box check of
+    /// [`VoxelSet::inside_of_checked`] made first, on the tree's nodes.
+    pub fn active_of_checked(tree: &Tree, max_blocks: u64) -> Result<VoxelSet, SetError> {
+        let mut b = BlockBox::default();
+        for l in tree.leaves().filter(|l| !l.active.is_empty()) {
+            b.region(l.origin, LEAF_DIM);
+        }
+        tree.for_each_active(|c, span, _| {
+            if span > 1 {
+                b.region(c, span);
+            }
         });
-        s
+        b.check(max_blocks)?;
+        Ok(Self::active_of(tree))
+    }
+}
+
+/// Why the voxels of a tree read from a file cannot be taken as a set.
+#[derive(thiserror::Error, Debug, Clone, PartialEq)]
+pub enum SetError {
+    /// A level set's background that is not a positive distance.
+    #[error("the level set's background is {0}, not a positive distance: every voxel outside its nodes would be inside")]
+    Background(f32),
+    /// An inside 4096³ tile at the root.
+    #[error("the 4096³ root tile at {0:?} is inside (value {1}); inside root tiles are not supported")]
+    InsideRootTile(Coord, f32),
+    /// The voxels' box is beyond the limit.
+    #[error(
+        "its voxels span a box of {} × {} × {} blocks of 8³ ({blocks} in all), too large for the topology passes (at most {limit} blocks)",
+        dims[0], dims[1], dims[2]
+    )]
+    TooLarge {
+        /// Blocks along each axis.
+        dims: [u64; 3],
+        /// Their product.
+        blocks: u128,
+        /// The largest product allowed.
+        limit: u64,
+    },
+}
+
+/// The box of some block origins, in block units.
+#[derive(Default)]
+struct BlockBox {
+    range: Option<(Coord, Coord)>,
+}
+
+impl BlockBox {
+    fn grow(&mut self, o: Coord) {
+        self.range = Some(match self.range {
+            None => (o, o),
+            Some((lo, hi)) => ([0, 1, 2].map(|k| lo[k].min(o[k])), [0, 1, 2].map(|k| hi[k].max(o[k]))),
+        });
+    }
+
+    /// The blocks of the cube of edge `span` (a multiple of 8) at `origin`.
+    fn region(&mut self, origin: Coord, span: i32) {
+        self.grow(origin);
+        self.grow(origin.map(|c| c + (span - LEAF_DIM)));
+    }
+
+    fn dims(&self) -> [u64; 3] {
+        match self.range {
+            None => [0; 3],
+            Some((lo, hi)) => [0, 1, 2].map(|k| ((hi[k] as i64 - lo[k] as i64) / LEAF_DIM as i64 + 1) as u64),
+        }
+    }
+
+    fn blocks(&self) -> u128 {
+        self.dims().iter().map(|&d| d as u128).product()
+    }
+
+    fn check(&self, limit: u64) -> Result<(), SetError> {
+        let blocks = self.blocks();
+        if blocks > limit as u128 {
+            return Err(SetError::TooLarge { dims: self.dims(), blocks, limit });
+        }
+        Ok(())
     }
 }
 
@@ -396,19 +555,86 @@ mod tests {
         assert_eq!(s.intersection(&t).len(), 1);
     }
 
+    #[test]
+    fn regions_go_in_as_runs() {
+        // The same set as block by block, merged with the runs around it.
+        let mut by_block = VoxelSet::new();
+        let mut by_run = VoxelSet::new();
+        for (o, span) in [([0, 0, 0], 16), ([0, 0, 16], 8), ([0, 0, -8], 8), ([8, 8, 8], 32)] {
+            for x in (0..span).step_by(8) {
+                for y in (0..span).step_by(8) {
+                    for z in (0..span).step_by(8) {
+                        by_block.insert_block([o[0] + x, o[1] + y, o[2] + z], &BitMask::full());
+                    }
+                }
+            }
+            by_run.insert_region(o, span);
+        }
+        assert_canonical(&by_run);
+        assert_eq!(by_run, by_block);
+        // Over blocks already there, and at the top of the coordinate range.
+        let mut s: VoxelSet = [[1, 2, 3], [9, 9, 20]].into_iter().collect();
+        s.insert_region([0, 0, 0], 32);
+        assert_canonical(&s);
+        assert_eq!(s.len(), 32 * 32 * 32);
+        let top = i32::MAX - 7;
+        let mut s = VoxelSet::new();
+        s.insert_region([0, 0, top], 8);
+        s.insert_region([0, 0, top - 8], 8);
+        assert_canonical(&s);
+        assert_eq!((s.len(), s.bbox()), (1024, Some(([0, 0, top - 8], [7, 7, i32::MAX]))));
+    }
+
+    #[test]
+    fn trees_from_files_are_checked_before_any_set_is_built() {
+        let limit = 1 << 20;
+        let mut t = Tree::new(0.5);
+        t.set_voxel([3, 4, 5], -0.25, true);
+        t.set_voxel([100, -60, 9], 0.25, true);
+        assert_eq!(VoxelSet::inside_of_checked(&t, limit).unwrap(), VoxelSet::inside_of(&t));
+        assert_eq!(VoxelSet::active_of_checked(&t, limit).unwrap(), VoxelSet::active_of(&t));
+        // The box of the blocks is what is limited: 13 × 9 × 2 blocks here.
+        assert_eq!(VoxelSet::active_of_checked(&t, 234).map(|s| s.len()), Ok(2));
+        let e = VoxelSet::active_of_checked(&t, 233).unwrap_err();
+        assert_eq!(e, SetError::TooLarge { dims: [13, 9, 2], blocks: 234, limit: 233 });
+        // Voxels at both ends of the range: a box of 2^29 blocks a side.
+        let mut far = Tree::new(0.5);
+        far.set_voxel([i32::MIN; 3], -0.25, true);
+        far.set_voxel([i32::MAX; 3], -0.25, true);
+        let e = VoxelSet::inside_of_checked(&far, limit).unwrap_err();
+        assert!(matches!(e, SetError::TooLarge { dims: [d, _, _], .. } if d == 1 << 29), "{e:?}");
+        assert!(e.to_string().contains("too large"), "{e}");
+        assert!(VoxelSet::active_of_checked(&far, limit).is_err());
+        // A level set's background must be a positive distance.
+        for bg in [0.0, -0.5, f32::NAN] {
+            let mut t = Tree::new(bg);
+            t.set_voxel([0, 0, 0], -0.25, true);
+            assert!(matches!(VoxelSet::inside_of_checked(&t, limit), Err(SetError::Background(_))), "{bg}");
+        }
+        // Inside tiles count by the blocks they cover.
+        let lower = crate::tree::LowerNode::filled([0, 0, 0], -0.5);
+        let tiles = Tree::from_lowers(0.5, vec![lower], &[]);
+        assert_eq!(VoxelSet::inside_of_checked(&tiles, 4096).map(|s| s.len()), Ok(128 * 128 * 128));
+        assert!(VoxelSet::inside_of_checked(&tiles, 4095).is_err());
+        assert!(VoxelSet::any_strictly_inside(&tiles) && VoxelSet::any_strictly_inside(&t));
+        let mut surface = Tree::new(0.5);
+        surface.set_voxel([0, 0, 0], 0.0, true);
+        assert!(!VoxelSet::any_strictly_inside(&surface) && !VoxelSet::any_strictly_inside(&Tree::new(0.5)));
+    }
+
     /// Runs stay maximal whatever the order of the edits.
     fn assert_canonical(s: &VoxelSet) {
-        let mut last_run_end: Option<Coord> = None;
+        let mut last_run_end: Option<[i64; 3]> = None;
         for (k, b) in &s.blocks {
             if let Block::Full(n) = b {
                 assert!(*n >= 1);
-                assert_ne!(last_run_end, Some(*k), "run at {k:?} continues the one before");
+                assert_ne!(last_run_end, Some(k.map(i64::from)), "run at {k:?} continues the one before");
             }
             if let Block::Bits(bits) = b {
                 assert!(!bits.is_empty() && !bits.is_full(), "bits entry at {k:?} empty or full");
             }
             last_run_end = match b {
-                Block::Full(n) => Some(along(*k, *n)),
+                Block::Full(n) => Some([k[0].into(), k[1].into(), i64::from(k[2]) + i64::from(LEAF_DIM) * i64::from(*n)]),
                 Block::Bits(_) => None,
             };
         }

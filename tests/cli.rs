@@ -384,3 +384,42 @@ fn limits_are_checked_before_any_work() {
     assert!(out.status.success(), "{err}");
     assert!(err.starts_with("warning: --threads 1000000") && err.lines().count() == 1, "{err}");
 }
+
+/// A VDB file of one float grid named `g`.
+fn vdb_with(path: &Path, class: GridClass, tree: medzone::tree::Tree) {
+    let grid = medzone::vdb::Grid { name: "g".into(), class, transform: medzone::vdb::Transform::uniform(0.1), tree, metadata: Vec::new() };
+    medzone::vdb::write_file(path, &[&grid], &medzone::vdb::WriteOptions::default()).unwrap();
+}
+
+#[test]
+fn vdb_files_never_panic_or_hang() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // Voxels at both ends of the coordinate range, and at 0.
+    for class in [GridClass::LevelSet, GridClass::FogVolume] {
+        let mut far = medzone::tree::Tree::new(0.3);
+        for c in [[i32::MIN, i32::MIN, i32::MIN], [0, 0, 0], [i32::MAX, i32::MAX, i32::MAX]] {
+            far.set_voxel(c, -0.1, true);
+        }
+        let name = format!("far_{}.vdb", class.as_str().replace(' ', "_"));
+        vdb_with(&d.join(&name), class, far);
+        ok(&medzone(&["inspect", &name], d));
+        let out = medzone_within(&["topology", &name, "--grid", "g"], d, 30).expect("topology still running after 30 s");
+        one_error_line(&out, "too large", &name);
+    }
+    // A level set whose background is not positive: every voxel is inside.
+    for bg in [0.0f32, -0.3, f32::NAN] {
+        let mut t = medzone::tree::Tree::new(bg);
+        t.set_voxel([0, 0, 0], -0.1, true);
+        vdb_with(&d.join("bg.vdb"), GridClass::LevelSet, t);
+        ok(&medzone(&["inspect", "bg.vdb"], d));
+        let out = medzone_within(&["topology", "bg.vdb", "--grid", "g"], d, 30).expect("topology still running after 30 s");
+        one_error_line(&out, "background", &format!("background {bg}"));
+    }
+    // A lone voxel far out still works.
+    let mut t = medzone::tree::Tree::new(0.3);
+    t.set_voxel([-2_000_000_000, 5, 1_999_999_999], -0.1, true);
+    vdb_with(&d.join("one.vdb"), GridClass::LevelSet, t);
+    let text = ok(&medzone(&["topology", "one.vdb", "--grid", "g"], d));
+    assert!(text.contains("1 inside voxels") && text.contains("b0 = 1"), "{text}");
+}

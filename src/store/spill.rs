@@ -288,7 +288,7 @@ impl SpilledTree {
         let mut grow = |c: Coord, span: i32| {
             for a in 0..3 {
                 lo[a] = lo[a].min(c[a]);
-                hi[a] = hi[a].max(c[a] + span - 1);
+                hi[a] = hi[a].max(c[a] + (span - 1));
             }
         };
         if let Some((a, b)) = self.skeleton.active_bbox() {

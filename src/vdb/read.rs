@@ -421,7 +421,11 @@ fn read_tree<R: Read + Seek>(s: &mut Src<'_, R>, flags: u32, half: bool) -> Resu
     let mut dec = Dec { flags, half, bg, raw: Vec::new(), tmp: Vec::new() };
     let mut root_tiles = Vec::with_capacity(num_tiles as usize);
     for _ in 0..num_tiles {
+        let at = s.pos;
         let origin = s.coord("root tile")?;
+        if align(origin, UPPER_SPAN) != origin {
+            return Err(corrupt(at, format!("root tile origin {origin:?} is not a multiple of {UPPER_SPAN}")));
+        }
         let value = s.f32("root tile")?;
         let active = s.u8("root tile")? != 0;
         root_tiles.push(RootTile { origin, value, active });
