@@ -23,7 +23,8 @@
 //! *Signed distance computation using the angle weighted pseudonormal*, IEEE
 //! TVCG 11(3), 2005). For open or imperfect meshes: the generalized winding
 //! number w(p) = Σ Ω_f(p) / 4π (Jacobson, Kavan, Sorkine-Hornung, SIGGRAPH
-//! 2013), inside when w > ½, evaluated hierarchically over the BVH with a
+//! 2013), inside when |w| > ½ (the magnitude, so that orientation does not
+//! matter), evaluated hierarchically over the BVH with a
 //! dipole far field (Barill et al., *Fast Winding Numbers for Soups and
 //! Clouds*, SIGGRAPH 2018).
 //!
@@ -508,10 +509,19 @@ impl MeshDistance {
         omega / (4.0 * std::f64::consts::PI)
     }
 
+    /// Whether the winding number says `p` is inside: its magnitude is
+    /// over ½. The magnitude does not depend on the mesh's orientation, so
+    /// an open mesh (whose components cannot be oriented by their volume)
+    /// wound inward has the same inside as wound outward; a closed
+    /// outward mesh has w = 1 inside and 0 outside either way.
+    fn winding_inside(&self, p: DVec3) -> bool {
+        self.winding_number(p).abs() > 0.5
+    }
+
     /// Whether `p` is inside, given its closest hit (used by pseudo-normals).
     fn inside_with_hit(&self, p: DVec3, hit: &Hit) -> bool {
         match self.sign {
-            SignMode::Winding => self.winding_number(p) > 0.5,
+            SignMode::Winding => self.winding_inside(p),
             _ => (p - hit.point).dot(self.pseudo_normal(hit)) < 0.0,
         }
     }
@@ -522,13 +532,13 @@ impl MeshDistance {
     /// errors that pseudo-normals are not, and one wrong answer here would
     /// flip a whole region.
     pub fn inside_far(&self, p: DVec3) -> bool {
-        self.winding_number(p) > 0.5
+        self.winding_inside(p)
     }
 
     /// Whether `p` is inside the mesh under the current sign rule.
     pub fn inside(&self, p: DVec3) -> bool {
         match self.sign {
-            SignMode::Winding => self.winding_number(p) > 0.5,
+            SignMode::Winding => self.winding_inside(p),
             _ => self.closest(p).is_some_and(|h| self.inside_with_hit(p, &h)),
         }
     }
@@ -551,7 +561,7 @@ impl MeshDistance {
 
 /// Solid angle of triangle `t` seen from `p` (Van Oosterom & Strackee 1983),
 /// positive when `p` is behind the triangle's front face.
-fn solid_angle(t: [DVec3; 3], p: DVec3) -> f64 {
+pub(crate) fn solid_angle(t: [DVec3; 3], p: DVec3) -> f64 {
     let a = t[0] - p;
     let b = t[1] - p;
     let c = t[2] - p;

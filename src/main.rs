@@ -593,6 +593,9 @@ fn sdf(ui: &Ui, a: &SdfArgs) -> Result<()> {
     let t1 = Instant::now();
     let progress = ui.progress();
     let (tree, stats) = source.level_set(&spec, a.half_width, progress.as_ref());
+    if !VoxelSet::any_strictly_inside(&tree) {
+        return Err(empty_solid(&source, &spec));
+    }
     let t2 = Instant::now();
     let mut meta = source.metadata();
     meta.push(("medzone_half_width".into(), MetaValue::Double(a.half_width)));
@@ -920,6 +923,16 @@ struct CacheReport {
     resumed_zone_tiles: u64,
 }
 
+/// The error for a solid with no voxel inside: there is nothing to write.
+fn empty_solid(source: &Source, spec: &GridSpec) -> anyhow::Error {
+    anyhow::anyhow!(
+        "the solid is empty: no voxel of the lattice (voxel size {}) lies inside {}; a mesh that encloses no volume (open or flat) has none, \
+         and a part thinner than a voxel needs a finer --resolution",
+        spec.voxel_size,
+        source.label()
+    )
+}
+
 /// The cache key of a run: the input's content and every parameter the
 /// shared stages depend on.
 fn cache_key(c: &SdfArgs, spec: &GridSpec, cfg: &ZoneConfig) -> Result<medzone::cache::CacheKey> {
@@ -1136,6 +1149,12 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
     let (prep, mut cache_report) =
         prepare_cached(ui, a, &source, spec, &cfg, progress.as_ref(), stage_cache.as_ref(), &out_dir)?;
     drop(entry_lock);
+    // Ω holds the voxels ≤ 0; a solid with volume has some strictly inside,
+    // and so an MA point of positive DF.
+    let has_volume = !prep.domain.is_empty() && prep.ma.view().with_context(|| format!("reading the medial axis from its scratch file in {}", out_dir.display()))?.iter().any(|p| p.df > 0.0);
+    if !has_volume {
+        return Err(empty_solid(&source, &spec));
+    }
     let zone_records = stage_cache.as_ref().map(|k| k.zone_records());
     // Everything besides the shared stages' key that a family member's bytes depend on.
     let zone_params = format!("{cfg:?}\ncodec = {:?}", codec(c.codec));

@@ -77,12 +77,18 @@ impl fmt::Display for MeshFormat {
 /// A mesh read by [`load`], with what reading it found.
 #[derive(Clone, Debug)]
 pub struct LoadedMesh {
-    /// The welded mesh, degenerate triangles removed.
+    /// The welded mesh, degenerate and duplicate triangles removed, closed
+    /// components wound inward flipped.
     pub mesh: Mesh,
     /// The format it was read as.
     pub format: MeshFormat,
     /// How many degenerate triangles (and faces of fewer than 3 vertices) were dropped.
     pub dropped_degenerate: usize,
+    /// How many triangles were dropped for having the same corners as an
+    /// earlier one (in any order).
+    pub dropped_duplicate: usize,
+    /// How many closed components wound inward were flipped.
+    pub flipped_components: usize,
     /// Human-readable notes on anything suspicious; empty for a clean closed mesh.
     pub warnings: Vec<String>,
 }
@@ -188,15 +194,27 @@ struct Parsed {
 ///
 /// Vertices with identical coordinates are welded (STL stores none shared;
 /// OBJ and PLY often split them at texture seams), polygons are
-/// fan-triangulated, and degenerate triangles are dropped and counted. A
-/// mesh that is not a consistently oriented closed manifold loads with a
-/// warning.
+/// triangulated ([`triangulate_polygon`]), degenerate triangles and
+/// duplicates (the same three corners in any order) are dropped and
+/// counted, and closed components wound inward are flipped
+/// ([`orient_closed_components`]). A mesh that is not a consistently
+/// oriented closed manifold loads with a warning.
 pub fn load(path: &Path) -> Result<LoadedMesh, MeshError> {
-    let format = MeshFormat::from_path(path).ok_or_else(|| MeshError::UnknownFormat { path: path.to_owned() })?;
+    if MeshFormat::from_path(path).is_none() {
+        return Err(MeshError::UnknownFormat { path: path.to_owned() });
+    }
     let bytes = fs::read(path).map_err(|source| match source.kind() {
         io::ErrorKind::NotFound => MeshError::NotFound { path: path.to_owned() },
         _ => MeshError::Read { path: path.to_owned(), source },
     })?;
+    parse(path, &bytes)
+}
+
+/// [`load`] of a file's content `bytes`; `path` gives the format (by its
+/// extension) and names the file in errors.
+pub fn parse(path: &Path, bytes: &[u8]) -> Result<LoadedMesh, MeshError> {
+    let format = MeshFormat::from_path(path).ok_or_else(|| MeshError::UnknownFormat { path: path.to_owned() })?;
+    let bytes = bytes;
     let parsed = match format {
         MeshFormat::Stl => parse_stl(&bytes),
         MeshFormat::Obj => parse_obj(&bytes),
@@ -217,24 +235,207 @@ pub fn load(path: &Path) -> Result<LoadedMesh, MeshError> {
     if mesh.triangles.is_empty() {
         return Err(MeshError::NoTriangles { path: path.to_owned(), dropped });
     }
-    if dropped > 0 {
-        warnings.push(format!("dropped {dropped} degenerate triangles (zero area or a repeated vertex)"));
+    let duplicate = drop_duplicates(&mut mesh);
+    match (dropped, duplicate) {
+        (0, 0) => {}
+        (d, 0) => warnings.push(format!("dropped {d} degenerate triangles (zero area or a repeated vertex)")),
+        (0, u) => warnings.push(format!("dropped {u} duplicate triangles (the same corners as an earlier one)")),
+        (d, u) => warnings.push(format!(
+            "dropped {d} degenerate and {u} duplicate triangles (zero area or a repeated vertex; the same corners as an earlier one)"
+        )),
+    }
+    let flipped = orient_closed_components(&mut mesh);
+    if flipped > 0 {
+        warnings.push(format!("flipped {flipped} closed components wound inward (their triangles faced into the solid)"));
     }
     let report = edge_report(&mesh);
     if report.boundary_edges + report.non_manifold_edges > 0 {
         warnings.push(format!(
-            "mesh is not closed: {} boundary edges, {} non-manifold edges; the sign will use the generalized winding number",
+            "mesh is not closed: {} boundary edges, {} non-manifold edges; the sign will use the magnitude of the generalized winding number, whatever the orientation",
             report.boundary_edges, report.non_manifold_edges
         ));
     }
     if report.inconsistent_edges > 0 {
         warnings.push(format!(
-            "mesh is not consistently oriented: {} edges join triangles of opposite orientation; the sign will use the generalized winding number",
+            "mesh is not consistently oriented: {} edges join triangles of opposite orientation; the sign will use the magnitude of the generalized winding number",
             report.inconsistent_edges
         ));
     }
-    Ok(LoadedMesh { mesh, format, dropped_degenerate: dropped, warnings })
+    Ok(LoadedMesh { mesh, format, dropped_degenerate: dropped, dropped_duplicate: duplicate, flipped_components: flipped, warnings })
 }
+
+/// Drops every triangle with the same three corners as an earlier one (in
+/// any order: a copy, or the same triangle facing the other way); returns
+/// how many. The first of each set of corners stays, in its place.
+fn drop_duplicates(mesh: &mut Mesh) -> usize {
+    let before = mesh.triangles.len();
+    let mut seen: std::collections::HashSet<[u32; 3]> = std::collections::HashSet::with_capacity(before);
+    mesh.triangles.retain(|t| {
+        let mut k = *t;
+        k.sort_unstable();
+        seen.insert(k)
+    });
+    before - mesh.triangles.len()
+}
+
+/// Solid angles summed past this many (triangles of a component times the
+/// points they are evaluated at) make [`orient_closed_components`] decide
+/// from the total volume instead of each component's nesting.
+const NESTING_WORK: u64 = 50_000_000;
+
+/// Flips the closed components of `mesh` that are wound inward; returns
+/// how many.
+///
+/// A component here is a set of triangles joined through shared edges; it
+/// is closed when each of its edges joins exactly two of its triangles
+/// running along it in opposite directions. A closed component bounds a
+/// volume V (signed: positive when its triangles face outward). Nested
+/// shells alternate: a component inside an even number of others (0, 2,
+/// …) bounds the solid from outside and must have V > 0; one inside an odd
+/// number is a cavity's wall and must have V < 0. Nesting is counted with
+/// the winding numbers of the other closed components (oriented by their
+/// own V) at a point of the component, for the components whose box holds
+/// it. When that would take more than [`NESTING_WORK`] solid angles, all
+/// closed components are flipped if their total volume is negative, and
+/// none otherwise. Open or inconsistently oriented components are left as
+/// they are (their sign does not depend on orientation).
+pub fn orient_closed_components(mesh: &mut Mesh) -> usize {
+    let nt = mesh.triangles.len();
+    if nt == 0 {
+        return 0;
+    }
+    // Union–find over triangles through shared edges.
+    let mut parent: Vec<u32> = (0..nt as u32).collect();
+    fn root(parent: &mut [u32], mut i: u32) -> u32 {
+        while parent[i as usize] != i {
+            let p = parent[parent[i as usize] as usize];
+            parent[i as usize] = p;
+            i = p;
+        }
+        i
+    }
+    let mut half: Vec<(u64, bool, u32)> = mesh
+        .triangles
+        .iter()
+        .enumerate()
+        .flat_map(|(t, tri)| {
+            (0..3).map(move |k| {
+                let (a, b) = (tri[k], tri[(k + 1) % 3]);
+                ((u64::from(a.min(b)) << 32) | u64::from(a.max(b)), a < b, t as u32)
+            })
+        })
+        .collect();
+    half.sort_unstable();
+    let mut open_triangles = Vec::new();
+    for group in half.chunk_by(|x, y| x.0 == y.0) {
+        for w in group.windows(2) {
+            let (a, b) = (root(&mut parent, w[0].2), root(&mut parent, w[1].2));
+            if a != b {
+                parent[a.max(b) as usize] = a.min(b);
+            }
+        }
+        if !(group.len() == 2 && group[0].1 != group[1].1) {
+            open_triangles.push(group[0].2);
+        }
+    }
+    drop(half);
+    let roots: Vec<u32> = (0..nt as u32).map(|t| root(&mut parent, t)).collect();
+    drop(parent);
+    let mut component_of_root: HashMap<u32, usize> = HashMap::new();
+    let component: Vec<usize> = roots
+        .iter()
+        .map(|&r| {
+            let n = component_of_root.len();
+            *component_of_root.entry(r).or_insert(n)
+        })
+        .collect();
+    let nc = component_of_root.len();
+    let mut closed = vec![true; nc];
+    for t in open_triangles {
+        closed[component[t as usize]] = false;
+    }
+    // Signed volumes about the mesh's centre and in units of its size
+    // (smaller round-off than about the origin, and no overflow for huge
+    // coordinates), boxes and a point on each closed component.
+    let bounds = mesh.bounds();
+    let (centre, scale) = (bounds.center(), bounds.size().max_element());
+    if !(scale > 0.0 && scale.is_finite()) {
+        return 0;
+    }
+    let mut volume = vec![0.0f64; nc];
+    let mut boxes = vec![Aabb::EMPTY; nc];
+    let mut size = vec![0u64; nc];
+    let mut point: Vec<Option<DVec3>> = vec![None; nc];
+    for (t, tri) in mesh.triangles.iter().enumerate() {
+        let c = component[t];
+        if !closed[c] {
+            continue;
+        }
+        let corners = tri.map(|i| mesh.vertices[i as usize]);
+        let [a, b, d] = corners.map(|p| (p - centre) / scale);
+        volume[c] += a.dot(b.cross(d)) / 6.0;
+        boxes[c] = boxes[c].union(Aabb::from_points(corners));
+        size[c] += 1;
+        point[c].get_or_insert((corners[0] + corners[1] + corners[2]) / 3.0);
+    }
+    let shells: Vec<usize> = (0..nc).filter(|&c| closed[c] && volume[c] != 0.0 && volume[c].is_finite()).collect();
+    if shells.is_empty() {
+        return 0;
+    }
+    // Pairs (shell, other shell whose box holds its point) and their cost.
+    let mut pairs: Vec<(usize, usize)> = Vec::new();
+    let mut work = 0u64;
+    for &i in &shells {
+        let p = point[i].unwrap_or_default();
+        for &j in &shells {
+            if i != j && boxes[j].contains(p) {
+                pairs.push((i, j));
+                work = work.saturating_add(size[j]);
+            }
+        }
+        if work > NESTING_WORK {
+            break;
+        }
+    }
+    let mut flip = vec![false; nc];
+    if work > NESTING_WORK {
+        let total: f64 = shells.iter().map(|&c| volume[c]).sum();
+        for &c in &shells {
+            flip[c] = total < 0.0;
+        }
+    } else {
+        let mut depth = vec![0i64; nc];
+        let mut by_component: Vec<Vec<usize>> = vec![Vec::new(); nc];
+        for (t, &c) in component.iter().enumerate() {
+            if closed[c] {
+                by_component[c].push(t);
+            }
+        }
+        for &(i, j) in &pairs {
+            let p = point[i].unwrap_or_default();
+            let w: f64 = by_component[j].iter().map(|&t| crate::distance::solid_angle(mesh.triangle(t), p)).sum::<f64>()
+                / (4.0 * std::f64::consts::PI);
+            depth[i] += (w * volume[j].signum()).round() as i64;
+        }
+        for &c in &shells {
+            let outward = depth[c].rem_euclid(2) == 0;
+            flip[c] = (volume[c] > 0.0) != outward;
+        }
+    }
+    let mut flipped = 0;
+    for (c, &f) in flip.iter().enumerate() {
+        if f && closed[c] {
+            flipped += 1;
+        }
+    }
+    for (t, tri) in mesh.triangles.iter_mut().enumerate() {
+        if flip[component[t]] {
+            tri.swap(1, 2);
+        }
+    }
+    flipped
+}
+
 
 /// Merges vertices with identical coordinates (`-0.0` equals `0.0`), in
 /// first-seen order.
@@ -268,7 +469,7 @@ fn next_index(mesh: &Mesh) -> Result<u32, Bad> {
     u32::try_from(mesh.vertices.len()).map_err(|_| Bad::Malformed("more than 2^32 vertices".into()))
 }
 
-/// Fan-triangulates face number `face` (indices as read) into `parsed`,
+/// Triangulates face number `face` (indices as read) into `parsed`,
 /// checking each index; faces of fewer than three vertices are counted as
 /// dropped.
 fn push_face(parsed: &mut Parsed, face: usize, indices: &[i64]) -> Result<(), Bad> {
@@ -281,11 +482,52 @@ fn push_face(parsed: &mut Parsed, face: usize, indices: &[i64]) -> Result<(), Ba
         return Ok(());
     }
     // In range, and callers keep the vertex count within u32.
-    let v = |k: usize| indices[k] as u32;
-    for k in 1..indices.len() - 1 {
-        parsed.mesh.triangles.push([v(0), v(k), v(k + 1)]);
-    }
+    let ring: Vec<u32> = indices.iter().map(|&i| i as u32).collect();
+    triangulate_polygon(&ring, &mut parsed.mesh.triangles);
     Ok(())
+}
+
+/// Polygons of up to this many corners are fan-triangulated.
+pub const FAN_MAX: usize = 16;
+
+/// Appends the `ring.len() − 2` triangles of polygon `ring` (corner
+/// indices in order, at least 3), with the polygon's orientation.
+///
+/// Up to [`FAN_MAX`] corners: a fan from the first corner, as other tools
+/// triangulate polygons. Larger polygons are cut by decimation instead, in
+/// linear time: the triangles of every other corner and its two
+/// neighbours go first, then the polygon of the corners left is cut the
+/// same way, until a triangle is left. A fan of n corners makes n − 2
+/// slivers reaching across the polygon, so every distance and winding
+/// query near it visits all of them and costs grow as n²; decimation's
+/// triangles are as small as the polygon's edges except for a few, the
+/// polygon's sides halving at each pass. Both are the polygon's own
+/// surface when it is planar and convex.
+pub fn triangulate_polygon(ring: &[u32], out: &mut Vec<[u32; 3]>) {
+    let n = ring.len();
+    if n < 3 {
+        return;
+    }
+    if n <= FAN_MAX {
+        out.extend((1..n - 1).map(|k| [ring[0], ring[k], ring[k + 1]]));
+        return;
+    }
+    out.reserve(n - 2);
+    let mut ring = ring.to_vec();
+    let mut next = Vec::with_capacity(n / 2 + 2);
+    while ring.len() > 3 {
+        next.clear();
+        let m = ring.len();
+        let mut i = 0;
+        while i + 2 < m {
+            out.push([ring[i], ring[i + 1], ring[i + 2]]);
+            next.push(ring[i]);
+            i += 2;
+        }
+        next.extend_from_slice(&ring[i..]);
+        std::mem::swap(&mut ring, &mut next);
+    }
+    out.push([ring[0], ring[1], ring[2]]);
 }
 
 // ---------------------------------------------------------------- STL
@@ -444,8 +686,10 @@ fn write_stl_file(mesh: &Mesh, path: &Path) -> io::Result<()> {
 /// Material libraries are not read.
 fn parse_obj(bytes: &[u8]) -> Result<Parsed, Bad> {
     let text = String::from_utf8_lossy(bytes);
+    // Polygons come as they are and are triangulated here
+    // (`triangulate_polygon`), in linear time.
     let options =
-        tobj::LoadOptions { triangulate: true, ignore_points: true, ignore_lines: true, ..Default::default() };
+        tobj::LoadOptions { triangulate: false, ignore_points: true, ignore_lines: true, ..Default::default() };
     let (models, _materials) =
         guard(|| tobj::load_obj_buf(&mut text.as_bytes(), &options, |_| Err(tobj::LoadError::OpenFileFailed)))?
             .map_err(|e| Bad::Malformed(e.to_string()))?;
@@ -456,8 +700,23 @@ fn parse_obj(bytes: &[u8]) -> Result<Parsed, Bad> {
         let positions = model.mesh.positions.chunks_exact(3);
         parsed.mesh.vertices.extend(positions.map(|p| DVec3::new(p[0].into(), p[1].into(), p[2].into())));
         next_index(&parsed.mesh)?;
-        for t in model.mesh.indices.chunks_exact(3) {
-            push_face(&mut parsed, face, &[0, 1, 2].map(|k| base + i64::from(t[k])))?;
+        let indices = &model.mesh.indices;
+        // No arities: every face is a triangle.
+        let arities: Box<dyn Iterator<Item = usize>> = if model.mesh.face_arities.is_empty() {
+            Box::new(std::iter::repeat_n(3, indices.len() / 3))
+        } else {
+            Box::new(model.mesh.face_arities.iter().map(|&a| a as usize))
+        };
+        let mut at = 0usize;
+        let mut ring = Vec::new();
+        for arity in arities {
+            let Some(corners) = indices.get(at..at.saturating_add(arity)) else {
+                return Err(Bad::Malformed(format!("face {face} lists more vertices than the file holds")));
+            };
+            at += arity;
+            ring.clear();
+            ring.extend(corners.iter().map(|&i| base + i64::from(i)));
+            push_face(&mut parsed, face, &ring)?;
             face += 1;
         }
     }
@@ -1176,8 +1435,146 @@ mod tests {
         assert_eq!(loaded.dropped_degenerate, 2);
         assert_eq!(
             loaded.warnings[1],
-            "mesh is not closed: 3 boundary edges, 0 non-manifold edges; the sign will use the generalized winding number"
+            "mesh is not closed: 3 boundary edges, 0 non-manifold edges; the sign will use the magnitude of the generalized winding number, whatever the orientation"
         );
+    }
+
+    #[test]
+    fn duplicates_are_dropped_and_counted_with_degenerate_ones() {
+        let tetra = "OFF\n4 4 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 2 1\n3 0 1 3\n3 0 3 2\n3 1 2 3\n";
+        let once = load_bytes("t.off", tetra.as_bytes()).unwrap();
+        // Copies in the same order, rotated and reversed, and a degenerate one.
+        let faces = "3 0 2 1\n3 0 1 3\n3 0 3 2\n3 1 2 3\n3 2 1 0\n3 3 0 1\n3 3 2 1\n3 1 1 2\n";
+        let text = format!("OFF\n4 15 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n{faces}{}", &faces[..faces.len() - 8]);
+        let loaded = load_bytes("d.off", text.as_bytes()).unwrap();
+        assert_eq!(loaded.mesh, once.mesh, "the first of each set of corners stays, in its place");
+        assert_eq!((loaded.dropped_degenerate, loaded.dropped_duplicate), (1, 10));
+        assert_eq!(
+            loaded.warnings,
+            ["dropped 1 degenerate and 10 duplicate triangles (zero area or a repeated vertex; the same corners as an earlier one)"]
+        );
+        let only = format!("OFF\n4 5 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n{}3 1 3 2\n", &faces[..32]);
+        let loaded = load_bytes("d.off", only.as_bytes()).unwrap();
+        assert_eq!(loaded.warnings, ["dropped 1 duplicate triangles (the same corners as an earlier one)"]);
+    }
+
+    #[test]
+    fn large_polygons_are_triangulated_in_linear_time() {
+        // Small polygons: the fan, as before and as other tools cut them.
+        let mut out = Vec::new();
+        triangulate_polygon(&[0, 1, 2, 3, 4], &mut out);
+        assert_eq!(out, [[0, 1, 2], [0, 2, 3], [0, 3, 4]]);
+        // A regular polygon of n corners: n − 2 triangles, all facing the
+        // polygon's way, covering its area once, and (unlike a fan, whose
+        // slivers reach across it: n·2 in total) of total perimeter
+        // O(log n) times the polygon's.
+        for n in [17usize, 18, 100, 1001, 65_536] {
+            let ring: Vec<u32> = (0..n as u32).collect();
+            let at = |i: u32| {
+                let a = i as f64 / n as f64 * std::f64::consts::TAU;
+                DVec3::new(a.cos(), a.sin(), 0.0)
+            };
+            out.clear();
+            triangulate_polygon(&ring, &mut out);
+            assert_eq!(out.len(), n - 2);
+            let mut used = vec![0usize; n];
+            let (mut area, mut perimeter) = (0.0, 0.0);
+            for t in &out {
+                let [a, b, c] = t.map(at);
+                let z = (b - a).cross(c - a).z;
+                assert!(z > 0.0, "{n}: {t:?} faces the other way");
+                area += z / 2.0;
+                perimeter += (b - a).length() + (c - b).length() + (a - c).length();
+                t.iter().for_each(|&i| used[i as usize] += 1);
+            }
+            assert!(used.iter().all(|&u| u > 0));
+            let polygon_area = n as f64 / 2.0 * (std::f64::consts::TAU / n as f64).sin();
+            assert!((area - polygon_area).abs() < 1e-9, "{n}: area {area} against {polygon_area}");
+            let bound = 3.0 * std::f64::consts::TAU * ((n as f64).log2() + 2.0);
+            assert!(perimeter < bound, "{n}: total perimeter {perimeter}, more than {bound}");
+        }
+        // Through a file: an OBJ polygon of 65,536 corners (tobj triangulated
+        // it as a fan before).
+        let n = 65_536;
+        let mut obj = String::new();
+        for i in 0..n {
+            let a = i as f64 / n as f64 * std::f64::consts::TAU;
+            obj += &format!("v {} {} 0\n", a.cos(), a.sin());
+        }
+        obj += "f";
+        for i in 1..=n {
+            obj += &format!(" {i}");
+        }
+        let loaded = load_bytes("p.obj", (obj + "\n").as_bytes()).unwrap();
+        // Corners next to each other on the circle are collinear in f32.
+        assert_eq!(loaded.mesh.triangles.len() + loaded.dropped_degenerate, n - 2);
+        let longest = (0..loaded.mesh.triangles.len())
+            .map(|i| {
+                let [a, b, c] = loaded.mesh.triangle(i);
+                (b - a).length().max((c - b).length()).max((a - c).length())
+            })
+            .filter(|&l| l > 0.5)
+            .count();
+        assert!(longest < 64, "{longest} triangles with an edge longer than half the radius");
+    }
+
+    #[test]
+    fn orientation_survives_huge_coordinates() {
+        let s = 1e300;
+        let v = vec![DVec3::ZERO, DVec3::X * s, DVec3::Y * s, DVec3::Z * s];
+        let mut m = Mesh { vertices: v, triangles: vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]] };
+        assert_eq!(orient_closed_components(&mut m), 0, "an outward tetrahedron is not flipped");
+        m.triangles.iter_mut().for_each(|t| t.swap(1, 2));
+        assert_eq!(orient_closed_components(&mut m), 1);
+    }
+
+    #[test]
+    fn closed_components_wound_inward_are_flipped() {
+        let sphere = |r: f64, c: DVec3, inward: bool| {
+            let (v, t) = crate::testmesh::icosphere(2);
+            let t = t.into_iter().map(|f| if inward { [f[0], f[2], f[1]] } else { f }).collect::<Vec<_>>();
+            (v.into_iter().map(|p| p * r + c).collect::<Vec<_>>(), t)
+        };
+        let join = |parts: &[(Vec<DVec3>, Vec<[u32; 3]>)]| {
+            let mut m = Mesh::default();
+            for (v, t) in parts {
+                let base = m.vertices.len() as u32;
+                m.vertices.extend(v);
+                m.triangles.extend(t.iter().map(|f| f.map(|i| i + base)));
+            }
+            m
+        };
+        let far = DVec3::new(5.0, 0.0, 0.0);
+        // A hollow sphere (the inner wall faces inward, into the cavity) and
+        // a separate ball: already right.
+        let right = join(&[sphere(2.0, DVec3::ZERO, false), sphere(1.0, DVec3::ZERO, true), sphere(0.5, far, false)]);
+        let mut m = right.clone();
+        assert_eq!(orient_closed_components(&mut m), 0);
+        assert_eq!(m, right);
+        // Every shell the wrong way round: all three flipped.
+        let wrong = join(&[sphere(2.0, DVec3::ZERO, true), sphere(1.0, DVec3::ZERO, false), sphere(0.5, far, true)]);
+        let mut m = wrong.clone();
+        assert_eq!(orient_closed_components(&mut m), 3);
+        assert_eq!(m, right);
+        // Only the cavity's wall wrong (it would fill the cavity twice).
+        let mut m = join(&[sphere(2.0, DVec3::ZERO, false), sphere(1.0, DVec3::ZERO, false), sphere(0.5, far, false)]);
+        assert_eq!(orient_closed_components(&mut m), 1);
+        assert_eq!(m, right);
+        // An open component is left as it is.
+        let (v, t) = sphere(1.0, DVec3::ZERO, true);
+        let mut open = Mesh { vertices: v, triangles: t[1..].to_vec() };
+        let before = open.clone();
+        assert_eq!(orient_closed_components(&mut open), 0);
+        assert_eq!(open, before);
+        // Through a file: the warning, and the outward mesh.
+        let (v, t) = sphere(1.0, DVec3::ZERO, true);
+        let mut text = format!("OFF\n{} {} 0\n", v.len(), t.len());
+        v.iter().for_each(|p| text += &format!("{:?} {:?} {:?}\n", p.x, p.y, p.z));
+        t.iter().for_each(|f| text += &format!("3 {} {} {}\n", f[0], f[1], f[2]));
+        let loaded = load_bytes("in.off", text.as_bytes()).unwrap();
+        assert_eq!(loaded.flipped_components, 1);
+        assert_eq!(loaded.warnings, ["flipped 1 closed components wound inward (their triangles faced into the solid)"]);
+        assert!(volume(&loaded.mesh) > 0.0 && edge_report(&loaded.mesh).is_closed_manifold());
     }
 
     #[test]

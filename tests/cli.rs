@@ -320,6 +320,18 @@ fn one_error_line(out: &Output, expect: &str, what: &str) -> String {
     err
 }
 
+/// A mesh as OFF text.
+fn off_text(vertices: &[glam::DVec3], triangles: &[[u32; 3]]) -> String {
+    let mut s = format!("OFF\n{} {} 0\n", vertices.len(), triangles.len());
+    for v in vertices {
+        s += &format!("{:?} {:?} {:?}\n", v.x, v.y, v.z);
+    }
+    for t in triangles {
+        s += &format!("3 {} {} {}\n", t[0], t[1], t[2]);
+    }
+    s
+}
+
 #[test]
 fn argument_errors_are_one_line() {
     let dir = tempfile::tempdir().unwrap();
@@ -385,6 +397,47 @@ fn limits_are_checked_before_any_work() {
     assert!(err.starts_with("warning: --threads 1000000") && err.lines().count() == 1, "{err}");
 }
 
+#[test]
+fn costs_follow_the_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // One polygon of 200,000 corners (a wavy disc).
+    let n = 200_000;
+    let mut obj = String::new();
+    for i in 0..n {
+        let a = i as f64 / n as f64 * std::f64::consts::TAU;
+        obj += &format!("v {} {} {}\n", a.cos(), a.sin(), 0.1 * (7.0 * a).sin());
+    }
+    obj += "f";
+    for i in 1..=n {
+        obj += &format!(" {i}");
+    }
+    obj += "\n";
+    let poly = write(d, "poly.obj", obj.as_bytes());
+    let out = medzone_within(&["sdf", poly.to_str().unwrap(), "-o", "p.vdb", "-r", "16"], d, 60).expect("a 200k-gon still reading after 60 s");
+    ok(&out);
+    // One tetrahedron's faces repeated 20,000 times, and some degenerate ones.
+    let (v, t): (Vec<glam::DVec3>, Vec<[u32; 3]>) = (
+        vec![glam::DVec3::ZERO, glam::DVec3::X, glam::DVec3::Y, glam::DVec3::Z],
+        vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]],
+    );
+    let mut many: Vec<[u32; 3]> = Vec::new();
+    for k in 0..20_000 {
+        many.extend(t.iter().map(|f| if k % 2 == 0 { *f } else { [f[1], f[2], f[0]] }));
+    }
+    many.extend([[0, 0, 1], [1, 2, 1]]);
+    let dup = write(d, "dup.off", off_text(&v, &many).as_bytes());
+    let out = medzone_within(&["sdf", dup.to_str().unwrap(), "-o", "dup.vdb", "-r", "16"], d, 30).expect("80,000 triangles of one tetrahedron still running after 30 s");
+    ok(&out);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(err.contains("dropped 2 degenerate and 79996 duplicate triangles"), "{err}");
+    // The same level set as the tetrahedron once.
+    let once = write(d, "once.off", TETRA_OFF.as_bytes());
+    ok(&medzone(&["sdf", once.to_str().unwrap(), "-o", "once.vdb", "-r", "16"], d));
+    assert_eq!(ours(&d.join("dup.vdb"), "df"), ours(&d.join("once.vdb"), "df"));
+}
+
 /// A VDB file of one float grid named `g`.
 fn vdb_with(path: &Path, class: GridClass, tree: medzone::tree::Tree) {
     let grid = medzone::vdb::Grid { name: "g".into(), class, transform: medzone::vdb::Transform::uniform(0.1), tree, metadata: Vec::new() };
@@ -422,4 +475,51 @@ fn vdb_files_never_panic_or_hang() {
     vdb_with(&d.join("one.vdb"), GridClass::LevelSet, t);
     let text = ok(&medzone(&["topology", "one.vdb", "--grid", "g"], d));
     assert!(text.contains("1 inside voxels") && text.contains("b0 = 1"), "{text}");
+}
+
+#[test]
+fn inside_out_and_empty_solids() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (v, t) = medzone::testmesh::torus(1.0, 0.4, 48, 24);
+    let inward: Vec<[u32; 3]> = t.iter().map(|f| [f[0], f[2], f[1]]).collect();
+    let outward = write(d, "out.off", off_text(&v, &t).as_bytes());
+    let closed_in = write(d, "in.off", off_text(&v, &inward).as_bytes());
+    // Open (a strip of triangles gone), both ways round.
+    let open_out = write(d, "open_out.off", off_text(&v, &t[40..]).as_bytes());
+    let open_in = write(d, "open_in.off", off_text(&v, &inward[40..]).as_bytes());
+    let sdf = |input: &Path, out: &str| {
+        let o = medzone(&["sdf", input.to_str().unwrap(), "-o", out, "-r", "40"], d);
+        ok(&o);
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    assert_eq!(sdf(&outward, "out.vdb"), "", "an outward closed mesh has nothing to warn about");
+    let w = sdf(&closed_in, "in.vdb");
+    assert!(w.contains("wound inward") && w.contains("flipped"), "{w}");
+    assert_eq!(ours(&d.join("in.vdb"), "df"), ours(&d.join("out.vdb"), "df"), "the flipped mesh is the outward one");
+    sdf(&open_out, "open_out.vdb");
+    let w = sdf(&open_in, "open_in.vdb");
+    assert!(w.contains("orientation"), "{w}");
+    let (a, b) = (ours(&d.join("open_in.vdb"), "df").0, ours(&d.join("open_out.vdb"), "df").0);
+    // The same voxels, signs and (to rounding) values either way round.
+    assert_eq!(a.len(), b.len());
+    for (c, x) in &a {
+        let y = b.get(c).copied().unwrap_or(f32::NAN);
+        assert!(x.signum() == y.signum() && (x - y).abs() <= 1e-6, "{c:?}: {x} against {y}");
+    }
+    assert!(a.values().any(|&x| x < 0.0), "the open torus has an inside");
+    // The whole family from the inward open mesh is not empty.
+    let o = medzone(&["run", open_in.to_str().unwrap(), "-o", "z.vdb", "-r", "40"], d);
+    let text = ok(&o);
+    assert!(!text.contains(" 0 voxels in Ω"), "{text}");
+    // A flat sheet has no inside: an error, and no file.
+    let sheet = write(d, "sheet.off", b"OFF\n4 2 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n3 0 1 2\n3 0 2 3\n");
+    for cmd in ["sdf", "run"] {
+        let o = medzone(&[cmd, sheet.to_str().unwrap(), "-o", "s.vdb", "-r", "16"], d);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{cmd}: {err}");
+        let last = err.trim_end().lines().last().unwrap_or_default().to_string();
+        assert!(last.starts_with("error: ") && last.contains("empty"), "{cmd}: {err}");
+        assert!(!d.join("s.vdb").exists(), "{cmd} wrote a file");
+    }
 }
