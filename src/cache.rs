@@ -106,6 +106,17 @@ pub struct ZoneRecords {
     base: String,
 }
 
+/// What [`ZoneRecords::lookup`] found for one γ.
+#[derive(Debug, PartialEq)]
+pub enum ZoneLookup<T> {
+    /// Recorded, and the output is there with the recorded bytes.
+    Done(T),
+    /// Not recorded, or its output is gone or altered.
+    Missing,
+    /// The record is there but cannot be read or parsed: why.
+    Damaged(String),
+}
+
 #[derive(Serialize, Deserialize)]
 struct ZoneRecord<T> {
     output_xxh3: String,
@@ -157,10 +168,26 @@ impl ZoneRecords {
         EntryLock::acquire(&self.dir.join(format!("{id}.lock")), on_wait)
     }
 
-    /// The summary of a finished γ whose output is in place, if any.
-    pub fn lookup<T: serde::de::DeserializeOwned>(&self, gamma: f64, params: &str, output: &Path) -> Option<T> {
-        let record: ZoneRecord<T> = serde_json::from_slice(&std::fs::read(self.path(gamma, params, output)).ok()?).ok()?;
-        (file_hash(output).ok()? == record.output_xxh3).then_some(record.summary)
+    /// The summary of a finished γ whose output is in place:
+    /// [`ZoneLookup::Done`]; [`ZoneLookup::Missing`] when there is no
+    /// record, or the output is gone or altered; [`ZoneLookup::Damaged`]
+    /// when the record cannot be read or parsed (the γ is then computed
+    /// again and its record rewritten).
+    pub fn lookup<T: serde::de::DeserializeOwned>(&self, gamma: f64, params: &str, output: &Path) -> ZoneLookup<T> {
+        let path = self.path(gamma, params, output);
+        let bytes = match std::fs::read(&path) {
+            Ok(b) => b,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return ZoneLookup::Missing,
+            Err(e) => return ZoneLookup::Damaged(format!("{}: {e}", path.display())),
+        };
+        let record: ZoneRecord<T> = match serde_json::from_slice(&bytes) {
+            Ok(r) => r,
+            Err(e) => return ZoneLookup::Damaged(format!("{}: {e}", path.display())),
+        };
+        match file_hash(output) {
+            Ok(h) if h == record.output_xxh3 => ZoneLookup::Done(record.summary),
+            _ => ZoneLookup::Missing,
+        }
     }
 
     /// Records a finished γ (after its output file is in place).
@@ -744,6 +771,31 @@ fn read_tree(store: &TileStore, background: f32) -> Result<Tree, StoreError> {
 mod tests {
     use super::*;
     use crate::tree::{LEAF_VOXELS, LOWER_SLOTS};
+
+    #[test]
+    fn zone_records_tell_damage_from_absence() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut key = CacheKey::new();
+        key.push("input", "x");
+        let records = StageCache::new(&dir.path().join("c"), key).zone_records();
+        let out = dir.path().join("z.vdb");
+        std::fs::write(&out, b"zone bytes").unwrap();
+        assert_eq!(records.lookup::<u32>(0.5, "p", &out), ZoneLookup::Missing);
+        records.store(0.5, "p", &out, &7u32).unwrap();
+        assert_eq!(records.lookup::<u32>(0.5, "p", &out), ZoneLookup::Done(7));
+        assert_eq!(records.lookup::<u32>(0.6, "p", &out), ZoneLookup::Missing);
+        // A cut record, and one that is not the right shape, are damage.
+        let path = records.path(0.5, "p", &out);
+        let text = std::fs::read(&path).unwrap();
+        std::fs::write(&path, &text[..text.len() - 3]).unwrap();
+        assert!(matches!(records.lookup::<u32>(0.5, "p", &out), ZoneLookup::Damaged(why) if why.contains("EOF")));
+        std::fs::write(&path, b"{\"output_xxh3\": 3}").unwrap();
+        assert!(matches!(records.lookup::<u32>(0.5, "p", &out), ZoneLookup::Damaged(_)));
+        // An output that changed after its record is not damage: it is gone.
+        records.store(0.5, "p", &out, &7u32).unwrap();
+        std::fs::write(&out, b"other bytes").unwrap();
+        assert_eq!(records.lookup::<u32>(0.5, "p", &out), ZoneLookup::Missing);
+    }
 
     fn sample_tree() -> Tree {
         let mut leaves = Vec::new();

@@ -1197,7 +1197,15 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
             let what = format!("γ {g:.3} of the cache entry");
             lock_or_warn(ui, &what, r.lock(g, &zone_params, || ui.say(format!("γ {g:.3}: waiting for another run computing it"))))
         });
-        if let Some(summary) = zone_records.as_ref().and_then(|r| r.lookup::<ZoneSummary>(g, &zone_params, &path)) {
+        let recorded = match zone_records.as_ref().map(|r| r.lookup::<ZoneSummary>(g, &zone_params, &path)) {
+            Some(medzone::cache::ZoneLookup::Done(summary)) => Some(summary),
+            Some(medzone::cache::ZoneLookup::Damaged(why)) => {
+                ui.warn(format!("γ {g}: the cache's record of {} is damaged and the γ will be recomputed: {why}", path.display()));
+                None
+            }
+            _ => None,
+        };
+        if let Some(summary) = recorded {
             ui.say(format!("γ {g:.3}: {} (finished by an earlier run, kept)", path.display()));
             if let Some(r) = cache_report.as_mut() {
                 r.resumed_zones += 1;

@@ -650,3 +650,35 @@ fn runs_sharing_a_cache_entry_take_turns() {
     assert_eq!(kept(&r1) + kept(&r2), 2, "a γ computed twice or by neither: {r1} {r2}");
     assert_eq!(bytes(&outputs(&out)), want);
 }
+
+/// A zone record that no longer parses is reported, like other damage to
+/// the cache, and its γ is computed again, to the same bytes.
+#[test]
+fn a_damaged_zone_record_is_reported() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cache = d.join("cache");
+    let out = d.join("box.vdb");
+    let rep = d.join("r.json");
+    let args: Vec<String> = ["run", "builtin:box", "-r", "24", "--gamma", "0.5", "-o", out.to_str().unwrap(), "--cache", cache.to_str().unwrap(), "--report", rep.to_str().unwrap()]
+        .map(String::from)
+        .to_vec();
+    ok(run(&args));
+    let want = std::fs::read(&out).unwrap();
+    let zones = std::fs::read_dir(&cache).unwrap().map(|e| e.unwrap().path()).find(|p| p.to_string_lossy().ends_with(".zones")).unwrap();
+    let records: Vec<PathBuf> = std::fs::read_dir(&zones).unwrap().map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|e| e == "json")).collect();
+    assert_eq!(records.len(), 1, "{records:?}");
+    // Untouched, the record is used.
+    ok(run(&args));
+    assert_eq!(report(&rep)["cache"]["resumed_zones"], 1);
+    let text = std::fs::read(&records[0]).unwrap();
+    std::fs::write(&records[0], &text[..text.len() / 2]).unwrap();
+    let o = ok(run(&args));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.lines().any(|l| l.starts_with("warning: ") && l.contains("record") && l.contains("damaged")), "{err}");
+    assert_eq!(report(&rep)["cache"]["resumed_zones"], 0);
+    assert_eq!(std::fs::read(&out).unwrap(), want);
+    // The record was written again: the next run keeps the file.
+    ok(run(&args));
+    assert_eq!(report(&rep)["cache"]["resumed_zones"], 1);
+}
