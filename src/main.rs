@@ -1,5 +1,5 @@
 //! The `medzone` command line: a thin layer over the library. Exit codes:
-//! 0 success, 2 error (one line on stderr), clap's own 2 for usage errors,
+//! 0 success, 2 error (one `error:` line on stderr, argument errors too),
 //! 3 over `--memory-limit`, [`EXIT_CLOSED_PIPE`] when a command writing
 //! files found its standard output or error closed; SIGINT, SIGTERM and
 //! SIGHUP end it by that signal once its temporary files are removed.
@@ -47,7 +47,7 @@ struct Cli {
     #[arg(long, short, global = true)]
     quiet: bool,
     /// Worker threads (default: all cores).
-    #[arg(long, global = true, value_name = "N")]
+    #[arg(long, global = true, value_name = "N", allow_negative_numbers = true)]
     threads: Option<usize>,
     /// Memory budget: `512MiB`, `2GiB`, `1.5GiB`, `3G` (K, M, G, T alone
     /// are binary units; KB, MB, GB decimal; a bare number is bytes). The
@@ -89,10 +89,10 @@ enum Command {
         #[arg(short, long)]
         output: PathBuf,
         /// Marching-tetrahedra cells along the longest side.
-        #[arg(long, default_value_t = 128)]
+        #[arg(long, default_value_t = 128, allow_negative_numbers = true)]
         resolution: u32,
         /// Move each vertex along its normal by up to this much (world units).
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
         noise: f64,
         /// Seed of the noise.
         #[arg(long, default_value_t = 1)]
@@ -116,20 +116,20 @@ enum Command {
 #[group(required = true, multiple = false)]
 struct Sampling {
     /// Voxels along the longest side of the input's bounding box.
-    #[arg(long, short = 'r', value_name = "N")]
+    #[arg(long, short = 'r', value_name = "N", allow_negative_numbers = true)]
     resolution: Option<u32>,
     /// Voxel edge in world units.
-    #[arg(long, value_name = "S")]
+    #[arg(long, value_name = "S", allow_negative_numbers = true)]
     voxel_size: Option<f64>,
 }
 
 #[derive(Args, Clone)]
 struct SolidArgs {
     /// R-function parameter α in (0, 1] for builtins: 1 = exact min/max, below 1 smooths creases.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
     alpha: f64,
     /// Plate thickness of `builtin:fin`, world units.
-    #[arg(long, default_value_t = BuiltinParams::default().fin_thickness)]
+    #[arg(long, default_value_t = BuiltinParams::default().fin_thickness, allow_negative_numbers = true)]
     fin_thickness: f64,
 }
 
@@ -143,7 +143,7 @@ struct SdfArgs {
     #[command(flatten)]
     sampling: Sampling,
     /// Narrow-band half-width in voxels (≥ 1).
-    #[arg(long, default_value_t = 3.0)]
+    #[arg(long, default_value_t = 3.0, allow_negative_numbers = true)]
     half_width: f64,
     /// Inside test for meshes.
     #[arg(long, value_enum, default_value_t = SignArg::Auto)]
@@ -180,7 +180,7 @@ struct RunArgs {
     /// With `--cache`: seconds of thinning between two snapshots of its
     /// state, from which a killed run resumes (0: between every two
     /// distance buckets, which slows thinning down)
-    #[arg(long, value_name = "SECS", default_value_t = 300.0)]
+    #[arg(long, value_name = "SECS", default_value_t = 300.0, allow_negative_numbers = true)]
     snapshot_interval: f64,
     /// Search the closest boundary feature at every interior voxel instead
     /// of refining coarse cells only where it is not known: the dense
@@ -195,12 +195,12 @@ struct ZoneArgs {
     #[arg(long, value_enum, default_value_t = MaArg::Feature)]
     ma: MaArg,
     /// Pruning length λ of the feature rule, in voxels.
-    #[arg(long, default_value_t = MaMethod::DEFAULT_LAMBDA)]
+    #[arg(long, default_value_t = MaMethod::DEFAULT_LAMBDA, allow_negative_numbers = true)]
     lambda: f64,
     /// Growth g of the pruning length with depth, per voxel: the length is
     /// λ·max(1, g·depth), which keeps the marked tube around a curve-like
     /// axis a few voxels thick at any resolution. 0 = constant λ.
-    #[arg(long, default_value_t = MaMethod::DEFAULT_LAMBDA_GROWTH, value_name = "G")]
+    #[arg(long, default_value_t = MaMethod::DEFAULT_LAMBDA_GROWTH, value_name = "G", allow_negative_numbers = true)]
     lambda_growth: f64,
     /// Boundary noise amplitude ε the input is known to carry, in voxels
     /// (e.g. scan noise): the feature rule then ignores closest-point jumps
@@ -208,7 +208,7 @@ struct ZoneArgs {
     /// the curve ends and sheet rims shallower than where that decision is
     /// unstable (9ε, deeper at obtuse edges: up to 80ε) and the curve ends
     /// whose balls lie within ε of another. 0 = exact input.
-    #[arg(long, default_value_t = 0.0, value_name = "EPS")]
+    #[arg(long, default_value_t = 0.0, value_name = "EPS", allow_negative_numbers = true)]
     noise: f64,
     /// Threshold of the laplacian rule (voxel units; a small negative number).
     #[arg(long, default_value_t = MaMethod::DEFAULT_LAPLACIAN_THRESHOLD, allow_hyphen_values = true)]
@@ -223,13 +223,13 @@ struct ZoneArgs {
     #[arg(long, value_enum, default_value_t = DfkerArg::Mixed)]
     dfker: DfkerArg,
     /// Exponent k of the mixed rule (≥ 2).
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, default_value_t = 2.0, allow_negative_numbers = true)]
     k: f64,
     /// γ: one value `0.5`, a list `0.2,0.5,0.8` or a range `0:1:0.1` (start:stop:step).
     #[arg(long, default_value = "0.5")]
     gamma: String,
     /// Kernel membership threshold τ in (0, 1).
-    #[arg(long, default_value_t = 0.01)]
+    #[arg(long, default_value_t = 0.01, allow_negative_numbers = true)]
     tau: f64,
     /// σ rule: `exact` makes the ball radius exactly DFker; `thesis` is σ = DFker/3.
     #[arg(long, value_enum, default_value_t = SigmaArg::Exact)]
@@ -302,7 +302,10 @@ fn main() -> ExitCode {
     if let Err(e) = medzone::output::end_on_signals(report_signal) {
         eprintln!("warning: SIGINT and SIGTERM will not remove temporary files: {e}");
     }
-    let cli = Cli::parse();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => return argument_error(&e),
+    };
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
@@ -363,6 +366,41 @@ fn planned(option: &str, path: &Path) -> Planned {
     Planned { label: format!("{option} {}", path.display()), path: path.to_path_buf() }
 }
 
+/// Reports a command-line error as one `error:` line with exit status 2;
+/// `--help` and `--version` print in full (on stdout, status 0). clap's
+/// usage and tips are left out: `--help` gives them.
+fn argument_error(e: &clap::Error) -> ExitCode {
+    use clap::error::{ContextKind, ContextValue, ErrorKind};
+    match e.kind() {
+        ErrorKind::DisplayHelp | ErrorKind::DisplayVersion => {
+            let _ = e.print();
+            return ExitCode::SUCCESS;
+        }
+        ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand => {
+            eprintln!("error: a command is needed: `medzone --help` lists them");
+            return ExitCode::from(2);
+        }
+        _ => {}
+    }
+    let strings = |kind| match e.get(kind) {
+        Some(ContextValue::Strings(v)) => v.join(", "),
+        Some(ContextValue::String(v)) => v.clone(),
+        _ => String::new(),
+    };
+    let rendered = e.render().to_string();
+    let first = rendered.lines().next().unwrap_or("error: invalid arguments").trim_end();
+    let line = match e.kind() {
+        // The missing arguments are listed on the lines after the first.
+        ErrorKind::MissingRequiredArgument => format!("{}: {}", first.trim_end_matches(':'), strings(ContextKind::InvalidArg)),
+        ErrorKind::InvalidValue if e.get(ContextKind::ValidValue).is_some() => {
+            format!("{first} (possible values: {})", strings(ContextKind::ValidValue))
+        }
+        _ => first.to_string(),
+    };
+    eprintln!("{line}");
+    ExitCode::from(2)
+}
+
 /// The error and its causes on one line, each cause left out when an outer
 /// message already quotes it (library errors often include their source's
 /// text, which `{:#}` would print twice).
@@ -377,6 +415,18 @@ fn error_chain(e: &anyhow::Error) -> String {
     }
     msg
 }
+
+/// `--threads` is capped at this many threads per core, and never below
+/// [`MIN_THREAD_CAP`]: more only adds stacks and switching.
+const THREADS_PER_CORE: usize = 4;
+const MIN_THREAD_CAP: usize = 16;
+
+/// The most members a family (`--gamma`) may have.
+const MAX_GAMMAS: usize = 10_000;
+
+/// The smallest voxel size: OpenVDB's scale maps need a determinant
+/// h³ ≥ 3·10⁻¹⁵, about (1.443·10⁻⁵)³, and so does our writer.
+const MIN_VOXEL_DETERMINANT: f64 = 3e-15;
 
 /// Exit status of a run stopped by `--memory-limit`.
 const EXIT_MEMORY_LIMIT: i32 = 3;
@@ -431,13 +481,18 @@ fn run(cli: Cli) -> Result<()> {
     medzone::memory::set_limit(cli.memory_limit);
     medzone::memory::on_over_limit(stop_over_limit);
     medzone::memory::start_sampler();
+    let ui = Ui { quiet: cli.quiet };
     if let Some(n) = cli.threads {
         if n == 0 {
             bail!("--threads must be at least 1");
         }
-        rayon::ThreadPoolBuilder::new().num_threads(n).build_global().context("setting up the thread pool")?;
+        let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
+        let cap = (THREADS_PER_CORE * cores).max(MIN_THREAD_CAP);
+        if n > cap {
+            ui.warn(format!("--threads {n} is more than {THREADS_PER_CORE} per core ({cores} cores); using {cap}"));
+        }
+        rayon::ThreadPoolBuilder::new().num_threads(n.min(cap)).build_global().context("setting up the thread pool")?;
     }
-    let ui = Ui { quiet: cli.quiet };
     match cli.command {
         Command::Sdf(args) => sdf(&ui, &args),
         Command::Run(args) => run_family(&ui, &args),
@@ -534,26 +589,46 @@ fn grid_spec(source: &Source, sampling: &Sampling, half_width: f64) -> Result<Gr
     if !(longest > 0.0 && longest.is_finite()) {
         bail!("the input has an empty or infinite bounding box");
     }
-    let spec = match (sampling.resolution, sampling.voxel_size) {
+    // The voxel size is checked before the lattice is made from it.
+    let h = match (sampling.resolution, sampling.voxel_size) {
         (Some(n), None) => {
             if n < 2 {
                 bail!("--resolution must be at least 2");
             }
-            GridSpec::with_resolution(b, n, pad)
+            longest / n as f64
         }
         (None, Some(h)) => {
             if !(h > 0.0 && h.is_finite()) {
-                bail!("--voxel-size must be a positive number");
+                bail!("--voxel-size must be a positive, finite voxel size, got {h}");
             }
-            GridSpec::with_voxel_size(b, h, pad)
+            if longest / h < 2.0 {
+                bail!("--voxel-size {h} gives fewer than 2 voxels along the input's longest side ({longest})");
+            }
+            h
         }
         _ => unreachable!("clap enforces exactly one of --resolution and --voxel-size"),
     };
+    // Every value is an f32 (distances up to the half-width, and world
+    // positions in the files' metadata and the MA points).
+    let reach = b.min.abs().max(b.max.abs()).max_element() + f64::from(pad) * h;
+    if !(reach < f64::from(f32::MAX) / 4.0 && longest < f64::from(f32::MAX) / 4.0) {
+        bail!("the input's coordinates (up to {reach:e}) are too large for the f32 values of a VDB grid");
+    }
+    if !(h * h * h >= MIN_VOXEL_DETERMINANT) {
+        bail!(
+            "voxel size {h:e} is below {:.4e}, the smallest a VDB transform holds (h³ must be at least {MIN_VOXEL_DETERMINANT:e}): scale the input up",
+            MIN_VOXEL_DETERMINANT.cbrt()
+        );
+    }
     // Index coordinates must stay well inside i32 (tile arithmetic adds spans).
     let limit = (1i64 << 30) as f64;
-    if (b.min.abs().max(b.max.abs()).max_element() / spec.voxel_size) > limit {
-        bail!("voxel size {} is too small for this input: index coordinates overflow", spec.voxel_size);
+    if (b.min.abs().max(b.max.abs()).max_element() / h) > limit {
+        bail!("voxel size {h} is too small for this input: index coordinates overflow");
     }
+    let spec = match sampling.resolution {
+        Some(n) => GridSpec::with_resolution(b, n, pad),
+        None => GridSpec::with_voxel_size(b, h, pad),
+    };
     Ok(spec)
 }
 
@@ -578,6 +653,9 @@ fn sdf(ui: &Ui, a: &SdfArgs) -> Result<()> {
     let t1 = Instant::now();
     let progress = ui.progress();
     let (tree, stats) = source.level_set(&spec, a.half_width, progress.as_ref());
+    if !VoxelSet::any_strictly_inside(&tree) {
+        return Err(empty_solid(&source, &spec));
+    }
     let t2 = Instant::now();
     let mut meta = source.metadata();
     meta.push(("medzone_half_width".into(), MetaValue::Double(a.half_width)));
@@ -696,10 +774,18 @@ fn parse_gammas(spec: &str) -> Result<Vec<f64>> {
         if !(st > 0.0) || b < a {
             bail!("--gamma range {spec:?} needs start ≤ stop and a positive step");
         }
-        let n = ((b - a) / st + 1e-9).floor() as usize;
+        let n = ((b - a) / st + 1e-9).floor();
+        if !(n < MAX_GAMMAS as f64) {
+            bail!("--gamma range {spec:?} gives {} values, more than the {MAX_GAMMAS} a family may have", n + 1.0);
+        }
+        let n = n as usize;
         // Round to 12 digits so 0:1:0.1 gives 0.3, not 0.30000000000000004.
         (0..=n).map(|i| ((a + i as f64 * st) * 1e12).round() / 1e12).collect()
     } else {
+        let n = spec.split(',').count();
+        if n > MAX_GAMMAS {
+            bail!("--gamma lists {n} values, more than the {MAX_GAMMAS} a family may have");
+        }
         spec.split(',').map(num).collect::<Result<_>>()?
     };
     if let Some(g) = v.iter().find(|g| !(0.0..=1.0).contains(*g)) {
@@ -913,6 +999,16 @@ struct CacheReport {
     /// Tiles of the zones' kernel search taken from the checkpoints of an
     /// earlier, killed run.
     resumed_zone_tiles: u64,
+}
+
+/// The error for a solid with no voxel inside: there is nothing to write.
+fn empty_solid(source: &Source, spec: &GridSpec) -> anyhow::Error {
+    anyhow::anyhow!(
+        "the solid is empty: no voxel of the lattice (voxel size {}) lies inside {}; a mesh that encloses no volume (open or flat) has none, \
+         and a part thinner than a voxel needs a finer --resolution",
+        spec.voxel_size,
+        source.label()
+    )
 }
 
 /// The cache key of a run: the input's content and every parameter the
@@ -1136,6 +1232,12 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
     let (prep, mut cache_report) =
         prepare_cached(ui, a, &source, spec, &cfg, progress.as_ref(), stage_cache.as_ref(), &out_dir)?;
     drop(entry_lock);
+    // Ω holds the voxels ≤ 0; a solid with volume has some strictly inside,
+    // and so an MA point of positive DF.
+    let has_volume = !prep.domain.is_empty() && prep.ma.view().with_context(|| format!("reading the medial axis from its scratch file in {}", out_dir.display()))?.iter().any(|p| p.df > 0.0);
+    if !has_volume {
+        return Err(empty_solid(&source, &spec));
+    }
     let zone_records = stage_cache.as_ref().map(|k| k.zone_records());
     // Everything besides the shared stages' key that a family member's bytes depend on.
     let zone_params = format!("{cfg:?}\ncodec = {:?}", codec(c.codec));
@@ -1181,7 +1283,15 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
             let what = format!("γ {g:.3} of the cache entry");
             lock_or_warn(ui, &what, r.lock(g, &zone_params, || ui.say(format!("γ {g:.3}: waiting for another run computing it"))))
         });
-        if let Some(summary) = zone_records.as_ref().and_then(|r| r.lookup::<ZoneSummary>(g, &zone_params, &path)) {
+        let recorded = match zone_records.as_ref().map(|r| r.lookup::<ZoneSummary>(g, &zone_params, &path)) {
+            Some(medzone::cache::ZoneLookup::Done(summary)) => Some(summary),
+            Some(medzone::cache::ZoneLookup::Damaged(why)) => {
+                ui.warn(format!("γ {g}: the cache's record of {} is damaged and the γ will be recomputed: {why}", path.display()));
+                None
+            }
+            _ => None,
+        };
+        if let Some(summary) = recorded {
             ui.say(format!("γ {g:.3}: {} (finished by an earlier run, kept)", path.display()));
             if let Some(r) = cache_report.as_mut() {
                 r.resumed_zones += 1;
@@ -1358,15 +1468,25 @@ fn print_topology(file: &Path, grid: &str) -> Result<()> {
     let Some(tree) = &g.tree else {
         bail!("{}: grid {grid:?} has a value type medzone does not decode ({})", file.display(), g.info.type_name);
     };
+    let limit = topology_block_limit();
     let (set, what) = if g.info.class == Some(GridClass::LevelSet) {
-        (VoxelSet::inside_of(tree), "inside voxels")
+        (VoxelSet::inside_of_checked(tree, limit), "inside voxels")
     } else {
-        (VoxelSet::active_of(tree), "active voxels")
+        (VoxelSet::active_of_checked(tree, limit), "active voxels")
     };
+    let set = set.map_err(|e| anyhow::anyhow!("{}: grid {grid:?}: {e}", file.display()))?;
     let b = topology::betti(&set);
     println!("{grid}: {} {what}; Betti b0 = {} (components), b1 = {} (tunnels), b2 = {} (cavities)", set.len(), b.b0, b.b1, b.b2);
     println!("(26-connectivity for the set, 6-connectivity for its complement)");
     Ok(())
+}
+
+/// The most 8³ blocks the box of a set may hold for `topology`: its
+/// cavity pass keeps about 16 bytes per block of the box, so as many as
+/// the memory budget allows, and never more than its 32-bit indices reach.
+fn topology_block_limit() -> u64 {
+    let indexable = u64::from(u32::MAX / 2 - 1);
+    medzone::memory::limit().map_or(indexable, |bytes| (bytes / 16).min(indexable))
 }
 
 fn demo(ui: &Ui, output: &Path) -> Result<()> {

@@ -597,3 +597,241 @@ fn output_names_up_to_the_file_system_limit() {
     refused(&["run", "builtin:torus", "-r", "16", "--gamma", "0.3,0.6", "-o", &long], d, "256 bytes, longer than the 255");
     assert_eq!(names(d).len(), 7);
 }
+
+/// Runs the binary, killing it after `secs` seconds: `None` when it was
+/// still running then (a hang, or a cost out of proportion to the input).
+fn medzone_within(args: &[&str], cwd: &Path, secs: u64) -> Option<Output> {
+    use std::process::Stdio;
+    use std::time::{Duration, Instant};
+    let mut child = Command::new(env!("CARGO_BIN_EXE_medzone"))
+        .args(args)
+        .current_dir(cwd)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawning medzone");
+    let deadline = Instant::now() + Duration::from_secs(secs);
+    while child.try_wait().unwrap().is_none() {
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Some(child.wait_with_output().unwrap())
+}
+
+/// `out` ended with exit status 2 and exactly one line on stderr, an
+/// `error:` line containing `expect`; returns that line.
+fn one_error_line(out: &Output, expect: &str, what: &str) -> String {
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert_eq!(out.status.code(), Some(2), "{what}: exit status; stderr {err:?}");
+    assert!(err.starts_with("error: ") && err.trim_end().lines().count() == 1, "{what}: not one error line: {err:?}");
+    assert!(err.contains(expect), "{what}: expected {expect:?} in {err:?}");
+    err
+}
+
+/// A mesh as OFF text.
+fn off_text(vertices: &[glam::DVec3], triangles: &[[u32; 3]]) -> String {
+    let mut s = format!("OFF\n{} {} 0\n", vertices.len(), triangles.len());
+    for v in vertices {
+        s += &format!("{:?} {:?} {:?}\n", v.x, v.y, v.z);
+    }
+    for t in triangles {
+        s += &format!("3 {} {} {}\n", t[0], t[1], t[2]);
+    }
+    s
+}
+
+#[test]
+fn argument_errors_are_one_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let tetra = write(d, "tetra.off", TETRA_OFF.as_bytes());
+    let t = tetra.to_str().unwrap();
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (vec!["sdf", t, "-o", "x.vdb", "-r", "-5"], "-5"),
+        (vec!["--memory-limit", "foo", "run", "builtin:box", "-r", "16", "-o", "x.vdb"], "not a size"),
+        (vec!["sdf", t, "-o", "x.vdb", "-r", "abc"], "abc"),
+        (vec!["sdf", t, "-o", "x.vdb"], "--resolution"),
+        (vec!["sdf", t, "-o", "x.vdb", "-r", "16", "--voxel-size", "0.1"], "cannot be used with"),
+        (vec!["sdf", t, "-r", "16"], "--output"),
+        (vec!["sdf"], "required"),
+        (vec!["frobnicate"], "frobnicate"),
+        (vec!["run", "builtin:box", "-o", "x.vdb", "-r", "16", "--ma", "nope"], "nope"),
+        (vec!["run", "builtin:box", "-o", "x.vdb", "-r", "16", "--bogus"], "--bogus"),
+        (vec!["--threads", "many", "run", "builtin:box", "-o", "x.vdb", "-r", "16"], "many"),
+        (vec!["mesh", "builtin:box", "-o", "x.stl", "--resolution", "-3"], "-3"),
+        (vec!["topology"], "required"),
+        (vec!["inspect", "a.vdb", "b.vdb"], "b.vdb"),
+        (vec![], "command"),
+    ];
+    for (args, expect) in &cases {
+        one_error_line(&medzone(args, d), expect, &format!("{args:?}"));
+    }
+    // Help and version still print in full and succeed.
+    for args in [vec!["--help"], vec!["run", "--help"], vec!["help", "sdf"]] {
+        let text = ok(&medzone(&args, d));
+        assert!(text.contains("Usage:"), "{args:?}: {text}");
+    }
+    assert!(ok(&medzone(&["--version"], d)).starts_with("medzone "));
+}
+
+#[test]
+fn limits_are_checked_before_any_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let run = |args: &[&str]| medzone_within(args, d, 30).unwrap_or_else(|| panic!("{args:?} still running after 30 s"));
+    // Lattices that cannot be represented.
+    for (size, expect) in [("1e300", "fewer than 2 voxels"), ("1e-30", "voxel size"), ("inf", "voxel size"), ("5", "fewer than 2 voxels")] {
+        let out = run(&["sdf", "builtin:box", "-o", "x.vdb", "--voxel-size", size]);
+        one_error_line(&out, expect, size);
+    }
+    let scaled = |s: &str| format!("OFF\n4 4 0\n0 0 0\n{s} 0 0\n0 {s} 0\n0 0 {s}\n3 0 2 1\n3 0 1 3\n3 0 3 2\n3 1 2 3\n");
+    let tiny = write(d, "tiny.off", scaled("1e-30").as_bytes());
+    let out = run(&["run", tiny.to_str().unwrap(), "-o", "x.vdb", "-r", "16", "--report", "r.json"]);
+    one_error_line(&out, "voxel size", "a tetrahedron of size 1e-30");
+    assert!(String::from_utf8_lossy(&out.stdout).is_empty(), "work started: {}", String::from_utf8_lossy(&out.stdout));
+    let huge = write(d, "huge.off", scaled("1e300").as_bytes());
+    one_error_line(&run(&["sdf", huge.to_str().unwrap(), "-o", "x.vdb", "-r", "16"]), "too large", "a tetrahedron of size 1e300");
+    // Families of more than 10,000 members.
+    for g in ["0:1:1e-9", "0:1:0.00001", "0:1:0"] {
+        one_error_line(&run(&["run", "builtin:box", "-o", "x.vdb", "-r", "16", "--gamma", g]), "--gamma", g);
+    }
+    let list = vec!["0.5"; 10_001].join(",");
+    one_error_line(&run(&["run", "builtin:box", "-o", "x.vdb", "-r", "16", "--gamma", &list]), "10000", "a list of 10,001");
+    assert!(!d.join("x.vdb").exists());
+    // Absurd thread counts are capped, with a warning.
+    let out = run(&["--threads", "1000000", "sdf", "builtin:box", "-o", "t.vdb", "-r", "16"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.starts_with("warning: --threads 1000000") && err.lines().count() == 1, "{err}");
+}
+
+#[test]
+fn costs_follow_the_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // One polygon of 200,000 corners (a wavy disc).
+    let n = 200_000;
+    let mut obj = String::new();
+    for i in 0..n {
+        let a = i as f64 / n as f64 * std::f64::consts::TAU;
+        obj += &format!("v {} {} {}\n", a.cos(), a.sin(), 0.1 * (7.0 * a).sin());
+    }
+    obj += "f";
+    for i in 1..=n {
+        obj += &format!(" {i}");
+    }
+    obj += "\n";
+    let poly = write(d, "poly.obj", obj.as_bytes());
+    let out = medzone_within(&["sdf", poly.to_str().unwrap(), "-o", "p.vdb", "-r", "16"], d, 60).expect("a 200k-gon still reading after 60 s");
+    ok(&out);
+    // One tetrahedron's faces repeated 20,000 times, and some degenerate ones.
+    let (v, t): (Vec<glam::DVec3>, Vec<[u32; 3]>) = (
+        vec![glam::DVec3::ZERO, glam::DVec3::X, glam::DVec3::Y, glam::DVec3::Z],
+        vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]],
+    );
+    let mut many: Vec<[u32; 3]> = Vec::new();
+    for k in 0..20_000 {
+        many.extend(t.iter().map(|f| if k % 2 == 0 { *f } else { [f[1], f[2], f[0]] }));
+    }
+    many.extend([[0, 0, 1], [1, 2, 1]]);
+    let dup = write(d, "dup.off", off_text(&v, &many).as_bytes());
+    let out = medzone_within(&["sdf", dup.to_str().unwrap(), "-o", "dup.vdb", "-r", "16"], d, 30).expect("80,000 triangles of one tetrahedron still running after 30 s");
+    ok(&out);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(err.contains("dropped 2 degenerate and 79996 duplicate triangles"), "{err}");
+    // The same level set as the tetrahedron once.
+    let once = write(d, "once.off", TETRA_OFF.as_bytes());
+    ok(&medzone(&["sdf", once.to_str().unwrap(), "-o", "once.vdb", "-r", "16"], d));
+    assert_eq!(ours(&d.join("dup.vdb"), "df"), ours(&d.join("once.vdb"), "df"));
+}
+
+/// A VDB file of one float grid named `g`.
+fn vdb_with(path: &Path, class: GridClass, tree: medzone::tree::Tree) {
+    let grid = medzone::vdb::Grid { name: "g".into(), class, transform: medzone::vdb::Transform::uniform(0.1), tree, metadata: Vec::new() };
+    medzone::vdb::write_file(path, &[&grid], &medzone::vdb::WriteOptions::default()).unwrap();
+}
+
+#[test]
+fn vdb_files_never_panic_or_hang() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // Voxels at both ends of the coordinate range, and at 0.
+    for class in [GridClass::LevelSet, GridClass::FogVolume] {
+        let mut far = medzone::tree::Tree::new(0.3);
+        for c in [[i32::MIN, i32::MIN, i32::MIN], [0, 0, 0], [i32::MAX, i32::MAX, i32::MAX]] {
+            far.set_voxel(c, -0.1, true);
+        }
+        let name = format!("far_{}.vdb", class.as_str().replace(' ', "_"));
+        vdb_with(&d.join(&name), class, far);
+        ok(&medzone(&["inspect", &name], d));
+        let out = medzone_within(&["topology", &name, "--grid", "g"], d, 30).expect("topology still running after 30 s");
+        one_error_line(&out, "too large", &name);
+    }
+    // A level set whose background is not positive: every voxel is inside.
+    for bg in [0.0f32, -0.3, f32::NAN] {
+        let mut t = medzone::tree::Tree::new(bg);
+        t.set_voxel([0, 0, 0], -0.1, true);
+        vdb_with(&d.join("bg.vdb"), GridClass::LevelSet, t);
+        ok(&medzone(&["inspect", "bg.vdb"], d));
+        let out = medzone_within(&["topology", "bg.vdb", "--grid", "g"], d, 30).expect("topology still running after 30 s");
+        one_error_line(&out, "background", &format!("background {bg}"));
+    }
+    // A lone voxel far out still works.
+    let mut t = medzone::tree::Tree::new(0.3);
+    t.set_voxel([-2_000_000_000, 5, 1_999_999_999], -0.1, true);
+    vdb_with(&d.join("one.vdb"), GridClass::LevelSet, t);
+    let text = ok(&medzone(&["topology", "one.vdb", "--grid", "g"], d));
+    assert!(text.contains("1 inside voxels") && text.contains("b0 = 1"), "{text}");
+}
+
+#[test]
+fn inside_out_and_empty_solids() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (v, t) = medzone::testmesh::torus(1.0, 0.4, 48, 24);
+    let inward: Vec<[u32; 3]> = t.iter().map(|f| [f[0], f[2], f[1]]).collect();
+    let outward = write(d, "out.off", off_text(&v, &t).as_bytes());
+    let closed_in = write(d, "in.off", off_text(&v, &inward).as_bytes());
+    // Open (a strip of triangles gone), both ways round.
+    let open_out = write(d, "open_out.off", off_text(&v, &t[40..]).as_bytes());
+    let open_in = write(d, "open_in.off", off_text(&v, &inward[40..]).as_bytes());
+    let sdf = |input: &Path, out: &str| {
+        let o = medzone(&["sdf", input.to_str().unwrap(), "-o", out, "-r", "40"], d);
+        ok(&o);
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    assert_eq!(sdf(&outward, "out.vdb"), "", "an outward closed mesh has nothing to warn about");
+    let w = sdf(&closed_in, "in.vdb");
+    assert!(w.contains("wound inward") && w.contains("flipped"), "{w}");
+    assert_eq!(ours(&d.join("in.vdb"), "df"), ours(&d.join("out.vdb"), "df"), "the flipped mesh is the outward one");
+    sdf(&open_out, "open_out.vdb");
+    let w = sdf(&open_in, "open_in.vdb");
+    assert!(w.contains("orientation"), "{w}");
+    let (a, b) = (ours(&d.join("open_in.vdb"), "df").0, ours(&d.join("open_out.vdb"), "df").0);
+    // The same voxels, signs and (to rounding) values either way round.
+    assert_eq!(a.len(), b.len());
+    for (c, x) in &a {
+        let y = b.get(c).copied().unwrap_or(f32::NAN);
+        assert!(x.signum() == y.signum() && (x - y).abs() <= 1e-6, "{c:?}: {x} against {y}");
+    }
+    assert!(a.values().any(|&x| x < 0.0), "the open torus has an inside");
+    // The whole family from the inward open mesh is not empty.
+    let o = medzone(&["run", open_in.to_str().unwrap(), "-o", "z.vdb", "-r", "40"], d);
+    let text = ok(&o);
+    assert!(!text.contains(" 0 voxels in Ω"), "{text}");
+    // A flat sheet has no inside: an error, and no file.
+    let sheet = write(d, "sheet.off", b"OFF\n4 2 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n3 0 1 2\n3 0 2 3\n");
+    for cmd in ["sdf", "run"] {
+        let o = medzone(&[cmd, sheet.to_str().unwrap(), "-o", "s.vdb", "-r", "16"], d);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{cmd}: {err}");
+        let last = err.trim_end().lines().last().unwrap_or_default().to_string();
+        assert!(last.starts_with("error: ") && last.contains("empty"), "{cmd}: {err}");
+        assert!(!d.join("s.vdb").exists(), "{cmd} wrote a file");
+    }
+}
