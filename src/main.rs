@@ -653,7 +653,7 @@ fn sdf(ui: &Ui, a: &SdfArgs) -> Result<()> {
     let t1 = Instant::now();
     let progress = ui.progress();
     let (tree, stats) = source.level_set(&spec, a.half_width, progress.as_ref());
-    if !VoxelSet::any_strictly_inside(&tree) {
+    if !VoxelSet::any_strictly_inside(&tree, medzone::distance::inside_floor(spec.voxel_size)) {
         return Err(empty_solid(&source, &spec));
     }
     let t2 = Instant::now();

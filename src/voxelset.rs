@@ -371,16 +371,18 @@ impl VoxelSet {
         s
     }
 
-    /// Whether a level set has any voxel < 0 (in a leaf or a tile): a solid
-    /// with volume, not only surface voxels (value 0, as on a flat sheet).
+    /// Whether a level set has any voxel below `-floor` (in a leaf or a
+    /// tile): a solid with volume, not only surface voxels (distance 0, as
+    /// on a flat sheet, written as `-floor`: [`crate::distance::inside_floor`]).
     /// Visits the nodes, not the voxels of tiles.
-    pub fn any_strictly_inside(tree: &Tree) -> bool {
-        tree.root_tiles.iter().any(|t| t.value < 0.0)
+    pub fn any_strictly_inside(tree: &Tree, floor: f32) -> bool {
+        let deep = |v: f32| v < -floor;
+        tree.root_tiles.iter().any(|t| deep(t.value))
             || tree.uppers.iter().any(|up| {
-                (0..crate::tree::UPPER_SLOTS).any(|s| up.child(s).is_none() && up.values[s] < 0.0)
+                (0..crate::tree::UPPER_SLOTS).any(|s| up.child(s).is_none() && deep(up.values[s]))
                     || up.children.iter().any(|lo| {
-                        (0..crate::tree::LOWER_SLOTS).any(|s| lo.child(s).is_none() && lo.values[s] < 0.0)
-                            || lo.children.iter().any(|l| l.values.iter().any(|&v| v < 0.0))
+                        (0..crate::tree::LOWER_SLOTS).any(|s| lo.child(s).is_none() && deep(lo.values[s]))
+                            || lo.children.iter().any(|l| l.values.iter().any(|&v| deep(v)))
                     })
             })
     }
@@ -616,10 +618,10 @@ mod tests {
         let tiles = Tree::from_lowers(0.5, vec![lower], &[]);
         assert_eq!(VoxelSet::inside_of_checked(&tiles, 4096).map(|s| s.len()), Ok(128 * 128 * 128));
         assert!(VoxelSet::inside_of_checked(&tiles, 4095).is_err());
-        assert!(VoxelSet::any_strictly_inside(&tiles) && VoxelSet::any_strictly_inside(&t));
+        assert!(VoxelSet::any_strictly_inside(&tiles, 1e-3) && VoxelSet::any_strictly_inside(&t, 1e-3));
         let mut surface = Tree::new(0.5);
-        surface.set_voxel([0, 0, 0], 0.0, true);
-        assert!(!VoxelSet::any_strictly_inside(&surface) && !VoxelSet::any_strictly_inside(&Tree::new(0.5)));
+        surface.set_voxel([0, 0, 0], -1e-3, true);
+        assert!(!VoxelSet::any_strictly_inside(&surface, 1e-3) && !VoxelSet::any_strictly_inside(&Tree::new(0.5), 1e-3));
     }
 
     /// Runs stay maximal whatever the order of the edits.

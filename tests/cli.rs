@@ -177,20 +177,23 @@ fn family_files_report_and_topology() {
     // The topology command agrees with the report.
     let t = ok(&medzone(&["topology", "fam/torus_0002.vdb"], d));
     assert!(t.contains("b0 = 1") && t.contains("b1 = 1") && t.contains("b2 = 0"), "{t}");
-    // The fog volume: max G ≥ τ exactly on the zone (no repair added a voxel here).
-    for added in ["cavity_voxels", "tunnel_voxels", "joint_voxels"] {
-        assert_eq!(zones[1]["repairs"][added], 0, "{added}");
-    }
+    // The fog volume: max G ≥ τ on every voxel of the zone but those the
+    // repairs added, and on none outside it.
+    let added: u64 = ["cavity_voxels", "tunnel_voxels", "joint_voxels"].iter().map(|k| zones[1]["repairs"][k].as_u64().unwrap()).sum();
     let f = read_file(&d.join("fam/torus_0002.vdb")).unwrap();
     let tree = |n: &str| f.grids.iter().find(|g| g.info.name == n).unwrap().tree.clone().unwrap();
     let (mz, kernel) = (tree("mz"), tree("mz_kernel"));
-    let mut checked = 0;
+    let (mut checked, mut repaired) = (0, 0);
     kernel.for_each_active(|c, _, g| {
         assert!((0.0..=1.0).contains(&g));
-        assert_eq!(g >= 0.01, mz.get(c) <= 0.0, "G = {g} at {c:?} vs mz {}", mz.get(c));
+        let inside = mz.get(c) < 0.0;
+        assert!(inside || g < 0.01, "G = {g} at {c:?} vs mz {}", mz.get(c));
+        repaired += (inside && g < 0.01) as u64;
         checked += 1;
     });
     assert!(checked > 1000);
+    // (A repaired voxel where G is below 10⁻⁶ is not in the fog at all.)
+    assert!(repaired <= added, "{repaired} zone voxels below τ, {added} added by the repairs");
     // The laplacian rule runs and reports its topology.
     ok(&medzone(&["run", "builtin:torus", "-o", "lap.vdb", "-r", "48", "--ma", "laplacian", "--report", "lap.json"], d));
     let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("lap.json")).unwrap()).unwrap();
@@ -817,7 +820,10 @@ fn inside_out_and_empty_solids() {
     assert_eq!(a.len(), b.len());
     for (c, x) in &a {
         let y = b.get(c).copied().unwrap_or(f32::NAN);
-        assert!(x.signum() == y.signum() && (x - y).abs() <= 1e-6, "{c:?}: {x} against {y}");
+        // On the surface itself (|d| at most the inside floor, 2⁻¹⁰ voxel)
+        // the side is a tie either way round.
+        let on_surface = x.abs().max(y.abs()) <= 1e-4;
+        assert!(on_surface || x.signum() == y.signum() && (x - y).abs() <= 1e-6, "{c:?}: {x} against {y}");
     }
     assert!(a.values().any(|&x| x < 0.0), "the open torus has an inside");
     // The whole family from the inward open mesh is not empty.

@@ -167,7 +167,9 @@ fn builtin_level_sets_match_closed_forms() {
                     let d = exact(spec.world(c));
                     let p = tree.probe(c);
                     if p.active() {
-                        assert!((p.value() as f64 - d).abs() < 1e-6 * h, "{name} at {c:?}: {} vs {d}", p.value());
+                        // Inside voxels are stored at least 2⁻¹⁰ voxel below zero.
+                        let want = medzone::distance::strictly_inside(d as f32, medzone::distance::inside_floor(h)) as f64;
+                        assert!((p.value() as f64 - want).abs() < 1e-6 * h, "{name} at {c:?}: {} vs {want}", p.value());
                         n += 1;
                     } else {
                         assert!(d.abs() >= 3.0 * h - 1e-9 && (p.value() < 0.0) == (d < 0.0), "{name} at {c:?}: inactive {} vs {d}", p.value());
