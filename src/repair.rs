@@ -64,7 +64,13 @@ pub struct Repairs {
     pub joint_voxels: u64,
     /// Critical cells left that no voxel of Ω could fix.
     pub joints_left: u64,
-    /// Wall time of the repairs, seconds (their checks included).
+    /// Wall time of the tunnel repair, seconds (0 when the Betti numbers
+    /// already matched).
+    pub tunnel_seconds: f64,
+    /// Wall time of the joint repair, seconds.
+    pub joint_seconds: f64,
+    /// Wall time of all repairs, seconds (their checks included: the
+    /// cavity search and the Betti numbers).
     pub seconds: f64,
 }
 
@@ -112,6 +118,7 @@ pub fn repair(set: &mut VoxelSet, domain: &VoxelSet, domain_betti: Betti, core: 
 
     let mut betti = topology::betti(set);
     if betti != domain_betti {
+        let t = Instant::now();
         let before = betti;
         let (closed, reach) = close_tunnels(set, domain, domain_betti);
         let new = closed.difference(set);
@@ -123,9 +130,12 @@ pub fn repair(set: &mut VoxelSet, domain: &VoxelSet, domain_betti: Betti, core: 
         *set = closed;
         betti = topology::betti(set);
         r.tunnels = before.b1.saturating_sub(betti.b1);
+        r.tunnel_seconds = t.elapsed().as_secs_f64();
     }
 
+    let t = Instant::now();
     let (joints, joint_voxels, left) = fix_joints(set, domain);
+    r.joint_seconds = t.elapsed().as_secs_f64();
     r.joints = joints;
     r.joint_voxels += joint_voxels.len() as u64;
     r.joints_left = left;
