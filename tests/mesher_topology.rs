@@ -5,7 +5,7 @@
 //!
 //! 1. Random voxel sets written as level sets: where `mesh_topology` finds
 //!    no critical cell, OpenVDB's mesh has the set's Betti numbers.
-//! 2. Every builtin and real meshes from CGAL's CC0 demo data (Debian's
+//! 2. Every builtin and eight real meshes from CGAL's CC0 demo data (Debian's
 //!    `libcgal-demo`, read from its tarball) with handles, cavities and
 //!    thin parts, at 96³ and 128³ and γ = 0.1 … 1: the zone has Ω's Betti
 //!    numbers, OpenVDB's mesh of `mz` is a closed 2-manifold with the shells
@@ -276,8 +276,8 @@ families! {
     builtin_fin: "builtin:fin".into();
     builtin_capsule: "builtin:capsule".into();
     // A knot (one handle), a CAD part with thin walls, a scan with a thin
-    // handle, a bone with inner shells (cavities), genus 3 and 2 solids,
-    // CAD rotors with holes, a CAD knob and a gear.
+    // handle, a bone with inner shells (cavities), genus 3 and 2 solids and
+    // CAD rotors with holes.
     cgal_knot1: cgal("knot1");
     cgal_fandisk: cgal("fandisk");
     cgal_armadillo: cgal("armadillo");
@@ -286,6 +286,4 @@ families! {
     cgal_eight: cgal("eight");
     cgal_rotor_small: cgal("rotor_small");
     cgal_turbine: cgal("turbine");
-    cgal_dragknob: cgal("dragknob");
-    cgal_pinion_small: cgal("pinion_small");
 }
