@@ -457,9 +457,15 @@ fn a_killed_runs_temporary_is_removed_by_the_next_run() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let args = ["run", "builtin:torus", "-r", "160", "--gamma", "0.2,0.4,0.6,0.8", "-q", "-o", "k.vdb"];
-    let mut child = Command::new(env!("CARGO_BIN_EXE_medzone")).args(args).current_dir(d).spawn().unwrap();
-    // Not the scratch files, which are unlinked the moment they are made.
-    let tmp = stop_while_writing(&mut child, d, &|t| !t.starts_with(".medzone-")).expect("the run ended before a temporary was seen");
+    // The window is short (a file's write): a run that ends before it was
+    // caught is run again, on a machine busy enough to need it.
+    let (mut child, tmp) = (1..=5)
+        .find_map(|_| {
+            let mut child = Command::new(env!("CARGO_BIN_EXE_medzone")).args(args).current_dir(d).spawn().unwrap();
+            // Not the scratch files, which are unlinked the moment they are made.
+            stop_while_writing(&mut child, d, &|t| !t.starts_with(".medzone-")).map(|t| (child, t))
+        })
+        .expect("five runs ended before a temporary was seen");
     child.kill().unwrap();
     child.wait().unwrap();
     assert!(d.join(&tmp).exists(), "{tmp} is gone with the killed run");
@@ -488,14 +494,24 @@ fn signals_remove_temporaries_and_keep_what_resumes() {
     for (sig, name, number) in [("-TERM", "SIGTERM", libc::SIGTERM), ("-INT", "SIGINT", libc::SIGINT)] {
         let stem = format!("s{number}");
         let args = run(&format!("{stem}.vdb"), &["--cache", "cache"]);
-        let mut child = Command::new(env!("CARGO_BIN_EXE_medzone"))
-            .args(&args)
-            .current_dir(d)
-            .stderr(std::process::Stdio::piped())
-            .spawn()
-            .unwrap();
         let second = format!("{stem}_0002.vdb");
-        let tmp = stop_while_writing(&mut child, d, &|t| t.contains(&second)).expect("the run ended before its second file was written");
+        // The window is short (a file's write): a run that ends before it
+        // was caught is run again from scratch.
+        let (child, tmp) = (1..=5)
+            .find_map(|_| {
+                for p in files(&stem) {
+                    let _ = std::fs::remove_file(p);
+                }
+                let _ = std::fs::remove_dir_all(d.join("cache"));
+                let mut child = Command::new(env!("CARGO_BIN_EXE_medzone"))
+                    .args(&args)
+                    .current_dir(d)
+                    .stderr(std::process::Stdio::piped())
+                    .spawn()
+                    .unwrap();
+                stop_while_writing(&mut child, d, &|t| t.contains(&second)).map(|t| (child, t))
+            })
+            .expect("five runs ended before their second file was written");
         signal(child.id(), sig);
         signal(child.id(), "-CONT");
         let out = child.wait_with_output().unwrap();
