@@ -56,6 +56,20 @@ fn check_family(name: &str, source: &Source, prep: &Prepared) {
         assert_eq!(s.betti, prep.domain_betti, "{name} γ {g}: Betti of the zone differs from Ω's");
         assert!(s.inside_voxels >= last, "{name} γ {g}: volume decreased");
         last = s.inside_voxels;
+        // The zone is the union of balls (the indexed search, equal to brute
+        // force below) and exactly the voxels the repairs added: every other
+        // voxel is in or out as the balls say.
+        let balls = pipeline::kernels(prep, g, &cfg).unwrap();
+        let (union, _) = zone::zone_level_set(&balls, &prep.spec, prep.half_width, &NoProgress).unwrap();
+        let union = VoxelSet::inside_of(&union);
+        assert!(union.difference(&z.set).is_empty(), "{name} γ {g}: a voxel of the union of balls left the zone");
+        assert_eq!(z.set.difference(&union).len(), s.repairs.voxels(), "{name} γ {g}: voxels beyond the balls but the repairs'");
+        // As written, the zone's voxels are exactly those below 0, none at 0.
+        let medzone::store::TreeData::Memory(tree) = &z.level_set else { panic!("a zone in memory") };
+        assert_eq!(VoxelSet::inside_of(tree), z.set, "{name} γ {g}");
+        let mut zeros = 0;
+        tree.for_each_active(|_, _, v| zeros += (v == 0.0) as u64);
+        assert_eq!(zeros, 0, "{name} γ {g}: inside voxels written as ±0");
         if g == 1.0 {
             let missing = deep(source, prep, 2.0).difference(&z.set).len();
             assert_eq!(missing, 0, "{name}: {missing} voxels of depth ≥ 2 outside the zone at γ = 1");
