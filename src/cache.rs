@@ -556,6 +556,11 @@ impl Checkpoint {
         self.store.commit()
     }
 
+    /// The checkpoint's folder.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
     /// Deletes the checkpoint (the entry it led to is saved).
     pub fn finish(self) {
         let dir = self.dir.clone();

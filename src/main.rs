@@ -309,10 +309,47 @@ fn main() -> ExitCode {
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            let _ = writeln!(std::io::stderr(), "error: {}", error_chain(&e));
+            let _ = writeln!(std::io::stderr(), "error: {}{}", error_chain(&e), kept_checkpoints());
             ExitCode::from(2)
         }
     }
+}
+
+/// The resume checkpoints (`DIR/<key>.wip/`, `DIR/<key>.zones/<id>.wip/`)
+/// this run opened and has not finished. A run that ends with an error
+/// keeps them, so that a run started again takes their tiles, and says so
+/// with their size, as they hold disk space (a full disk may be why the
+/// run failed).
+static OPEN_CHECKPOINTS: std::sync::Mutex<Vec<PathBuf>> = std::sync::Mutex::new(Vec::new());
+
+/// Notes a checkpoint opened by this run.
+fn opened(k: medzone::cache::Checkpoint) -> medzone::cache::Checkpoint {
+    OPEN_CHECKPOINTS.lock().unwrap_or_else(|e| e.into_inner()).push(k.dir().to_path_buf());
+    k
+}
+
+/// Deletes a checkpoint whose stage (or γ) is saved.
+fn finished(k: medzone::cache::Checkpoint) {
+    OPEN_CHECKPOINTS.lock().unwrap_or_else(|e| e.into_inner()).retain(|d| d != k.dir());
+    k.finish();
+}
+
+/// What the error line adds about the checkpoints left on disk: `; kept N
+/// bytes in DIR for resuming …`, or nothing.
+fn kept_checkpoints() -> String {
+    fn size(p: &Path) -> u64 {
+        match std::fs::symlink_metadata(p) {
+            Ok(m) if m.is_dir() => std::fs::read_dir(p).map_or(0, |d| d.filter_map(|e| e.ok()).map(|e| size(&e.path())).sum()),
+            Ok(m) => m.len(),
+            Err(_) => 0,
+        }
+    }
+    let dirs = OPEN_CHECKPOINTS.lock().unwrap_or_else(|e| e.into_inner()).clone();
+    let kept: Vec<String> = dirs.iter().filter(|d| d.exists()).map(|d| format!("{} bytes in {}", size(d), d.display())).collect();
+    if kept.is_empty() {
+        return String::new();
+    }
+    format!("; kept {} for resuming (a run started again takes its finished tiles; removing it is safe)", kept.join(" and "))
 }
 
 /// Says why the run ends (called on SIGINT, SIGTERM or SIGHUP, once the
@@ -1098,7 +1135,7 @@ fn prepare_cached(
         }
     };
     let checkpoint = match cache.checkpoint() {
-        Ok(k) => Some(k.with_snapshot_interval(std::time::Duration::from_secs_f64(a.snapshot_interval))),
+        Ok(k) => Some(opened(k).with_snapshot_interval(std::time::Duration::from_secs_f64(a.snapshot_interval))),
         Err(e) => {
             ui.warn(format!("no resume checkpoints for this run: {e}"));
             None
@@ -1134,7 +1171,7 @@ fn prepare_cached(
         )
         .with_context(|| format!("writing the cache entry {entry}"))?;
     if let Some(k) = checkpoint {
-        k.finish();
+        finished(k);
     }
     let report = CacheReport {
         entry,
@@ -1306,7 +1343,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         // With a cache the kernel search keeps its finished tiles, so a
         // killed run started again takes them instead of searching again.
         let checkpoint = zone_records.as_ref().and_then(|r| match r.checkpoint(g, &zone_params) {
-            Ok(k) => Some(k),
+            Ok(k) => Some(opened(k)),
             Err(e) => {
                 ui.warn(format!("γ {g}: no resume checkpoints for its kernel search: {e}"));
                 None
@@ -1342,7 +1379,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
             r.store(g, &zone_params, &path, &summary).with_context(|| format!("recording {} in the cache", path.display()))?;
         }
         if let Some(k) = checkpoint {
-            k.finish();
+            finished(k);
         }
         write_secs += tw.elapsed().as_secs_f64();
         write_peak = write_peak.max(medzone::memory::take_stage_peak());
