@@ -21,7 +21,12 @@ fn bin() -> Command {
 /// `run` arguments writing `out` (numbered per γ when there are several),
 /// with `extra` appended.
 fn run_args(out: &Path, gammas: &str, extra: &[&str]) -> Vec<String> {
-    let mut a: Vec<String> = ["run", INPUT, "-r", RESOLUTION, "--gamma", gammas, "-q", "-o"].map(String::from).to_vec();
+    run_args_at(RESOLUTION, out, gammas, extra)
+}
+
+/// [`run_args`] at resolution `res`.
+fn run_args_at(res: &str, out: &Path, gammas: &str, extra: &[&str]) -> Vec<String> {
+    let mut a: Vec<String> = ["run", INPUT, "-r", res, "--gamma", gammas, "-q", "-o"].map(String::from).to_vec();
     a.push(out.to_str().unwrap().to_string());
     a.extend(extra.iter().map(|s| s.to_string()));
     a
@@ -263,17 +268,19 @@ fn read_only_folders_are_clear_errors_and_nothing_is_written() {
 fn killed_anywhere_resumes_to_identical_output() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
+    // The demo's solid and lattice (`medzone demo`: the soccer ball at
+    // 96³), three of its γ.
     let gammas = "0.2,0.5,0.8";
     let reference = d.join("ref.vdb");
     let t = Instant::now();
-    ok(run(&run_args(&reference, gammas, &[])));
+    ok(run(&run_args_at("96", &reference, gammas, &[])));
     let wall = t.elapsed();
     let want = bytes(&outputs(&reference, 3));
     let mut landed = 0;
     for i in 1..=20u32 {
         let point = d.join(format!("k{i}"));
         let (cache, out) = (point.join("cache"), point.join("out").join("k.vdb"));
-        let args = run_args(&out, gammas, &["--cache", cache.to_str().unwrap(), "--snapshot-interval", "0.02"]);
+        let args = run_args_at("96", &out, gammas, &["--cache", cache.to_str().unwrap(), "--snapshot-interval", "0.02"]);
         let mut child = bin().args(&args).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
         std::thread::sleep(wall.mul_f64(i as f64 / 21.0));
         if child.try_wait().unwrap().is_none() {
