@@ -430,9 +430,13 @@ pub fn zone_spilled(
     // OpenVDB's mesher reads it; each is written strictly inside.
     let (repairs, added, betti) = crate::repair::repair(&mut set, &prep.domain, prep.domain_betti, &prep.ma_joined);
     level_set.set_voxels(&added, -(prep.spec.voxel_size as f32) * 0.5, true)?;
-    // The repairs left exactly `joints_left` critical cells (tested), so
-    // the mesh's figures need no second scan.
-    let mesh = MeshTopology { critical_cells: repairs.joints_left, ..MeshTopology::of_betti(betti) };
+    // The repairs left exactly `joints_left` critical cells (tested): with
+    // none, the mesh's figures are the Betti numbers'; with some, they are
+    // counted on the mesh.
+    let mesh = match repairs.joints_left {
+        0 => MeshTopology::of_betti(betti),
+        left => MeshTopology { critical_cells: left, ..topology::mesh_of(&set) },
+    };
     let check_seconds = t1.elapsed().as_secs_f64();
     let inside = set.len();
     let summary = ZoneSummary {
