@@ -4,12 +4,15 @@
 //! again after it was killed, skips the distance, medial-axis and thinning
 //! stages.
 //!
-//! **Key.** An entry is named by the xxh3-64 of a description of everything
-//! those stages depend on (the caller's [`CacheKey`]: input content hash,
-//! lattice, half-width, α, sign mode, MA rule and its parameters, thinning
-//! mode, the crate version and [`CACHE_FORMAT`]). The description itself is
-//! stored in the entry and compared on load, so a hash collision is a miss,
-//! never a wrong result.
+//! **Key.** An entry is named by the xxh3-64 of everything those stages
+//! depend on, fed field by field (the caller's [`CacheKey`], built by
+//! [`crate::pipeline::key::StageKey`]: input content hash, lattice,
+//! half-width, α, sign mode, MA rule and its parameters, thinning mode, the
+//! crate version and [`CACHE_FORMAT`]). Its description (`name = value`
+//! lines) is stored in the entry and compared on load, so a hash collision
+//! is a miss, never a wrong result. A family member's records and
+//! checkpoints are named the same way from the key and the member's own
+//! ([`crate::pipeline::key::ZoneKey`]).
 //!
 //! **Atomicity.** An entry is written into `DIR/<hash>.partial-<pid>`,
 //! committed (the store fsyncs its segments and index), and only then
@@ -32,7 +35,6 @@
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
-use xxhash_rust::xxh3::xxh3_64;
 
 use crate::distance::SdfStats;
 use crate::medial::MaPoint;
@@ -65,10 +67,86 @@ const COMMIT_EVERY: usize = 32;
 /// time (and at most [`COMMIT_EVERY`] of them), however long a tile takes.
 const COMMIT_INTERVAL: std::time::Duration = std::time::Duration::from_secs(10);
 
-/// What a cache entry depends on, as `name = value` lines.
-#[derive(Clone, Debug, Default)]
+/// One value of a [`CacheKey`], fed to the hash with a tag of its kind.
+#[derive(Clone, Debug, PartialEq)]
+pub enum KeyValue {
+    /// A name or a content hash.
+    Text(String),
+    /// A real parameter, hashed by its bits (so `0.1` and
+    /// `0.1000000000000001` differ).
+    Float(f64),
+    /// A count or a version.
+    Int(i64),
+    /// A switch.
+    Flag(bool),
+    /// A lattice corner.
+    Coord([i32; 3]),
+}
+
+impl From<&str> for KeyValue {
+    fn from(v: &str) -> Self {
+        KeyValue::Text(v.to_string())
+    }
+}
+
+impl From<String> for KeyValue {
+    fn from(v: String) -> Self {
+        KeyValue::Text(v)
+    }
+}
+
+impl From<f64> for KeyValue {
+    fn from(v: f64) -> Self {
+        KeyValue::Float(v)
+    }
+}
+
+impl From<u32> for KeyValue {
+    fn from(v: u32) -> Self {
+        KeyValue::Int(i64::from(v))
+    }
+}
+
+impl From<i64> for KeyValue {
+    fn from(v: i64) -> Self {
+        KeyValue::Int(v)
+    }
+}
+
+impl From<bool> for KeyValue {
+    fn from(v: bool) -> Self {
+        KeyValue::Flag(v)
+    }
+}
+
+impl From<[i32; 3]> for KeyValue {
+    fn from(v: [i32; 3]) -> Self {
+        KeyValue::Coord(v)
+    }
+}
+
+impl std::fmt::Display for KeyValue {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            KeyValue::Text(t) => f.write_str(t),
+            // `{:?}` of an f64 reads back as the same bits.
+            KeyValue::Float(x) => write!(f, "{x:?}"),
+            KeyValue::Int(i) => write!(f, "{i}"),
+            KeyValue::Flag(b) => write!(f, "{b}"),
+            KeyValue::Coord([x, y, z]) => write!(f, "[{x}, {y}, {z}]"),
+        }
+    }
+}
+
+/// What a cache entry depends on: named, typed fields in a fixed order.
+/// The entry's name is the xxh3-64 of the fields fed one by one (name,
+/// then a tag of the value's kind and its bytes), and the `name = value`
+/// lines ([`Self::description`]) are stored in the entry and compared on
+/// load. [`Default`] is a key with no field; [`CacheKey::new`] starts with
+/// the crate version and [`CACHE_FORMAT`].
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct CacheKey {
-    lines: Vec<String>,
+    fields: Vec<(String, KeyValue)>,
 }
 
 impl CacheKey {
@@ -81,29 +159,77 @@ impl CacheKey {
     }
 
     /// Adds one dependency.
-    pub fn push(&mut self, name: &str, value: impl std::fmt::Display) {
-        self.lines.push(format!("{name} = {value}"));
+    pub fn push(&mut self, name: &str, value: impl Into<KeyValue>) {
+        self.fields.push((name.to_string(), value.into()));
     }
 
-    /// The full description.
+    /// The fields, in order.
+    pub fn fields(&self) -> impl Iterator<Item = (&str, &KeyValue)> {
+        self.fields.iter().map(|(n, v)| (n.as_str(), v))
+    }
+
+    /// This key's fields followed by `other`'s, each named `prefix.name`.
+    pub fn joined(&self, prefix: &str, other: &CacheKey) -> CacheKey {
+        let mut k = self.clone();
+        k.fields.extend(other.fields.iter().map(|(n, v)| (format!("{prefix}.{n}"), v.clone())));
+        k
+    }
+
+    /// The full description: one `name = value` line per field.
     pub fn description(&self) -> String {
-        self.lines.join("\n")
+        self.fields.iter().map(|(n, v)| format!("{n} = {v}")).collect::<Vec<_>>().join("\n")
     }
 
-    /// The entry's name: xxh3-64 of the description, in hex.
+    /// xxh3-64 of the fields, each fed as its name's length and bytes,
+    /// then its kind's tag and its value's bytes (little-endian).
+    pub fn digest(&self) -> u64 {
+        let mut h = xxhash_rust::xxh3::Xxh3::new();
+        let bytes = |h: &mut xxhash_rust::xxh3::Xxh3, b: &[u8]| {
+            h.update(&(b.len() as u64).to_le_bytes());
+            h.update(b);
+        };
+        for (name, value) in &self.fields {
+            bytes(&mut h, name.as_bytes());
+            match value {
+                KeyValue::Text(t) => {
+                    h.update(&[1]);
+                    bytes(&mut h, t.as_bytes());
+                }
+                KeyValue::Float(x) => {
+                    h.update(&[2]);
+                    h.update(&x.to_bits().to_le_bytes());
+                }
+                KeyValue::Int(i) => {
+                    h.update(&[3]);
+                    h.update(&i.to_le_bytes());
+                }
+                KeyValue::Flag(b) => h.update(&[4, u8::from(*b)]),
+                KeyValue::Coord(c) => {
+                    h.update(&[5]);
+                    for v in c {
+                        h.update(&v.to_le_bytes());
+                    }
+                }
+            }
+        }
+        h.digest()
+    }
+
+    /// The entry's name: [`Self::digest`] in hex.
     pub fn hash(&self) -> String {
-        format!("{:016x}", xxh3_64(self.description().as_bytes()))
+        format!("{:016x}", self.digest())
     }
 }
 
 /// Finished family members of one key, in `DIR/<hash>.zones/`: per output
 /// file a small JSON record holding the zone's summary and the xxh3 of the
 /// file's bytes, written after the file is in place. A run started again
-/// skips every γ whose record matches (same key, zone parameters, γ and
-/// output path) and whose file is still there with those bytes.
+/// skips every γ whose record matches (same key, zone key — the zone
+/// parameters and γ — and output path) and whose file is still there with
+/// those bytes.
 pub struct ZoneRecords {
     dir: PathBuf,
-    base: String,
+    stage: CacheKey,
 }
 
 /// What [`ZoneRecords::lookup`] found for one γ.
@@ -126,46 +252,47 @@ struct ZoneRecord<T> {
 impl StageCache {
     /// The zone records of this key.
     pub fn zone_records(&self) -> ZoneRecords {
-        ZoneRecords { dir: self.root.join(format!("{}.zones", self.key.hash())), base: self.key.description() }
+        ZoneRecords { dir: self.root.join(format!("{}.zones", self.key.hash())), stage: self.key.clone() }
     }
 }
 
 impl ZoneRecords {
-    fn path(&self, gamma: f64, params: &str, output: &Path) -> PathBuf {
+    fn path(&self, zone: &CacheKey, output: &Path) -> PathBuf {
         let output = std::fs::canonicalize(output.parent().unwrap_or(Path::new(".")))
             .map(|d| d.join(output.file_name().unwrap_or_default()))
             .unwrap_or_else(|_| output.to_path_buf());
-        let id = format!("{}\n{params}\ngamma = {:?}\noutput = {}", self.base, gamma, output.display());
-        self.dir.join(format!("{:016x}.json", xxh3_64(id.as_bytes())))
+        let mut id = self.stage.joined("zone", zone);
+        id.push("output", output.display().to_string());
+        self.dir.join(format!("{}.json", id.hash()))
     }
 
-    /// Per-tile checkpoints of the kernel search of one γ (zone parameters
-    /// `params`), in `DIR/<hash>.zones/<id>.wip/`: a killed run started
+    /// Per-tile checkpoints of the kernel search of one γ (its zone key
+    /// `zone`), in `DIR/<hash>.zones/<id>.wip/`: a killed run started
     /// again takes the zone's finished tiles from it
     /// ([`crate::medial::TileCheckpoint::load_distance`]; the zone's level
     /// set is computed tile by tile as the distance stage's is). Remove it
     /// with [`Checkpoint::finish`] once the γ's record is stored.
-    pub fn checkpoint(&self, gamma: f64, params: &str) -> Result<Checkpoint, StoreError> {
-        let (description, id) = self.search(gamma, params)?;
-        Checkpoint::open(self.dir.join(format!("{id}.wip")), description)
+    pub fn checkpoint(&self, zone: &CacheKey) -> Result<Checkpoint, StoreError> {
+        let search = self.search(zone)?;
+        Checkpoint::open(self.dir.join(format!("{}.wip", search.hash())), search.description())
     }
 
-    /// What one γ's kernel search depends on, and its id (the name of its
-    /// checkpoint and lock); creates the records' folder.
-    fn search(&self, gamma: f64, params: &str) -> Result<(String, String), StoreError> {
-        let description = format!("{}\n{params}\ngamma = {:?}\nzone kernel search", self.base, gamma);
+    /// What one γ's kernel search depends on, whose hash names its
+    /// checkpoint and lock; creates the records' folder.
+    fn search(&self, zone: &CacheKey) -> Result<CacheKey, StoreError> {
+        let mut search = self.stage.joined("zone", zone);
+        search.push("purpose", "zone kernel search");
         std::fs::create_dir_all(&self.dir).map_err(io_err(&self.dir))?;
-        let id = format!("{:016x}", xxh3_64(description.as_bytes()));
-        Ok((description, id))
+        Ok(search)
     }
 
-    /// Locks one γ (zone parameters `params`) of this key against other
+    /// Locks one γ (its zone key `zone`) of this key against other
     /// runs while this one searches, writes and records it; see
     /// [`StageCache::lock`]. A run that waited finds the γ recorded when its
     /// output path is the same.
-    pub fn lock(&self, gamma: f64, params: &str, on_wait: impl FnOnce()) -> Result<EntryLock, StoreError> {
-        let (_, id) = self.search(gamma, params)?;
-        EntryLock::acquire(&self.dir.join(format!("{id}.lock")), on_wait)
+    pub fn lock(&self, zone: &CacheKey, on_wait: impl FnOnce()) -> Result<EntryLock, StoreError> {
+        let search = self.search(zone)?;
+        EntryLock::acquire(&self.dir.join(format!("{}.lock", search.hash())), on_wait)
     }
 
     /// The summary of a finished γ whose output is in place:
@@ -173,8 +300,8 @@ impl ZoneRecords {
     /// record, or the output is gone or altered; [`ZoneLookup::Damaged`]
     /// when the record cannot be read or parsed (the γ is then computed
     /// again and its record rewritten).
-    pub fn lookup<T: serde::de::DeserializeOwned>(&self, gamma: f64, params: &str, output: &Path) -> ZoneLookup<T> {
-        let path = self.path(gamma, params, output);
+    pub fn lookup<T: serde::de::DeserializeOwned>(&self, zone: &CacheKey, output: &Path) -> ZoneLookup<T> {
+        let path = self.path(zone, output);
         let bytes = match std::fs::read(&path) {
             Ok(b) => b,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return ZoneLookup::Missing,
@@ -191,11 +318,11 @@ impl ZoneRecords {
     }
 
     /// Records a finished γ (after its output file is in place).
-    pub fn store<T: Serialize>(&self, gamma: f64, params: &str, output: &Path, summary: &T) -> Result<(), StoreError> {
+    pub fn store<T: Serialize>(&self, zone: &CacheKey, output: &Path, summary: &T) -> Result<(), StoreError> {
         std::fs::create_dir_all(&self.dir).map_err(io_err(&self.dir))?;
         let record = ZoneRecord { output_xxh3: file_hash(output).map_err(io_err(output))?, summary };
         let bytes = serde_json::to_vec_pretty(&record).map_err(|e| corrupt(format!("zone record: {e}")))?;
-        let path = self.path(gamma, params, output);
+        let path = self.path(zone, output);
         let tmp = path.with_extension("json.tmp");
         std::fs::write(&tmp, bytes).map_err(io_err(&tmp))?;
         std::fs::rename(&tmp, &path).map_err(io_err(&path))
@@ -775,7 +902,41 @@ fn read_tree(store: &TileStore, background: f32) -> Result<Tree, StoreError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use xxhash_rust::xxh3::xxh3_64;
     use crate::tree::{LEAF_VOXELS, LOWER_SLOTS};
+
+    /// A γ's zone key in these tests: γ and a parameter text.
+    fn zone(gamma: f64, params: &str) -> CacheKey {
+        let mut k = CacheKey::default();
+        k.push("gamma", gamma);
+        k.push("params", params);
+        k
+    }
+
+    #[test]
+    fn a_key_hashes_every_field_and_its_kind() {
+        let mut base = CacheKey::new();
+        base.push("a", 1.0);
+        base.push("b", "x");
+        let mut other_value = CacheKey::new();
+        other_value.push("a", 1.0 + f64::EPSILON);
+        other_value.push("b", "x");
+        let mut other_kind = CacheKey::new();
+        other_kind.push("a", 1i64);
+        other_kind.push("b", "x");
+        let mut other_name = CacheKey::new();
+        other_name.push("a", 1.0);
+        other_name.push("c", "x");
+        // A name and a value are not confused across their boundary.
+        let mut shifted = CacheKey::new();
+        shifted.push("a", 1.0);
+        shifted.push("bx", "");
+        for k in [&other_value, &other_kind, &other_name, &shifted] {
+            assert_ne!(k.hash(), base.hash(), "{}", k.description());
+        }
+        assert_eq!(base.clone().hash(), base.hash());
+        assert_eq!(base.description().lines().last(), Some("b = x"));
+    }
 
     #[test]
     fn zone_records_tell_damage_from_absence() {
@@ -785,21 +946,21 @@ mod tests {
         let records = StageCache::new(&dir.path().join("c"), key).zone_records();
         let out = dir.path().join("z.vdb");
         std::fs::write(&out, b"zone bytes").unwrap();
-        assert_eq!(records.lookup::<u32>(0.5, "p", &out), ZoneLookup::Missing);
-        records.store(0.5, "p", &out, &7u32).unwrap();
-        assert_eq!(records.lookup::<u32>(0.5, "p", &out), ZoneLookup::Done(7));
-        assert_eq!(records.lookup::<u32>(0.6, "p", &out), ZoneLookup::Missing);
+        assert_eq!(records.lookup::<u32>(&zone(0.5, "p"), &out), ZoneLookup::Missing);
+        records.store(&zone(0.5, "p"), &out, &7u32).unwrap();
+        assert_eq!(records.lookup::<u32>(&zone(0.5, "p"), &out), ZoneLookup::Done(7));
+        assert_eq!(records.lookup::<u32>(&zone(0.6, "p"), &out), ZoneLookup::Missing);
         // A cut record, and one that is not the right shape, are damage.
-        let path = records.path(0.5, "p", &out);
+        let path = records.path(&zone(0.5, "p"), &out);
         let text = std::fs::read(&path).unwrap();
         std::fs::write(&path, &text[..text.len() - 3]).unwrap();
-        assert!(matches!(records.lookup::<u32>(0.5, "p", &out), ZoneLookup::Damaged(why) if why.contains("EOF")));
+        assert!(matches!(records.lookup::<u32>(&zone(0.5, "p"), &out), ZoneLookup::Damaged(why) if why.contains("EOF")));
         std::fs::write(&path, b"{\"output_xxh3\": 3}").unwrap();
-        assert!(matches!(records.lookup::<u32>(0.5, "p", &out), ZoneLookup::Damaged(_)));
+        assert!(matches!(records.lookup::<u32>(&zone(0.5, "p"), &out), ZoneLookup::Damaged(_)));
         // An output that changed after its record is not damage: it is gone.
-        records.store(0.5, "p", &out, &7u32).unwrap();
+        records.store(&zone(0.5, "p"), &out, &7u32).unwrap();
         std::fs::write(&out, b"other bytes").unwrap();
-        assert_eq!(records.lookup::<u32>(0.5, "p", &out), ZoneLookup::Missing);
+        assert_eq!(records.lookup::<u32>(&zone(0.5, "p"), &out), ZoneLookup::Missing);
     }
 
     fn sample_tree() -> Tree {
@@ -944,9 +1105,9 @@ mod tests {
         // Other keys and other γ are not held.
         let _other = StageCache::new(dir.path(), key("b")).lock(|| panic!("another key waited")).unwrap();
         let records = cache.zone_records();
-        let gamma = records.lock(0.5, "p", || panic!("a γ waited")).unwrap();
-        let _other_gamma = records.lock(0.25, "p", || panic!("another γ waited")).unwrap();
-        let _other_params = records.lock(0.5, "q", || panic!("other parameters waited")).unwrap();
+        let gamma = records.lock(&zone(0.5, "p"), || panic!("a γ waited")).unwrap();
+        let _other_gamma = records.lock(&zone(0.25, "p"), || panic!("another γ waited")).unwrap();
+        let _other_params = records.lock(&zone(0.5, "q"), || panic!("other parameters waited")).unwrap();
         let (tx, rx) = std::sync::mpsc::channel();
         std::thread::scope(|s| {
             let waiter = s.spawn(|| {
@@ -963,7 +1124,7 @@ mod tests {
         });
         // The same γ waits as well.
         std::thread::scope(|s| {
-            let waiter = s.spawn(|| records.lock(0.5, "p", || tx.send("waiting").unwrap()).unwrap());
+            let waiter = s.spawn(|| records.lock(&zone(0.5, "p"), || tx.send("waiting").unwrap()).unwrap());
             assert_eq!(rx.recv_timeout(std::time::Duration::from_secs(30)), Ok("waiting"));
             drop(gamma);
             drop(waiter.join().unwrap());

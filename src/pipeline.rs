@@ -2,6 +2,26 @@
 //! interior field → medial axis (computed once) → for every γ the kernel
 //! widths, the exact kernel PMC, the topological repair and the checks of
 //! DESIGN §5 (containment and Betti numbers).
+//!
+//! [`run_family`] runs a whole family the way the command line does: the
+//! stage cache and its locks, the scratch files, the output files, the
+//! grid metadata and the report ([`family`], [`key`], [`metadata`],
+//! [`report`]); the functions here are its stages, for a caller that
+//! wants them one by one.
+
+pub mod family;
+pub mod key;
+pub mod metadata;
+pub mod report;
+pub mod sampling;
+pub mod sdf;
+mod stage;
+
+pub use family::{run_family, FamilyError, FamilyJob};
+pub use report::FamilyReport;
+pub use sampling::Sampling;
+pub use sdf::{run_sdf, SdfJob, SdfOutcome};
+pub use stage::Stage;
 
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
@@ -40,6 +60,21 @@ pub struct ZoneConfig {
 }
 
 impl ZoneConfig {
+    /// The command line's defaults with the MA rule `ma`: full thinning,
+    /// the mixed rule with k = 2, τ = 0.01, exact σ, DFker as it is, no
+    /// `mz_kernel`.
+    pub fn standard(ma: MaMethod) -> Self {
+        ZoneConfig {
+            ma,
+            thinning: Thinning::Full,
+            dfker: DfkerMode::Mixed { k: 2.0 },
+            tau: 0.01,
+            sigma_rule: SigmaRule::Exact,
+            regularize: false,
+            kernel_grid: false,
+        }
+    }
+
     /// The kernel rule for `gamma` on a lattice of spacing `voxel_size`.
     pub fn rule(&self, gamma: f64, voxel_size: f64) -> KernelRule {
         KernelRule {
@@ -157,8 +192,8 @@ impl Prepared {
             ma_joined,
             kernel_index: OnceLock::new(),
             scratch: scratch.map(Path::to_path_buf),
-            timings: vec![("cache_load".to_string(), load_seconds)],
-            stage_peaks: vec![("cache_load".to_string(), crate::memory::take_stage_peak())],
+            timings: vec![(Stage::CacheLoad.key().to_string(), load_seconds)],
+            stage_peaks: vec![(Stage::CacheLoad.key().to_string(), crate::memory::take_stage_peak())],
             from_cache: true,
             resumed_tiles: 0,
             refinement: medial::Refinement::default(),
@@ -221,14 +256,14 @@ pub fn prepare_resumable(
     let mut stage_peaks = Vec::new();
     let mut t = Instant::now();
     crate::memory::take_stage_peak();
-    // Ends stage `name` (its time and peak) and names the next one.
-    let mut lap = |name: &str, next: &'static str, t: &mut Instant| {
-        timings.push((name.to_string(), t.elapsed().as_secs_f64()));
-        stage_peaks.push((name.to_string(), crate::memory::take_stage_peak()));
-        crate::memory::set_stage(next);
+    // Ends `stage` (its time and peak) and names the next one.
+    let mut lap = |stage: Stage, next: Stage, t: &mut Instant| {
+        timings.push((stage.key().to_string(), t.elapsed().as_secs_f64()));
+        stage_peaks.push((stage.key().to_string(), crate::memory::take_stage_peak()));
+        next.enter();
         *t = Instant::now();
     };
-    crate::memory::set_stage("distance");
+    Stage::Distance.enter();
     // With a scratch file the level set's leaves go to disk as soon as the
     // last stage that reads them is done: as each tile is computed (Ω is
     // taken from it first), or after the medial stage for a rule that reads
@@ -247,7 +282,7 @@ pub fn prepare_resumable(
     if let Some(k) = checkpoint {
         k.flush();
     }
-    lap("distance", "domain topology", &mut t);
+    lap(Stage::Distance, Stage::DomainTopology, &mut t);
     let spill_level_set = |level_set: &mut TreeData| -> Result<(), StoreError> {
         if let Some(spill) = &ls_spill {
             level_set.spill(spill)?;
@@ -257,7 +292,7 @@ pub fn prepare_resumable(
     };
     let domain_betti = topology::betti(&domain);
     let domain_mesh = topology::mesh_topology(&domain, domain_betti);
-    lap("domain_topology", "medial axis", &mut t);
+    lap(Stage::DomainTopology, Stage::MedialAxis, &mut t);
     let dense = medial::Dense(source);
     let closest: &dyn medial::ClosestPoint = if refine { source } else { &dense };
     let marks =
@@ -269,7 +304,7 @@ pub fn prepare_resumable(
     let refinement = marks.refinement;
     let marked_voxels = marks.marked.len();
     spill_level_set(&mut level_set)?;
-    lap("medial_axis", "thinning", &mut t);
+    lap(Stage::MedialAxis, Stage::Thinning, &mut t);
     let ma_points = medial::thin(&marks.depth, &domain, marks.marked, thinning, ma, &spec, source, checkpoint.and_then(|k| k.thin_snapshots()));
     if let Some(e) = marks.depth.take_error() {
         return Err(e);
@@ -282,7 +317,7 @@ pub fn prepare_resumable(
     // for the zones, which read them only in a few passes.
     let ma = MaPoints::new(ma_points, scratch)?;
     crate::memory::release_free();
-    lap("thinning", "zones", &mut t);
+    lap(Stage::Thinning, Stage::Zones, &mut t);
     Ok(Prepared {
         spec,
         half_width,

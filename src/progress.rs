@@ -20,3 +20,25 @@ impl Progress for NoProgress {
     fn inc(&self, _: u64) {}
     fn finish(&self) {}
 }
+
+/// Receives what a whole run ([`crate::pipeline::run_family`]) has to say:
+/// the progress of its stages, the lines of its account (what it wrote,
+/// what it resumed or found in the cache) and its warnings. The binary
+/// prints the lines on standard output, the warnings on standard error.
+pub trait Observer: Sync {
+    /// Where the stages report their progress.
+    fn progress(&self) -> &dyn Progress;
+    /// One line of the run's account.
+    fn say(&self, line: &str);
+    /// One warning (without a `warning:` prefix).
+    fn warn(&self, line: &str);
+}
+
+/// Discards all progress and every line.
+impl Observer for NoProgress {
+    fn progress(&self) -> &dyn Progress {
+        self
+    }
+    fn say(&self, _: &str) {}
+    fn warn(&self, _: &str) {}
+}

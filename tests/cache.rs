@@ -69,6 +69,15 @@ fn signal(pid: u32, sig: &str) {
     assert!(s.success(), "kill {sig} {pid}");
 }
 
+/// A family member's zone key in the tests of checkpoints: γ and a
+/// parameter text.
+fn zone_key(gamma: f64, params: &str) -> medzone::cache::CacheKey {
+    let mut k = medzone::cache::CacheKey::default();
+    k.push("gamma", gamma);
+    k.push("params", params);
+    k
+}
+
 /// The reference run (no cache): its output bytes and wall time.
 fn reference(dir: &Path) -> (Vec<Vec<u8>>, Duration) {
     let out = dir.join("ref.vdb");
@@ -426,7 +435,6 @@ fn zone_tiles_resume_from_a_checkpoint() {
     use medzone::medial::{MaMethod, Thinning, TileCheckpoint};
     use medzone::pipeline::{self, ZoneConfig};
     use medzone::progress::NoProgress;
-    use medzone::zone::{DfkerMode, SigmaRule};
     let dir = tempfile::tempdir().unwrap();
     let mut key = CacheKey::new();
     key.push("test", "zone resume");
@@ -436,15 +444,7 @@ fn zone_tiles_resume_from_a_checkpoint() {
     let spec = GridSpec::with_resolution(source.bounds(), 96, 4);
     let ma = MaMethod::feature(2.0);
     let prep = pipeline::prepare_resumable(&source, spec, 3.0, ma, Thinning::Full, true, &NoProgress, None, Some(dir.path())).unwrap();
-    let cfg = ZoneConfig {
-        ma,
-        thinning: Thinning::Full,
-        dfker: DfkerMode::Mixed { k: 2.0 },
-        tau: 0.01,
-        sigma_rule: SigmaRule::Exact,
-        regularize: false,
-        kernel_grid: false,
-    };
+    let cfg = ZoneConfig::standard(ma);
     let zone = |gamma: f64, k: &dyn TileCheckpoint| {
         let spill = std::sync::Arc::new(medzone::store::Spill::create_in(dir.path()).unwrap());
         let z = pipeline::zone_spilled(&prep, gamma, &cfg, &NoProgress, Some(&spill), Some(k)).unwrap();
@@ -458,18 +458,18 @@ fn zone_tiles_resume_from_a_checkpoint() {
     };
     let tiles = spec.tiles().len() as u64;
     assert!(tiles >= 8, "{tiles} tiles");
-    let first = records.checkpoint(0.5, "params").unwrap();
+    let first = records.checkpoint(&zone_key(0.5, "params")).unwrap();
     let a = zone(0.5, &first);
     assert_eq!(first.resumed_distance_tiles(), 0);
     drop(first); // as if killed once the search had committed its tiles
-    let second = records.checkpoint(0.5, "params").unwrap();
+    let second = records.checkpoint(&zone_key(0.5, "params")).unwrap();
     let b = zone(0.5, &second);
     assert_eq!((second.resumed_distance_tiles(), second.rejected()), (tiles, 0));
     assert!(b == a, "the resumed zone differs");
     drop(second);
     // Another γ, or other zone parameters, start afresh.
     for (gamma, params) in [(0.25, "params"), (0.5, "other params")] {
-        let other = records.checkpoint(gamma, params).unwrap();
+        let other = records.checkpoint(&zone_key(gamma, params)).unwrap();
         assert_eq!(other.resumed_distance_tiles(), 0);
         other.finish();
     }
@@ -478,7 +478,7 @@ fn zone_tiles_resume_from_a_checkpoint() {
     let wips: Vec<_> = std::fs::read_dir(&zones).unwrap().map(|e| e.unwrap().path()).collect();
     assert_eq!(wips.len(), 1, "{wips:?}");
     flip_a_byte_of_the_largest_segment(&wips[0], 0x40);
-    let third = records.checkpoint(0.5, "params").unwrap();
+    let third = records.checkpoint(&zone_key(0.5, "params")).unwrap();
     let c = zone(0.5, &third);
     assert!(third.rejected() >= 1 && third.resumed_distance_tiles() < tiles, "{} rejected", third.rejected());
     assert!(c == a, "the zone with a damaged checkpoint differs");
@@ -681,4 +681,47 @@ fn a_damaged_zone_record_is_reported() {
     // The record was written again: the next run keeps the file.
     ok(run(&args));
     assert_eq!(report(&rep)["cache"]["resumed_zones"], 1);
+}
+
+/// A library user runs a cached family with one call: the files are the
+/// binary's bytes, and a second call with other γ values reads the shared
+/// stages from the entry the first stored.
+#[test]
+fn a_library_call_runs_a_cached_family() {
+    use medzone::input::InputOptions;
+    use medzone::medial::MaMethod;
+    use medzone::pipeline::{run_family, FamilyJob, Sampling, ZoneConfig};
+    use medzone::progress::NoProgress;
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (want, _) = reference(d);
+    let job = FamilyJob {
+        input: INPUT.into(),
+        input_options: InputOptions { sign: medzone::distance::SignMode::Auto, builtin: Default::default() },
+        sampling: Sampling::Resolution(RESOLUTION.parse().unwrap()),
+        half_width: 3.0,
+        config: ZoneConfig::standard(MaMethod::feature(MaMethod::DEFAULT_LAMBDA)),
+        gammas: vec![0.3, 0.7],
+        output: d.join("lib.vdb"),
+        codec: medzone::vdb::Codec::Blosc,
+        report: None,
+        ma_points: None,
+        cache: Some(d.join("cache")),
+        snapshot_interval: Duration::from_secs(300),
+        refine: true,
+    };
+    let first = run_family(&job, &NoProgress).unwrap();
+    assert!(!first.cache.as_ref().unwrap().hit);
+    assert_eq!(first.zones.len(), 2);
+    assert_eq!(bytes(&outputs(&job.output)), want);
+    let again = FamilyJob { gammas: vec![0.5], output: d.join("one.vdb"), ..job.clone() };
+    let second = run_family(&again, &NoProgress).unwrap();
+    assert!(second.cache.as_ref().unwrap().hit);
+    assert!(second.stage_seconds.contains_key("cache_load") && !second.stage_seconds.contains_key("thinning"));
+    assert!(d.join("one.vdb").is_file());
+    // Parameters out of range are an error before any work.
+    let bad = FamilyJob { half_width: 0.5, output: d.join("bad.vdb"), ..job };
+    let e = run_family(&bad, &NoProgress).unwrap_err();
+    assert_eq!(e.to_string(), "--half-width must be between 1 and 64 voxels, got 0.5");
+    assert!(e.kept.is_empty() && !d.join("bad.vdb").exists());
 }

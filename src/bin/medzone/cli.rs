@@ -1,0 +1,471 @@
+//! The command line's arguments (clap derive; the doc comments are the
+//! help text) and their conversion into the library's parameters, with
+//! the checks that name an option (`--tau must lie in (0, 1)`).
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+
+use medzone::builtin::BuiltinParams;
+use medzone::distance::SignMode;
+use medzone::input::InputOptions;
+use medzone::medial::{MaMethod, Thinning};
+use medzone::pipeline::family::FamilyJob;
+use medzone::pipeline::sampling::check_half_width;
+use medzone::pipeline::{Sampling as Lattice, SdfJob, ZoneConfig};
+use medzone::vdb::Codec;
+use medzone::zone::{DfkerMode, SigmaRule};
+
+/// Medial axis and medial zones of 3-D solids on sparse voxel grids, written as OpenVDB.
+#[derive(Parser)]
+#[command(name = "medzone", version, about, propagate_version = true)]
+pub(crate) struct Cli {
+    /// Print only errors: no progress, no summary.
+    #[arg(long, short, global = true)]
+    pub(crate) quiet: bool,
+    /// Worker threads (default: all cores).
+    #[arg(long, global = true, value_name = "N", allow_negative_numbers = true)]
+    pub(crate) threads: Option<usize>,
+    /// Memory budget: `512MiB`, `2GiB`, `1.5GiB`, `3G` (K, M, G, T alone
+    /// are binary units; KB, MB, GB decimal; a bare number is bytes). The
+    /// block caches are sized from it, and a run whose resident memory goes
+    /// over it stops at once with exit status 3, leaving no partial file
+    /// (family members already written stay, and `--cache` resumes the
+    /// rest). `0` for no limit.
+    #[arg(long, global = true, value_name = "SIZE", default_value = "2GiB", value_parser = parse_memory)]
+    pub(crate) memory_limit: u64,
+    #[command(subcommand)]
+    pub(crate) command: Command,
+}
+
+#[derive(Subcommand)]
+pub(crate) enum Command {
+    /// Signed distance of a solid as an OpenVDB level set (grid `df`).
+    Sdf(SdfArgs),
+    /// Medial axis and the medial-zone family of a solid, one VDB per γ.
+    Run(RunArgs),
+    /// Betti numbers (components, tunnels, cavities) of a grid's inside
+    /// (level sets) or active voxels (other grids).
+    Topology {
+        /// The .vdb file.
+        file: PathBuf,
+        /// Grid name.
+        #[arg(long, default_value = "mz")]
+        grid: String,
+    },
+    /// Describe any VDB file: grids, classes, voxel counts, bounds, values, metadata.
+    Inspect {
+        /// The .vdb file.
+        file: PathBuf,
+    },
+    /// Write a builtin solid as a watertight triangle mesh (binary STL).
+    Mesh {
+        /// `builtin:NAME` (see `medzone builtins`).
+        input: String,
+        /// Output .stl file.
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Marching-tetrahedra cells along the longest side.
+        #[arg(long, default_value_t = 128, allow_negative_numbers = true)]
+        resolution: u32,
+        /// Move each vertex along its normal by up to this much (world units).
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        noise: f64,
+        /// Seed of the noise.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[command(flatten)]
+        solid: SolidArgs,
+    },
+    /// List the builtin solids.
+    Builtins,
+    /// The built-in default: the medial-zone family of a builtin (γ = 0.1 … 1.0)
+    /// as a numbered VDB sequence in the current folder.
+    Demo {
+        /// Output name; files are NAME_0001.vdb, NAME_0002.vdb, ...
+        #[arg(short, long, default_value = "medzone_demo/soccer_ball.vdb")]
+        output: PathBuf,
+    },
+}
+
+/// How the lattice is chosen: exactly one of the two.
+#[derive(Args, Clone)]
+#[group(required = true, multiple = false)]
+pub(crate) struct Sampling {
+    /// Voxels along the longest side of the input's bounding box.
+    #[arg(long, short = 'r', value_name = "N", allow_negative_numbers = true)]
+    pub(crate) resolution: Option<u32>,
+    /// Voxel edge in world units.
+    #[arg(long, value_name = "S", allow_negative_numbers = true)]
+    pub(crate) voxel_size: Option<f64>,
+}
+
+#[derive(Args, Clone)]
+pub(crate) struct SolidArgs {
+    /// R-function parameter α in (0, 1] for builtins: 1 = exact min/max, below 1 smooths creases.
+    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
+    pub(crate) alpha: f64,
+    /// Plate thickness of `builtin:fin`, world units.
+    #[arg(long, default_value_t = BuiltinParams::default().fin_thickness, allow_negative_numbers = true)]
+    pub(crate) fin_thickness: f64,
+}
+
+#[derive(Args)]
+pub(crate) struct SdfArgs {
+    /// A mesh file (.stl, .obj, .ply, .off) or `builtin:NAME`.
+    pub(crate) input: String,
+    /// Output .vdb file.
+    #[arg(short, long)]
+    pub(crate) output: PathBuf,
+    #[command(flatten)]
+    pub(crate) sampling: Sampling,
+    /// Narrow-band half-width in voxels (≥ 1).
+    #[arg(long, default_value_t = 3.0, allow_negative_numbers = true)]
+    pub(crate) half_width: f64,
+    /// Inside test for meshes.
+    #[arg(long, value_enum, default_value_t = SignArg::Auto)]
+    pub(crate) sign: SignArg,
+    #[command(flatten)]
+    pub(crate) solid: SolidArgs,
+    /// Compression of leaf buffers.
+    #[arg(long, value_enum, default_value_t = CodecArg::Blosc)]
+    pub(crate) codec: CodecArg,
+}
+
+#[derive(Args)]
+pub(crate) struct RunArgs {
+    #[command(flatten)]
+    pub(crate) common: SdfArgs,
+    #[command(flatten)]
+    pub(crate) zone: ZoneArgs,
+    /// Write a JSON report (timings, peak memory, counts, Betti numbers, checks).
+    #[arg(long, value_name = "R.json")]
+    pub(crate) report: Option<PathBuf>,
+    /// Also write the medial axis as a PLY point cloud: position, `pscale` and
+    /// `df` (the medial ball radius DF) and `dfker_N` (DFker for the N-th γ).
+    #[arg(long, value_name = "FILE.ply")]
+    pub(crate) ma_points: Option<PathBuf>,
+    /// Keep the results of the stages every γ shares (level set, Ω's
+    /// topology, medial axis) in DIR, keyed by the input's content and every
+    /// parameter they depend on. A later run with the same key and other γ
+    /// values, or one started again after it was killed, reads them instead
+    /// of recomputing (the report says so). Corrupt entries are reported and
+    /// recomputed. Runs may share DIR: one of the same key waits for the
+    /// other and then reads what it stored.
+    #[arg(long, value_name = "DIR")]
+    pub(crate) cache: Option<PathBuf>,
+    /// With `--cache`: seconds of thinning between two snapshots of its
+    /// state, from which a killed run resumes (0: between every two
+    /// distance buckets, which slows thinning down)
+    #[arg(long, value_name = "SECS", default_value_t = 300.0, allow_negative_numbers = true)]
+    pub(crate) snapshot_interval: f64,
+    /// Search the closest boundary feature at every interior voxel instead
+    /// of refining coarse cells only where it is not known: the dense
+    /// computation, for comparison (the output is the same, only slower).
+    #[arg(long)]
+    pub(crate) no_refine: bool,
+}
+
+#[derive(Args, Clone)]
+pub(crate) struct ZoneArgs {
+    /// Medial-axis rule.
+    #[arg(long, value_enum, default_value_t = MaArg::Feature)]
+    pub(crate) ma: MaArg,
+    /// Pruning length λ of the feature rule, in voxels.
+    #[arg(long, default_value_t = MaMethod::DEFAULT_LAMBDA, allow_negative_numbers = true)]
+    pub(crate) lambda: f64,
+    /// Growth g of the pruning length with depth, per voxel: the length is
+    /// λ·max(1, g·depth), which keeps the marked tube around a curve-like
+    /// axis a few voxels thick at any resolution. 0 = constant λ.
+    #[arg(long, default_value_t = MaMethod::DEFAULT_LAMBDA_GROWTH, value_name = "G", allow_negative_numbers = true)]
+    pub(crate) lambda_growth: f64,
+    /// Boundary noise amplitude ε the input is known to carry, in voxels
+    /// (e.g. scan noise): the feature rule then ignores closest-point jumps
+    /// up to 4·√(ε·depth) that such noise causes, and full thinning erodes
+    /// the curve ends and sheet rims shallower than where that decision is
+    /// unstable (9ε, deeper at obtuse edges: up to 80ε) and the curve ends
+    /// whose balls lie within ε of another. 0 = exact input.
+    #[arg(long, default_value_t = 0.0, value_name = "EPS", allow_negative_numbers = true)]
+    pub(crate) noise: f64,
+    /// Threshold of the laplacian rule (voxel units; a small negative number).
+    #[arg(long, default_value_t = MaMethod::DEFAULT_LAPLACIAN_THRESHOLD, allow_hyphen_values = true)]
+    pub(crate) laplacian_threshold: f64,
+    /// Thinning of the marked voxels: `full` (default) thins them in order of
+    /// increasing DF, keeping curve ends and surfaces, after anchoring the
+    /// solid's topology; `anchored` only adds the fewest connectors that give
+    /// the axis the solid's topology; `off` (or `false`) keeps the raw set.
+    #[arg(long, value_enum, default_value_t = ThinArg::Full)]
+    pub(crate) thin: ThinArg,
+    /// Kernel width rule.
+    #[arg(long, value_enum, default_value_t = DfkerArg::Mixed)]
+    pub(crate) dfker: DfkerArg,
+    /// Exponent k of the mixed rule (≥ 2).
+    #[arg(long, default_value_t = 2.0, allow_negative_numbers = true)]
+    pub(crate) k: f64,
+    /// γ: one value `0.5`, a list `0.2,0.5,0.8` or a range `0:1:0.1` (start:stop:step).
+    #[arg(long, default_value = "0.5")]
+    pub(crate) gamma: String,
+    /// Kernel membership threshold τ in (0, 1).
+    #[arg(long, default_value_t = 0.01, allow_negative_numbers = true)]
+    pub(crate) tau: f64,
+    /// σ rule: `exact` makes the ball radius exactly DFker; `thesis` is σ = DFker/3.
+    #[arg(long, value_enum, default_value_t = SigmaArg::Exact)]
+    pub(crate) sigma_rule: SigmaArg,
+    /// Replace DFker by its largest 1-Lipschitz minorant over the MA.
+    #[arg(long)]
+    pub(crate) regularize: bool,
+    /// Also write the `mz_kernel` fog volume (max of the Gaussian kernels).
+    #[arg(long)]
+    pub(crate) kernel_grid: bool,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub(crate) enum MaArg {
+    /// Closest-point divergence with pruning length λ.
+    Feature,
+    /// The thesis' discrete Laplacian threshold.
+    Laplacian,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub(crate) enum ThinArg {
+    /// Homotopic thinning of the solid anchored at the marked voxels.
+    Anchored,
+    /// Anchored, then the marked voxels thinned too.
+    Full,
+    /// No thinning.
+    #[value(alias = "false")]
+    Off,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub(crate) enum DfkerArg {
+    /// γ(γ^k DF + (1−γ)^k DFexp), the thesis' default.
+    Mixed,
+    /// γ·DF.
+    Linear,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub(crate) enum SigmaArg {
+    /// σ = DFker / sqrt(−2 ln τ): radius = DFker.
+    Exact,
+    /// σ = DFker / 3.
+    Thesis,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub(crate) enum SignArg {
+    /// Pseudo-normals for closed manifold meshes, winding numbers otherwise.
+    Auto,
+    /// Angle-weighted pseudo-normals.
+    Pseudonormal,
+    /// Generalized winding number.
+    Winding,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub(crate) enum CodecArg {
+    /// Uncompressed.
+    None,
+    /// zlib.
+    Zip,
+    /// Blosc (LZ4, byte shuffle).
+    Blosc,
+}
+
+
+/// The most members a family (`--gamma`) may have.
+const MAX_GAMMAS: usize = 10_000;
+
+/// Smallest budget `--memory-limit` accepts (the process itself takes a few
+/// MiB before any work).
+const MIN_MEMORY_LIMIT: u64 = 16 << 20;
+
+/// Parses `--memory-limit`.
+pub(crate) fn parse_memory(s: &str) -> std::result::Result<u64, String> {
+    let t = s.trim();
+    if t == "0" {
+        return Ok(0);
+    }
+    // K, M, G, T alone mean KiB … TiB, as memory limits usually do
+    // (bytesize reads them as decimal units).
+    let binary = match t.chars().last() {
+        Some(u @ ('k' | 'K' | 'm' | 'M' | 'g' | 'G' | 't' | 'T')) => Some(format!("{}{}iB", &t[..t.len() - 1], u.to_ascii_uppercase())),
+        _ => None,
+    };
+    let bytes = binary
+        .as_deref()
+        .unwrap_or(t)
+        .parse::<bytesize::ByteSize>()
+        .map_err(|_| format!("`{s}` is not a size: write e.g. 512MiB, 2GiB or 3G"))?
+        .as_u64();
+    if bytes < MIN_MEMORY_LIMIT {
+        return Err(format!("`{s}` is below the smallest budget, 16 MiB (0 for no limit)"));
+    }
+    Ok(bytes)
+}
+
+pub(crate) fn sign_mode(s: SignArg) -> SignMode {
+    match s {
+        SignArg::Auto => SignMode::Auto,
+        SignArg::Pseudonormal => SignMode::PseudoNormal,
+        SignArg::Winding => SignMode::Winding,
+    }
+}
+
+pub(crate) fn codec(c: CodecArg) -> Codec {
+    match c {
+        CodecArg::None => Codec::None,
+        CodecArg::Zip => Codec::Zip,
+        CodecArg::Blosc => Codec::Blosc,
+    }
+}
+
+pub(crate) fn builtin_params(s: &SolidArgs) -> BuiltinParams {
+    BuiltinParams { alpha: s.alpha, fin_thickness: s.fin_thickness }
+}
+
+/// Parses `0.5`, `0.2,0.5,0.8` or `start:stop:step` into ascending, distinct γ in [0, 1].
+pub(crate) fn parse_gammas(spec: &str) -> Result<Vec<f64>> {
+    let num = |t: &str| -> Result<f64> {
+        t.trim().parse::<f64>().with_context(|| format!("--gamma: {t:?} is not a number"))
+    };
+    let mut v: Vec<f64> = if spec.contains(':') {
+        let parts: Vec<&str> = spec.split(':').collect();
+        if parts.len() != 3 {
+            bail!("--gamma range must be start:stop:step, got {spec:?}");
+        }
+        let (a, b, st) = (num(parts[0])?, num(parts[1])?, num(parts[2])?);
+        if !(st > 0.0) || b < a {
+            bail!("--gamma range {spec:?} needs start ≤ stop and a positive step");
+        }
+        let n = ((b - a) / st + 1e-9).floor();
+        if !(n < MAX_GAMMAS as f64) {
+            bail!("--gamma range {spec:?} gives {} values, more than the {MAX_GAMMAS} a family may have", n + 1.0);
+        }
+        let n = n as usize;
+        // Round to 12 digits so 0:1:0.1 gives 0.3, not 0.30000000000000004.
+        (0..=n).map(|i| ((a + i as f64 * st) * 1e12).round() / 1e12).collect()
+    } else {
+        let n = spec.split(',').count();
+        if n > MAX_GAMMAS {
+            bail!("--gamma lists {n} values, more than the {MAX_GAMMAS} a family may have");
+        }
+        spec.split(',').map(num).collect::<Result<_>>()?
+    };
+    if let Some(g) = v.iter().find(|g| !(0.0..=1.0).contains(*g)) {
+        bail!("--gamma values must lie in [0, 1], got {g}");
+    }
+    v.sort_by(f64::total_cmp);
+    v.dedup();
+    Ok(v)
+}
+
+pub(crate) fn zone_config(z: &ZoneArgs) -> Result<ZoneConfig> {
+    let ma = match z.ma {
+        MaArg::Feature => {
+            if !(z.lambda >= 0.0 && z.lambda.is_finite()) {
+                bail!("--lambda must be a non-negative number of voxels");
+            }
+            if !(z.noise >= 0.0 && z.noise.is_finite()) {
+                bail!("--noise must be a non-negative number of voxels");
+            }
+            if !(z.lambda_growth >= 0.0 && z.lambda_growth.is_finite()) {
+                bail!("--lambda-growth must be a non-negative number (per voxel of depth)");
+            }
+            MaMethod::Feature { lambda: z.lambda, growth: z.lambda_growth, noise: z.noise }
+        }
+        MaArg::Laplacian => MaMethod::Laplacian { threshold: z.laplacian_threshold },
+    };
+    let dfker = match z.dfker {
+        DfkerArg::Linear => DfkerMode::Linear,
+        DfkerArg::Mixed => {
+            if !(z.k >= 2.0 && z.k.is_finite()) {
+                bail!("--k must be at least 2, got {}", z.k);
+            }
+            DfkerMode::Mixed { k: z.k }
+        }
+    };
+    if !(z.tau > 0.0 && z.tau < 1.0) {
+        bail!("--tau must lie in (0, 1), got {}", z.tau);
+    }
+    Ok(ZoneConfig {
+        ma,
+        thinning: match z.thin {
+            ThinArg::Anchored => Thinning::Anchored,
+            ThinArg::Full => Thinning::Full,
+            ThinArg::Off => Thinning::Off,
+        },
+        dfker,
+        tau: z.tau,
+        sigma_rule: match z.sigma_rule {
+            SigmaArg::Exact => SigmaRule::Exact,
+            SigmaArg::Thesis => SigmaRule::Thesis,
+        },
+        regularize: z.regularize,
+        kernel_grid: z.kernel_grid,
+    })
+}
+
+impl Sampling {
+    /// The library's lattice choice (clap lets exactly one through).
+    pub(crate) fn lattice(&self) -> Lattice {
+        match (self.resolution, self.voxel_size) {
+            (Some(n), None) => Lattice::Resolution(n),
+            (None, Some(h)) => Lattice::VoxelSize(h),
+            _ => unreachable!("clap enforces exactly one of --resolution and --voxel-size"),
+        }
+    }
+}
+
+impl SdfArgs {
+    /// How the input is read.
+    pub(crate) fn input_options(&self) -> InputOptions {
+        InputOptions { sign: sign_mode(self.sign), builtin: builtin_params(&self.solid) }
+    }
+
+    /// The `sdf` command's job.
+    pub(crate) fn job(&self) -> SdfJob {
+        SdfJob {
+            input: self.input.clone(),
+            input_options: self.input_options(),
+            sampling: self.sampling.lattice(),
+            half_width: self.half_width,
+            output: self.output.clone(),
+            codec: codec(self.codec),
+        }
+    }
+}
+
+impl RunArgs {
+    /// The `run` command's job, its arguments checked in the order they
+    /// always were: half-width, snapshot interval, γ values, zone
+    /// parameters.
+    pub(crate) fn job(&self) -> Result<FamilyJob> {
+        let c = &self.common;
+        check_half_width(c.half_width)?;
+        if !(self.snapshot_interval >= 0.0 && self.snapshot_interval <= 1e9) {
+            bail!("--snapshot-interval must be a number of seconds ≥ 0, got {}", self.snapshot_interval);
+        }
+        let gammas = parse_gammas(&self.zone.gamma)?;
+        let config = zone_config(&self.zone)?;
+        Ok(FamilyJob {
+            input: c.input.clone(),
+            input_options: c.input_options(),
+            sampling: c.sampling.lattice(),
+            half_width: c.half_width,
+            config,
+            gammas,
+            output: c.output.clone(),
+            codec: codec(c.codec),
+            report: self.report.clone(),
+            ma_points: self.ma_points.clone(),
+            cache: self.cache.clone(),
+            snapshot_interval: Duration::from_secs_f64(self.snapshot_interval),
+            refine: !self.no_refine,
+        })
+    }
+}

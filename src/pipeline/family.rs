@@ -1,0 +1,599 @@
+//! A whole family run, as the command line's `medzone run` does it: the
+//! outputs checked before any work, the shared stages read from the stage
+//! cache or computed (and stored) under the entry's lock, the scratch
+//! files beside the outputs, then per γ (under its own lock) a member kept
+//! from an earlier run or computed, written and recorded, then the MA's
+//! point cloud and the report. One call: [`run_family`].
+//!
+//! Scratch files go in the first output's folder (a disk the outputs must
+//! fit on anyway) and are unlinked at creation, so nothing is left behind
+//! even by a killed run. Resume checkpoints are kept on disk when the run
+//! fails, and [`FamilyError::kept`] names them.
+
+use std::cell::RefCell;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use crate::cache::{Checkpoint, EntryLock, Lookup, StageCache, ZoneLookup, ZoneRecords};
+use crate::distance::GridSpec;
+use crate::error::{Error, Result, StepContext};
+use crate::input::{InputOptions, Source, BUILTIN_PREFIX};
+use crate::medial::{MaMethod, TileCheckpoint};
+use crate::output::Planned;
+use crate::pipeline::key::{StageKey, ZoneKey};
+use crate::pipeline::metadata::{self, Meta};
+use crate::pipeline::report::{CacheReport, FamilyReport, RefinementReport, ScratchReport, ZoneReport};
+use crate::pipeline::sampling::{check_half_width, Sampling};
+use crate::pipeline::{self as stages, Prepared, Stage, ZoneConfig, ZoneResult, ZoneSummary};
+use crate::progress::Observer;
+use crate::store::{Spill, StoreError, TreeData, TreeRef};
+use crate::vdb::{self, Codec, GridClass, GridView, Transform, WriteOptions};
+
+/// A family run: the input, the lattice, the parameters, the γ values and
+/// where everything goes.
+#[derive(Clone, Debug)]
+pub struct FamilyJob {
+    /// A mesh file (.stl, .obj, .ply, .off) or `builtin:NAME`.
+    pub input: String,
+    /// How the input is read (sign rule, builtin parameters).
+    pub input_options: InputOptions,
+    /// How the lattice is chosen.
+    pub sampling: Sampling,
+    /// Narrow-band half-width in voxels, 1 to 64.
+    pub half_width: f64,
+    /// The medial-axis and zone parameters.
+    pub config: ZoneConfig,
+    /// The γ values, ascending and distinct, in [0, 1].
+    pub gammas: Vec<f64>,
+    /// The file of a single γ, or the name the members are numbered after
+    /// ([`member_paths`]).
+    pub output: PathBuf,
+    /// Compression of the files' leaf buffers.
+    pub codec: Codec,
+    /// Where the JSON report goes, if anywhere.
+    pub report: Option<PathBuf>,
+    /// Where the MA's PLY point cloud goes, if anywhere.
+    pub ma_points: Option<PathBuf>,
+    /// The stage cache's folder, if any.
+    pub cache: Option<PathBuf>,
+    /// With a cache: thinning time between two snapshots of its state.
+    pub snapshot_interval: Duration,
+    /// Whether the medial stage searches closest points only where a
+    /// coarse cell's closest feature is not known (the result is the same).
+    pub refine: bool,
+}
+
+/// A resume checkpoint a failed run left on disk.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct KeptCheckpoint {
+    /// Its folder.
+    pub dir: PathBuf,
+    /// The bytes it holds.
+    pub bytes: u64,
+}
+
+/// Why a family run failed, and the resume checkpoints it kept (a run
+/// started again takes their finished tiles; removing them is safe). Its
+/// message and sources are the error's own.
+#[derive(Debug)]
+pub struct FamilyError {
+    /// What failed.
+    pub error: Error,
+    /// The checkpoints left on disk.
+    pub kept: Vec<KeptCheckpoint>,
+}
+
+impl std::fmt::Display for FamilyError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        self.error.fmt(f)
+    }
+}
+
+impl std::error::Error for FamilyError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        self.error.source()
+    }
+}
+
+/// `dir/name.vdb` → `dir/name_0001.vdb` for the i-th (1-based) file of a family.
+pub fn numbered(output: &Path, i: usize) -> PathBuf {
+    let stem = output.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let ext = output.extension().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "vdb".into());
+    output.with_file_name(format!("{stem}_{i:04}.{ext}"))
+}
+
+/// The files of a family of `members` γ values: `output` itself for one,
+/// else `output` numbered from 1 ([`numbered`]).
+pub fn member_paths(output: &Path, members: usize) -> Vec<PathBuf> {
+    if members == 1 {
+        return vec![output.to_path_buf()];
+    }
+    (1..=members).map(|i| numbered(output, i)).collect()
+}
+
+/// An output named in messages by its option: `-o out.vdb`.
+pub fn planned(option: &str, path: &Path) -> Planned {
+    Planned { label: format!("{option} {}", path.display()), path: path.to_path_buf() }
+}
+
+/// Checks a command's outputs before any work ([`crate::output::prepare`]:
+/// regular files or new names, none the input, no two the same, names
+/// that fit; their folders created) and says which stale temporaries of
+/// killed runs it removed from their folders.
+///
+/// # Errors
+/// [`Error::Other`] with the first output refused.
+pub fn prepare_outputs(observer: &dyn Observer, outputs: &[Planned], input: &str) -> Result<()> {
+    let inputs: Vec<&Path> = if input.starts_with(BUILTIN_PREFIX) { Vec::new() } else { vec![Path::new(input)] };
+    for p in crate::output::prepare(outputs, &inputs).map_err(|e| Error::Other(Box::new(e)))? {
+        observer.say(&format!("removed {}, a temporary file left by a run that was killed", p.display()));
+    }
+    Ok(())
+}
+
+/// The error for a solid with no voxel inside: there is nothing to write.
+pub fn empty_solid(source: &Source, spec: &GridSpec) -> Error {
+    Error::Invalid(format!(
+        "the solid is empty: no voxel of the lattice (voxel size {}) lies inside {}; a mesh that encloses no volume (open or flat) has none, \
+         and a part thinner than a voxel needs a finer --resolution",
+        spec.voxel_size,
+        source.label()
+    ))
+}
+
+/// Runs the family `job`: writes its members (and the report and point
+/// cloud it asks for) and returns the report. With a cache, the shared
+/// stages come from its entry when it holds them, members an earlier run
+/// finished are kept, and a killed run's checkpoints are resumed; runs
+/// sharing the cache are kept apart by its locks (`observer` hears when
+/// one waits). Every output is written through [`crate::output`]: a
+/// temporary file renamed into place.
+///
+/// # Errors
+/// Parameters out of range and an empty solid ([`Error::Invalid`]), an
+/// input that cannot be read, an output refused before any work, and any
+/// failing write (of an output, a scratch file or the cache); the error
+/// names the checkpoints kept for resuming.
+pub fn run_family(job: &FamilyJob, observer: &dyn Observer) -> Result<FamilyReport, FamilyError> {
+    let open = OpenCheckpoints::default();
+    Family { job, observer, open: &open }.run().map_err(|error| FamilyError { error, kept: open.kept() })
+}
+
+/// The resume checkpoints (`DIR/<key>.wip/`, `DIR/<key>.zones/<id>.wip/`)
+/// a run opened and has not finished.
+#[derive(Default)]
+struct OpenCheckpoints(RefCell<Vec<PathBuf>>);
+
+impl OpenCheckpoints {
+    /// Notes a checkpoint opened by this run.
+    fn opened(&self, k: Checkpoint) -> Checkpoint {
+        self.0.borrow_mut().push(k.dir().to_path_buf());
+        k
+    }
+
+    /// Deletes a checkpoint whose stage (or γ) is saved.
+    fn finished(&self, k: Checkpoint) {
+        self.0.borrow_mut().retain(|d| d != k.dir());
+        k.finish();
+    }
+
+    /// Those still on disk, with their size.
+    fn kept(&self) -> Vec<KeptCheckpoint> {
+        fn size(p: &Path) -> u64 {
+            match std::fs::symlink_metadata(p) {
+                Ok(m) if m.is_dir() => std::fs::read_dir(p).map_or(0, |d| d.filter_map(|e| e.ok()).map(|e| size(&e.path())).sum()),
+                Ok(m) => m.len(),
+                Err(_) => 0,
+            }
+        }
+        self.0.borrow().iter().filter(|d| d.exists()).map(|d| KeptCheckpoint { dir: d.clone(), bytes: size(d) }).collect()
+    }
+}
+
+/// One run of a job.
+struct Family<'a> {
+    job: &'a FamilyJob,
+    observer: &'a dyn Observer,
+    open: &'a OpenCheckpoints,
+}
+
+/// The lock, or a warning that this run goes on without one (a file system
+/// without `flock`): runs sharing the entry are then not kept apart.
+fn lock_or_warn(observer: &dyn Observer, what: &str, lock: Result<EntryLock, StoreError>) -> Option<EntryLock> {
+    lock.map_err(|e| observer.warn(&format!("could not lock {what} ({e}); runs sharing it are not kept apart"))).ok()
+}
+
+impl Family<'_> {
+    fn say(&self, line: impl AsRef<str>) {
+        self.observer.say(line.as_ref());
+    }
+
+    fn warn(&self, line: impl AsRef<str>) {
+        self.observer.warn(line.as_ref());
+    }
+
+    fn run(&self) -> Result<FamilyReport> {
+        let t0 = Instant::now();
+        let job = self.job;
+        let cfg = &job.config;
+        check_half_width(job.half_width)?;
+        let gammas = &job.gammas;
+        if gammas.is_empty() || gammas.windows(2).any(|w| !(w[0] < w[1])) || gammas.iter().any(|g| !(0.0..=1.0).contains(g)) {
+            return Err(Error::Invalid(format!("a family's γ values must be ascending, distinct and in [0, 1], got {gammas:?}")));
+        }
+        let paths = member_paths(&job.output, gammas.len());
+        let mut outputs: Vec<Planned> = if gammas.len() == 1 {
+            vec![planned("-o", &job.output)]
+        } else {
+            paths.iter().zip(gammas).map(|(p, g)| Planned { label: format!("{} (the file of γ {g})", p.display()), path: p.clone() }).collect()
+        };
+        outputs.extend(job.report.iter().map(|r| planned("--report", r)));
+        outputs.extend(job.ma_points.iter().map(|m| planned("--ma-points", m)));
+        prepare_outputs(self.observer, &outputs, &job.input)?;
+        let source = Source::open(&job.input, &job.input_options)?;
+        for w in source.warnings() {
+            self.warn(w);
+        }
+        let spec = job.sampling.lattice(&source, job.half_width)?;
+        let out_dir = crate::output::folder_of(&job.output).to_path_buf();
+        let stage_cache = match &job.cache {
+            Some(root) => {
+                let key = StageKey::of(&job.input, &job.input_options, &spec, job.half_width, cfg.ma, cfg.thinning)?;
+                let cache = StageCache::new(root, key.cache_key());
+                cache.check_writable().step(|| format!("the cache folder {} is not writable", root.display()))?;
+                Some(cache)
+            }
+            None => None,
+        };
+        // Another run sharing the cache entry finishes its shared stages (and
+        // stores them) before this one reads the entry.
+        let entry_lock = stage_cache.as_ref().and_then(|k| {
+            let entry = k.dir().display().to_string();
+            lock_or_warn(self.observer, &entry, k.lock(|| self.say(format!("waiting for another run using the cache entry {entry}"))))
+        });
+        let (prep, mut cache_report) = self.prepare_cached(&source, spec, stage_cache.as_ref(), &out_dir)?;
+        drop(entry_lock);
+        let ma_context = || format!("reading the medial axis from its scratch file in {}", out_dir.display());
+        // Ω holds the voxels ≤ 0; a solid with volume has some strictly inside,
+        // and so an MA point of positive DF.
+        let has_volume = !prep.domain.is_empty() && prep.ma.view().step(ma_context)?.iter().any(|p| p.df > 0.0);
+        if !has_volume {
+            return Err(empty_solid(&source, &spec));
+        }
+        let zone_records = stage_cache.as_ref().map(|k| k.zone_records());
+        self.say(format!(
+            "{}: {} voxels in Ω, Betti {}, {} medial-axis points ({} rule)",
+            source.label(),
+            prep.domain.len(),
+            prep.domain_betti,
+            prep.ma.len(),
+            cfg.ma.name()
+        ));
+        if prep.domain_mesh.critical_cells > 0 {
+            self.warn(format!(
+                "the solid is thinner than the lattice shows in {} cells (voxels touching only at an edge or a corner): a mesher (Blender, Houdini) may separate it there",
+                prep.domain_mesh.critical_cells
+            ));
+        }
+        let run_meta = metadata::run_metadata(&source, job.half_width);
+        // The `ma` grid goes to its own scratch file: its leaves (8³ each,
+        // mostly empty around a thin axis) would sit in memory through every
+        // zone.
+        let ma_spill = Arc::new(Spill::create_in(&out_dir).step(|| format!("creating a scratch file in {}", out_dir.display()))?);
+        let ma_grid = TreeData::Spilled(
+            stages::ma_tree_spilled(&prep, &ma_spill)
+                .step(|| format!("writing the medial axis to the scratch file {}", ma_spill.path().display()))?,
+        );
+        crate::memory::release_free();
+        let mut members = Members {
+            zones: Vec::new(),
+            zone_secs: 0.0,
+            write_secs: 0.0,
+            zone_peak: 0,
+            write_peak: crate::memory::take_stage_peak(),
+            zone_scratch: 0,
+        };
+        for (&g, path) in gammas.iter().zip(&paths) {
+            let zone = ZoneKey::new(cfg, job.codec, g).cache_key();
+            self.member(&prep, g, path, &zone, zone_records.as_ref(), &run_meta, &ma_grid, cache_report.as_mut(), &mut members, &out_dir)?;
+        }
+        if let Some(ply) = &job.ma_points {
+            let ma = prep.ma.view().step(ma_context)?;
+            let extra: Vec<(String, Vec<f64>)> = gammas
+                .iter()
+                .enumerate()
+                .map(|(i, &g)| (format!("dfker_{}", i + 1), crate::zone::kernel_widths(&ma, prep.spec.voxel_size, g, cfg.dfker, cfg.regularize)))
+                .collect();
+            let mut comments = vec![format!("medzone {} medial axis of {}", env!("CARGO_PKG_VERSION"), source.label())];
+            comments.push(format!("voxel_size {}", spec.voxel_size));
+            comments.extend(gammas.iter().enumerate().map(|(i, g)| format!("dfker_{} gamma {g}", i + 1)));
+            crate::medial::write_ply(ply, &ma, prep.spec.voxel_size, &extra, &comments).step(|| format!("writing {}", ply.display()))?;
+            self.say(format!("wrote {}: {} medial-axis points", ply.display(), prep.ma.len()));
+        }
+        let mut stage_seconds: std::collections::BTreeMap<String, f64> = prep.timings.iter().cloned().collect();
+        let mut stage_peak_rss_bytes: std::collections::BTreeMap<String, u64> = prep.stage_peaks.iter().cloned().collect();
+        stage_seconds.insert(Stage::Zones.key().into(), members.zone_secs);
+        stage_seconds.insert(Stage::Write.key().into(), members.write_secs);
+        stage_peak_rss_bytes.insert(Stage::Zones.key().into(), members.zone_peak);
+        stage_peak_rss_bytes.insert(Stage::Write.key().into(), members.write_peak.max(crate::memory::take_stage_peak()));
+        let report = FamilyReport {
+            medzone_version: env!("CARGO_PKG_VERSION"),
+            input: source.label(),
+            voxel_size: spec.voxel_size,
+            grid_min: spec.min,
+            grid_max: spec.max,
+            half_width: job.half_width,
+            ma_method: cfg.ma.name(),
+            ma_parameter: cfg.ma.parameter(),
+            ma_lambda_growth: cfg.ma.growth(),
+            ma_noise: cfg.ma.noise(),
+            thinning: cfg.thinning.name(),
+            marked_voxels: prep.marked_voxels,
+            stage_seconds,
+            total_seconds: t0.elapsed().as_secs_f64(),
+            peak_rss_bytes: crate::memory::peak_rss(),
+            memory_limit_bytes: crate::memory::limit(),
+            stage_peak_rss_bytes,
+            scratch_bytes: ScratchReport {
+                depth: prep.depth_scratch_bytes,
+                level_set: match &prep.level_set {
+                    TreeData::Spilled(t) => t.spilled_bytes(),
+                    TreeData::Memory(_) => 0,
+                },
+                largest_zone: members.zone_scratch,
+                ma: ma_spill.len(),
+                ma_points: prep.ma.scratch_bytes(),
+                kernel_index: prep.kernel_index.get().map_or(0, |i| i.scratch_bytes()),
+            },
+            df_active_voxels: prep.sdf_stats.active_voxels,
+            domain_voxels: prep.domain.len(),
+            domain_betti: prep.domain_betti,
+            domain_mesh: prep.domain_mesh,
+            ma_points: prep.ma.len(),
+            refinement: (!prep.from_cache).then(|| RefinementReport::of(&prep.refinement)),
+            ma_accuracy: match (&source, cfg.ma) {
+                (Source::Builtin { name, .. }, MaMethod::Feature { lambda, .. }) => {
+                    let positions = prep.ma_positions().step(ma_context)?;
+                    crate::reference::accuracy(name, &positions, spec.voxel_size, lambda)
+                }
+                _ => None,
+            },
+            cache: cache_report,
+            zones: members.zones,
+        };
+        if let Some(r) = &job.report {
+            let text = serde_json::to_string_pretty(&report).map_err(|e| Error::Other(Box::new(e)))?;
+            crate::output::write_with(r, |f| f.write_all(text.as_bytes())).step(|| format!("writing {}", r.display()))?;
+        }
+        Ok(report)
+    }
+
+    /// The shared stages: from the cache when it holds them, else computed
+    /// (and stored when a cache is given).
+    fn prepare_cached(&self, source: &Source, spec: GridSpec, cache: Option<&StageCache>, scratch: &Path) -> Result<(Prepared, Option<CacheReport>)> {
+        let job = self.job;
+        let cfg = &job.config;
+        let progress = self.observer.progress();
+        let spill_context = || format!("using a scratch file in {}", scratch.display());
+        let prepare = |k: Option<&dyn TileCheckpoint>| {
+            stages::prepare_resumable(source, spec, job.half_width, cfg.ma, cfg.thinning, job.refine, progress, k, Some(scratch))
+        };
+        let Some(cache) = cache else {
+            let mut prep = prepare(None).step(spill_context)?;
+            prep.release_depth();
+            return Ok((prep, None));
+        };
+        let entry = cache.dir().display().to_string();
+        let t = Instant::now();
+        let rejected = match cache.load() {
+            Lookup::Hit(cached) => {
+                let mut prep =
+                    Prepared::from_cached(*cached, spec, job.half_width, t.elapsed().as_secs_f64(), Some(scratch)).step(spill_context)?;
+                let spill = Arc::new(Spill::create_in(scratch).step(spill_context)?);
+                prep.level_set.spill(&spill).step(spill_context)?;
+                crate::memory::release_free();
+                let skipped: Vec<String> = Stage::SHARED.iter().map(|s| s.key().to_string()).collect();
+                self.say(format!("cache hit: {entry} (skipped {})", skipped.join(", ")));
+                let report = CacheReport { entry, hit: true, skipped_stages: skipped, ..CacheReport::default() };
+                return Ok((prep, Some(report)));
+            }
+            Lookup::Miss => None,
+            Lookup::Corrupt(why) => {
+                self.warn(format!("cache entry {entry} is damaged and will be recomputed: {why}"));
+                cache.remove().step(|| format!("removing the damaged cache entry {entry}"))?;
+                Some(why)
+            }
+        };
+        let checkpoint = match cache.checkpoint() {
+            Ok(k) => Some(self.open.opened(k).with_snapshot_interval(job.snapshot_interval)),
+            Err(e) => {
+                self.warn(format!("no resume checkpoints for this run: {e}"));
+                None
+            }
+        };
+        let mut prep = prepare(checkpoint.as_ref().map(|k| k as &dyn TileCheckpoint)).step(spill_context)?;
+        prep.release_depth();
+        if prep.resumed_tiles > 0 {
+            self.say(format!("resumed {} medial-axis tiles of an earlier run", prep.resumed_tiles));
+        }
+        let resumed_distance_tiles = checkpoint.as_ref().map_or(0, |k| k.resumed_distance_tiles());
+        if resumed_distance_tiles > 0 {
+            self.say(format!("resumed {resumed_distance_tiles} distance tiles of an earlier run"));
+        }
+        let resumed_thinning = checkpoint.as_ref().is_some_and(|k| k.resumed_thinning());
+        if resumed_thinning {
+            self.say("resumed thinning from a snapshot of an earlier run");
+        }
+        let rejected_tiles = checkpoint.as_ref().map_or(0, |k| k.rejected());
+        if rejected_tiles > 0 {
+            self.warn(format!("{rejected_tiles} checkpointed tiles were damaged and were computed again"));
+        }
+        cache
+            .save(prep.level_set.as_ref(), prep.sdf_stats, prep.domain_betti, prep.marked_voxels, &prep.ma.view().step(spill_context)?, &prep.timings)
+            .step(|| format!("writing the cache entry {entry}"))?;
+        if let Some(k) = checkpoint {
+            self.open.finished(k);
+        }
+        let report = CacheReport {
+            entry,
+            rejected,
+            resumed_distance_tiles,
+            resumed_medial_tiles: prep.resumed_tiles,
+            rejected_medial_tiles: rejected_tiles,
+            resumed_thinning,
+            ..CacheReport::default()
+        };
+        Ok((prep, Some(report)))
+    }
+
+    /// One family member: kept when an earlier run finished it, else
+    /// computed, written and recorded.
+    #[allow(clippy::too_many_arguments)]
+    fn member(
+        &self,
+        prep: &Prepared,
+        g: f64,
+        path: &Path,
+        zone: &crate::cache::CacheKey,
+        records: Option<&ZoneRecords>,
+        run_meta: &[Meta],
+        ma_grid: &TreeData,
+        mut cache_report: Option<&mut CacheReport>,
+        members: &mut Members,
+        out_dir: &Path,
+    ) -> Result<()> {
+        let cfg = &self.job.config;
+        // Held until this γ is written and recorded: a run computing the
+        // same γ of the same entry waits, then finds it recorded when it
+        // writes the same file.
+        let _gamma_lock = records.and_then(|r| {
+            let what = format!("γ {g:.3} of the cache entry");
+            lock_or_warn(self.observer, &what, r.lock(zone, || self.say(format!("γ {g:.3}: waiting for another run computing it"))))
+        });
+        let recorded = match records.map(|r| r.lookup::<ZoneSummary>(zone, path)) {
+            Some(ZoneLookup::Done(summary)) => Some(summary),
+            Some(ZoneLookup::Damaged(why)) => {
+                self.warn(format!("γ {g}: the cache's record of {} is damaged and the γ will be recomputed: {why}", path.display()));
+                None
+            }
+            _ => None,
+        };
+        if let Some(summary) = recorded {
+            self.say(format!("γ {g:.3}: {} (finished by an earlier run, kept)", path.display()));
+            if let Some(r) = cache_report.as_mut() {
+                r.resumed_zones += 1;
+            }
+            members.zones.push(ZoneReport { output: path.display().to_string(), summary });
+            return Ok(());
+        }
+        let tz = Instant::now();
+        Stage::Zones.enter();
+        // A scratch file per zone, gone with it once its file is written.
+        let zone_spill = Arc::new(Spill::create_in(out_dir).step(|| format!("creating a scratch file in {}", out_dir.display()))?);
+        // With a cache the kernel search keeps its finished tiles, so a
+        // killed run started again takes them instead of searching again.
+        let checkpoint = records.and_then(|r| match r.checkpoint(zone) {
+            Ok(k) => Some(self.open.opened(k)),
+            Err(e) => {
+                self.warn(format!("γ {g}: no resume checkpoints for its kernel search: {e}"));
+                None
+            }
+        });
+        let progress = self.observer.progress();
+        let z = stages::zone_spilled(prep, g, cfg, progress, Some(&zone_spill), checkpoint.as_ref().map(|k| k as &dyn TileCheckpoint))
+            .step(|| format!("writing the zone's leaves to the scratch file {}", zone_spill.path().display()))?;
+        if let Some(k) = &checkpoint {
+            k.flush();
+            let (resumed, rejected) = (k.resumed_distance_tiles(), k.rejected());
+            if resumed > 0 {
+                self.say(format!("γ {g:.3}: resumed {resumed} kernel-search tiles of an earlier run"));
+            }
+            if rejected > 0 {
+                self.warn(format!("γ {g}: {rejected} checkpointed kernel-search tiles were damaged and were computed again"));
+            }
+            if let Some(r) = cache_report.as_mut() {
+                r.resumed_zone_tiles += resumed;
+            }
+        }
+        members.zone_scratch = members.zone_scratch.max(zone_spill.len());
+        members.zone_secs += tz.elapsed().as_secs_f64();
+        members.zone_peak = members.zone_peak.max(crate::memory::take_stage_peak());
+        let summary = z.summary.clone();
+        let tw = Instant::now();
+        let meta = metadata::zone_metadata(run_meta, cfg, &summary);
+        Stage::Write.enter();
+        write_zone_file(path, prep.spec.voxel_size, z, prep.level_set.as_ref(), ma_grid.as_ref(), &meta, self.job.codec)?;
+        crate::memory::release_free();
+        if let Some(r) = records {
+            r.store(zone, path, &summary).step(|| format!("recording {} in the cache", path.display()))?;
+        }
+        if let Some(k) = checkpoint {
+            self.open.finished(k);
+        }
+        members.write_secs += tw.elapsed().as_secs_f64();
+        members.write_peak = members.write_peak.max(crate::memory::take_stage_peak());
+        let flag = if summary.betti_matches_domain { "" } else { "  <-- Betti differs from the domain" };
+        let r = &summary.repairs;
+        self.say(format!(
+            "γ {:.3}: {} ({} voxels, {:.1}% of Ω, Betti {}, mesh {} shells χ {}; added {} cavity, {} tunnel, {} joint voxels){flag}",
+            g,
+            path.display(),
+            summary.inside_voxels,
+            summary.volume_ratio * 100.0,
+            summary.betti,
+            summary.mesh.shells,
+            summary.mesh.euler,
+            r.cavity_voxels,
+            r.tunnel_voxels,
+            r.joint_voxels,
+        ));
+        if r.joints_left > 0 {
+            self.warn(format!(
+                "γ {g}: {} cells where zone voxels touch only at an edge or a corner could not be joined with voxels of Ω; a mesher may separate them there",
+                r.joints_left
+            ));
+        }
+        if summary.ma_outside_mz > 0 || summary.mz_outside_domain > 0 {
+            self.warn(format!(
+                "γ {g}: containment violated: {} MA voxels outside the zone, {} zone voxels outside Ω",
+                summary.ma_outside_mz, summary.mz_outside_domain
+            ));
+        }
+        members.zones.push(ZoneReport { output: path.display().to_string(), summary });
+        Ok(())
+    }
+}
+
+/// What the members of a family add up to.
+struct Members {
+    zones: Vec<ZoneReport>,
+    zone_secs: f64,
+    write_secs: f64,
+    zone_peak: u64,
+    write_peak: u64,
+    zone_scratch: u64,
+}
+
+/// Writes one family member: `mz` (and `mz_kernel`) of this γ beside the
+/// shared `df` grid (the level set, its leaves streamed back from the
+/// spill) and `ma` grid, which are built once per run and only get this
+/// γ's metadata.
+fn write_zone_file(path: &Path, h: f64, z: ZoneResult, df: TreeRef<'_>, ma: TreeRef<'_>, meta: &[Meta], codec: Codec) -> Result<()> {
+    // The zone's voxel set is not written: it goes before the file is.
+    let ZoneResult { level_set, kernel, set, .. } = z;
+    drop(set);
+    crate::memory::release_free();
+    let transform = Transform::uniform(h);
+    let view = |name, class, values| GridView { name, class, transform: &transform, values, metadata: meta };
+    let mut views = vec![
+        view("mz", GridClass::LevelSet, level_set.as_ref()),
+        view("df", GridClass::LevelSet, df),
+        view("ma", GridClass::Unknown, ma),
+    ];
+    if let Some(k) = &kernel {
+        views.push(view("mz_kernel", GridClass::FogVolume, k.as_ref()));
+    }
+    vdb::write_views(path, &views, &WriteOptions { codec, ..WriteOptions::default() }).step(|| format!("writing {}", path.display()))
+}
