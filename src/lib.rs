@@ -1,4 +1,8 @@
 //! medzone: medial axis and medial zones of 3-D solids on sparse voxel grids.
+//!
+//! A whole family run, as `medzone run` makes it (stage cache, scratch
+//! files, VDB outputs, report), is one call: [`pipeline::run_family`];
+//! the stages are in [`pipeline`] one by one.
 pub mod builtin;
 pub mod cache;
 pub mod distance;
