@@ -253,7 +253,7 @@ impl Family<'_> {
             let entry = k.dir().display().to_string();
             lock_or_warn(self.observer, &entry, k.lock(|| self.say(format!("waiting for another run using the cache entry {entry}"))))
         });
-        let (prep, mut cache_report) = self.prepare_cached(&source, spec, stage_cache.as_ref(), &out_dir)?;
+        let (prep, cache_report) = self.prepare_cached(&source, spec, stage_cache.as_ref(), &out_dir)?;
         drop(entry_lock);
         let ma_context = || format!("reading the medial axis from its scratch file in {}", out_dir.display());
         // Ω holds the voxels ≤ 0; a solid with volume has some strictly inside,
@@ -287,7 +287,9 @@ impl Family<'_> {
                 .step(|| format!("writing the medial axis to the scratch file {}", ma_spill.path().display()))?,
         );
         crate::memory::release_free();
+        let shared = Shared { prep: &prep, records: zone_records.as_ref(), run_meta: &run_meta, ma_grid: &ma_grid, out_dir: &out_dir };
         let mut members = Members {
+            cache: cache_report,
             zones: Vec::new(),
             zone_secs: 0.0,
             write_secs: 0.0,
@@ -297,7 +299,7 @@ impl Family<'_> {
         };
         for (&g, path) in gammas.iter().zip(&paths) {
             let zone = ZoneKey::new(cfg, job.codec, g).cache_key();
-            self.member(&prep, g, path, &zone, zone_records.as_ref(), &run_meta, &ma_grid, cache_report.as_mut(), &mut members, &out_dir)?;
+            self.member(&shared, g, path, &zone, &mut members)?;
         }
         if let Some(ply) = &job.ma_points {
             let ma = prep.ma.view().step(ma_context)?;
@@ -360,7 +362,7 @@ impl Family<'_> {
                 }
                 _ => None,
             },
-            cache: cache_report,
+            cache: members.cache,
             zones: members.zones,
         };
         if let Some(r) = &job.report {
@@ -450,20 +452,8 @@ impl Family<'_> {
 
     /// One family member: kept when an earlier run finished it, else
     /// computed, written and recorded.
-    #[allow(clippy::too_many_arguments)]
-    fn member(
-        &self,
-        prep: &Prepared,
-        g: f64,
-        path: &Path,
-        zone: &crate::cache::CacheKey,
-        records: Option<&ZoneRecords>,
-        run_meta: &[Meta],
-        ma_grid: &TreeData,
-        mut cache_report: Option<&mut CacheReport>,
-        members: &mut Members,
-        out_dir: &Path,
-    ) -> Result<()> {
+    fn member(&self, shared: &Shared<'_>, g: f64, path: &Path, zone: &crate::cache::CacheKey, members: &mut Members) -> Result<()> {
+        let Shared { prep, records, run_meta, ma_grid, out_dir } = *shared;
         let cfg = &self.job.config;
         // Held until this γ is written and recorded: a run computing the
         // same γ of the same entry waits, then finds it recorded when it
@@ -482,7 +472,7 @@ impl Family<'_> {
         };
         if let Some(summary) = recorded {
             self.say(format!("γ {g:.3}: {} (finished by an earlier run, kept)", path.display()));
-            if let Some(r) = cache_report.as_mut() {
+            if let Some(r) = members.cache.as_mut() {
                 r.resumed_zones += 1;
             }
             members.zones.push(ZoneReport { output: path.display().to_string(), summary });
@@ -513,7 +503,7 @@ impl Family<'_> {
             if rejected > 0 {
                 self.warn(format!("γ {g}: {rejected} checkpointed kernel-search tiles were damaged and were computed again"));
             }
-            if let Some(r) = cache_report.as_mut() {
+            if let Some(r) = members.cache.as_mut() {
                 r.resumed_zone_tiles += resumed;
             }
         }
@@ -566,8 +556,23 @@ impl Family<'_> {
     }
 }
 
-/// What the members of a family add up to.
+/// What every member of a family reads: the shared stages, the cache's
+/// records of members, the metadata every file carries, the `ma` grid and
+/// the scratch folder.
+#[derive(Clone, Copy)]
+struct Shared<'a> {
+    prep: &'a Prepared,
+    records: Option<&'a ZoneRecords>,
+    run_meta: &'a [Meta],
+    ma_grid: &'a TreeData,
+    out_dir: &'a Path,
+}
+
+/// What the members of a family add up to: the cache's part of the
+/// report (members kept, tiles resumed), their figures, times, peaks and
+/// the largest scratch file.
 struct Members {
+    cache: Option<CacheReport>,
     zones: Vec<ZoneReport>,
     zone_secs: f64,
     write_secs: f64,
