@@ -4,7 +4,8 @@
 //! Throughput is in triangles, voxels, queries or bytes.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use medzone::distance::{field_sdf, mesh_sdf, FnField, GridSpec, MeshDistance, SignMode};
+use medzone::distance::{field_sdf, mesh_sdf, FnField, MeshDistance, SignMode};
+use medzone::lattice::GridSpec;
 use medzone::geom::Aabb;
 use medzone::progress::NoProgress;
 use medzone::builtin::BuiltinParams;

@@ -187,6 +187,18 @@ pub fn f32_up(x: f64) -> f32 {
     }
 }
 
+/// Solid angle of triangle `t` seen from `p` (Van Oosterom & Strackee 1983),
+/// positive when `p` is behind the triangle's front face.
+pub fn solid_angle(t: [DVec3; 3], p: DVec3) -> f64 {
+    let a = t[0] - p;
+    let b = t[1] - p;
+    let c = t[2] - p;
+    let (la, lb, lc) = (a.length(), b.length(), c.length());
+    let det = a.dot(b.cross(c));
+    let div = la * lb * lc + a.dot(b) * lc + b.dot(c) * la + c.dot(a) * lb;
+    2.0 * det.atan2(div)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -5,9 +5,10 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use crate::builtin::{self, BuiltinParams, Solid};
-use crate::distance::{field_sdf_resumable, field_sdf_spilled, mesh_sdf_resumable, mesh_sdf_spilled, FnField, GridSpec, MeshDistance, SdfStats, SignMode};
+use crate::distance::{field_sdf_resumable, field_sdf_spilled, mesh_sdf_resumable, mesh_sdf_spilled, FnField, MeshDistance, SdfStats, SignMode};
 use crate::error::Result;
 use crate::geom::Aabb;
+use crate::lattice::GridSpec;
 use glam::DVec3;
 use crate::medial::{CellFeatures, ClosestPoint};
 use crate::mesh::{self, LoadedMesh};

@@ -5,6 +5,7 @@ pub mod distance;
 pub mod error;
 pub mod geom;
 pub mod input;
+pub mod lattice;
 pub mod medial;
 pub mod memory;
 pub mod mesh;

@@ -25,7 +25,8 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use medzone::builtin::{self, BuiltinParams};
-use medzone::distance::{GridSpec, SignMode};
+use medzone::distance::SignMode;
+use medzone::lattice::GridSpec;
 use medzone::input::{InputOptions, Source, BUILTIN_PREFIX};
 use medzone::medial::{self, MaMethod, Thinning, TileCheckpoint};
 use medzone::mesh;

@@ -41,7 +41,7 @@ use std::sync::{Arc, Mutex};
 use glam::DVec3;
 use rayon::prelude::*;
 
-use crate::distance::{lattice_point, GridSpec};
+use crate::lattice::{lattice_point, GridSpec};
 use crate::store::{Spill, StoreError};
 use crate::tree::{leaf_offset, BitMask, Coord, Tree, LEAF_DIM, LEAF_VOXELS};
 use crate::voxelset::VoxelSet;
@@ -401,7 +401,7 @@ impl MaPoint {
     /// (the same bits as [`GridSpec::world`]).
     #[inline]
     pub fn pos(&self, voxel_size: f64) -> DVec3 {
-        crate::distance::lattice_point(self.coord, voxel_size)
+        crate::lattice::lattice_point(self.coord, voxel_size)
     }
 }
 

@@ -413,7 +413,7 @@ pub fn orient_closed_components(mesh: &mut Mesh) -> usize {
         }
         for &(i, j) in &pairs {
             let p = point[i].unwrap_or_default();
-            let w: f64 = by_component[j].iter().map(|&t| crate::distance::solid_angle(mesh.triangle(t), p)).sum::<f64>()
+            let w: f64 = by_component[j].iter().map(|&t| crate::geom::solid_angle(mesh.triangle(t), p)).sum::<f64>()
                 / (4.0 * std::f64::consts::PI);
             depth[i] += (w * volume[j].signum()).round() as i64;
         }

@@ -9,7 +9,8 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use crate::distance::{GridSpec, SdfStats};
+use crate::distance::SdfStats;
+use crate::lattice::GridSpec;
 use crate::input::Source;
 use crate::medial::{self, DepthField, MaMethod, MaPoints, Thinning};
 use crate::progress::Progress;

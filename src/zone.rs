@@ -20,7 +20,8 @@ use glam::DVec3;
 
 use std::sync::Arc;
 
-use crate::distance::{field_sdf, field_sdf_spilled, Field, GridSpec, SdfStats};
+use crate::distance::{field_sdf, field_sdf_spilled, Field, SdfStats};
+use crate::lattice::GridSpec;
 use crate::geom::{f32_down, f32_up};
 use crate::store::{Spill, SpilledTree, StoreError};
 use crate::voxelset::VoxelSet;
@@ -180,7 +181,7 @@ impl Points for Lattice {
     }
     #[inline]
     fn at(&self, j: usize) -> DVec3 {
-        crate::distance::lattice_point(self.coords[j], self.voxel_size)
+        crate::lattice::lattice_point(self.coords[j], self.voxel_size)
     }
     fn permute(self, order: &[u32]) -> Self {
         Lattice { coords: permuted(self.coords, order), voxel_size: self.voxel_size }

@@ -325,7 +325,8 @@ fn walk(dir: &Path) -> Vec<std::path::PathBuf> {
 #[test]
 fn medial_tiles_resume_from_a_checkpoint() {
     use medzone::cache::{CacheKey, StageCache};
-    use medzone::distance::{GridSpec, SignMode};
+    use medzone::distance::SignMode;
+    use medzone::lattice::GridSpec;
     use medzone::input::{InputOptions, Source};
     use medzone::medial::{MaMethod, Thinning, TileCheckpoint};
     use medzone::pipeline;
@@ -421,7 +422,8 @@ fn finished_family_members_are_kept() {
 #[test]
 fn zone_tiles_resume_from_a_checkpoint() {
     use medzone::cache::{CacheKey, StageCache};
-    use medzone::distance::{GridSpec, SignMode};
+    use medzone::distance::SignMode;
+    use medzone::lattice::GridSpec;
     use medzone::input::{InputOptions, Source};
     use medzone::medial::{MaMethod, Thinning, TileCheckpoint};
     use medzone::pipeline::{self, ZoneConfig};
@@ -544,7 +546,8 @@ fn killed_in_a_zone_resumes_its_kernel_search() {
 #[test]
 fn laplacian_distance_tiles_resume_from_a_checkpoint() {
     use medzone::cache::{CacheKey, StageCache};
-    use medzone::distance::{GridSpec, SignMode};
+    use medzone::distance::SignMode;
+    use medzone::lattice::GridSpec;
     use medzone::input::{InputOptions, Source};
     use medzone::medial::{MaMethod, Thinning, TileCheckpoint};
     use medzone::pipeline;

@@ -2,7 +2,8 @@
 //! against an exact (brute-force) winding number.
 
 use glam::DVec3;
-use medzone::distance::{mesh_sdf, GridSpec, MeshDistance, SignMode};
+use medzone::distance::{mesh_sdf, MeshDistance, SignMode};
+use medzone::lattice::GridSpec;
 use medzone::geom::{closest_point_on_triangle, Aabb};
 use medzone::progress::NoProgress;
 use medzone::testmesh::{icosphere, torus, TriMesh};

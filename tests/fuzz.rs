@@ -407,7 +407,7 @@ fn vdb_files() -> Vec<Vec<u8>> {
     use medzone::input::{InputOptions, Source};
     let opts = InputOptions { sign: medzone::distance::SignMode::Auto, builtin: medzone::builtin::BuiltinParams::default() };
     let source = Source::open("builtin:torus", &opts).unwrap();
-    let spec = medzone::distance::GridSpec::with_resolution(source.bounds(), 12, 4);
+    let spec = medzone::lattice::GridSpec::with_resolution(source.bounds(), 12, 4);
     let (tree, _) = source.level_set(&spec, 3.0, &medzone::progress::NoProgress);
     let mut fog = medzone::tree::Tree::new(0.0);
     for c in [[0, 0, 0], [5, -9, 3], [-130, 2, 7], [4000, 0, -4100]] {

@@ -17,7 +17,8 @@
 use std::time::Instant;
 
 use medzone::builtin::BuiltinParams;
-use medzone::distance::{GridSpec, SignMode};
+use medzone::distance::SignMode;
+use medzone::lattice::GridSpec;
 use medzone::input::{InputOptions, Source};
 use medzone::medial::{self, MaMethod, Thinning};
 use medzone::pipeline::{self, ZoneConfig};

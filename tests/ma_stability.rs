@@ -16,7 +16,8 @@
 //! --nocapture` prints whole). Every builtin is checked.
 
 use medzone::builtin::{builtin, BuiltinParams};
-use medzone::distance::{GridSpec, SignMode};
+use medzone::distance::SignMode;
+use medzone::lattice::GridSpec;
 use medzone::input::{InputOptions, Source};
 use medzone::medial::{MaMethod, MaPoint, Thinning};
 use medzone::mesh;

@@ -7,7 +7,8 @@ use std::collections::HashMap;
 use std::path::Path;
 use std::process::Command;
 
-use medzone::distance::{mesh_sdf, GridSpec, MeshDistance, SignMode};
+use medzone::distance::{mesh_sdf, MeshDistance, SignMode};
+use medzone::lattice::GridSpec;
 use medzone::geom::Aabb;
 use medzone::progress::NoProgress;
 use medzone::testmesh::{icosphere, torus, TriMesh};

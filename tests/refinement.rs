@@ -10,7 +10,8 @@
 
 use glam::DVec3;
 use medzone::builtin::{self, BuiltinParams};
-use medzone::distance::{GridSpec, SignMode};
+use medzone::distance::SignMode;
+use medzone::lattice::GridSpec;
 use medzone::input::{InputOptions, Source};
 use medzone::medial::{MaMethod, Thinning};
 use medzone::mesh::Mesh;

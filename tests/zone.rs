@@ -3,7 +3,8 @@
 //! brute force. Builtins at 96³ and a mesh through the mesh path.
 
 use medzone::builtin::{self, BuiltinParams};
-use medzone::distance::{GridSpec, SignMode};
+use medzone::distance::SignMode;
+use medzone::lattice::GridSpec;
 use medzone::input::{InputOptions, Source};
 use medzone::medial::{self, MaMethod, Thinning};
 use medzone::mesh;
