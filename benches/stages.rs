@@ -14,7 +14,7 @@ use medzone::medial::{self, InteriorField, MaMethod, Thinning};
 use medzone::testmesh::icosphere;
 use medzone::vdb::{self, Codec, Grid, GridClass, Transform, WriteOptions};
 use medzone::voxelset::VoxelSet;
-use medzone::zone::BallTree;
+use medzone::spatial::BallTree;
 use rand::{Rng, SeedableRng};
 
 fn bvh_build(c: &mut Criterion) {

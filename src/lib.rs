@@ -13,6 +13,7 @@ pub mod output;
 pub mod pipeline;
 pub mod reference;
 pub mod repair;
+pub mod spatial;
 pub mod store;
 pub mod progress;
 #[cfg(test)]

@@ -59,7 +59,7 @@ use glam::DVec3;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::zone::BallTree;
+use crate::spatial::BallTree;
 
 /// A sample of a true MA: position, depth (distance to the boundary) and
 /// the diameter of its set of nearest boundary points (the largest distance

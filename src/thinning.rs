@@ -678,10 +678,10 @@ fn prune_spurs_indexed(set: &VoxelSet, df: &dyn Fn(Coord) -> f32, slack: f64, ne
         let on_branches: Vec<Coord> = branches.iter().flatten().copied().collect();
         let reach = on_branches.iter().map(|&v| slack - df(v) as f64).collect();
         // Coordinates in voxels: a lattice of spacing 1.
-        let probe = crate::zone::BallTree::new(crate::zone::Lattice::new(on_branches, 1.0), reach);
+        let probe = crate::spatial::BallTree::new(crate::spatial::Lattice::new(on_branches, 1.0), reach);
         let coverers: Vec<Coord> = set.iter().filter(|&m| !near || probe.max_reach(at(m)) >= -(df(m) as f64) - 1e-6).collect();
         let weights = coverers.iter().map(|&c| df(c) as f64).collect();
-        crate::zone::BallTree::new(crate::zone::Lattice::new(coverers, 1.0), weights)
+        crate::spatial::BallTree::new(crate::spatial::Lattice::new(coverers, 1.0), weights)
     };
     for path in branches {
         let on_path: std::collections::HashSet<Coord> = path.iter().copied().collect();

@@ -23,7 +23,7 @@ use medzone::medial::{MaMethod, MaPoint, Thinning};
 use medzone::mesh;
 use medzone::pipeline;
 use medzone::progress::NoProgress;
-use medzone::zone::BallTree;
+use medzone::spatial::BallTree;
 
 const RESOLUTION: u32 = 96;
 /// Vertex perturbation amplitude, voxels.

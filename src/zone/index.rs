@@ -28,7 +28,8 @@ use std::path::Path;
 use glam::DVec3;
 use rayon::prelude::*;
 
-use super::{best_first, build_nodes, dfker, in_tree_order, DfkerMode, Lattice, Node, SigmaRule};
+use super::{dfker, DfkerMode, SigmaRule};
+use crate::spatial::{best_first, build_nodes, gauss, in_tree_order, Lattice, Node};
 use crate::geom::f32_up;
 use crate::medial::{MaPoint, MaPoints};
 use crate::store::{io_err, Scratch, ScratchView, StoreError};
@@ -88,7 +89,7 @@ pub struct KernelIndex {
 
 impl KernelIndex {
     /// Builds the index over `points` (any order; the tree is that of a
-    /// [`super::BallTree`] over the same points in the same order), in a
+    /// [`crate::spatial::BallTree`] over the same points in the same order), in a
     /// scratch file in `dir`, or in memory without one.
     pub fn build(points: &[MaPoint], voxel_size: f64, dir: Option<&Path>) -> Result<Self, StoreError> {
         Self::build_with(points.len(), |s, e| Ok(points[s..e].to_vec()), voxel_size, dir)
@@ -144,7 +145,7 @@ impl KernelIndex {
             w.write_all(bytemuck::cast_slice(&nodes))?;
             w.write_all(&[0u8; 16][..points_at - HEADER_BYTES - nodes.len() * std::mem::size_of::<Node>()])?;
             for chunk in order.chunks(CHUNK) {
-                let part: Vec<MaPoint> = chunk.iter().map(|&j| MaPoint { coord: lattice.coords[j as usize], df: df[j as usize] }).collect();
+                let part: Vec<MaPoint> = chunk.iter().map(|&j| MaPoint { coord: lattice.coords()[j as usize], df: df[j as usize] }).collect();
                 w.write_all(bytemuck::cast_slice(&part))?;
             }
             Ok(())
@@ -372,7 +373,7 @@ impl Kernels<'_> {
 }
 
 /// One γ's kernels for one piece of work; answers as a
-/// [`super::BallTree`] over the same balls does, exactly.
+/// [`crate::spatial::BallTree`] over the same balls does, exactly.
 pub struct KernelView<'a> {
     index: IndexView<'a>,
     gamma: ScratchView<'a>,
@@ -418,8 +419,8 @@ impl KernelView<'_> {
     /// count only at their own centre. Panics without σ.
     pub fn max_gaussian(&self, p: DVec3) -> f64 {
         let (nodes, points, bounds, sigma, h) = (self.index.nodes(), self.index.points(), self.bounds(), self.sigma(), self.index.voxel_size);
-        best_first(nodes, 0.0, |i, n| super::gauss(n.box_dist2(p), bounds[i][1] as f64), |j| {
-            super::gauss((p - points[j].pos(h)).length_squared(), sigma[j])
+        best_first(nodes, 0.0, |i, n| gauss(n.box_dist2(p), bounds[i][1] as f64), |j| {
+            gauss((p - points[j].pos(h)).length_squared(), sigma[j])
         })
         .map_or(0.0, |(v, _)| v)
     }
@@ -429,7 +430,7 @@ impl KernelView<'_> {
 mod tests {
     use super::*;
     use crate::test_util::Rng;
-    use crate::zone::BallTree;
+    use crate::spatial::BallTree;
 
     fn rule(regularize: bool, mode: DfkerMode) -> KernelRule {
         KernelRule { gamma: 0.6, mode, sigma_rule: SigmaRule::Thesis, tau: 0.01, margin: 1e-5, regularize, with_sigma: true }
@@ -459,7 +460,7 @@ mod tests {
             let widths = crate::zone::kernel_widths(&pts, h, r.gamma, r.mode, r.regularize);
             let radii: Vec<f64> = widths.iter().map(|&w| r.radius(w)).collect();
             let sigma: Vec<f64> = widths.iter().map(|&w| r.sigma(w)).collect();
-            let tree = BallTree::with_sigma(Lattice::of(&pts, h), radii.clone(), sigma);
+            let tree = BallTree::with_sigma(Lattice::new(pts.iter().map(|m| m.coord).collect(), h), radii.clone(), sigma);
             let expect_max = radii.iter().copied().fold(0.0, f64::max);
             for in_dir in [None, Some(dir.path())] {
                 let index = KernelIndex::build(&pts, h, in_dir).unwrap();
