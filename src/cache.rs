@@ -38,6 +38,7 @@ use crate::distance::SdfStats;
 use crate::medial::MaPoint;
 use crate::store::{io_err, StoreError, TileStore};
 use crate::store::TreeRef;
+use crate::tiles::TileKind;
 use crate::topology::Betti;
 use crate::tree::{
     align, BitMask, Coord, Leaf, LowerNode, RootTile, Tree, UpperNode, UPPER_SLOTS,
@@ -142,7 +143,7 @@ impl ZoneRecords {
     /// Per-tile checkpoints of the kernel search of one γ (zone parameters
     /// `params`), in `DIR/<hash>.zones/<id>.wip/`: a killed run started
     /// again takes the zone's finished tiles from it
-    /// ([`crate::medial::TileCheckpoint::load_distance`]; the zone's level
+    /// ([`crate::tiles::TileKind::Zone`]; the zone's level
     /// set is computed tile by tile as the distance stage's is). Remove it
     /// with [`Checkpoint::finish`] once the γ's record is stored.
     pub fn checkpoint(&self, gamma: f64, params: &str) -> Result<Checkpoint, StoreError> {
@@ -476,6 +477,7 @@ pub struct Checkpoint {
     writing: std::sync::Mutex<Option<TileStore>>,
     resumed_thinning: std::sync::atomic::AtomicBool,
     resumed_distance: std::sync::atomic::AtomicU64,
+    resumed_zone: std::sync::atomic::AtomicU64,
 }
 
 impl StageCache {
@@ -517,6 +519,7 @@ impl Checkpoint {
             writing: Default::default(),
             resumed_thinning: Default::default(),
             resumed_distance: Default::default(),
+            resumed_zone: Default::default(),
         })
     }
 
@@ -533,10 +536,15 @@ impl Checkpoint {
         self
     }
 
-    /// Distance-stage tiles (or, for a zone's checkpoint, kernel-search
-    /// tiles) taken from the checkpoint of an earlier run.
+    /// Distance-stage tiles taken from the checkpoint of an earlier run.
     pub fn resumed_distance_tiles(&self) -> u64 {
         self.resumed_distance.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    /// Tiles of a zone's kernel search taken from the checkpoint of an
+    /// earlier run (a γ's checkpoint, [`ZoneRecords::checkpoint`]).
+    pub fn resumed_zone_tiles(&self) -> u64 {
+        self.resumed_zone.load(std::sync::atomic::Ordering::Relaxed)
     }
 
     /// Whether thinning resumed from a snapshot of an earlier run.
@@ -608,33 +616,40 @@ impl Checkpoint {
     }
 }
 
-impl crate::medial::TileCheckpoint for Checkpoint {
-    fn load(&self, tile: Coord) -> Option<Vec<u32>> {
-        self.load_kind(KIND_MEDIAL_TILE, tile)
+/// The store kind a tile of `kind` is kept under. A zone's tiles are
+/// lower nodes as the distance stage's are, kept in the γ's own checkpoint.
+fn store_kind(kind: TileKind) -> u16 {
+    match kind {
+        TileKind::Medial => KIND_MEDIAL_TILE,
+        TileKind::Distance | TileKind::Zone => KIND_DISTANCE_TILE,
+    }
+}
+
+impl crate::tiles::TileCheckpoint for Checkpoint {
+    fn load(&self, kind: TileKind, tile: Coord) -> Option<Vec<u32>> {
+        self.load_kind(store_kind(kind), tile)
     }
 
-    fn save(&self, tile: Coord, words: &[u32]) {
-        self.save_kind(KIND_MEDIAL_TILE, tile, words)
+    fn save(&self, kind: TileKind, tile: Coord, words: &[u32]) {
+        self.save_kind(store_kind(kind), tile, words)
     }
 
-    fn thin_snapshots(&self) -> Option<&dyn crate::thinning::ThinSnapshots> {
+    fn snapshots(&self) -> Option<&dyn crate::tiles::Snapshots> {
         Some(self)
     }
 
-    fn load_distance(&self, tile: Coord) -> Option<Vec<u32>> {
-        self.load_kind(KIND_DISTANCE_TILE, tile)
-    }
-
-    fn note_resumed_distance(&self) {
-        self.resumed_distance.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    fn note_resumed(&self, kind: TileKind) {
+        let counter = match kind {
+            TileKind::Distance => &self.resumed_distance,
+            TileKind::Zone => &self.resumed_zone,
+            // The medial stage counts its own (`Marks::resumed_tiles`).
+            TileKind::Medial => return,
+        };
+        counter.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     }
 
     fn note_unreadable(&self) {
         self.rejected.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    }
-
-    fn save_distance(&self, tile: Coord, words: &[u32]) {
-        self.save_kind(KIND_DISTANCE_TILE, tile, words)
     }
 
     fn flush(&self) {
@@ -647,7 +662,7 @@ impl crate::medial::TileCheckpoint for Checkpoint {
 
 /// Thinning snapshots live in `thin/` inside the checkpoint; one is
 /// written into `thin.new/`, committed, and renamed over the last.
-impl crate::thinning::ThinSnapshots for Checkpoint {
+impl crate::tiles::Snapshots for Checkpoint {
     fn interval(&self) -> std::time::Duration {
         self.snapshot_interval
     }
@@ -918,12 +933,12 @@ mod tests {
 
     #[test]
     fn a_save_after_the_commit_interval_is_committed_at_once() {
-        use crate::medial::TileCheckpoint;
+        use crate::tiles::{TileCheckpoint, TileKind};
         let dir = tempfile::tempdir().unwrap();
         let cache = StageCache::new(dir.path(), key("a"));
         let visible = |interval: std::time::Duration, tile: Coord| {
             let writer = cache.checkpoint().unwrap().with_commit_interval(interval);
-            writer.save(tile, &[7, 8, 9]);
+            writer.save(TileKind::Medial, tile, &[7, 8, 9]);
             // Another process's view: only what is committed.
             let reader = TileStore::open(&dir.path().join(format!("{}.wip", cache.key().hash()))).unwrap();
             let seen = reader.get::<u32>(KIND_MEDIAL_TILE, tile).unwrap();

@@ -44,9 +44,9 @@ use rayon::prelude::*;
 
 use crate::geom::{closest_point_on_triangle, f32_down, f32_up, solid_angle, Aabb, Feature};
 use crate::lattice::{index_range, GridSpec};
-use crate::medial::TileCheckpoint;
 use crate::progress::Progress;
 use crate::store::{HollowLower, Spill, SpilledTree, StoreError};
+use crate::tiles::{resume_or_compute, TileCheckpoint, TileKind};
 use crate::voxelset::VoxelSet;
 use crate::tree::{
     align, leaf_offset, lower_slot, BitMask, Coord, Leaf, LowerNode, Tree, LEAF_DIM, LEAF_VOXELS, LOWER_SLOTS, LOWER_SPAN,
@@ -516,16 +516,16 @@ fn assemble(
     spec: &GridSpec,
     background: f32,
     progress: &dyn Progress,
-    stage: &str,
+    kind: TileKind,
     tile: impl Fn(Coord) -> (TileOut, SdfStats) + Sync,
     checkpoint: Option<&dyn TileCheckpoint>,
 ) -> (Tree, SdfStats) {
     let tiles = spec.tiles();
-    progress.start(stage, tiles.len() as u64);
+    progress.start(kind.label(), tiles.len() as u64);
     let outs: Vec<(Coord, TileOut, SdfStats)> = tiles
         .par_iter()
         .map(|&o| {
-            let (t, s) = checkpointed(checkpoint, o, background, || tile(o));
+            let (t, s) = checkpointed(checkpoint, kind, o, background, || tile(o));
             progress.inc(1);
             (o, t, s)
         })
@@ -680,7 +680,7 @@ pub fn mesh_sdf_resumable(
     checkpoint: Option<&dyn TileCheckpoint>,
 ) -> (Tree, SdfStats) {
     let background = (half_width * spec.voxel_size) as f32;
-    with_mesh_tiles(md, spec, half_width, |tile| assemble(spec, background, progress, "distance", tile, checkpoint))
+    with_mesh_tiles(md, spec, half_width, |tile| assemble(spec, background, progress, TileKind::Distance, tile, checkpoint))
 }
 
 /// [`mesh_sdf`] with every lower node's leaves written to `spill` as soon as
@@ -697,7 +697,7 @@ pub fn mesh_sdf_spilled(
     checkpoint: Option<&dyn TileCheckpoint>,
 ) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
     let background = (half_width * spec.voxel_size) as f32;
-    with_mesh_tiles(md, spec, half_width, |tile| assemble_spilled(spec, background, progress, "distance", tile, spill, checkpoint))
+    with_mesh_tiles(md, spec, half_width, |tile| assemble_spilled(spec, background, progress, TileKind::Distance, tile, spill, checkpoint))
 }
 
 /// Calls `run` with the per-tile work of [`mesh_sdf`]: the lower node at an
@@ -891,9 +891,23 @@ pub fn field_sdf_resumable(
     progress: &dyn Progress,
     checkpoint: Option<&dyn TileCheckpoint>,
 ) -> (Tree, SdfStats) {
+    field_sdf_as(TileKind::Distance, field, spec, half_width, progress, checkpoint)
+}
+
+/// [`field_sdf_resumable`] for another stage whose result is the level set
+/// of a field (the zone's, [`TileKind::Zone`]): its tiles are kept and
+/// counted as that stage's, and its progress bears that stage's name.
+pub fn field_sdf_as(
+    kind: TileKind,
+    field: &dyn Field,
+    spec: &GridSpec,
+    half_width: f64,
+    progress: &dyn Progress,
+    checkpoint: Option<&dyn TileCheckpoint>,
+) -> (Tree, SdfStats) {
     assert!(half_width >= 1.0, "half-width below one voxel");
     let background = (half_width * spec.voxel_size) as f32;
-    assemble(spec, background, progress, "distance", field_tile(field, spec, half_width), checkpoint)
+    assemble(spec, background, progress, kind, field_tile(field, spec, half_width), checkpoint)
 }
 
 /// [`field_sdf`] with every lower node's leaves written to `spill` as soon
@@ -909,9 +923,24 @@ pub fn field_sdf_spilled(
     spill: &Arc<Spill>,
     checkpoint: Option<&dyn TileCheckpoint>,
 ) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
+    field_sdf_spilled_as(TileKind::Distance, field, spec, half_width, progress, spill, checkpoint)
+}
+
+/// [`field_sdf_spilled`] for another stage whose result is the level set
+/// of a field, as [`field_sdf_as`].
+#[allow(clippy::too_many_arguments)]
+pub fn field_sdf_spilled_as(
+    kind: TileKind,
+    field: &dyn Field,
+    spec: &GridSpec,
+    half_width: f64,
+    progress: &dyn Progress,
+    spill: &Arc<Spill>,
+    checkpoint: Option<&dyn TileCheckpoint>,
+) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
     assert!(half_width >= 1.0, "half-width below one voxel");
     let background = (half_width * spec.voxel_size) as f32;
-    assemble_spilled(spec, background, progress, "distance", field_tile(field, spec, half_width), spill, checkpoint)
+    assemble_spilled(spec, background, progress, kind, field_tile(field, spec, half_width), spill, checkpoint)
 }
 
 /// [`assemble`], writing each lower node's leaves to `spill` as soon as
@@ -921,20 +950,20 @@ fn assemble_spilled(
     spec: &GridSpec,
     background: f32,
     progress: &dyn Progress,
-    stage: &str,
+    kind: TileKind,
     tile: impl Fn(Coord) -> (TileOut, SdfStats) + Sync,
     spill: &Arc<Spill>,
     checkpoint: Option<&dyn TileCheckpoint>,
 ) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
     let tiles = spec.tiles();
-    progress.start(stage, tiles.len() as u64);
+    progress.start(kind.label(), tiles.len() as u64);
     // Each tile's inside blocks go into the set as soon as it is done (a
     // set does not depend on the order), not all into one list first.
     let inside = std::sync::Mutex::new(VoxelSet::new());
     let outs: Vec<(Coord, SpilledOut, SdfStats)> = tiles
         .par_iter()
         .map(|&o| {
-            let (t, mut s) = checkpointed(checkpoint, o, background, || tile(o));
+            let (t, mut s) = checkpointed(checkpoint, kind, o, background, || tile(o));
             let out = match t {
                 TileOut::Constant(inside) => SpilledOut::Constant(inside),
                 TileOut::Node(n) => {
@@ -984,32 +1013,27 @@ fn assemble_spilled(
 /// is computed again.
 fn checkpointed(
     checkpoint: Option<&dyn TileCheckpoint>,
+    kind: TileKind,
     origin: Coord,
     background: f32,
     compute: impl FnOnce() -> (TileOut, SdfStats),
 ) -> (TileOut, SdfStats) {
-    let Some(k) = checkpoint else { return compute() };
-    match k.load_distance(origin).map(|w| tile_from_words(origin, background, &w)) {
-        Some(Some(kept)) => {
-            k.note_resumed_distance();
-            return kept;
-        }
-        Some(None) => k.note_unreadable(),
-        None => {}
-    }
-    let (t, s) = compute();
+    resume_or_compute(checkpoint, kind, origin, |w| tile_from_words(origin, background, w), compute, tile_words).0
+}
+
+/// The words [`checkpointed`] keeps for a tile.
+fn tile_words((t, s): &(TileOut, SdfStats)) -> Vec<u32> {
     let stats = [s.tiles, s.leaves, s.active_voxels, s.evaluations, s.sign_queries];
-    let mut w = vec![match &t {
+    let mut w = vec![match t {
         TileOut::Constant(false) => 0,
         TileOut::Constant(true) => 1,
         TileOut::Node(_) => 2,
     }];
     w.extend(stats.iter().flat_map(|v| [*v as u32, (*v >> 32) as u32]));
-    if let TileOut::Node(n) = &t {
+    if let TileOut::Node(n) = t {
         w.extend(n.words_with(&n.children));
     }
-    k.save_distance(origin, &w);
-    (t, s)
+    w
 }
 
 /// The inverse of the words [`checkpointed`] keeps.

@@ -120,7 +120,7 @@ impl Source {
         spec: &GridSpec,
         half_width: f64,
         progress: &dyn Progress,
-        checkpoint: Option<&dyn crate::medial::TileCheckpoint>,
+        checkpoint: Option<&dyn crate::tiles::TileCheckpoint>,
     ) -> (Tree, SdfStats) {
         match self {
             Source::Mesh { distance, .. } => mesh_sdf_resumable(distance, spec, half_width, progress, checkpoint),
@@ -139,7 +139,7 @@ impl Source {
         half_width: f64,
         progress: &dyn Progress,
         spill: &Arc<Spill>,
-        checkpoint: Option<&dyn crate::medial::TileCheckpoint>,
+        checkpoint: Option<&dyn crate::tiles::TileCheckpoint>,
     ) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
         match self {
             Source::Mesh { distance, .. } => mesh_sdf_spilled(distance, spec, half_width, progress, spill, checkpoint),

@@ -20,6 +20,7 @@ pub mod progress;
 mod test_util;
 pub mod testmesh;
 pub mod thinning;
+pub mod tiles;
 pub mod topology;
 pub mod tree;
 pub mod vdb;

@@ -28,7 +28,8 @@ use medzone::builtin::{self, BuiltinParams};
 use medzone::distance::SignMode;
 use medzone::lattice::GridSpec;
 use medzone::input::{InputOptions, Source, BUILTIN_PREFIX};
-use medzone::medial::{self, MaMethod, Thinning, TileCheckpoint};
+use medzone::medial::{MaMethod, Thinning};
+use medzone::tiles::TileCheckpoint;
 use medzone::mesh;
 use medzone::output::Planned;
 use medzone::pipeline::{self, ZoneConfig, ZoneSummary};
@@ -1142,7 +1143,7 @@ fn prepare_cached(
             None
         }
     };
-    let k = checkpoint.as_ref().map(|k| k as &dyn medial::TileCheckpoint);
+    let k = checkpoint.as_ref().map(|k| k as &dyn TileCheckpoint);
     let mut prep = pipeline::prepare_resumable(source, spec, c.half_width, cfg.ma, cfg.thinning, !a.no_refine, progress, k, Some(scratch))
         .with_context(spill_context)?;
     prep.release_depth();
@@ -1350,11 +1351,11 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
                 None
             }
         });
-        let z = pipeline::zone_spilled(&prep, g, &cfg, progress.as_ref(), Some(&zone_spill), checkpoint.as_ref().map(|k| k as &dyn medial::TileCheckpoint))
+        let z = pipeline::zone_spilled(&prep, g, &cfg, progress.as_ref(), Some(&zone_spill), checkpoint.as_ref().map(|k| k as &dyn TileCheckpoint))
             .with_context(|| format!("writing the zone's leaves to the scratch file {}", zone_spill.path().display()))?;
         if let Some(k) = &checkpoint {
             k.flush();
-            let (resumed, rejected) = (k.resumed_distance_tiles(), k.rejected());
+            let (resumed, rejected) = (k.resumed_zone_tiles(), k.rejected());
             if resumed > 0 {
                 ui.say(format!("γ {g:.3}: resumed {resumed} kernel-search tiles of an earlier run"));
             }

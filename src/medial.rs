@@ -43,6 +43,7 @@ use rayon::prelude::*;
 
 use crate::lattice::{lattice_point, GridSpec};
 use crate::store::{Spill, StoreError};
+use crate::tiles::{resume_or_compute, Snapshots, TileCheckpoint, TileKind};
 use crate::tree::{leaf_offset, BitMask, Coord, Tree, LEAF_DIM, LEAF_VOXELS};
 use crate::voxelset::VoxelSet;
 
@@ -1065,39 +1066,6 @@ pub fn extract_tiled(
     extract_tiled_resumable(source, domain, spec, level_set, method, progress, None)
 }
 
-/// Where finished medial tiles are kept while the stage runs, so that a run
-/// killed part-way resumes from them (implemented by the stage cache's
-/// [`crate::cache::Checkpoint`]). A tile is a list of `u32` words.
-pub trait TileCheckpoint: Sync {
-    /// The words of a finished tile, if kept and intact.
-    fn load(&self, tile: Coord) -> Option<Vec<u32>>;
-    /// Keeps a finished tile (best effort: a failure only loses the resume).
-    fn save(&self, tile: Coord, words: &[u32]);
-    /// Where thinning keeps its snapshots, if anywhere.
-    fn thin_snapshots(&self) -> Option<&dyn crate::thinning::ThinSnapshots> {
-        None
-    }
-    /// The words of a finished tile of the distance stage (a 128³ lower
-    /// node, [`crate::distance`]), if kept and intact.
-    fn load_distance(&self, tile: Coord) -> Option<Vec<u32>> {
-        let _ = tile;
-        None
-    }
-    /// Keeps a finished tile of the distance stage (best effort).
-    fn save_distance(&self, tile: Coord, words: &[u32]) {
-        let _ = (tile, words);
-    }
-    /// Counts a distance-stage tile taken from the checkpoint (its words
-    /// read back into a tile).
-    fn note_resumed_distance(&self) {}
-    /// Counts a kept tile whose words passed their checksum but did not
-    /// read back into a tile; it is computed again.
-    fn note_unreadable(&self) {}
-    /// Makes every tile kept so far survive a kill (best effort; called at
-    /// the end of the distance and medial stages).
-    fn flush(&self) {}
-}
-
 /// One tile's results: DF blocks (with their sheet voxels) and marked points.
 type Part = (Vec<DepthBlock>, Vec<MaPoint>);
 
@@ -1178,7 +1146,7 @@ pub fn extract_tiled_spilled(
     // One-voxel layers count as sheets on exact input only, as they count
     // as medial (`feature_medial`).
     let layers = method.noise() == 0.0;
-    progress.start("medial axis", tiles.len() as u64);
+    progress.start(TileKind::Medial.label(), tiles.len() as u64);
     let resumed = std::sync::atomic::AtomicU64::new(0);
     let refinement = Mutex::new(Refinement::default());
     // A finished tile's DF and marked points: in memory, or where they
@@ -1201,50 +1169,42 @@ pub fn extract_tiled_spilled(
     let parts: Vec<(Depths, Marked)> = tiles
         .par_iter()
         .map(|&t| {
-            if let Some(k) = checkpoint {
-                match k.load(t).map(|w| words_part(&w)) {
-                    Some(Some(part)) => {
-                        resumed.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                        progress.inc(1);
-                        return keep(part);
-                    }
-                    Some(None) => k.note_unreadable(),
-                    None => {}
-                }
-            }
-            let (local, searched) = LocalField::compute(source, domain, spec, t);
-            *refinement.lock().unwrap_or_else(|e| e.into_inner()) += searched;
-            let get = |c: Coord| local.get(c);
-            let (mut blocks, mut marked) = (Vec::new(), Vec::new());
-            let step = LEAF_DIM as usize;
-            for bx in (0..MEDIAL_TILE).step_by(step) {
-                for by in (0..MEDIAL_TILE).step_by(step) {
-                    for bz in (0..MEDIAL_TILE).step_by(step) {
-                        let o = [t[0] + bx, t[1] + by, t[2] + bz];
-                        let inside = domain.block(o);
-                        if inside.is_empty() {
-                            continue;
-                        }
-                        let mut df = [0.0f32; LEAF_VOXELS];
-                        let mut sheet_bits = BitMask::<8>::new();
-                        for n in inside.iter_ones() {
-                            let c = crate::tree::leaf_voxel(o, n);
-                            let (d, cp) = local.get(c).expect("tile voxel of Ω");
-                            df[n] = d;
-                            if is_medial(&get, spec, level_set, method, c, d, cp) {
-                                marked.push(MaPoint { coord: c, df: d });
+            let compute = || {
+                let (local, searched) = LocalField::compute(source, domain, spec, t);
+                *refinement.lock().unwrap_or_else(|e| e.into_inner()) += searched;
+                let get = |c: Coord| local.get(c);
+                let (mut blocks, mut marked) = (Vec::new(), Vec::new());
+                let step = LEAF_DIM as usize;
+                for bx in (0..MEDIAL_TILE).step_by(step) {
+                    for by in (0..MEDIAL_TILE).step_by(step) {
+                        for bz in (0..MEDIAL_TILE).step_by(step) {
+                            let o = [t[0] + bx, t[1] + by, t[2] + bz];
+                            let inside = domain.block(o);
+                            if inside.is_empty() {
+                                continue;
                             }
-                            if sheet_at(&get, spec.voxel_size, lambda, layers, c) {
-                                sheet_bits.set(n, true);
+                            let mut df = [0.0f32; LEAF_VOXELS];
+                            let mut sheet_bits = BitMask::<8>::new();
+                            for n in inside.iter_ones() {
+                                let c = crate::tree::leaf_voxel(o, n);
+                                let (d, cp) = local.get(c).expect("tile voxel of Ω");
+                                df[n] = d;
+                                if is_medial(&get, spec, level_set, method, c, d, cp) {
+                                    marked.push(MaPoint { coord: c, df: d });
+                                }
+                                if sheet_at(&get, spec.voxel_size, lambda, layers, c) {
+                                    sheet_bits.set(n, true);
+                                }
                             }
+                            blocks.push(DepthBlock::encode(o, inside, sheet_bits, &df, spec.voxel_size));
                         }
-                        blocks.push(DepthBlock::encode(o, inside, sheet_bits, &df, spec.voxel_size));
                     }
                 }
-            }
-            let part = (blocks, marked);
-            if let Some(k) = checkpoint {
-                k.save(t, &part_words(&part));
+                (blocks, marked)
+            };
+            let (part, kept) = resume_or_compute(checkpoint, TileKind::Medial, t, words_part, compute, part_words);
+            if kept {
+                resumed.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
             }
             progress.inc(1);
             keep(part)
@@ -1515,7 +1475,7 @@ pub fn thin(
     ma: MaMethod,
     spec: &GridSpec,
     source: &dyn ClosestPoint,
-    snapshots: Option<&dyn crate::thinning::ThinSnapshots>,
+    snapshots: Option<&dyn Snapshots>,
 ) -> Result<Vec<MaPoint>, StoreError> {
     let exact = |c| exact_df(source, spec, c);
     let spur_tolerance = ma.spur_tolerance();

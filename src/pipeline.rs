@@ -15,6 +15,7 @@ use crate::input::Source;
 use crate::medial::{self, DepthField, MaMethod, MaPoints, Thinning};
 use crate::progress::Progress;
 use crate::store::{HollowLower, Spill, SpilledTree, StoreError, TreeData};
+use crate::tiles::TileCheckpoint;
 use crate::repair::Repairs;
 use crate::topology::{self, Betti, MeshTopology};
 use crate::tree::{leaf_offset, Leaf, Tree, LEAF_VOXELS};
@@ -213,7 +214,7 @@ pub fn prepare_resumable(
     thinning: Thinning,
     refine: bool,
     progress: &dyn Progress,
-    checkpoint: Option<&dyn medial::TileCheckpoint>,
+    checkpoint: Option<&dyn TileCheckpoint>,
     scratch: Option<&Path>,
 ) -> Result<Prepared, StoreError> {
     let df_spill = scratch.map(Spill::create_in).transpose()?.map(Arc::new);
@@ -271,7 +272,7 @@ pub fn prepare_resumable(
     let marked_voxels = marks.marked.len();
     spill_level_set(&mut level_set)?;
     lap("medial_axis", "thinning", &mut t);
-    let ma_points = medial::thin(&marks.depth, &domain, marks.marked, thinning, ma, &spec, source, checkpoint.and_then(|k| k.thin_snapshots()));
+    let ma_points = medial::thin(&marks.depth, &domain, marks.marked, thinning, ma, &spec, source, checkpoint.and_then(|k| k.snapshots()));
     if let Some(e) = marks.depth.take_error() {
         return Err(e);
     }
@@ -399,7 +400,7 @@ pub fn zone_spilled(
     cfg: &ZoneConfig,
     progress: &dyn Progress,
     spill: Option<&Arc<Spill>>,
-    checkpoint: Option<&dyn medial::TileCheckpoint>,
+    checkpoint: Option<&dyn TileCheckpoint>,
 ) -> Result<ZoneResult, StoreError> {
     let t0 = Instant::now();
     let balls = kernels(prep, gamma, cfg)?;

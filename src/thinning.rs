@@ -76,6 +76,7 @@ use std::sync::Mutex;
 
 use rayon::prelude::*;
 
+use crate::tiles::Snapshots;
 use crate::tree::{BitMask, Coord, LEAF_DIM};
 use crate::voxelset::VoxelSet;
 
@@ -309,30 +310,8 @@ pub fn thin_with_sheets(
     thin_resumable(domain, anchors, df, protect, sheet, step, None)
 }
 
-/// Where [`thin_resumable`] keeps snapshots of its state, so that a run
-/// killed part-way resumes from the last one (implemented by the stage
-/// cache's [`crate::cache::Checkpoint`]). A snapshot is a list of records
-/// of `u32` words, numbered from 0; writing one is best effort (a failure
-/// only loses the resume).
-pub trait ThinSnapshots: Sync {
-    /// Thinning time between two snapshots.
-    fn interval(&self) -> std::time::Duration;
-    /// Record `i` of the last complete snapshot, if there is one and the
-    /// record is intact.
-    fn record(&self, i: u32) -> Option<Vec<u32>>;
-    /// Starts a new snapshot; the last complete one stays until
-    /// [`ThinSnapshots::finish`]. False when it cannot be written.
-    fn begin(&self) -> bool;
-    /// Writes record `i` of the snapshot begun.
-    fn put(&self, i: u32, words: &[u32]) -> bool;
-    /// Completes the snapshot begun: it replaces the last one.
-    fn finish(&self) -> bool;
-    /// Told that a run resumed from the last snapshot.
-    fn resumed(&self);
-}
-
 /// [`thin_with_sheets`], snapshotting its state into `snapshots` between
-/// distance buckets (every [`ThinSnapshots::interval`]) and, when they hold
+/// distance buckets (every [`Snapshots::interval`]) and, when they hold
 /// a snapshot of a run on the same domain box and bucket width, resuming
 /// from it. The state at a bucket boundary is the whole state (bits,
 /// heaps, counters), so the result is the one an uninterrupted run gives
@@ -345,7 +324,7 @@ pub fn thin_resumable(
     protect: Protect,
     sheet: &(dyn Fn([i32; 3]) -> bool + Sync),
     step: f32,
-    snapshots: Option<&dyn ThinSnapshots>,
+    snapshots: Option<&dyn Snapshots>,
 ) -> Thinned {
     let Some((lo, hi)) = domain.bbox() else {
         return Thinned { set: VoxelSet::new(), stats: ThinStats::default() };
@@ -1392,9 +1371,9 @@ impl Grid {
     }
 }
 
-/// A [`ThinSnapshots`] and when it last took a snapshot.
+/// A [`Snapshots`] and when it last took a snapshot.
 struct Snapshotter<'a> {
-    to: &'a dyn ThinSnapshots,
+    to: &'a dyn Snapshots,
     last: std::time::Instant,
 }
 
@@ -1425,7 +1404,7 @@ fn take64(w: &[u32], at: &mut usize) -> Option<u64> {
 
 impl Snapshot {
     /// Writes the state of `g` between two buckets of phase `phase`.
-    fn save(g: &Grid, to: &dyn ThinSnapshots, stats: &ThinStats, phase: u32, queues: &[Mutex<BinaryHeap<u64>>]) {
+    fn save(g: &Grid, to: &dyn Snapshots, stats: &ThinStats, phase: u32, queues: &[Mutex<BinaryHeap<u64>>]) {
         let write = || -> bool {
             if !to.begin() {
                 return false;
@@ -1520,7 +1499,7 @@ impl Snapshot {
     /// The state of the last complete snapshot in `from`, if it is of a
     /// run on the domain box `lo..=hi` with buckets `step` wide: the grid,
     /// the counters, the phase and its heap keys (one list per tile).
-    fn load(from: &dyn ThinSnapshots, lo: Coord, hi: Coord, step: f32) -> Option<(Grid, ThinStats, u32, Vec<Vec<u64>>)> {
+    fn load(from: &dyn Snapshots, lo: Coord, hi: Coord, step: f32) -> Option<(Grid, ThinStats, u32, Vec<Vec<u64>>)> {
         let h = from.record(0)?;
         if h.len() != SNAPSHOT_HEADER_WORDS || h[0] != SNAPSHOT_MAGIC || h[1] != SNAPSHOT_VERSION || !(1..=2).contains(&h[2]) {
             return None;
@@ -2162,7 +2141,7 @@ mod tests {
     }
 
     /// Snapshots in memory: every complete one is kept, and the one
-    /// [`ThinSnapshots::record`] reads is chosen by the test.
+    /// [`Snapshots::record`] reads is chosen by the test.
     #[derive(Default)]
     struct Memory {
         every: bool,
@@ -2172,7 +2151,7 @@ mod tests {
         resumed: AtomicBool,
     }
 
-    impl ThinSnapshots for Memory {
+    impl Snapshots for Memory {
         fn interval(&self) -> std::time::Duration {
             if self.every { std::time::Duration::ZERO } else { std::time::Duration::MAX }
         }

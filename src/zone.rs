@@ -20,9 +20,10 @@ use glam::DVec3;
 
 use std::sync::Arc;
 
-use crate::distance::{field_sdf, field_sdf_spilled, Field, SdfStats};
+use crate::distance::{field_sdf_as, field_sdf_spilled_as, Field, SdfStats};
 use crate::lattice::GridSpec;
 use crate::store::{Spill, SpilledTree, StoreError};
+use crate::tiles::{TileCheckpoint, TileKind};
 use crate::voxelset::VoxelSet;
 use crate::medial::MaPoint;
 use crate::progress::Progress;
@@ -131,12 +132,12 @@ pub fn kernel_widths(points: &[MaPoint], voxel_size: f64, gamma: f64, mode: Dfke
 /// its own view of the kernels; fails only when mapping one does.
 pub fn zone_level_set(kernels: &Kernels, spec: &GridSpec, half_width: f64, progress: &dyn Progress) -> Result<(Tree, SdfStats), StoreError> {
     let field = ZoneField::new(kernels, half_width * spec.voxel_size);
-    let out = field_sdf(&field, spec, half_width, progress);
+    let out = field_sdf_as(TileKind::Zone, &field, spec, half_width, progress, None);
     field.finish().map(|()| out)
 }
 
 /// [`zone_level_set`] with each lower node's leaves written to `spill` as
-/// it is finished (the PMC per output tile, [`field_sdf_spilled`]); also
+/// it is finished (the PMC per output tile, [`field_sdf_spilled_as`]); also
 /// gives the zone's voxels (value ≤ 0). With a `checkpoint`, every
 /// finished tile is kept there and a tile kept by an earlier, killed run is
 /// taken from it instead of searched again (as the distance stage's are).
@@ -146,10 +147,10 @@ pub fn zone_level_set_spilled(
     half_width: f64,
     progress: &dyn Progress,
     spill: &Arc<Spill>,
-    checkpoint: Option<&dyn crate::medial::TileCheckpoint>,
+    checkpoint: Option<&dyn TileCheckpoint>,
 ) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
     let field = ZoneField::new(kernels, half_width * spec.voxel_size);
-    let out = field_sdf_spilled(&field, spec, half_width, progress, spill, checkpoint);
+    let out = field_sdf_spilled_as(TileKind::Zone, &field, spec, half_width, progress, spill, checkpoint);
     field.finish()?;
     out
 }

@@ -328,7 +328,8 @@ fn medial_tiles_resume_from_a_checkpoint() {
     use medzone::distance::SignMode;
     use medzone::lattice::GridSpec;
     use medzone::input::{InputOptions, Source};
-    use medzone::medial::{MaMethod, Thinning, TileCheckpoint};
+    use medzone::medial::{MaMethod, Thinning};
+    use medzone::tiles::TileCheckpoint;
     use medzone::pipeline;
     use medzone::progress::NoProgress;
     let dir = tempfile::tempdir().unwrap();
@@ -425,7 +426,8 @@ fn zone_tiles_resume_from_a_checkpoint() {
     use medzone::distance::SignMode;
     use medzone::lattice::GridSpec;
     use medzone::input::{InputOptions, Source};
-    use medzone::medial::{MaMethod, Thinning, TileCheckpoint};
+    use medzone::medial::{MaMethod, Thinning};
+    use medzone::tiles::TileCheckpoint;
     use medzone::pipeline::{self, ZoneConfig};
     use medzone::progress::NoProgress;
     use medzone::zone::{DfkerMode, SigmaRule};
@@ -462,17 +464,18 @@ fn zone_tiles_resume_from_a_checkpoint() {
     assert!(tiles >= 8, "{tiles} tiles");
     let first = records.checkpoint(0.5, "params").unwrap();
     let a = zone(0.5, &first);
-    assert_eq!(first.resumed_distance_tiles(), 0);
+    assert_eq!(first.resumed_zone_tiles(), 0);
     drop(first); // as if killed once the search had committed its tiles
     let second = records.checkpoint(0.5, "params").unwrap();
     let b = zone(0.5, &second);
-    assert_eq!((second.resumed_distance_tiles(), second.rejected()), (tiles, 0));
+    assert_eq!((second.resumed_zone_tiles(), second.rejected()), (tiles, 0));
+    assert_eq!(second.resumed_distance_tiles(), 0, "a zone's tiles counted as distance tiles");
     assert!(b == a, "the resumed zone differs");
     drop(second);
     // Another γ, or other zone parameters, start afresh.
     for (gamma, params) in [(0.25, "params"), (0.5, "other params")] {
         let other = records.checkpoint(gamma, params).unwrap();
-        assert_eq!(other.resumed_distance_tiles(), 0);
+        assert_eq!(other.resumed_zone_tiles(), 0);
         other.finish();
     }
     // Damage the largest segment of the γ's checkpoint.
@@ -482,7 +485,7 @@ fn zone_tiles_resume_from_a_checkpoint() {
     flip_a_byte_of_the_largest_segment(&wips[0], 0x40);
     let third = records.checkpoint(0.5, "params").unwrap();
     let c = zone(0.5, &third);
-    assert!(third.rejected() >= 1 && third.resumed_distance_tiles() < tiles, "{} rejected", third.rejected());
+    assert!(third.rejected() >= 1 && third.resumed_zone_tiles() < tiles, "{} rejected", third.rejected());
     assert!(c == a, "the zone with a damaged checkpoint differs");
     third.finish();
     assert!(!wips[0].exists());
@@ -549,7 +552,8 @@ fn laplacian_distance_tiles_resume_from_a_checkpoint() {
     use medzone::distance::SignMode;
     use medzone::lattice::GridSpec;
     use medzone::input::{InputOptions, Source};
-    use medzone::medial::{MaMethod, Thinning, TileCheckpoint};
+    use medzone::medial::{MaMethod, Thinning};
+    use medzone::tiles::TileCheckpoint;
     use medzone::pipeline;
     use medzone::progress::NoProgress;
     let dir = tempfile::tempdir().unwrap();
@@ -586,7 +590,7 @@ fn laplacian_distance_tiles_resume_from_a_checkpoint() {
     // A kept tile whose words pass their checksum but do not read back as a
     // tile is computed again and counted as rejected, not as resumed.
     let tile = medzone::tree::align(leaves(&a)[0].0, 128);
-    second.save_distance(tile, &[7]);
+    second.save(medzone::tiles::TileKind::Distance, tile, &[7]);
     second.flush();
     drop(second);
     let third = cache.checkpoint().unwrap();
