@@ -10,7 +10,9 @@ use medzone::geom::Aabb;
 use medzone::progress::NoProgress;
 use medzone::builtin::BuiltinParams;
 use medzone::input::{InputOptions, Source};
-use medzone::medial::{self, InteriorField, MaMethod, Thinning};
+use medzone::medial::{self, Thinning};
+use medzone::medial::closest::InteriorField;
+use medzone::medial::rule::MaMethod;
 use medzone::testmesh::icosphere;
 use medzone::vdb::{self, Codec, Grid, GridClass, Transform, WriteOptions};
 use medzone::voxelset::VoxelSet;
@@ -76,7 +78,7 @@ fn medial_axis(c: &mut Criterion) {
         b.iter(|| medial::extract(&field, &tree, MaMethod::feature(2.0)))
     });
     let marked = medial::extract(&field, &tree, MaMethod::feature(2.0));
-    let depth = medial::DepthField::from_field(&field, 2.0);
+    let depth = medial::depth::DepthField::from_field(&field, 2.0);
     g.bench_function("thin_full_torus_96", |b| {
         b.iter(|| medial::thin(&depth, &domain, marked.clone(), Thinning::Full, MaMethod::feature(2.0), &field.spec, &source, None))
     });

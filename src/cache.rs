@@ -35,7 +35,7 @@ use serde::{Deserialize, Serialize};
 use xxhash_rust::xxh3::xxh3_64;
 
 use crate::distance::SdfStats;
-use crate::medial::MaPoint;
+use crate::medial::points::MaPoint;
 use crate::store::{io_err, StoreError, TileStore};
 use crate::store::TreeRef;
 use crate::tiles::TileKind;
@@ -45,7 +45,7 @@ use crate::tree::{
 };
 
 /// Version of the cache's tile layout (2: medial checkpoints hold
-/// [`crate::medial::DepthBlock`]s; 3: and their sheet voxels as bits per
+/// [`crate::medial::depth::DepthBlock`]s; 3: and their sheet voxels as bits per
 /// block; 4: the sheet voxels inside the DF blocks); part of every key.
 pub const CACHE_FORMAT: u32 = 5;
 /// Edge of the cells MA points are stored in, voxels.

@@ -10,7 +10,7 @@ use crate::error::Result;
 use crate::geom::Aabb;
 use crate::lattice::GridSpec;
 use glam::DVec3;
-use crate::medial::{CellFeatures, ClosestPoint};
+use crate::medial::closest::{CellFeatures, ClosestPoint};
 use crate::mesh::{self, LoadedMesh};
 use crate::progress::Progress;
 use crate::store::{Spill, SpilledTree, StoreError};

@@ -28,7 +28,8 @@ use medzone::builtin::{self, BuiltinParams};
 use medzone::distance::SignMode;
 use medzone::lattice::GridSpec;
 use medzone::input::{InputOptions, Source, BUILTIN_PREFIX};
-use medzone::medial::{MaMethod, Thinning};
+use medzone::medial::Thinning;
+use medzone::medial::rule::MaMethod;
 use medzone::tiles::TileCheckpoint;
 use medzone::mesh;
 use medzone::output::Planned;
@@ -1425,7 +1426,7 @@ fn run_family(ui: &Ui, a: &RunArgs) -> Result<()> {
         let mut comments = vec![format!("medzone {} medial axis of {}", env!("CARGO_PKG_VERSION"), source.label())];
         comments.push(format!("voxel_size {}", spec.voxel_size));
         comments.extend(gammas.iter().enumerate().map(|(i, g)| format!("dfker_{} gamma {g}", i + 1)));
-        medzone::medial::write_ply(ply, &ma, prep.spec.voxel_size, &extra, &comments).with_context(|| format!("writing {}", ply.display()))?;
+        medzone::medial::points::write_ply(ply, &ma, prep.spec.voxel_size, &extra, &comments).with_context(|| format!("writing {}", ply.display()))?;
         ui.say(format!("wrote {}: {} medial-axis points", ply.display(), prep.ma.len()));
     }
     stage_seconds.insert("zones".into(), zone_secs);

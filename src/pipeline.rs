@@ -12,7 +12,10 @@ use serde::Serialize;
 use crate::distance::SdfStats;
 use crate::lattice::GridSpec;
 use crate::input::Source;
-use crate::medial::{self, DepthField, MaMethod, MaPoints, Thinning};
+use crate::medial::{self, Thinning};
+use crate::medial::depth::DepthField;
+use crate::medial::points::MaPoints;
+use crate::medial::rule::MaMethod;
 use crate::progress::Progress;
 use crate::store::{HollowLower, Spill, SpilledTree, StoreError, TreeData};
 use crate::tiles::TileCheckpoint;
@@ -106,7 +109,7 @@ pub struct Prepared {
     pub resumed_tiles: u64,
     /// What the medial stage's refinement searched, against a dense run
     /// (zero when the stages came from the cache).
-    pub refinement: medial::Refinement,
+    pub refinement: medial::closest::Refinement,
     /// Bytes of DF (and of the marked points parked while thinning ran)
     /// written to a scratch file (0 in memory).
     pub depth_scratch_bytes: u64,
@@ -140,7 +143,7 @@ impl Prepared {
     ) -> Result<Self, StoreError> {
         let domain = VoxelSet::inside_of(&c.level_set);
         let domain_mesh = topology::mesh_topology(&domain, c.domain_betti);
-        let ma_set = medial::voxel_set(&c.ma);
+        let ma_set = medial::points::voxel_set(&c.ma);
         let ma_joined = crate::repair::joined_axis(&ma_set, &domain);
         let ma = MaPoints::new(c.ma, scratch)?;
         crate::memory::release_free();
@@ -163,7 +166,7 @@ impl Prepared {
             stage_peaks: vec![("cache_load".to_string(), crate::memory::take_stage_peak())],
             from_cache: true,
             resumed_tiles: 0,
-            refinement: medial::Refinement::default(),
+            refinement: medial::closest::Refinement::default(),
             depth_scratch_bytes: 0,
         })
     }
@@ -203,7 +206,7 @@ pub fn prepare(
 /// whole in memory for thinning and the zones. With `refine` the medial
 /// stage searches closest points only where a coarse cell's closest
 /// feature is not known (the result is the same either way; without it,
-/// every voxel is searched: [`medial::Dense`]). Fails only when creating,
+/// every voxel is searched: [`medial::closest::Dense`]). Fails only when creating,
 /// writing or reading a scratch file fails.
 #[allow(clippy::too_many_arguments)]
 pub fn prepare_resumable(
@@ -260,8 +263,8 @@ pub fn prepare_resumable(
     let domain_betti = topology::betti(&domain);
     let domain_mesh = topology::mesh_topology(&domain, domain_betti);
     lap("domain_topology", "medial axis", &mut t);
-    let dense = medial::Dense(source);
-    let closest: &dyn medial::ClosestPoint = if refine { source } else { &dense };
+    let dense = medial::closest::Dense(source);
+    let closest: &dyn medial::closest::ClosestPoint = if refine { source } else { &dense };
     let marks =
         medial::extract_tiled_spilled(closest, &domain, &spec, level_set.in_memory(), ma, progress, checkpoint, df_spill.as_ref())?;
     if let Some(k) = checkpoint {
@@ -278,7 +281,7 @@ pub fn prepare_resumable(
     }
     let ma_points = ma_points?;
     let depth_scratch_bytes = df_spill.as_ref().map_or(0, |s| s.len());
-    let ma_set = medial::voxel_set(&ma_points);
+    let ma_set = medial::points::voxel_set(&ma_points);
     let ma_joined = crate::repair::joined_axis(&ma_set, &domain);
     // The points go to a scratch file (when there is a folder for them)
     // for the zones, which read them only in a few passes.

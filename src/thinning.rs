@@ -290,7 +290,7 @@ pub fn thin_with_stats(
 /// [`thin_with_stats`] where, under [`Protect::AnchorsEndsAndSurfaces`],
 /// only voxels for which `sheet` holds may be frozen as surface points
 /// (the caller knows from geometry where the axis is sheet-like; see
-/// [`crate::medial::SheetTest`]). Elsewhere a surface-interior point is
+/// [`crate::medial::sheet::SheetTest`]). Elsewhere a surface-interior point is
 /// thinned like any other voxel, which keeps the transient ribbons of a
 /// thick tube from freezing. `step` is the width of the distance buckets
 /// of the parallel schedule (units of `df`): the order of deletion is by

@@ -25,7 +25,7 @@ use crate::lattice::GridSpec;
 use crate::store::{Spill, SpilledTree, StoreError};
 use crate::tiles::{TileCheckpoint, TileKind};
 use crate::voxelset::VoxelSet;
-use crate::medial::MaPoint;
+use crate::medial::points::MaPoint;
 use crate::progress::Progress;
 use crate::spatial::{BallTree, Lattice, Points};
 use crate::tree::{Coord, Tree, LEAF_VOXELS};

@@ -328,7 +328,8 @@ fn medial_tiles_resume_from_a_checkpoint() {
     use medzone::distance::SignMode;
     use medzone::lattice::GridSpec;
     use medzone::input::{InputOptions, Source};
-    use medzone::medial::{MaMethod, Thinning};
+    use medzone::medial::Thinning;
+    use medzone::medial::rule::MaMethod;
     use medzone::tiles::TileCheckpoint;
     use medzone::pipeline;
     use medzone::progress::NoProgress;
@@ -426,7 +427,8 @@ fn zone_tiles_resume_from_a_checkpoint() {
     use medzone::distance::SignMode;
     use medzone::lattice::GridSpec;
     use medzone::input::{InputOptions, Source};
-    use medzone::medial::{MaMethod, Thinning};
+    use medzone::medial::Thinning;
+    use medzone::medial::rule::MaMethod;
     use medzone::tiles::TileCheckpoint;
     use medzone::pipeline::{self, ZoneConfig};
     use medzone::progress::NoProgress;
@@ -552,7 +554,8 @@ fn laplacian_distance_tiles_resume_from_a_checkpoint() {
     use medzone::distance::SignMode;
     use medzone::lattice::GridSpec;
     use medzone::input::{InputOptions, Source};
-    use medzone::medial::{MaMethod, Thinning};
+    use medzone::medial::Thinning;
+    use medzone::medial::rule::MaMethod;
     use medzone::tiles::TileCheckpoint;
     use medzone::pipeline;
     use medzone::progress::NoProgress;

@@ -20,7 +20,8 @@ use medzone::builtin::BuiltinParams;
 use medzone::distance::SignMode;
 use medzone::lattice::GridSpec;
 use medzone::input::{InputOptions, Source};
-use medzone::medial::{self, MaMethod, Thinning};
+use medzone::medial::{self, Thinning};
+use medzone::medial::rule::MaMethod;
 use medzone::pipeline::{self, ZoneConfig};
 use medzone::progress::NoProgress;
 use medzone::reference::{self, MaAccuracy};
@@ -62,7 +63,7 @@ fn measure(name: &str, resolution: u32) -> Vec<Row> {
     for thinning in MODES {
         let ma = medial::thin(prep.depth.as_ref().unwrap(), &prep.domain, marked.clone(), thinning, config(thinning).ma, &prep.spec, &source, None).expect("in-memory thinning does no I/O");
         let same = ma[..] == prep.ma.view().unwrap()[..];
-        prep.ma_set = medial::voxel_set(&ma);
+        prep.ma_set = medial::points::voxel_set(&ma);
         prep.ma = ma.into();
         let acc = reference::accuracy(name, &prep.ma_positions().unwrap(), h, LAMBDA).unwrap();
         // The zone depends on the MA only: reuse it when thinning changed nothing.
@@ -207,23 +208,23 @@ fn torus_ma_stays_thin_at_512() {
 #[test]
 fn sheet_test_tells_sheets_from_tubes() {
     let boxed = field("box", 96);
-    let sheets = medial::SheetTest { field: &boxed, lambda: LAMBDA };
+    let sheets = medial::sheet::SheetTest { field: &boxed, lambda: LAMBDA };
     assert!(sheets.is_sheet([0, 0, 0]) && sheets.is_sheet([10, 5, 0]));
     assert!(!sheets.is_sheet([0, 0, 8]), "off the MA: one cluster of feet");
     let capsule = field("capsule", 96);
-    let tubes = medial::SheetTest { field: &capsule, lambda: LAMBDA };
+    let tubes = medial::sheet::SheetTest { field: &capsule, lambda: LAMBDA };
     for z in [-20, 0, 20] {
         assert!(!tubes.is_sheet([0, 0, z]) && !tubes.is_sheet([1, 0, z]), "capsule axis at z = {z}");
     }
 }
 
 /// The whole interior field of `builtin:name` at `resolution`.
-fn field(name: &str, resolution: u32) -> medial::InteriorField {
+fn field(name: &str, resolution: u32) -> medial::closest::InteriorField {
     let opts = InputOptions { sign: SignMode::Auto, builtin: BuiltinParams::default() };
     let source = Source::open(&format!("builtin:{name}"), &opts).unwrap();
     let spec = GridSpec::with_resolution(source.bounds(), resolution, 4);
     let (tree, _) = source.level_set(&spec, 3.0, &NoProgress);
-    medial::InteriorField::compute(&source, &medzone::voxelset::VoxelSet::inside_of(&tree), &spec)
+    medial::closest::InteriorField::compute(&source, &medzone::voxelset::VoxelSet::inside_of(&tree), &spec)
 }
 
 /// The tiled medial stage (64³ tiles, one-voxel halo, closest points
@@ -244,12 +245,12 @@ fn tiled_medial_stage_matches_the_whole_field() {
         let spec = GridSpec::with_resolution(source.bounds(), res, 4);
         let (tree, _) = source.level_set(&spec, 3.0, &NoProgress);
         let domain = medzone::voxelset::VoxelSet::inside_of(&tree);
-        let whole = medial::InteriorField::compute(&source, &domain, &spec);
+        let whole = medial::closest::InteriorField::compute(&source, &domain, &spec);
         for method in [MaMethod::feature(LAMBDA), MaMethod::Laplacian { threshold: MaMethod::DEFAULT_LAPLACIAN_THRESHOLD }] {
             let tiled = medial::extract_tiled(&source, &domain, &spec, &tree, method, &NoProgress);
             assert_eq!(tiled.marked, medial::extract(&whole, &tree, method), "{input}: {method:?}");
             if let MaMethod::Feature { lambda, .. } = method {
-                let sheets = medial::SheetTest { field: &whole, lambda }.sheet_set(&domain);
+                let sheets = medial::sheet::SheetTest { field: &whole, lambda }.sheet_set(&domain);
                 assert!(!sheets.is_empty());
                 for c in domain.iter() {
                     assert_eq!(tiled.depth.sheet(c), sheets.contains(c), "{input} at {c:?}: sheet test");
@@ -272,7 +273,7 @@ fn tiled_medial_stage_matches_the_whole_field() {
                 MaMethod::Feature { lambda, .. } => lambda,
                 MaMethod::Laplacian { .. } => 1.0,
             };
-            let whole_depth = medial::DepthField::from_field(&whole, lambda);
+            let whole_depth = medial::depth::DepthField::from_field(&whole, lambda);
             assert!(tiled.depth.blocks() == whole_depth.blocks(), "{input}: DF blocks differ");
             for c in domain.iter() {
                 let (exact, approx) = (whole.get(c).unwrap().0, tiled.depth.get(c).unwrap());

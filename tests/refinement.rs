@@ -1,6 +1,6 @@
 //! The medial stage's adaptive refinement (issue #4 item 2) against the
 //! dense computation, which searches the closest boundary feature at every
-//! interior voxel (`medial::Dense`, `--no-refine`): on every builtin, on
+//! interior voxel (`medial::closest::Dense`, `--no-refine`): on every builtin, on
 //! `fin` with a plate one voxel thick, on a coarse mesh (a rotated box of
 //! twelve triangles, whose coplanar pairs tie along their diagonals) and on
 //! a finely tessellated one, DF of every Ω voxel, the sheet test, the
@@ -13,7 +13,8 @@ use medzone::builtin::{self, BuiltinParams};
 use medzone::distance::SignMode;
 use medzone::lattice::GridSpec;
 use medzone::input::{InputOptions, Source};
-use medzone::medial::{MaMethod, Thinning};
+use medzone::medial::Thinning;
+use medzone::medial::rule::MaMethod;
 use medzone::mesh::Mesh;
 use medzone::pipeline::{self, Prepared};
 use medzone::progress::NoProgress;

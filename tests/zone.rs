@@ -6,7 +6,8 @@ use medzone::builtin::{self, BuiltinParams};
 use medzone::distance::SignMode;
 use medzone::lattice::GridSpec;
 use medzone::input::{InputOptions, Source};
-use medzone::medial::{self, MaMethod, Thinning};
+use medzone::medial::{self, Thinning};
+use medzone::medial::rule::MaMethod;
 use medzone::mesh;
 use medzone::pipeline::{self, Prepared, ZoneConfig};
 use medzone::progress::NoProgress;
@@ -40,7 +41,7 @@ fn prepare(source: &Source, resolution: u32, ma: MaMethod) -> Prepared {
 /// Voxels of Ω at depth ≥ `depth` voxels (exact DF).
 fn deep(source: &Source, prep: &Prepared, depth: f64) -> VoxelSet {
     let h = prep.spec.voxel_size;
-    prep.domain.iter().filter(|c| medial::exact_df(source, &prep.spec, *c) as f64 >= depth * h).collect()
+    prep.domain.iter().filter(|c| medial::closest::exact_df(source, &prep.spec, *c) as f64 >= depth * h).collect()
 }
 
 /// The family checks of DESIGN §5 on one prepared solid.

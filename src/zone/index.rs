@@ -31,7 +31,7 @@ use rayon::prelude::*;
 use super::{dfker, DfkerMode, SigmaRule};
 use crate::spatial::{best_first, build_nodes, gauss, in_tree_order, Lattice, Node};
 use crate::geom::f32_up;
-use crate::medial::{MaPoint, MaPoints};
+use crate::medial::points::{MaPoint, MaPoints};
 use crate::store::{io_err, Scratch, ScratchView, StoreError};
 
 const MAGIC: [u8; 8] = *b"MZKINDEX";

@@ -1,0 +1,490 @@
+//! Stage: medial axis (MA).
+//!
+//! First the interior field: for every voxel of the domain Ω (the voxels
+//! where the level set is negative) its distance to the boundary
+//! DF = −sdf > 0 and its closest boundary point c(p). Then one of two
+//! extraction rules (DESIGN §2.2). The pipeline runs both per 64³ tile
+//! with a one-voxel halo ([`extract_tiled`]) and keeps only DF (4 bytes per
+//! voxel) for thinning; [`InteriorField`] holds the whole field for tests
+//! and benchmarks, and gives the same results.
+//!
+//! - **feature** (default): p is medial when a face neighbour q ∈ Ω has
+//!   closest points farther apart than the pruning length,
+//!   |c(p) − c(q)| > λ·h (the λ-medial-axis idea of Chazal & Lieutier,
+//!   2005), keeping of the two the voxel nearer the bisector of c(p) and
+//!   c(q), i.e. the one with the smaller | |x − c(p)| − |x − c(q)| |.
+//!   The length grows with depth: λ·max(1, g·DF(p)/h)·h (growth g, default
+//!   1/8 per voxel). A constant λ marks a tube of radius ≈ r/λ voxels around
+//!   a curve-like axis of a tube of radius r (neighbours' feet part by
+//!   ≈ r·h/ρ at distance ρ from the axis), which grows with the resolution
+//!   and defeats thinning at 1024³; with the growth the tube's radius stays
+//!   below 1/(g·λ) voxels. A bisector sheet of two faces whose normals
+//!   differ by φ parts feet by 2·sin(φ/2)·DF, so deeper than 1/g voxels the
+//!   growth also drops the sheets of edges flatter than φ = 2·asin(g·λ/2)
+//!   (14° at the defaults), as the θ-medial axis does (Foskey, Lin &
+//!   Manocha 2003).
+//!   With a declared boundary noise ε (voxels, default 0) the length is at
+//!   least 4·√(ε·DF(p))·h: on a surface moved by up to ε along its normal,
+//!   a point at depth d can see its closest point anywhere within
+//!   2·√(ε·d) of the clean one (a foot at lateral offset ρ is farther by
+//!   ρ²/2d and can win only while that is ≤ 2ε), so two neighbours' feet can
+//!   jump by up to 4·√(ε·d) without any ridge between them.
+//! - **laplacian** (the thesis' rule, kept for comparison): the 7-point
+//!   Laplacian l = (Σ₆ DF(q) − 6·DF(p)) / h is below a threshold.
+//!
+//! MA points are voxel centres carrying DF sampled there, in ascending
+//! voxel order.
+
+pub mod closest;
+pub mod depth;
+pub mod points;
+pub mod rule;
+pub mod sheet;
+
+use std::sync::{Arc, Mutex};
+
+use rayon::prelude::*;
+
+use crate::lattice::GridSpec;
+use crate::store::{Spill, StoreError};
+use crate::tiles::{resume_or_compute, Snapshots, TileCheckpoint, TileKind};
+use crate::tree::{BitMask, Coord, Tree, LEAF_DIM, LEAF_VOXELS};
+use crate::voxelset::VoxelSet;
+
+use self::closest::{exact_df, ClosestPoint, InteriorField, LocalField, Refinement};
+use self::depth::{DepthBlock, DepthField, SpilledTile, DEPTH_BLOCK_WORDS};
+use self::points::{voxel_set, MaPoint};
+use self::rule::{is_medial, MaMethod};
+use self::sheet::{sheet_at, sheet_lambda, spoke_spread};
+
+/// Extracts the medial voxels of `field` by `method`. `level_set` gives DF
+/// outside Ω (as −sdf) for the Laplacian's neighbours.
+pub fn extract(field: &InteriorField, level_set: &Tree, method: MaMethod) -> Vec<MaPoint> {
+    let marked: Vec<Vec<Coord>> = field
+        .blocks
+        .par_iter()
+        .map(|b| {
+            let mut out = Vec::new();
+            for n in b.inside.iter_ones() {
+                let c = crate::tree::leaf_voxel(b.origin, n);
+                let medial = is_medial(&|q| field.get(q), &field.spec, Some(level_set), method, c, b.df[n], b.closest[n]);
+                if medial {
+                    out.push(c);
+                }
+            }
+            out
+        })
+        .collect();
+    let mut pts: Vec<MaPoint> = marked
+        .into_iter()
+        .flatten()
+        .map(|c| {
+            let (df, _) = field.get(c).expect("marked voxel lies in the domain");
+            MaPoint { coord: c, df }
+        })
+        .collect();
+    pts.sort_by(|a, b| a.coord.cmp(&b.coord));
+    pts
+}
+
+/// What the medial stage hands to thinning.
+pub struct Marks {
+    /// DF of every Ω voxel, as thinning orders them.
+    pub depth: DepthField,
+    /// The voxels the MA rule marked, ascending.
+    pub marked: Vec<MaPoint>,
+    /// Tiles taken from a checkpoint instead of computed.
+    pub resumed_tiles: u64,
+    /// What the refinement searched in the tiles computed.
+    pub refinement: Refinement,
+}
+
+/// Edge of the medial stage's tiles, voxels: each is computed with a
+/// one-voxel halo (9.6 % more closest-point queries at 64).
+pub const MEDIAL_TILE: i32 = 64;
+
+/// The medial stage tile by tile: for every [`MEDIAL_TILE`]³ tile of Ω the
+/// closest points of its voxels and of a one-voxel halo, from which the MA
+/// rule, the sheet test and DF are evaluated; the closest points are then
+/// dropped. Only DF of Ω (4 bytes per voxel) outlives a tile. Gives exactly
+/// what [`InteriorField::compute`], [`extract`] and [`SheetTest`] give on
+/// the whole field (tested). Ticks `progress` once per tile.
+pub fn extract_tiled(
+    source: &dyn ClosestPoint,
+    domain: &VoxelSet,
+    spec: &GridSpec,
+    level_set: &Tree,
+    method: MaMethod,
+    progress: &dyn crate::progress::Progress,
+) -> Marks {
+    extract_tiled_resumable(source, domain, spec, level_set, method, progress, None)
+}
+
+/// One tile's results: DF blocks (with their sheet voxels) and marked points.
+type Part = (Vec<DepthBlock>, Vec<MaPoint>);
+
+/// A part as words: block count, then the blocks
+/// ([`DepthBlock::to_words`]); marked count, then per point coord (3) and DF bits.
+fn part_words(p: &Part) -> Vec<u32> {
+    let mut w = vec![p.0.len() as u32];
+    for b in &p.0 {
+        b.to_words(&mut w);
+    }
+    w.push(p.1.len() as u32);
+    for m in &p.1 {
+        w.extend(m.to_words());
+    }
+    w
+}
+
+/// The inverse of [`part_words`]; `None` when the words do not parse.
+fn words_part(w: &[u32]) -> Option<Part> {
+    let mut i = 0;
+    let mut take = |n: usize| -> Option<&[u32]> {
+        let s = w.get(i..i + n)?;
+        i += n;
+        Some(s)
+    };
+    let nb = take(1)?[0] as usize;
+    let mut blocks = Vec::with_capacity(nb.min(4096));
+    for _ in 0..nb {
+        blocks.push(DepthBlock::from_words(take(DEPTH_BLOCK_WORDS)?));
+    }
+    let nm = take(1)?[0] as usize;
+    let mut marked = Vec::with_capacity(nm.min(1 << 20));
+    for _ in 0..nm {
+        marked.push(MaPoint::from_words(take(MaPoint::WORDS)?));
+    }
+    (i == w.len()).then_some((blocks, marked))
+}
+
+/// [`extract_tiled`], keeping every finished tile in `checkpoint` and taking
+/// the tiles it already holds from there instead of computing them.
+/// [`Marks::resumed_tiles`] counts those.
+pub fn extract_tiled_resumable(
+    source: &dyn ClosestPoint,
+    domain: &VoxelSet,
+    spec: &GridSpec,
+    level_set: &Tree,
+    method: MaMethod,
+    progress: &dyn crate::progress::Progress,
+    checkpoint: Option<&dyn TileCheckpoint>,
+) -> Marks {
+    extract_tiled_spilled(source, domain, spec, Some(level_set), method, progress, checkpoint, None)
+        .expect("without a spill file the medial stage does no I/O")
+}
+
+/// [`extract_tiled_resumable`], writing each tile's DF blocks to `spill`
+/// as the tile is finished, when given: DF then never sits in memory whole,
+/// and [`Marks::depth`] reads it back through a cache. `level_set` may be
+/// `None` unless [`MaMethod::reads_level_set`]. Fails only when the spill
+/// does.
+#[allow(clippy::too_many_arguments)]
+pub fn extract_tiled_spilled(
+    source: &dyn ClosestPoint,
+    domain: &VoxelSet,
+    spec: &GridSpec,
+    level_set: Option<&Tree>,
+    method: MaMethod,
+    progress: &dyn crate::progress::Progress,
+    checkpoint: Option<&dyn TileCheckpoint>,
+    spill: Option<&Arc<Spill>>,
+) -> Result<Marks, StoreError> {
+    let tiles: Vec<Coord> = domain
+        .blocks()
+        .map(|(o, _)| crate::tree::align(o, MEDIAL_TILE))
+        .collect::<std::collections::BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    let lambda = sheet_lambda(method);
+    // One-voxel layers count as sheets on exact input only, as they count
+    // as medial (`feature_medial`).
+    let layers = method.noise() == 0.0;
+    progress.start(TileKind::Medial.label(), tiles.len() as u64);
+    let resumed = std::sync::atomic::AtomicU64::new(0);
+    let refinement = Mutex::new(Refinement::default());
+    // A finished tile's DF and marked points: in memory, or where they
+    // went in the spill (so that the merge below holds one copy of them).
+    let keep = |part: Part| -> Result<(Depths, Marked), StoreError> {
+        let (blocks, marked) = part;
+        let (depths, marked) = match spill {
+            None => (Depths::Blocks(blocks), Marked::Points(marked)),
+            Some(spill) => {
+                let depths = match blocks.first() {
+                    None => Depths::Blocks(blocks),
+                    Some(b) => Depths::Tile(SpilledTile::write(crate::tree::align(b.origin, MEDIAL_TILE), &blocks, spill)?),
+                };
+                let words: Vec<u32> = marked.iter().flat_map(MaPoint::to_words).collect();
+                (depths, Marked::Spilled(marked.len(), spill.put(&words)?))
+            }
+        };
+        Ok((depths, marked))
+    };
+    let parts: Vec<(Depths, Marked)> = tiles
+        .par_iter()
+        .map(|&t| {
+            let compute = || {
+                let (local, searched) = LocalField::compute(source, domain, spec, t);
+                *refinement.lock().unwrap_or_else(|e| e.into_inner()) += searched;
+                let get = |c: Coord| local.get(c);
+                let (mut blocks, mut marked) = (Vec::new(), Vec::new());
+                let step = LEAF_DIM as usize;
+                for bx in (0..MEDIAL_TILE).step_by(step) {
+                    for by in (0..MEDIAL_TILE).step_by(step) {
+                        for bz in (0..MEDIAL_TILE).step_by(step) {
+                            let o = [t[0] + bx, t[1] + by, t[2] + bz];
+                            let inside = domain.block(o);
+                            if inside.is_empty() {
+                                continue;
+                            }
+                            let mut df = [0.0f32; LEAF_VOXELS];
+                            let mut sheet_bits = BitMask::<8>::new();
+                            for n in inside.iter_ones() {
+                                let c = crate::tree::leaf_voxel(o, n);
+                                let (d, cp) = local.get(c).expect("tile voxel of Ω");
+                                df[n] = d;
+                                if is_medial(&get, spec, level_set, method, c, d, cp) {
+                                    marked.push(MaPoint { coord: c, df: d });
+                                }
+                                if sheet_at(&get, spec.voxel_size, lambda, layers, c) {
+                                    sheet_bits.set(n, true);
+                                }
+                            }
+                            blocks.push(DepthBlock::encode(o, inside, sheet_bits, &df, spec.voxel_size));
+                        }
+                    }
+                }
+                (blocks, marked)
+            };
+            let (part, kept) = resume_or_compute(checkpoint, TileKind::Medial, t, words_part, compute, part_words);
+            if kept {
+                resumed.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            }
+            progress.inc(1);
+            keep(part)
+        })
+        .collect::<Result<_, _>>()?;
+    progress.finish();
+    // Sized once: growing by doubling would hold up to three copies of
+    // DF at the last reallocation.
+    let (total, spilled) = parts.iter().fold((0, 0), |(b, t), p| match &p.0 {
+        Depths::Blocks(v) => (b + v.len(), t),
+        Depths::Tile(_) => (b, t + 1),
+    });
+    let mut all_blocks = Vec::with_capacity(total);
+    let mut all_tiles = Vec::with_capacity(spilled);
+    let mut marked = Vec::with_capacity(parts.iter().map(|p| p.1.len()).sum());
+    for (d, m) in parts {
+        match d {
+            Depths::Blocks(b) => all_blocks.extend(b),
+            Depths::Tile(t) => all_tiles.push(t),
+        }
+        match m {
+            Marked::Points(m) => marked.extend(m),
+            Marked::Spilled(n, r) => {
+                let spill = spill.expect("spilled points come from a spill");
+                let w = spill.get(&r)?;
+                if w.len() != MaPoint::WORDS * n {
+                    return Err(StoreError::Corrupt { what: "spilled MA points of the wrong size".into(), path: spill.path().to_path_buf(), offset: 0 });
+                }
+                marked.extend(w.chunks_exact(MaPoint::WORDS).map(MaPoint::from_words));
+            }
+        }
+    }
+    marked.sort_by_key(|m| m.coord);
+    let depth = match spill {
+        None => DepthField::new(all_blocks, spec.voxel_size),
+        Some(spill) => DepthField::spilled(all_tiles, spill.clone(), spec.voxel_size),
+    };
+    let refinement = refinement.into_inner().unwrap_or_else(|e| e.into_inner());
+    Ok(Marks { depth, marked, resumed_tiles: resumed.into_inner(), refinement })
+}
+
+/// One finished tile's marked points, in memory or spilled (how many, and
+/// where: four words a point).
+enum Marked {
+    Points(Vec<MaPoint>),
+    Spilled(usize, crate::store::SpillRef),
+}
+
+impl Marked {
+    fn len(&self) -> usize {
+        match self {
+            Marked::Points(m) => m.len(),
+            Marked::Spilled(n, _) => *n,
+        }
+    }
+}
+
+/// One finished tile's DF, in memory or spilled.
+enum Depths {
+    Blocks(Vec<DepthBlock>),
+    Tile(SpilledTile),
+}
+
+/// How the marked medial voxels are thinned (DESIGN §2.2).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Thinning {
+    /// The marked set as it is (may have holes and cavities that break topology).
+    Off,
+    /// Distance-ordered homotopic thinning of Ω with the marked voxels as
+    /// anchors: the MA is the marked set plus the fewest connectors that give
+    /// it Ω's topology (Betti numbers equal by construction).
+    Anchored,
+    /// `Anchored`, then the marked voxels are thinned too, keeping curve end
+    /// points and surface points, and nested spurs are pruned
+    /// ([`crate::thinning::prune_spurs`]): a thinner axis with the same
+    /// topology.
+    Full,
+}
+
+impl Thinning {
+    /// Name as on the command line.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Thinning::Off => "off",
+            Thinning::Anchored => "anchored",
+            Thinning::Full => "full",
+        }
+    }
+}
+
+/// Applies `thinning` to the marked points: the MA points of the result,
+/// in the distance order of `depth` (DF rounded to a step,
+/// [`DepthBlock`]), carrying exact DF: the marked points' own, and for the
+/// few connectors thinning adds, `exact(c)` (the closest-point query the
+/// medial stage made, repeated).
+/// [`Thinning::Full`] freezes surface points only where
+/// [`SheetTest`], with the λ of `ma`, 1 voxel for the Laplacian, finds the
+/// axis sheet-like: [`DepthField::sheet`]), and ends with the nested-spur pruning at the slack
+/// [`MaMethod::spur_tolerance`], repeated until no spur is left, and, when
+/// noise is declared, the erosion of the rims shallower than
+/// [`MaMethod::rim_depth`] of their [`spoke_spread`] and the trimming of
+/// curve ends nested within ε; these read exact DF (and the spread exact
+/// closest points from `source`). While thinning runs the
+/// marked points wait in `depth`'s scratch file, when it has one; thinning
+/// snapshots its state into `snapshots` and resumes from the last one
+/// there ([`crate::thinning::thin_resumable`]). Fails
+/// only when that file does.
+#[allow(clippy::too_many_arguments)]
+pub fn thin(
+    depth: &DepthField,
+    domain: &VoxelSet,
+    marked: Vec<MaPoint>,
+    thinning: Thinning,
+    ma: MaMethod,
+    spec: &GridSpec,
+    source: &dyn ClosestPoint,
+    snapshots: Option<&dyn Snapshots>,
+) -> Result<Vec<MaPoint>, StoreError> {
+    let exact = |c| exact_df(source, spec, c);
+    let spur_tolerance = ma.spur_tolerance();
+    let protect = match thinning {
+        Thinning::Off => return Ok(marked),
+        Thinning::Anchored => crate::thinning::Protect::Anchors,
+        Thinning::Full => crate::thinning::Protect::AnchorsEndsAndSurfaces,
+    };
+    let anchors = voxel_set(&marked);
+    debug_assert!(marked.windows(2).all(|w| w[0].coord < w[1].coord), "marked points ascend by voxel");
+    // Thinning reads DF from `depth` and the marks from `anchors`: the
+    // points wait in the scratch file meanwhile.
+    let parked = depth.park(marked)?;
+    let order = |c: Coord| depth.get(c).unwrap_or(0.0);
+    let step = 0.25 * spec.voxel_size as f32;
+    let mut set = crate::thinning::thin_resumable(domain, &anchors, &order, protect, &|c| depth.sheet(c), step, snapshots).set;
+    drop(anchors);
+    // The rounded DF has served: the rest reads exact values.
+    depth.drop_cache();
+    crate::memory::release_free();
+    let marked = depth.unpark(parked)?;
+    // Exact DF of the survivors, ascending by voxel (16 bytes a point, where
+    // a hash map took 20–40): the marked points carry theirs, the few
+    // connectors thinning kept get theirs computed.
+    let marked_at = |c: Coord| marked.binary_search_by_key(&c, |m| m.coord).is_ok();
+    let connectors: Vec<Coord> = set.iter().filter(|&c| !marked_at(c)).collect();
+    let mut extra: Vec<MaPoint> = connectors.par_iter().map(|&c| MaPoint { coord: c, df: exact(c) }).collect();
+    drop(connectors);
+    extra.sort_by_key(|m| m.coord);
+    let known = merge_sorted(marked, extra);
+    let df = |c: Coord| known[known.binary_search_by_key(&c, |m| m.coord).expect("thinned voxel has an exact DF")].df;
+    if thinning == Thinning::Full {
+        let h = spec.voxel_size as f32;
+        loop {
+            let (pruned, stats) = crate::thinning::prune_spurs(&set, &|c| df(c) / h, spur_tolerance);
+            set = pruned;
+            if stats.voxels == 0 {
+                break;
+            }
+        }
+        let cap = ma.max_rim_depth();
+        if cap > 0.0 {
+            let depth_at = |c| ma.rim_depth(spoke_spread(source, domain, spec, c)) as f32;
+            set = crate::thinning::erode_shallow(&set, &|c| df(c) / h, cap as f32, &depth_at).0;
+            // DF is uncertain by ε under the noise: an end whose ball sticks
+            // out of another by less is not shape (the erosion can expose
+            // such an end, so this comes after it).
+            set = crate::thinning::trim_nested_ends(&set, &|c| df(c) / h, ma.noise()).0;
+        }
+    }
+    // The survivors, compacted in place (a second list beside `known` held
+    // the MA twice: 250 MiB more for the soccer ball at 2048³) and trimmed
+    // to size: these points live through every zone. Ascending by voxel, as
+    // `extract` gives them.
+    let mut points = known;
+    points.retain(|m| set.contains(m.coord));
+    points.shrink_to_fit();
+    Ok(points)
+}
+
+/// The union of two lists ascending by voxel with no voxel in both,
+/// ascending, merged in `a`'s allocation from the back: `a` grows by
+/// `b.len()` and no second copy of it is made (a copy of the soccer ball's
+/// 16·10⁶ marked points at 2048³ is 250 MiB).
+fn merge_sorted(mut a: Vec<MaPoint>, b: Vec<MaPoint>) -> Vec<MaPoint> {
+    if b.is_empty() {
+        return a;
+    }
+    let (n, m) = (a.len(), b.len());
+    a.reserve_exact(m);
+    a.resize(n + m, MaPoint { coord: [0; 3], df: 0.0 });
+    // Fill slot `k` from the larger of the two tails; `i` and `j` count
+    // what is left of `a` and `b`. Slots above `i + j` are free, so the
+    // writes never overtake the unread part of `a`.
+    let (mut i, mut j) = (n, m);
+    while j > 0 {
+        let k = i + j - 1;
+        if i > 0 && a[i - 1].coord > b[j - 1].coord {
+            a[k] = a[i - 1];
+            i -= 1;
+        } else {
+            a[k] = b[j - 1];
+            j -= 1;
+        }
+    }
+    a
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn merge_in_place_equals_sorting_the_union() {
+        let mut rng = crate::test_util::Rng::new(17);
+        for (n, m) in [(0, 0), (5, 0), (0, 5), (1, 1), (40, 3), (3, 40), (200, 200)] {
+            // Distinct voxels, split at random between the two lists.
+            let mut all: Vec<MaPoint> = Vec::new();
+            while all.len() < n + m {
+                let c = [0, 1, 2].map(|_| (rng.next() % 16) as i32);
+                if !all.iter().any(|p| p.coord == c) {
+                    all.push(MaPoint { coord: c, df: all.len() as f32 });
+                }
+            }
+            let (mut a, mut b) = (all[..n].to_vec(), all[n..].to_vec());
+            a.sort_by_key(|p| p.coord);
+            b.sort_by_key(|p| p.coord);
+            all.sort_by_key(|p| p.coord);
+            assert_eq!(merge_sorted(a, b), all, "{n} + {m}");
+        }
+    }
+}

@@ -1,0 +1,223 @@
+//! The MA rules: which voxels of Ω are medial ([`MaMethod`]), from the
+//! closest points of a voxel and its face neighbours.
+
+use glam::DVec3;
+
+use crate::lattice::{lattice_point, GridSpec};
+use crate::tree::{Coord, Tree};
+
+/// How the medial axis is extracted.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum MaMethod {
+    /// Closest-point divergence with pruning length λ (voxels).
+    Feature {
+        /// Pruning length in voxels.
+        lambda: f64,
+        /// Growth g of the pruning length with depth: λ·max(1, g·DF/h).
+        growth: f64,
+        /// Declared boundary noise amplitude ε in voxels (0: exact input).
+        noise: f64,
+    },
+    /// 7-point Laplacian of DF (in voxel units) below `threshold`.
+    Laplacian {
+        /// Threshold, a small negative number.
+        threshold: f64,
+    },
+}
+
+impl MaMethod {
+    /// Default λ of the feature rule, in voxels.
+    pub const DEFAULT_LAMBDA: f64 = 2.0;
+    /// Default growth of the pruning length with depth, per voxel: from a
+    /// depth of 8 voxels on, the length is λ·DF/(8h).
+    pub const DEFAULT_LAMBDA_GROWTH: f64 = 0.125;
+    /// Default Laplacian threshold.
+    pub const DEFAULT_LAPLACIAN_THRESHOLD: f64 = -0.3;
+
+    /// Whether the rule reads the solid's level set (the Laplacian does,
+    /// outside Ω); the feature rule needs only the closest points, so the
+    /// pipeline sends the level set to disk before the medial stage.
+    pub fn reads_level_set(&self) -> bool {
+        matches!(self, MaMethod::Laplacian { .. })
+    }
+
+    /// Method name as on the command line.
+    pub fn name(&self) -> &'static str {
+        match self {
+            MaMethod::Feature { .. } => "feature",
+            MaMethod::Laplacian { .. } => "laplacian",
+        }
+    }
+
+    /// The method's parameter (λ or threshold).
+    pub fn parameter(&self) -> f64 {
+        match *self {
+            MaMethod::Feature { lambda, .. } => lambda,
+            MaMethod::Laplacian { threshold } => threshold,
+        }
+    }
+
+    /// The declared boundary noise ε in voxels (0 for the Laplacian).
+    pub fn noise(&self) -> f64 {
+        match *self {
+            MaMethod::Feature { noise, .. } => noise,
+            MaMethod::Laplacian { .. } => 0.0,
+        }
+    }
+
+    /// The feature rule with λ, the default growth and no declared noise.
+    pub fn feature(lambda: f64) -> Self {
+        MaMethod::Feature { lambda, growth: Self::DEFAULT_LAMBDA_GROWTH, noise: 0.0 }
+    }
+
+    /// The growth of the pruning length with depth (0 for the Laplacian).
+    pub fn growth(&self) -> f64 {
+        match self {
+            MaMethod::Feature { growth, .. } => *growth,
+            MaMethod::Laplacian { .. } => 0.0,
+        }
+    }
+
+    /// Depth (voxels) above which [`Thinning::Full`] erodes the axis at a
+    /// voxel when boundary noise ε is declared, `spread` the spread of the
+    /// spokes there ([`spoke_spread`]): max(9ε, 20ε / max(spread, ½)²)
+    /// (0 without noise, and for the Laplacian).
+    ///
+    /// With noise the rule keeps the sheet of a convex edge whose normals
+    /// differ by φ from the depth d where its feet, 2·sin(φ/2)·d apart,
+    /// clear the noise bound 4·√(ε·d): d = 16ε / s² with s = 2·sin(φ/2),
+    /// the spread of the spokes on that sheet (8ε at a right angle, 31ε
+    /// between the soccer ball's faces, 42° apart). Around that depth the
+    /// rule's decision flips under any perturbation and the rim moves by
+    /// voxels, the more the more obtuse the edge: the margin s·d − 4·√(εd)
+    /// grows only at s/2 per voxel there. Deleting the simple voxels (curve
+    /// ends and sheet rims, [`crate::thinning::erode_shallow`]) shallower
+    /// than 1.25 times that depth removes that band and keeps the topology.
+    /// Spreads under ½ (edges flatter than 29°, and the spurs noise grows on
+    /// a face, whose spokes are all but parallel) count as ½: at most 80ε.
+    /// The floor 9ε covers corners where three faces meet (the gear's tooth
+    /// tips), whose sheets end near 8ε whatever the spread reads.
+    ///
+    /// Both constants are measured on meshes with 0.3-voxel noise
+    /// (`tests/ma_stability.rs`): with the factor 1.25 the soccer ball's
+    /// axis moved by 1.73 voxels, with 1.5 and 1.75 by 2.24, with 2 by 2.45,
+    /// with no spread term (10ε alone) by 3.74. The gear moved by 2.45
+    /// with a floor of 8ε and 1.73 with 9ε; the gasket, a plate whose
+    /// mid-sheet lies 3.2 voxels deep, by 4.24 with 10ε (the erosion eats
+    /// the sheet) and 1.41 with 9ε.
+    pub fn rim_depth(&self, spread: f64) -> f64 {
+        match self {
+            MaMethod::Feature { noise, .. } => (9.0 * noise).max(20.0 * noise / spread.max(0.5).powi(2)),
+            MaMethod::Laplacian { .. } => 0.0,
+        }
+    }
+
+    /// The largest [`MaMethod::rim_depth`] at any spread.
+    pub fn max_rim_depth(&self) -> f64 {
+        self.rim_depth(0.0)
+    }
+
+    /// Tolerance (voxels) of the nested-spur pruning after full thinning
+    /// ([`crate::thinning::prune_spurs`]): ¾λ for the feature rule (a branch
+    /// whose balls stick out of the other medial balls by less than that
+    /// goes; ¾ measured on noisy meshes: ½λ leaves noise spurs, λ gains
+    /// nothing more), 0 for the Laplacian (only exactly nested spurs).
+    pub fn spur_tolerance(&self) -> f64 {
+        match *self {
+            MaMethod::Feature { lambda, .. } => 0.75 * lambda,
+            MaMethod::Laplacian { .. } => 0.0,
+        }
+    }
+}
+
+pub(super) const FACE: [Coord; 6] = [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]];
+
+pub(super) fn add(a: Coord, b: Coord) -> Coord {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+
+pub(super) fn v3(a: [f32; 3]) -> DVec3 {
+    DVec3::new(a[0] as f64, a[1] as f64, a[2] as f64)
+}
+
+/// DF and closest point at a voxel of Ω (`None` outside Ω): the interior
+/// field as the MA rules read it, from the whole field or from one tile.
+pub(super) type Feet<'a> = dyn Fn(Coord) -> Option<(f32, [f32; 3])> + 'a;
+
+/// The feature rule at voxel `c` (closest point `cp`): medial when some face
+/// neighbour pair diverges and `c` is the pair's voxel nearer the bisector.
+/// `lambda` and `noise` in voxels, `growth` per voxel of depth.
+#[allow(clippy::too_many_arguments)]
+fn feature_medial(get: &Feet, spec: &GridSpec, c: Coord, cp: [f32; 3], lambda: f64, growth: f64, noise: f64) -> bool {
+    let h = spec.voxel_size;
+    // Under declared noise a one-voxel layer is within what the noise makes.
+    if noise == 0.0 && in_layer(get, h, c, cp) {
+        return true;
+    }
+    let p = spec.world(c);
+    let cp = v3(cp);
+    let depth = (p - cp).length() / h;
+    let lambda_world = (lambda * (growth * depth).max(1.0)).max(4.0 * (noise * depth).sqrt()) * h;
+    for d in FACE {
+        let qc = add(c, d);
+        let Some((_, cq)) = get(qc) else { continue };
+        let cq = v3(cq);
+        if (cp - cq).length() <= lambda_world {
+            continue;
+        }
+        let q = spec.world(qc);
+        let ep = ((p - cp).length() - (p - cq).length()).abs();
+        let eq = ((q - cq).length() - (q - cp).length()).abs();
+        if ep < eq || (ep == eq && c < qc) {
+            return true;
+        }
+    }
+    false
+}
+
+/// Whether `c` (closest point `cp`) lies in a layer of Ω one voxel thick:
+/// both face neighbours along some axis are outside, and the spoke from the
+/// foot to `c` runs along that axis (within 45°). No face-neighbour pair of
+/// Ω straddles the medial sheet there (a plate one voxel thick), but the
+/// sheet passes within half a voxel of `c`. Where a row of voxels just
+/// grazes a curved surface it holds one voxel too, but there the spoke is
+/// across the row: not a layer.
+pub(super) fn in_layer(get: &Feet, h: f64, c: Coord, cp: [f32; 3]) -> bool {
+    let spoke = lattice_point(c, h) - v3(cp);
+    let len = spoke.length();
+    // A neighbour outside puts the boundary within a voxel: deeper voxels
+    // (nearly all) are never in a layer.
+    len > 0.0
+        && len <= h * (1.0 + 1e-6)
+        && (0..3).any(|a| {
+            let (mut lo, mut hi) = (c, c);
+            lo[a] -= 1;
+            hi[a] += 1;
+            spoke[a].abs() >= std::f64::consts::FRAC_1_SQRT_2 * len && get(lo).is_none() && get(hi).is_none()
+        })
+}
+
+/// The Laplacian rule at voxel `c` (DF `f`): neighbours outside Ω read −sdf
+/// from the level set.
+fn laplacian_medial(get: &Feet, level_set: &Tree, h: f64, c: Coord, f: f32, threshold: f64) -> bool {
+    let sum: f64 = FACE
+        .iter()
+        .map(|d| {
+            let q = add(c, *d);
+            get(q).map_or(-(level_set.get(q) as f64), |(df, _)| df as f64)
+        })
+        .sum();
+    (sum - 6.0 * f as f64) / h < threshold
+}
+
+/// Whether voxel `c` is medial by `method`.
+/// `level_set` may be `None` unless [`MaMethod::reads_level_set`].
+pub(super) fn is_medial(get: &Feet, spec: &GridSpec, level_set: Option<&Tree>, method: MaMethod, c: Coord, df: f32, cp: [f32; 3]) -> bool {
+    match method {
+        MaMethod::Feature { lambda, growth, noise } => feature_medial(get, spec, c, cp, lambda, growth, noise),
+        MaMethod::Laplacian { threshold } => {
+            let level_set = level_set.expect("the Laplacian rule is given the level set");
+            laplacian_medial(get, level_set, spec.voxel_size, c, df, threshold)
+        }
+    }
+}
