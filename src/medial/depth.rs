@@ -25,9 +25,7 @@ pub const DEPTH_STEPS_PER_VOXEL: f64 = 48.0;
 /// shift is 0 (it grows only where a builtin's field at α < 1 is steeper).
 /// The value is DF rounded to the nearest step; exact DF is kept only for
 /// the voxels the MA keeps ([`thin`]). The block also carries the voxels
-/// where [`SheetTest`] holds, which thinning reads beside DF (as a set of
-/// their own they took a map entry and bits for 38 % of the soccer ball's
-/// Ω blocks at 256³).
+/// where [`SheetTest`] holds, which thinning reads beside DF.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct DepthBlock {
     /// Block origin.
@@ -141,8 +139,7 @@ const TILE_BLOCKS: usize = (MEDIAL_TILE / LEAF_DIM) as usize;
 
 /// Where one medial tile's DF blocks are in a spill: one record of frames
 /// ([`Spill::put_frames`]), a frame per block in slot order. 2 bytes per
-/// block slot of the tile stay in memory (1 KiB a tile, 32³ of them at
-/// 2048³), where a directory entry per block took 44.
+/// block slot of the tile stay in memory (1 KiB a tile).
 #[derive(Clone)]
 pub struct SpilledTile {
     origin: Coord,

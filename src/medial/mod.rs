@@ -397,8 +397,8 @@ pub fn thin(
     depth.drop_cache();
     crate::memory::release_free();
     let marked = depth.unpark(parked)?;
-    // Exact DF of the survivors, ascending by voxel (16 bytes a point, where
-    // a hash map took 20–40): the marked points carry theirs, the few
+    // Exact DF of the survivors, ascending by voxel (16 bytes a point): the
+    // marked points carry theirs, the few
     // connectors thinning kept get theirs computed.
     let marked_at = |c: Coord| marked.binary_search_by_key(&c, |m| m.coord).is_ok();
     let connectors: Vec<Coord> = set.iter().filter(|&c| !marked_at(c)).collect();
@@ -426,9 +426,8 @@ pub fn thin(
             set = crate::thinning::trim_nested_ends(&set, &|c| df(c) / h, ma.noise()).0;
         }
     }
-    // The survivors, compacted in place (a second list beside `known` held
-    // the MA twice: 250 MiB more for the soccer ball at 2048³) and trimmed
-    // to size: these points live through every zone. Ascending by voxel, as
+    // The survivors, compacted in place (the MA is never held twice) and
+    // trimmed to size: these points live through every zone. Ascending by voxel, as
     // `extract` gives them.
     let mut points = known;
     points.retain(|m| set.contains(m.coord));
@@ -438,8 +437,7 @@ pub fn thin(
 
 /// The union of two lists ascending by voxel with no voxel in both,
 /// ascending, merged in `a`'s allocation from the back: `a` grows by
-/// `b.len()` and no second copy of it is made (a copy of the soccer ball's
-/// 16·10⁶ marked points at 2048³ is 250 MiB).
+/// `b.len()` and no second copy of it is made.
 fn merge_sorted(mut a: Vec<MaPoint>, b: Vec<MaPoint>) -> Vec<MaPoint> {
     if b.is_empty() {
         return a;

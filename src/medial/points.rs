@@ -47,8 +47,7 @@ impl MaPoint {
 /// The medial axis's points, ascending by voxel: in memory, or in a
 /// scratch file that each pass over them maps on its own
 /// ([`MaPoints::view`]), so that between passes (the zones' kernel search
-/// and topology passes) they take no memory: 16 bytes a point, 250 MiB for
-/// the soccer ball at 2048³.
+/// and topology passes) they take no memory (16 bytes a point).
 pub enum MaPoints {
     /// In memory.
     Memory(Vec<MaPoint>),

@@ -98,13 +98,9 @@ impl MaMethod {
     /// The floor 9ε covers corners where three faces meet (the gear's tooth
     /// tips), whose sheets end near 8ε whatever the spread reads.
     ///
-    /// Both constants are measured on meshes with 0.3-voxel noise
-    /// (`tests/ma_stability.rs`): with the factor 1.25 the soccer ball's
-    /// axis moved by 1.73 voxels, with 1.5 and 1.75 by 2.24, with 2 by 2.45,
-    /// with no spread term (10ε alone) by 3.74. The gear moved by 2.45
-    /// with a floor of 8ε and 1.73 with 9ε; the gasket, a plate whose
-    /// mid-sheet lies 3.2 voxels deep, by 4.24 with 10ε (the erosion eats
-    /// the sheet) and 1.41 with 9ε.
+    /// Both constants are calibrated on meshes with 0.3-voxel noise
+    /// (`tests/ma_stability.rs`; the figures are in the README's
+    /// "Stability under boundary noise").
     pub fn rim_depth(&self, spread: f64) -> f64 {
         match self {
             MaMethod::Feature { noise, .. } => (9.0 * noise).max(20.0 * noise / spread.max(0.5).powi(2)),
