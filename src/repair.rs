@@ -250,7 +250,7 @@ fn dilate26(set: &VoxelSet) -> VoxelSet {
 }
 
 /// The 27-bit neighbourhood of `c` in `set` (bit `(dx+1)·9 + (dy+1)·3 +
-/// (dz+1)`, the layout of [`thinning::is_simple`]).
+/// (dz+1)`, the layout of [`thinning::simple::is_simple`]).
 fn neighbourhood(set: &VoxelSet, c: Coord) -> u32 {
     let mut m = 0u32;
     let o = align(c, LEAF_DIM);
@@ -293,7 +293,7 @@ fn fix_joints(set: &mut VoxelSet, domain: &VoxelSet) -> (u64, Vec<Coord>, u64) {
                     continue;
                 }
                 let v = [cell[0] + (i >> 2 & 1), cell[1] + (i >> 1 & 1), cell[2] + (i & 1)];
-                if !domain.contains(v) || !thinning::is_simple(neighbourhood(set, v)) {
+                if !domain.contains(v) || !thinning::simple::is_simple(neighbourhood(set, v)) {
                     continue;
                 }
                 let at_once = !topology::is_critical(cfg | 1 << i);
@@ -356,7 +356,7 @@ fn copy_domain_around(set: &mut VoxelSet, domain: &VoxelSet, cells: &[Coord]) ->
             for n in 0..AROUND * AROUND * AROUND {
                 let r = (AROUND - 2) / 2;
                 let v = [cell[0] - r + n / (AROUND * AROUND), cell[1] - r + n / AROUND % AROUND, cell[2] - r + n % AROUND];
-                if !set.contains(v) && domain.contains(v) && thinning::is_simple(neighbourhood(set, v)) {
+                if !set.contains(v) && domain.contains(v) && thinning::simple::is_simple(neighbourhood(set, v)) {
                     set.insert(v);
                     added.push(v);
                     any = true;

@@ -333,7 +333,7 @@ pub enum Thinning {
     Anchored,
     /// `Anchored`, then the marked voxels are thinned too, keeping curve end
     /// points and surface points, and nested spurs are pruned
-    /// ([`crate::thinning::prune_spurs`]): a thinner axis with the same
+    /// ([`crate::thinning::prune::prune_spurs`]): a thinner axis with the same
     /// topology.
     Full,
 }
@@ -410,7 +410,7 @@ pub fn thin(
     if thinning == Thinning::Full {
         let h = spec.voxel_size as f32;
         loop {
-            let (pruned, stats) = crate::thinning::prune_spurs(&set, &|c| df(c) / h, spur_tolerance);
+            let (pruned, stats) = crate::thinning::prune::prune_spurs(&set, &|c| df(c) / h, spur_tolerance);
             set = pruned;
             if stats.voxels == 0 {
                 break;
@@ -419,11 +419,11 @@ pub fn thin(
         let cap = ma.max_rim_depth();
         if cap > 0.0 {
             let depth_at = |c| ma.rim_depth(spoke_spread(source, domain, spec, c)) as f32;
-            set = crate::thinning::erode_shallow(&set, &|c| df(c) / h, cap as f32, &depth_at).0;
+            set = crate::thinning::prune::erode_shallow(&set, &|c| df(c) / h, cap as f32, &depth_at).0;
             // DF is uncertain by ε under the noise: an end whose ball sticks
             // out of another by less is not shape (the erosion can expose
             // such an end, so this comes after it).
-            set = crate::thinning::trim_nested_ends(&set, &|c| df(c) / h, ma.noise()).0;
+            set = crate::thinning::prune::trim_nested_ends(&set, &|c| df(c) / h, ma.noise()).0;
         }
     }
     // The survivors, compacted in place (the MA is never held twice) and

@@ -91,7 +91,7 @@ impl MaMethod {
     /// rule's decision flips under any perturbation and the rim moves by
     /// voxels, the more the more obtuse the edge: the margin s·d − 4·√(εd)
     /// grows only at s/2 per voxel there. Deleting the simple voxels (curve
-    /// ends and sheet rims, [`crate::thinning::erode_shallow`]) shallower
+    /// ends and sheet rims, [`crate::thinning::prune::erode_shallow`]) shallower
     /// than 1.25 times that depth removes that band and keeps the topology.
     /// Spreads under ½ (edges flatter than 29°, and the spurs noise grows on
     /// a face, whose spokes are all but parallel) count as ½: at most 80ε.
@@ -114,7 +114,7 @@ impl MaMethod {
     }
 
     /// Tolerance (voxels) of the nested-spur pruning after full thinning
-    /// ([`crate::thinning::prune_spurs`]): ¾λ for the feature rule (a branch
+    /// ([`crate::thinning::prune::prune_spurs`]): ¾λ for the feature rule (a branch
     /// whose balls stick out of the other medial balls by less than that
     /// goes; ¾ measured on noisy meshes: ½λ leaves noise spurs, λ gains
     /// nothing more), 0 for the Laplacian (only exactly nested spurs).

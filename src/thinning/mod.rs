@@ -1,0 +1,298 @@
+//! Distance-ordered homotopic thinning (Pudney 1998, "Distance-ordered
+//! homotopic thinning: a skeletonization algorithm for 3D digital images",
+//! CVIU 72(3)) with anchors, under (26, 6) topology: the set uses
+//! 26-adjacency, its complement 6-adjacency, as in [`crate::topology`].
+//!
+//! **Thinning.** [`thin`] starts from `X = domain` and deletes simple voxels
+//! in order of increasing distance value `df` (ties broken by coordinate,
+//! lexicographic, so the output is deterministic), never deleting an anchor.
+//! A voxel that is not simple when it is popped is queued again when one of
+//! its 26-neighbours is deleted (only border voxels, with a 6-neighbour
+//! outside `X`, are queued: a simple voxel always has one). Every deletion
+//! is of a simple point, so the result is homotopy-equivalent to the domain:
+//! same [`crate::topology::betti`], by construction. When the queue empties
+//! every remaining voxel that is not an anchor is non-simple.
+//!
+//! [`Protect`] selects what survives:
+//! - [`Protect::Anchors`]: one phase; the result contains every anchor that
+//!   lies in the domain (anchors outside the domain are ignored) plus the
+//!   "connectors" needed to keep the topology.
+//! - [`Protect::AnchorsAndEnds`]: after that phase a second one thins the
+//!   result itself, anchors included, in the same distance order: any voxel
+//!   may now be deleted when simple, except curve end points (voxels with
+//!   exactly one 26-neighbour in `X`). This makes a thick anchor set (such as
+//!   the tube that the feature criterion marks around a curve-like medial
+//!   axis) one voxel thin and still keeps the topology (only simple points
+//!   are deleted), but anchors are no longer guaranteed to survive. Only
+//!   curve ends are protected: a sheet-like part with a free rim is simple
+//!   along its rim and is eroded from it, so sheets shrink to curves or
+//!   points. Use it where the axis is curve-like.
+//! - [`Protect::AnchorsEndsAndSurfaces`] (an addition beyond Pudney's rules):
+//!   the second phase also freezes, permanently, every voxel that is ever
+//!   seen to be a surface-interior point (`T̄6 ≥ 2`, a "2-isthmus" in
+//!   Bertrand & Couprie's terms: the complement is locally split into two
+//!   sides) — at the start of the phase and whenever a 26-neighbour is
+//!   deleted. Thick sheets thin to one-voxel sheets and a one-voxel sheet
+//!   loses at most the one-voxel rim it had when the phase began; curves
+//!   thin as with `AnchorsAndEnds`. Thin ribbons that form transiently while
+//!   a thick tube is peeled may be frozen into small surface patches.
+
+mod pages;
+pub mod prune;
+mod schedule;
+pub mod simple;
+mod snapshot;
+
+#[cfg(test)]
+mod tests;
+
+use std::sync::atomic::Ordering::Relaxed;
+
+
+use crate::tiles::Snapshots;
+use crate::tree::{BitMask, LEAF_DIM};
+use crate::voxelset::VoxelSet;
+
+use self::pages::{Grid, Layer, PAGE};
+use self::schedule::Mode;
+use self::simple::topological_numbers;
+use self::snapshot::{Snapshot, Snapshotter};
+
+/// What thinning keeps (see the module docs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+pub enum Protect {
+    /// Only anchors are kept: the anchored thinning of the domain.
+    Anchors,
+    /// Anchored thinning, then a second phase that thins the anchors too,
+    /// keeping curve end points (one 26-neighbour) only.
+    AnchorsAndEnds,
+    /// As `AnchorsAndEnds`, and the second phase also freezes every voxel
+    /// ever seen as a surface-interior point (`T̄6 ≥ 2`), so sheets survive.
+    AnchorsEndsAndSurfaces,
+}
+
+/// Counters from one [`thin_with_stats`] run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct ThinStats {
+    /// Voxels of the domain.
+    pub domain: u64,
+    /// Anchors inside the domain.
+    pub anchors: u64,
+    /// Voxels deleted in the first phase (never anchors).
+    pub deleted: u64,
+    /// Voxels deleted in the second phase (anchors or connectors).
+    pub deleted_second: u64,
+    /// Voxels frozen as surface points in the second phase
+    /// ([`Protect::AnchorsEndsAndSurfaces`] only).
+    pub frozen: u64,
+    /// Voxels in the result.
+    pub kept: u64,
+    /// Voxels in the result that are not anchors.
+    pub connectors: u64,
+    /// Heap pops (simple-point tests on popped voxels), both phases.
+    pub pops: u64,
+    /// Most bit pages (16³ voxels) allocated at once.
+    pub peak_pages: u64,
+    /// Most bytes of bit pages and their layers allocated at once.
+    pub peak_page_bytes: u64,
+}
+
+/// The result of [`thin_with_stats`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct Thinned {
+    /// The remaining voxels.
+    pub set: VoxelSet,
+    /// Counters.
+    pub stats: ThinStats,
+}
+
+/// Distance-ordered homotopic thinning of `domain`: deletes simple voxels in
+/// order of increasing `df` (ties by coordinate), never an anchor (anchors
+/// outside the domain are ignored); see [`Protect`] for the optional second
+/// phase. The result has the Betti numbers of the domain.
+pub fn thin(
+    domain: &VoxelSet,
+    anchors: &VoxelSet,
+    df: &(dyn Fn([i32; 3]) -> f32 + Sync),
+    protect: Protect,
+) -> VoxelSet {
+    thin_with_stats(domain, anchors, df, protect).set
+}
+
+/// [`thin`], with counters.
+pub fn thin_with_stats(
+    domain: &VoxelSet,
+    anchors: &VoxelSet,
+    df: &(dyn Fn([i32; 3]) -> f32 + Sync),
+    protect: Protect,
+) -> Thinned {
+    thin_with_sheets(domain, anchors, df, protect, &|_| true, 0.25)
+}
+
+/// [`thin_with_stats`] where, under [`Protect::AnchorsEndsAndSurfaces`],
+/// only voxels for which `sheet` holds may be frozen as surface points
+/// (the caller knows from geometry where the axis is sheet-like; see
+/// [`crate::medial::sheet::SheetTest`]). Elsewhere a surface-interior point is
+/// thinned like any other voxel, which keeps the transient ribbons of a
+/// thick tube from freezing. `step` is the width of the distance buckets
+/// of the parallel schedule (units of `df`): the order of deletion is by
+/// increasing `df` across buckets and by tile within one (see the module
+/// docs). A quarter voxel: at one voxel, curve ends on the capsule's axis
+/// at 192³ grew a 3-voxel diagonal twig that the sequential order does not
+/// make; half a voxel was the widest bucket without it, and a quarter costs
+/// 10 % more time on the soccer ball at 512³.
+pub fn thin_with_sheets(
+    domain: &VoxelSet,
+    anchors: &VoxelSet,
+    df: &(dyn Fn([i32; 3]) -> f32 + Sync),
+    protect: Protect,
+    sheet: &(dyn Fn([i32; 3]) -> bool + Sync),
+    step: f32,
+) -> Thinned {
+    thin_resumable(domain, anchors, df, protect, sheet, step, None)
+}
+
+/// [`thin_with_sheets`], snapshotting its state into `snapshots` between
+/// distance buckets (every [`Snapshots::interval`]) and, when they hold
+/// a snapshot of a run on the same domain box and bucket width, resuming
+/// from it. The state at a bucket boundary is the whole state (bits,
+/// heaps, counters), so the result is the one an uninterrupted run gives
+/// (tested). The caller must pass the same inputs as the run that wrote
+/// the snapshot (the stage cache keys them).
+pub fn thin_resumable(
+    domain: &VoxelSet,
+    anchors: &VoxelSet,
+    df: &(dyn Fn([i32; 3]) -> f32 + Sync),
+    protect: Protect,
+    sheet: &(dyn Fn([i32; 3]) -> bool + Sync),
+    step: f32,
+    snapshots: Option<&dyn Snapshots>,
+) -> Thinned {
+    let Some((lo, hi)) = domain.bbox() else {
+        return Thinned { set: VoxelSet::new(), stats: ThinStats::default() };
+    };
+    let mut snap = snapshots.map(|s| Snapshotter { to: s, last: std::time::Instant::now() });
+    let (mut g, mut stats, phase, heap) = match snapshots.and_then(|s| Snapshot::load(s, lo, hi, step)) {
+        Some(r) => {
+            snapshots.expect("loaded from it").resumed();
+            r
+        }
+        None => {
+            let mut g = Grid::new(lo, hi, step);
+            let mut stats = ThinStats::default();
+            let heap = initial_state(&mut g, &mut stats, domain, anchors, df);
+            (g, stats, 1, heap)
+        }
+    };
+    // The heap of the phase a snapshot was taken in.
+    let mut heap = Some(heap);
+    if phase == 1 {
+        g.run(heap.take().expect("phase 1 heap"), df, sheet, Mode::Anchored, &mut stats, 1, snap.as_mut());
+    }
+    // Phase 2: thin the anchors too (the anchor bits are not read again).
+    if protect != Protect::Anchors {
+        let mode = if protect == Protect::AnchorsEndsAndSurfaces { Mode::EndsAndSurfaces } else { Mode::Ends };
+        let heap = if let Some(heap) = heap.take() {
+            heap
+        } else {
+            g.drop_layer(Layer::Anchor);
+            let mut heap = g.tile_lists();
+            for (o, b) in domain.blocks() {
+                let left = g.read_block(o, b);
+                for n in left.iter_ones() {
+                    let c = crate::tree::leaf_voxel(o, n);
+                    let i = g.index(c);
+                    if mode == Mode::EndsAndSurfaces && topological_numbers(g.neighbourhood(i)).1 >= 2 && sheet(c) {
+                        g.set(Layer::Frozen, i, true);
+                        stats.frozen += 1;
+                        continue;
+                    }
+                    if g.is_border(i) {
+                        g.queue_initial(&mut heap, i, df(c));
+                    }
+                }
+            }
+            heap
+        };
+        g.run(heap, df, sheet, mode, &mut stats, 2, snap.as_mut());
+    }
+
+    // Read back, block by block of the domain.
+    let mut set = VoxelSet::new();
+    for (o, b) in domain.blocks() {
+        let m = g.read_block(o, b);
+        set.insert_block(o, &m);
+        let a = anchors.block(o);
+        for w in 0..8 {
+            stats.kept += m.words[w].count_ones() as u64;
+            stats.connectors += (m.words[w] & !a.words[w]).count_ones() as u64;
+        }
+    }
+    stats.peak_pages = g.peak.load(Relaxed) as u64;
+    stats.peak_page_bytes = g.peak_bytes.load(Relaxed) as u64;
+    Thinned { set, stats }
+}
+
+/// Loads the domain and the anchors into a new grid and queues the first
+/// phase's border voxels; returns their heap keys, one list per tile.
+fn initial_state(
+    g: &mut Grid,
+    stats: &mut ThinStats,
+    domain: &VoxelSet,
+    anchors: &VoxelSet,
+    df: &(dyn Fn([i32; 3]) -> f32 + Sync),
+) -> Vec<Vec<u64>> {
+    // Pages wholly in the domain and free of anchors stay unallocated, as
+    // full pages.
+    let mut full_blocks = vec![0u8; g.pages.len()];
+    for (o, b) in domain.blocks() {
+        full_blocks[g.block_place(o).0] += b.is_full() as u8;
+    }
+    for (o, b) in anchors.blocks() {
+        let d = domain.block(o);
+        let mut m = BitMask::<8>::new();
+        for w in 0..8 {
+            m.words[w] = b.words[w] & d.words[w];
+        }
+        if m.is_empty() {
+            continue;
+        }
+        full_blocks[g.block_place(o).0] = 0;
+        stats.anchors += g.load_block(Layer::Anchor, o, &m) as u64;
+    }
+    let per_page = (PAGE / LEAF_DIM as usize).pow(3) as u8;
+    for (f, &n) in g.full.iter_mut().zip(&full_blocks) {
+        *f.get_mut() = n == per_page;
+    }
+    for (o, b) in domain.blocks() {
+        stats.domain += if full_blocks[g.block_place(o).0] == per_page {
+            b.count_ones() as u64
+        } else {
+            g.load_block(Layer::X, o, b) as u64
+        };
+    }
+    drop(full_blocks);
+
+    // Phase 1: anchored thinning. Keys go straight to their tile's heap
+    // (one list of Ω's whole border at a time would be held twice). A full
+    // block whose six face neighbours are full has no border voxel.
+    let mut heap = g.tile_lists();
+    for (o, b) in domain.blocks() {
+        let d = LEAF_DIM;
+        if b.is_full()
+            && [[d, 0, 0], [-d, 0, 0], [0, d, 0], [0, -d, 0], [0, 0, d], [0, 0, -d]]
+                .iter()
+                .all(|s| domain.block([o[0] + s[0], o[1] + s[1], o[2] + s[2]]).is_full())
+        {
+            continue;
+        }
+        for n in b.iter_ones() {
+            let c = crate::tree::leaf_voxel(o, n);
+            let i = g.index(c);
+            if !g.get(Layer::Anchor, i) && g.is_border(i) {
+                g.queue_initial(&mut heap, i, df(c));
+            }
+        }
+    }
+    heap
+}

@@ -1,0 +1,255 @@
+//! **Parallel schedule.** Deletions run per tile of 32³ voxels, in buckets
+//! of distance one `step` wide (a quarter voxel), tiles of one of 8 colours (the parities of
+//! the tile coordinates) at a time and in parallel; see `Grid::run`. Within
+//! a bucket the order is by tile rather than strictly by distance, which is
+//! the only difference from the sequential algorithm (with one tile they
+//! coincide). The result depends on the schedule only, never on the rayon
+//! pool's size or on hashing order (tested).
+
+use std::collections::BinaryHeap;
+use std::sync::Mutex;
+
+use rayon::prelude::*;
+
+use super::ThinStats;
+use super::pages::{Grid, Layer, AXIS_BITS, AXIS_MASK, SX, SY};
+use super::simple::{is_end_point, is_simple, topological_numbers, N26_STAR};
+use super::snapshot::{Snapshot, Snapshotter};
+
+/// Heap key: `df` as order-preserving bits, then the voxel's index in its
+/// tile (x-major, z fastest, so within a tile index order is lexicographic
+/// coordinate order; every tile has its own heap).
+#[inline]
+pub(super) fn key(d: f32, i: usize) -> u64 {
+    let b = d.to_bits();
+    let ord = if b >> 31 == 1 { !b } else { b | 0x8000_0000 };
+    ((ord as u64) << 32) | i as u64
+}
+
+/// The distance of a heap key (inverse of [`key`]'s first half).
+#[inline]
+fn key_distance(k: u64) -> f32 {
+    let ord = (k >> 32) as u32;
+    f32::from_bits(if ord >> 31 == 1 { ord & 0x7FFF_FFFF } else { !ord })
+}
+
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub(super) enum Mode {
+    /// Phase 1: delete simple non-anchors.
+    Anchored,
+    /// Phase 2: delete simple voxels that are not curve end points.
+    Ends,
+    /// Phase 2, freezing surface-interior points.
+    EndsAndSurfaces,
+}
+
+/// Edge of the thinning tiles, voxels (see [`Grid::run`]).
+pub(super) const TILE: usize = 32;
+
+/// Distance buckets between two returns of freed memory to the system
+/// ([`crate::memory::release_free`]).
+const TRIM_EVERY: u64 = 32;
+
+impl Grid {
+    /// Coordinates of packed index `i` relative to the tile lattice.
+    #[inline]
+    fn tile_coords(&self, i: usize) -> [usize; 3] {
+        let s = self.tile_shift;
+        [(i >> (2 * AXIS_BITS)) - s[0], ((i >> AXIS_BITS) & AXIS_MASK) - s[1], (i & AXIS_MASK) - s[2]]
+    }
+
+    /// The tile holding packed index `i`, and `i`'s index inside it.
+    #[inline]
+    fn tile_of(&self, i: usize) -> (usize, usize) {
+        let [x, y, z] = self.tile_coords(i);
+        let t = ((x / TILE) * self.tiles[1] + y / TILE) * self.tiles[2] + z / TILE;
+        (t, ((x % TILE) * TILE + y % TILE) * TILE + z % TILE)
+    }
+
+    /// Inverse of [`Grid::tile_of`].
+    #[inline]
+    fn tile_voxel(&self, t: usize, local: usize) -> usize {
+        let (tz, r) = (t % self.tiles[2], t / self.tiles[2]);
+        let (ty, tx) = (r % self.tiles[1], r / self.tiles[1]);
+        let x = tx * TILE + local / (TILE * TILE) + self.tile_shift[0];
+        let y = ty * TILE + (local / TILE) % TILE + self.tile_shift[1];
+        let z = tz * TILE + local % TILE + self.tile_shift[2];
+        x * SX + y * SY + z
+    }
+
+    /// Queues voxel `i` (with distance `d`) on its tile's list.
+    pub(super) fn queue_initial(&self, lists: &mut [Vec<u64>], i: usize, d: f32) {
+        self.set(Layer::Queued, i, true);
+        let (t, local) = self.tile_of(i);
+        lists[t].push(!key(d, local));
+    }
+
+    /// One empty key list per tile, for [`Grid::run`]'s `initial`.
+    pub(super) fn tile_lists(&self) -> Vec<Vec<u64>> {
+        vec![Vec::new(); self.tiles.iter().product::<usize>()]
+    }
+
+    /// Deletes per `mode` until no queued voxel is left, starting from the
+    /// heap keys `initial` (one list per tile, [`Grid::tile_lists`]),
+    /// counting into `stats` (deletions as those of `phase`, 1 or 2), and
+    /// snapshotting the state between buckets to `snap` when its interval
+    /// has passed.
+    ///
+    /// **Schedule.** The box is cut into tiles of [`TILE`]³ voxels, each with
+    /// its own heap, and coloured by the parities of its tile coordinates
+    /// (8 colours). Distances are processed in buckets `[d, d + step]`, `d`
+    /// the smallest queued distance. Within a bucket, the tiles of one
+    /// colour that have queued voxels in it run in parallel, then the next
+    /// colour, and round again until the bucket is empty. A running tile
+    /// deletes only its own voxels, in heap order, and reads one voxel
+    /// beyond; two tiles of one colour are a whole tile apart, so no voxel
+    /// one tile deletes lies in the neighbourhood of another's. Every
+    /// deletion is therefore of a point simple in the current set, as in
+    /// the sequential algorithm, and the result depends on the schedule
+    /// only, never on the thread count. A deletion queues neighbours in
+    /// other tiles on those tiles' heaps. With one tile this is exactly the
+    /// sequential distance order. After each round the pages of the tiles
+    /// that ran are freed if they hold nothing.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn run(
+        &mut self,
+        initial: Vec<Vec<u64>>,
+        df: &(dyn Fn([i32; 3]) -> f32 + Sync),
+        sheet: &(dyn Fn([i32; 3]) -> bool + Sync),
+        mode: Mode,
+        stats: &mut ThinStats,
+        phase: u32,
+        mut snap: Option<&mut Snapshotter>,
+    ) {
+        let ntiles = self.tiles.iter().product::<usize>();
+        debug_assert_eq!(initial.len(), ntiles);
+        let queues: Vec<Mutex<BinaryHeap<u64>>> = initial.into_iter().map(|h| Mutex::new(BinaryHeap::from(h))).collect();
+        let mut colours: Vec<Vec<usize>> = vec![Vec::new(); 8];
+        for tx in 0..self.tiles[0] {
+            for ty in 0..self.tiles[1] {
+                for tz in 0..self.tiles[2] {
+                    let t = (tx * self.tiles[1] + ty) * self.tiles[2] + tz;
+                    colours[(tx & 1) << 2 | (ty & 1) << 1 | (tz & 1)].push(t);
+                }
+            }
+        }
+        let top = |t: usize| queues[t].lock().expect("thinning heap").peek().map(|k| !k);
+        let mut buckets = 0u64;
+        // Each bucket starts at the smallest queued distance.
+        while let Some(first) = (0..ntiles).filter_map(top).min() {
+            // Pages, layers, heap capacity and cached DF blocks come and go
+            // as the front moves; the allocator keeps what is freed unless
+            // told (at 1024³ a third of the resident set was such memory).
+            buckets += 1;
+            if buckets % TRIM_EVERY == 0 {
+                crate::memory::release_free();
+            }
+            if let Some(s) = snap.as_deref_mut() {
+                if s.last.elapsed() >= s.to.interval() {
+                    Snapshot::save(self, s.to, stats, phase, &queues);
+                    s.last = std::time::Instant::now();
+                }
+            }
+            let bound = key(key_distance(first) + self.step, u32::MAX as usize);
+            loop {
+                let mut ran = false;
+                for tiles in &colours {
+                    let active: Vec<usize> = tiles.iter().copied().filter(|&t| top(t).is_some_and(|k| k <= bound)).collect();
+                    if active.is_empty() {
+                        continue;
+                    }
+                    ran = true;
+                    let grid: &Grid = self;
+                    let (d, p, f) = active
+                        .par_iter()
+                        .map(|&t| grid.run_tile(t, &queues, bound, df, sheet, mode))
+                        .reduce(|| (0, 0, 0), |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2));
+                    *if phase == 1 { &mut stats.deleted } else { &mut stats.deleted_second } += d;
+                    stats.pops += p;
+                    stats.frozen += f;
+                    self.free_empty(&active);
+                }
+                if !ran {
+                    break;
+                }
+            }
+        }
+    }
+
+    /// Pops tile `t`'s heap while its keys are at most `bound`, deleting
+    /// per `mode`; returns (deleted, pops, frozen).
+    fn run_tile(
+        &self,
+        t: usize,
+        queues: &[Mutex<BinaryHeap<u64>>],
+        bound: u64,
+        df: &(dyn Fn([i32; 3]) -> f32 + Sync),
+        sheet: &(dyn Fn([i32; 3]) -> bool + Sync),
+        mode: Mode,
+    ) -> (u64, u64, u64) {
+        let (mut deleted, mut pops, mut frozen) = (0, 0, 0);
+        let mut heap = queues[t].lock().expect("thinning heap");
+        while let Some(&k) = heap.peek() {
+            if !k > bound {
+                break;
+            }
+            heap.pop();
+            let i = self.tile_voxel(t, (!k & 0xFFFF_FFFF) as usize);
+            pops += 1;
+            self.set(Layer::Queued, i, false);
+            if mode == Mode::EndsAndSurfaces && self.get(Layer::Frozen, i) {
+                continue;
+            }
+            let nb = self.neighbourhood(i);
+            if mode == Mode::EndsAndSurfaces && topological_numbers(nb).1 >= 2 && sheet(self.coord(i)) {
+                self.set(Layer::Frozen, i, true);
+                frozen += 1;
+                continue;
+            }
+            if !is_simple(nb) || (mode != Mode::Anchored && is_end_point(nb)) {
+                continue;
+            }
+            self.set(Layer::X, i, false);
+            deleted += 1;
+            let mut rest = nb & N26_STAR;
+            while rest != 0 {
+                let j = rest.trailing_zeros();
+                rest &= rest - 1;
+                let q = (i as isize + self.offsets[j as usize]) as usize;
+                match mode {
+                    Mode::Anchored if self.get(Layer::Anchor, q) => continue,
+                    // Persistence: a surface-interior point, queued or not,
+                    // is frozen the moment it appears.
+                    Mode::EndsAndSurfaces => {
+                        if self.get(Layer::Frozen, q) {
+                            continue;
+                        }
+                        if topological_numbers(self.neighbourhood(q)).1 >= 2 && sheet(self.coord(q)) {
+                            self.set(Layer::Frozen, q, true);
+                            frozen += 1;
+                            continue;
+                        }
+                    }
+                    _ => {}
+                }
+                if !self.get(Layer::Queued, q) && self.is_border(q) {
+                    self.set(Layer::Queued, q, true);
+                    let (tq, local) = self.tile_of(q);
+                    let kq = !key(df(self.coord(q)), local);
+                    if tq == t {
+                        heap.push(kq);
+                    } else {
+                        queues[tq].lock().expect("thinning heap").push(kq);
+                    }
+                }
+            }
+        }
+        // A heap keeps its largest size otherwise, and the front passes
+        // every tile once: the capacities left behind would add up to the
+        // whole front's history rather than the front.
+        if heap.capacity() > 2 * heap.len() + 64 {
+            heap.shrink_to_fit();
+        }
+        (deleted, pops, frozen)
+    }
+}
