@@ -167,8 +167,8 @@ impl<P: Points> BallTree<P> {
             }
             [f32_up(mw), f32_up(ms)]
         });
-        // One array at a time, each dropped once permuted: at 6·10⁶ points
-        // all three copied at once would add 240 MB to the peak.
+        // One array at a time, each dropped once permuted, so that the three
+        // are never copied at once.
         let pos = pos.permute(&order);
         let weight = permuted(weight, &order);
         let sigma = if sigma.is_empty() { sigma } else { permuted(sigma, &order) };

@@ -137,10 +137,9 @@ pub fn thin_with_stats(
 /// thick tube from freezing. `step` is the width of the distance buckets
 /// of the parallel schedule (units of `df`): the order of deletion is by
 /// increasing `df` across buckets and by tile within one (see the module
-/// docs). A quarter voxel: at one voxel, curve ends on the capsule's axis
-/// at 192³ grew a 3-voxel diagonal twig that the sequential order does not
-/// make; half a voxel was the widest bucket without it, and a quarter costs
-/// 10 % more time on the soccer ball at 512³.
+/// docs). The pipeline uses a quarter voxel: wider buckets depart further
+/// from the sequential order, and can grow twigs on curve ends that it does
+/// not make.
 pub fn thin_with_sheets(
     domain: &VoxelSet,
     anchors: &VoxelSet,

@@ -1,4 +1,7 @@
-//! **Memory.** The bits (in `X`, anchor, queued, frozen) live in pages of
+//! The thinning's bits in 16³ pages allocated on demand ([`Grid`]), the
+//! only code of thinning that uses `unsafe`.
+//!
+//! The bits (in `X`, anchor, queued, frozen) live in pages of
 //! 16³ voxels allocated on demand over the domain's bounding box padded by
 //! one voxel: a page wholly inside the domain and free of anchors starts
 //! unallocated, as a *full* page, and a page found empty after a round of
@@ -11,6 +14,22 @@
 //! Heaps hold 8-byte keys `(ordered df bits << 32) | index in the tile`,
 //! in practice about the size of the front; the page directory is 9 bytes
 //! per 16³ of the box. `df` is called once each time a voxel is queued.
+//!
+//! # Safety
+//!
+//! Pages and their layers are boxes reached through `AtomicPtr` slots, and
+//! every `unsafe` block here relies on three rules:
+//!
+//! 1. **Publication.** A box is made with `Box::into_raw` and published
+//!    into its empty slot by one compare-and-swap (`AcqRel`); readers load
+//!    the slot with `Acquire`, so they see the box initialised. A thread
+//!    that loses the race frees its own box, which no one else has seen.
+//! 2. **Lifetime.** A published box is taken out of its slot and freed only
+//!    through `&mut self` (`trim`, `free_empty`, `drop_layer`, `Drop`), so
+//!    every shared reference handed out through `&self` (`page`, `live`,
+//!    `layer`, `live_layer`) is gone by then.
+//! 3. **Ownership.** A box is freed once: after its slot is set to null, or
+//!    when the grid or page is dropped.
 
 use std::sync::atomic::Ordering::{AcqRel, Acquire, Relaxed};
 use std::sync::atomic::{AtomicBool, AtomicPtr, AtomicU64, AtomicUsize};
@@ -76,8 +95,8 @@ impl Page {
             return Some(&self.x);
         }
         let ptr = self.layers[l as usize - 1].load(Acquire);
-        // SAFETY: a published layer lives until `trim` or `drop`, both of
-        // which take `&mut self`, so it outlives this borrow.
+        // SAFETY: rules 1 and 2 (module docs): published, and freed only
+        // through `&mut self`.
         (!ptr.is_null()).then(|| unsafe { &*ptr })
     }
 
@@ -88,11 +107,11 @@ impl Page {
         }
         let new = Box::into_raw(Box::new(std::array::from_fn::<AtomicU64, PAGE_WORDS, _>(|_| AtomicU64::new(0))));
         match self.layers[l as usize - 1].compare_exchange(std::ptr::null_mut(), new, AcqRel, Acquire) {
-            // SAFETY: just published; see `layer`.
+            // SAFETY: rule 1: just published by this thread.
             Ok(_) => (unsafe { &*new }, LAYER_BYTES),
             Err(current) => {
-                // SAFETY: `new` was never published; `current` was, by
-                // the thread that won (see `layer`).
+                // SAFETY: rule 1: `new` was never published; `current` was,
+                // by the thread that won.
                 drop(unsafe { Box::from_raw(new) });
                 (unsafe { &*current }, 0)
             }
@@ -109,11 +128,11 @@ impl Page {
             if ptr.is_null() {
                 continue;
             }
-            // SAFETY: `&mut self`: no borrow of the layer is alive.
+            // SAFETY: rule 2: `&mut self`, no borrow of the layer is alive.
             let zero = unsafe { (*ptr).iter().all(|w| w.load(Relaxed) == 0) };
             if zero || drop_layer.is_some_and(|l| l as usize == j + 1) {
                 *slot.get_mut() = std::ptr::null_mut();
-                // SAFETY: allocated by `live_layer`, unpublished above.
+                // SAFETY: rule 3: unpublished above.
                 drop(unsafe { Box::from_raw(ptr) });
                 freed += LAYER_BYTES;
             }
@@ -128,7 +147,7 @@ impl Drop for Page {
         for slot in &mut self.layers {
             let ptr = *slot.get_mut();
             if !ptr.is_null() {
-                // SAFETY: allocated by `live_layer`, freed once.
+                // SAFETY: rule 3: the page is dropped.
                 drop(unsafe { Box::from_raw(ptr) });
             }
         }
@@ -176,7 +195,7 @@ impl Drop for Grid {
         for p in &mut self.pages {
             let ptr = *p.get_mut();
             if !ptr.is_null() {
-                // SAFETY: allocated by `Box::into_raw` in `live`, freed once.
+                // SAFETY: rule 3: the grid is dropped.
                 drop(unsafe { Box::from_raw(ptr) });
             }
         }
@@ -245,8 +264,8 @@ impl Grid {
     #[inline]
     pub(super) fn page(&self, p: usize) -> Option<&Page> {
         let ptr = self.pages[p].load(Acquire);
-        // SAFETY: a published page lives until `free_empty` or `drop`, both
-        // of which take `&mut self`, so it outlives this borrow.
+        // SAFETY: rules 1 and 2: published, and freed only through
+        // `&mut self`.
         (!ptr.is_null()).then(|| unsafe { &*ptr })
     }
 
@@ -261,13 +280,13 @@ impl Grid {
                 let n = self.allocated.fetch_add(1, Relaxed) + 1;
                 self.peak.fetch_max(n, Relaxed);
                 self.count_bytes(PAGE_BYTES);
-                // SAFETY: just published; see `page`.
+                // SAFETY: rule 1: just published by this thread.
                 unsafe { &*new }
             }
             Err(current) => {
-                // SAFETY: `new` was never published.
+                // SAFETY: rule 1: `new` was never published.
                 drop(unsafe { Box::from_raw(new) });
-                // SAFETY: published by the thread that won; see `page`.
+                // SAFETY: rule 1: published by the thread that won.
                 unsafe { &*current }
             }
         }
@@ -427,14 +446,14 @@ impl Grid {
         if ptr.is_null() {
             return;
         }
-        // SAFETY: `&mut self`: no page borrow is alive.
+        // SAFETY: rule 2: `&mut self`, no page borrow is alive.
         let (mut freed, empty) = unsafe { (*ptr).trim(drop_layer) };
         if empty {
             *self.pages[p].get_mut() = std::ptr::null_mut();
             *self.full[p].get_mut() = false;
             *self.allocated.get_mut() -= 1;
             freed += PAGE_BYTES;
-            // SAFETY: allocated by `live`, unpublished above.
+            // SAFETY: rule 3: unpublished above.
             drop(unsafe { Box::from_raw(ptr) });
         }
         *self.bytes.get_mut() -= freed;

@@ -139,7 +139,7 @@ impl Grid {
         while let Some(first) = (0..ntiles).filter_map(top).min() {
             // Pages, layers, heap capacity and cached DF blocks come and go
             // as the front moves; the allocator keeps what is freed unless
-            // told (at 1024³ a third of the resident set was such memory).
+            // told.
             buckets += 1;
             if buckets % TRIM_EVERY == 0 {
                 crate::memory::release_free();
