@@ -358,7 +358,7 @@ impl LocalField {
 }
 
 /// Exact DF at voxel `c` of Ω, as the medial stage computes it (for
-/// [`thin`]'s connectors).
+/// [`super::thin`]'s connectors).
 pub fn exact_df(source: &dyn ClosestPoint, spec: &GridSpec, c: Coord) -> f32 {
     source.interior_closest(spec.world(c), f64::INFINITY).0 as f32
 }

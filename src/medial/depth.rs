@@ -24,7 +24,7 @@ pub const DEPTH_STEPS_PER_VOXEL: f64 = 48.0;
 /// 1-Lipschitz, so an octant spans at most 3√3 voxels = 250 steps and the
 /// shift is 0 (it grows only where a builtin's field at α < 1 is steeper).
 /// The value is DF rounded to the nearest step; exact DF is kept only for
-/// the voxels the MA keeps ([`thin`]). The block also carries the voxels
+/// the voxels the MA keeps ([`super::thin`]). The block also carries the voxels
 /// where [`SheetTest`] holds, which thinning reads beside DF.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct DepthBlock {

@@ -107,7 +107,7 @@ pub const MEDIAL_TILE: i32 = 64;
 /// closest points of its voxels and of a one-voxel halo, from which the MA
 /// rule, the sheet test and DF are evaluated; the closest points are then
 /// dropped. Only DF of Ω (4 bytes per voxel) outlives a tile. Gives exactly
-/// what [`InteriorField::compute`], [`extract`] and [`SheetTest`] give on
+/// what [`InteriorField::compute`], [`extract`] and [`sheet::SheetTest`] give on
 /// the whole field (tested). Ticks `progress` once per tile.
 pub fn extract_tiled(
     source: &dyn ClosestPoint,
@@ -355,7 +355,7 @@ impl Thinning {
 /// few connectors thinning adds, `exact(c)` (the closest-point query the
 /// medial stage made, repeated).
 /// [`Thinning::Full`] freezes surface points only where
-/// [`SheetTest`], with the λ of `ma`, 1 voxel for the Laplacian, finds the
+/// [`sheet::SheetTest`], with the λ of `ma`, 1 voxel for the Laplacian, finds the
 /// axis sheet-like: [`DepthField::sheet`]), and ends with the nested-spur pruning at the slack
 /// [`MaMethod::spur_tolerance`], repeated until no spur is left, and, when
 /// noise is declared, the erosion of the rims shallower than

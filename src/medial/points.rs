@@ -37,7 +37,7 @@ impl MaPoint {
     }
 
     /// The voxel's world position on a lattice of spacing `voxel_size`
-    /// (the same bits as [`GridSpec::world`]).
+    /// (the same bits as [`crate::lattice::GridSpec::world`]).
     #[inline]
     pub fn pos(&self, voxel_size: f64) -> DVec3 {
         crate::lattice::lattice_point(self.coord, voxel_size)

@@ -78,9 +78,9 @@ impl MaMethod {
         }
     }
 
-    /// Depth (voxels) above which [`Thinning::Full`] erodes the axis at a
+    /// Depth (voxels) above which [`super::Thinning::Full`] erodes the axis at a
     /// voxel when boundary noise ε is declared, `spread` the spread of the
-    /// spokes there ([`spoke_spread`]): max(9ε, 20ε / max(spread, ½)²)
+    /// spokes there ([`super::sheet::spoke_spread`]): max(9ε, 20ε / max(spread, ½)²)
     /// (0 without noise, and for the Laplacian).
     ///
     /// With noise the rule keeps the sheet of a convex edge whose normals

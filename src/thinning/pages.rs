@@ -48,7 +48,7 @@ pub(super) enum Layer {
 }
 
 /// Edge of a bit page, voxels (a multiple of the 8³ blocks of a
-/// [`VoxelSet`], so a block lies in one page).
+/// [`crate::voxelset::VoxelSet`], so a block lies in one page).
 pub(super) const PAGE: usize = 16;
 
 /// Words of one layer of a page.
