@@ -1,6 +1,6 @@
 //! Closest boundary points of the interior: the [`ClosestPoint`] source,
 //! the coarse-to-fine refinement that evaluates a tile through few
-//! features ([`LocalField`]), and the whole field ([`InteriorField`]).
+//! features (`LocalField`), and the whole field ([`InteriorField`]).
 
 use std::collections::HashMap;
 
