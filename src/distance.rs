@@ -42,10 +42,11 @@ use obvhs::bvh2::Bvh2;
 use obvhs::BvhBuildParams;
 use rayon::prelude::*;
 
-use crate::geom::{closest_point_on_triangle, f32_down, f32_up, Aabb, Feature};
-use crate::medial::TileCheckpoint;
+use crate::geom::{closest_point_on_triangle, f32_down, f32_up, solid_angle, Aabb, Feature};
+use crate::lattice::{index_range, GridSpec};
 use crate::progress::Progress;
 use crate::store::{HollowLower, Spill, SpilledTree, StoreError};
+use crate::tiles::{resume_or_compute, TileCheckpoint, TileKind};
 use crate::voxelset::VoxelSet;
 use crate::tree::{
     align, leaf_offset, lower_slot, BitMask, Coord, Leaf, LowerNode, Tree, LEAF_DIM, LEAF_VOXELS, LOWER_SLOTS, LOWER_SPAN,
@@ -70,71 +71,6 @@ impl std::fmt::Display for SignMode {
             SignMode::Winding => "winding",
         })
     }
-}
-
-/// The voxel lattice a field is sampled on: voxel `(i, j, k)` is the world
-/// point `(i, j, k) · voxel_size`; `min..=max` is the index box of the domain.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct GridSpec {
-    /// Voxel edge in world units.
-    pub voxel_size: f64,
-    /// Smallest index of the domain (inclusive).
-    pub min: Coord,
-    /// Largest index of the domain (inclusive).
-    pub max: Coord,
-}
-
-impl GridSpec {
-    /// The lattice covering `bounds` padded by `pad` voxels, with voxel size `h`.
-    pub fn with_voxel_size(bounds: Aabb, h: f64, pad: i32) -> Self {
-        let lo = (bounds.min / h).floor();
-        let hi = (bounds.max / h).ceil();
-        GridSpec {
-            voxel_size: h,
-            min: [lo.x as i32 - pad, lo.y as i32 - pad, lo.z as i32 - pad],
-            max: [hi.x as i32 + pad, hi.y as i32 + pad, hi.z as i32 + pad],
-        }
-    }
-
-    /// The lattice with `n` voxels along the longest side of `bounds`.
-    pub fn with_resolution(bounds: Aabb, n: u32, pad: i32) -> Self {
-        let longest = bounds.size().max_element();
-        Self::with_voxel_size(bounds, longest / n as f64, pad)
-    }
-
-    /// World position of voxel `c`.
-    #[inline]
-    pub fn world(&self, c: Coord) -> DVec3 {
-        lattice_point(c, self.voxel_size)
-    }
-
-    /// Origins of the lower-node tiles (128³) that overlap the domain, in
-    /// ascending order.
-    pub fn tiles(&self) -> Vec<Coord> {
-        let lo = align(self.min, LOWER_SPAN);
-        let hi = align(self.max, LOWER_SPAN);
-        let mut v = Vec::new();
-        for x in (lo[0]..=hi[0]).step_by(LOWER_SPAN as usize) {
-            for y in (lo[1]..=hi[1]).step_by(LOWER_SPAN as usize) {
-                for z in (lo[2]..=hi[2]).step_by(LOWER_SPAN as usize) {
-                    v.push([x, y, z]);
-                }
-            }
-        }
-        v
-    }
-
-    /// Number of voxels in the domain box.
-    pub fn voxel_count(&self) -> u64 {
-        (0..3).map(|a| (self.max[a] - self.min[a] + 1) as u64).product()
-    }
-}
-
-/// Voxel `c` of a lattice with spacing `h` in world coordinates, `c · h`:
-/// the one place this is computed, so every stage gets the same bits.
-#[inline]
-pub fn lattice_point(c: Coord, h: f64) -> DVec3 {
-    DVec3::new(c[0] as f64, c[1] as f64, c[2] as f64) * h
 }
 
 /// Figures from one distance computation.
@@ -559,18 +495,6 @@ impl MeshDistance {
     }
 }
 
-/// Solid angle of triangle `t` seen from `p` (Van Oosterom & Strackee 1983),
-/// positive when `p` is behind the triangle's front face.
-pub(crate) fn solid_angle(t: [DVec3; 3], p: DVec3) -> f64 {
-    let a = t[0] - p;
-    let b = t[1] - p;
-    let c = t[2] - p;
-    let (la, lb, lc) = (a.length(), b.length(), c.length());
-    let det = a.dot(b.cross(c));
-    let div = la * lb * lc + a.dot(b) * lc + b.dot(c) * la + c.dot(a) * lb;
-    2.0 * det.atan2(div)
-}
-
 fn round_down(v: DVec3) -> Vec3A {
     Vec3A::new(f32_down(v.x), f32_down(v.y), f32_down(v.z))
 }
@@ -592,16 +516,16 @@ fn assemble(
     spec: &GridSpec,
     background: f32,
     progress: &dyn Progress,
-    stage: &str,
+    kind: TileKind,
     tile: impl Fn(Coord) -> (TileOut, SdfStats) + Sync,
     checkpoint: Option<&dyn TileCheckpoint>,
 ) -> (Tree, SdfStats) {
     let tiles = spec.tiles();
-    progress.start(stage, tiles.len() as u64);
+    progress.start(kind.label(), tiles.len() as u64);
     let outs: Vec<(Coord, TileOut, SdfStats)> = tiles
         .par_iter()
         .map(|&o| {
-            let (t, s) = checkpointed(checkpoint, o, background, || tile(o));
+            let (t, s) = checkpointed(checkpoint, kind, o, background, || tile(o));
             progress.inc(1);
             (o, t, s)
         })
@@ -742,13 +666,6 @@ pub fn strictly_inside(v: f32, floor: f32) -> f32 {
     }
 }
 
-/// Index range `[lo, hi]` of lattice points inside world box `b`.
-fn index_range(b: &Aabb, h: f64) -> ([i32; 3], [i32; 3]) {
-    let lo = (b.min / h).ceil();
-    let hi = (b.max / h).floor();
-    ([lo.x as i32, lo.y as i32, lo.z as i32], [hi.x as i32, hi.y as i32, hi.z as i32])
-}
-
 /// Narrow-band level set of a mesh with half-width `half_width` voxels (≥ 1).
 pub fn mesh_sdf(md: &MeshDistance, spec: &GridSpec, half_width: f64, progress: &dyn Progress) -> (Tree, SdfStats) {
     mesh_sdf_resumable(md, spec, half_width, progress, None)
@@ -763,7 +680,7 @@ pub fn mesh_sdf_resumable(
     checkpoint: Option<&dyn TileCheckpoint>,
 ) -> (Tree, SdfStats) {
     let background = (half_width * spec.voxel_size) as f32;
-    with_mesh_tiles(md, spec, half_width, |tile| assemble(spec, background, progress, "distance", tile, checkpoint))
+    with_mesh_tiles(md, spec, half_width, |tile| assemble(spec, background, progress, TileKind::Distance, tile, checkpoint))
 }
 
 /// [`mesh_sdf`] with every lower node's leaves written to `spill` as soon as
@@ -780,7 +697,7 @@ pub fn mesh_sdf_spilled(
     checkpoint: Option<&dyn TileCheckpoint>,
 ) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
     let background = (half_width * spec.voxel_size) as f32;
-    with_mesh_tiles(md, spec, half_width, |tile| assemble_spilled(spec, background, progress, "distance", tile, spill, checkpoint))
+    with_mesh_tiles(md, spec, half_width, |tile| assemble_spilled(spec, background, progress, TileKind::Distance, tile, spill, checkpoint))
 }
 
 /// Calls `run` with the per-tile work of [`mesh_sdf`]: the lower node at an
@@ -974,9 +891,23 @@ pub fn field_sdf_resumable(
     progress: &dyn Progress,
     checkpoint: Option<&dyn TileCheckpoint>,
 ) -> (Tree, SdfStats) {
+    field_sdf_as(TileKind::Distance, field, spec, half_width, progress, checkpoint)
+}
+
+/// [`field_sdf_resumable`] for another stage whose result is the level set
+/// of a field (the zone's, [`TileKind::Zone`]): its tiles are kept and
+/// counted as that stage's, and its progress bears that stage's name.
+pub fn field_sdf_as(
+    kind: TileKind,
+    field: &dyn Field,
+    spec: &GridSpec,
+    half_width: f64,
+    progress: &dyn Progress,
+    checkpoint: Option<&dyn TileCheckpoint>,
+) -> (Tree, SdfStats) {
     assert!(half_width >= 1.0, "half-width below one voxel");
     let background = (half_width * spec.voxel_size) as f32;
-    assemble(spec, background, progress, "distance", field_tile(field, spec, half_width), checkpoint)
+    assemble(spec, background, progress, kind, field_tile(field, spec, half_width), checkpoint)
 }
 
 /// [`field_sdf`] with every lower node's leaves written to `spill` as soon
@@ -992,9 +923,24 @@ pub fn field_sdf_spilled(
     spill: &Arc<Spill>,
     checkpoint: Option<&dyn TileCheckpoint>,
 ) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
+    field_sdf_spilled_as(TileKind::Distance, field, spec, half_width, progress, spill, checkpoint)
+}
+
+/// [`field_sdf_spilled`] for another stage whose result is the level set
+/// of a field, as [`field_sdf_as`].
+#[allow(clippy::too_many_arguments)]
+pub fn field_sdf_spilled_as(
+    kind: TileKind,
+    field: &dyn Field,
+    spec: &GridSpec,
+    half_width: f64,
+    progress: &dyn Progress,
+    spill: &Arc<Spill>,
+    checkpoint: Option<&dyn TileCheckpoint>,
+) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
     assert!(half_width >= 1.0, "half-width below one voxel");
     let background = (half_width * spec.voxel_size) as f32;
-    assemble_spilled(spec, background, progress, "distance", field_tile(field, spec, half_width), spill, checkpoint)
+    assemble_spilled(spec, background, progress, kind, field_tile(field, spec, half_width), spill, checkpoint)
 }
 
 /// [`assemble`], writing each lower node's leaves to `spill` as soon as
@@ -1004,20 +950,20 @@ fn assemble_spilled(
     spec: &GridSpec,
     background: f32,
     progress: &dyn Progress,
-    stage: &str,
+    kind: TileKind,
     tile: impl Fn(Coord) -> (TileOut, SdfStats) + Sync,
     spill: &Arc<Spill>,
     checkpoint: Option<&dyn TileCheckpoint>,
 ) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
     let tiles = spec.tiles();
-    progress.start(stage, tiles.len() as u64);
+    progress.start(kind.label(), tiles.len() as u64);
     // Each tile's inside blocks go into the set as soon as it is done (a
     // set does not depend on the order), not all into one list first.
     let inside = std::sync::Mutex::new(VoxelSet::new());
     let outs: Vec<(Coord, SpilledOut, SdfStats)> = tiles
         .par_iter()
         .map(|&o| {
-            let (t, mut s) = checkpointed(checkpoint, o, background, || tile(o));
+            let (t, mut s) = checkpointed(checkpoint, kind, o, background, || tile(o));
             let out = match t {
                 TileOut::Constant(inside) => SpilledOut::Constant(inside),
                 TileOut::Node(n) => {
@@ -1067,32 +1013,27 @@ fn assemble_spilled(
 /// is computed again.
 fn checkpointed(
     checkpoint: Option<&dyn TileCheckpoint>,
+    kind: TileKind,
     origin: Coord,
     background: f32,
     compute: impl FnOnce() -> (TileOut, SdfStats),
 ) -> (TileOut, SdfStats) {
-    let Some(k) = checkpoint else { return compute() };
-    match k.load_distance(origin).map(|w| tile_from_words(origin, background, &w)) {
-        Some(Some(kept)) => {
-            k.note_resumed_distance();
-            return kept;
-        }
-        Some(None) => k.note_unreadable(),
-        None => {}
-    }
-    let (t, s) = compute();
+    resume_or_compute(checkpoint, kind, origin, |w| tile_from_words(origin, background, w), compute, tile_words).0
+}
+
+/// The words [`checkpointed`] keeps for a tile.
+fn tile_words((t, s): &(TileOut, SdfStats)) -> Vec<u32> {
     let stats = [s.tiles, s.leaves, s.active_voxels, s.evaluations, s.sign_queries];
-    let mut w = vec![match &t {
+    let mut w = vec![match t {
         TileOut::Constant(false) => 0,
         TileOut::Constant(true) => 1,
         TileOut::Node(_) => 2,
     }];
     w.extend(stats.iter().flat_map(|v| [*v as u32, (*v >> 32) as u32]));
-    if let TileOut::Node(n) = &t {
+    if let TileOut::Node(n) = t {
         w.extend(n.words_with(&n.children));
     }
-    k.save_distance(origin, &w);
-    (t, s)
+    w
 }
 
 /// The inverse of the words [`checkpointed`] keeps.

@@ -5,11 +5,12 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use crate::builtin::{self, BuiltinParams, Solid};
-use crate::distance::{field_sdf_resumable, field_sdf_spilled, mesh_sdf_resumable, mesh_sdf_spilled, FnField, GridSpec, MeshDistance, SdfStats, SignMode};
+use crate::distance::{field_sdf_resumable, field_sdf_spilled, mesh_sdf_resumable, mesh_sdf_spilled, FnField, MeshDistance, SdfStats, SignMode};
 use crate::error::Result;
 use crate::geom::Aabb;
+use crate::lattice::GridSpec;
 use glam::DVec3;
-use crate::medial::{CellFeatures, ClosestPoint};
+use crate::medial::closest::{CellFeatures, ClosestPoint};
 use crate::mesh::{self, LoadedMesh};
 use crate::progress::Progress;
 use crate::store::{Spill, SpilledTree, StoreError};
@@ -119,7 +120,7 @@ impl Source {
         spec: &GridSpec,
         half_width: f64,
         progress: &dyn Progress,
-        checkpoint: Option<&dyn crate::medial::TileCheckpoint>,
+        checkpoint: Option<&dyn crate::tiles::TileCheckpoint>,
     ) -> (Tree, SdfStats) {
         match self {
             Source::Mesh { distance, .. } => mesh_sdf_resumable(distance, spec, half_width, progress, checkpoint),
@@ -138,7 +139,7 @@ impl Source {
         half_width: f64,
         progress: &dyn Progress,
         spill: &Arc<Spill>,
-        checkpoint: Option<&dyn crate::medial::TileCheckpoint>,
+        checkpoint: Option<&dyn crate::tiles::TileCheckpoint>,
     ) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
         match self {
             Source::Mesh { distance, .. } => mesh_sdf_spilled(distance, spec, half_width, progress, spill, checkpoint),

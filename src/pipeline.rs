@@ -29,11 +29,16 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use crate::distance::{GridSpec, SdfStats};
+use crate::distance::SdfStats;
+use crate::lattice::GridSpec;
 use crate::input::Source;
-use crate::medial::{self, DepthField, MaMethod, MaPoints, Thinning};
+use crate::medial::{self, Thinning};
+use crate::medial::depth::DepthField;
+use crate::medial::points::MaPoints;
+use crate::medial::rule::MaMethod;
 use crate::progress::Progress;
 use crate::store::{HollowLower, Spill, SpilledTree, StoreError, TreeData};
+use crate::tiles::TileCheckpoint;
 use crate::repair::Repairs;
 use crate::topology::{self, Betti, MeshTopology};
 use crate::tree::{leaf_offset, Leaf, Tree, LEAF_VOXELS};
@@ -139,7 +144,7 @@ pub struct Prepared {
     pub resumed_tiles: u64,
     /// What the medial stage's refinement searched, against a dense run
     /// (zero when the stages came from the cache).
-    pub refinement: medial::Refinement,
+    pub refinement: medial::closest::Refinement,
     /// Bytes of DF (and of the marked points parked while thinning ran)
     /// written to a scratch file (0 in memory).
     pub depth_scratch_bytes: u64,
@@ -173,7 +178,7 @@ impl Prepared {
     ) -> Result<Self, StoreError> {
         let domain = VoxelSet::inside_of(&c.level_set);
         let domain_mesh = topology::mesh_topology(&domain, c.domain_betti);
-        let ma_set = medial::voxel_set(&c.ma);
+        let ma_set = medial::points::voxel_set(&c.ma);
         let ma_joined = crate::repair::joined_axis(&ma_set, &domain);
         let ma = MaPoints::new(c.ma, scratch)?;
         crate::memory::release_free();
@@ -196,7 +201,7 @@ impl Prepared {
             stage_peaks: vec![(Stage::CacheLoad.key().to_string(), crate::memory::take_stage_peak())],
             from_cache: true,
             resumed_tiles: 0,
-            refinement: medial::Refinement::default(),
+            refinement: medial::closest::Refinement::default(),
             depth_scratch_bytes: 0,
         })
     }
@@ -236,7 +241,7 @@ pub fn prepare(
 /// whole in memory for thinning and the zones. With `refine` the medial
 /// stage searches closest points only where a coarse cell's closest
 /// feature is not known (the result is the same either way; without it,
-/// every voxel is searched: [`medial::Dense`]). Fails only when creating,
+/// every voxel is searched: [`medial::closest::Dense`]). Fails only when creating,
 /// writing or reading a scratch file fails.
 #[allow(clippy::too_many_arguments)]
 pub fn prepare_resumable(
@@ -247,7 +252,7 @@ pub fn prepare_resumable(
     thinning: Thinning,
     refine: bool,
     progress: &dyn Progress,
-    checkpoint: Option<&dyn medial::TileCheckpoint>,
+    checkpoint: Option<&dyn TileCheckpoint>,
     scratch: Option<&Path>,
 ) -> Result<Prepared, StoreError> {
     let df_spill = scratch.map(Spill::create_in).transpose()?.map(Arc::new);
@@ -293,8 +298,8 @@ pub fn prepare_resumable(
     let domain_betti = topology::betti(&domain);
     let domain_mesh = topology::mesh_topology(&domain, domain_betti);
     lap(Stage::DomainTopology, Stage::MedialAxis, &mut t);
-    let dense = medial::Dense(source);
-    let closest: &dyn medial::ClosestPoint = if refine { source } else { &dense };
+    let dense = medial::closest::Dense(source);
+    let closest: &dyn medial::closest::ClosestPoint = if refine { source } else { &dense };
     let marks =
         medial::extract_tiled_spilled(closest, &domain, &spec, level_set.in_memory(), ma, progress, checkpoint, df_spill.as_ref())?;
     if let Some(k) = checkpoint {
@@ -305,13 +310,13 @@ pub fn prepare_resumable(
     let marked_voxels = marks.marked.len();
     spill_level_set(&mut level_set)?;
     lap(Stage::MedialAxis, Stage::Thinning, &mut t);
-    let ma_points = medial::thin(&marks.depth, &domain, marks.marked, thinning, ma, &spec, source, checkpoint.and_then(|k| k.thin_snapshots()));
+    let ma_points = medial::thin(&marks.depth, &domain, marks.marked, thinning, ma, &spec, source, checkpoint.and_then(|k| k.snapshots()));
     if let Some(e) = marks.depth.take_error() {
         return Err(e);
     }
     let ma_points = ma_points?;
     let depth_scratch_bytes = df_spill.as_ref().map_or(0, |s| s.len());
-    let ma_set = medial::voxel_set(&ma_points);
+    let ma_set = medial::points::voxel_set(&ma_points);
     let ma_joined = crate::repair::joined_axis(&ma_set, &domain);
     // The points go to a scratch file (when there is a folder for them)
     // for the zones, which read them only in a few passes.
@@ -433,7 +438,7 @@ pub fn zone_spilled(
     cfg: &ZoneConfig,
     progress: &dyn Progress,
     spill: Option<&Arc<Spill>>,
-    checkpoint: Option<&dyn medial::TileCheckpoint>,
+    checkpoint: Option<&dyn TileCheckpoint>,
 ) -> Result<ZoneResult, StoreError> {
     let t0 = Instant::now();
     let balls = kernels(prep, gamma, cfg)?;

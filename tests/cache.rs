@@ -334,9 +334,12 @@ fn walk(dir: &Path) -> Vec<std::path::PathBuf> {
 #[test]
 fn medial_tiles_resume_from_a_checkpoint() {
     use medzone::cache::{CacheKey, StageCache};
-    use medzone::distance::{GridSpec, SignMode};
+    use medzone::distance::SignMode;
+    use medzone::lattice::GridSpec;
     use medzone::input::{InputOptions, Source};
-    use medzone::medial::{MaMethod, Thinning, TileCheckpoint};
+    use medzone::medial::Thinning;
+    use medzone::medial::rule::MaMethod;
+    use medzone::tiles::TileCheckpoint;
     use medzone::pipeline;
     use medzone::progress::NoProgress;
     let dir = tempfile::tempdir().unwrap();
@@ -430,9 +433,12 @@ fn finished_family_members_are_kept() {
 #[test]
 fn zone_tiles_resume_from_a_checkpoint() {
     use medzone::cache::{CacheKey, StageCache};
-    use medzone::distance::{GridSpec, SignMode};
+    use medzone::distance::SignMode;
+    use medzone::lattice::GridSpec;
     use medzone::input::{InputOptions, Source};
-    use medzone::medial::{MaMethod, Thinning, TileCheckpoint};
+    use medzone::medial::Thinning;
+    use medzone::medial::rule::MaMethod;
+    use medzone::tiles::TileCheckpoint;
     use medzone::pipeline::{self, ZoneConfig};
     use medzone::progress::NoProgress;
     let dir = tempfile::tempdir().unwrap();
@@ -460,17 +466,18 @@ fn zone_tiles_resume_from_a_checkpoint() {
     assert!(tiles >= 8, "{tiles} tiles");
     let first = records.checkpoint(&zone_key(0.5, "params")).unwrap();
     let a = zone(0.5, &first);
-    assert_eq!(first.resumed_distance_tiles(), 0);
+    assert_eq!(first.resumed_zone_tiles(), 0);
     drop(first); // as if killed once the search had committed its tiles
     let second = records.checkpoint(&zone_key(0.5, "params")).unwrap();
     let b = zone(0.5, &second);
-    assert_eq!((second.resumed_distance_tiles(), second.rejected()), (tiles, 0));
+    assert_eq!((second.resumed_zone_tiles(), second.rejected()), (tiles, 0));
+    assert_eq!(second.resumed_distance_tiles(), 0, "a zone's tiles counted as distance tiles");
     assert!(b == a, "the resumed zone differs");
     drop(second);
     // Another γ, or other zone parameters, start afresh.
     for (gamma, params) in [(0.25, "params"), (0.5, "other params")] {
         let other = records.checkpoint(&zone_key(gamma, params)).unwrap();
-        assert_eq!(other.resumed_distance_tiles(), 0);
+        assert_eq!(other.resumed_zone_tiles(), 0);
         other.finish();
     }
     // Damage the largest segment of the γ's checkpoint.
@@ -480,7 +487,7 @@ fn zone_tiles_resume_from_a_checkpoint() {
     flip_a_byte_of_the_largest_segment(&wips[0], 0x40);
     let third = records.checkpoint(&zone_key(0.5, "params")).unwrap();
     let c = zone(0.5, &third);
-    assert!(third.rejected() >= 1 && third.resumed_distance_tiles() < tiles, "{} rejected", third.rejected());
+    assert!(third.rejected() >= 1 && third.resumed_zone_tiles() < tiles, "{} rejected", third.rejected());
     assert!(c == a, "the zone with a damaged checkpoint differs");
     third.finish();
     assert!(!wips[0].exists());
@@ -544,9 +551,12 @@ fn killed_in_a_zone_resumes_its_kernel_search() {
 #[test]
 fn laplacian_distance_tiles_resume_from_a_checkpoint() {
     use medzone::cache::{CacheKey, StageCache};
-    use medzone::distance::{GridSpec, SignMode};
+    use medzone::distance::SignMode;
+    use medzone::lattice::GridSpec;
     use medzone::input::{InputOptions, Source};
-    use medzone::medial::{MaMethod, Thinning, TileCheckpoint};
+    use medzone::medial::Thinning;
+    use medzone::medial::rule::MaMethod;
+    use medzone::tiles::TileCheckpoint;
     use medzone::pipeline;
     use medzone::progress::NoProgress;
     let dir = tempfile::tempdir().unwrap();
@@ -583,7 +593,7 @@ fn laplacian_distance_tiles_resume_from_a_checkpoint() {
     // A kept tile whose words pass their checksum but do not read back as a
     // tile is computed again and counted as rejected, not as resumed.
     let tile = medzone::tree::align(leaves(&a)[0].0, 128);
-    second.save_distance(tile, &[7]);
+    second.save(medzone::tiles::TileKind::Distance, tile, &[7]);
     second.flush();
     drop(second);
     let third = cache.checkpoint().unwrap();
@@ -689,7 +699,7 @@ fn a_damaged_zone_record_is_reported() {
 #[test]
 fn a_library_call_runs_a_cached_family() {
     use medzone::input::InputOptions;
-    use medzone::medial::MaMethod;
+    use medzone::medial::rule::MaMethod;
     use medzone::pipeline::{run_family, FamilyJob, Sampling, ZoneConfig};
     use medzone::progress::NoProgress;
     let dir = tempfile::tempdir().unwrap();

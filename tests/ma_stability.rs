@@ -16,13 +16,16 @@
 //! --nocapture` prints whole). Every builtin is checked.
 
 use medzone::builtin::{builtin, BuiltinParams};
-use medzone::distance::{GridSpec, SignMode};
+use medzone::distance::SignMode;
+use medzone::lattice::GridSpec;
 use medzone::input::{InputOptions, Source};
-use medzone::medial::{MaMethod, MaPoint, Thinning};
+use medzone::medial::Thinning;
+use medzone::medial::points::MaPoint;
+use medzone::medial::rule::MaMethod;
 use medzone::mesh;
 use medzone::pipeline;
 use medzone::progress::NoProgress;
-use medzone::zone::BallTree;
+use medzone::spatial::BallTree;
 
 const RESOLUTION: u32 = 96;
 /// Vertex perturbation amplitude, voxels.

@@ -17,10 +17,11 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use crate::cache::{Checkpoint, EntryLock, Lookup, StageCache, ZoneLookup, ZoneRecords};
-use crate::distance::GridSpec;
+use crate::lattice::GridSpec;
 use crate::error::{Error, Result, StepContext};
 use crate::input::{InputOptions, Source, BUILTIN_PREFIX};
-use crate::medial::{MaMethod, TileCheckpoint};
+use crate::medial::rule::MaMethod;
+use crate::tiles::TileCheckpoint;
 use crate::output::Planned;
 use crate::pipeline::key::{StageKey, ZoneKey};
 use crate::pipeline::metadata::{self, Meta};
@@ -311,7 +312,7 @@ impl Family<'_> {
             let mut comments = vec![format!("medzone {} medial axis of {}", env!("CARGO_PKG_VERSION"), source.label())];
             comments.push(format!("voxel_size {}", spec.voxel_size));
             comments.extend(gammas.iter().enumerate().map(|(i, g)| format!("dfker_{} gamma {g}", i + 1)));
-            crate::medial::write_ply(ply, &ma, prep.spec.voxel_size, &extra, &comments).step(|| format!("writing {}", ply.display()))?;
+            crate::medial::points::write_ply(ply, &ma, prep.spec.voxel_size, &extra, &comments).step(|| format!("writing {}", ply.display()))?;
             self.say(format!("wrote {}: {} medial-axis points", ply.display(), prep.ma.len()));
         }
         let mut stage_seconds: std::collections::BTreeMap<String, f64> = prep.timings.iter().cloned().collect();
@@ -496,7 +497,7 @@ impl Family<'_> {
             .step(|| format!("writing the zone's leaves to the scratch file {}", zone_spill.path().display()))?;
         if let Some(k) = &checkpoint {
             k.flush();
-            let (resumed, rejected) = (k.resumed_distance_tiles(), k.rejected());
+            let (resumed, rejected) = (k.resumed_zone_tiles(), k.rejected());
             if resumed > 0 {
                 self.say(format!("γ {g:.3}: resumed {resumed} kernel-search tiles of an earlier run"));
             }

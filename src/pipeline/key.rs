@@ -10,10 +10,12 @@
 use std::path::Path;
 
 use crate::cache::{file_hash, CacheKey};
-use crate::distance::{GridSpec, SignMode};
+use crate::distance::SignMode;
+use crate::lattice::GridSpec;
 use crate::error::{Result, StepContext};
 use crate::input::{InputOptions, BUILTIN_PREFIX};
-use crate::medial::{MaMethod, Thinning};
+use crate::medial::rule::MaMethod;
+use crate::medial::Thinning;
 use crate::pipeline::ZoneConfig;
 use crate::vdb::Codec;
 use crate::zone::{DfkerMode, SigmaRule};

@@ -3,7 +3,7 @@
 //! (DESIGN §2.5), its repairs and checks, and the crate version.
 
 use crate::input::Source;
-use crate::medial::MaMethod;
+use crate::medial::rule::MaMethod;
 use crate::pipeline::{ZoneConfig, ZoneSummary};
 use crate::tree::Tree;
 use crate::vdb::{Grid, GridClass, MetaValue, Transform};

@@ -101,7 +101,7 @@ pub struct RefinementReport {
 
 impl RefinementReport {
     /// The report of what the medial stage's refinement searched.
-    pub fn of(r: &crate::medial::Refinement) -> Self {
+    pub fn of(r: &crate::medial::closest::Refinement) -> Self {
         RefinementReport {
             dense_searches: r.voxels,
             searches: r.searches,

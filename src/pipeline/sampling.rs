@@ -3,7 +3,7 @@
 //! arithmetic hold before the lattice is made. The messages name the
 //! command line's options (`--resolution`, `--voxel-size`).
 
-use crate::distance::GridSpec;
+use crate::lattice::GridSpec;
 use crate::error::{Error, Result};
 use crate::input::Source;
 

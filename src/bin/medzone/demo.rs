@@ -7,7 +7,7 @@ use anyhow::Result;
 
 use medzone::builtin::BuiltinParams;
 use medzone::input::BUILTIN_PREFIX;
-use medzone::medial::MaMethod;
+use medzone::medial::rule::MaMethod;
 use medzone::pipeline::family::numbered;
 use medzone::progress::Observer;
 
