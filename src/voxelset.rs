@@ -9,8 +9,7 @@ use crate::tree::{align, leaf_offset, BitMask, Coord, Tree, LEAF_DIM, LEAF_VOXEL
 /// A set of voxels, stored as 8³ bit blocks (block origin → bits in
 /// [`leaf_offset`] order). Empty blocks are never stored. Full blocks (most
 /// of a solid) are kept as runs along z without bits: one map entry for a
-/// row of full blocks, where each block took 28 bytes of map entry (230 MB
-/// for Ω of the soccer ball at 2048³).
+/// row of full blocks, not one (of 28 bytes) per block.
 ///
 /// The form is canonical: every run is maximal (no full block, stored
 /// alone or in a run, sits right after a run on its row), so sets with the
