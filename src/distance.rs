@@ -793,9 +793,11 @@ fn with_mesh_tiles<R>(
                             let (q, _) = closest_point_on_triangle(p, p0, p1, p2);
                             let d2 = (p - q).length_squared();
                             let n = leaf_offset([x, y, z]);
-                            // Ties go to the lower triangle index, so the
-                            // result does not depend on candidate order.
-                            if d2 < best_d2[n] || (d2 == best_d2[n] && t < best_t[n]) {
+                            // In the band strictly (|d| < W·h, OpenVDB's
+                            // convention); ties go to the lower triangle
+                            // index, so the result does not depend on
+                            // candidate order.
+                            if d2 < band2 && (d2 < best_d2[n] || (d2 == best_d2[n] && t < best_t[n])) {
                                 best_d2[n] = d2;
                                 best_t[n] = t;
                             }

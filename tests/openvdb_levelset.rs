@@ -7,6 +7,7 @@ use std::collections::HashMap;
 use std::path::Path;
 use std::process::Command;
 
+use glam::DVec3;
 use medzone::distance::{mesh_sdf, MeshDistance, SignMode};
 use medzone::lattice::GridSpec;
 use medzone::geom::Aabb;
@@ -107,4 +108,53 @@ fn icosphere_agrees_with_openvdb() {
 #[test]
 fn torus_agrees_with_openvdb() {
     compare("torus", torus(1.0, 0.35, 96, 48), 120);
+}
+
+/// A box whose faces lie on lattice planes, as CAD parts' faces often do.
+/// The band is OpenVDB's convention, active iff |d| < W·h: voxels exactly
+/// W·h from a face are not in it. Ours holds exactly the voxels of the box's
+/// closed-form distance below W·h, and every voxel of OpenVDB's own band
+/// (which leaves out some at 2√2 voxels from a convex edge, where its band's
+/// dilation by face steps does not reach).
+#[test]
+fn lattice_aligned_faces_keep_openvdbs_band() {
+    let h = 0.125; // exact in f32, so both sides see the same planes
+    let (lo, hi) = (DVec3::new(-1.0, -0.75, -0.5), DVec3::new(1.25, 0.5, 0.625));
+    let corner = |i: usize| DVec3::new(if i & 1 == 0 { lo.x } else { hi.x }, if i & 2 == 0 { lo.y } else { hi.y }, if i & 4 == 0 { lo.z } else { hi.z });
+    let points: Vec<DVec3> = (0..8).map(corner).collect();
+    // Outward-facing quads of the box, as two triangles each.
+    let quads = [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]];
+    let tris: Vec<[u32; 3]> = quads.iter().flat_map(|q| [[q[0], q[1], q[2]], [q[0], q[2], q[3]]]).collect();
+    let mesh: TriMesh = (points, tris);
+    let hw = 3.0;
+    let spec = GridSpec::with_voxel_size(Aabb::new(lo, hi), h, 5);
+    let md = MeshDistance::new(&mesh.0, &mesh.1, SignMode::Auto, true);
+    let (tree, _) = mesh_sdf(&md, &spec, hw, &NoProgress);
+    let mut ours = std::collections::BTreeSet::new();
+    tree.for_each_active(|c, _, _| {
+        ours.insert(c);
+    });
+    // The box's distance in closed form.
+    let (centre, half) = ((lo + hi) / 2.0, (hi - lo) / 2.0);
+    let exact = |p: DVec3| {
+        let q = (p - centre).abs() - half;
+        q.max(DVec3::ZERO).length() + q.max_element().min(0.0)
+    };
+    let mut expected = std::collections::BTreeSet::new();
+    let (a, b) = (spec.min, spec.max);
+    for x in a[0]..=b[0] {
+        for y in a[1]..=b[1] {
+            for z in a[2]..=b[2] {
+                if exact(spec.world([x, y, z])).abs() < hw * h {
+                    expected.insert([x, y, z]);
+                }
+            }
+        }
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let theirs: std::collections::BTreeSet<[i32; 3]> = openvdb_level_set(dir.path(), &mesh, h, hw).into_keys().collect();
+    assert!(ours == expected, "{} voxels, {} with |d| < W·h; {} of them not ours", ours.len(), expected.len(), expected.difference(&ours).count());
+    let missing: Vec<_> = theirs.difference(&ours).take(5).collect();
+    assert!(missing.is_empty(), "OpenVDB's band has voxels ours lacks: {missing:?}");
+    assert!(theirs.len() * 100 >= ours.len() * 95, "OpenVDB's band {} voxels, ours {}", theirs.len(), ours.len());
 }
