@@ -248,11 +248,22 @@ pub struct WriteOptions {
     pub active_mask: bool,
     /// File-level metadata.
     pub file_metadata: Vec<(String, MetaValue)>,
+    /// Store every grid's values as 16-bit halves, as OpenVDB's
+    /// `saveFloatAsHalf` does: the grid type gets the `_HalfFloat` suffix
+    /// and the metadata `is_saved_as_half_float = true`; leaf and tile
+    /// values go to IEEE binary16 (rounded to nearest, ties to even), and
+    /// the values stored as f32 beside them (background, a node's inactive
+    /// values) are rounded to half precision too, except root tiles, which
+    /// OpenVDB keeps in full. A negative value that would round to −0 is
+    /// stored as the smallest negative half instead (a level set's inside
+    /// stays negative), and a finite value beyond ±65504 is an error
+    /// ([`VdbError::InvalidInput`]). Default `false`.
+    pub half_float: bool,
 }
 
 impl Default for WriteOptions {
     fn default() -> Self {
-        WriteOptions { codec: Codec::Blosc, active_mask: true, file_metadata: Vec::new() }
+        WriteOptions { codec: Codec::Blosc, active_mask: true, file_metadata: Vec::new(), half_float: false }
     }
 }
 

@@ -704,6 +704,7 @@ fn a_library_call_runs_a_cached_family() {
         gammas: vec![0.3, 0.7],
         output: d.join("lib.vdb"),
         codec: medzone::vdb::Codec::Blosc,
+        half_float: false,
         report: None,
         ma_points: None,
         cache: Some(d.join("cache")),

@@ -560,7 +560,7 @@ fn file_metadata() -> Vec<(String, MetaValue)> {
 }
 
 fn codec_cases() -> Vec<(&'static str, WriteOptions)> {
-    let o = |codec, active_mask| WriteOptions { codec, active_mask, file_metadata: file_metadata() };
+    let o = |codec, active_mask| WriteOptions { codec, active_mask, file_metadata: file_metadata(), half_float: false };
     vec![
         ("none_mask", o(Codec::None, true)),
         ("zip_mask", o(Codec::Zip, true)),
@@ -654,7 +654,7 @@ fn pyopenvdb_reads_our_files_exactly() {
 fn vdb_rs_reads_our_uncompressed_files() {
     let dir = tempfile::tempdir().unwrap();
     for active_mask in [true, false] {
-        let opts = WriteOptions { codec: Codec::None, active_mask, file_metadata: vec![] };
+        let opts = WriteOptions { codec: Codec::None, active_mask, file_metadata: vec![], half_float: false };
         let path = write_test_file(dir.path(), &format!("vdbrs_{active_mask}"), &opts);
         let mut reader = vdb_rs::VdbReader::new(std::io::BufReader::new(std::fs::File::open(&path).unwrap())).unwrap();
         for g in test_grids() {
@@ -844,7 +844,7 @@ fn mask_compression_matches_openvdb_bytes() {
     let dir = tempfile::tempdir().unwrap();
     for g in &test_grids()[..2] {
         let ours = dir.path().join(format!("{}.vdb", g.name));
-        write_file(&ours, &[g], &WriteOptions { codec: Codec::None, active_mask: true, file_metadata: vec![] }).unwrap();
+        write_file(&ours, &[g], &WriteOptions { codec: Codec::None, active_mask: true, file_metadata: vec![], half_float: false }).unwrap();
         let theirs = dir.path().join(format!("{}_tool.vdb", g.name));
         let st = Command::new("vdb_tool")
             .args(["-read", ours.to_str().unwrap(), "-write", "codec=active", theirs.to_str().unwrap()])

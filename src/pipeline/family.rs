@@ -52,6 +52,9 @@ pub struct FamilyJob {
     pub output: PathBuf,
     /// Compression of the files' leaf buffers.
     pub codec: Codec,
+    /// Store the grids' values as 16-bit halves
+    /// ([`WriteOptions::half_float`]).
+    pub half_float: bool,
     /// Where the JSON report goes, if anywhere.
     pub report: Option<PathBuf>,
     /// Where the MA's PLY point cloud goes, if anywhere.
@@ -298,7 +301,7 @@ impl Family<'_> {
             zone_scratch: 0,
         };
         for (&g, path) in gammas.iter().zip(&paths) {
-            let zone = ZoneKey::new(cfg, job.codec, g).cache_key();
+            let zone = ZoneKey::new(cfg, job.codec, job.half_float, g).cache_key();
             self.member(&shared, g, path, &zone, &mut members)?;
         }
         if let Some(ply) = &job.ma_points {
@@ -514,7 +517,8 @@ impl Family<'_> {
         let tw = Instant::now();
         let meta = metadata::zone_metadata(run_meta, cfg, &summary);
         Stage::Write.enter();
-        write_zone_file(path, prep.spec.voxel_size, z, prep.level_set.as_ref(), ma_grid.as_ref(), &meta, self.job.codec)?;
+        let opts = WriteOptions { codec: self.job.codec, half_float: self.job.half_float, ..WriteOptions::default() };
+        write_zone_file(path, prep.spec.voxel_size, z, prep.level_set.as_ref(), ma_grid.as_ref(), &meta, &opts)?;
         crate::memory::release_free();
         if let Some(r) = records {
             r.store(zone, path, &summary).step(|| format!("recording {} in the cache", path.display()))?;
@@ -585,7 +589,7 @@ struct Members {
 /// shared `df` grid (the level set, its leaves streamed back from the
 /// spill) and `ma` grid, which are built once per run and only get this
 /// γ's metadata.
-fn write_zone_file(path: &Path, h: f64, z: ZoneResult, df: TreeRef<'_>, ma: TreeRef<'_>, meta: &[Meta], codec: Codec) -> Result<()> {
+fn write_zone_file(path: &Path, h: f64, z: ZoneResult, df: TreeRef<'_>, ma: TreeRef<'_>, meta: &[Meta], opts: &WriteOptions) -> Result<()> {
     // The zone's voxel set is not written: it goes before the file is.
     let ZoneResult { level_set, kernel, set, .. } = z;
     drop(set);
@@ -600,5 +604,5 @@ fn write_zone_file(path: &Path, h: f64, z: ZoneResult, df: TreeRef<'_>, ma: Tree
     if let Some(k) = &kernel {
         views.push(view("mz_kernel", GridClass::FogVolume, k.as_ref()));
     }
-    vdb::write_views(path, &views, &WriteOptions { codec, ..WriteOptions::default() }).step(|| format!("writing {}", path.display()))
+    vdb::write_views(path, &views, opts).step(|| format!("writing {}", path.display()))
 }

@@ -123,7 +123,7 @@ impl StageKey {
 }
 
 /// What one family member depends on beyond its [`StageKey`]: the zone
-/// parameters, the codec of its file and γ.
+/// parameters, the codec and value precision of its file, and γ.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ZoneKey {
     /// Kernel width rule.
@@ -138,23 +138,25 @@ pub struct ZoneKey {
     pub kernel_grid: bool,
     /// Compression of the file's leaf buffers.
     pub codec: Codec,
+    /// Whether the file stores its values as 16-bit halves.
+    pub half_float: bool,
     /// The γ.
     pub gamma: f64,
 }
 
 impl ZoneKey {
     /// The key of the member `gamma` of a family run with `cfg`, written
-    /// with `codec`.
-    pub fn new(cfg: &ZoneConfig, codec: Codec, gamma: f64) -> Self {
+    /// with `codec`, in halves when `half_float`.
+    pub fn new(cfg: &ZoneConfig, codec: Codec, half_float: bool, gamma: f64) -> Self {
         // The MA rule and thinning are the stage key's.
         let ZoneConfig { ma: _, thinning: _, dfker, tau, sigma_rule, regularize, kernel_grid } = *cfg;
-        ZoneKey { dfker, tau, sigma_rule, regularize, kernel_grid, codec, gamma }
+        ZoneKey { dfker, tau, sigma_rule, regularize, kernel_grid, codec, half_float, gamma }
     }
 
     /// The cache key: every field (joined to the stage key's by
     /// [`crate::cache::ZoneRecords`]).
     pub fn cache_key(&self) -> CacheKey {
-        let ZoneKey { dfker, tau, sigma_rule, regularize, kernel_grid, codec, gamma } = self;
+        let ZoneKey { dfker, tau, sigma_rule, regularize, kernel_grid, codec, half_float, gamma } = self;
         let mut k = CacheKey::default();
         match *dfker {
             DfkerMode::Linear => k.push("dfker", "linear"),
@@ -181,6 +183,7 @@ impl ZoneKey {
                 Codec::Blosc => "blosc",
             },
         );
+        k.push("half_float", *half_float);
         k.push("gamma", *gamma);
         k
     }
@@ -275,6 +278,7 @@ mod tests {
             regularize: false,
             kernel_grid: false,
             codec: Codec::Blosc,
+            half_float: false,
             gamma: 0.5,
         };
         let with = |f: fn(&mut ZoneKey)| {
@@ -289,6 +293,7 @@ mod tests {
             with(|k| k.regularize = true),
             with(|k| k.kernel_grid = true),
             with(|k| k.codec = Codec::Zip),
+            with(|k| k.half_float = true),
             with(|k| k.gamma = 0.5000000000000001),
         ];
         // `dfker`, the rule's name, changes only with its exponent: the
@@ -306,6 +311,6 @@ mod tests {
             regularize: base.regularize,
             kernel_grid: base.kernel_grid,
         };
-        assert_eq!(ZoneKey::new(&cfg, Codec::Blosc, 0.5), base);
+        assert_eq!(ZoneKey::new(&cfg, Codec::Blosc, false, 0.5), base);
     }
 }

@@ -29,6 +29,8 @@ pub struct SdfJob {
     pub output: PathBuf,
     /// Compression of its leaf buffers.
     pub codec: Codec,
+    /// Store the values as 16-bit halves ([`WriteOptions::half_float`]).
+    pub half_float: bool,
 }
 
 /// What writing a level set took.
@@ -68,7 +70,7 @@ pub fn run_sdf(job: &SdfJob, observer: &dyn Observer) -> Result<SdfOutcome> {
     }
     let t2 = Instant::now();
     let grid = metadata::grid("df", GridClass::LevelSet, tree, spec.voxel_size, metadata::run_metadata(&source, job.half_width));
-    vdb::write_file(&job.output, &[&grid], &WriteOptions { codec: job.codec, ..WriteOptions::default() })
+    vdb::write_file(&job.output, &[&grid], &WriteOptions { codec: job.codec, half_float: job.half_float, ..WriteOptions::default() })
         .step(|| format!("writing {}", job.output.display()))?;
     let t3 = Instant::now();
     Ok(SdfOutcome {

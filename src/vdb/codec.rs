@@ -1,6 +1,6 @@
 //! Value-block codecs: OpenVDB's per-node mask compression analysis
 //! (`io::MaskCompress`), zlib, Blosc 1 frames (LZ4 + byte shuffle) and
-//! IEEE binary16 halves. Pure functions on byte slices; no I/O.
+//! IEEE binary16 halves (through the `half` crate). Pure functions on byte slices; no I/O.
 
 /// Per-node metadata byte: no inactive values, or all are +background.
 pub(super) const NO_MASK_OR_INACTIVE_VALS: u8 = 0;
@@ -324,58 +324,21 @@ pub(super) fn blosc_decompress(frame: &[u8], out: &mut [u8]) -> Result<(), Strin
 
 // ---------------------------------------------------------------- half
 
-/// IEEE 754 binary16 to f32 (exact).
+/// IEEE 754 binary16 bits to f32 (exact).
 pub(super) fn half_to_f32(h: u16) -> f32 {
-    let sign = ((h & 0x8000) as u32) << 16;
-    let exp = ((h >> 10) & 0x1f) as u32;
-    let man = (h & 0x3ff) as u32;
-    let bits = match exp {
-        0 if man == 0 => sign,
-        0 => {
-            // Subnormal: value = man · 2^-24.
-            let v = man as f32 * (1.0 / 16_777_216.0);
-            return if sign != 0 { -v } else { v };
-        }
-        31 => sign | 0x7f80_0000 | (man << 13),
-        _ => sign | ((exp + 127 - 15) << 23) | (man << 13),
-    };
-    f32::from_bits(bits)
+    half::f16::from_bits(h).to_f32()
 }
 
-/// f32 to IEEE 754 binary16, rounding to nearest even (as Imath's `half`).
-#[cfg(test)]
+/// f32 to IEEE 754 binary16 bits, rounding to nearest, ties to even (as
+/// Imath's `half`, which OpenVDB converts with).
 pub(super) fn f32_to_half(f: f32) -> u16 {
-    let x = f.to_bits();
-    let sign = ((x >> 16) & 0x8000) as u16;
-    let exp = ((x >> 23) & 0xff) as i32;
-    let man = x & 0x7f_ffff;
-    if exp == 255 {
-        return sign | 0x7c00 | if man != 0 { 0x200 } else { 0 };
-    }
-    let e = exp - 127 + 15;
-    if e >= 31 {
-        return sign | 0x7c00;
-    }
-    if e <= 0 {
-        if e < -10 {
-            return sign;
-        }
-        let m = man | 0x80_0000;
-        let shift = (14 - e) as u32;
-        let half = 1u32 << (shift - 1);
-        let mut r = m >> shift;
-        let rest = m & ((1 << shift) - 1);
-        if rest > half || (rest == half && r & 1 == 1) {
-            r += 1;
-        }
-        return sign | r as u16;
-    }
-    let mut r = ((e as u32) << 10) | (man >> 13);
-    let rest = man & 0x1fff;
-    if rest > 0x1000 || (rest == 0x1000 && r & 1 == 1) {
-        r += 1;
-    }
-    sign | r as u16
+    half::f16::from_f32(f).to_bits()
+}
+
+/// `f` rounded to half precision and back (`io::truncateRealToHalf`).
+#[cfg(test)]
+pub(super) fn truncate_to_half(f: f32) -> f32 {
+    half_to_f32(f32_to_half(f))
 }
 
 #[cfg(test)]
@@ -396,6 +359,9 @@ mod tests {
                 assert_eq!(f32_to_half(f), h);
             }
         }
+        // Halfway cases go to the even neighbour.
+        assert_eq!(truncate_to_half(1.0 + 2f32.powi(-11)), 1.0);
+        assert_eq!(truncate_to_half(1.0 + 3.0 * 2f32.powi(-11)), 1.0 + 2f32.powi(-9));
     }
 
     #[test]

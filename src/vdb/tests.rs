@@ -187,7 +187,7 @@ fn all_options() -> Vec<WriteOptions> {
     let mut v = Vec::new();
     for codec in [Codec::None, Codec::Zip, Codec::Blosc] {
         for active_mask in [true, false] {
-            v.push(WriteOptions { codec, active_mask, file_metadata: vec![] });
+            v.push(WriteOptions { codec, active_mask, file_metadata: vec![], half_float: false });
         }
     }
     v
@@ -225,6 +225,68 @@ fn round_trip_every_codec() {
         assert_eq!(f.grids[1].info.transform.map, "ScaleTranslateMap");
         assert_eq!(f.grids[0].info.transform.map, "UniformScaleMap");
     }
+}
+
+/// `t` with every node and leaf value and the background rounded to half
+/// precision (root tiles stay full, as in a half file).
+fn truncated(t: &Tree) -> Tree {
+    let h = super::codec::truncate_to_half;
+    let mut t = t.clone();
+    t.background = h(t.background);
+    for u in &mut t.uppers {
+        u.values.iter_mut().for_each(|v| *v = h(*v));
+        for l in &mut u.children {
+            l.values.iter_mut().for_each(|v| *v = h(*v));
+            for leaf in &mut l.children {
+                leaf.values.iter_mut().for_each(|v| *v = h(*v));
+            }
+        }
+    }
+    t
+}
+
+#[test]
+fn half_float_round_trip_every_codec() {
+    // 0.15 is not a half: the background is rounded too.
+    let g1 = grid("sdf", sample_tree(0.15, 7));
+    let mut g2 = grid("density", sample_tree(2.0, 99));
+    g2.class = GridClass::FogVolume;
+    let empty = grid("empty", Tree::new(0.3));
+    for opts in all_options().into_iter().map(|o| WriteOptions { half_float: true, ..o }) {
+        let bytes = write_bytes(&[&g1, &g2, &empty], &opts);
+        assert_eq!(bytes, write_bytes(&[&g1, &g2, &empty], &opts), "deterministic");
+        let f = read_from(&mut Cursor::new(&bytes)).unwrap();
+        for (g, r) in [&g1, &g2, &empty].into_iter().zip(&f.grids) {
+            assert!(r.info.half_float);
+            assert_eq!(r.info.type_name, FLOAT_GRID_TYPE);
+            let meta = |k: &str| r.info.metadata.iter().find(|(n, _)| n == k).map(|(_, v)| v.clone());
+            assert_eq!(meta("is_saved_as_half_float"), Some(MetaValue::Bool(true)));
+            assert_trees_equal(&truncated(&g.tree), r.tree.as_ref().unwrap());
+        }
+        // Halves take about half the bytes of the values.
+        let full = write_bytes(&[&g1, &g2, &empty], &WriteOptions { half_float: false, ..opts.clone() });
+        assert!(bytes.len() < full.len(), "{opts:?}: {} vs {}", bytes.len(), full.len());
+    }
+    // Without the option nothing says half.
+    let f = read_from(&mut Cursor::new(write_bytes(&[&g1], &WriteOptions::default()))).unwrap();
+    assert!(f.grids[0].info.metadata.iter().all(|(k, _)| k != "is_saved_as_half_float"));
+}
+
+#[test]
+fn half_floats_keep_the_inside_negative_and_refuse_what_they_cannot_hold() {
+    let opts = WriteOptions { half_float: true, codec: Codec::None, ..WriteOptions::default() };
+    let mut t = Tree::new(0.5);
+    // Below the smallest half: rounds to −0, stored as −2⁻²⁴ instead.
+    t.set_voxel([0, 0, 0], -1e-9, true);
+    t.set_voxel([1, 0, 0], 1e-9, true);
+    let f = read_from(&mut Cursor::new(write_bytes(&[&grid("g", t.clone())], &opts))).unwrap();
+    let r = f.grids[0].tree.as_ref().unwrap();
+    assert_eq!(r.get([0, 0, 0]), -(2f32.powi(-24)));
+    assert_eq!(r.get([1, 0, 0]).to_bits(), 0);
+    t.set_voxel([2, 0, 0], 70000.0, true);
+    let mut c = Cursor::new(Vec::new());
+    let e = write_to(&mut c, &[&grid("g", t)], &opts).unwrap_err();
+    assert!(matches!(e, VdbError::InvalidInput(ref m) if m.contains("70000")), "{e}");
 }
 
 #[test]

@@ -148,6 +148,8 @@ fn uuid_string(mut b: [u8; 16]) -> String {
 #[derive(Default)]
 struct Encoder {
     flags: u32,
+    /// Values go out as 16-bit halves ([`WriteOptions::half_float`]).
+    half: bool,
     vals: Vec<f32>,
     sel: Vec<u64>,
     raw: Vec<u8>,
@@ -159,7 +161,7 @@ impl Encoder {
     /// Encodes one node's value table as `io::writeCompressedValues` does:
     /// the metadata byte, inactive values, selection mask, then the (active)
     /// values through the codec. `values` has child slots already set to 0.
-    fn encode(&mut self, values: &[f32], value_mask: &[u64], child_mask: Option<&[u64]>, background: f32) -> &[u8] {
+    fn encode(&mut self, values: &[f32], value_mask: &[u64], child_mask: Option<&[u64]>, background: f32) -> Result<&[u8], VdbError> {
         self.out.clear();
         self.vals.clear();
         let all = if self.flags & COMPRESS_ACTIVE_MASK == 0 {
@@ -169,9 +171,11 @@ impl Encoder {
             let MaskCompress { meta, inactive } = codec::mask_compress(values, value_mask, child_mask, background);
             self.out.push(meta);
             if matches!(meta, codec::NO_MASK_AND_ONE_INACTIVE_VAL | codec::MASK_AND_ONE_INACTIVE_VAL | codec::MASK_AND_TWO_INACTIVE_VALS) {
-                self.out.extend_from_slice(&inactive[0].to_le_bytes());
+                // Stored as f32 also in half files, rounded to half precision.
+                let stored = |v: f32| if self.half { half_bits(v).map(codec::half_to_f32) } else { Ok(v) };
+                self.out.extend_from_slice(&stored(inactive[0])?.to_le_bytes());
                 if meta == codec::MASK_AND_TWO_INACTIVE_VALS {
-                    self.out.extend_from_slice(&inactive[1].to_le_bytes());
+                    self.out.extend_from_slice(&stored(inactive[1])?.to_le_bytes());
                 }
             }
             if matches!(meta, codec::MASK_AND_NO_INACTIVE_VALS | codec::MASK_AND_ONE_INACTIVE_VAL | codec::MASK_AND_TWO_INACTIVE_VALS) {
@@ -196,20 +200,52 @@ impl Encoder {
         };
         let src: &[f32] = if all { values } else { &self.vals };
         self.raw.clear();
-        self.raw.reserve(src.len() * 4);
-        for v in src {
-            self.raw.extend_from_slice(&v.to_le_bytes());
+        if self.half {
+            // OpenVDB's `HalfWriter` writes nothing at all for no values.
+            if src.is_empty() {
+                return Ok(&self.out);
+            }
+            self.raw.reserve(src.len() * 2);
+            for &v in src {
+                self.raw.extend_from_slice(&half_bits(v)?.to_le_bytes());
+            }
+            encode_data(&mut self.out, &self.raw, 2, self.flags, &mut self.shuffled);
+        } else {
+            self.raw.reserve(src.len() * 4);
+            for v in src {
+                self.raw.extend_from_slice(&v.to_le_bytes());
+            }
+            encode_data(&mut self.out, &self.raw, 4, self.flags, &mut self.shuffled);
         }
-        encode_data(&mut self.out, &self.raw, self.flags, &mut self.shuffled);
-        &self.out
+        Ok(&self.out)
     }
+}
+
+/// The largest finite half.
+const HALF_MAX: f32 = 65504.0;
+
+/// `v` as half bits, rounded to nearest (ties to even), except that a
+/// negative value never becomes −0: it keeps the smallest negative half,
+/// so a level set's inside stays below zero (`< 0`, as meshers read it).
+///
+/// # Errors
+/// [`VdbError::InvalidInput`] for a finite value beyond ±65504, which a
+/// half cannot hold.
+fn half_bits(v: f32) -> Result<u16, VdbError> {
+    if v.is_finite() && v.abs() > HALF_MAX {
+        return Err(VdbError::InvalidInput(format!("value {v} does not fit in a half float (at most {HALF_MAX} in magnitude); write it without --half")));
+    }
+    let h = codec::f32_to_half(v);
+    Ok(if v < 0.0 && h == 0x8000 { 0x8001 } else { h })
 }
 
 /// `io::writeData`: raw bytes, or an `i64` size and a zlib stream / Blosc
 /// frame (negative size: raw bytes follow, when zlib does not shrink them).
-fn encode_data(out: &mut Vec<u8>, raw: &[u8], flags: u32, shuffled: &mut Vec<u8>) {
+/// `typesize` is the size of one value (4 for f32, 2 for halves), Blosc's
+/// shuffle unit.
+fn encode_data(out: &mut Vec<u8>, raw: &[u8], typesize: usize, flags: u32, shuffled: &mut Vec<u8>) {
     if flags & COMPRESS_BLOSC != 0 {
-        let frame = codec::blosc_compress(raw, 4, shuffled);
+        let frame = codec::blosc_compress(raw, typesize, shuffled);
         out.extend_from_slice(&(frame.len() as i64).to_le_bytes());
         out.extend_from_slice(&frame);
     } else if flags & COMPRESS_ZIP != 0 {
@@ -375,11 +411,13 @@ pub(super) fn write_archive<W: Write + Seek>(w: &mut W, grids: &[GridView<'_>], 
     write_meta(&mut s, &opts.file_metadata)?;
     s.i32(i32::try_from(grids.len()).map_err(|_| VdbError::InvalidInput("too many grids".into()))?)?;
 
-    let mut enc = Encoder { flags, ..Default::default() };
+    let half = opts.half_float;
+    let grid_type = if half { format!("{FLOAT_GRID_TYPE}{HALF_FLOAT_SUFFIX}") } else { FLOAT_GRID_TYPE.to_string() };
+    let mut enc = Encoder { flags, half, ..Default::default() };
     for (g, uname) in grids.iter().zip(unique_names(grids)) {
         // Descriptor.
         s.string(&uname)?;
-        s.string(FLOAT_GRID_TYPE)?;
+        s.string(&grid_type)?;
         s.string("")?;
         let offsets_at = s.pos;
         s.put(&[0u8; 24])?;
@@ -401,6 +439,9 @@ pub(super) fn write_archive<W: Write + Seek>(w: &mut W, grids: &[GridView<'_>], 
         meta.push(("file_compression".into(), MetaValue::String(compression_string(flags))));
         meta.push(("file_mem_bytes".into(), MetaValue::Int64(mem_bytes_estimate(skeleton, leaves))));
         meta.push(("file_voxel_count".into(), MetaValue::Int64(voxels.min(i64::MAX as u64) as i64)));
+        if half {
+            meta.push(("is_saved_as_half_float".into(), MetaValue::Bool(true)));
+        }
         write_meta(&mut s, &meta)?;
         write_transform(&mut s, g.transform)?;
 
@@ -442,7 +483,9 @@ fn write_topology<W: Write + Seek>(s: &mut Sink<'_, W>, values: TreeRef<'_>, enc
     let tree = values.skeleton();
     s.i32(1)?; // buffer count
     let bg = tree.background;
-    s.f32(bg)?;
+    // A half file stores the background rounded to half precision; mask
+    // compression still compares with the full value, as OpenVDB's does.
+    s.f32(if enc.half { codec::half_to_f32(half_bits(bg)?) } else { bg })?;
     s.u32(tree.root_tiles.len() as u32)?;
     s.u32(tree.uppers.len() as u32)?;
     if tree.root_tiles.is_empty() && tree.uppers.is_empty() {
@@ -496,7 +539,7 @@ fn write_upper<W: Write + Seek>(
     s.words(&up.child_mask.words)?;
     s.words(&up.value_mask.words)?;
     tile_table(&up.values[..], &up.child_mask.words, table);
-    let bytes = enc.encode(table, &up.value_mask.words, Some(&up.child_mask.words), bg);
+    let bytes = enc.encode(table, &up.value_mask.words, Some(&up.child_mask.words), bg)?;
     s.put(bytes)?;
     for lo in &up.children {
         let masks = match values {
@@ -521,7 +564,7 @@ fn write_lower<W: Write + Seek>(
     s.words(&lo.child_mask.words)?;
     s.words(&lo.value_mask.words)?;
     tile_table(&lo.values[..], &lo.child_mask.words, table);
-    let bytes = enc.encode(table, &lo.value_mask.words, Some(&lo.child_mask.words), bg);
+    let bytes = enc.encode(table, &lo.value_mask.words, Some(&lo.child_mask.words), bg)?;
     s.put(bytes)?;
     match masks {
         None => {
@@ -550,7 +593,7 @@ where
     for leaf in leaves {
         let leaf = leaf.borrow();
         s.words(&leaf.active.words)?;
-        let bytes = enc.encode(&leaf.values[..], &leaf.active.words, None, bg);
+        let bytes = enc.encode(&leaf.values[..], &leaf.active.words, None, bg)?;
         s.put(bytes)?;
     }
     Ok(())

@@ -132,6 +132,11 @@ pub(crate) struct SdfArgs {
     /// Compression of leaf buffers.
     #[arg(long, value_enum, default_value_t = CodecArg::Blosc)]
     pub(crate) codec: CodecArg,
+    /// Store every grid's values as 16-bit half floats, as OpenVDB's
+    /// `saveFloatAsHalf` does: about half the file, at a relative error of
+    /// at most 2⁻¹¹ per value.
+    #[arg(long)]
+    pub(crate) half: bool,
 }
 
 #[derive(Args)]
@@ -436,6 +441,7 @@ impl SdfArgs {
             half_width: self.half_width,
             output: self.output.clone(),
             codec: codec(self.codec),
+            half_float: self.half,
         }
     }
 }
@@ -461,6 +467,7 @@ impl RunArgs {
             gammas,
             output: c.output.clone(),
             codec: codec(c.codec),
+            half_float: c.half,
             report: self.report.clone(),
             ma_points: self.ma_points.clone(),
             cache: self.cache.clone(),

@@ -25,6 +25,7 @@ pub(crate) fn demo(ui: &Ui, output: &Path) -> Result<()> {
             sign: SignArg::Auto,
             solid: SolidArgs { alpha: 1.0, fin_thickness: BuiltinParams::default().fin_thickness },
             codec: CodecArg::Blosc,
+            half: false,
         },
         zone: ZoneArgs {
             ma: MaArg::Feature,
