@@ -14,6 +14,7 @@ pub mod memory;
 pub mod mesh;
 pub mod output;
 pub mod pipeline;
+pub mod preview;
 pub mod reference;
 pub mod repair;
 pub mod store;

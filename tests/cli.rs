@@ -224,6 +224,12 @@ fn demo_writes_the_family() {
     for i in 1..=10 {
         assert!(dir.path().join(format!("medzone_demo/soccer_ball_{i:04}.vdb")).exists());
     }
+    // Beside them, the contact sheet of their slices: two rows of five.
+    let png = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(dir.path().join("medzone_demo/soccer_ball.png")).unwrap()));
+    let info = png.read_info().unwrap().info().clone();
+    let panel = (info.width - 4 * medzone::preview::sheet::GAP) / 5;
+    assert_eq!(info.width, 5 * panel + 4 * medzone::preview::sheet::GAP);
+    assert_eq!(info.height, 2 * (medzone::preview::sheet::CAPTION + panel) + medzone::preview::sheet::GAP, "square panels of a ball's slice");
 }
 
 #[test]

@@ -79,6 +79,12 @@ pub(crate) enum Command {
         #[command(flatten)]
         solid: SolidArgs,
     },
+    /// Pictures of VDB files as PNG: a slice through the solid (`df` < 0),
+    /// zone (`mz` < 0) and medial axis (active `ma`), or with `--shade` a
+    /// shaded view of a level set's surface; several files, or a family's
+    /// name (NAME.vdb for NAME_0001.vdb, NAME_0002.vdb, …), make one
+    /// contact sheet.
+    Preview(PreviewArgs),
     /// List the builtin solids.
     Builtins,
     /// The built-in default: the medial-zone family of a builtin (γ = 0.1 … 1.0)
@@ -88,6 +94,45 @@ pub(crate) enum Command {
         #[arg(short, long, default_value = "medzone_demo/soccer_ball.vdb")]
         output: PathBuf,
     },
+}
+
+#[derive(Args)]
+pub(crate) struct PreviewArgs {
+    /// The .vdb files, or a family's name.
+    #[arg(required = true, value_name = "FILE")]
+    pub(crate) files: Vec<PathBuf>,
+    /// Output .png file.
+    #[arg(short, long)]
+    pub(crate) output: PathBuf,
+    /// The slice: `x`, `y` or `z` (the middle voxel), `z=40` (voxel index
+    /// 40), or `z=0.25` (the voxel nearest world z = 0.25: a number with a
+    /// `.` or an exponent).
+    #[arg(long, default_value = "z", conflicts_with = "shade")]
+    pub(crate) slice: String,
+    /// Pixels per voxel of a slice (default: up to 8, the longest side
+    /// within 512 pixels).
+    #[arg(long, value_name = "N", conflicts_with = "shade")]
+    pub(crate) scale: Option<u32>,
+    /// A shaded view of a level set's surface instead of a slice (grid `mz`,
+    /// or `df` in a file without one).
+    #[arg(long)]
+    pub(crate) shade: bool,
+    /// The grid shown: the level set shaded, or the one grid of a slice
+    /// (drawn as the solid: a level set's inside, another grid's active voxels).
+    #[arg(long, value_name = "NAME")]
+    pub(crate) grid: Option<String>,
+    /// Camera angle around z from +x towards +y, degrees (`--shade`).
+    #[arg(long, default_value_t = medzone::preview::shade::Camera::DEFAULT.azimuth, allow_negative_numbers = true)]
+    pub(crate) azimuth: f64,
+    /// Camera angle above the xy plane, degrees (`--shade`).
+    #[arg(long, default_value_t = medzone::preview::shade::Camera::DEFAULT.elevation, allow_negative_numbers = true)]
+    pub(crate) elevation: f64,
+    /// Side of a shaded picture, pixels (`--shade`).
+    #[arg(long, default_value_t = medzone::preview::shade::Camera::DEFAULT.size, value_name = "PX")]
+    pub(crate) size: u32,
+    /// Columns of a contact sheet (default: about 16:9).
+    #[arg(long, value_name = "N")]
+    pub(crate) columns: Option<usize>,
 }
 
 /// How the lattice is chosen: exactly one of the two.

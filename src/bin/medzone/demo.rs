@@ -8,7 +8,9 @@ use anyhow::Result;
 use medzone::builtin::BuiltinParams;
 use medzone::input::BUILTIN_PREFIX;
 use medzone::medial::MaMethod;
-use medzone::pipeline::family::numbered;
+use medzone::pipeline::family::{member_paths, numbered};
+use medzone::preview::slice::SliceSpec;
+use medzone::preview::{PreviewJob, View};
 use medzone::progress::Observer;
 
 use crate::cli::{CodecArg, DfkerArg, MaArg, RunArgs, Sampling, SdfArgs, SigmaArg, SignArg, SolidArgs, ThinArg, ZoneArgs};
@@ -49,6 +51,11 @@ pub(crate) fn demo(ui: &Ui, output: &Path) -> Result<()> {
         no_refine: false,
     };
     crate::run::run(ui, &args)?;
+    // A contact sheet of the family's middle z slices, beside its files.
+    let sheet = output.with_extension("png");
+    let members = member_paths(output, crate::cli::parse_gammas(&args.zone.gamma)?.len());
+    let job = PreviewJob { files: members, view: View::Slice(SliceSpec::parse("z", None)?), grid: None, columns: Some(5) };
+    medzone::preview::render_files(&job)?.write_png(&sheet)?;
     let first = numbered(output, 1);
     let shown = std::fs::canonicalize(&first).unwrap_or(first);
     ui.say(&format!(
@@ -56,9 +63,11 @@ pub(crate) fn demo(ui: &Ui, output: &Path) -> Result<()> {
          Blender: File > Import > OpenVDB, pick the first file with 'Sequence' detection on (the default),\n\
          choose grid `mz`; add a Volume to Mesh modifier (threshold 0) and press play to step through γ.\n\
          Houdini: a File SOP on {}_$F4.vdb, then Convert VDB to polygons; scrub the timeline.\n\
-         Grids in each file: mz (the zone), df (the solid), ma (the medial axis, value DF).",
+         Grids in each file: mz (the zone), df (the solid), ma (the medial axis, value DF).\n\
+         A contact sheet of their middle z slices: {} (grey the solid, blue the zone, red the medial axis).",
         shown.display(),
-        output.with_extension("").display()
+        output.with_extension("").display(),
+        sheet.display()
     ));
     Ok(())
 }

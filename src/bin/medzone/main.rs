@@ -20,6 +20,7 @@ mod cli;
 mod demo;
 mod inspect;
 mod mesh;
+mod preview;
 mod run;
 mod sdf;
 
@@ -210,6 +211,7 @@ fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
+        Command::Preview(args) => preview::preview(&ui, &args),
         Command::Demo { output } => demo::demo(&ui, &output),
     }
 }
