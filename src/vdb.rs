@@ -19,6 +19,10 @@
 //!    internal nodes with their masks and mask-compressed tile values, leaf
 //!    value masks), then the leaf buffers in the same depth-first order.
 //!
+//! With [`WriteOptions::half_float`] the values are stored as 16-bit
+//! halves, as OpenVDB's `saveFloatAsHalf` stores them (grid type suffix
+//! [`HALF_FLOAT_SUFFIX`], metadata `is_saved_as_half_float`).
+//!
 //! Output is deterministic: the same grids and options give the same bytes.
 //!
 //! The reader accepts what the writer writes and what OpenVDB 10 writes by
@@ -199,9 +203,9 @@ pub struct Grid {
     /// The values.
     pub tree: Tree,
     /// User metadata (e.g. our parameters). The writer adds `class`, `name`,
-    /// `file_bbox_min`, `file_bbox_max`, `file_compression`, `file_mem_bytes`
-    /// and `file_voxel_count` itself; user entries with those keys are
-    /// replaced.
+    /// `file_bbox_min`, `file_bbox_max`, `file_compression`, `file_mem_bytes`,
+    /// `file_voxel_count` and, for half floats, `is_saved_as_half_float`
+    /// itself; user entries with those keys are replaced.
     pub metadata: Vec<(String, MetaValue)>,
 }
 
