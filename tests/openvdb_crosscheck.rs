@@ -838,22 +838,31 @@ fn grid_body(bytes: &[u8]) -> &[u8] {
 fn mask_compression_matches_openvdb_bytes() {
     // OpenVDB re-encoding our uncompressed active-mask file must give the
     // same topology and buffer bytes: the same per-node metadata bytes,
-    // inactive values, selection masks and active values. (The "misc" grid
-    // is left out: OpenVDB compares with ==, so it folds −0.0 into +0.0
-    // where we keep the sign.)
+    // inactive values, selection masks and active values, and, saved as
+    // halves (`bits=16`, OpenVDB's saveFloatAsHalf), the same bytes as our
+    // half file. (The "misc" grid is left out: OpenVDB compares with ==,
+    // so it folds −0.0 into +0.0 where we keep the sign.)
     let dir = tempfile::tempdir().unwrap();
     for g in &test_grids()[..2] {
-        let ours = dir.path().join(format!("{}.vdb", g.name));
-        write_file(&ours, &[g], &WriteOptions { codec: Codec::None, active_mask: true, file_metadata: vec![], half_float: false }).unwrap();
-        let theirs = dir.path().join(format!("{}_tool.vdb", g.name));
-        let st = Command::new("vdb_tool")
-            .args(["-read", ours.to_str().unwrap(), "-write", "codec=active", theirs.to_str().unwrap()])
-            .output()
-            .expect("run vdb_tool (Debian's libopenvdb-tools)");
-        assert!(st.status.success(), "vdb_tool: {}", String::from_utf8_lossy(&st.stderr));
-        let (a, b) = (std::fs::read(&ours).unwrap(), std::fs::read(&theirs).unwrap());
-        let (a, b) = (grid_body(&a), grid_body(&b));
-        assert_eq!(a.len(), b.len(), "{}: body sizes differ", g.name);
-        assert!(a == b, "{}: bodies differ from byte {:?}", g.name, a.iter().zip(b).position(|(x, y)| x != y));
+        let full = dir.path().join(format!("{}.vdb", g.name));
+        write_file(&full, &[g], &WriteOptions { codec: Codec::None, active_mask: true, file_metadata: vec![], half_float: false }).unwrap();
+        for half in [false, true] {
+            let ours = dir.path().join(format!("{}_{half}.vdb", g.name));
+            write_file(&ours, &[g], &WriteOptions { codec: Codec::None, active_mask: true, file_metadata: vec![], half_float: half }).unwrap();
+            let theirs = dir.path().join(format!("{}_{half}_tool.vdb", g.name));
+            let bits = if half { "bits=16" } else { "bits=32" };
+            let st = Command::new("vdb_tool")
+                .args(["-read", full.to_str().unwrap(), "-write", "codec=active", bits, theirs.to_str().unwrap()])
+                .output()
+                .expect("run vdb_tool (Debian's libopenvdb-tools)");
+            assert!(st.status.success(), "vdb_tool: {}", String::from_utf8_lossy(&st.stderr));
+            let (a, b) = (std::fs::read(&ours).unwrap(), std::fs::read(&theirs).unwrap());
+            let (a, b) = (grid_body(&a), grid_body(&b));
+            assert_eq!(a.len(), b.len(), "{} (half {half}): body sizes differ", g.name);
+            assert!(a == b, "{} (half {half}): bodies differ from byte {:?}", g.name, a.iter().zip(b).position(|(x, y)| x != y));
+            if half {
+                assert!(a.len() < grid_body(&std::fs::read(&full).unwrap()).len(), "{}: the half body is no shorter", g.name);
+            }
+        }
     }
 }
