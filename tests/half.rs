@@ -103,4 +103,10 @@ fn half_files_read_as_rounded_values_by_openvdb() {
         check(&d.join("run.vdb"), &d.join("run_half.vdb"), g);
     }
     vdb_print_reads(&d.join("run_half.vdb"), &["mz", "df", "ma", "mz_kernel"]);
+    // Rounding keeps every sign (a negative value never becomes −0), so
+    // the slices of both files are the same picture.
+    for (f, png) in [("run.vdb", "full.png"), ("run_half.vdb", "half.png")] {
+        ok(&medzone(&["preview", f, "-o", png, "-q"], d));
+    }
+    assert_eq!(std::fs::read(d.join("full.png")).unwrap(), std::fs::read(d.join("half.png")).unwrap());
 }

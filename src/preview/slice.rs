@@ -236,13 +236,15 @@ pub fn render(file: &VdbFile, path: &Path, spec: &SliceSpec, only: Option<&str>,
         )));
     }
     let (u, v) = spec.axis.plane();
-    let longest = (b.hi[u] - b.lo[u] + 1).max(b.hi[v] - b.lo[v] + 1) as u32;
-    let scale = spec.scale.unwrap_or_else(|| (DEFAULT_SIDE / longest).clamp(1, MAX_DEFAULT_SCALE));
-    let frame = Frame { axis: spec.axis, index, bounds: b, scale };
-    let (w, h) = frame.size();
-    if w as u64 * h as u64 > 1 << 28 {
+    let side = |a: usize| (b.hi[a] as i64 - b.lo[a] as i64 + 1) as u64;
+    let longest = side(u).max(side(v));
+    let scale = spec.scale.unwrap_or_else(|| (DEFAULT_SIDE as u64 / longest).clamp(1, MAX_DEFAULT_SCALE as u64) as u32);
+    let (w, h) = (side(u) * scale as u64, side(v) * scale as u64);
+    if w * h > 1 << 28 {
         return Err(PreviewError::Invalid(format!("the slice would be {w} × {h} pixels; lower --scale")));
     }
+    let frame = Frame { axis: spec.axis, index, bounds: b, scale };
+    let (w, h) = frame.size();
     let mut img = Image::filled(w, h, BACKGROUND);
     for y in (0..h).step_by(scale as usize) {
         for x in (0..w).step_by(scale as usize) {
