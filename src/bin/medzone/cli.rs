@@ -178,8 +178,8 @@ pub(crate) struct SdfArgs {
     #[arg(long, value_enum, default_value_t = CodecArg::Blosc)]
     pub(crate) codec: CodecArg,
     /// Store every grid's values as 16-bit half floats, as OpenVDB's
-    /// `saveFloatAsHalf` does: about half the file, at a relative error of
-    /// at most 2⁻¹¹ per value.
+    /// `saveFloatAsHalf` does: 2 bytes a value instead of 4 (files of 60 to
+    /// 85 % the size), at a relative error of at most 2⁻¹¹ per value.
     #[arg(long)]
     pub(crate) half: bool,
 }
