@@ -15,6 +15,7 @@ pub mod memory;
 pub mod mesh;
 pub mod output;
 pub mod pipeline;
+pub mod preview;
 pub mod reference;
 pub mod repair;
 pub mod spatial;
