@@ -4,6 +4,7 @@
 //! Throughput is in triangles, voxels, queries or bytes.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
+use medzone::tiles::Storage;
 use medzone::distance::{field_sdf, mesh_sdf, FnField, MeshDistance, SignMode};
 use medzone::lattice::GridSpec;
 use medzone::geom::Aabb;
@@ -38,10 +39,10 @@ fn band_distance(c: &mut Criterion) {
     let md = MeshDistance::new(&v, &f, SignMode::PseudoNormal, true);
     for res in [128u32, 256] {
         let spec = GridSpec::with_resolution(Aabb::from_points(v.iter().copied()), res, 4);
-        let active = mesh_sdf(&md, &spec, 3.0, &NoProgress).1.active_voxels;
+        let active = mesh_sdf(&md, &spec, 3.0, &Storage::MEMORY, &NoProgress).unwrap().into_memory().unwrap().1.active_voxels;
         g.throughput(Throughput::Elements(active));
         g.bench_with_input(BenchmarkId::new("icosphere6", res), &spec, |b, spec| {
-            b.iter(|| mesh_sdf(&md, spec, 3.0, &NoProgress))
+            b.iter(|| mesh_sdf(&md, spec, 3.0, &Storage::MEMORY, &NoProgress).unwrap().into_memory().unwrap())
         });
     }
     g.finish();
@@ -52,9 +53,9 @@ fn field_distance(c: &mut Criterion) {
     g.sample_size(10);
     let f = FnField { f: |p: glam::DVec3| p.length() - 1.0, lipschitz: 1.0 };
     let spec = GridSpec::with_resolution(Aabb::new(glam::DVec3::splat(-1.0), glam::DVec3::splat(1.0)), 256, 4);
-    let active = field_sdf(&f, &spec, 3.0, &NoProgress).1.active_voxels;
+    let active = field_sdf(&f, &spec, 3.0, &Storage::MEMORY, &NoProgress).unwrap().into_memory().unwrap().1.active_voxels;
     g.throughput(Throughput::Elements(active));
-    g.bench_function("sphere_256", |b| b.iter(|| field_sdf(&f, &spec, 3.0, &NoProgress)));
+    g.bench_function("sphere_256", |b| b.iter(|| field_sdf(&f, &spec, 3.0, &Storage::MEMORY, &NoProgress).unwrap().into_memory().unwrap()));
     g.finish();
 }
 
@@ -63,7 +64,7 @@ fn torus_field() -> (Source, medzone::tree::Tree, VoxelSet, InteriorField) {
     let opts = InputOptions { sign: SignMode::Auto, builtin: BuiltinParams::default() };
     let source = Source::open("builtin:torus", &opts).unwrap();
     let spec = GridSpec::with_resolution(source.bounds(), 96, 4);
-    let (tree, _) = source.level_set(&spec, 3.0, &NoProgress);
+    let (tree, _) = source.level_set(&spec, 3.0, &Storage::MEMORY, &NoProgress).unwrap().into_memory().unwrap();
     let domain = VoxelSet::inside_of(&tree);
     let field = InteriorField::compute(&source, &domain, &spec);
     (source, tree, domain, field)

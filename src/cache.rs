@@ -39,11 +39,11 @@ use serde::{Deserialize, Serialize};
 use crate::distance::SdfStats;
 use crate::medial::points::MaPoint;
 use crate::store::{io_err, StoreError, TileStore};
-use crate::store::TreeRef;
+use crate::store::LeafSource;
 use crate::tiles::TileKind;
 use crate::topology::Betti;
 use crate::tree::{
-    align, BitMask, Coord, Leaf, LowerNode, RootTile, Tree, UpperNode, UPPER_SLOTS,
+    align, BitMask, Coord, LowerNode, RootTile, Tree, UpperNode, UPPER_SLOTS,
 };
 
 /// Version of the cache's tile layout (2: medial checkpoints hold
@@ -515,7 +515,7 @@ impl StageCache {
     #[allow(clippy::too_many_arguments)]
     pub fn save(
         &self,
-        level_set: TreeRef<'_>,
+        level_set: &dyn LeafSource,
         sdf_stats: SdfStats,
         domain_betti: Betti,
         marked_voxels: usize,
@@ -847,7 +847,7 @@ const UPPER_WORDS: usize = UPPER_SLOTS + 2 * 2 * 512;
 
 /// Stores every node of `values` (see the module docs); a spilled tree's
 /// leaves are read back one lower node at a time.
-fn write_tree(store: &TileStore, values: TreeRef<'_>) -> Result<(), StoreError> {
+fn write_tree(store: &TileStore, values: &dyn LeafSource) -> Result<(), StoreError> {
     let tree = values.skeleton();
     let roots: Vec<u32> = tree
         .root_tiles
@@ -863,16 +863,9 @@ fn write_tree(store: &TileStore, values: TreeRef<'_>) -> Result<(), StoreError> 
         w.extend(up.child_mask.to_u32_words());
         store.put(KIND_UPPER, up.origin, &w)?;
         for low in &up.children {
-            let loaded;
-            let leaves: &[Leaf] = match values {
-                TreeRef::Memory(_) => &low.children,
-                TreeRef::Spilled(t) => {
-                    loaded = t.load_leaves(lower)?;
-                    &loaded
-                }
-            };
+            let leaves = values.leaves(low, lower)?;
             lower += 1;
-            store.put(KIND_LOWER, low.origin, &low.words_with(leaves))?;
+            store.put(KIND_LOWER, low.origin, &low.words_with(&leaves))?;
         }
     }
     Ok(())
@@ -917,6 +910,7 @@ fn read_tree(store: &TileStore, background: f32) -> Result<Tree, StoreError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::tree::Leaf;
     use xxhash_rust::xxh3::xxh3_64;
     use crate::tree::{LEAF_VOXELS, LOWER_SLOTS};
 
@@ -1039,7 +1033,7 @@ mod tests {
         let betti = Betti { b0: 1, b1: 2, b2: 0 };
         let stats = SdfStats { tiles: 3, leaves: 4, active_voxels: 5, evaluations: 6, sign_queries: 7 };
         let mut points = ma();
-        cache.save(TreeRef::Memory(&tree), stats, betti, 42, &points, &[("distance".into(), 1.5)]).unwrap();
+        cache.save(&tree, stats, betti, 42, &points, &[("distance".into(), 1.5)]).unwrap();
         let Lookup::Hit(c) = cache.load() else { panic!("no hit") };
         assert_eq!(c.level_set.uppers, tree.uppers);
         assert_eq!(c.level_set.root_tiles, tree.root_tiles);
@@ -1056,7 +1050,7 @@ mod tests {
     fn flipped_byte_is_caught() {
         let dir = tempfile::tempdir().unwrap();
         let cache = StageCache::new(dir.path(), key("a"));
-        cache.save(TreeRef::Memory(&sample_tree()), SdfStats::default(), Betti { b0: 1, b1: 0, b2: 0 }, 1, &ma(), &[]).unwrap();
+        cache.save(&sample_tree(), SdfStats::default(), Betti { b0: 1, b1: 0, b2: 0 }, 1, &ma(), &[]).unwrap();
         // Flip one byte in the middle of every data segment, one at a time.
         let segs: Vec<PathBuf> = std::fs::read_dir(cache.dir())
             .unwrap()
@@ -1087,7 +1081,7 @@ mod tests {
         std::fs::create_dir_all(&partial).unwrap();
         std::fs::write(partial.join("seg-000001.mzs"), b"half a tile").unwrap();
         assert!(matches!(cache.load(), Lookup::Miss));
-        cache.save(TreeRef::Memory(&sample_tree()), SdfStats::default(), Betti { b0: 1, b1: 0, b2: 0 }, 1, &ma(), &[]).unwrap();
+        cache.save(&sample_tree(), SdfStats::default(), Betti { b0: 1, b1: 0, b2: 0 }, 1, &ma(), &[]).unwrap();
         assert!(!partial.exists());
         assert!(matches!(cache.load(), Lookup::Hit(_)));
     }

@@ -34,19 +34,18 @@
 //! runs of such voxels.
 
 use std::collections::{HashMap, VecDeque};
-use std::sync::Arc;
+use std::sync::Mutex;
 use std::time::Duration;
 
 use glam::{DVec3, Vec3, Vec3A};
 use obvhs::bvh2::Bvh2;
 use obvhs::BvhBuildParams;
-use rayon::prelude::*;
 
 use crate::geom::{closest_point_on_triangle, f32_down, f32_up, solid_angle, Aabb, Feature};
 use crate::lattice::{index_range, GridSpec};
 use crate::progress::Progress;
-use crate::store::{HollowLower, Spill, SpilledTree, StoreError};
-use crate::tiles::{resume_or_compute, TileCheckpoint, TileKind};
+use crate::store::{StoreError, TreeData};
+use crate::tiles::{self, InMemory, LowerSink, Storage, TileFormat, TileKind, TileSink, ToSpill};
 use crate::voxelset::VoxelSet;
 use crate::tree::{
     align, leaf_offset, lower_slot, BitMask, Coord, Leaf, LowerNode, Tree, LEAF_DIM, LEAF_VOXELS, LOWER_SLOTS, LOWER_SPAN,
@@ -503,50 +502,162 @@ fn round_up(v: DVec3) -> Vec3A {
     Vec3A::new(f32_up(v.x), f32_up(v.y), f32_up(v.z))
 }
 
-/// What one tile became.
-enum TileOut {
+/// What one tile became: `N` is its lower node as computed, or as a sink
+/// keeps it.
+enum TileOut<N = LowerNode> {
     /// Nothing within the band: the whole tile is inside (true) or outside.
     Constant(bool),
     /// A lower node with leaves.
-    Node(LowerNode),
+    Node(N),
 }
 
-/// Runs `tile` over every tile of `spec` in parallel and assembles the tree.
+/// A narrow-band level set as a stage gives it.
+pub struct LevelSet {
+    /// The tree: in memory, or its leaves in the spill file it was given.
+    pub tree: TreeData,
+    /// The stage's figures.
+    pub stats: SdfStats,
+    /// The voxels where it is ≤ 0 ([`VoxelSet::inside_of`]), taken from
+    /// each tile as it was finished.
+    pub inside: VoxelSet,
+}
+
+impl LevelSet {
+    /// The tree in memory (a spilled one's leaves read back) and the
+    /// figures. Fails only when reading the leaves back does.
+    pub fn into_memory(self) -> Result<(Tree, SdfStats), StoreError> {
+        Ok((self.tree.into_memory()?, self.stats))
+    }
+}
+
+/// How a level-set tile is kept in a checkpoint: its kind (0 outside,
+/// 1 inside, 2 a node), its figures (five u64, low word first), then for a
+/// node [`LowerNode::words_with`] its own leaves; words that do not parse
+/// read back as nothing, and the tile is computed again.
+struct LevelSetFormat {
+    kind: TileKind,
+    background: f32,
+}
+
+impl TileFormat<(TileOut, SdfStats)> for LevelSetFormat {
+    fn kind(&self) -> TileKind {
+        self.kind
+    }
+
+    fn words(&self, (t, s): &(TileOut, SdfStats)) -> Vec<u32> {
+        let stats = [s.tiles, s.leaves, s.active_voxels, s.evaluations, s.sign_queries];
+        let mut w = vec![match t {
+            TileOut::Constant(false) => 0,
+            TileOut::Constant(true) => 1,
+            TileOut::Node(_) => 2,
+        }];
+        w.extend(stats.iter().flat_map(|v| [*v as u32, (*v >> 32) as u32]));
+        if let TileOut::Node(n) = t {
+            w.extend(n.words_with(&n.children));
+        }
+        w
+    }
+
+    fn read(&self, origin: Coord, w: &[u32]) -> Option<(TileOut, SdfStats)> {
+        if w.len() < 11 {
+            return None;
+        }
+        let v = |i: usize| w[1 + 2 * i] as u64 | (w[2 + 2 * i] as u64) << 32;
+        let s = SdfStats { tiles: v(0), leaves: v(1), active_voxels: v(2), evaluations: v(3), sign_queries: v(4) };
+        let t = match (w[0], w.len()) {
+            (0, 11) => TileOut::Constant(false),
+            (1, 11) => TileOut::Constant(true),
+            (2, _) => TileOut::Node(LowerNode::from_words(origin, self.background, &w[11..]).ok()?),
+            _ => return None,
+        };
+        Some((t, s))
+    }
+}
+
+/// The level-set stage's sink: takes each node's voxels ≤ 0 into the
+/// inside set and counts its leaves and active voxels, then hands the node
+/// to `nodes` (in memory or spilled).
+struct LevelSetSink<S> {
+    nodes: S,
+    inside: Mutex<VoxelSet>,
+}
+
+impl<S: LowerSink> TileSink<(TileOut, SdfStats)> for LevelSetSink<S> {
+    type Kept = (TileOut<S::Kept>, SdfStats);
+
+    fn keep(&self, origin: Coord, (t, mut s): (TileOut, SdfStats)) -> Result<Self::Kept, StoreError> {
+        let t = match t {
+            TileOut::Constant(inside) => TileOut::Constant(inside),
+            TileOut::Node(n) => {
+                s.leaves += n.children.len() as u64;
+                s.active_voxels += n.children.iter().map(|l| l.active.count_ones() as u64).sum::<u64>()
+                    + n.value_mask.count_ones() as u64 * (LEAF_DIM as u64).pow(3);
+                // Each tile's inside blocks go into the set as soon as it is
+                // done (a set does not depend on the order), not all into
+                // one list first.
+                let mut blocks = Vec::new();
+                VoxelSet::inside_blocks_of_lower(&n, &mut blocks);
+                let mut set = self.inside.lock().unwrap_or_else(|e| e.into_inner());
+                for (b, m) in &blocks {
+                    set.insert_block(*b, m);
+                }
+                drop(set);
+                TileOut::Node(self.nodes.keep(origin, n)?)
+            }
+        };
+        Ok((t, s))
+    }
+}
+
+/// Runs `tile` over every tile of `spec` ([`tiles::run`]) and assembles
+/// the level set, its nodes in memory or spilled as `storage` says.
 fn assemble(
     spec: &GridSpec,
     background: f32,
-    progress: &dyn Progress,
     kind: TileKind,
     tile: impl Fn(Coord) -> (TileOut, SdfStats) + Sync,
-    checkpoint: Option<&dyn TileCheckpoint>,
-) -> (Tree, SdfStats) {
-    let tiles = spec.tiles();
-    progress.start(kind.label(), tiles.len() as u64);
-    let outs: Vec<(Coord, TileOut, SdfStats)> = tiles
-        .par_iter()
-        .map(|&o| {
-            let (t, s) = checkpointed(checkpoint, kind, o, background, || tile(o));
-            progress.inc(1);
-            (o, t, s)
-        })
-        .collect();
-    progress.finish();
+    storage: &Storage<'_>,
+    progress: &dyn Progress,
+) -> Result<LevelSet, StoreError> {
+    let format = LevelSetFormat { kind, background };
+    match storage.spill {
+        None => assemble_in(spec, &format, tile, InMemory, storage, progress),
+        Some(spill) => assemble_in(spec, &format, tile, ToSpill(spill), storage, progress),
+    }
+}
+
+/// [`assemble`] with the nodes going to `nodes`: the one fold of the
+/// finished tiles into a tree, whichever sink kept them.
+fn assemble_in<S: LowerSink>(
+    spec: &GridSpec,
+    format: &LevelSetFormat,
+    tile: impl Fn(Coord) -> (TileOut, SdfStats) + Sync,
+    nodes: S,
+    storage: &Storage<'_>,
+    progress: &dyn Progress,
+) -> Result<LevelSet, StoreError> {
+    let sink = LevelSetSink { nodes, inside: Mutex::new(VoxelSet::new()) };
+    let ran = tiles::run(format, &spec.tiles(), tile, &sink, storage.checkpoint, progress)?;
+    let mut inside = sink.inside.into_inner().unwrap_or_else(|e| e.into_inner());
+    let background = format.background;
     let mut stats = SdfStats::default();
     let mut lowers = Vec::new();
     let mut inside_tiles = Vec::new();
-    for (o, t, s) in outs {
+    for (o, (t, s)) in ran.tiles {
         stats += s;
         stats.tiles += 1;
         match t {
-            TileOut::Constant(true) => inside_tiles.push((o, -background, false)),
+            TileOut::Constant(true) => {
+                inside_tiles.push((o, -background, false));
+                inside.insert_region(o, LOWER_SPAN);
+            }
             TileOut::Constant(false) => {}
             TileOut::Node(n) => lowers.push(n),
         }
     }
-    let tree = Tree::from_lowers(background, lowers, &inside_tiles);
-    stats.leaves = tree.leaf_count() as u64;
-    stats.active_voxels = tree.active_voxel_count();
-    (tree, stats)
+    let tree = sink.nodes.tree(background, lowers, &inside_tiles);
+    debug_assert_eq!(stats.leaves, tree.as_ref().leaf_count() as u64);
+    Ok(LevelSet { tree, stats, inside })
 }
 
 /// Assigns ±background to the slots without a leaf, one sign query per
@@ -666,38 +777,21 @@ pub fn strictly_inside(v: f32, floor: f32) -> f32 {
     }
 }
 
-/// Narrow-band level set of a mesh with half-width `half_width` voxels (≥ 1).
-pub fn mesh_sdf(md: &MeshDistance, spec: &GridSpec, half_width: f64, progress: &dyn Progress) -> (Tree, SdfStats) {
-    mesh_sdf_resumable(md, spec, half_width, progress, None)
-}
-
-/// [`mesh_sdf`] with a `checkpoint`, as [`field_sdf_resumable`].
-pub fn mesh_sdf_resumable(
+/// Narrow-band level set of a mesh with half-width `half_width` voxels
+/// (≥ 1), stored as `storage` says: each lower node's leaves written to
+/// its spill file as soon as the node is computed, when it has one, and
+/// every finished tile kept in its checkpoint (a tile the checkpoint
+/// already holds is taken from it instead of computed). Fails only when
+/// the spill does.
+pub fn mesh_sdf(
     md: &MeshDistance,
     spec: &GridSpec,
     half_width: f64,
+    storage: &Storage<'_>,
     progress: &dyn Progress,
-    checkpoint: Option<&dyn TileCheckpoint>,
-) -> (Tree, SdfStats) {
+) -> Result<LevelSet, StoreError> {
     let background = (half_width * spec.voxel_size) as f32;
-    with_mesh_tiles(md, spec, half_width, |tile| assemble(spec, background, progress, TileKind::Distance, tile, checkpoint))
-}
-
-/// [`mesh_sdf`] with every lower node's leaves written to `spill` as soon as
-/// the node is computed, and the voxels where it is ≤ 0, as
-/// [`field_sdf_spilled`] gives them.
-/// With a `checkpoint`, every finished tile is kept there and a tile it
-/// already holds is taken from it instead of being computed.
-pub fn mesh_sdf_spilled(
-    md: &MeshDistance,
-    spec: &GridSpec,
-    half_width: f64,
-    progress: &dyn Progress,
-    spill: &Arc<Spill>,
-    checkpoint: Option<&dyn TileCheckpoint>,
-) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
-    let background = (half_width * spec.voxel_size) as f32;
-    with_mesh_tiles(md, spec, half_width, |tile| assemble_spilled(spec, background, progress, TileKind::Distance, tile, spill, checkpoint))
+    with_mesh_tiles(md, spec, half_width, |tile| assemble(spec, background, TileKind::Distance, tile, storage, progress))
 }
 
 /// Calls `run` with the per-tile work of [`mesh_sdf`]: the lower node at an
@@ -856,6 +950,14 @@ pub trait Field: Sync {
         let _ = origin;
         None
     }
+
+    /// The stage whose result is this field's level set: its tiles are
+    /// kept and counted as that stage's, and its progress bears that
+    /// stage's name (the distance stage unless overridden; the zone's
+    /// field is [`TileKind::Zone`]).
+    fn stage(&self) -> TileKind {
+        TileKind::Distance
+    }
 }
 
 /// A [`Field`] from a closure and its Lipschitz bound.
@@ -875,187 +977,20 @@ impl<F: Fn(DVec3) -> f64 + Sync> Field for FnField<F> {
     }
 }
 
-/// Narrow-band level set of a field (negative inside). Tiles and leaves are
-/// skipped where |f(centre)| rules the band out (|f(v)| ≥ |f(c)| − L·|v − c|).
-pub fn field_sdf(field: &dyn Field, spec: &GridSpec, half_width: f64, progress: &dyn Progress) -> (Tree, SdfStats) {
-    field_sdf_resumable(field, spec, half_width, progress, None)
-}
-
-/// [`field_sdf`], keeping every finished tile in `checkpoint` and taking a
-/// tile it already holds from it instead of computing it, as
-/// [`field_sdf_spilled`] does.
-pub fn field_sdf_resumable(
+/// Narrow-band level set of a field (negative inside), stored as
+/// `storage` says (as [`mesh_sdf`]); its tiles are [`Field::stage`]'s.
+/// Tiles and leaves are skipped where |f(centre)| rules the band out
+/// (|f(v)| ≥ |f(c)| − L·|v − c|). Fails only when the spill does.
+pub fn field_sdf(
     field: &dyn Field,
     spec: &GridSpec,
     half_width: f64,
+    storage: &Storage<'_>,
     progress: &dyn Progress,
-    checkpoint: Option<&dyn TileCheckpoint>,
-) -> (Tree, SdfStats) {
-    field_sdf_as(TileKind::Distance, field, spec, half_width, progress, checkpoint)
-}
-
-/// [`field_sdf_resumable`] for another stage whose result is the level set
-/// of a field (the zone's, [`TileKind::Zone`]): its tiles are kept and
-/// counted as that stage's, and its progress bears that stage's name.
-pub fn field_sdf_as(
-    kind: TileKind,
-    field: &dyn Field,
-    spec: &GridSpec,
-    half_width: f64,
-    progress: &dyn Progress,
-    checkpoint: Option<&dyn TileCheckpoint>,
-) -> (Tree, SdfStats) {
+) -> Result<LevelSet, StoreError> {
     assert!(half_width >= 1.0, "half-width below one voxel");
     let background = (half_width * spec.voxel_size) as f32;
-    assemble(spec, background, progress, kind, field_tile(field, spec, half_width), checkpoint)
-}
-
-/// [`field_sdf`] with every lower node's leaves written to `spill` as soon
-/// as the node is computed, so that the leaves of the whole level set are
-/// never in memory at once; also gives the voxels where it is ≤ 0
-/// ([`VoxelSet::inside_of`]), taken from each node before it is spilled.
-/// With a `checkpoint`, as [`mesh_sdf_spilled`].
-pub fn field_sdf_spilled(
-    field: &dyn Field,
-    spec: &GridSpec,
-    half_width: f64,
-    progress: &dyn Progress,
-    spill: &Arc<Spill>,
-    checkpoint: Option<&dyn TileCheckpoint>,
-) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
-    field_sdf_spilled_as(TileKind::Distance, field, spec, half_width, progress, spill, checkpoint)
-}
-
-/// [`field_sdf_spilled`] for another stage whose result is the level set
-/// of a field, as [`field_sdf_as`].
-#[allow(clippy::too_many_arguments)]
-pub fn field_sdf_spilled_as(
-    kind: TileKind,
-    field: &dyn Field,
-    spec: &GridSpec,
-    half_width: f64,
-    progress: &dyn Progress,
-    spill: &Arc<Spill>,
-    checkpoint: Option<&dyn TileCheckpoint>,
-) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
-    assert!(half_width >= 1.0, "half-width below one voxel");
-    let background = (half_width * spec.voxel_size) as f32;
-    assemble_spilled(spec, background, progress, kind, field_tile(field, spec, half_width), spill, checkpoint)
-}
-
-/// [`assemble`], writing each lower node's leaves to `spill` as soon as
-/// `tile` has computed it; also gives the voxels where the tree is ≤ 0,
-/// taken from each node before it is spilled.
-fn assemble_spilled(
-    spec: &GridSpec,
-    background: f32,
-    progress: &dyn Progress,
-    kind: TileKind,
-    tile: impl Fn(Coord) -> (TileOut, SdfStats) + Sync,
-    spill: &Arc<Spill>,
-    checkpoint: Option<&dyn TileCheckpoint>,
-) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
-    let tiles = spec.tiles();
-    progress.start(kind.label(), tiles.len() as u64);
-    // Each tile's inside blocks go into the set as soon as it is done (a
-    // set does not depend on the order), not all into one list first.
-    let inside = std::sync::Mutex::new(VoxelSet::new());
-    let outs: Vec<(Coord, SpilledOut, SdfStats)> = tiles
-        .par_iter()
-        .map(|&o| {
-            let (t, mut s) = checkpointed(checkpoint, kind, o, background, || tile(o));
-            let out = match t {
-                TileOut::Constant(inside) => SpilledOut::Constant(inside),
-                TileOut::Node(n) => {
-                    s.leaves += n.children.len() as u64;
-                    s.active_voxels += n.children.iter().map(|l| l.active.count_ones() as u64).sum::<u64>()
-                        + n.value_mask.count_ones() as u64 * (LEAF_DIM as u64).pow(3);
-                    let mut blocks = Vec::new();
-                    VoxelSet::inside_blocks_of_lower(&n, &mut blocks);
-                    let mut set = inside.lock().unwrap_or_else(|e| e.into_inner());
-                    for (b, m) in &blocks {
-                        set.insert_block(*b, m);
-                    }
-                    drop(set);
-                    SpilledOut::Node(HollowLower::new(n, spill)?)
-                }
-            };
-            progress.inc(1);
-            Ok((o, out, s))
-        })
-        .collect::<Result<_, StoreError>>()?;
-    progress.finish();
-    let mut stats = SdfStats::default();
-    let mut lowers = Vec::new();
-    let mut inside_tiles = Vec::new();
-    let mut inside = inside.into_inner().unwrap_or_else(|e| e.into_inner());
-    for (o, t, s) in outs {
-        stats += s;
-        stats.tiles += 1;
-        match t {
-            SpilledOut::Constant(true) => {
-                inside_tiles.push((o, -background, false));
-                inside.insert_region(o, LOWER_SPAN);
-            }
-            SpilledOut::Constant(false) => {}
-            SpilledOut::Node(n) => lowers.push(n),
-        }
-    }
-    let tree = SpilledTree::from_hollow(background, lowers, &inside_tiles, spill.clone());
-    debug_assert_eq!(stats.leaves, tree.leaf_count() as u64);
-    Ok((tree, stats, inside))
-}
-
-/// `compute`'s tile at `origin`, or the one `checkpoint` holds for it; a
-/// computed tile is kept there. A kept tile is words: its kind (0 outside,
-/// 1 inside, 2 a node), its figures (five u64, low word first), then for a
-/// node [`LowerNode::words_with`] its own leaves; one that does not parse
-/// is computed again.
-fn checkpointed(
-    checkpoint: Option<&dyn TileCheckpoint>,
-    kind: TileKind,
-    origin: Coord,
-    background: f32,
-    compute: impl FnOnce() -> (TileOut, SdfStats),
-) -> (TileOut, SdfStats) {
-    resume_or_compute(checkpoint, kind, origin, |w| tile_from_words(origin, background, w), compute, tile_words).0
-}
-
-/// The words [`checkpointed`] keeps for a tile.
-fn tile_words((t, s): &(TileOut, SdfStats)) -> Vec<u32> {
-    let stats = [s.tiles, s.leaves, s.active_voxels, s.evaluations, s.sign_queries];
-    let mut w = vec![match t {
-        TileOut::Constant(false) => 0,
-        TileOut::Constant(true) => 1,
-        TileOut::Node(_) => 2,
-    }];
-    w.extend(stats.iter().flat_map(|v| [*v as u32, (*v >> 32) as u32]));
-    if let TileOut::Node(n) = t {
-        w.extend(n.words_with(&n.children));
-    }
-    w
-}
-
-/// The inverse of the words [`checkpointed`] keeps.
-fn tile_from_words(origin: Coord, background: f32, w: &[u32]) -> Option<(TileOut, SdfStats)> {
-    if w.len() < 11 {
-        return None;
-    }
-    let v = |i: usize| w[1 + 2 * i] as u64 | (w[2 + 2 * i] as u64) << 32;
-    let s = SdfStats { tiles: v(0), leaves: v(1), active_voxels: v(2), evaluations: v(3), sign_queries: v(4) };
-    let t = match (w[0], w.len()) {
-        (0, 11) => TileOut::Constant(false),
-        (1, 11) => TileOut::Constant(true),
-        (2, _) => TileOut::Node(LowerNode::from_words(origin, background, &w[11..]).ok()?),
-        _ => return None,
-    };
-    Some((t, s))
-}
-
-/// What one tile of [`field_sdf_spilled`] became.
-enum SpilledOut {
-    Constant(bool),
-    Node(HollowLower),
+    assemble(spec, background, field.stage(), field_tile(field, spec, half_width), storage, progress)
 }
 
 /// The per-tile work of [`field_sdf`]: the lower node at `origin`.

@@ -2,10 +2,9 @@
 //! `builtin:NAME` — into a [`Source`] that the distance stage can sample.
 
 use std::path::PathBuf;
-use std::sync::Arc;
 
 use crate::builtin::{self, BuiltinParams, Solid};
-use crate::distance::{field_sdf_resumable, field_sdf_spilled, mesh_sdf_resumable, mesh_sdf_spilled, FnField, MeshDistance, SdfStats, SignMode};
+use crate::distance::{field_sdf, mesh_sdf, FnField, LevelSet, MeshDistance, SignMode};
 use crate::error::Result;
 use crate::geom::Aabb;
 use crate::lattice::GridSpec;
@@ -13,10 +12,9 @@ use glam::DVec3;
 use crate::medial::closest::{CellFeatures, ClosestPoint};
 use crate::mesh::{self, LoadedMesh};
 use crate::progress::Progress;
-use crate::store::{Spill, SpilledTree, StoreError};
-use crate::tree::Tree;
+use crate::store::StoreError;
+use crate::tiles::Storage;
 use crate::vdb::MetaValue;
-use crate::voxelset::VoxelSet;
 
 /// A builtin's signed distance as the field the distance stage samples.
 fn solid_field(solid: &dyn Solid) -> FnField<impl Fn(DVec3) -> f64 + Sync + '_> {
@@ -108,44 +106,21 @@ impl Source {
         }
     }
 
-    /// Narrow-band level set with half-width `half_width` voxels on `spec`.
-    pub fn level_set(&self, spec: &GridSpec, half_width: f64, progress: &dyn Progress) -> (Tree, SdfStats) {
-        self.level_set_resumable(spec, half_width, progress, None)
-    }
-
-    /// [`Self::level_set`], each finished tile kept in `checkpoint`, and the
-    /// tiles it holds taken from it.
-    pub fn level_set_resumable(
+    /// Narrow-band level set with half-width `half_width` voxels on `spec`,
+    /// stored as `storage` says ([`mesh_sdf`], [`field_sdf`]): its leaves
+    /// written to a spill file tile by tile, its finished tiles kept in a
+    /// checkpoint, and the tiles it holds taken from it. Fails only when
+    /// the spill does.
+    pub fn level_set(
         &self,
         spec: &GridSpec,
         half_width: f64,
+        storage: &Storage<'_>,
         progress: &dyn Progress,
-        checkpoint: Option<&dyn crate::tiles::TileCheckpoint>,
-    ) -> (Tree, SdfStats) {
+    ) -> std::result::Result<LevelSet, StoreError> {
         match self {
-            Source::Mesh { distance, .. } => mesh_sdf_resumable(distance, spec, half_width, progress, checkpoint),
-            Source::Builtin { solid, .. } => field_sdf_resumable(&solid_field(solid.as_ref()), spec, half_width, progress, checkpoint),
-        }
-    }
-
-    /// [`Self::level_set`] with each lower node's leaves written to `spill`
-    /// as soon as it is computed (the leaves of the whole level set are
-    /// never in memory at once), and Ω: the voxels where it is ≤ 0; each
-    /// finished tile kept in `checkpoint`, and the tiles it holds taken
-    /// from it.
-    pub fn level_set_spilled(
-        &self,
-        spec: &GridSpec,
-        half_width: f64,
-        progress: &dyn Progress,
-        spill: &Arc<Spill>,
-        checkpoint: Option<&dyn crate::tiles::TileCheckpoint>,
-    ) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
-        match self {
-            Source::Mesh { distance, .. } => mesh_sdf_spilled(distance, spec, half_width, progress, spill, checkpoint),
-            Source::Builtin { solid, .. } => {
-                field_sdf_spilled(&solid_field(solid.as_ref()), spec, half_width, progress, spill, checkpoint)
-            }
+            Source::Mesh { distance, .. } => mesh_sdf(distance, spec, half_width, storage, progress),
+            Source::Builtin { solid, .. } => field_sdf(&solid_field(solid.as_ref()), spec, half_width, storage, progress),
         }
     }
 

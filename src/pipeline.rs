@@ -37,8 +37,9 @@ use crate::medial::depth::DepthField;
 use crate::medial::points::MaPoints;
 use crate::medial::rule::MaMethod;
 use crate::progress::Progress;
-use crate::store::{HollowLower, Spill, SpilledTree, StoreError, TreeData};
-use crate::tiles::TileCheckpoint;
+use crate::distance::LevelSet;
+use crate::store::{Spill, StoreError, TreeData};
+use crate::tiles::{InMemory, LowerSink, Storage, TileCheckpoint, ToSpill};
 use crate::repair::Repairs;
 use crate::topology::{self, Betti, MeshTopology};
 use crate::tree::{leaf_offset, Leaf, Tree, LEAF_VOXELS};
@@ -102,7 +103,7 @@ pub struct Prepared {
     /// Narrow-band half-width in voxels.
     pub half_width: f64,
     /// Level set of the solid (`df` grid); its leaves go to the spill file
-    /// after the medial stage when one is given ([`prepare_resumable`]).
+    /// after the medial stage when one is given ([`prepare`]).
     pub level_set: TreeData,
     /// Distance-stage figures.
     pub sdf_stats: SdfStats,
@@ -217,44 +218,46 @@ impl Prepared {
     }
 }
 
-/// Runs the stages shared by all γ.
+/// Where [`prepare`] keeps what it computes, and how it searches.
+#[derive(Clone, Copy)]
+pub struct PrepareOptions<'a> {
+    /// Search closest points only where a coarse cell's closest feature is
+    /// not known (the result is the same either way; without it, every
+    /// voxel is searched: [`medial::closest::Dense`]).
+    pub refine: bool,
+    /// Where the distance and medial stages keep their finished tiles and
+    /// thinning its snapshots, and take those of an earlier, killed run.
+    pub checkpoint: Option<&'a dyn TileCheckpoint>,
+    /// The folder of the run's scratch files: DF, the level set's leaves
+    /// and the MA points go there (else they stay in memory).
+    pub scratch: Option<&'a Path>,
+}
+
+impl PrepareOptions<'_> {
+    /// Refined, in memory, nothing kept to resume.
+    pub const IN_MEMORY: PrepareOptions<'static> = PrepareOptions { refine: true, checkpoint: None, scratch: None };
+}
+
+/// Runs the stages shared by all γ. With a checkpoint (`options`), the
+/// distance and medial stages keep their finished tiles there and resume
+/// from those it holds, and thinning its snapshots. With a scratch folder,
+/// DF goes to a scratch file there tile by tile as the medial stage
+/// finishes it (thinning reads it back through a cache; the file goes with
+/// [`Prepared::release_depth`]) and the level set's leaves to another tile
+/// by tile as the distance stage finishes them (or, for a rule that reads
+/// the level set, once the medial stage is done): so neither is ever whole
+/// in memory for thinning and the zones. Fails only when creating,
+/// writing or reading a scratch file fails.
 pub fn prepare(
     source: &Source,
     spec: GridSpec,
     half_width: f64,
     ma: MaMethod,
     thinning: Thinning,
+    options: &PrepareOptions<'_>,
     progress: &dyn Progress,
-) -> Prepared {
-    prepare_resumable(source, spec, half_width, ma, thinning, true, progress, None, None)
-        .expect("without a spill file the shared stages do no I/O")
-}
-
-/// [`prepare`], keeping the medial stage's finished tiles in `checkpoint`
-/// and resuming from those it holds ([`medial::extract_tiled_resumable`]),
-/// and, given a `scratch` folder, writing DF to a scratch file there tile
-/// by tile as the medial stage finishes it (thinning reads it back through
-/// a cache; the file goes with [`Prepared::release_depth`]) and the level
-/// set's leaves to another tile by tile as the distance stage finishes them
-/// (or, for a rule that reads the level set, once the medial stage is
-/// done): so neither is ever
-/// whole in memory for thinning and the zones. With `refine` the medial
-/// stage searches closest points only where a coarse cell's closest
-/// feature is not known (the result is the same either way; without it,
-/// every voxel is searched: [`medial::closest::Dense`]). Fails only when creating,
-/// writing or reading a scratch file fails.
-#[allow(clippy::too_many_arguments)]
-pub fn prepare_resumable(
-    source: &Source,
-    spec: GridSpec,
-    half_width: f64,
-    ma: MaMethod,
-    thinning: Thinning,
-    refine: bool,
-    progress: &dyn Progress,
-    checkpoint: Option<&dyn TileCheckpoint>,
-    scratch: Option<&Path>,
 ) -> Result<Prepared, StoreError> {
+    let PrepareOptions { refine, checkpoint, scratch } = *options;
     let df_spill = scratch.map(Spill::create_in).transpose()?.map(Arc::new);
     let ls_spill = scratch.map(Spill::create_in).transpose()?.map(Arc::new);
     let mut timings = Vec::new();
@@ -273,17 +276,8 @@ pub fn prepare_resumable(
     // last stage that reads them is done: as each tile is computed (Ω is
     // taken from it first), or after the medial stage for a rule that reads
     // the level set.
-    let (mut level_set, sdf_stats, domain) = match &ls_spill {
-        Some(spill) if !ma.reads_level_set() => {
-            let (tree, stats, domain) = source.level_set_spilled(&spec, half_width, progress, spill, checkpoint)?;
-            (TreeData::Spilled(tree), stats, domain)
-        }
-        _ => {
-            let (tree, stats) = source.level_set_resumable(&spec, half_width, progress, checkpoint);
-            let domain = VoxelSet::inside_of(&tree);
-            (TreeData::Memory(tree), stats, domain)
-        }
-    };
+    let storage = Storage { spill: ls_spill.as_ref().filter(|_| !ma.reads_level_set()), checkpoint };
+    let LevelSet { tree: mut level_set, stats: sdf_stats, inside: domain } = source.level_set(&spec, half_width, &storage, progress)?;
     if let Some(k) = checkpoint {
         k.flush();
     }
@@ -300,8 +294,8 @@ pub fn prepare_resumable(
     lap(Stage::DomainTopology, Stage::MedialAxis, &mut t);
     let dense = medial::closest::Dense(source);
     let closest: &dyn medial::closest::ClosestPoint = if refine { source } else { &dense };
-    let marks =
-        medial::extract_tiled_spilled(closest, &domain, &spec, level_set.in_memory(), ma, progress, checkpoint, df_spill.as_ref())?;
+    let storage = Storage { spill: df_spill.as_ref(), checkpoint };
+    let marks = medial::extract_tiled(closest, &domain, &spec, level_set.in_memory(), ma, &storage, progress)?;
     if let Some(k) = checkpoint {
         k.flush();
     }
@@ -423,44 +417,20 @@ pub fn kernels<'a>(prep: &'a Prepared, gamma: f64, cfg: &ZoneConfig) -> Result<K
     prep.kernel_index()?.kernels(cfg.rule(gamma, prep.spec.voxel_size), prep.scratch.as_deref())
 }
 
-/// The medial zone for `gamma`, repaired and checked, in memory.
-pub fn zone(prep: &Prepared, gamma: f64, cfg: &ZoneConfig, progress: &dyn Progress) -> ZoneResult {
-    zone_spilled(prep, gamma, cfg, progress, None, None).expect("without a spill file the zone stage does no I/O")
-}
-
-/// [`zone`], writing the level set's leaves to `spill` tile by tile as the
-/// kernel search finishes them, when given, and keeping them in
-/// `checkpoint` (or taking those an earlier, killed run kept) when both
-/// are ([`zone::zone_level_set_spilled`]). Fails only when the spill does.
-pub fn zone_spilled(
-    prep: &Prepared,
-    gamma: f64,
-    cfg: &ZoneConfig,
-    progress: &dyn Progress,
-    spill: Option<&Arc<Spill>>,
-    checkpoint: Option<&dyn TileCheckpoint>,
-) -> Result<ZoneResult, StoreError> {
+/// The medial zone for `gamma`, repaired and checked, stored as
+/// `storage` says: the level set's leaves (and the `mz_kernel` fog's)
+/// written to its spill file tile by tile as the kernel search finishes
+/// them, and the search's tiles kept in its checkpoint (or taken from
+/// those an earlier, killed run kept) ([`zone::zone_level_set`]). Fails
+/// only when mapping the kernels or the spill does.
+pub fn zone(prep: &Prepared, gamma: f64, cfg: &ZoneConfig, storage: &Storage<'_>, progress: &dyn Progress) -> Result<ZoneResult, StoreError> {
     let t0 = Instant::now();
     let balls = kernels(prep, gamma, cfg)?;
     let max_radius = balls.max_radius();
-    let (mut level_set, mut set) = match spill {
-        None => {
-            let (tree, _) = zone::zone_level_set(&balls, &prep.spec, prep.half_width, progress)?;
-            let set = VoxelSet::inside_of(&tree);
-            (TreeData::Memory(tree), set)
-        }
-        Some(spill) => {
-            let (tree, _, set) = zone::zone_level_set_spilled(&balls, &prep.spec, prep.half_width, progress, spill, checkpoint)?;
-            (TreeData::Spilled(tree), set)
-        }
-    };
+    let LevelSet { tree: mut level_set, inside: mut set, .. } = zone::zone_level_set(&balls, &prep.spec, prep.half_width, storage, progress)?;
     // The γ's kernels go before the topology passes, which need none of
     // them (24 bytes a point, 8 a node in memory without a scratch folder).
-    let kernel = match (cfg.kernel_grid, spill) {
-        (false, _) => None,
-        (true, None) => Some(TreeData::Memory(kernel_fog(&balls, prep)?)),
-        (true, Some(spill)) => Some(TreeData::Spilled(kernel_fog_spilled(&balls, prep, spill)?)),
-    };
+    let kernel = if cfg.kernel_grid { Some(kernel_fog(&balls, prep, storage.spill)?) } else { None };
     drop(balls);
     crate::memory::release_free();
     let pmc_seconds = t0.elapsed().as_secs_f64();
@@ -497,51 +467,57 @@ pub fn zone_spilled(
     Ok(ZoneResult { gamma, level_set, kernel, set, summary })
 }
 
-/// `ma` grid: active voxels on the MA, value DF there (background 0).
-/// Fails only when mapping the points' scratch file does.
-pub fn ma_tree(prep: &Prepared) -> Result<Tree, StoreError> {
-    Ok(leaves_from(prep.ma.view()?.iter().map(|m| (m.coord, m.df))))
+/// `ma` grid: active voxels on the MA, value DF there (background 0),
+/// built one 128-voxel slab of x at a time, its leaves written to `spill`
+/// slab by slab when given: a thin axis touches many mostly empty 8³
+/// leaves (2.1 KiB each; 200 MB for the soccer ball at 1024³), and only
+/// one slab's are held. Fails only when mapping the points' scratch file
+/// or the spill does.
+pub fn ma_tree(prep: &Prepared, spill: Option<&Arc<Spill>>) -> Result<TreeData, StoreError> {
+    match spill {
+        None => ma_tree_in(prep, InMemory),
+        Some(spill) => ma_tree_in(prep, ToSpill(spill)),
+    }
 }
 
-/// [`ma_tree`], its leaves written to `spill` one 128-voxel slab of x at a
-/// time: a thin axis touches many mostly empty 8³ leaves (2.1 KiB each;
-/// 200 MB for the soccer ball at 1024³), and only one slab's are held.
-/// The same tree as [`ma_tree`] spilled whole (tested).
-pub fn ma_tree_spilled(prep: &Prepared, spill: &Arc<Spill>) -> Result<SpilledTree, StoreError> {
+/// [`ma_tree`] with its lower nodes going to `sink`.
+fn ma_tree_in<S: LowerSink>(prep: &Prepared, sink: S) -> Result<TreeData, StoreError> {
     use crate::tree::{align, LOWER_SPAN};
     let ma = prep.ma.view()?;
     debug_assert!(ma.windows(2).all(|w| w[0].coord < w[1].coord), "MA ascending by voxel");
-    let mut hollow = Vec::new();
+    let mut kept = Vec::new();
     for slab in ma.chunk_by(|a, b| align(a.coord, LOWER_SPAN)[0] == align(b.coord, LOWER_SPAN)[0]) {
         let part = leaves_from(slab.iter().map(|m| (m.coord, m.df)));
         for low in part.uppers.into_iter().flat_map(|u| u.children) {
-            hollow.push(HollowLower::new(low, spill)?);
+            kept.push(sink.keep(low.origin, low)?);
         }
     }
-    Ok(SpilledTree::from_hollow(0.0, hollow, &[], spill.clone()))
+    Ok(sink.tree(0.0, kept, &[]))
 }
 
 /// `mz_kernel` grid: max_m G_m(p) on the voxels of Ω (fog volume, active
-/// where it is above 10⁻⁶), from 512 blocks of Ω at a time, each run with a
-/// view of the kernels of its own. Fails only when mapping one does.
-pub fn kernel_fog(balls: &Kernels, prep: &Prepared) -> Result<Tree, StoreError> {
-    use rayon::prelude::*;
-    let origins: Vec<_> = prep.domain.blocks().map(|(o, _)| o).collect();
-    let leaves: Vec<Vec<Leaf>> =
-        origins.par_chunks(512).map(|chunk| Ok(fog_leaves(&balls.view()?, prep, chunk))).collect::<Result<_, StoreError>>()?;
-    Ok(Tree::from_leaves(0.0, leaves.into_iter().flatten().collect()))
+/// where it is above 10⁻⁶), one lower node (128³) at a time, each run with
+/// a view of the kernels of its own, its leaves written to `spill` as they
+/// are computed when given: the fog covers nearly all of Ω (a leaf of
+/// 2 KiB per 8³ block of it, 17 GB for the soccer ball at 2048³), and only
+/// a 128-voxel slab of x's block origins and the lower nodes in progress
+/// are held, besides the spilled tree's leaf masks (64 bytes a leaf).
+/// Fails only when mapping a view or the spill does.
+pub fn kernel_fog(balls: &Kernels, prep: &Prepared, spill: Option<&Arc<Spill>>) -> Result<TreeData, StoreError> {
+    match spill {
+        None => kernel_fog_in(balls, prep, InMemory),
+        Some(spill) => kernel_fog_in(balls, prep, ToSpill(spill)),
+    }
 }
 
-/// [`kernel_fog`] with its leaves written to `spill` one lower node (128³)
-/// at a time, as they are computed: the fog covers nearly all of Ω (a
-/// leaf of 2 KiB per 8³ block of it, 17 GB for the soccer ball at 2048³),
-/// and only a 128-voxel slab of x's block origins and the lower nodes in
-/// progress are held, besides the spilled tree's leaf masks (64 bytes a
-/// leaf). The same tree as [`kernel_fog`] (tested).
-pub fn kernel_fog_spilled(balls: &Kernels, prep: &Prepared, spill: &Arc<Spill>) -> Result<SpilledTree, StoreError> {
+/// [`kernel_fog`] with its lower nodes going to `sink`.
+fn kernel_fog_in<S: LowerSink>(balls: &Kernels, prep: &Prepared, sink: S) -> Result<TreeData, StoreError>
+where
+    S::Kept: Send,
+{
     use crate::tree::{align, LOWER_SPAN};
     use rayon::prelude::*;
-    let mut hollow = Vec::new();
+    let mut kept = Vec::new();
     let mut blocks = prep.domain.blocks().map(|(o, _)| o).peekable();
     while let Some(&first) = blocks.peek() {
         let x = align(first, LOWER_SPAN)[0];
@@ -549,17 +525,17 @@ pub fn kernel_fog_spilled(balls: &Kernels, prep: &Prepared, spill: &Arc<Spill>) 
         while let Some(o) = blocks.next_if(|o| align(*o, LOWER_SPAN)[0] == x) {
             by_lower.entry(align(o, LOWER_SPAN)).or_default().push(o);
         }
-        let nodes: Vec<Option<HollowLower>> = by_lower
+        let nodes: Vec<Option<S::Kept>> = by_lower
             .into_par_iter()
             .map(|(_, origins)| {
                 let leaves = fog_leaves(&balls.view()?, prep, &origins);
                 let tree = Tree::from_leaves(0.0, leaves);
-                tree.uppers.into_iter().flat_map(|u| u.children).next().map(|low| HollowLower::new(low, spill)).transpose()
+                tree.uppers.into_iter().flat_map(|u| u.children).next().map(|low| sink.keep(low.origin, low)).transpose()
             })
             .collect::<Result<_, StoreError>>()?;
-        hollow.extend(nodes.into_iter().flatten());
+        kept.extend(nodes.into_iter().flatten());
     }
-    Ok(SpilledTree::from_hollow(0.0, hollow, &[], spill.clone()))
+    Ok(sink.tree(0.0, kept, &[]))
 }
 
 /// The fog's leaves over the Ω blocks at `origins` (those with a voxel

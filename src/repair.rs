@@ -35,7 +35,7 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
-use crate::thinning::{self, Protect};
+use crate::thinning::{self, Protect, ThinOptions};
 use crate::topology::{self, Betti};
 use crate::tree::{align, leaf_offset, BitMask, Coord, LEAF_DIM};
 use crate::voxelset::VoxelSet;
@@ -183,7 +183,7 @@ fn thin_band(band: &VoxelSet, zone: &VoxelSet, layers: &[VoxelSet]) -> VoxelSet 
             None => -beyond,
         }
     };
-    thinning::thin(band, zone, &order, Protect::Anchors)
+    thinning::thin(band, zone, &order, &ThinOptions::new(Protect::Anchors)).set
 }
 
 /// The union of two sets.
@@ -474,7 +474,7 @@ mod tests {
             let domain_betti = topology::betti(&domain);
             // A medial-axis stand-in that carries Ω's topology: Ω thinned.
             let df = |c: Coord| (n - c[0].abs()).min(n - c[1].abs()).min(n / 2 - c[2].abs()) as f32;
-            let axis = thinning::thin(&domain, &VoxelSet::new(), &df, Protect::AnchorsAndEnds);
+            let axis = thinning::thin(&domain, &VoxelSet::new(), &df, &ThinOptions::new(Protect::AnchorsAndEnds)).set;
             assert_eq!(topology::betti(&axis), domain_betti);
             let mut zone = axis.clone();
             for c in axis.iter().step_by(3 + (rng.next() % 5) as usize) {

@@ -50,7 +50,7 @@ use crate::tree::Coord;
 pub mod scratch;
 pub mod spill;
 pub use scratch::{Scratch, ScratchView};
-pub use spill::{scratch_file, HollowLower, Spill, SpillRef, SpilledTree, TreeData, TreeRef};
+pub use spill::{scratch_file, HollowLower, LeafSource, Spill, SpillRef, SpilledTree, TreeData};
 
 /// Record and index format version this build writes and reads.
 pub const FORMAT_VERSION: u32 = 1;

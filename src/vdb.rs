@@ -33,7 +33,7 @@ use std::fs::File;
 use std::io::{Read, Seek, Write};
 use std::path::Path;
 
-use crate::store::TreeRef;
+use crate::store::LeafSource;
 use crate::tree::Tree;
 
 #[path = "vdb/codec.rs"]
@@ -215,14 +215,14 @@ pub struct GridView<'a> {
     /// Index-to-world transform.
     pub transform: &'a Transform,
     /// The values.
-    pub values: TreeRef<'a>,
+    pub values: &'a dyn LeafSource,
     /// User metadata.
     pub metadata: &'a [(String, MetaValue)],
 }
 
 impl<'a> From<&'a Grid> for GridView<'a> {
     fn from(g: &'a Grid) -> Self {
-        GridView { name: &g.name, class: g.class, transform: &g.transform, values: TreeRef::Memory(&g.tree), metadata: &g.metadata }
+        GridView { name: &g.name, class: g.class, transform: &g.transform, values: &g.tree, metadata: &g.metadata }
     }
 }
 

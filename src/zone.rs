@@ -18,17 +18,14 @@
 
 use glam::DVec3;
 
-use std::sync::Arc;
-
-use crate::distance::{field_sdf_as, field_sdf_spilled_as, Field, SdfStats};
+use crate::distance::{field_sdf, Field, LevelSet};
 use crate::lattice::GridSpec;
-use crate::store::{Spill, SpilledTree, StoreError};
-use crate::tiles::{TileCheckpoint, TileKind};
-use crate::voxelset::VoxelSet;
+use crate::store::StoreError;
+use crate::tiles::{Storage, TileKind};
 use crate::medial::points::MaPoint;
 use crate::progress::Progress;
 use crate::spatial::{BallTree, Lattice, Points};
-use crate::tree::{Coord, Tree, LEAF_VOXELS};
+use crate::tree::{Coord, LEAF_VOXELS};
 
 mod index;
 pub use index::{IndexView, KernelIndex, KernelRule, KernelView, Kernels};
@@ -129,28 +126,21 @@ pub fn kernel_widths(points: &[MaPoint], voxel_size: f64, gamma: f64, mode: Dfke
 /// a ball's sphere (F = 0, G_m = τ) are in the zone: their value is −0,
 /// inside under the closed-set convention of
 /// [`crate::voxelset::VoxelSet::inside_of`]. Each tile of the search takes
-/// its own view of the kernels; fails only when mapping one does.
-pub fn zone_level_set(kernels: &Kernels, spec: &GridSpec, half_width: f64, progress: &dyn Progress) -> Result<(Tree, SdfStats), StoreError> {
-    let field = ZoneField::new(kernels, half_width * spec.voxel_size);
-    let out = field_sdf_as(TileKind::Zone, &field, spec, half_width, progress, None);
-    field.finish().map(|()| out)
-}
-
-/// [`zone_level_set`] with each lower node's leaves written to `spill` as
-/// it is finished (the PMC per output tile, [`field_sdf_spilled_as`]); also
-/// gives the zone's voxels (value ≤ 0). With a `checkpoint`, every
-/// finished tile is kept there and a tile kept by an earlier, killed run is
-/// taken from it instead of searched again (as the distance stage's are).
-pub fn zone_level_set_spilled(
+/// its own view of the kernels. Stored as `storage` says
+/// ([`crate::distance::field_sdf`]): each lower node's leaves written to
+/// the spill file as it is finished (the PMC per output tile), every
+/// finished tile kept in the checkpoint as [`TileKind::Zone`] and a tile
+/// kept by an earlier, killed run taken from it instead of searched again.
+/// Fails only when mapping a view of the kernels or the spill does.
+pub fn zone_level_set(
     kernels: &Kernels,
     spec: &GridSpec,
     half_width: f64,
+    storage: &Storage<'_>,
     progress: &dyn Progress,
-    spill: &Arc<Spill>,
-    checkpoint: Option<&dyn TileCheckpoint>,
-) -> Result<(SpilledTree, SdfStats, VoxelSet), StoreError> {
+) -> Result<LevelSet, StoreError> {
     let field = ZoneField::new(kernels, half_width * spec.voxel_size);
-    let out = field_sdf_spilled_as(TileKind::Zone, &field, spec, half_width, progress, spill, checkpoint);
+    let out = field_sdf(&field, spec, half_width, storage, progress);
     field.finish()?;
     out
 }
@@ -354,6 +344,10 @@ impl Field for ZoneField<'_> {
 
     fn lipschitz(&self) -> f64 {
         1.0
+    }
+
+    fn stage(&self) -> TileKind {
+        TileKind::Zone
     }
 
     fn for_tile(&self, _origin: Coord) -> Option<Box<dyn Field + '_>> {

@@ -350,7 +350,7 @@ fn medial_tiles_resume_from_a_checkpoint() {
     let source = Source::open("builtin:soccer-ball", &opts).unwrap();
     let spec = GridSpec::with_resolution(source.bounds(), 150, 4);
     let prep = |k: &dyn TileCheckpoint| {
-        pipeline::prepare_resumable(&source, spec, 3.0, MaMethod::feature(2.0), Thinning::Full, true, &NoProgress, Some(k), Some(dir.path()))
+        pipeline::prepare(&source, spec, 3.0, MaMethod::feature(2.0), Thinning::Full, &pipeline::PrepareOptions { refine: true, checkpoint: Some(k), scratch: Some(dir.path()) }, &NoProgress)
             .unwrap()
     };
     let first = cache.checkpoint().unwrap();
@@ -449,11 +449,11 @@ fn zone_tiles_resume_from_a_checkpoint() {
     let source = Source::open("builtin:soccer-ball", &opts).unwrap();
     let spec = GridSpec::with_resolution(source.bounds(), 96, 4);
     let ma = MaMethod::feature(2.0);
-    let prep = pipeline::prepare_resumable(&source, spec, 3.0, ma, Thinning::Full, true, &NoProgress, None, Some(dir.path())).unwrap();
+    let prep = pipeline::prepare(&source, spec, 3.0, ma, Thinning::Full, &pipeline::PrepareOptions { refine: true, checkpoint: None, scratch: Some(dir.path()) }, &NoProgress).unwrap();
     let cfg = ZoneConfig::standard(ma);
     let zone = |gamma: f64, k: &dyn TileCheckpoint| {
         let spill = std::sync::Arc::new(medzone::store::Spill::create_in(dir.path()).unwrap());
-        let z = pipeline::zone_spilled(&prep, gamma, &cfg, &NoProgress, Some(&spill), Some(k)).unwrap();
+        let z = pipeline::zone(&prep, gamma, &cfg, &Storage::spilled(&spill, Some(k)), &NoProgress).unwrap();
         k.flush();
         let t = match &z.level_set {
             medzone::store::TreeData::Spilled(t) => t.to_tree().unwrap(),
@@ -569,7 +569,7 @@ fn laplacian_distance_tiles_resume_from_a_checkpoint() {
     let ma = MaMethod::Laplacian { threshold: MaMethod::DEFAULT_LAPLACIAN_THRESHOLD };
     assert!(ma.reads_level_set());
     let prep = |k: &dyn TileCheckpoint| {
-        pipeline::prepare_resumable(&source, spec, 3.0, ma, Thinning::Full, true, &NoProgress, Some(k), Some(dir.path())).unwrap()
+        pipeline::prepare(&source, spec, 3.0, ma, Thinning::Full, &pipeline::PrepareOptions { refine: true, checkpoint: Some(k), scratch: Some(dir.path()) }, &NoProgress).unwrap()
     };
     let leaves = |p: &pipeline::Prepared| {
         let t = match &p.level_set {
@@ -735,3 +735,4 @@ fn a_library_call_runs_a_cached_family() {
     assert_eq!(e.to_string(), "--half-width must be between 1 and 64 voxels, got 0.5");
     assert!(e.kept.is_empty() && !d.join("bad.vdb").exists());
 }
+use medzone::tiles::Storage;

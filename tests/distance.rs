@@ -6,6 +6,7 @@ use medzone::distance::{mesh_sdf, MeshDistance, SignMode};
 use medzone::lattice::GridSpec;
 use medzone::geom::{closest_point_on_triangle, Aabb};
 use medzone::progress::NoProgress;
+use medzone::tiles::Storage;
 use medzone::testmesh::{icosphere, torus, TriMesh};
 use medzone::tree::{Probe, Tree};
 use rand::{Rng, SeedableRng};
@@ -73,7 +74,7 @@ fn band_and_interior_match_brute_force() {
     for mesh in [icosphere(3), torus(1.0, 0.35, 48, 24)] {
         let md = MeshDistance::new(&mesh.0, &mesh.1, SignMode::Auto, true);
         let spec = GridSpec::with_resolution(bounds(&mesh), 96, 4);
-        let (tree, stats) = mesh_sdf(&md, &spec, 3.0, &NoProgress);
+        let (tree, stats) = mesh_sdf(&md, &spec, 3.0, &Storage::MEMORY, &NoProgress).unwrap().into_memory().unwrap();
         tree.validate().unwrap();
         assert!(stats.active_voxels > 1000);
         check_band(&mesh, &tree, &spec, 3000);
@@ -115,7 +116,7 @@ fn sign_closed_and_with_holes() {
     let spec = GridSpec::with_resolution(bounds(&mesh), 80, 4);
     let closed = MeshDistance::new(&mesh.0, &mesh.1, SignMode::Auto, true);
     assert_eq!(closed.sign_mode(), SignMode::PseudoNormal);
-    let (tree, _) = mesh_sdf(&closed, &spec, 3.0, &NoProgress);
+    let (tree, _) = mesh_sdf(&closed, &spec, 3.0, &Storage::MEMORY, &NoProgress).unwrap().into_memory().unwrap();
     let a = sign_agreement(&tree, &spec, &mesh, 20_000);
     assert!(a >= 0.9999, "closed mesh sign agreement {a}");
 
@@ -124,7 +125,7 @@ fn sign_closed_and_with_holes() {
     assert!(holed.len() < mesh.1.len());
     let open = MeshDistance::new(&mesh.0, &holed, SignMode::Auto, false);
     assert_eq!(open.sign_mode(), SignMode::Winding);
-    let (tree, _) = mesh_sdf(&open, &spec, 3.0, &NoProgress);
+    let (tree, _) = mesh_sdf(&open, &spec, 3.0, &Storage::MEMORY, &NoProgress).unwrap().into_memory().unwrap();
     let a = sign_agreement(&tree, &spec, &mesh, 20_000);
     assert!(a >= 0.9999, "open mesh sign agreement {a}");
 }
@@ -135,7 +136,7 @@ fn thread_count_does_not_change_the_tree() {
     let md = MeshDistance::new(&mesh.0, &mesh.1, SignMode::Auto, true);
     let spec = GridSpec::with_resolution(bounds(&mesh), 300, 4);
     let run = |n| {
-        rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap().install(|| mesh_sdf(&md, &spec, 3.0, &NoProgress).0)
+        rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap().install(|| mesh_sdf(&md, &spec, 3.0, &Storage::MEMORY, &NoProgress).unwrap().into_memory().unwrap().0)
     };
     assert_eq!(run(1), run(2));
 }
@@ -158,7 +159,7 @@ fn builtin_level_sets_match_closed_forms() {
         let solid = builtin(name, &BuiltinParams::default()).unwrap();
         let spec = GridSpec::with_resolution(solid.bounds(), 64, 4);
         let field = FnField { f: |p| solid.sdf(p), lipschitz: solid.lipschitz() };
-        let (tree, _) = field_sdf(&field, &spec, 3.0, &NoProgress);
+        let (tree, _) = field_sdf(&field, &spec, 3.0, &Storage::MEMORY, &NoProgress).unwrap().into_memory().unwrap();
         let h = spec.voxel_size;
         let mut n = 0;
         for x in spec.min[0]..=spec.max[0] {
@@ -187,13 +188,14 @@ fn builtin_level_sets_match_closed_forms() {
 /// enough to hold whole 128³ tiles, which stay constant inside).
 #[test]
 fn spilled_level_sets_equal_the_ones_in_memory() {
-    use medzone::distance::{field_sdf, field_sdf_spilled, mesh_sdf_spilled, FnField};
-    use medzone::store::Spill;
+    use medzone::distance::{field_sdf, FnField, LevelSet};
+    use medzone::store::{Spill, TreeData};
     use medzone::voxelset::VoxelSet;
     let dir = tempfile::tempdir().unwrap();
-    let check = |what: &str, memory: (Tree, medzone::distance::SdfStats), spilled: (medzone::store::SpilledTree, medzone::distance::SdfStats, VoxelSet)| {
-        let (tree, stats) = memory;
-        let (disk, disk_stats, domain) = spilled;
+    let check = |what: &str, memory: LevelSet, spilled: LevelSet| {
+        assert_eq!(memory.inside, VoxelSet::inside_of(memory.tree.in_memory().unwrap()), "{what}: Ω in memory");
+        let (tree, stats) = memory.into_memory().unwrap();
+        let LevelSet { tree: TreeData::Spilled(disk), stats: disk_stats, inside: domain } = spilled else { panic!("{what}: not spilled") };
         assert_eq!(disk_stats, stats, "{what}: figures");
         assert_eq!(domain, VoxelSet::inside_of(&tree), "{what}: Ω");
         assert!(disk.spilled_bytes() > 0 && disk.skeleton().leaf_count() == 0, "{what}: leaves not on disk");
@@ -210,9 +212,11 @@ fn spilled_level_sets_equal_the_ones_in_memory() {
     let md = MeshDistance::new(&mesh.0, &mesh.1, SignMode::Auto, true);
     let spec = GridSpec::with_resolution(bounds(&mesh), 300, 4);
     let spill = std::sync::Arc::new(Spill::create_in(dir.path()).unwrap());
-    check("mesh", mesh_sdf(&md, &spec, 3.0, &NoProgress), mesh_sdf_spilled(&md, &spec, 3.0, &NoProgress, &spill, None).unwrap());
+    let spilled = Storage::spilled(&spill, None);
+    check("mesh", mesh_sdf(&md, &spec, 3.0, &Storage::MEMORY, &NoProgress).unwrap(), mesh_sdf(&md, &spec, 3.0, &spilled, &NoProgress).unwrap());
     let ball = FnField { f: |p: DVec3| p.length() - 0.9, lipschitz: 1.0 };
     let spec = GridSpec::with_resolution(Aabb { min: DVec3::splat(-1.0), max: DVec3::splat(1.0) }, 600, 4);
     let spill = std::sync::Arc::new(Spill::create_in(dir.path()).unwrap());
-    check("field", field_sdf(&ball, &spec, 3.0, &NoProgress), field_sdf_spilled(&ball, &spec, 3.0, &NoProgress, &spill, None).unwrap());
+    let spilled = Storage::spilled(&spill, None);
+    check("field", field_sdf(&ball, &spec, 3.0, &Storage::MEMORY, &NoProgress).unwrap(), field_sdf(&ball, &spec, 3.0, &spilled, &NoProgress).unwrap());
 }

@@ -30,6 +30,7 @@ use glam::DVec3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use medzone::tiles::Storage;
 use medzone::mesh::{self, Mesh};
 use medzone::vdb::{self, Codec, Grid, GridClass, Transform, WriteOptions};
 use medzone::voxelset::VoxelSet;
@@ -408,7 +409,7 @@ fn vdb_files() -> Vec<Vec<u8>> {
     let opts = InputOptions { sign: medzone::distance::SignMode::Auto, builtin: medzone::builtin::BuiltinParams::default() };
     let source = Source::open("builtin:torus", &opts).unwrap();
     let spec = medzone::lattice::GridSpec::with_resolution(source.bounds(), 12, 4);
-    let (tree, _) = source.level_set(&spec, 3.0, &medzone::progress::NoProgress);
+    let (tree, _) = source.level_set(&spec, 3.0, &Storage::MEMORY, &medzone::progress::NoProgress).unwrap().into_memory().unwrap();
     let mut fog = medzone::tree::Tree::new(0.0);
     for c in [[0, 0, 0], [5, -9, 3], [-130, 2, 7], [4000, 0, -4100]] {
         fog.set_voxel(c, 0.5, true);

@@ -16,6 +16,7 @@
 
 use std::time::Instant;
 
+use medzone::tiles::Storage;
 use medzone::builtin::BuiltinParams;
 use medzone::distance::SignMode;
 use medzone::lattice::GridSpec;
@@ -57,7 +58,7 @@ fn measure(name: &str, resolution: u32) -> Vec<Row> {
     let source = Source::open(&format!("builtin:{name}"), &opts).unwrap();
     let spec = GridSpec::with_resolution(source.bounds(), resolution, 4);
     let h = spec.voxel_size;
-    let mut prep = pipeline::prepare(&source, spec, 3.0, config(Thinning::Off).ma, Thinning::Off, &NoProgress);
+    let mut prep = pipeline::prepare(&source, spec, 3.0, config(Thinning::Off).ma, Thinning::Off, &pipeline::PrepareOptions::IN_MEMORY, &NoProgress).unwrap();
     let marked = prep.ma.view().unwrap().to_vec();
     let mut rows: Vec<Row> = Vec::new();
     for thinning in MODES {
@@ -69,7 +70,7 @@ fn measure(name: &str, resolution: u32) -> Vec<Row> {
         // The zone depends on the MA only: reuse it when thinning changed nothing.
         let volume_ratio = match rows.last() {
             Some(last) if same => last.volume_ratio,
-            _ => pipeline::zone(&prep, GAMMA, &config(thinning), &NoProgress).summary.volume_ratio,
+            _ => pipeline::zone(&prep, GAMMA, &config(thinning), &Storage::MEMORY, &NoProgress).unwrap().summary.volume_ratio,
         };
         rows.push(Row { thinning, acc, volume_ratio });
     }
@@ -184,7 +185,7 @@ fn prepared(name: &str, resolution: u32, thinning: Thinning) -> pipeline::Prepar
     let opts = InputOptions { sign: SignMode::Auto, builtin: BuiltinParams::default() };
     let source = Source::open(&format!("builtin:{name}"), &opts).unwrap();
     let spec = GridSpec::with_resolution(source.bounds(), resolution, 4);
-    pipeline::prepare(&source, spec, 3.0, config(thinning).ma, thinning, &NoProgress)
+    pipeline::prepare(&source, spec, 3.0, config(thinning).ma, thinning, &pipeline::PrepareOptions::IN_MEMORY, &NoProgress).unwrap()
 }
 
 /// The curve-like axis stays thin at high resolution. With a constant λ
@@ -223,7 +224,7 @@ fn field(name: &str, resolution: u32) -> medial::closest::InteriorField {
     let opts = InputOptions { sign: SignMode::Auto, builtin: BuiltinParams::default() };
     let source = Source::open(&format!("builtin:{name}"), &opts).unwrap();
     let spec = GridSpec::with_resolution(source.bounds(), resolution, 4);
-    let (tree, _) = source.level_set(&spec, 3.0, &NoProgress);
+    let (tree, _) = source.level_set(&spec, 3.0, &Storage::MEMORY, &NoProgress).unwrap().into_memory().unwrap();
     medial::closest::InteriorField::compute(&source, &medzone::voxelset::VoxelSet::inside_of(&tree), &spec)
 }
 
@@ -243,11 +244,11 @@ fn tiled_medial_stage_matches_the_whole_field() {
     for (input, res) in [("builtin:soccer-ball", 150), ("builtin:torus", 140), (stl.to_str().unwrap(), 100)] {
         let source = Source::open(input, &opts).unwrap();
         let spec = GridSpec::with_resolution(source.bounds(), res, 4);
-        let (tree, _) = source.level_set(&spec, 3.0, &NoProgress);
+        let (tree, _) = source.level_set(&spec, 3.0, &Storage::MEMORY, &NoProgress).unwrap().into_memory().unwrap();
         let domain = medzone::voxelset::VoxelSet::inside_of(&tree);
         let whole = medial::closest::InteriorField::compute(&source, &domain, &spec);
         for method in [MaMethod::feature(LAMBDA), MaMethod::Laplacian { threshold: MaMethod::DEFAULT_LAPLACIAN_THRESHOLD }] {
-            let tiled = medial::extract_tiled(&source, &domain, &spec, &tree, method, &NoProgress);
+            let tiled = medial::extract_tiled(&source, &domain, &spec, Some(&tree), method, &Storage::MEMORY, &NoProgress).unwrap();
             assert_eq!(tiled.marked, medial::extract(&whole, &tree, method), "{input}: {method:?}");
             if let MaMethod::Feature { lambda, .. } = method {
                 let sheets = medial::sheet::SheetTest { field: &whole, lambda }.sheet_set(&domain);
@@ -260,7 +261,7 @@ fn tiled_medial_stage_matches_the_whole_field() {
             // tile read back the same.
             let dir = tempfile::tempdir().unwrap();
             let spill = std::sync::Arc::new(medzone::store::Spill::create_in(dir.path()).unwrap());
-            let spilled = medial::extract_tiled_spilled(&source, &domain, &spec, Some(&tree), method, &NoProgress, None, Some(&spill)).unwrap();
+            let spilled = medial::extract_tiled(&source, &domain, &spec, Some(&tree), method, &Storage::spilled(&spill, None), &NoProgress).unwrap();
             assert!(spilled.depth.blocks().is_none() && spill.len() > 0);
             assert_eq!(&spilled.marked, &tiled.marked, "{input}: spilled marks");
             for c in domain.iter() {

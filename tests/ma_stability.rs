@@ -52,7 +52,7 @@ fn medial_axis(dir: &std::path::Path, name: &str, noise: Option<f64>, ma: MaMeth
     };
     let source = Source::open(&input, &options).unwrap();
     let spec = GridSpec::with_voxel_size(b, h, 4);
-    let prep = pipeline::prepare(&source, spec, 3.0, ma, Thinning::Full, &NoProgress);
+    let prep = pipeline::prepare(&source, spec, 3.0, ma, Thinning::Full, &pipeline::PrepareOptions::IN_MEMORY, &NoProgress).unwrap();
     assert_eq!(prep.domain_betti, builtin_betti(name), "{name} (noise {noise:?}): the voxel domain has the wrong topology");
     let ma = prep.ma.view().unwrap().to_vec();
     (ma, h)

@@ -7,6 +7,7 @@ use std::collections::HashMap;
 use std::path::Path;
 use std::process::Command;
 
+use medzone::tiles::Storage;
 use medzone::distance::{mesh_sdf, MeshDistance, SignMode};
 use medzone::lattice::GridSpec;
 use medzone::geom::Aabb;
@@ -57,7 +58,7 @@ fn compare(name: &str, mesh: TriMesh, resolution: u32) {
     let bounds = Aabb::from_points(mesh.0.iter().copied());
     let spec = GridSpec::with_resolution(bounds, resolution, 5);
     let md = MeshDistance::new(&mesh.0, &mesh.1, SignMode::Auto, true);
-    let (tree, _) = mesh_sdf(&md, &spec, hw, &NoProgress);
+    let (tree, _) = mesh_sdf(&md, &spec, hw, &Storage::MEMORY, &NoProgress).unwrap().into_memory().unwrap();
     let mut ours = HashMap::new();
     tree.for_each_active(|c, _, v| {
         ours.insert(c, v);

@@ -20,17 +20,8 @@ use medzone::pipeline::{self, Prepared};
 use medzone::progress::NoProgress;
 
 fn prepare(source: &Source, spec: GridSpec, refine: bool) -> Prepared {
-    pipeline::prepare_resumable(
-        source,
-        spec,
-        3.0,
-        MaMethod::feature(MaMethod::DEFAULT_LAMBDA),
-        Thinning::Full,
-        refine,
-        &NoProgress,
-        None,
-        None,
-    )
+    let options = pipeline::PrepareOptions { refine, ..pipeline::PrepareOptions::IN_MEMORY };
+    pipeline::prepare(source, spec, 3.0, MaMethod::feature(MaMethod::DEFAULT_LAMBDA), Thinning::Full, &options, &NoProgress)
     .expect("in memory the shared stages do no I/O")
 }
 

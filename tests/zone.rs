@@ -2,6 +2,7 @@
 //! double convergence, and exactness of the indexed kernel search against
 //! brute force. Builtins at 96³ and a mesh through the mesh path.
 
+use medzone::tiles::Storage;
 use medzone::builtin::{self, BuiltinParams};
 use medzone::distance::SignMode;
 use medzone::lattice::GridSpec;
@@ -35,7 +36,7 @@ fn open(spec: &str) -> Source {
 
 fn prepare(source: &Source, resolution: u32, ma: MaMethod) -> Prepared {
     let spec = GridSpec::with_resolution(source.bounds(), resolution, 4);
-    pipeline::prepare(source, spec, 3.0, ma, config().thinning, &NoProgress)
+    pipeline::prepare(source, spec, 3.0, ma, config().thinning, &pipeline::PrepareOptions::IN_MEMORY, &NoProgress).unwrap()
 }
 
 /// Voxels of Ω at depth ≥ `depth` voxels (exact DF).
@@ -51,7 +52,7 @@ fn check_family(name: &str, source: &Source, prep: &Prepared) {
     let cfg = config();
     let mut last = 0;
     for g in GAMMAS {
-        let z = pipeline::zone(prep, g, &cfg, &NoProgress);
+        let z = pipeline::zone(prep, g, &cfg, &Storage::MEMORY, &NoProgress).unwrap();
         let s = &z.summary;
         assert_eq!(s.ma_outside_mz, 0, "{name} γ {g}: MA voxels outside the zone");
         assert_eq!(s.mz_outside_domain, 0, "{name} γ {g}: zone voxels outside Ω");
@@ -62,7 +63,7 @@ fn check_family(name: &str, source: &Source, prep: &Prepared) {
         // force below) and exactly the voxels the repairs added: every other
         // voxel is in or out as the balls say.
         let balls = pipeline::kernels(prep, g, &cfg).unwrap();
-        let (union, _) = zone::zone_level_set(&balls, &prep.spec, prep.half_width, &NoProgress).unwrap();
+        let (union, _) = zone::zone_level_set(&balls, &prep.spec, prep.half_width, &Storage::MEMORY, &NoProgress).unwrap().into_memory().unwrap();
         let union = VoxelSet::inside_of(&union);
         assert!(union.difference(&z.set).is_empty(), "{name} γ {g}: a voxel of the union of balls left the zone");
         assert_eq!(z.set.difference(&union).len(), s.repairs.voxels(), "{name} γ {g}: voxels beyond the balls but the repairs'");
@@ -113,7 +114,7 @@ fn mesh_fixture_family() {
 fn volume_ratio_grows_with_resolution() {
     for name in ["soccer-ball", "box"] {
         let source = open(&format!("builtin:{name}"));
-        let ratio = |n| pipeline::zone(&prepare(&source, n, config().ma), 1.0, &config(), &NoProgress).summary.volume_ratio;
+        let ratio = |n| pipeline::zone(&prepare(&source, n, config().ma), 1.0, &config(), &Storage::MEMORY, &NoProgress).unwrap().summary.volume_ratio;
         let (a, b) = (ratio(48), ratio(96));
         assert!(b > a && b < 1.0 + 1e-12, "{name}: MZ/Ω {a} at 48³, {b} at 96³");
     }
@@ -124,7 +125,7 @@ fn volume_ratio_grows_with_resolution() {
 fn check_exact(name: &str, prep: &Prepared, gamma: f64) {
     let cfg = config();
     let balls = pipeline::kernels(prep, gamma, &cfg).unwrap();
-    let (tree, _) = zone::zone_level_set(&balls, &prep.spec, 3.0, &NoProgress).unwrap();
+    let (tree, _) = zone::zone_level_set(&balls, &prep.spec, 3.0, &Storage::MEMORY, &NoProgress).unwrap().into_memory().unwrap();
     let indexed = VoxelSet::inside_of(&tree);
     let (radii, _) = pipeline::kernel_radii(prep, gamma, &cfg).unwrap();
     let ma = prep.ma.view().unwrap();
@@ -166,7 +167,7 @@ fn zone_shrinks_to_the_medial_axis() {
     let source = open("builtin:box");
     let prep = prepare(&source, 64, config().ma);
     let balls = pipeline::kernels(&prep, 0.0, &config()).unwrap();
-    let (tree, _) = zone::zone_level_set(&balls, &prep.spec, 3.0, &NoProgress).unwrap();
+    let (tree, _) = zone::zone_level_set(&balls, &prep.spec, 3.0, &Storage::MEMORY, &NoProgress).unwrap().into_memory().unwrap();
     assert_eq!(VoxelSet::inside_of(&tree), prep.ma_set, "γ = 0 must give exactly the MA voxels");
 }
 
@@ -176,7 +177,7 @@ fn laplacian_mode_runs() {
     let source = open("builtin:torus");
     let prep = prepare(&source, 64, MaMethod::Laplacian { threshold: MaMethod::DEFAULT_LAPLACIAN_THRESHOLD });
     assert!(!prep.ma.is_empty());
-    let z = pipeline::zone(&prep, 0.5, &config(), &NoProgress);
+    let z = pipeline::zone(&prep, 0.5, &config(), &Storage::MEMORY, &NoProgress).unwrap();
     assert_eq!(z.summary.mz_outside_domain, 0);
 }
 
@@ -191,13 +192,13 @@ fn spilled_zone_equals_the_zone_in_memory() {
     let source = open("builtin:soccer-ball");
     let mut prep = prepare(&source, 80, config().ma);
     let cfg = ZoneConfig { kernel_grid: true, ..config() };
-    let mem = pipeline::zone(&prep, 0.25, &cfg, &NoProgress);
+    let mem = pipeline::zone(&prep, 0.25, &cfg, &Storage::MEMORY, &NoProgress).unwrap();
     let dir = tempfile::tempdir().unwrap();
     prep.kernel_index = medzone::zone::KernelIndex::build(&prep.ma.view().unwrap(), prep.spec.voxel_size, Some(dir.path())).unwrap().into();
     prep.scratch = Some(dir.path().to_path_buf());
     assert!(prep.kernel_index().unwrap().scratch_bytes() > 16 * prep.ma.len() as u64);
     let spill = std::sync::Arc::new(medzone::store::Spill::create_in(dir.path()).unwrap());
-    let disk = pipeline::zone_spilled(&prep, 0.25, &cfg, &NoProgress, Some(&spill), None).unwrap();
+    let disk = pipeline::zone(&prep, 0.25, &cfg, &Storage::spilled(&spill, None), &NoProgress).unwrap();
     assert!(mem.summary.repairs.cavity_voxels > 0, "the case should exercise the repair");
     assert_eq!(disk.set, mem.set);
     let (Some(medzone::store::TreeData::Memory(fog_mem)), Some(medzone::store::TreeData::Spilled(fog_disk))) = (&mem.kernel, &disk.kernel) else {
@@ -238,8 +239,8 @@ fn ma_grid_spilled_by_slabs_equals_the_grid_in_memory() {
     assert!(ma.first().unwrap().coord[0] < 0 && ma.last().unwrap().coord[0] >= 0);
     let dir = tempfile::tempdir().unwrap();
     let spill = std::sync::Arc::new(medzone::store::Spill::create_in(dir.path()).unwrap());
-    let a = pipeline::ma_tree(&prep).unwrap();
-    let disk = pipeline::ma_tree_spilled(&prep, &spill).unwrap();
+    let a = pipeline::ma_tree(&prep, None).unwrap().into_memory().unwrap();
+    let medzone::store::TreeData::Spilled(disk) = pipeline::ma_tree(&prep, Some(&spill)).unwrap() else { panic!("not spilled") };
     assert!(disk.spilled_bytes() > 0 && disk.skeleton().leaf_count() == 0, "leaves not on disk");
     assert_eq!((disk.active_voxel_count(), disk.active_bbox(), disk.leaf_count()), (a.active_voxel_count(), a.active_bbox(), a.leaf_count()));
     assert_eq!(a.active_voxel_count(), prep.ma.len() as u64);
@@ -261,9 +262,9 @@ fn spilled_shared_stages_equal_the_ones_in_memory() {
     for (name, n) in [("builtin:soccer-ball", 80), ("builtin:torus", 96)] {
         let source = open(name);
         let spec = GridSpec::with_resolution(source.bounds(), n, 4);
-        let a = pipeline::prepare(&source, spec, 3.0, config().ma, config().thinning, &NoProgress);
+        let a = pipeline::prepare(&source, spec, 3.0, config().ma, config().thinning, &pipeline::PrepareOptions::IN_MEMORY, &NoProgress).unwrap();
         let dir = tempfile::tempdir().unwrap();
-        let b = pipeline::prepare_resumable(&source, spec, 3.0, config().ma, config().thinning, true, &NoProgress, None, Some(dir.path())).unwrap();
+        let b = pipeline::prepare(&source, spec, 3.0, config().ma, config().thinning, &pipeline::PrepareOptions { refine: true, checkpoint: None, scratch: Some(dir.path()) }, &NoProgress).unwrap();
         assert!(b.depth_scratch_bytes > 0, "{name}: nothing went to the scratch file");
         assert!(!a.ma.is_empty() && a.ma.len() < a.marked_voxels, "{name}: thinning removed nothing");
         assert!(b.ma.scratch_bytes() == 16 * b.ma.len() as u64 && a.ma.scratch_bytes() == 0, "{name}: the MA points not in a scratch file");

@@ -47,7 +47,7 @@ use rayon::prelude::*;
 
 use crate::lattice::GridSpec;
 use crate::store::{Spill, StoreError};
-use crate::tiles::{resume_or_compute, Snapshots, TileCheckpoint, TileKind};
+use crate::tiles::{self, Snapshots, Storage, TileFormat, TileKind, TileSink};
 use crate::tree::{BitMask, Coord, Tree, LEAF_DIM, LEAF_VOXELS};
 use crate::voxelset::VoxelSet;
 
@@ -103,92 +103,99 @@ pub struct Marks {
 /// one-voxel halo (9.6 % more closest-point queries at 64).
 pub const MEDIAL_TILE: i32 = 64;
 
+/// One tile's results: DF blocks (with their sheet voxels) and marked points.
+type Part = (Vec<DepthBlock>, Vec<MaPoint>);
+
+/// How a medial tile is kept in a checkpoint: block count, then the
+/// blocks ([`DepthBlock::to_words`]); marked count, then per point coord
+/// (3) and DF bits.
+struct MedialFormat;
+
+impl TileFormat<Part> for MedialFormat {
+    fn kind(&self) -> TileKind {
+        TileKind::Medial
+    }
+
+    fn words(&self, p: &Part) -> Vec<u32> {
+        let mut w = vec![p.0.len() as u32];
+        for b in &p.0 {
+            b.to_words(&mut w);
+        }
+        w.push(p.1.len() as u32);
+        for m in &p.1 {
+            w.extend(m.to_words());
+        }
+        w
+    }
+
+    fn read(&self, _origin: Coord, w: &[u32]) -> Option<Part> {
+        let mut i = 0;
+        let mut take = |n: usize| -> Option<&[u32]> {
+            let s = w.get(i..i + n)?;
+            i += n;
+            Some(s)
+        };
+        let nb = take(1)?[0] as usize;
+        let mut blocks = Vec::with_capacity(nb.min(4096));
+        for _ in 0..nb {
+            blocks.push(DepthBlock::from_words(take(DEPTH_BLOCK_WORDS)?));
+        }
+        let nm = take(1)?[0] as usize;
+        let mut marked = Vec::with_capacity(nm.min(1 << 20));
+        for _ in 0..nm {
+            marked.push(MaPoint::from_words(take(MaPoint::WORDS)?));
+        }
+        (i == w.len()).then_some((blocks, marked))
+    }
+}
+
+/// The medial stage's sink: a finished tile's DF and marked points stay in
+/// memory, or go to the spill file when there is one (so that the merge
+/// holds one copy of them).
+struct MedialSink<'a> {
+    spill: Option<&'a Arc<Spill>>,
+}
+
+impl TileSink<Part> for MedialSink<'_> {
+    type Kept = (Depths, Marked);
+
+    fn keep(&self, origin: Coord, (blocks, marked): Part) -> Result<(Depths, Marked), StoreError> {
+        Ok(match self.spill {
+            None => (Depths::Blocks(blocks), Marked::Points(marked)),
+            Some(spill) => {
+                let depths = match blocks.is_empty() {
+                    true => Depths::Blocks(blocks),
+                    false => Depths::Tile(SpilledTile::write(origin, &blocks, spill)?),
+                };
+                let words: Vec<u32> = marked.iter().flat_map(MaPoint::to_words).collect();
+                (depths, Marked::Spilled(marked.len(), spill.put(&words)?))
+            }
+        })
+    }
+}
+
 /// The medial stage tile by tile: for every [`MEDIAL_TILE`]³ tile of Ω the
 /// closest points of its voxels and of a one-voxel halo, from which the MA
 /// rule, the sheet test and DF are evaluated; the closest points are then
 /// dropped. Only DF of Ω (4 bytes per voxel) outlives a tile. Gives exactly
 /// what [`InteriorField::compute`], [`extract`] and [`sheet::SheetTest`] give on
 /// the whole field (tested). Ticks `progress` once per tile.
+///
+/// Stored as `storage` says: with a spill file, each tile's DF blocks and
+/// marked points are written there as the tile is finished (DF then never
+/// sits in memory whole, and [`Marks::depth`] reads it back through a
+/// cache); with a checkpoint, every finished tile is kept there and the
+/// tiles it already holds are taken from it ([`Marks::resumed_tiles`]).
+/// `level_set` may be `None` unless [`MaMethod::reads_level_set`]. Fails
+/// only when the spill does.
 pub fn extract_tiled(
-    source: &dyn ClosestPoint,
-    domain: &VoxelSet,
-    spec: &GridSpec,
-    level_set: &Tree,
-    method: MaMethod,
-    progress: &dyn crate::progress::Progress,
-) -> Marks {
-    extract_tiled_resumable(source, domain, spec, level_set, method, progress, None)
-}
-
-/// One tile's results: DF blocks (with their sheet voxels) and marked points.
-type Part = (Vec<DepthBlock>, Vec<MaPoint>);
-
-/// A part as words: block count, then the blocks
-/// ([`DepthBlock::to_words`]); marked count, then per point coord (3) and DF bits.
-fn part_words(p: &Part) -> Vec<u32> {
-    let mut w = vec![p.0.len() as u32];
-    for b in &p.0 {
-        b.to_words(&mut w);
-    }
-    w.push(p.1.len() as u32);
-    for m in &p.1 {
-        w.extend(m.to_words());
-    }
-    w
-}
-
-/// The inverse of [`part_words`]; `None` when the words do not parse.
-fn words_part(w: &[u32]) -> Option<Part> {
-    let mut i = 0;
-    let mut take = |n: usize| -> Option<&[u32]> {
-        let s = w.get(i..i + n)?;
-        i += n;
-        Some(s)
-    };
-    let nb = take(1)?[0] as usize;
-    let mut blocks = Vec::with_capacity(nb.min(4096));
-    for _ in 0..nb {
-        blocks.push(DepthBlock::from_words(take(DEPTH_BLOCK_WORDS)?));
-    }
-    let nm = take(1)?[0] as usize;
-    let mut marked = Vec::with_capacity(nm.min(1 << 20));
-    for _ in 0..nm {
-        marked.push(MaPoint::from_words(take(MaPoint::WORDS)?));
-    }
-    (i == w.len()).then_some((blocks, marked))
-}
-
-/// [`extract_tiled`], keeping every finished tile in `checkpoint` and taking
-/// the tiles it already holds from there instead of computing them.
-/// [`Marks::resumed_tiles`] counts those.
-pub fn extract_tiled_resumable(
-    source: &dyn ClosestPoint,
-    domain: &VoxelSet,
-    spec: &GridSpec,
-    level_set: &Tree,
-    method: MaMethod,
-    progress: &dyn crate::progress::Progress,
-    checkpoint: Option<&dyn TileCheckpoint>,
-) -> Marks {
-    extract_tiled_spilled(source, domain, spec, Some(level_set), method, progress, checkpoint, None)
-        .expect("without a spill file the medial stage does no I/O")
-}
-
-/// [`extract_tiled_resumable`], writing each tile's DF blocks to `spill`
-/// as the tile is finished, when given: DF then never sits in memory whole,
-/// and [`Marks::depth`] reads it back through a cache. `level_set` may be
-/// `None` unless [`MaMethod::reads_level_set`]. Fails only when the spill
-/// does.
-#[allow(clippy::too_many_arguments)]
-pub fn extract_tiled_spilled(
     source: &dyn ClosestPoint,
     domain: &VoxelSet,
     spec: &GridSpec,
     level_set: Option<&Tree>,
     method: MaMethod,
+    storage: &Storage<'_>,
     progress: &dyn crate::progress::Progress,
-    checkpoint: Option<&dyn TileCheckpoint>,
-    spill: Option<&Arc<Spill>>,
 ) -> Result<Marks, StoreError> {
     let tiles: Vec<Coord> = domain
         .blocks()
@@ -200,71 +207,43 @@ pub fn extract_tiled_spilled(
     // One-voxel layers count as sheets on exact input only, as they count
     // as medial (`feature_medial`).
     let layers = method.noise() == 0.0;
-    progress.start(TileKind::Medial.label(), tiles.len() as u64);
-    let resumed = std::sync::atomic::AtomicU64::new(0);
     let refinement = Mutex::new(Refinement::default());
-    // A finished tile's DF and marked points: in memory, or where they
-    // went in the spill (so that the merge below holds one copy of them).
-    let keep = |part: Part| -> Result<(Depths, Marked), StoreError> {
-        let (blocks, marked) = part;
-        let (depths, marked) = match spill {
-            None => (Depths::Blocks(blocks), Marked::Points(marked)),
-            Some(spill) => {
-                let depths = match blocks.first() {
-                    None => Depths::Blocks(blocks),
-                    Some(b) => Depths::Tile(SpilledTile::write(crate::tree::align(b.origin, MEDIAL_TILE), &blocks, spill)?),
-                };
-                let words: Vec<u32> = marked.iter().flat_map(MaPoint::to_words).collect();
-                (depths, Marked::Spilled(marked.len(), spill.put(&words)?))
-            }
-        };
-        Ok((depths, marked))
-    };
-    let parts: Vec<(Depths, Marked)> = tiles
-        .par_iter()
-        .map(|&t| {
-            let compute = || {
-                let (local, searched) = LocalField::compute(source, domain, spec, t);
-                *refinement.lock().unwrap_or_else(|e| e.into_inner()) += searched;
-                let get = |c: Coord| local.get(c);
-                let (mut blocks, mut marked) = (Vec::new(), Vec::new());
-                let step = LEAF_DIM as usize;
-                for bx in (0..MEDIAL_TILE).step_by(step) {
-                    for by in (0..MEDIAL_TILE).step_by(step) {
-                        for bz in (0..MEDIAL_TILE).step_by(step) {
-                            let o = [t[0] + bx, t[1] + by, t[2] + bz];
-                            let inside = domain.block(o);
-                            if inside.is_empty() {
-                                continue;
-                            }
-                            let mut df = [0.0f32; LEAF_VOXELS];
-                            let mut sheet_bits = BitMask::<8>::new();
-                            for n in inside.iter_ones() {
-                                let c = crate::tree::leaf_voxel(o, n);
-                                let (d, cp) = local.get(c).expect("tile voxel of Ω");
-                                df[n] = d;
-                                if is_medial(&get, spec, level_set, method, c, d, cp) {
-                                    marked.push(MaPoint { coord: c, df: d });
-                                }
-                                if sheet_at(&get, spec.voxel_size, lambda, layers, c) {
-                                    sheet_bits.set(n, true);
-                                }
-                            }
-                            blocks.push(DepthBlock::encode(o, inside, sheet_bits, &df, spec.voxel_size));
+    let compute = |t: Coord| {
+        let (local, searched) = LocalField::compute(source, domain, spec, t);
+        *refinement.lock().unwrap_or_else(|e| e.into_inner()) += searched;
+        let get = |c: Coord| local.get(c);
+        let (mut blocks, mut marked) = (Vec::new(), Vec::new());
+        let step = LEAF_DIM as usize;
+        for bx in (0..MEDIAL_TILE).step_by(step) {
+            for by in (0..MEDIAL_TILE).step_by(step) {
+                for bz in (0..MEDIAL_TILE).step_by(step) {
+                    let o = [t[0] + bx, t[1] + by, t[2] + bz];
+                    let inside = domain.block(o);
+                    if inside.is_empty() {
+                        continue;
+                    }
+                    let mut df = [0.0f32; LEAF_VOXELS];
+                    let mut sheet_bits = BitMask::<8>::new();
+                    for n in inside.iter_ones() {
+                        let c = crate::tree::leaf_voxel(o, n);
+                        let (d, cp) = local.get(c).expect("tile voxel of Ω");
+                        df[n] = d;
+                        if is_medial(&get, spec, level_set, method, c, d, cp) {
+                            marked.push(MaPoint { coord: c, df: d });
+                        }
+                        if sheet_at(&get, spec.voxel_size, lambda, layers, c) {
+                            sheet_bits.set(n, true);
                         }
                     }
+                    blocks.push(DepthBlock::encode(o, inside, sheet_bits, &df, spec.voxel_size));
                 }
-                (blocks, marked)
-            };
-            let (part, kept) = resume_or_compute(checkpoint, TileKind::Medial, t, words_part, compute, part_words);
-            if kept {
-                resumed.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
             }
-            progress.inc(1);
-            keep(part)
-        })
-        .collect::<Result<_, _>>()?;
-    progress.finish();
+        }
+        (blocks, marked)
+    };
+    let sink = MedialSink { spill: storage.spill };
+    let ran = tiles::run(&MedialFormat, &tiles, compute, &sink, storage.checkpoint, progress)?;
+    let parts: Vec<(Depths, Marked)> = ran.tiles.into_iter().map(|(_, p)| p).collect();
     // Sized once: growing by doubling would hold up to three copies of
     // DF at the last reallocation.
     let (total, spilled) = parts.iter().fold((0, 0), |(b, t), p| match &p.0 {
@@ -282,7 +261,7 @@ pub fn extract_tiled_spilled(
         match m {
             Marked::Points(m) => marked.extend(m),
             Marked::Spilled(n, r) => {
-                let spill = spill.expect("spilled points come from a spill");
+                let spill = storage.spill.expect("spilled points come from a spill");
                 let w = spill.get(&r)?;
                 if w.len() != MaPoint::WORDS * n {
                     return Err(StoreError::Corrupt { what: "spilled MA points of the wrong size".into(), path: spill.path().to_path_buf(), offset: 0 });
@@ -292,12 +271,12 @@ pub fn extract_tiled_spilled(
         }
     }
     marked.sort_by_key(|m| m.coord);
-    let depth = match spill {
+    let depth = match storage.spill {
         None => DepthField::new(all_blocks, spec.voxel_size),
         Some(spill) => DepthField::spilled(all_tiles, spill.clone(), spec.voxel_size),
     };
     let refinement = refinement.into_inner().unwrap_or_else(|e| e.into_inner());
-    Ok(Marks { depth, marked, resumed_tiles: resumed.into_inner(), refinement })
+    Ok(Marks { depth, marked, resumed_tiles: ran.resumed, refinement })
 }
 
 /// One finished tile's marked points, in memory or spilled (how many, and
@@ -364,7 +343,7 @@ impl Thinning {
 /// closest points from `source`). While thinning runs the
 /// marked points wait in `depth`'s scratch file, when it has one; thinning
 /// snapshots its state into `snapshots` and resumes from the last one
-/// there ([`crate::thinning::thin_resumable`]). Fails
+/// there ([`crate::thinning::ThinOptions::snapshots`]). Fails
 /// only when that file does.
 #[allow(clippy::too_many_arguments)]
 pub fn thin(
@@ -391,7 +370,9 @@ pub fn thin(
     let parked = depth.park(marked)?;
     let order = |c: Coord| depth.get(c).unwrap_or(0.0);
     let step = 0.25 * spec.voxel_size as f32;
-    let mut set = crate::thinning::thin_resumable(domain, &anchors, &order, protect, &|c| depth.sheet(c), step, snapshots).set;
+    let sheet = |c| depth.sheet(c);
+    let options = crate::thinning::ThinOptions { protect, sheet: Some(&sheet), step, snapshots };
+    let mut set = crate::thinning::thin(domain, &anchors, &order, &options).set;
     drop(anchors);
     // The rounded DF has served: the rest reads exact values.
     depth.drop_cache();

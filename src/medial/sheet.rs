@@ -86,7 +86,7 @@ const MAX_SHEET_CLUSTERS: usize = 4;
 /// 120° apart are never one cluster, so the two sides of a plate thinner
 /// than the clusters' radius stay apart; a one-voxel layer (see
 /// `in_layer`) is sheet-like too. Thinning freezes surface points only
-/// where this holds ([`crate::thinning::thin_with_sheets`]), so the
+/// where this holds ([`crate::thinning::ThinOptions::sheet`]), so the
 /// transient ribbons that appear while a thick tube is peeled are not
 /// frozen into patches.
 pub struct SheetTest<'a> {

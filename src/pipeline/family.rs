@@ -21,7 +21,7 @@ use crate::lattice::GridSpec;
 use crate::error::{Error, Result, StepContext};
 use crate::input::{InputOptions, Source, BUILTIN_PREFIX};
 use crate::medial::rule::MaMethod;
-use crate::tiles::TileCheckpoint;
+use crate::tiles::{Storage, TileCheckpoint};
 use crate::output::Planned;
 use crate::pipeline::key::{StageKey, ZoneKey};
 use crate::pipeline::metadata::{self, Meta};
@@ -29,7 +29,7 @@ use crate::pipeline::report::{CacheReport, FamilyReport, RefinementReport, Scrat
 use crate::pipeline::sampling::{check_half_width, Sampling};
 use crate::pipeline::{self as stages, Prepared, Stage, ZoneConfig, ZoneResult, ZoneSummary};
 use crate::progress::Observer;
-use crate::store::{Spill, StoreError, TreeData, TreeRef};
+use crate::store::{LeafSource, Spill, StoreError, TreeData};
 use crate::vdb::{self, Codec, GridClass, GridView, Transform, WriteOptions};
 
 /// A family run: the input, the lattice, the parameters, the γ values and
@@ -283,10 +283,8 @@ impl Family<'_> {
         // mostly empty around a thin axis) would sit in memory through every
         // zone.
         let ma_spill = Arc::new(Spill::create_in(&out_dir).step(|| format!("creating a scratch file in {}", out_dir.display()))?);
-        let ma_grid = TreeData::Spilled(
-            stages::ma_tree_spilled(&prep, &ma_spill)
-                .step(|| format!("writing the medial axis to the scratch file {}", ma_spill.path().display()))?,
-        );
+        let ma_grid = stages::ma_tree(&prep, Some(&ma_spill))
+            .step(|| format!("writing the medial axis to the scratch file {}", ma_spill.path().display()))?;
         crate::memory::release_free();
         let shared = Shared { prep: &prep, records: zone_records.as_ref(), run_meta: &run_meta, ma_grid: &ma_grid, out_dir: &out_dir };
         let mut members = Members {
@@ -381,7 +379,8 @@ impl Family<'_> {
         let progress = self.observer.progress();
         let spill_context = || format!("using a scratch file in {}", scratch.display());
         let prepare = |k: Option<&dyn TileCheckpoint>| {
-            stages::prepare_resumable(source, spec, job.half_width, cfg.ma, cfg.thinning, job.refine, progress, k, Some(scratch))
+            let options = stages::PrepareOptions { refine: job.refine, checkpoint: k, scratch: Some(scratch) };
+            stages::prepare(source, spec, job.half_width, cfg.ma, cfg.thinning, &options, progress)
         };
         let Some(cache) = cache else {
             let mut prep = prepare(None).step(spill_context)?;
@@ -493,7 +492,8 @@ impl Family<'_> {
             }
         });
         let progress = self.observer.progress();
-        let z = stages::zone_spilled(prep, g, cfg, progress, Some(&zone_spill), checkpoint.as_ref().map(|k| k as &dyn TileCheckpoint))
+        let storage = Storage::spilled(&zone_spill, checkpoint.as_ref().map(|k| k as &dyn TileCheckpoint));
+        let z = stages::zone(prep, g, cfg, &storage, progress)
             .step(|| format!("writing the zone's leaves to the scratch file {}", zone_spill.path().display()))?;
         if let Some(k) = &checkpoint {
             k.flush();
@@ -586,7 +586,7 @@ struct Members {
 /// shared `df` grid (the level set, its leaves streamed back from the
 /// spill) and `ma` grid, which are built once per run and only get this
 /// γ's metadata.
-fn write_zone_file(path: &Path, h: f64, z: ZoneResult, df: TreeRef<'_>, ma: TreeRef<'_>, meta: &[Meta], codec: Codec) -> Result<()> {
+fn write_zone_file(path: &Path, h: f64, z: ZoneResult, df: &dyn LeafSource, ma: &dyn LeafSource, meta: &[Meta], codec: Codec) -> Result<()> {
     // The zone's voxel set is not written: it goes before the file is.
     let ZoneResult { level_set, kernel, set, .. } = z;
     drop(set);

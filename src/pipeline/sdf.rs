@@ -11,6 +11,7 @@ use crate::pipeline::family::{empty_solid, planned, prepare_outputs};
 use crate::pipeline::metadata;
 use crate::pipeline::sampling::{check_half_width, Sampling};
 use crate::progress::Observer;
+use crate::tiles::Storage;
 use crate::vdb::{self, Codec, GridClass, WriteOptions};
 use crate::voxelset::VoxelSet;
 
@@ -62,7 +63,8 @@ pub fn run_sdf(job: &SdfJob, observer: &dyn Observer) -> Result<SdfOutcome> {
     }
     let spec = job.sampling.lattice(&source, job.half_width)?;
     let t1 = Instant::now();
-    let (tree, stats) = source.level_set(&spec, job.half_width, observer.progress());
+    let level_set = source.level_set(&spec, job.half_width, &Storage::MEMORY, observer.progress()).step(|| "computing the level set".to_string())?;
+    let (tree, stats) = (level_set.tree.into_memory().step(|| "reading the level set back".to_string())?, level_set.stats);
     if !VoxelSet::any_strictly_inside(&tree, inside_floor(spec.voxel_size)) {
         return Err(empty_solid(&source, &spec));
     }

@@ -11,6 +11,7 @@
 
 use std::fs::{File, OpenOptions};
 use std::os::unix::fs::FileExt;
+use std::borrow::Cow;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 use std::sync::{Arc, Mutex};
@@ -453,23 +454,75 @@ impl SpilledTree {
     }
 }
 
-/// A tree to read: whole in memory, or spilled.
-#[derive(Clone, Copy)]
-pub enum TreeRef<'a> {
-    /// The whole tree in memory.
-    Memory(&'a Tree),
-    /// Upper levels and leaf masks in memory, leaf values on disk.
-    Spilled(&'a SpilledTree),
-}
-
-impl<'a> TreeRef<'a> {
+/// A tree to read, whole in memory or spilled, as the VDB writer and the
+/// stage cache read it: the nodes above the leaves, then the leaves one
+/// lower node at a time (tree order), borrowed when they are in memory
+/// and read back when they wait on disk.
+pub trait LeafSource: Sync {
     /// The nodes above the leaves (a spilled tree's lower nodes have no
     /// children).
-    pub fn skeleton(&self) -> &'a Tree {
-        match *self {
-            TreeRef::Memory(t) => t,
-            TreeRef::Spilled(t) => t.skeleton(),
-        }
+    fn skeleton(&self) -> &Tree;
+    /// The whole tree, when it is in memory.
+    fn in_memory(&self) -> Option<&Tree>;
+    /// The leaves' active masks of lower node `i` (tree order) when they
+    /// are not in its node of the skeleton.
+    fn leaf_masks(&self, i: usize) -> Option<&[BitMask<8>]>;
+    /// The leaves of `lower`, the skeleton's lower node `i` (tree order).
+    /// Fails only when reading them back does.
+    fn leaves<'a>(&'a self, lower: &'a LowerNode, i: usize) -> Result<Cow<'a, [Leaf]>, StoreError>;
+    /// Bounding box of the active values, inclusive.
+    fn active_bbox(&self) -> Option<(Coord, Coord)>;
+    /// Number of active voxels.
+    fn active_voxel_count(&self) -> u64;
+    /// Number of leaves.
+    fn leaf_count(&self) -> usize;
+}
+
+impl LeafSource for Tree {
+    fn skeleton(&self) -> &Tree {
+        self
+    }
+    fn in_memory(&self) -> Option<&Tree> {
+        Some(self)
+    }
+    fn leaf_masks(&self, _i: usize) -> Option<&[BitMask<8>]> {
+        None
+    }
+    fn leaves<'a>(&'a self, lower: &'a LowerNode, _i: usize) -> Result<Cow<'a, [Leaf]>, StoreError> {
+        Ok(Cow::Borrowed(&lower.children))
+    }
+    fn active_bbox(&self) -> Option<(Coord, Coord)> {
+        Tree::active_bbox(self)
+    }
+    fn active_voxel_count(&self) -> u64 {
+        Tree::active_voxel_count(self)
+    }
+    fn leaf_count(&self) -> usize {
+        Tree::leaf_count(self)
+    }
+}
+
+impl LeafSource for SpilledTree {
+    fn skeleton(&self) -> &Tree {
+        SpilledTree::skeleton(self)
+    }
+    fn in_memory(&self) -> Option<&Tree> {
+        None
+    }
+    fn leaf_masks(&self, i: usize) -> Option<&[BitMask<8>]> {
+        Some(SpilledTree::leaf_masks(self, i))
+    }
+    fn leaves<'a>(&'a self, _lower: &'a LowerNode, i: usize) -> Result<Cow<'a, [Leaf]>, StoreError> {
+        self.load_leaves(i).map(Cow::Owned)
+    }
+    fn active_bbox(&self) -> Option<(Coord, Coord)> {
+        SpilledTree::active_bbox(self)
+    }
+    fn active_voxel_count(&self) -> u64 {
+        SpilledTree::active_voxel_count(self)
+    }
+    fn leaf_count(&self) -> usize {
+        SpilledTree::leaf_count(self)
     }
 }
 
@@ -482,11 +535,11 @@ pub enum TreeData {
 }
 
 impl TreeData {
-    /// A borrowed view.
-    pub fn as_ref(&self) -> TreeRef<'_> {
+    /// The tree to read, wherever its leaves are.
+    pub fn as_ref(&self) -> &dyn LeafSource {
         match self {
-            TreeData::Memory(t) => TreeRef::Memory(t),
-            TreeData::Spilled(t) => TreeRef::Spilled(t),
+            TreeData::Memory(t) => t,
+            TreeData::Spilled(t) => t,
         }
     }
 
@@ -509,6 +562,15 @@ impl TreeData {
                 Ok(())
             }
             TreeData::Spilled(t) => t.set_voxels(cs, value, active),
+        }
+    }
+
+    /// The whole tree in memory: this one, or a spilled one's leaves read
+    /// back. Fails only when reading them does.
+    pub fn into_memory(self) -> Result<Tree, StoreError> {
+        match self {
+            TreeData::Memory(t) => Ok(t),
+            TreeData::Spilled(t) => t.to_tree(),
         }
     }
 

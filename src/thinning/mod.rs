@@ -71,7 +71,7 @@ pub enum Protect {
     AnchorsEndsAndSurfaces,
 }
 
-/// Counters from one [`thin_with_stats`] run.
+/// Counters from one [`thin`] run.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct ThinStats {
     /// Voxels of the domain.
@@ -97,7 +97,7 @@ pub struct ThinStats {
     pub peak_page_bytes: u64,
 }
 
-/// The result of [`thin_with_stats`].
+/// The result of [`thin`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct Thinned {
     /// The remaining voxels.
@@ -106,67 +106,56 @@ pub struct Thinned {
     pub stats: ThinStats,
 }
 
+/// How [`thin`] runs: what it keeps, where it may freeze surface points,
+/// its distance buckets and its snapshots.
+#[derive(Clone, Copy)]
+pub struct ThinOptions<'a> {
+    /// What is kept (see [`Protect`] for the optional second phase).
+    pub protect: Protect,
+    /// Under [`Protect::AnchorsEndsAndSurfaces`], only voxels for which
+    /// this holds may be frozen as surface points (the caller knows from
+    /// geometry where the axis is sheet-like; see
+    /// [`crate::medial::sheet::SheetTest`]); elsewhere a surface-interior
+    /// point is thinned like any other voxel, which keeps the transient
+    /// ribbons of a thick tube from freezing. `None`: everywhere.
+    pub sheet: Option<&'a (dyn Fn([i32; 3]) -> bool + Sync)>,
+    /// Width of the distance buckets of the parallel schedule (units of
+    /// `df`): the order of deletion is by increasing `df` across buckets
+    /// and by tile within one (see the module docs). The pipeline uses a
+    /// quarter voxel: wider buckets depart further from the sequential
+    /// order, and can grow twigs on curve ends that it does not make.
+    pub step: f32,
+    /// Where the state is snapshotted between distance buckets (every
+    /// [`Snapshots::interval`]) and, when they hold a snapshot of a run on
+    /// the same domain box and bucket width, resumed from. The state at a
+    /// bucket boundary is the whole state (bits, heaps, counters), so the
+    /// result is the one an uninterrupted run gives (tested). The caller
+    /// must pass the same inputs as the run that wrote the snapshot (the
+    /// stage cache keys them).
+    pub snapshots: Option<&'a dyn Snapshots>,
+}
+
+impl ThinOptions<'static> {
+    /// `protect`, surface points frozen anywhere, buckets of 0.25, no
+    /// snapshots.
+    pub fn new(protect: Protect) -> Self {
+        ThinOptions { protect, sheet: None, step: 0.25, snapshots: None }
+    }
+}
+
 /// Distance-ordered homotopic thinning of `domain`: deletes simple voxels in
 /// order of increasing `df` (ties by coordinate), never an anchor (anchors
-/// outside the domain are ignored); see [`Protect`] for the optional second
-/// phase. The result has the Betti numbers of the domain.
+/// outside the domain are ignored), as `options` says. The result has the
+/// Betti numbers of the domain.
 pub fn thin(
     domain: &VoxelSet,
     anchors: &VoxelSet,
     df: &(dyn Fn([i32; 3]) -> f32 + Sync),
-    protect: Protect,
-) -> VoxelSet {
-    thin_with_stats(domain, anchors, df, protect).set
-}
-
-/// [`thin`], with counters.
-pub fn thin_with_stats(
-    domain: &VoxelSet,
-    anchors: &VoxelSet,
-    df: &(dyn Fn([i32; 3]) -> f32 + Sync),
-    protect: Protect,
+    options: &ThinOptions<'_>,
 ) -> Thinned {
-    thin_with_sheets(domain, anchors, df, protect, &|_| true, 0.25)
-}
-
-/// [`thin_with_stats`] where, under [`Protect::AnchorsEndsAndSurfaces`],
-/// only voxels for which `sheet` holds may be frozen as surface points
-/// (the caller knows from geometry where the axis is sheet-like; see
-/// [`crate::medial::sheet::SheetTest`]). Elsewhere a surface-interior point is
-/// thinned like any other voxel, which keeps the transient ribbons of a
-/// thick tube from freezing. `step` is the width of the distance buckets
-/// of the parallel schedule (units of `df`): the order of deletion is by
-/// increasing `df` across buckets and by tile within one (see the module
-/// docs). The pipeline uses a quarter voxel: wider buckets depart further
-/// from the sequential order, and can grow twigs on curve ends that it does
-/// not make.
-pub fn thin_with_sheets(
-    domain: &VoxelSet,
-    anchors: &VoxelSet,
-    df: &(dyn Fn([i32; 3]) -> f32 + Sync),
-    protect: Protect,
-    sheet: &(dyn Fn([i32; 3]) -> bool + Sync),
-    step: f32,
-) -> Thinned {
-    thin_resumable(domain, anchors, df, protect, sheet, step, None)
-}
-
-/// [`thin_with_sheets`], snapshotting its state into `snapshots` between
-/// distance buckets (every [`Snapshots::interval`]) and, when they hold
-/// a snapshot of a run on the same domain box and bucket width, resuming
-/// from it. The state at a bucket boundary is the whole state (bits,
-/// heaps, counters), so the result is the one an uninterrupted run gives
-/// (tested). The caller must pass the same inputs as the run that wrote
-/// the snapshot (the stage cache keys them).
-pub fn thin_resumable(
-    domain: &VoxelSet,
-    anchors: &VoxelSet,
-    df: &(dyn Fn([i32; 3]) -> f32 + Sync),
-    protect: Protect,
-    sheet: &(dyn Fn([i32; 3]) -> bool + Sync),
-    step: f32,
-    snapshots: Option<&dyn Snapshots>,
-) -> Thinned {
+    let ThinOptions { protect, sheet, step, snapshots } = *options;
+    let everywhere = |_: [i32; 3]| true;
+    let sheet: &(dyn Fn([i32; 3]) -> bool + Sync) = sheet.unwrap_or(&everywhere);
     let Some((lo, hi)) = domain.bbox() else {
         return Thinned { set: VoxelSet::new(), stats: ThinStats::default() };
     };

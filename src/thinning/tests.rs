@@ -255,7 +255,7 @@ fn check(
     df: &(dyn Fn([i32; 3]) -> f32 + Sync),
     protect: Protect,
 ) -> Thinned {
-    let t = thin_with_stats(domain, anchors, df, protect);
+    let t = thin(domain, anchors, df, &ThinOptions::new(protect));
     let r = &t.set;
     assert_eq!(betti(r), betti(domain), "topology");
     assert!(r.difference(domain).is_empty(), "result within domain");
@@ -355,8 +355,8 @@ fn random_solids_keep_topology_and_anchors() {
             assert!(t.set.len() < domain.len() || domain.len() <= 1, "case {case}");
         }
         // Phase 2 only ever removes voxels from the phase-1 result.
-        let one = thin(&domain, &anchors, &df, Protect::Anchors);
-        assert!(thin(&domain, &anchors, &df, Protect::AnchorsAndEnds).difference(&one).is_empty());
+        let one = thin(&domain, &anchors, &df, &ThinOptions::new(Protect::Anchors)).set;
+        assert!(thin(&domain, &anchors, &df, &ThinOptions::new(Protect::AnchorsAndEnds)).set.difference(&one).is_empty());
     }
     assert!(
         seen.iter().any(|s| s.0 > 1) && seen.iter().any(|s| s.1 > 0) && seen.iter().any(|s| s.2 > 0),
@@ -528,16 +528,16 @@ fn thick_anchor_tube_thins_to_a_curve() {
 #[test]
 fn empty_and_tiny_inputs() {
     let df = |_: [i32; 3]| 0.0f32;
-    assert!(thin(&VoxelSet::new(), &VoxelSet::new(), &df, Protect::AnchorsAndEnds).is_empty());
+    assert!(thin(&VoxelSet::new(), &VoxelSet::new(), &df, &ThinOptions::new(Protect::AnchorsAndEnds)).set.is_empty());
     let one: VoxelSet = [[-8, 0, 7]].into_iter().collect();
-    assert_eq!(thin(&one, &VoxelSet::new(), &df, Protect::Anchors), one);
+    assert_eq!(thin(&one, &VoxelSet::new(), &df, &ThinOptions::new(Protect::Anchors)).set, one);
     let two: VoxelSet = [[-8, 0, 7], [-7, 1, 8]].into_iter().collect();
-    assert_eq!(thin(&two, &VoxelSet::new(), &df, Protect::Anchors).len(), 1);
+    assert_eq!(thin(&two, &VoxelSet::new(), &df, &ThinOptions::new(Protect::Anchors)).set.len(), 1);
     // Ties by coordinate: the first voxel in lexicographic order goes first.
-    assert_eq!(thin(&two, &VoxelSet::new(), &df, Protect::Anchors).iter().collect::<Vec<_>>(), vec![[-7, 1, 8]]);
+    assert_eq!(thin(&two, &VoxelSet::new(), &df, &ThinOptions::new(Protect::Anchors)).set.iter().collect::<Vec<_>>(), vec![[-7, 1, 8]]);
     // Anchors outside the domain are ignored.
     let far: VoxelSet = [[100, 100, 100]].into_iter().collect();
-    let t = thin_with_stats(&two, &far, &df, Protect::Anchors);
+    let t = thin(&two, &far, &df, &ThinOptions::new(Protect::Anchors));
     assert_eq!((t.stats.anchors, t.set.len()), (0, 1));
     // Negative and equal distances order correctly.
     assert!(key(-1.0, 5) < key(-0.5, 0) && key(-0.0, 9) < key(0.0, 0) && key(0.0, 1) < key(0.0, 2));
@@ -553,7 +553,7 @@ fn deterministic_across_thread_pools() {
     let run = |n: usize| {
         rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap().install(|| {
             [Protect::Anchors, Protect::AnchorsAndEnds, Protect::AnchorsEndsAndSurfaces]
-                .map(|p| thin_with_stats(&domain, &anchors, &df, p))
+                .map(|p| thin(&domain, &anchors, &df, &ThinOptions::new(p)))
         })
     };
     assert_eq!(run(1), run(2));
@@ -603,9 +603,9 @@ fn resumes_from_any_snapshot_to_the_same_result() {
     let anchors: VoxelSet = domain.iter().step_by(97).collect();
     let sheet = |c: [i32; 3]| c[0] > 0;
     for protect in [Protect::Anchors, Protect::AnchorsEndsAndSurfaces] {
-        let want = thin_resumable(&domain, &anchors, &df, protect, &sheet, 0.25, None);
+        let want = thin(&domain, &anchors, &df, &ThinOptions { sheet: Some(&sheet), snapshots: None, ..ThinOptions::new(protect) });
         let every = Memory { every: true, ..Memory::default() };
-        let got = thin_resumable(&domain, &anchors, &df, protect, &sheet, 0.25, Some(&every));
+        let got = thin(&domain, &anchors, &df, &ThinOptions { sheet: Some(&sheet), snapshots: Some(&every), ..ThinOptions::new(protect) });
         assert_eq!(got, want, "snapshotting changed the result");
         assert!(!every.resumed.load(Relaxed));
         let history = every.history.into_inner().unwrap();
@@ -615,7 +615,7 @@ fn resumes_from_any_snapshot_to_the_same_result() {
         assert_eq!(phases.into_iter().collect::<Vec<_>>(), want_phases);
         for k in [0, 1, history.len() / 3, history.len() / 2, history.len() - 1] {
             let from = Memory { chosen: Some(history[k].clone()), ..Memory::default() };
-            let got = thin_resumable(&domain, &anchors, &df, protect, &sheet, 0.25, Some(&from));
+            let got = thin(&domain, &anchors, &df, &ThinOptions { sheet: Some(&sheet), snapshots: Some(&from), ..ThinOptions::new(protect) });
             assert!(from.resumed.load(Relaxed), "snapshot {k} not used");
             assert_eq!(got, want, "resumed from snapshot {k} of {}", history.len());
         }
@@ -629,7 +629,7 @@ fn resumes_from_any_snapshot_to_the_same_result() {
         damaged.get_mut(&2).unwrap().pop();
         for bad in [other, headless, damaged] {
             let from = Memory { chosen: Some(bad), ..Memory::default() };
-            assert_eq!(thin_resumable(&domain, &anchors, &df, protect, &sheet, 0.25, Some(&from)), want);
+            assert_eq!(thin(&domain, &anchors, &df, &ThinOptions { sheet: Some(&sheet), snapshots: Some(&from), ..ThinOptions::new(protect) }), want);
             assert!(!from.resumed.load(Relaxed));
         }
     }
@@ -649,7 +649,7 @@ fn ball_256() {
         128.0 - (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
     };
     let t0 = std::time::Instant::now();
-    let t = thin_with_stats(&s, &anchors, &df, Protect::Anchors);
+    let t = thin(&s, &anchors, &df, &ThinOptions::new(Protect::Anchors));
     let dt = t0.elapsed();
     eprintln!("256³ ball: {} voxels thinned in {dt:?}; {:?}", s.len(), t.stats);
     assert_eq!(t.set, anchors);

@@ -432,7 +432,7 @@ fn spilled_trees_write_the_same_bytes() {
     for opts in all_options() {
         let want = write_bytes(&[&a, &b], &opts);
         let mut views = [GridView::from(&a), GridView::from(&b)];
-        views[1].values = TreeRef::Spilled(&spilled);
+        views[1].values = &spilled;
         let mut c = Cursor::new(Vec::new());
         write_views_to(&mut c, &views, &opts).unwrap();
         assert!(c.into_inner() == want, "{opts:?}: spilled and in-memory files differ");

@@ -356,7 +356,7 @@ pub(super) fn write_archive<W: Write + Seek>(w: &mut W, grids: &[GridView<'_>], 
     for g in grids {
         // A spilled tree was assembled by `Tree::from_lowers`, which
         // asserts its structure; its skeleton has no leaves to check.
-        if let TreeRef::Memory(t) = g.values {
+        if let Some(t) = g.values.in_memory() {
             t.validate().map_err(|e| VdbError::InvalidInput(format!("grid {:?}: {e}", g.name)))?;
         }
     }
@@ -388,10 +388,7 @@ pub(super) fn write_archive<W: Write + Seek>(w: &mut W, grids: &[GridView<'_>], 
 
         // Grid metadata: the user's, then ours (which win).
         let mut meta = g.metadata.to_vec();
-        let (bbox, voxels, leaves) = match g.values {
-            TreeRef::Memory(t) => (t.active_bbox(), t.active_voxel_count(), t.leaf_count()),
-            TreeRef::Spilled(t) => (t.active_bbox(), t.active_voxel_count(), t.leaf_count()),
-        };
+        let (bbox, voxels, leaves) = (g.values.active_bbox(), g.values.active_voxel_count(), g.values.leaf_count());
         let skeleton = g.values.skeleton();
         let (bmin, bmax) = bbox.unwrap_or(([i32::MAX; 3], [i32::MIN; 3]));
         meta.push(("class".into(), MetaValue::String(g.class.as_str().into())));
@@ -406,14 +403,9 @@ pub(super) fn write_archive<W: Write + Seek>(w: &mut W, grids: &[GridView<'_>], 
 
         if write_topology(&mut s, g.values, &mut enc)? {
             let block_pos = s.abs();
-            match g.values {
-                TreeRef::Memory(t) => write_leaf_buffers(&mut s, t.leaves(), t.background, &mut enc)?,
-                TreeRef::Spilled(t) => {
-                    for i in 0..t.skeleton().lowers().count() {
-                        let leaves = t.load_leaves(i).map_err(|e| VdbError::Spill(e.to_string()))?;
-                        write_leaf_buffers(&mut s, &leaves, t.skeleton().background, &mut enc)?;
-                    }
-                }
+            for (i, lower) in skeleton.lowers().enumerate() {
+                let leaves = g.values.leaves(lower, i).map_err(|e| VdbError::Spill(e.to_string()))?;
+                write_leaf_buffers(&mut s, leaves.iter(), skeleton.background, &mut enc)?;
             }
             let end_pos = s.abs();
             let mut off = [0u8; 24];
@@ -438,7 +430,7 @@ pub(super) fn write_archive<W: Write + Seek>(w: &mut W, grids: &[GridView<'_>], 
 
 /// Topology pass (`Tree::writeTopology`). Returns `false` for an empty root
 /// (no tiles, no children), after which OpenVDB writes no buffers.
-fn write_topology<W: Write + Seek>(s: &mut Sink<'_, W>, values: TreeRef<'_>, enc: &mut Encoder) -> Result<bool, VdbError> {
+fn write_topology<W: Write + Seek>(s: &mut Sink<'_, W>, values: &dyn LeafSource, enc: &mut Encoder) -> Result<bool, VdbError> {
     let tree = values.skeleton();
     s.i32(1)?; // buffer count
     let bg = tree.background;
@@ -487,7 +479,7 @@ fn tile_table(values: &[f32], child_mask: &[u64], out: &mut Vec<f32>) {
 fn write_upper<W: Write + Seek>(
     s: &mut Sink<'_, W>,
     up: &UpperNode,
-    values: TreeRef<'_>,
+    values: &dyn LeafSource,
     lower: &mut usize,
     bg: f32,
     enc: &mut Encoder,
@@ -499,10 +491,7 @@ fn write_upper<W: Write + Seek>(
     let bytes = enc.encode(table, &up.value_mask.words, Some(&up.child_mask.words), bg);
     s.put(bytes)?;
     for lo in &up.children {
-        let masks = match values {
-            TreeRef::Memory(_) => None,
-            TreeRef::Spilled(t) => Some(t.leaf_masks(*lower)),
-        };
+        let masks = values.leaf_masks(*lower);
         *lower += 1;
         write_lower(s, lo, masks, bg, enc, table)?;
     }
