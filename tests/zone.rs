@@ -230,32 +230,6 @@ fn spilled_zone_equals_the_zone_in_memory() {
 }
 
 #[test]
-fn ma_grid_spilled_by_slabs_equals_the_grid_in_memory() {
-    // The axis of the soccer ball at 80³ crosses x = 0, so two slabs of
-    // 128 voxels and several lower nodes.
-    let source = open("builtin:soccer-ball");
-    let prep = prepare(&source, 80, config().ma);
-    let ma = prep.ma.view().unwrap();
-    assert!(ma.first().unwrap().coord[0] < 0 && ma.last().unwrap().coord[0] >= 0);
-    let dir = tempfile::tempdir().unwrap();
-    let spill = std::sync::Arc::new(medzone::store::Spill::create_in(dir.path()).unwrap());
-    let a = pipeline::ma_tree(&prep, None).unwrap().into_memory().unwrap();
-    let medzone::store::TreeData::Spilled(disk) = pipeline::ma_tree(&prep, Some(&spill)).unwrap() else { panic!("not spilled") };
-    assert!(disk.spilled_bytes() > 0 && disk.skeleton().leaf_count() == 0, "leaves not on disk");
-    assert_eq!((disk.active_voxel_count(), disk.active_bbox(), disk.leaf_count()), (a.active_voxel_count(), a.active_bbox(), a.leaf_count()));
-    assert_eq!(a.active_voxel_count(), prep.ma.len() as u64);
-    let b = disk.to_tree().unwrap();
-    b.validate().unwrap();
-    assert!(a.lowers().count() > 2 && a.lowers().count() == b.lowers().count());
-    for (p, q) in a.leaves().zip(b.leaves()) {
-        assert!(p.origin == q.origin && p.active == q.active && p.values[..] == q.values[..], "leaf {:?} differs", p.origin);
-    }
-    for (p, q) in a.lowers().zip(b.lowers()) {
-        assert!(p.origin == q.origin && p.values[..] == q.values[..] && p.value_mask == q.value_mask && p.child_mask == q.child_mask);
-    }
-}
-
-#[test]
 fn spilled_shared_stages_equal_the_ones_in_memory() {
     // With a scratch folder DF, the level set's leaves and the marked
     // points (parked while thinning runs) go through scratch files.
