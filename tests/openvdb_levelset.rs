@@ -8,6 +8,7 @@ use std::path::Path;
 use std::process::Command;
 
 use glam::DVec3;
+use medzone::tiles::Storage;
 use medzone::distance::{mesh_sdf, MeshDistance, SignMode};
 use medzone::lattice::GridSpec;
 use medzone::geom::Aabb;
@@ -58,7 +59,7 @@ fn compare(name: &str, mesh: TriMesh, resolution: u32) {
     let bounds = Aabb::from_points(mesh.0.iter().copied());
     let spec = GridSpec::with_resolution(bounds, resolution, 5);
     let md = MeshDistance::new(&mesh.0, &mesh.1, SignMode::Auto, true);
-    let (tree, _) = mesh_sdf(&md, &spec, hw, &NoProgress);
+    let (tree, _) = mesh_sdf(&md, &spec, hw, &Storage::MEMORY, &NoProgress).unwrap().into_memory().unwrap();
     let mut ours = HashMap::new();
     tree.for_each_active(|c, _, v| {
         ours.insert(c, v);
@@ -129,7 +130,7 @@ fn lattice_aligned_faces_keep_openvdbs_band() {
     let hw = 3.0;
     let spec = GridSpec::with_voxel_size(Aabb::new(lo, hi), h, 5);
     let md = MeshDistance::new(&mesh.0, &mesh.1, SignMode::Auto, true);
-    let (tree, _) = mesh_sdf(&md, &spec, hw, &NoProgress);
+    let (tree, _) = mesh_sdf(&md, &spec, hw, &Storage::MEMORY, &NoProgress).unwrap().into_memory().unwrap();
     let mut ours = std::collections::BTreeSet::new();
     tree.for_each_active(|c, _, _| {
         ours.insert(c);
