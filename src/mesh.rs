@@ -1,6 +1,6 @@
-//! Triangle meshes: reading STL, OBJ, PLY and OFF files, writing binary STL,
-//! checking edge topology, and polygonizing implicit functions with marching
-//! tetrahedra.
+//! Triangle meshes: reading STL, OBJ, PLY, OFF and glTF files, writing
+//! binary STL, checking edge topology, and polygonizing implicit functions
+//! with marching tetrahedra.
 
 use std::collections::HashMap;
 use std::fmt;
@@ -14,6 +14,10 @@ use ply_rs_bw::ply::{Encoding, Property, PropertyAccess, PropertyAccessResult, P
 use rayon::prelude::*;
 
 use crate::geom::Aabb;
+
+#[path = "mesh/gltf.rs"]
+mod gltf_file;
+pub use gltf_file::{external_files as gltf_external_files, MAX_TRIANGLES_PER_BYTE as GLTF_MAX_TRIANGLES_PER_BYTE};
 
 /// An indexed triangle mesh. Every index in `triangles` is `< vertices.len()`.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -47,6 +51,13 @@ pub enum MeshFormat {
     Ply,
     /// Object File Format (`.off`).
     Off,
+    /// glTF 2.0 as JSON with its buffers (`.gltf`).
+    Gltf,
+    /// Binary glTF 2.0 (`.glb`).
+    Glb,
+    /// The zero crossing of an OpenVDB level set, meshed
+    /// ([`crate::input`]; never chosen by extension here).
+    LevelSet,
 }
 
 impl MeshFormat {
@@ -58,6 +69,8 @@ impl MeshFormat {
             "obj" => Some(Self::Obj),
             "ply" => Some(Self::Ply),
             "off" => Some(Self::Off),
+            "gltf" => Some(Self::Gltf),
+            "glb" => Some(Self::Glb),
             _ => None,
         }
     }
@@ -70,6 +83,9 @@ impl fmt::Display for MeshFormat {
             Self::Obj => "obj",
             Self::Ply => "ply",
             Self::Off => "off",
+            Self::Gltf => "gltf",
+            Self::Glb => "glb",
+            Self::LevelSet => "level set",
         })
     }
 }
@@ -119,7 +135,7 @@ pub enum MeshError {
         source: io::Error,
     },
     /// The extension names no supported format.
-    #[error("{}: unknown mesh file extension (expected .stl, .obj, .ply or .off)", .path.display())]
+    #[error("{}: unknown mesh file extension (expected .stl, .obj, .ply, .off, .gltf or .glb; or .vdb for a level set)", .path.display())]
     UnknownFormat {
         /// The file.
         path: PathBuf,
@@ -214,15 +230,29 @@ pub fn load(path: &Path) -> Result<LoadedMesh, MeshError> {
 /// extension) and names the file in errors.
 pub fn parse(path: &Path, bytes: &[u8]) -> Result<LoadedMesh, MeshError> {
     let format = MeshFormat::from_path(path).ok_or_else(|| MeshError::UnknownFormat { path: path.to_owned() })?;
-    let bytes = bytes;
     let parsed = match format {
-        MeshFormat::Stl => parse_stl(&bytes),
-        MeshFormat::Obj => parse_obj(&bytes),
-        MeshFormat::Ply => parse_ply(&bytes),
-        MeshFormat::Off => parse_off(&bytes),
+        MeshFormat::Stl => parse_stl(bytes),
+        MeshFormat::Obj => parse_obj(bytes),
+        MeshFormat::Ply => parse_ply(bytes),
+        MeshFormat::Off => parse_off(bytes),
+        MeshFormat::Gltf | MeshFormat::Glb => gltf_file::parse_gltf(path, bytes),
+        MeshFormat::LevelSet => return Err(MeshError::UnknownFormat { path: path.to_owned() }),
     }
     .map_err(|bad| bad.into_error(path, format))?;
+    finish(path, format, parsed)
+}
 
+/// [`load`]'s checks and repairs on a mesh made in memory (`format` says
+/// what from): welded, degenerate and duplicate triangles dropped, closed
+/// components wound inward flipped, warnings for the rest.
+///
+/// # Errors
+/// [`MeshError::NoTriangles`] when no triangle is left.
+pub fn from_mesh(path: &Path, format: MeshFormat, mesh: Mesh) -> Result<LoadedMesh, MeshError> {
+    finish(path, format, Parsed { mesh, dropped: 0, warnings: Vec::new() })
+}
+
+fn finish(path: &Path, format: MeshFormat, parsed: Parsed) -> Result<LoadedMesh, MeshError> {
     let Parsed { mesh, mut dropped, mut warnings } = parsed;
     let mut mesh = weld(mesh);
     let before = mesh.triangles.len();
@@ -1021,7 +1051,7 @@ pub fn folded_edges(mesh: &Mesh) -> usize {
 /// The six Kuhn tetrahedra of a cube around its diagonal 0–7, each listed in
 /// positive orientation. Corner `c` of a cube sits at offset
 /// `(c & 1, c >> 1 & 1, c >> 2 & 1)`.
-const KUHN: [[usize; 4]; 6] = [[0, 1, 3, 7], [0, 2, 6, 7], [0, 4, 5, 7], [0, 3, 2, 7], [0, 5, 1, 7], [0, 6, 4, 7]];
+pub(crate) const KUHN: [[usize; 4]; 6] = [[0, 1, 3, 7], [0, 2, 6, 7], [0, 4, 5, 7], [0, 3, 2, 7], [0, 5, 1, 7], [0, 6, 4, 7]];
 
 /// For each corner of a positively oriented tetrahedron, the other three in
 /// the order whose normal points away from it.
@@ -1113,6 +1143,37 @@ impl Grid {
     }
 }
 
+/// The surface inside one positively oriented tetrahedron whose corners
+/// are `inside` or not: `n` triangles (0, 1 or 2), facing outward, on the
+/// vertices `edge(a, b)` gives for its crossed edges (corner `a` to corner
+/// `b`), asked for in a fixed order.
+pub(crate) fn tetrahedron_surface(inside: [bool; 4], mut edge: impl FnMut(usize, usize) -> u32) -> ([[u32; 3]; 2], usize) {
+    let count = inside.iter().filter(|&&b| b).count();
+    match count {
+        1 | 3 => {
+            // The lone corner; the triangle faces away from it if it is inside.
+            let Some(lone) = inside.iter().position(|&b| b == (count == 1)) else { return ([[0; 3]; 2], 0) };
+            let [a, b, c] = OPPOSITE[lone];
+            let (p, q, r) = (edge(lone, a), edge(lone, b), edge(lone, c));
+            let triangle = if count == 1 { [p, q, r] } else { [p, r, q] };
+            ([triangle, [0; 3]], 1)
+        }
+        2 => {
+            // (a, b) inside and (c, d) outside, as an even permutation of
+            // the corners; the quad ac–ad–bd–bc then faces outward.
+            let mut order = (0..4).filter(|&c| inside[c]).chain((0..4).filter(|&c| !inside[c]));
+            let mut next = || order.next().unwrap_or_default();
+            let (a, b, mut c, mut d) = (next(), next(), next(), next());
+            if ((a > c) as u8 + (a > d) as u8 + (b > c) as u8 + (b > d) as u8) % 2 == 1 {
+                std::mem::swap(&mut c, &mut d);
+            }
+            let (ac, ad, bd, bc) = (edge(a, c), edge(a, d), edge(b, d), edge(b, c));
+            ([[ac, ad, bd], [ac, bd, bc]], 2)
+        }
+        _ => ([[0; 3]; 2], 0),
+    }
+}
+
 /// Sequential marching state: edge-keyed vertex sharing and the output.
 struct Marcher {
     grid: Grid,
@@ -1149,31 +1210,8 @@ impl Marcher {
     /// Emits the surface inside one tetrahedron (cube corners `tet`).
     fn tetrahedron(&mut self, cube: [usize; 3], tet: &[usize; 4], v: &[f64; 8]) {
         let inside = tet.map(|c| v[c] < 0.0);
-        let count = inside.iter().filter(|&&b| b).count();
-        let mut edge = |a: usize, b: usize| self.edge_vertex(cube, tet[a], tet[b], v);
-        match count {
-            1 | 3 => {
-                // The lone corner; the triangle faces away from it if it is inside.
-                let Some(lone) = inside.iter().position(|&b| b == (count == 1)) else { return };
-                let [a, b, c] = OPPOSITE[lone];
-                let (p, q, r) = (edge(lone, a), edge(lone, b), edge(lone, c));
-                let triangle = if count == 1 { [p, q, r] } else { [p, r, q] };
-                self.mesh.triangles.push(triangle);
-            }
-            2 => {
-                // (a, b) inside and (c, d) outside, as an even permutation of
-                // the corners; the quad ac–ad–bd–bc then faces outward.
-                let mut order = (0..4).filter(|&c| inside[c]).chain((0..4).filter(|&c| !inside[c]));
-                let mut next = || order.next().unwrap_or_default();
-                let (a, b, mut c, mut d) = (next(), next(), next(), next());
-                if ((a > c) as u8 + (a > d) as u8 + (b > c) as u8 + (b > d) as u8) % 2 == 1 {
-                    std::mem::swap(&mut c, &mut d);
-                }
-                let (ac, ad, bd, bc) = (edge(a, c), edge(a, d), edge(b, d), edge(b, c));
-                self.mesh.triangles.extend([[ac, ad, bd], [ac, bd, bc]]);
-            }
-            _ => {}
-        }
+        let (triangles, n) = tetrahedron_surface(inside, |a, b| self.edge_vertex(cube, tet[a], tet[b], v));
+        self.mesh.triangles.extend_from_slice(&triangles[..n]);
     }
 
     /// The shared vertex where the edge between cube corners `ca` and `cb`

@@ -285,6 +285,11 @@ pub struct GridInfo {
     pub metadata: Vec<(String, MetaValue)>,
     /// Values are stored as 16-bit halves (type suffix `_HalfFloat`).
     pub half_float: bool,
+    /// The whole stored matrix of an `AffineMap` or `UnitaryMap`
+    /// (OpenVDB's `Mat4d`, row-major, acting on row vectors:
+    /// `world = (i, j, k, 1)·M`), of which `transform` keeps only the
+    /// diagonal and the translation; `None` for the other maps.
+    pub matrix: Option<[f64; 16]>,
 }
 
 /// One grid read from a file.

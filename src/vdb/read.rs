@@ -221,8 +221,11 @@ fn decode_meta(type_name: String, b: Vec<u8>) -> MetaValue {
     v.unwrap_or(MetaValue::Other { type_name, bytes: b })
 }
 
-/// Reads a map payload (`math/Maps.h`) into `(scale, translation)`.
-fn read_map<R: Read + Seek>(s: &mut Src<'_, R>, name: &str, depth: u32) -> Result<([f64; 3], [f64; 3]), VdbError> {
+/// A map's scale, translation and, for affine maps, the whole matrix.
+type MapParts = ([f64; 3], [f64; 3], Option<[f64; 16]>);
+
+/// Reads a map payload (`math/Maps.h`) into its [`MapParts`].
+fn read_map<R: Read + Seek>(s: &mut Src<'_, R>, name: &str, depth: u32) -> Result<MapParts, VdbError> {
     let at = s.pos;
     let what = "transform";
     let scale5 = |s: &mut Src<'_, R>| -> Result<[f64; 3], VdbError> {
@@ -230,20 +233,21 @@ fn read_map<R: Read + Seek>(s: &mut Src<'_, R>, name: &str, depth: u32) -> Resul
         Ok([v[0], v[1], v[2]])
     };
     Ok(match name {
-        "UniformScaleMap" | "ScaleMap" => (scale5(s)?, [0.0; 3]),
+        "UniformScaleMap" | "ScaleMap" => (scale5(s)?, [0.0; 3], None),
         "UniformScaleTranslateMap" | "ScaleTranslateMap" => {
             let t = s.f64s::<3>(what)?;
-            (scale5(s)?, t)
+            (scale5(s)?, t, None)
         }
-        "TranslationMap" => ([1.0; 3], s.f64s::<3>(what)?),
+        "TranslationMap" => ([1.0; 3], s.f64s::<3>(what)?, None),
         "AffineMap" | "UnitaryMap" => {
             let m = s.f64s::<16>(what)?;
-            ([m[0], m[5], m[10]], [m[12], m[13], m[14]])
+            ([m[0], m[5], m[10]], [m[12], m[13], m[14]], Some(m))
         }
         "NonlinearFrustumMap" if depth == 0 => {
             s.f64s::<8>(what)?; // bbox (6), taper, depth
             let second = s.string("frustum's second map type")?;
-            read_map(s, &second, depth + 1)?
+            let (scale, translation, _) = read_map(s, &second, depth + 1)?;
+            (scale, translation, None)
         }
         other => return Err(corrupt(at, format!("unknown transform map type {other:?}"))),
     })
@@ -280,12 +284,12 @@ fn read_grid<R: Read + Seek>(s: &mut Src<'_, R>, has_offsets: bool, gi: i32) -> 
     let compression = s.u32("grid compression flags")?;
     let metadata = read_meta(s, &format!("grid {name:?} metadata"))?;
     let map_name = s.string("transform map type")?;
-    let (scale, translation) = read_map(s, &map_name, 0)?;
+    let (scale, translation, matrix) = read_map(s, &map_name, 0)?;
     let class = metadata.iter().find(|(k, _)| k == "class").and_then(|(_, v)| match v {
         MetaValue::String(c) => Some(GridClass::from_name(c)),
         _ => None,
     });
-    let info = GridInfo { name, type_name, class, transform: Transform { map: map_name, scale, translation }, compression, metadata, half_float };
+    let info = GridInfo { name, type_name, class, transform: Transform { map: map_name, scale, translation }, compression, metadata, half_float, matrix };
     let decodable = info.type_name == FLOAT_GRID_TYPE;
     let tree = if !parent.is_empty() {
         None // an instance: no tree of its own
