@@ -57,7 +57,7 @@ fn field_distance(c: &mut Criterion) {
 
 /// The torus builtin at 96³, prepared up to its interior field.
 fn torus_field() -> (Source, medzone::tree::Tree, VoxelSet, InteriorField) {
-    let opts = InputOptions { sign: SignMode::Auto, builtin: BuiltinParams::default() };
+    let opts = InputOptions { sign: SignMode::Auto, builtin: BuiltinParams::default(), grid: None };
     let source = Source::open("builtin:torus", &opts).unwrap();
     let spec = GridSpec::with_resolution(source.bounds(), 96, 4);
     let (tree, _) = source.level_set(&spec, 3.0, &NoProgress);

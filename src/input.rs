@@ -1,5 +1,8 @@
-//! Stage: input. Resolves what the user named — a mesh file or
-//! `builtin:NAME` — into a [`Source`] that the distance stage can sample.
+//! Stage: input. Resolves what the user named — a mesh file, a `.vdb`
+//! level set or `builtin:NAME` — into a [`Source`] that the distance stage
+//! can sample. A level set is read as the mesh of its zero crossing
+//! ([`level_set`]), so its distances are exact with respect to that
+//! surface, as a mesh's are.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -17,6 +20,9 @@ use crate::tree::Tree;
 use crate::vdb::MetaValue;
 use crate::voxelset::VoxelSet;
 
+#[path = "input/level_set.rs"]
+pub mod level_set;
+
 /// A builtin's signed distance as the field the distance stage samples.
 fn solid_field(solid: &dyn Solid) -> FnField<impl Fn(DVec3) -> f64 + Sync + '_> {
     FnField { f: move |p| solid.sdf(p), lipschitz: solid.lipschitz() }
@@ -32,14 +38,49 @@ pub struct InputOptions {
     pub sign: SignMode,
     /// Parameters of builtin solids (R-function α, fin thickness).
     pub builtin: BuiltinParams,
+    /// The grid of a `.vdb` input (`--grid`); `None` for the default rule
+    /// of [`level_set`].
+    pub grid: Option<String>,
+}
+
+/// The content an input file's cache key is made of, as hex: the xxh3 of
+/// its bytes ([`crate::cache::file_hash`]); for a `.gltf` file, that of its
+/// bytes and of the external buffers it names, in order; with `--grid`, the
+/// grid's name appended.
+///
+/// # Errors
+/// The file, or an external buffer it names, cannot be read.
+pub fn content_hash(path: &std::path::Path, opts: &InputOptions) -> std::io::Result<String> {
+    let mut h = crate::cache::file_hash(path)?;
+    if path.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("gltf")) {
+        let bytes = std::fs::read(path)?;
+        let mut all = h.clone();
+        for f in mesh::gltf_external_files(path, &bytes) {
+            all.push('/');
+            all.push_str(&crate::cache::file_hash(&f)?);
+        }
+        h = format!("{:016x}", xxhash_rust::xxh3::xxh3_64(all.as_bytes()));
+    }
+    if let Some(g) = &opts.grid {
+        h = format!("{h}/grid={g}");
+    }
+    Ok(h)
+}
+
+/// Whether `path` names a `.vdb` file (by extension, ignoring case).
+pub fn is_vdb(path: &std::path::Path) -> bool {
+    path.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("vdb"))
 }
 
 /// A solid ready for distance queries.
 pub enum Source {
-    /// A triangle mesh read from a file.
+    /// A triangle mesh read from a file, or the mesh of a level set's zero
+    /// crossing.
     Mesh {
         /// The file it came from.
         path: PathBuf,
+        /// The level set's grid, for a `.vdb` input.
+        grid: Option<String>,
         /// The mesh and what loading it found.
         loaded: LoadedMesh,
         /// Exact distance and sign queries over it.
@@ -57,14 +98,24 @@ pub enum Source {
 }
 
 impl Source {
-    /// Opens `spec`: `builtin:NAME` or a mesh file path.
+    /// Opens `spec`: `builtin:NAME`, a `.vdb` level set or a mesh file path.
     pub fn open(spec: &str, opts: &InputOptions) -> Result<Source> {
         if let Some(name) = spec.strip_prefix(BUILTIN_PREFIX) {
+            if opts.grid.is_some() {
+                return Err(crate::error::Error::Invalid("--grid picks a grid of a .vdb input, not of a builtin".into()));
+            }
             let solid = builtin::builtin(name, &opts.builtin)?;
             return Ok(Source::Builtin { name: name.to_string(), params: opts.builtin.clone(), solid });
         }
         let path = PathBuf::from(spec);
-        let mut loaded = mesh::load(&path)?;
+        let (mut loaded, grid) = if is_vdb(&path) {
+            let (loaded, grid) = level_set::load(&path, opts.grid.as_deref())?;
+            (loaded, Some(grid))
+        } else if opts.grid.is_some() {
+            return Err(crate::error::Error::Invalid(format!("--grid picks a grid of a .vdb input, and {spec} is a mesh file")));
+        } else {
+            (mesh::load(&path)?, None)
+        };
         let mut closed = mesh::edge_report(&loaded.mesh).is_closed_manifold();
         if closed {
             let folds = mesh::folded_edges(&loaded.mesh);
@@ -78,7 +129,7 @@ impl Source {
             }
         }
         let distance = MeshDistance::new(&loaded.mesh.vertices, &loaded.mesh.triangles, opts.sign, closed);
-        Ok(Source::Mesh { path, loaded, distance })
+        Ok(Source::Mesh { path, grid, loaded, distance })
     }
 
     /// Box of the solid.
@@ -100,6 +151,9 @@ impl Source {
     /// A short human description.
     pub fn label(&self) -> String {
         match self {
+            Source::Mesh { path, grid: Some(grid), loaded, .. } => {
+                format!("{} (level set {grid:?}, its zero crossing meshed in {} triangles)", path.display(), loaded.mesh.triangles.len())
+            }
             Source::Mesh { path, loaded, .. } => {
                 format!("{} ({} mesh, {} triangles)", path.display(), loaded.format, loaded.mesh.triangles.len())
             }

@@ -25,5 +25,6 @@ pub mod thinning;
 pub mod topology;
 pub mod tree;
 pub mod vdb;
+pub mod volume_to_mesh;
 pub mod voxelset;
 pub mod zone;

@@ -343,7 +343,7 @@ fn medial_tiles_resume_from_a_checkpoint() {
     let mut key = CacheKey::new();
     key.push("test", "resume");
     let cache = StageCache::new(dir.path(), key);
-    let opts = InputOptions { sign: SignMode::Auto, builtin: Default::default() };
+    let opts = InputOptions { sign: SignMode::Auto, builtin: Default::default(), grid: None };
     let source = Source::open("builtin:soccer-ball", &opts).unwrap();
     let spec = GridSpec::with_resolution(source.bounds(), 150, 4);
     let prep = |k: &dyn TileCheckpoint| {
@@ -439,7 +439,7 @@ fn zone_tiles_resume_from_a_checkpoint() {
     let mut key = CacheKey::new();
     key.push("test", "zone resume");
     let records = StageCache::new(dir.path(), key).zone_records();
-    let opts = InputOptions { sign: SignMode::Auto, builtin: Default::default() };
+    let opts = InputOptions { sign: SignMode::Auto, builtin: Default::default(), grid: None };
     let source = Source::open("builtin:soccer-ball", &opts).unwrap();
     let spec = GridSpec::with_resolution(source.bounds(), 96, 4);
     let ma = MaMethod::feature(2.0);
@@ -553,7 +553,7 @@ fn laplacian_distance_tiles_resume_from_a_checkpoint() {
     let mut key = CacheKey::new();
     key.push("test", "laplacian resume");
     let cache = StageCache::new(dir.path(), key);
-    let opts = InputOptions { sign: SignMode::Auto, builtin: Default::default() };
+    let opts = InputOptions { sign: SignMode::Auto, builtin: Default::default(), grid: None };
     let source = Source::open("builtin:torus", &opts).unwrap();
     let spec = GridSpec::with_resolution(source.bounds(), 96, 4);
     let ma = MaMethod::Laplacian { threshold: MaMethod::DEFAULT_LAPLACIAN_THRESHOLD };
@@ -697,7 +697,7 @@ fn a_library_call_runs_a_cached_family() {
     let (want, _) = reference(d);
     let job = FamilyJob {
         input: INPUT.into(),
-        input_options: InputOptions { sign: medzone::distance::SignMode::Auto, builtin: Default::default() },
+        input_options: InputOptions { sign: medzone::distance::SignMode::Auto, builtin: Default::default(), grid: None },
         sampling: Sampling::Resolution(RESOLUTION.parse().unwrap()),
         half_width: 3.0,
         config: ZoneConfig::standard(MaMethod::feature(MaMethod::DEFAULT_LAMBDA)),

@@ -405,7 +405,7 @@ fn ply_binary(m: &Mesh, big: bool) -> Vec<u8> {
 /// active-mask compression.
 fn vdb_files() -> Vec<Vec<u8>> {
     use medzone::input::{InputOptions, Source};
-    let opts = InputOptions { sign: medzone::distance::SignMode::Auto, builtin: medzone::builtin::BuiltinParams::default() };
+    let opts = InputOptions { sign: medzone::distance::SignMode::Auto, builtin: medzone::builtin::BuiltinParams::default(), grid: None };
     let source = Source::open("builtin:torus", &opts).unwrap();
     let spec = medzone::distance::GridSpec::with_resolution(source.bounds(), 12, 4);
     let (tree, _) = source.level_set(&spec, 3.0, &medzone::progress::NoProgress);

@@ -51,7 +51,7 @@ struct Row {
 
 /// Prepares `name` at `resolution` and measures every thinning mode.
 fn measure(name: &str, resolution: u32) -> Vec<Row> {
-    let opts = InputOptions { sign: SignMode::Auto, builtin: BuiltinParams::default() };
+    let opts = InputOptions { sign: SignMode::Auto, builtin: BuiltinParams::default(), grid: None };
     let source = Source::open(&format!("builtin:{name}"), &opts).unwrap();
     let spec = GridSpec::with_resolution(source.bounds(), resolution, 4);
     let h = spec.voxel_size;
@@ -179,7 +179,7 @@ fn capsule_ma_is_accurate() {
 /// Prepares `builtin:name` at `resolution` with the default feature rule
 /// and `thinning`.
 fn prepared(name: &str, resolution: u32, thinning: Thinning) -> pipeline::Prepared {
-    let opts = InputOptions { sign: SignMode::Auto, builtin: BuiltinParams::default() };
+    let opts = InputOptions { sign: SignMode::Auto, builtin: BuiltinParams::default(), grid: None };
     let source = Source::open(&format!("builtin:{name}"), &opts).unwrap();
     let spec = GridSpec::with_resolution(source.bounds(), resolution, 4);
     pipeline::prepare(&source, spec, 3.0, config(thinning).ma, thinning, &NoProgress)
@@ -218,7 +218,7 @@ fn sheet_test_tells_sheets_from_tubes() {
 
 /// The whole interior field of `builtin:name` at `resolution`.
 fn field(name: &str, resolution: u32) -> medial::InteriorField {
-    let opts = InputOptions { sign: SignMode::Auto, builtin: BuiltinParams::default() };
+    let opts = InputOptions { sign: SignMode::Auto, builtin: BuiltinParams::default(), grid: None };
     let source = Source::open(&format!("builtin:{name}"), &opts).unwrap();
     let spec = GridSpec::with_resolution(source.bounds(), resolution, 4);
     let (tree, _) = source.level_set(&spec, 3.0, &NoProgress);
@@ -237,7 +237,7 @@ fn tiled_medial_stage_matches_the_whole_field() {
     let f = |p| solid.sdf(p);
     let m = medzone::mesh::polygonize(&f, solid.bounds(), solid.bounds().size().max_element() / 80.0);
     medzone::mesh::write_stl(&m, &stl).unwrap();
-    let opts = InputOptions { sign: SignMode::Auto, builtin: BuiltinParams::default() };
+    let opts = InputOptions { sign: SignMode::Auto, builtin: BuiltinParams::default(), grid: None };
     for (input, res) in [("builtin:soccer-ball", 150), ("builtin:torus", 140), (stl.to_str().unwrap(), 100)] {
         let source = Source::open(input, &opts).unwrap();
         let spec = GridSpec::with_resolution(source.bounds(), res, 4);

@@ -35,7 +35,7 @@ fn medial_axis(dir: &std::path::Path, name: &str, noise: Option<f64>, ma: MaMeth
     let solid = builtin(name, &BuiltinParams::default()).unwrap();
     let b = solid.bounds();
     let h = b.size().max_element() / RESOLUTION as f64;
-    let options = InputOptions { sign: SignMode::Auto, builtin: BuiltinParams::default() };
+    let options = InputOptions { sign: SignMode::Auto, builtin: BuiltinParams::default(), grid: None };
     let input = match noise {
         None => format!("builtin:{name}"),
         Some(a) => {

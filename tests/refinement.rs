@@ -92,6 +92,7 @@ fn builtin_source(name: &str, params: BuiltinParams) -> Source {
     let opts = InputOptions {
         sign: SignMode::Auto,
         builtin: params,
+        grid: None,
     };
     Source::open(&format!("builtin:{name}"), &opts).unwrap()
 }
@@ -215,6 +216,7 @@ fn mesh_source(mesh: &Mesh, dir: &std::path::Path, name: &str) -> Source {
     let opts = InputOptions {
         sign: SignMode::Auto,
         builtin: BuiltinParams::default(),
+        grid: None,
     };
     Source::open(path.to_str().unwrap(), &opts).unwrap()
 }

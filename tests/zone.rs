@@ -27,7 +27,7 @@ fn config() -> ZoneConfig {
 }
 
 fn open(spec: &str) -> Source {
-    let opts = InputOptions { sign: SignMode::Auto, builtin: BuiltinParams { alpha: 1.0, fin_thickness: 0.1 } };
+    let opts = InputOptions { sign: SignMode::Auto, builtin: BuiltinParams { alpha: 1.0, fin_thickness: 0.1 }, grid: None };
     Source::open(spec, &opts).unwrap()
 }
 

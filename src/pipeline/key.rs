@@ -9,7 +9,7 @@
 
 use std::path::Path;
 
-use crate::cache::{file_hash, CacheKey};
+use crate::cache::CacheKey;
 use crate::distance::{GridSpec, SignMode};
 use crate::error::{Result, StepContext};
 use crate::input::{InputOptions, BUILTIN_PREFIX};
@@ -32,7 +32,7 @@ pub enum InputKey {
     },
     /// A mesh file: the xxh3-64 of its bytes, in hex.
     File {
-        /// [`file_hash`] of the file.
+        /// [`crate::input::content_hash`] of the file.
         xxh3: String,
     },
 }
@@ -68,7 +68,7 @@ impl StageKey {
     pub fn of(input: &str, opts: &InputOptions, spec: &GridSpec, half_width: f64, ma: MaMethod, thinning: Thinning) -> Result<Self> {
         let input = match input.strip_prefix(BUILTIN_PREFIX) {
             Some(name) => InputKey::Builtin { name: name.to_string(), alpha: opts.builtin.alpha, fin_thickness: opts.builtin.fin_thickness },
-            None => InputKey::File { xxh3: file_hash(Path::new(input)).step(|| format!("reading {input}"))? },
+            None => InputKey::File { xxh3: crate::input::content_hash(Path::new(input), opts).step(|| format!("reading {input}"))? },
         };
         Ok(StageKey { input, voxel_size: spec.voxel_size, grid_min: spec.min, grid_max: spec.max, half_width, sign: opts.sign, ma, thinning })
     }

@@ -114,8 +114,13 @@ pub(crate) struct SolidArgs {
 
 #[derive(Args)]
 pub(crate) struct SdfArgs {
-    /// A mesh file (.stl, .obj, .ply, .off) or `builtin:NAME`.
+    /// A mesh file (.stl, .obj, .ply, .off, .gltf, .glb), an OpenVDB
+    /// level set (.vdb) or `builtin:NAME`.
     pub(crate) input: String,
+    /// The grid of a .vdb input (default: its only level set, or the one
+    /// named surface, sdf or df).
+    #[arg(long, value_name = "NAME")]
+    pub(crate) grid: Option<String>,
     /// Output .vdb file.
     #[arg(short, long)]
     pub(crate) output: PathBuf,
@@ -424,7 +429,7 @@ impl Sampling {
 impl SdfArgs {
     /// How the input is read.
     pub(crate) fn input_options(&self) -> InputOptions {
-        InputOptions { sign: sign_mode(self.sign), builtin: builtin_params(&self.solid) }
+        InputOptions { sign: sign_mode(self.sign), builtin: builtin_params(&self.solid), grid: self.grid.clone() }
     }
 
     /// The `sdf` command's job.

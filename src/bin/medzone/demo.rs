@@ -19,6 +19,7 @@ pub(crate) fn demo(ui: &Ui, output: &Path) -> Result<()> {
     let args = RunArgs {
         common: SdfArgs {
             input: format!("{BUILTIN_PREFIX}soccer-ball"),
+            grid: None,
             output: output.to_path_buf(),
             sampling: Sampling { resolution: Some(96), voxel_size: None },
             half_width: 3.0,
