@@ -1,6 +1,8 @@
 //! Bounded, deterministic fuzzing of every input parser: binary and ASCII
-//! STL, OBJ, PLY (ASCII and both binary byte orders), OFF, and our VDB
-//! reader with what `inspect` and `topology` do with a tree it returns.
+//! STL, OBJ, PLY (ASCII and both binary byte orders), OFF, glTF (`.glb`,
+//! and `.gltf` with embedded buffers), and our VDB reader with what
+//! `inspect`, `topology` and a level-set input do with a tree it returns
+//! (the zero crossing's mesher, on trees of at most 64 leaves).
 //!
 //! Each parser gets [`CASES`] inputs, each made from one of a few real
 //! files (written here by the project's own writers and generators, so
@@ -426,6 +428,75 @@ fn vdb_files() -> Vec<Vec<u8>> {
     out
 }
 
+/// glTF seeds: the `.glb` fixture (strips under nested node transforms)
+/// and the seed meshes as binary glTF.
+fn glb_files() -> Vec<Vec<u8>> {
+    let mut out = vec![std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/gltf/torus.glb")).unwrap()];
+    for m in tetra_and_icosphere() {
+        let (json, bin) = gltf_parts(&m, None);
+        let json = pad4(json, b' ');
+        let bin = pad4(bin, 0);
+        let mut b = Vec::new();
+        b.extend(b"glTF");
+        b.extend(2u32.to_le_bytes());
+        b.extend(((12 + 8 + json.len() + 8 + bin.len()) as u32).to_le_bytes());
+        b.extend((json.len() as u32).to_le_bytes());
+        b.extend(b"JSON");
+        b.extend(json);
+        b.extend((bin.len() as u32).to_le_bytes());
+        b.extend(b"BIN\0");
+        b.extend(bin);
+        out.push(b);
+    }
+    out
+}
+
+/// `.gltf` seeds: the seed meshes with their buffer as a `data:` URI.
+fn gltf_texts() -> Vec<Vec<u8>> {
+    use base64::Engine as _;
+    tetra_and_icosphere()
+        .iter()
+        .map(|m| {
+            let bin = gltf_parts(m, None).1;
+            let uri = format!("data:application/octet-stream;base64,{}", base64::engine::general_purpose::STANDARD.encode(&bin));
+            gltf_parts(m, Some(&uri)).0
+        })
+        .collect()
+}
+
+fn pad4(mut b: Vec<u8>, fill: u8) -> Vec<u8> {
+    while b.len() % 4 != 0 {
+        b.push(fill);
+    }
+    b
+}
+
+/// A glTF document of one mesh under a translated node, and its buffer
+/// (f32 positions, u32 indices); the buffer is the GLB chunk unless `uri`.
+fn gltf_parts(m: &Mesh, uri: Option<&str>) -> (Vec<u8>, Vec<u8>) {
+    let mut bin: Vec<u8> = m.vertices.iter().flat_map(|v| v.to_array()).flat_map(|x| (x as f32).to_le_bytes()).collect();
+    let pos_len = bin.len();
+    bin.extend(m.triangles.iter().flatten().flat_map(|i| i.to_le_bytes()));
+    let mut buffer = serde_json::json!({"byteLength": bin.len()});
+    if let Some(u) = uri {
+        buffer["uri"] = u.into();
+    }
+    let doc = serde_json::json!({
+        "asset": {"version": "2.0"},
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": [{"mesh": 0, "translation": [0.5, 0, -1]}],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "indices": 1}]}],
+        "accessors": [
+            {"bufferView": 0, "componentType": 5126, "count": m.vertices.len(), "type": "VEC3"},
+            {"bufferView": 1, "componentType": 5125, "count": m.triangles.len() * 3, "type": "SCALAR"}
+        ],
+        "bufferViews": [{"buffer": 0, "byteLength": pos_len}, {"buffer": 0, "byteOffset": pos_len, "byteLength": bin.len() - pos_len}],
+        "buffers": [buffer]
+    });
+    (serde_json::to_vec(&doc).unwrap(), bin)
+}
+
 // ------------------------------------------------------------ readers
 
 fn read_mesh(name: &'static str) -> impl Fn(&[u8]) -> bool {
@@ -444,12 +515,19 @@ fn read_mesh(name: &'static str) -> impl Fn(&[u8]) -> bool {
 /// the memory budget; this keeps each case quick).
 const FUZZ_BLOCKS: u64 = 1 << 12;
 
-/// The VDB reader, then what `inspect` and `topology` do with each tree.
+/// The VDB reader, then what `inspect`, `topology` and a level-set input
+/// do with each tree.
 fn read_vdb(b: &[u8]) -> bool {
     let Ok(f) = vdb::read_from(&mut Cursor::new(b)) else { return false };
     for g in &f.grids {
+        let _ = medzone::input::level_set::index_to_world(&g.info);
         let Some(t) = &g.tree else { continue };
         let _ = (t.leaf_count(), t.active_voxel_count(), t.active_bbox(), t.active_value_range());
+        if t.leaf_count() <= 64 {
+            if let Ok(m) = medzone::volume_to_mesh::zero_crossing(t) {
+                assert!(mesh::edge_report(&m).is_closed_manifold(), "a zero crossing's mesh is not closed");
+            }
+        }
         let set = if g.info.class == Some(GridClass::LevelSet) {
             VoxelSet::inside_of_checked(t, FUZZ_BLOCKS)
         } else {
@@ -503,4 +581,14 @@ fn fuzz_off() {
 #[test]
 fn fuzz_vdb() {
     fuzz("VDB", 7, VDB_CASES, &vdb_files(), false, &read_vdb);
+}
+
+#[test]
+fn fuzz_glb() {
+    fuzz("glTF binary", 8, CASES, &glb_files(), false, &read_mesh("f.glb"));
+}
+
+#[test]
+fn fuzz_gltf_text() {
+    fuzz("glTF text", 9, CASES, &gltf_texts(), true, &read_mesh("f.gltf"));
 }
