@@ -258,6 +258,12 @@ fn mutate(rng: &mut ChaCha8Rng, seed: &[u8], text: bool) -> Vec<u8> {
 /// accepted). Both outcomes must be common, or the mutations would test
 /// only one path.
 fn fuzz(parser: &'static str, stream: u64, cases: u64, seeds: &[Vec<u8>], text: bool, read: &dyn Fn(&[u8]) -> bool) {
+    fuzz_reading(parser, stream, cases, seeds, text, 50, read);
+}
+
+/// [`fuzz`], where at least one case in `floor` must be read and one
+/// refused (JSON survives a mutation far more rarely than binary formats).
+fn fuzz_reading(parser: &'static str, stream: u64, cases: u64, seeds: &[Vec<u8>], text: bool, floor: u64, read: &dyn Fn(&[u8]) -> bool) {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     watchdog();
     // Warm up the thread pool and lazy statics, which would count as growth.
@@ -278,7 +284,7 @@ fn fuzz(parser: &'static str, stream: u64, cases: u64, seeds: &[Vec<u8>], text: 
     }
     eprintln!("fuzz: {parser}: {cases} inputs in {:.1?}, {accepted} read, {} refused", t.elapsed(), cases - accepted);
     if one.is_none() {
-        assert!(accepted >= cases / 50 && cases - accepted >= cases / 50, "{parser}: {accepted} of {cases} read");
+        assert!(accepted >= cases / floor && cases - accepted >= cases / floor, "{parser}: {accepted} of {cases} read");
     }
 }
 
@@ -451,17 +457,16 @@ fn glb_files() -> Vec<Vec<u8>> {
     out
 }
 
-/// `.gltf` seeds: the seed meshes with their buffer as a `data:` URI.
+/// `.gltf` seeds: the cube fixture (six fans under a mirroring node) with
+/// its external buffer, named from the crate's folder (the tests' working
+/// folder), and the tetrahedron with its buffer as a `data:` URI.
 fn gltf_texts() -> Vec<Vec<u8>> {
     use base64::Engine as _;
-    tetra_and_icosphere()
-        .iter()
-        .map(|m| {
-            let bin = gltf_parts(m, None).1;
-            let uri = format!("data:application/octet-stream;base64,{}", base64::engine::general_purpose::STANDARD.encode(&bin));
-            gltf_parts(m, Some(&uri)).0
-        })
-        .collect()
+    let cube = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/gltf/cube.gltf")).unwrap();
+    let tetra = &tetra_and_icosphere()[0];
+    let bin = gltf_parts(tetra, None).1;
+    let uri = format!("data:application/octet-stream;base64,{}", base64::engine::general_purpose::STANDARD.encode(&bin));
+    vec![cube.replace("\"cube.bin\"", "\"fixtures/gltf/cube.bin\"").into_bytes(), gltf_parts(tetra, Some(&uri)).0]
 }
 
 fn pad4(mut b: Vec<u8>, fill: u8) -> Vec<u8> {
@@ -477,6 +482,9 @@ fn gltf_parts(m: &Mesh, uri: Option<&str>) -> (Vec<u8>, Vec<u8>) {
     let mut bin: Vec<u8> = m.vertices.iter().flat_map(|v| v.to_array()).flat_map(|x| (x as f32).to_le_bytes()).collect();
     let pos_len = bin.len();
     bin.extend(m.triangles.iter().flatten().flat_map(|i| i.to_le_bytes()));
+    let f = |v: DVec3| v.to_array().map(|x| x as f32);
+    let lo = m.vertices.iter().map(|&v| f(v)).fold([f32::INFINITY; 3], |a, b| [0, 1, 2].map(|k| a[k].min(b[k])));
+    let hi = m.vertices.iter().map(|&v| f(v)).fold([f32::NEG_INFINITY; 3], |a, b| [0, 1, 2].map(|k| a[k].max(b[k])));
     let mut buffer = serde_json::json!({"byteLength": bin.len()});
     if let Some(u) = uri {
         buffer["uri"] = u.into();
@@ -488,7 +496,7 @@ fn gltf_parts(m: &Mesh, uri: Option<&str>) -> (Vec<u8>, Vec<u8>) {
         "nodes": [{"mesh": 0, "translation": [0.5, 0, -1]}],
         "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "indices": 1}]}],
         "accessors": [
-            {"bufferView": 0, "componentType": 5126, "count": m.vertices.len(), "type": "VEC3"},
+            {"bufferView": 0, "componentType": 5126, "count": m.vertices.len(), "type": "VEC3", "min": lo, "max": hi},
             {"bufferView": 1, "componentType": 5125, "count": m.triangles.len() * 3, "type": "SCALAR"}
         ],
         "bufferViews": [{"buffer": 0, "byteLength": pos_len}, {"buffer": 0, "byteOffset": pos_len, "byteLength": bin.len() - pos_len}],
@@ -590,5 +598,5 @@ fn fuzz_glb() {
 
 #[test]
 fn fuzz_gltf_text() {
-    fuzz("glTF text", 9, CASES, &gltf_texts(), true, &read_mesh("f.gltf"));
+    fuzz_reading("glTF text", 9, CASES, &gltf_texts(), true, 1000, &read_mesh("f.gltf"));
 }

@@ -124,3 +124,36 @@ pub fn load(path: &Path, grid: Option<&str>) -> Result<(LoadedMesh, String)> {
     let loaded = mesh::from_mesh(path, MeshFormat::LevelSet, crossing)?;
     Ok((loaded, g.info.name.clone()))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::vdb::Transform;
+
+    fn info(map: &str, matrix: Option<[f64; 16]>) -> GridInfo {
+        GridInfo {
+            name: "g".into(),
+            type_name: FLOAT_GRID_TYPE.into(),
+            class: Some(GridClass::LevelSet),
+            transform: Transform { map: map.into(), scale: [0.5, 0.25, 2.0], translation: [1.0, -2.0, 3.0] },
+            compression: 0,
+            metadata: Vec::new(),
+            half_float: false,
+            matrix,
+        }
+    }
+
+    #[test]
+    fn maps_act_as_openvdb_reads_them() {
+        let m = index_to_world(&info("ScaleTranslateMap", None)).unwrap();
+        assert_eq!(m.transform_point3(glam::DVec3::new(2.0, 4.0, 1.0)), glam::DVec3::new(2.0, -1.0, 5.0));
+        // Row vectors: (i, j, k, 1)·M, with a quarter turn about z (x → y).
+        let rot = [0.0, 1.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 10.0, 20.0, 30.0, 1.0];
+        let m = index_to_world(&info("AffineMap", Some(rot))).unwrap();
+        assert_eq!(m.transform_point3(glam::DVec3::new(1.0, 0.0, 0.0)), glam::DVec3::new(10.0, 21.0, 30.0));
+        let err = index_to_world(&info("NonlinearFrustumMap", None)).unwrap_err();
+        assert!(err.contains("not a linear map"), "{err}");
+        let flat = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+        assert!(index_to_world(&info("AffineMap", Some(flat))).unwrap_err().contains("singular"));
+    }
+}

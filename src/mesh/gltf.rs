@@ -220,6 +220,26 @@ fn node_matrix(n: &gltf::Node<'_>) -> Result<DMat4, Bad> {
 /// Reads a `.gltf` or `.glb` file's content; `path` locates its external
 /// buffers.
 pub(super) fn parse_gltf(path: &Path, bytes: &[u8]) -> Result<Parsed, Bad> {
+    // The gltf crate subtracts the header's size from its stated length
+    // before comparing them.
+    if bytes.starts_with(b"glTF") {
+        let len = bytes.get(8..12).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]));
+        if !len.is_some_and(|n| (20..=bytes.len() as u64).contains(&u64::from(n))) {
+            return Err(Bad::Truncated(format!("the GLB header states a length of {len:?} bytes, the file has {}", bytes.len())));
+        }
+    }
+    // gltf-json's validation indexes the POSITION accessor before checking
+    // it exists: check that first on the unvalidated document.
+    let raw = super::guard(|| gltf::Gltf::from_slice_without_validation(bytes))?.map_err(|e| bad(e.to_string()))?;
+    let accessors = raw.as_json().accessors.len();
+    for (mi, m) in raw.as_json().meshes.iter().enumerate() {
+        for (pi, p) in m.primitives.iter().enumerate() {
+            if let Some(i) = p.attributes.values().map(|a| a.value()).find(|&i| i >= accessors) {
+                return Err(bad(format!("mesh {mi} primitive {pi} names accessor {i}, but there are {accessors}")));
+            }
+        }
+    }
+    drop(raw);
     let gltf = super::guard(|| gltf::Gltf::from_slice(bytes))?.map_err(|e| bad(e.to_string()))?;
     let doc = &gltf.document;
     let buffers = buffers(doc, gltf.blob.clone(), path)?;
