@@ -23,8 +23,8 @@ use crate::mesh::{self, LoadedMesh, MeshFormat};
 use crate::vdb::{self, GridClass, GridInfo, ReadGrid, FLOAT_GRID_TYPE};
 
 /// The names a level set is chosen by when a file has several: Houdini's
-/// VDB from Polygons writes `surface`, Blender's Mesh to SDF Grid `sdf`,
-/// and medzone's own files `df` (the solid) beside `mz`.
+/// VDB from Polygons writes `surface`, `sdf` is a common name for a signed
+/// distance grid, and medzone's own files hold `df` (the solid) beside `mz`.
 pub const PREFERRED_NAMES: [&str; 3] = ["surface", "sdf", "df"];
 
 fn invalid(path: &Path, msg: String) -> Error {
