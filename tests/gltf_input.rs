@@ -105,6 +105,9 @@ fn bad_gltf_files_fail_with_one_line() {
     let total = glb_no_bin.len() as u32;
     glb_no_bin[8..12].copy_from_slice(&total.to_le_bytes());
     std::fs::write(d.join("nobin.glb"), &glb_no_bin).unwrap();
+    let mut short = glb_no_bin.clone();
+    short[8..12].copy_from_slice(&4u32.to_le_bytes());
+    std::fs::write(d.join("short.glb"), &short).unwrap();
     let cases: Vec<(PathBuf, &str)> = vec![
         (gltf_with(d, "points.gltf", |j| j["meshes"][0]["primitives"][0]["mode"] = 0.into()), "made of points"),
         (gltf_with(d, "lines.gltf", |j| j["meshes"][0]["primitives"][0]["mode"] = 1.into()), "made of lines"),
@@ -122,6 +125,7 @@ fn bad_gltf_files_fail_with_one_line() {
         (gltf_with(d, "sparse.gltf", |j| j["accessors"][0]["sparse"] = serde_json::json!({"count": 1, "indices": {"bufferView": 1, "componentType": 5123}, "values": {"bufferView": 0}})), "sparse"),
         (gltf_with(d, "nomesh.gltf", |j| j["nodes"] = serde_json::json!([{}])), "places no mesh"),
         (d.join("nobin.glb"), "binary chunk"),
+        (d.join("short.glb"), "the glb header states a length of 4 bytes"),
         (gltf_with(d, "json.gltf", |j| *j = serde_json::json!({"asset": 3})), "malformed gltf"),
     ];
     for (input, expect) in &cases {

@@ -223,9 +223,11 @@ pub(super) fn parse_gltf(path: &Path, bytes: &[u8]) -> Result<Parsed, Bad> {
     // The gltf crate subtracts the header's size from its stated length
     // before comparing them.
     if bytes.starts_with(b"glTF") {
-        let len = bytes.get(8..12).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]));
-        if !len.is_some_and(|n| (20..=bytes.len() as u64).contains(&u64::from(n))) {
-            return Err(Bad::Truncated(format!("the GLB header states a length of {len:?} bytes, the file has {}", bytes.len())));
+        let Some(len) = bytes.get(8..12).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]])) else {
+            return Err(Bad::Truncated(format!("the GLB header needs 12 bytes, the file has {}", bytes.len())));
+        };
+        if !(20..=bytes.len() as u64).contains(&u64::from(len)) {
+            return Err(Bad::Truncated(format!("the GLB header states a length of {len} bytes, the file has {}", bytes.len())));
         }
     }
     // gltf-json's validation indexes the POSITION accessor before checking
