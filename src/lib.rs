@@ -29,5 +29,6 @@ pub mod tiles;
 pub mod topology;
 pub mod tree;
 pub mod vdb;
+pub mod volume_to_mesh;
 pub mod voxelset;
 pub mod zone;

@@ -117,7 +117,7 @@ fn level_set(l: LevelSet) -> (Tree, SdfStats, VoxelSet) {
 }
 
 fn open(spec: &str) -> Source {
-    let opts = InputOptions { sign: SignMode::Auto, builtin: BuiltinParams { alpha: 1.0, fin_thickness: 0.1 } };
+    let opts = InputOptions { sign: SignMode::Auto, builtin: BuiltinParams { alpha: 1.0, fin_thickness: 0.1 }, grid: None };
     Source::open(spec, &opts).unwrap()
 }
 
