@@ -49,7 +49,7 @@ use crate::tree::Coord;
 
 pub mod scratch;
 pub mod spill;
-pub use scratch::{Scratch, ScratchView};
+pub use scratch::{Scratch, ScratchView, ScratchWriter};
 pub use spill::{scratch_file, HollowLower, LeafSource, Spill, SpillRef, SpilledTree, TreeData};
 
 /// Record and index format version this build writes and reads.

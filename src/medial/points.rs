@@ -44,36 +44,27 @@ impl MaPoint {
     }
 }
 
-/// The medial axis's points, ascending by voxel: in memory, or in a
-/// scratch file that each pass over them maps on its own
-/// ([`MaPoints::view`]), so that between passes (the zones' kernel search
-/// and topology passes) they take no memory (16 bytes a point).
-pub enum MaPoints {
-    /// In memory.
-    Memory(Vec<MaPoint>),
-    /// In a scratch file ([`crate::store::Scratch`]), 16 bytes a point.
-    Scratch(crate::store::Scratch),
-}
+/// The medial axis's points, ascending by voxel, as a
+/// [`crate::store::Scratch`]: in memory, or in a scratch file that each
+/// pass over them maps on its own ([`MaPoints::view`]), so that between
+/// passes (the zones' kernel search and topology passes) they take no
+/// memory (16 bytes a point).
+pub struct MaPoints(crate::store::Scratch);
 
 impl MaPoints {
     /// `points`, written to a scratch file in `dir` (and freed) when given,
     /// else kept in memory. Fails when writing the file does.
     pub fn new(points: Vec<MaPoint>, dir: Option<&std::path::Path>) -> Result<Self, StoreError> {
-        let Some(dir) = dir.filter(|_| !points.is_empty()) else {
-            return Ok(MaPoints::Memory(points));
-        };
-        let bytes = crate::store::Scratch::write(Some(dir), "ma-points", std::mem::size_of_val(&points[..]), |w| {
+        let dir = dir.filter(|_| !points.is_empty());
+        let bytes = crate::store::Scratch::write(dir, "ma-points", std::mem::size_of_val(&points[..]), |w| {
             w.write_all(bytemuck::cast_slice(&points))
         })?;
-        Ok(MaPoints::Scratch(bytes))
+        Ok(MaPoints(bytes))
     }
 
     /// Number of points.
     pub fn len(&self) -> usize {
-        match self {
-            MaPoints::Memory(v) => v.len(),
-            MaPoints::Scratch(bytes) => bytes.scratch_bytes() as usize / std::mem::size_of::<MaPoint>(),
-        }
+        self.0.len() / std::mem::size_of::<MaPoint>()
     }
 
     /// True without points.
@@ -83,44 +74,30 @@ impl MaPoints {
 
     /// Bytes of the scratch file (0 in memory).
     pub fn scratch_bytes(&self) -> u64 {
-        match self {
-            MaPoints::Memory(_) => 0,
-            MaPoints::Scratch(bytes) => bytes.scratch_bytes(),
-        }
+        self.0.scratch_bytes()
     }
 
     /// The points for one pass: borrowed, or mapped; what the pass touched
     /// leaves the resident set with the view. Fails only when mapping the
     /// file does.
     pub fn view(&self) -> Result<MaView<'_>, StoreError> {
-        Ok(match self {
-            MaPoints::Memory(v) => MaView::Memory(v),
-            MaPoints::Scratch(bytes) => MaView::Mapped(bytes.view()?),
-        })
+        Ok(MaView(self.0.view()?))
     }
 }
 
 impl From<Vec<MaPoint>> for MaPoints {
     fn from(points: Vec<MaPoint>) -> Self {
-        MaPoints::Memory(points)
+        MaPoints::new(points, None).expect("in memory nothing is written")
     }
 }
 
 /// The points of a [`MaPoints`] for one pass (derefs to the slice).
-pub enum MaView<'a> {
-    /// Borrowed from memory.
-    Memory(&'a [MaPoint]),
-    /// A mapping of the scratch file (its points, nothing else).
-    Mapped(crate::store::ScratchView<'a>),
-}
+pub struct MaView<'a>(crate::store::ScratchView<'a>);
 
 impl std::ops::Deref for MaView<'_> {
     type Target = [MaPoint];
     fn deref(&self) -> &[MaPoint] {
-        match self {
-            MaView::Memory(v) => v,
-            MaView::Mapped(bytes) => bytemuck::cast_slice(bytes),
-        }
+        bytemuck::cast_slice(&self.0)
     }
 }
 

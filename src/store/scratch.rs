@@ -7,7 +7,9 @@
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
+use std::os::unix::fs::FileExt;
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 
 use memmap2::Mmap;
 
@@ -86,6 +88,27 @@ impl Scratch {
         }
     }
 
+    /// A writer of the bytes in place, for filling a [`Scratch::sized`].
+    pub fn writer(&mut self) -> ScratchWriter<'_> {
+        ScratchWriter(match self {
+            Scratch::Memory(words) => Writer::Memory(Mutex::new(bytemuck::cast_slice_mut(words))),
+            Scratch::File { file, path, .. } => Writer::File(file, path),
+        })
+    }
+
+    /// Number of bytes of a view (in memory, whole 8-byte words).
+    pub fn len(&self) -> usize {
+        match self {
+            Scratch::Memory(words) => words.len() * 8,
+            Scratch::File { len, .. } => *len,
+        }
+    }
+
+    /// True without bytes.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
     /// Bytes of the scratch file (0 in memory).
     pub fn scratch_bytes(&self) -> u64 {
         match self {
@@ -99,6 +122,28 @@ impl Scratch {
         match self {
             Scratch::File { path, .. } => path.clone(),
             Scratch::Memory(_) => PathBuf::from("<memory>"),
+        }
+    }
+}
+
+/// Positioned writes into a [`Scratch`] made by [`Scratch::sized`], from
+/// any thread ([`Scratch::writer`]).
+pub struct ScratchWriter<'a>(Writer<'a>);
+
+enum Writer<'a> {
+    Memory(Mutex<&'a mut [u8]>),
+    File(&'a File, &'a Path),
+}
+
+impl ScratchWriter<'_> {
+    /// Writes `bytes` at `offset`. Fails only when writing the file does.
+    pub fn put(&self, offset: usize, bytes: &[u8]) -> Result<(), StoreError> {
+        match &self.0 {
+            Writer::Memory(m) => {
+                m.lock().unwrap_or_else(|e| e.into_inner())[offset..offset + bytes.len()].copy_from_slice(bytes);
+                Ok(())
+            }
+            Writer::File(file, path) => file.write_all_at(bytes, offset as u64).map_err(io_err(path)),
         }
     }
 }

@@ -21,8 +21,6 @@
 //! (2 × f32 each: radius, σ), padding to 8 bytes, the radii (f64 each), then
 //! σ (f64 each) when asked for.
 
-use std::fs::File;
-use std::os::unix::fs::FileExt;
 use std::path::Path;
 
 use glam::DVec3;
@@ -32,7 +30,7 @@ use super::{dfker, DfkerMode, SigmaRule};
 use crate::spatial::{best_first, build_nodes, gauss, in_tree_order, Lattice, Node};
 use crate::geom::f32_up;
 use crate::medial::points::{MaPoint, MaPoints};
-use crate::store::{io_err, Scratch, ScratchView, StoreError};
+use crate::store::{Scratch, ScratchView, ScratchWriter, StoreError};
 
 const MAGIC: [u8; 8] = *b"MZKINDEX";
 const VERSION: u32 = 1;
@@ -58,24 +56,6 @@ const _: () = assert!(HEADER_BYTES == 64 && std::mem::size_of::<Node>() == 44 &&
 
 fn align(n: usize, to: usize) -> usize {
     n.div_ceil(to) * to
-}
-
-/// Where the passes of [`KernelIndex::kernels`] put their parts.
-enum Sink<'a> {
-    Memory(std::sync::Mutex<&'a mut [u8]>),
-    File(&'a File, &'a Path),
-}
-
-impl Sink<'_> {
-    fn put(&self, offset: usize, bytes: &[u8]) -> Result<(), StoreError> {
-        match self {
-            Sink::Memory(m) => {
-                m.lock().unwrap_or_else(|e| e.into_inner())[offset..offset + bytes.len()].copy_from_slice(bytes);
-                Ok(())
-            }
-            Sink::File(file, path) => file.write_all_at(bytes, offset as u64).map_err(io_err(path)),
-        }
-    }
 }
 
 /// The MA's kernel index, γ-independent; see the module doc.
@@ -194,16 +174,12 @@ impl KernelIndex {
     pub fn kernels(&self, rule: KernelRule, dir: Option<&Path>) -> Result<Kernels<'_>, StoreError> {
         let layout = GammaLayout::new(self.nodes, self.points, rule.with_sigma);
         let mut backing = Scratch::sized(dir, "gamma", layout.len)?;
-        let sink = match &mut backing {
-            Scratch::Memory(words) => Sink::Memory(std::sync::Mutex::new(bytemuck::cast_slice_mut(words))),
-            Scratch::File { file, path, .. } => Sink::File(file, path),
-        };
-        let max_radius = self.fill_gamma(&rule, layout, &sink)?;
+        let max_radius = self.fill_gamma(&rule, layout, &backing.writer())?;
         Ok(Kernels { index: self, backing, layout, max_radius, with_sigma: rule.with_sigma })
     }
 
     /// Puts a γ's parts into `sink`; returns the largest radius.
-    fn fill_gamma(&self, rule: &KernelRule, layout: GammaLayout, sink: &Sink) -> Result<f64, StoreError> {
+    fn fill_gamma(&self, rule: &KernelRule, layout: GammaLayout, sink: &ScratchWriter<'_>) -> Result<f64, StoreError> {
         let max_df = self.max_df as f64;
         // Node bounds, from each node's largest DF.
         let node_chunks: Vec<usize> = (0..self.nodes).step_by(CHUNK).collect();
