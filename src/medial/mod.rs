@@ -47,7 +47,7 @@ use rayon::prelude::*;
 
 use crate::lattice::GridSpec;
 use crate::store::{Spill, StoreError};
-use crate::tiles::{self, Snapshots, Storage, TileFormat, TileKind, TileSink};
+use crate::tiles::{self, InMemory, Snapshots, Storage, TileFormat, TileKind, TileSink};
 use crate::tree::{BitMask, Coord, Tree, LEAF_DIM, LEAF_VOXELS};
 use crate::voxelset::VoxelSet;
 
@@ -149,29 +149,96 @@ impl TileFormat<Part> for MedialFormat {
     }
 }
 
-/// The medial stage's sink: a finished tile's DF and marked points stay in
-/// memory, or go to the spill file when there is one (so that the merge
-/// holds one copy of them).
-struct MedialSink<'a> {
-    spill: Option<&'a Arc<Spill>>,
+/// A sink of the medial stage's tiles, and how what it kept merges into
+/// the stage's result.
+trait MedialSink: TileSink<Part> {
+    /// DF blocks in memory, spilled tiles and marked points of `kept`,
+    /// for sizing the merge once.
+    fn sizes(kept: &Self::Kept) -> (usize, usize, usize);
+    /// Moves `kept` into the merge. Fails only when reading the spill does.
+    fn merge(&self, kept: Self::Kept, blocks: &mut Vec<DepthBlock>, tiles: &mut Vec<SpilledTile>, marked: &mut Vec<MaPoint>) -> Result<(), StoreError>;
+    /// DF of the merged tiles on a lattice of spacing `h`.
+    fn depth(&self, blocks: Vec<DepthBlock>, tiles: Vec<SpilledTile>, h: f64) -> DepthField;
 }
 
-impl TileSink<Part> for MedialSink<'_> {
-    type Kept = (Depths, Marked);
-
-    fn keep(&self, origin: Coord, (blocks, marked): Part) -> Result<(Depths, Marked), StoreError> {
-        Ok(match self.spill {
-            None => (Depths::Blocks(blocks), Marked::Points(marked)),
-            Some(spill) => {
-                let depths = match blocks.is_empty() {
-                    true => Depths::Blocks(blocks),
-                    false => Depths::Tile(SpilledTile::write(origin, &blocks, spill)?),
-                };
-                let words: Vec<u32> = marked.iter().flat_map(MaPoint::to_words).collect();
-                (depths, Marked::Spilled(marked.len(), spill.put(&words)?))
-            }
-        })
+impl MedialSink for InMemory {
+    fn sizes((blocks, marked): &Part) -> (usize, usize, usize) {
+        (blocks.len(), 0, marked.len())
     }
+    fn merge(&self, (b, m): Part, blocks: &mut Vec<DepthBlock>, _: &mut Vec<SpilledTile>, marked: &mut Vec<MaPoint>) -> Result<(), StoreError> {
+        blocks.extend(b);
+        marked.extend(m);
+        Ok(())
+    }
+    fn depth(&self, blocks: Vec<DepthBlock>, _: Vec<SpilledTile>, h: f64) -> DepthField {
+        DepthField::new(blocks, h)
+    }
+}
+
+/// Writes a finished medial tile's DF blocks and marked points to a spill
+/// file, so that the merge holds one copy of them.
+struct SpillParts<'a>(&'a Arc<Spill>);
+
+/// A medial tile in the spill file: its DF (none for a tile without
+/// blocks), and its marked points: how many, and where (four words a
+/// point).
+struct SpilledPart {
+    depth: Option<SpilledTile>,
+    marked: usize,
+    at: crate::store::SpillRef,
+}
+
+impl TileSink<Part> for SpillParts<'_> {
+    type Kept = SpilledPart;
+
+    fn keep(&self, origin: Coord, (blocks, marked): Part) -> Result<SpilledPart, StoreError> {
+        let depth = match blocks.is_empty() {
+            true => None,
+            false => Some(SpilledTile::write(origin, &blocks, self.0)?),
+        };
+        let words: Vec<u32> = marked.iter().flat_map(MaPoint::to_words).collect();
+        Ok(SpilledPart { depth, marked: marked.len(), at: self.0.put(&words)? })
+    }
+}
+
+impl MedialSink for SpillParts<'_> {
+    fn sizes(kept: &SpilledPart) -> (usize, usize, usize) {
+        (0, kept.depth.is_some() as usize, kept.marked)
+    }
+    fn merge(&self, kept: SpilledPart, _: &mut Vec<DepthBlock>, tiles: &mut Vec<SpilledTile>, marked: &mut Vec<MaPoint>) -> Result<(), StoreError> {
+        tiles.extend(kept.depth);
+        let w = self.0.get(&kept.at)?;
+        if w.len() != MaPoint::WORDS * kept.marked {
+            return Err(StoreError::Corrupt { what: "spilled MA points of the wrong size".into(), path: self.0.path().to_path_buf(), offset: 0 });
+        }
+        marked.extend(w.chunks_exact(MaPoint::WORDS).map(MaPoint::from_words));
+        Ok(())
+    }
+    fn depth(&self, _: Vec<DepthBlock>, tiles: Vec<SpilledTile>, h: f64) -> DepthField {
+        DepthField::spilled(tiles, self.0.clone(), h)
+    }
+}
+
+/// Runs the medial tiles ([`tiles::run`]) into `sink` and merges them:
+/// DF, the marked points ascending, and the tiles resumed.
+fn run_into<S: MedialSink>(
+    tiles: &[Coord],
+    compute: impl Fn(Coord) -> Part + Sync,
+    sink: S,
+    storage: &Storage<'_>,
+    progress: &dyn crate::progress::Progress,
+    h: f64,
+) -> Result<(DepthField, Vec<MaPoint>, u64), StoreError> {
+    let ran = tiles::run(&MedialFormat, tiles, compute, &sink, storage.checkpoint, progress)?;
+    // Sized once: growing by doubling would hold up to three copies of
+    // DF at the last reallocation.
+    let (nb, nt, nm) = ran.tiles.iter().map(|(_, k)| S::sizes(k)).fold((0, 0, 0), |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2));
+    let (mut blocks, mut spilled, mut marked) = (Vec::with_capacity(nb), Vec::with_capacity(nt), Vec::with_capacity(nm));
+    for (_, kept) in ran.tiles {
+        sink.merge(kept, &mut blocks, &mut spilled, &mut marked)?;
+    }
+    marked.sort_by_key(|m| m.coord);
+    Ok((sink.depth(blocks, spilled, h), marked, ran.resumed))
 }
 
 /// The medial stage tile by tile: for every [`MEDIAL_TILE`]³ tile of Ω the
@@ -241,64 +308,13 @@ pub fn extract_tiled(
         }
         (blocks, marked)
     };
-    let sink = MedialSink { spill: storage.spill };
-    let ran = tiles::run(&MedialFormat, &tiles, compute, &sink, storage.checkpoint, progress)?;
-    let parts: Vec<(Depths, Marked)> = ran.tiles.into_iter().map(|(_, p)| p).collect();
-    // Sized once: growing by doubling would hold up to three copies of
-    // DF at the last reallocation.
-    let (total, spilled) = parts.iter().fold((0, 0), |(b, t), p| match &p.0 {
-        Depths::Blocks(v) => (b + v.len(), t),
-        Depths::Tile(_) => (b, t + 1),
-    });
-    let mut all_blocks = Vec::with_capacity(total);
-    let mut all_tiles = Vec::with_capacity(spilled);
-    let mut marked = Vec::with_capacity(parts.iter().map(|p| p.1.len()).sum());
-    for (d, m) in parts {
-        match d {
-            Depths::Blocks(b) => all_blocks.extend(b),
-            Depths::Tile(t) => all_tiles.push(t),
-        }
-        match m {
-            Marked::Points(m) => marked.extend(m),
-            Marked::Spilled(n, r) => {
-                let spill = storage.spill.expect("spilled points come from a spill");
-                let w = spill.get(&r)?;
-                if w.len() != MaPoint::WORDS * n {
-                    return Err(StoreError::Corrupt { what: "spilled MA points of the wrong size".into(), path: spill.path().to_path_buf(), offset: 0 });
-                }
-                marked.extend(w.chunks_exact(MaPoint::WORDS).map(MaPoint::from_words));
-            }
-        }
-    }
-    marked.sort_by_key(|m| m.coord);
-    let depth = match storage.spill {
-        None => DepthField::new(all_blocks, spec.voxel_size),
-        Some(spill) => DepthField::spilled(all_tiles, spill.clone(), spec.voxel_size),
+    let h = spec.voxel_size;
+    let (depth, marked, resumed_tiles) = match storage.spill {
+        None => run_into(&tiles, compute, InMemory, storage, progress, h)?,
+        Some(spill) => run_into(&tiles, compute, SpillParts(spill), storage, progress, h)?,
     };
     let refinement = refinement.into_inner().unwrap_or_else(|e| e.into_inner());
-    Ok(Marks { depth, marked, resumed_tiles: ran.resumed, refinement })
-}
-
-/// One finished tile's marked points, in memory or spilled (how many, and
-/// where: four words a point).
-enum Marked {
-    Points(Vec<MaPoint>),
-    Spilled(usize, crate::store::SpillRef),
-}
-
-impl Marked {
-    fn len(&self) -> usize {
-        match self {
-            Marked::Points(m) => m.len(),
-            Marked::Spilled(n, _) => *n,
-        }
-    }
-}
-
-/// One finished tile's DF, in memory or spilled.
-enum Depths {
-    Blocks(Vec<DepthBlock>),
-    Tile(SpilledTile),
+    Ok(Marks { depth, marked, resumed_tiles, refinement })
 }
 
 /// How the marked medial voxels are thinned (DESIGN §2.2).
