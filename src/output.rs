@@ -31,7 +31,7 @@ use std::io;
 use std::os::unix::ffi::{OsStrExt, OsStringExt};
 use std::os::unix::fs::{FileTypeExt, MetadataExt, OpenOptionsExt};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering, Ordering::Relaxed};
 use std::sync::{Mutex, MutexGuard};
 use std::time::{Duration, SystemTime};
 
@@ -454,6 +454,7 @@ pub fn end_on_signals(report: fn(&str)) -> io::Result<()> {
         let mut sig: libc::c_int = 0;
         // SAFETY: `set` and `sig` are valid for the call.
         while unsafe { libc::sigwait(&set, &mut sig) } != 0 {}
+        STOPPING.store(true, Ordering::SeqCst);
         abandon();
         let name = STOP_SIGNALS.iter().find(|(s, _)| *s == sig).map_or("a signal", |(_, n)| n);
         report(name);
@@ -470,7 +471,34 @@ pub fn end_on_signals(report: fn(&str)) -> io::Result<()> {
             libc::_exit(128 + sig);
         }
     })?;
+    HANDLED.lock().unwrap_or_else(|e| e.into_inner()).replace(set);
     Ok(())
+}
+
+/// Set once the signal thread has taken a signal.
+static STOPPING: AtomicBool = AtomicBool::new(false);
+
+/// The signals the thread of [`end_on_signals`] waits for, once it runs.
+static HANDLED: Mutex<Option<libc::sigset_t>> = Mutex::new(None);
+
+/// Call before the process exits on its own: if a stop signal has arrived
+/// (taken by the signal thread, or still pending for it), this waits for
+/// that thread to end the process by the signal instead of letting the
+/// process exit as though it had finished.
+pub fn hold_if_stopping() {
+    let Some(set) = *HANDLED.lock().unwrap_or_else(|e| e.into_inner()) else { return };
+    // SAFETY: `pending` is plain data that sigpending fills; sigismember
+    // reads it and `set`.
+    let pending = unsafe {
+        let mut pending: libc::sigset_t = std::mem::zeroed();
+        libc::sigpending(&mut pending) == 0
+            && STOP_SIGNALS.iter().any(|&(sig, _)| libc::sigismember(&set, sig) == 1 && libc::sigismember(&pending, sig) == 1)
+    };
+    if STOPPING.load(Ordering::SeqCst) || pending {
+        loop {
+            std::thread::park();
+        }
+    }
 }
 
 #[cfg(test)]

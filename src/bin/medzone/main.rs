@@ -46,7 +46,10 @@ fn main() -> ExitCode {
         Ok(cli) => cli,
         Err(e) => return argument_error(&e),
     };
-    match run(cli) {
+    let result = run(cli);
+    // A stop signal that came as the work ended ends the process by it.
+    medzone::output::hold_if_stopping();
+    match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             let kept = e.downcast_ref::<FamilyError>().map_or_else(String::new, |f| kept_checkpoints(&f.kept));
