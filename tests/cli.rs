@@ -509,12 +509,20 @@ fn signals_remove_temporaries_and_keep_what_resumes() {
                     let _ = std::fs::remove_file(p);
                 }
                 let _ = std::fs::remove_dir_all(d.join("cache"));
-                let mut child = Command::new(env!("CARGO_BIN_EXE_medzone"))
-                    .args(&args)
-                    .current_dir(d)
-                    .stderr(std::process::Stdio::piped())
-                    .spawn()
-                    .unwrap();
+                let mut command = Command::new(env!("CARGO_BIN_EXE_medzone"));
+                command.args(&args).current_dir(d).stderr(std::process::Stdio::piped());
+                // A test run started in the background inherits SIGINT as
+                // ignored, which medzone keeps (as under nohup): give the
+                // child the default actions this test is about.
+                // SAFETY: only async-signal-safe calls between fork and exec.
+                unsafe {
+                    std::os::unix::process::CommandExt::pre_exec(&mut command, || {
+                        libc::signal(libc::SIGINT, libc::SIG_DFL);
+                        libc::signal(libc::SIGTERM, libc::SIG_DFL);
+                        Ok(())
+                    });
+                }
+                let mut child = command.spawn().unwrap();
                 stop_while_writing(&mut child, d, &|t| t.contains(&second)).map(|t| (child, t))
             })
             .expect("five runs ended before their second file was written");
