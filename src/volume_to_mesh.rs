@@ -319,22 +319,13 @@ mod tests {
         Tree::from_leaves(w, leaves)
     }
 
-    fn volume(m: &Mesh) -> f64 {
-        (0..m.triangles.len())
-            .map(|i| {
-                let [a, b, c] = m.triangle(i);
-                a.dot(b.cross(c)) / 6.0
-            })
-            .sum()
-    }
-
     #[test]
     fn a_sphere_is_closed_outward_and_of_its_volume() {
         let t = sphere(10.3, [0.25, -0.5, 0.125], 3.0);
         let m = zero_crossing(&t).expect("a sphere meshes");
         let e = edge_report(&m);
         assert!(e.is_closed_manifold(), "{e:?}");
-        let v = volume(&m);
+        let v = m.signed_volume();
         let exact = 4.0 / 3.0 * std::f64::consts::PI * 10.3f64.powi(3);
         assert!((v - exact).abs() < 0.01 * exact, "volume {v} against {exact}");
         // Euler characteristic 2: one sphere.

@@ -7,26 +7,18 @@ use medzone::builtin::{self, BuiltinParams};
 use medzone::distance::SignMode;
 use medzone::lattice::GridSpec;
 use medzone::input::{InputOptions, Source};
-use medzone::medial::{self, Thinning};
+use medzone::medial;
 use medzone::medial::rule::MaMethod;
 use medzone::mesh;
 use medzone::pipeline::{self, Prepared, ZoneConfig};
 use medzone::progress::NoProgress;
 use medzone::voxelset::VoxelSet;
-use medzone::zone::{self, DfkerMode, SigmaRule};
+use medzone::zone;
 
 const GAMMAS: [f64; 6] = [0.1, 0.3, 0.5, 0.7, 0.9, 1.0];
 
 fn config() -> ZoneConfig {
-    ZoneConfig {
-        ma: MaMethod::feature(MaMethod::DEFAULT_LAMBDA),
-        thinning: Thinning::Full,
-        dfker: DfkerMode::Mixed { k: 2.0 },
-        tau: 0.01,
-        sigma_rule: SigmaRule::Exact,
-        regularize: false,
-        kernel_grid: false,
-    }
+    ZoneConfig::standard(MaMethod::feature(MaMethod::DEFAULT_LAMBDA))
 }
 
 fn open(spec: &str) -> Source {

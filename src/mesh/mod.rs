@@ -29,6 +29,17 @@ pub struct Mesh {
 }
 
 impl Mesh {
+    /// The volume the triangles enclose, signed: positive when they face
+    /// outward (exact for a closed mesh).
+    pub fn signed_volume(&self) -> f64 {
+        (0..self.triangles.len())
+            .map(|i| {
+                let [a, b, c] = self.triangle(i);
+                a.dot(b.cross(c)) / 6.0
+            })
+            .sum()
+    }
+
     /// The box around the triangles' corners (unused vertices are ignored).
     pub fn bounds(&self) -> Aabb {
         Aabb::from_points(self.triangles.iter().flatten().map(|&i| self.vertices[i as usize]))

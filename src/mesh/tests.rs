@@ -22,15 +22,6 @@ fn cube_mesh() -> Mesh {
     }
 }
 
-fn volume(m: &Mesh) -> f64 {
-    (0..m.triangles.len())
-        .map(|i| {
-            let [a, b, c] = m.triangle(i);
-            a.dot(b.cross(c)) / 6.0
-        })
-        .sum()
-}
-
 fn euler(m: &Mesh) -> i64 {
     m.vertices.len() as i64 - edge_report(m).edges as i64 + m.triangles.len() as i64
 }
@@ -51,7 +42,7 @@ fn assert_cube(loaded: &LoadedMesh, format: MeshFormat) {
     assert_eq!(loaded.mesh.vertices.len(), 8);
     assert_eq!(loaded.mesh.triangles.len(), 12);
     assert!(edge_report(&loaded.mesh).is_closed_manifold());
-    assert!((volume(&loaded.mesh) - 1.0).abs() < 1e-12);
+    assert!((loaded.mesh.signed_volume() - 1.0).abs() < 1e-12);
     assert_eq!(loaded.dropped_degenerate, 0);
     assert!(loaded.warnings.is_empty(), "{:?}", loaded.warnings);
 }
@@ -171,7 +162,7 @@ fn ascii_stl_is_welded() {
     assert_eq!(loaded.mesh.vertices.len(), 4);
     assert_eq!(loaded.mesh.triangles.len(), 4);
     assert!(edge_report(&loaded.mesh).is_closed_manifold());
-    assert!((volume(&loaded.mesh) - 1.0 / 6.0).abs() < 1e-12);
+    assert!((loaded.mesh.signed_volume() - 1.0 / 6.0).abs() < 1e-12);
     assert!(loaded.warnings.is_empty());
     // A bare "solid" line and -0.0 coordinates (welded with 0.0) also work.
     let text = TETRA_ASCII_STL.replacen("solid tetra", "solid", 1).replacen("vertex 0 0 0", "vertex -0 0 -0", 2);
@@ -367,7 +358,7 @@ fn closed_components_wound_inward_are_flipped() {
     let loaded = load_bytes("in.off", text.as_bytes()).unwrap();
     assert_eq!(loaded.flipped_components, 1);
     assert_eq!(loaded.warnings, ["flipped 1 closed components wound inward (their triangles faced into the solid)"]);
-    assert!(volume(&loaded.mesh) > 0.0 && edge_report(&loaded.mesh).is_closed_manifold());
+    assert!(loaded.mesh.signed_volume() > 0.0 && edge_report(&loaded.mesh).is_closed_manifold());
 }
 
 #[test]
@@ -545,7 +536,7 @@ fn polygonize_sphere() {
     let m = polygonize(&f, Aabb::new(DVec3::splat(-1.0), DVec3::splat(1.0)), 0.05);
     check_closed(&m);
     assert_eq!(euler(&m), 2);
-    let v = volume(&m);
+    let v = m.signed_volume();
     let exact = 4.0 / 3.0 * PI;
     assert!(v > 0.0 && (v - exact).abs() < 0.01 * exact, "volume {v} vs {exact}");
     for p in &m.vertices {
@@ -560,7 +551,7 @@ fn polygonize_torus() {
     check_closed(&m);
     assert_eq!(euler(&m), 0);
     let exact = 2.0 * PI * PI * 0.35 * 0.35;
-    assert!((volume(&m) - exact).abs() < 0.02 * exact);
+    assert!((m.signed_volume() - exact).abs() < 0.02 * exact);
 }
 
 #[test]
@@ -573,7 +564,7 @@ fn polygonize_exact_zeros_and_clipping() {
     // Vertices sit on the faces (within the edge margin); the box's
     // sharp edges are chamfered, as sampling must.
     assert!(m.vertices.iter().all(|p| (p.abs().max_element() - 0.5).abs() < 2e-5));
-    assert!((volume(&m) - 1.0).abs() < 0.05, "{}", volume(&m));
+    assert!((m.signed_volume() - 1.0).abs() < 0.05, "{}", m.signed_volume());
     // A solid larger than the bounds is clipped to a closed mesh.
     let g = |p: DVec3| p.length() - 10.0;
     let m = polygonize(&g, Aabb::new(DVec3::splat(-1.0), DVec3::splat(1.0)), 0.25);
