@@ -17,8 +17,8 @@ Every mesh is run at every voxel size (a comma-separated list).
 
 For each (mesh, voxel size) it times OpenVDB's
 FloatGrid.createLevelSetFromPolygons (the call alone) and `medzone sdf` (its
-distance stage as it reports it, its read stage, which includes building the
-BVH, and the whole process), each --runs times, reports medians and the time
+distance stage as it reports it, its read and index stages (reading the mesh,
+then building its BVH and normals), and the whole process), each --runs times, reports medians and the time
 ratio, and checks that the two grids agree: IoU of the active voxel sets,
 sign agreement and value differences on the common active voxels (in voxels).
 Where they disagree is reported too: the largest |value| (in voxels) at a
@@ -166,7 +166,8 @@ def compare(spec, label, path, pts, tris, voxel_size, a, tmp):
             capture_output=True, text=True, check=True)
         mz_wall.append(time.perf_counter() - t)
         mz_stage.append(float(re.search(r"distance ([0-9.]+)s", res.stdout).group(1)))
-        mz_read.append(float(re.search(r"read ([0-9.]+)s", res.stdout).group(1)))
+        # Reading the mesh and building its BVH ("read" and "index").
+        mz_read.append(sum(float(re.search(rf"{k} ([0-9.]+)s", res.stdout).group(1)) for k in ("read", "index")))
     ok, ov = active(vdb.read(out, "df"))
     tk, tv = active(ref)
     del ref

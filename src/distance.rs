@@ -33,22 +33,24 @@
 //! from the surface cannot cross it, so the sign is constant over 6-connected
 //! runs of such voxels.
 
-use std::collections::{HashMap, VecDeque};
+use std::collections::VecDeque;
 use std::sync::Mutex;
 use std::time::Duration;
 
 use glam::{DVec3, Vec3, Vec3A};
 use obvhs::bvh2::Bvh2;
 use obvhs::BvhBuildParams;
+use rayon::prelude::*;
 
 use crate::geom::{closest_point_on_triangle, f32_down, f32_up, solid_angle, Aabb, Feature};
 use crate::lattice::{index_range, GridSpec};
+use crate::mesh::EdgeIncidence;
 use crate::progress::Progress;
 use crate::store::{StoreError, TreeData};
 use crate::tiles::{self, InMemory, LowerSink, Storage, TileFormat, TileKind, TileSink, ToSpill};
 use crate::voxelset::VoxelSet;
 use crate::tree::{
-    align, leaf_offset, lower_slot, BitMask, Coord, Leaf, LowerNode, Tree, LEAF_DIM, LEAF_VOXELS, LOWER_SLOTS, LOWER_SPAN,
+    align, leaf_offset, leaf_voxel, lower_slot, BitMask, Coord, Leaf, LowerNode, Tree, LEAF_DIM, LEAF_VOXELS, LOWER_SLOTS, LOWER_SPAN,
 };
 
 /// How the inside of a mesh is decided.
@@ -130,7 +132,10 @@ pub struct MeshDistance {
     tris: Vec<[DVec3; 3]>,
     face_normal: Vec<DVec3>,
     edge_normal: Vec<[DVec3; 3]>,
-    vertex_normal: Vec<[DVec3; 3]>,
+    /// Angle-weighted normal of each vertex, by vertex index.
+    vertex_normal: Vec<DVec3>,
+    /// Each triangle's vertex indices.
+    corners: Vec<[u32; 3]>,
     bvh: Bvh2,
     node_box: Vec<Aabb>,
     winding: Vec<WindingNode>,
@@ -144,66 +149,19 @@ impl MeshDistance {
     /// closed, consistently oriented manifold; it decides [`SignMode::Auto`].
     pub fn new(vertices: &[DVec3], triangles: &[[u32; 3]], sign: SignMode, closed: bool) -> Self {
         let tris: Vec<[DVec3; 3]> = triangles
-            .iter()
+            .par_iter()
             .map(|t| [vertices[t[0] as usize], vertices[t[1] as usize], vertices[t[2] as usize]])
             .collect();
-        let face_normal: Vec<DVec3> =
-            tris.iter().map(|[a, b, c]| (*b - *a).cross(*c - *a).normalize_or_zero()).collect();
-
-        // Angle-weighted vertex normals and edge normals (sum of the faces'
-        // normals), shared through vertex indices.
-        let mut vsum = vec![DVec3::ZERO; vertices.len()];
-        let mut esum: HashMap<(u32, u32), DVec3> = HashMap::with_capacity(triangles.len() * 2);
-        for (t, ids) in triangles.iter().enumerate() {
-            let p = &tris[t];
-            let n = face_normal[t];
-            for i in 0..3 {
-                let a = p[i];
-                let e1 = (p[(i + 1) % 3] - a).normalize_or_zero();
-                let e2 = (p[(i + 2) % 3] - a).normalize_or_zero();
-                let angle = e1.dot(e2).clamp(-1.0, 1.0).acos();
-                vsum[ids[i] as usize] += n * angle;
-                let (u, v) = (ids[i], ids[(i + 1) % 3]);
-                *esum.entry((u.min(v), u.max(v))).or_insert(DVec3::ZERO) += n;
-            }
-        }
-        let edge_normal = triangles
-            .iter()
-            .map(|ids| {
-                std::array::from_fn(|i| {
-                    let (u, v) = (ids[i], ids[(i + 1) % 3]);
-                    esum[&(u.min(v), u.max(v))]
-                })
-            })
-            .collect();
-        let vertex_normal =
-            triangles.iter().map(|ids| std::array::from_fn(|i| vsum[ids[i] as usize])).collect();
-
-        // BVH over f32 boxes rounded outwards, so they contain the f64 triangles.
-        let boxes: Vec<obvhs::aabb::Aabb> = tris
-            .iter()
-            .map(|t| {
-                let b = Aabb::from_points(t.iter().copied());
-                obvhs::aabb::Aabb::new(round_down(b.min), round_up(b.max))
-            })
-            .collect();
-        let mut build_time = Duration::ZERO;
-        let bvh = if boxes.is_empty() {
-            Bvh2::default()
-        } else {
-            obvhs::bvh2::builder::build_bvh2(&boxes, BvhBuildParams::medium_build(), &mut build_time)
-        };
-        let node_box = bvh
-            .nodes
-            .iter()
-            .map(|n| Aabb::new(Vec3::from(n.aabb.min).as_dvec3(), Vec3::from(n.aabb.max).as_dvec3()))
-            .collect();
+        // The BVH (a serial build) beside the normals (parallel).
+        let ((bvh, node_box), (face_normal, edge_normal, vertex_normal)) =
+            rayon::join(|| build_bvh(&tris), || pseudo_normals(vertices, triangles, &tris));
         let bounds = Aabb::from_points(vertices.iter().copied());
         let mut md = MeshDistance {
             tris,
             face_normal,
             edge_normal,
             vertex_normal,
+            corners: triangles.to_vec(),
             bvh,
             node_box,
             winding: Vec::new(),
@@ -292,6 +250,12 @@ impl MeshDistance {
 
     /// Exact closest point if it is no farther than `sqrt(max_d2)`.
     pub fn closest_within(&self, p: DVec3, max_d2: f64) -> Option<Hit> {
+        self.closest_counted(p, max_d2, &mut 0)
+    }
+
+    /// [`closest_within`](Self::closest_within), adding the number of
+    /// point–triangle evaluations to `tests`.
+    fn closest_counted(&self, p: DVec3, max_d2: f64, tests: &mut u64) -> Option<Hit> {
         if self.bvh.nodes.is_empty() {
             return None;
         }
@@ -306,6 +270,7 @@ impl MeshDistance {
             }
             let n = &self.bvh.nodes[i];
             if n.prim_count > 0 {
+                *tests += u64::from(n.prim_count);
                 for t in self.leaf_prims(i) {
                     if let Some(hit) = self.better_hit(p, t, best.as_ref(), best_d2) {
                         best_d2 = hit.distance2;
@@ -410,7 +375,7 @@ impl MeshDistance {
         match hit.feature {
             Feature::Face => self.face_normal[t],
             Feature::Edge(i) => self.edge_normal[t][i as usize],
-            Feature::Vertex(i) => self.vertex_normal[t][i as usize],
+            Feature::Vertex(i) => self.vertex_normal[self.corners[t][i as usize] as usize],
         }
     }
 
@@ -492,6 +457,71 @@ impl MeshDistance {
             }
         }
     }
+}
+
+/// The BVH over `tris` and its node boxes in f64. The boxes are f32,
+/// rounded outwards so they contain the f64 triangles. obvhs's fast build
+/// (less search and reinsertion than its medium one) takes half the time
+/// and, for our closest-point queries, gave a quarter faster whole runs.
+/// Closest points do not depend on the tree's shape (ties go to the lowest
+/// triangle index); the winding number's far-field sums do, by round-off
+/// far below its ½ threshold.
+fn build_bvh(tris: &[[DVec3; 3]]) -> (Bvh2, Vec<Aabb>) {
+    let boxes: Vec<obvhs::aabb::Aabb> = tris
+        .iter()
+        .map(|t| {
+            let b = Aabb::from_points(t.iter().copied());
+            obvhs::aabb::Aabb::new(round_down(b.min), round_up(b.max))
+        })
+        .collect();
+    let mut build_time = Duration::ZERO;
+    let bvh = if boxes.is_empty() {
+        Bvh2::default()
+    } else {
+        obvhs::bvh2::builder::build_bvh2(&boxes, BvhBuildParams::fast_build(), &mut build_time)
+    };
+    let node_box = bvh
+        .nodes
+        .iter()
+        .map(|n| Aabb::new(Vec3::from(n.aabb.min).as_dvec3(), Vec3::from(n.aabb.max).as_dvec3()))
+        .collect();
+    (bvh, node_box)
+}
+
+/// Face normals, edge normals (the sum of the normals of the edge's
+/// triangles, in triangle order) by triangle and edge, and angle-weighted
+/// vertex normals (summed in triangle order) by vertex.
+fn pseudo_normals(vertices: &[DVec3], triangles: &[[u32; 3]], tris: &[[DVec3; 3]]) -> (Vec<DVec3>, Vec<[DVec3; 3]>, Vec<DVec3>) {
+    let (face_normal, angles): (Vec<DVec3>, Vec<[f64; 3]>) = tris
+        .par_iter()
+        .map(|p| {
+            let n = (p[1] - p[0]).cross(p[2] - p[0]).normalize_or_zero();
+            let angle = std::array::from_fn(|i| {
+                let a = p[i];
+                let e1 = (p[(i + 1) % 3] - a).normalize_or_zero();
+                let e2 = (p[(i + 2) % 3] - a).normalize_or_zero();
+                e1.dot(e2).clamp(-1.0, 1.0).acos()
+            });
+            (n, angle)
+        })
+        .unzip();
+    let mut vertex_normal = vec![DVec3::ZERO; vertices.len()];
+    for ((ids, angle), &n) in triangles.iter().zip(&angles).zip(&face_normal) {
+        for i in 0..3 {
+            vertex_normal[ids[i] as usize] += n * angle[i];
+        }
+    }
+    drop(angles);
+    let incidence = EdgeIncidence::new(triangles, vertices.len());
+    let edge_normal = triangles
+        .par_iter()
+        .map(|ids| {
+            std::array::from_fn(|i| {
+                incidence.triangles_of(ids[i], ids[(i + 1) % 3]).fold(DVec3::ZERO, |s, t| s + face_normal[t as usize])
+            })
+        })
+        .collect();
+    (face_normal, edge_normal, vertex_normal)
 }
 
 fn round_down(v: DVec3) -> Vec3A {
@@ -794,6 +824,12 @@ pub fn mesh_sdf(
     with_mesh_tiles(md, spec, half_width, |tile| assemble(spec, background, TileKind::Distance, tile, storage, progress))
 }
 
+/// Point–triangle tests that one voxel's search of the whole mesh
+/// ([`MeshDistance::closest_within`]) is taken to cost, traversal
+/// included: a leaf whose candidates would test more pairs than this per
+/// voxel is searched voxel by voxel instead.
+const SEARCH_COST: u64 = 64;
+
 /// Calls `run` with the per-tile work of [`mesh_sdf`]: the lower node at an
 /// origin, from the triangles binned to that tile.
 fn with_mesh_tiles<R>(
@@ -808,9 +844,14 @@ fn with_mesh_tiles<R>(
     let band2 = band * band;
     let background = band as f32;
     let floor = inside_floor(h);
-    // Grown triangle boxes and their tile ranges.
-    let grown: Vec<Aabb> = md.tris.iter().map(|t| Aabb::from_points(t.iter().copied()).expand(band)).collect();
-    let mut per_tile: HashMap<Coord, Vec<u32>> = HashMap::new();
+    // Grown triangle boxes and their tile ranges. The slack keeps every
+    // voxel whose computed distance is under the band inside its
+    // triangle's box despite round-off, so the per-voxel search below
+    // (over all triangles) and the per-triangle one agree.
+    let slack = 1e-9 * (band + md.bounds.min.abs().max(md.bounds.max.abs()).max_element());
+    let grown: Vec<Aabb> =
+        md.tris.par_iter().map(|t| Aabb::from_points(t.iter().copied()).expand(band + slack)).collect();
+    let mut per_tile: ahash::AHashMap<Coord, Vec<u32>> = ahash::AHashMap::new();
     for (t, b) in grown.iter().enumerate() {
         let (lo, hi) = index_range(b, h);
         if (0..3).any(|a| lo[a] > hi[a]) {
@@ -856,49 +897,70 @@ fn with_mesh_tiles<R>(
                         let centre = spec.world([x, y, z]) + DVec3::splat(3.5 * h);
                         let (q, _) = closest_point_on_triangle(centre, p0, p1, p2);
                         stats.evaluations += 1;
-                        if (centre - q).length() <= band + leaf_reach {
+                        if (centre - q).length() <= band + leaf_reach + slack {
                             slots[lower_slot([x, y, z])].push(t);
                         }
                     }
                 }
             }
         }
-        let mut leaves = Vec::new();
-        let mut best_d2 = [0.0f64; LEAF_VOXELS];
-        let mut best_t = [u32::MAX; LEAF_VOXELS];
-        for (s, cand) in slots.iter().enumerate() {
-            if cand.is_empty() {
-                continue;
-            }
+        // The tile's leaves in parallel too: a coarse lattice has one tile.
+        let leaf_at = |s: usize, cand: &[u32]| -> (Option<Leaf>, u64) {
+            let mut evaluations = 0;
             let lo_leaf = slot_origin(origin, s);
-            best_d2.fill(band2);
-            best_t.fill(u32::MAX);
-            for &t in cand {
+            let mut best_d2 = [band2; LEAF_VOXELS];
+            let mut best_t = [u32::MAX; LEAF_VOXELS];
+            // Each candidate over the voxels of its grown box in the leaf;
+            // or, when that would test more pairs than a search per voxel
+            // costs (coarse lattices, where many small triangles share a
+            // voxel), a search of the whole mesh per voxel. Both give each
+            // voxel the least (distance², triangle) under the band.
+            let clipped = |t: u32| {
                 let (mut lo, mut hi) = index_range(&grown[t as usize], h);
                 for a in 0..3 {
                     lo[a] = lo[a].max(lo_leaf[a]);
                     hi[a] = hi[a].min(lo_leaf[a] + LEAF_DIM - 1);
                 }
-                let [p0, p1, p2] = md.tris[t as usize];
-                for x in lo[0]..=hi[0] {
-                    for y in lo[1]..=hi[1] {
-                        for z in lo[2]..=hi[2] {
-                            let p = spec.world([x, y, z]);
-                            let (q, _) = closest_point_on_triangle(p, p0, p1, p2);
-                            let d2 = (p - q).length_squared();
-                            let n = leaf_offset([x, y, z]);
-                            // In the band strictly (|d| < W·h, OpenVDB's
-                            // convention); ties go to the lower triangle
-                            // index, so the result does not depend on
-                            // candidate order.
-                            if d2 < band2 && (d2 < best_d2[n] || (d2 == best_d2[n] && t < best_t[n])) {
-                                best_d2[n] = d2;
-                                best_t[n] = t;
+                (lo, hi)
+            };
+            let volume = |(lo, hi): ([i32; 3], [i32; 3])| -> u64 {
+                (0..3).map(|a| (hi[a] - lo[a] + 1).max(0) as u64).product()
+            };
+            let pairs: u64 = cand.iter().map(|&t| volume(clipped(t))).sum();
+            if pairs > SEARCH_COST * LEAF_VOXELS as u64 {
+                for n in 0..LEAF_VOXELS {
+                    let p = spec.world(leaf_voxel(lo_leaf, n));
+                    if let Some(hit) = md.closest_counted(p, band2, &mut evaluations) {
+                        if hit.distance2 < band2 {
+                            best_d2[n] = hit.distance2;
+                            best_t[n] = hit.triangle;
+                        }
+                    }
+                }
+            } else {
+                for &t in cand {
+                    let (lo, hi) = clipped(t);
+                    let [p0, p1, p2] = md.tris[t as usize];
+                    for x in lo[0]..=hi[0] {
+                        for y in lo[1]..=hi[1] {
+                            for z in lo[2]..=hi[2] {
+                                let p = spec.world([x, y, z]);
+                                let (q, _) = closest_point_on_triangle(p, p0, p1, p2);
+                                let d2 = (p - q).length_squared();
+                                let n = leaf_offset([x, y, z]);
+                                // In the band strictly (|d| < W·h, OpenVDB's
+                                // convention); ties go to the lower triangle
+                                // index, so the result does not depend on
+                                // candidate order.
+                                if d2 < band2 && (d2 < best_d2[n] || (d2 == best_d2[n] && t < best_t[n])) {
+                                    best_d2[n] = d2;
+                                    best_t[n] = t;
+                                }
                             }
                         }
                     }
                 }
-                stats.evaluations += ((hi[0] - lo[0] + 1).max(0) * (hi[1] - lo[1] + 1).max(0) * (hi[2] - lo[2] + 1).max(0)) as u64;
+                evaluations += pairs;
             }
             let mut leaf = Leaf::filled(lo_leaf, background);
             for n in 0..LEAF_VOXELS {
@@ -915,11 +977,15 @@ fn with_mesh_tiles<R>(
                 leaf.active.set(n, true);
             }
             if leaf.active.is_empty() {
-                continue;
+                return (None, evaluations);
             }
             propagate_leaf_sign(&mut leaf, background);
-            leaves.push(leaf);
-        }
+            (Some(leaf), evaluations)
+        };
+        let done: Vec<(Option<Leaf>, u64)> =
+            slots.par_iter().enumerate().filter(|(_, c)| !c.is_empty()).map(|(s, c)| leaf_at(s, c)).collect();
+        stats.evaluations += done.iter().map(|d| d.1).sum::<u64>();
+        let leaves = done.into_iter().filter_map(|d| d.0).collect();
         (fill_empty_slots(origin, leaves, background, inside_far, &mut stats), stats)
     })
 }

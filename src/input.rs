@@ -71,6 +71,16 @@ pub fn is_vdb(path: &std::path::Path) -> bool {
     path.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("vdb"))
 }
 
+/// What opening a mesh input took, in seconds.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct OpenSeconds {
+    /// Reading, welding and checking the mesh (for a `.vdb` input, also
+    /// meshing its zero crossing).
+    pub read: f64,
+    /// Preparing its distance and sign queries (normals, BVH).
+    pub index: f64,
+}
+
 /// A solid ready for distance queries.
 pub enum Source {
     /// A triangle mesh read from a file, or the mesh of a level set's zero
@@ -84,6 +94,8 @@ pub enum Source {
         loaded: LoadedMesh,
         /// Exact distance and sign queries over it.
         distance: MeshDistance,
+        /// What reading it and preparing the queries took.
+        seconds: OpenSeconds,
     },
     /// An analytic builtin solid.
     Builtin {
@@ -107,6 +119,7 @@ impl Source {
             return Ok(Source::Builtin { name: name.to_string(), params: opts.builtin.clone(), solid });
         }
         let path = PathBuf::from(spec);
+        let start = std::time::Instant::now();
         let (mut loaded, grid) = if is_vdb(&path) {
             let (loaded, grid) = level_set::load(&path, opts.grid.as_deref())?;
             (loaded, Some(grid))
@@ -115,20 +128,17 @@ impl Source {
         } else {
             (mesh::load(&path)?, None)
         };
-        let mut closed = mesh::edge_report(&loaded.mesh).is_closed_manifold();
-        if closed {
-            let folds = mesh::folded_edges(&loaded.mesh);
-            if folds > 0 {
-                closed = false;
-                if opts.sign == SignMode::Auto {
-                    loaded.warnings.push(format!(
-                        "mesh folds back on itself at {folds} edges (adjacent triangles facing opposite ways); the sign will use the generalized winding number"
-                    ));
-                }
-            }
+        let closed = loaded.edges.is_closed_manifold() && loaded.folded_edges == 0;
+        if loaded.folded_edges > 0 && opts.sign == SignMode::Auto {
+            loaded.warnings.push(format!(
+                "mesh folds back on itself at {} edges (adjacent triangles facing opposite ways); the sign will use the generalized winding number",
+                loaded.folded_edges
+            ));
         }
+        let read = start.elapsed().as_secs_f64();
         let distance = MeshDistance::new(&loaded.mesh.vertices, &loaded.mesh.triangles, opts.sign, closed);
-        Ok(Source::Mesh { path, grid, loaded, distance })
+        let seconds = OpenSeconds { read, index: start.elapsed().as_secs_f64() - read };
+        Ok(Source::Mesh { path, grid, loaded, distance, seconds })
     }
 
     /// Box of the solid.
@@ -136,6 +146,14 @@ impl Source {
         match self {
             Source::Mesh { loaded, .. } => loaded.mesh.bounds(),
             Source::Builtin { solid, .. } => solid.bounds(),
+        }
+    }
+
+    /// What opening a mesh input took; zero for a builtin.
+    pub fn open_seconds(&self) -> OpenSeconds {
+        match self {
+            Source::Mesh { seconds, .. } => *seconds,
+            Source::Builtin { .. } => OpenSeconds::default(),
         }
     }
 

@@ -2,7 +2,6 @@
 //! binary STL, checking edge topology, and polygonizing implicit functions
 //! with marching tetrahedra.
 
-use std::collections::HashMap;
 use std::fmt;
 use std::fs;
 use std::io::{self, Cursor, Write};
@@ -116,6 +115,11 @@ pub struct LoadedMesh {
     pub dropped_duplicate: usize,
     /// How many closed components wound inward were flipped.
     pub flipped_components: usize,
+    /// How the mesh's edges are shared, after the flips.
+    pub edges: EdgeReport,
+    /// [`folded_edges`] of a closed, consistently oriented mesh; 0 for any
+    /// other (its sign does not use pseudo-normals).
+    pub folded_edges: usize,
     /// Human-readable notes on anything suspicious; empty for a clean closed mesh.
     pub warnings: Vec<String>,
 }
@@ -208,10 +212,12 @@ impl Bad {
     }
 }
 
-/// What a format reader produces: an unwelded mesh with checked indices.
+/// What a format reader produces: a mesh with checked indices.
 #[derive(Default)]
 struct Parsed {
     mesh: Mesh,
+    /// Whether the reader welded the vertices already, as [`weld`] does.
+    welded: bool,
     /// Faces of fewer than three vertices, already skipped.
     dropped: usize,
     warnings: Vec<String>,
@@ -260,12 +266,12 @@ pub fn parse(path: &Path, bytes: &[u8]) -> Result<LoadedMesh, MeshError> {
 /// # Errors
 /// [`MeshError::NoTriangles`] when no triangle is left.
 pub fn from_mesh(path: &Path, format: MeshFormat, mesh: Mesh) -> Result<LoadedMesh, MeshError> {
-    finish(path, format, Parsed { mesh, dropped: 0, warnings: Vec::new() })
+    finish(path, format, Parsed { mesh, welded: false, dropped: 0, warnings: Vec::new() })
 }
 
 fn finish(path: &Path, format: MeshFormat, parsed: Parsed) -> Result<LoadedMesh, MeshError> {
-    let Parsed { mesh, mut dropped, mut warnings } = parsed;
-    let mut mesh = weld(mesh);
+    let Parsed { mesh, welded, mut dropped, mut warnings } = parsed;
+    let mut mesh = if welded { mesh } else { weld(mesh) };
     let before = mesh.triangles.len();
     let vertices = &mesh.vertices;
     mesh.triangles.retain(|&[a, b, c]| {
@@ -276,7 +282,19 @@ fn finish(path: &Path, format: MeshFormat, parsed: Parsed) -> Result<LoadedMesh,
     if mesh.triangles.is_empty() {
         return Err(MeshError::NoTriangles { path: path.to_owned(), dropped });
     }
-    let duplicate = drop_duplicates(&mut mesh);
+    let mut incidence = EdgeIncidence::new(&mesh.triangles, mesh.vertices.len());
+    let duplicate = incidence.later_duplicates(&mesh.triangles);
+    if !duplicate.is_empty() {
+        let mut t = 0;
+        let mut next = duplicate.iter().peekable();
+        mesh.triangles.retain(|_| {
+            t += 1;
+            let drop = next.next_if(|&&d| d as usize == t - 1).is_some();
+            !drop
+        });
+        incidence = EdgeIncidence::new(&mesh.triangles, mesh.vertices.len());
+    }
+    let duplicate = duplicate.len();
     match (dropped, duplicate) {
         (0, 0) => {}
         (d, 0) => warnings.push(format!("dropped {d} degenerate triangles (zero area or a repeated vertex)")),
@@ -285,38 +303,37 @@ fn finish(path: &Path, format: MeshFormat, parsed: Parsed) -> Result<LoadedMesh,
             "dropped {d} degenerate and {u} duplicate triangles (zero area or a repeated vertex; the same corners as an earlier one)"
         )),
     }
-    let flipped = orient_closed_components(&mut mesh);
+    // Two triangles that share an edge are in one component and flip
+    // together, so how edges are shared and folded does not depend on the
+    // flips.
+    let (edges, folded) = (incidence.report(&mesh.triangles), incidence.folded(&mesh));
+    let flipped = orient_with(&mut mesh, &incidence);
     if flipped > 0 {
         warnings.push(format!("flipped {flipped} closed components wound inward (their triangles faced into the solid)"));
     }
-    let report = edge_report(&mesh);
-    if report.boundary_edges + report.non_manifold_edges > 0 {
+    if edges.boundary_edges + edges.non_manifold_edges > 0 {
         warnings.push(format!(
             "mesh is not closed: {} boundary edges, {} non-manifold edges; the sign will use the magnitude of the generalized winding number, whatever the orientation",
-            report.boundary_edges, report.non_manifold_edges
+            edges.boundary_edges, edges.non_manifold_edges
         ));
     }
-    if report.inconsistent_edges > 0 {
+    if edges.inconsistent_edges > 0 {
         warnings.push(format!(
             "mesh is not consistently oriented: {} edges join triangles of opposite orientation; the sign will use the magnitude of the generalized winding number",
-            report.inconsistent_edges
+            edges.inconsistent_edges
         ));
     }
-    Ok(LoadedMesh { mesh, format, dropped_degenerate: dropped, dropped_duplicate: duplicate, flipped_components: flipped, warnings })
-}
-
-/// Drops every triangle with the same three corners as an earlier one (in
-/// any order: a copy, or the same triangle facing the other way); returns
-/// how many. The first of each set of corners stays, in its place.
-fn drop_duplicates(mesh: &mut Mesh) -> usize {
-    let before = mesh.triangles.len();
-    let mut seen: std::collections::HashSet<[u32; 3]> = std::collections::HashSet::with_capacity(before);
-    mesh.triangles.retain(|t| {
-        let mut k = *t;
-        k.sort_unstable();
-        seen.insert(k)
-    });
-    before - mesh.triangles.len()
+    let folded = if edges.is_closed_manifold() { folded } else { 0 };
+    Ok(LoadedMesh {
+        mesh,
+        format,
+        dropped_degenerate: dropped,
+        dropped_duplicate: duplicate,
+        flipped_components: flipped,
+        edges,
+        folded_edges: folded,
+        warnings,
+    })
 }
 
 /// Solid angles summed past this many (triangles of a component times the
@@ -341,6 +358,12 @@ const NESTING_WORK: u64 = 50_000_000;
 /// none otherwise. Open or inconsistently oriented components are left as
 /// they are (their sign does not depend on orientation).
 pub fn orient_closed_components(mesh: &mut Mesh) -> usize {
+    let incidence = EdgeIncidence::new(&mesh.triangles, mesh.vertices.len());
+    orient_with(mesh, &incidence)
+}
+
+/// [`orient_closed_components`] with the mesh's edges already sorted.
+fn orient_with(mesh: &mut Mesh, incidence: &EdgeIncidence) -> usize {
     let nt = mesh.triangles.len();
     if nt == 0 {
         return 0;
@@ -355,42 +378,33 @@ pub fn orient_closed_components(mesh: &mut Mesh) -> usize {
         }
         i
     }
-    let mut half: Vec<(u64, bool, u32)> = mesh
-        .triangles
-        .iter()
-        .enumerate()
-        .flat_map(|(t, tri)| {
-            (0..3).map(move |k| {
-                let (a, b) = (tri[k], tri[(k + 1) % 3]);
-                ((u64::from(a.min(b)) << 32) | u64::from(a.max(b)), a < b, t as u32)
-            })
-        })
-        .collect();
-    half.sort_unstable();
     let mut open_triangles = Vec::new();
-    for group in half.chunk_by(|x, y| x.0 == y.0) {
+    for (key, group) in incidence.groups() {
         for w in group.windows(2) {
-            let (a, b) = (root(&mut parent, w[0].2), root(&mut parent, w[1].2));
+            let (a, b) = (root(&mut parent, w[0].1), root(&mut parent, w[1].1));
             if a != b {
                 parent[a.max(b) as usize] = a.min(b);
             }
         }
-        if !(group.len() == 2 && group[0].1 != group[1].1) {
-            open_triangles.push(group[0].2);
+        if !(group.len() == 2 && runs_up(&mesh.triangles, key, group[0].1) != runs_up(&mesh.triangles, key, group[1].1)) {
+            open_triangles.push(group[0].1);
         }
     }
-    drop(half);
-    let roots: Vec<u32> = (0..nt as u32).map(|t| root(&mut parent, t)).collect();
-    drop(parent);
-    let mut component_of_root: HashMap<u32, usize> = HashMap::new();
-    let component: Vec<usize> = roots
-        .iter()
-        .map(|&r| {
-            let n = component_of_root.len();
-            *component_of_root.entry(r).or_insert(n)
+    // Components numbered in the order of their first triangle.
+    let mut component_of_root = vec![usize::MAX; nt];
+    let mut nc = 0;
+    let component: Vec<usize> = (0..nt as u32)
+        .map(|t| {
+            let r = root(&mut parent, t) as usize;
+            if component_of_root[r] == usize::MAX {
+                component_of_root[r] = nc;
+                nc += 1;
+            }
+            component_of_root[r]
         })
         .collect();
-    let nc = component_of_root.len();
+    drop(parent);
+    drop(component_of_root);
     let mut closed = vec![true; nc];
     for t in open_triangles {
         closed[component[t as usize]] = false;
@@ -481,7 +495,7 @@ pub fn orient_closed_components(mesh: &mut Mesh) -> usize {
 /// Merges vertices with identical coordinates (`-0.0` equals `0.0`), in
 /// first-seen order.
 fn weld(mesh: Mesh) -> Mesh {
-    let mut first: HashMap<[u64; 3], u32> = HashMap::with_capacity(mesh.vertices.len());
+    let mut first: ahash::AHashMap<[u64; 3], u32> = ahash::AHashMap::with_capacity(mesh.vertices.len() / 4);
     let mut vertices = Vec::new();
     let remap: Vec<u32> = mesh
         .vertices
@@ -495,7 +509,7 @@ fn weld(mesh: Mesh) -> Mesh {
             })
         })
         .collect();
-    let triangles = mesh.triangles.iter().map(|t| t.map(|i| remap[i as usize])).collect();
+    let triangles = mesh.triangles.par_iter().map(|t| t.map(|i| remap[i as usize])).collect();
     Mesh { vertices, triangles }
 }
 
@@ -571,75 +585,6 @@ pub fn triangulate_polygon(ring: &[u32], out: &mut Vec<[u32; 3]>) {
     out.push([ring[0], ring[1], ring[2]]);
 }
 
-// ---------------------------------------------------------------- topology
-
-/// Edge topology of a triangle mesh.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct EdgeReport {
-    /// Distinct undirected edges.
-    pub edges: usize,
-    /// Edges of exactly one triangle.
-    pub boundary_edges: usize,
-    /// Edges of three or more triangles.
-    pub non_manifold_edges: usize,
-    /// Edges of two triangles that run along them in the same direction.
-    pub inconsistent_edges: usize,
-}
-
-impl EdgeReport {
-    /// Every edge is shared by exactly two triangles with opposite
-    /// orientation (vacuously true for an empty mesh).
-    pub fn is_closed_manifold(&self) -> bool {
-        self.boundary_edges == 0 && self.non_manifold_edges == 0 && self.inconsistent_edges == 0
-    }
-}
-
-/// Counts edges by how many triangles share them and how those run along them.
-pub fn edge_report(mesh: &Mesh) -> EdgeReport {
-    // (undirected edge, whether this triangle runs low → high index).
-    let mut half: Vec<(u64, bool)> = mesh
-        .triangles
-        .par_iter()
-        .flat_map_iter(|t| {
-            (0..3).map(move |k| {
-                let (a, b) = (t[k], t[(k + 1) % 3]);
-                ((u64::from(a.min(b)) << 32) | u64::from(a.max(b)), a < b)
-            })
-        })
-        .collect();
-    half.par_sort_unstable();
-    let mut report = EdgeReport::default();
-    for group in half.chunk_by(|x, y| x.0 == y.0) {
-        report.edges += 1;
-        match group.len() {
-            1 => report.boundary_edges += 1,
-            2 if group[0].1 == group[1].1 => report.inconsistent_edges += 1,
-            2 => {}
-            _ => report.non_manifold_edges += 1,
-        }
-    }
-    report
-}
-
-/// Edges where the two triangles fold back onto each other (their normals
-/// nearly opposite, dihedral angle under about 18°): the sign of such a
-/// closed mesh is not safe with pseudo-normals, as happens when noise flips
-/// small triangles.
-pub fn folded_edges(mesh: &Mesh) -> usize {
-    let mut by_edge: std::collections::HashMap<(u32, u32), Vec<usize>> = std::collections::HashMap::new();
-    for (i, t) in mesh.triangles.iter().enumerate() {
-        for k in 0..3 {
-            let (a, b) = (t[k], t[(k + 1) % 3]);
-            by_edge.entry((a.min(b), a.max(b))).or_default().push(i);
-        }
-    }
-    let normal = |i: usize| {
-        let [a, b, c] = mesh.triangle(i);
-        (b - a).cross(c - a).normalize_or_zero()
-    };
-    by_edge.values().filter(|f| f.len() == 2 && normal(f[0]).dot(normal(f[1])) < -0.95).count()
-}
-
 /// Moves every vertex along its normal (the area-weighted mean of its
 /// triangles' normals) by an amount drawn uniformly from [−amplitude,
 /// amplitude], reproducibly from `seed` (ChaCha8). For robustness studies:
@@ -661,6 +606,7 @@ pub fn perturb_along_normals(mesh: &mut Mesh, amplitude: f64, seed: u64) {
     }
 }
 
+mod edges;
 mod obj;
 mod off;
 mod ply;
@@ -669,6 +615,8 @@ mod stl;
 #[cfg(test)]
 mod tests;
 
+use edges::runs_up;
+pub use edges::{edge_report, folded_edges, EdgeIncidence, EdgeReport};
 use obj::parse_obj;
 use off::parse_off;
 use ply::parse_ply;

@@ -2,6 +2,7 @@
 //! implicit function's zero set.
 
 use super::*;
+use std::collections::HashMap;
 
 /// The six Kuhn tetrahedra of a cube around its diagonal 0–7, each listed in
 /// positive orientation. Corner `c` of a cube sits at offset

@@ -30,14 +30,38 @@ pub(super) fn parse_stl(bytes: &[u8]) -> Result<Parsed, Bad> {
     if extra > 0 {
         parsed.warnings.push(format!("ignored {extra} bytes after the last of {count} triangles"));
     }
-    for (t, record) in body.chunks_exact(STL_RECORD).take(count).enumerate() {
-        let f = |at: usize| f64::from(f32::from_le_bytes([record[at], record[at + 1], record[at + 2], record[at + 3]]));
-        let corners = [12, 24, 36].map(|at| DVec3::new(f(at), f(at + 4), f(at + 8)));
-        if let Some(c) = corners.iter().position(|p| !p.is_finite()) {
-            return Err(Bad::NonFinite(format!("triangle {t} corner {c} {}", corners[c])));
-        }
-        push_stl_triangle(&mut parsed, corners)?;
+    if u32::try_from(3 * count).is_err() {
+        return Err(Bad::Malformed("more than 2^32 vertices".into()));
     }
+    // Welded as read: corners with the same coordinates (the f32 bits,
+    // -0.0 as 0.0) get one vertex, numbered in first-seen order, as
+    // `weld` numbers them. A closed mesh has about half as many vertices
+    // as triangles.
+    let mut index: ahash::AHashMap<[u32; 3], u32> = ahash::AHashMap::with_capacity(count / 2 + 4);
+    let vertices = &mut parsed.mesh.vertices;
+    vertices.reserve(count / 2 + 4);
+    parsed.mesh.triangles.reserve(count);
+    for (t, record) in body[..count * STL_RECORD].chunks_exact(STL_RECORD).enumerate() {
+        let mut tri = [0u32; 3];
+        for (c, corner) in tri.iter_mut().enumerate() {
+            let at = 12 + 12 * c;
+            let bits: [u32; 3] =
+                [0, 4, 8].map(|o| u32::from_le_bytes([record[at + o], record[at + o + 1], record[at + o + 2], record[at + o + 3]]));
+            let point = DVec3::from(bits.map(|b| f64::from(f32::from_bits(b))));
+            if !point.is_finite() {
+                return Err(Bad::NonFinite(format!("triangle {t} corner {c} {point}")));
+            }
+            let key = bits.map(|b| if b == 0x8000_0000 { 0 } else { b });
+            // Fits: fewer than 3 · count < 2^32 vertices.
+            let next = vertices.len() as u32;
+            *corner = *index.entry(key).or_insert_with(|| {
+                vertices.push(point + DVec3::ZERO); // turns -0.0 into +0.0
+                next
+            });
+        }
+        parsed.mesh.triangles.push(tri);
+    }
+    parsed.welded = true;
     Ok(parsed)
 }
 

@@ -593,3 +593,93 @@ fn polygonize_is_deterministic() {
     assert_eq!(one, run(2));
     assert_eq!(one, run(5));
 }
+
+/// A plain reference for [`load`]'s welding, dropping and edge counts:
+/// ordered maps, one triangle at a time. Returns the triangles (corners
+/// as welded), the counts of degenerate and duplicate triangles, and the
+/// boundary, non-manifold and inconsistent edge counts.
+fn reference_checks(corners: &[[DVec3; 3]]) -> (Vec<[u32; 3]>, usize, usize, [usize; 3]) {
+    use std::collections::{BTreeMap, BTreeSet};
+    let mut index: BTreeMap<[u64; 3], u32> = BTreeMap::new();
+    let mut points: Vec<DVec3> = Vec::new();
+    let mut id = |p: DVec3| {
+        let p = p + DVec3::ZERO;
+        *index.entry(p.to_array().map(f64::to_bits)).or_insert_with(|| {
+            points.push(p);
+            points.len() as u32 - 1
+        })
+    };
+    let welded: Vec<[u32; 3]> = corners.iter().map(|c| c.map(&mut id)).collect();
+    let (mut kept, mut degenerate, mut seen, mut duplicate) = (Vec::new(), 0, BTreeSet::new(), 0);
+    for t in welded {
+        let [p, q, r] = t.map(|i| points[i as usize]);
+        if t[0] == t[1] || t[1] == t[2] || t[0] == t[2] || (q - p).cross(r - p) == DVec3::ZERO {
+            degenerate += 1;
+            continue;
+        }
+        let mut k = t;
+        k.sort_unstable();
+        if seen.insert(k) {
+            kept.push(t);
+        } else {
+            duplicate += 1;
+        }
+    }
+    let mut by_edge: BTreeMap<(u32, u32), Vec<bool>> = BTreeMap::new();
+    for t in &kept {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            by_edge.entry((a.min(b), a.max(b))).or_default().push(a < b);
+        }
+    }
+    let count = |f: &dyn Fn(&Vec<bool>) -> bool| by_edge.values().filter(|d| f(d)).count();
+    let edges = [count(&|d| d.len() == 1), count(&|d| d.len() > 2), count(&|d| d.len() == 2 && d[0] == d[1])];
+    (kept, degenerate, duplicate, edges)
+}
+
+proptest::proptest! {
+    /// Random triangle soups over a few points (with repeats, -0.0,
+    /// degenerate and duplicate triangles, either orientation), read as
+    /// binary STL and as OFF: the same mesh as each other and as the plain
+    /// reference, up to the flips of closed components.
+    #[test]
+    fn loading_matches_a_plain_reference(
+        picks in proptest::collection::vec((0usize..8, 0usize..8, 0usize..8), 1..60),
+    ) {
+        // Points 0 and 1, and 2 and 3, differ only in the sign of zero.
+        let pool = [
+            [0.0, 0.0, 0.0], [-0.0, 0.0, -0.0], [1.0, 0.0, 0.0], [1.0, -0.0, 0.0],
+            [0.0, 0.0, 1.0], [1.0, 1.0, 1.0], [0.5, 0.5, 0.0], [2.0, 0.0, 1.0],
+        ]
+        .map(DVec3::from);
+        let corners: Vec<[DVec3; 3]> = picks.iter().map(|&(a, b, c)| [pool[a], pool[b], pool[c]]).collect();
+        let (kept, degenerate, duplicate, [boundary, non_manifold, inconsistent]) = reference_checks(&corners);
+        let soup = Mesh {
+            vertices: corners.iter().flatten().copied().collect(),
+            triangles: (0..corners.len() as u32).map(|t| [3 * t, 3 * t + 1, 3 * t + 2]).collect(),
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let stl = dir.path().join("s.stl");
+        write_stl(&soup, &stl).unwrap();
+        let mut off = format!("OFF\n{} {} 0\n", soup.vertices.len(), soup.triangles.len());
+        soup.vertices.iter().for_each(|p| off += &format!("{:?} {:?} {:?}\n", p.x, p.y, p.z));
+        soup.triangles.iter().for_each(|f| off += &format!("3 {} {} {}\n", f[0], f[1], f[2]));
+        let read = [load(&stl), load(&write(&dir, "s.off", off.as_bytes()))];
+        if kept.is_empty() {
+            let none = read.iter().all(|r| matches!(r, Err(MeshError::NoTriangles { .. })));
+            proptest::prop_assert!(none, "a mesh of no triangles was read");
+            return Ok(());
+        }
+        let [a, b] = read.map(Result::unwrap);
+        proptest::prop_assert_eq!(&a.mesh, &b.mesh);
+        proptest::prop_assert_eq!((a.dropped_degenerate, a.dropped_duplicate), (degenerate, duplicate));
+        let e = a.edges;
+        proptest::prop_assert_eq!((e.boundary_edges, e.non_manifold_edges, e.inconsistent_edges), (boundary, non_manifold, inconsistent));
+        proptest::prop_assert_eq!(e, edge_report(&a.mesh));
+        // The same triangles in the same order; a flip swaps two corners.
+        proptest::prop_assert_eq!(a.mesh.triangles.len(), kept.len());
+        for (t, r) in a.mesh.triangles.iter().zip(&kept) {
+            proptest::prop_assert!(t == r || *t == [r[0], r[2], r[1]], "{:?} against {:?}", t, r);
+        }
+    }
+}

@@ -41,8 +41,11 @@ pub struct SdfOutcome {
     pub voxel_size: f64,
     /// The distance stage's figures.
     pub stats: SdfStats,
-    /// Reading the input and choosing the lattice, seconds.
+    /// Reading and checking the input, seconds.
     pub read_seconds: f64,
+    /// Preparing the input's distance queries and choosing the lattice,
+    /// seconds.
+    pub index_seconds: f64,
     /// The distance stage, seconds.
     pub distance_seconds: f64,
     /// Writing the file, seconds.
@@ -78,7 +81,8 @@ pub fn run_sdf(job: &SdfJob, observer: &dyn Observer) -> Result<SdfOutcome> {
     Ok(SdfOutcome {
         voxel_size: spec.voxel_size,
         stats,
-        read_seconds: (t1 - t0).as_secs_f64(),
+        read_seconds: source.open_seconds().read,
+        index_seconds: (t1 - t0).as_secs_f64() - source.open_seconds().read,
         distance_seconds: (t2 - t1).as_secs_f64(),
         write_seconds: (t3 - t2).as_secs_f64(),
     })

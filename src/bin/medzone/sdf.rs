@@ -14,12 +14,13 @@ pub(crate) fn sdf(ui: &Ui, a: &SdfArgs) -> Result<()> {
     let done = medzone::pipeline::run_sdf(&job, ui)?;
     let s = done.stats;
     ui.say(&format!(
-        "wrote {}: grid df, voxel size {:.6}, {} active voxels in {} leaves; read {:.2}s, distance {:.2}s ({:.1} M active voxels/s), write {:.2}s",
+        "wrote {}: grid df, voxel size {:.6}, {} active voxels in {} leaves; read {:.3}s, index {:.3}s, distance {:.2}s ({:.1} M active voxels/s), write {:.2}s",
         a.output.display(),
         done.voxel_size,
         s.active_voxels,
         s.leaves,
         done.read_seconds,
+        done.index_seconds,
         done.distance_seconds,
         s.active_voxels as f64 / done.distance_seconds.max(1e-9) / 1e6,
         done.write_seconds,

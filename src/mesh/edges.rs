@@ -1,0 +1,181 @@
+//! Which triangles meet at each edge: one counting sort of the
+//! (edge, triangle) pairs that the checks of [`super::load`], component
+//! orientation and the distance stage's edge normals all read.
+
+use super::*;
+
+/// Every (undirected edge, triangle) pair of a mesh, bucketed by the
+/// edge's lower vertex and sorted within, so the triangles of one edge are
+/// adjacent and in increasing order, and edges come in increasing key order.
+pub struct EdgeIncidence {
+    /// Where each lower vertex's entries begin in `entries` (one more
+    /// than there are vertices).
+    starts: Vec<u32>,
+    /// (higher vertex, triangle), sorted within each bucket.
+    entries: Vec<(u32, u32)>,
+}
+
+impl EdgeIncidence {
+    /// Buckets the edges of `triangles` (corners `< vertices`, distinct)
+    /// with a counting sort: linear in the number of triangles.
+    pub fn new(triangles: &[[u32; 3]], vertices: usize) -> Self {
+        let edge = |tri: &[u32; 3], k: usize| {
+            let (a, b) = (tri[k], tri[(k + 1) % 3]);
+            (a.min(b), a.max(b))
+        };
+        let mut starts = vec![0u32; vertices + 1];
+        for tri in triangles {
+            for k in 0..3 {
+                starts[edge(tri, k).0 as usize + 1] += 1;
+            }
+        }
+        for v in 0..vertices {
+            starts[v + 1] += starts[v];
+        }
+        let mut fill = starts.clone();
+        let mut entries = vec![(0u32, 0u32); 3 * triangles.len()];
+        for (t, tri) in triangles.iter().enumerate() {
+            for k in 0..3 {
+                let (lo, hi) = edge(tri, k);
+                entries[fill[lo as usize] as usize] = (hi, t as u32);
+                fill[lo as usize] += 1;
+            }
+        }
+        drop(fill);
+        // Buckets hold a handful of entries each (a vertex's edges).
+        let mut buckets: Vec<&mut [(u32, u32)]> = Vec::with_capacity(vertices);
+        let mut rest = &mut entries[..];
+        for v in 0..vertices {
+            let (bucket, tail) = rest.split_at_mut((starts[v + 1] - starts[v]) as usize);
+            buckets.push(bucket);
+            rest = tail;
+        }
+        buckets.par_iter_mut().with_min_len(4096).for_each(|b| b.sort_unstable());
+        drop(buckets);
+        EdgeIncidence { starts, entries }
+    }
+
+    /// The triangles of each edge, in increasing key order: the edge's key
+    /// and its (higher vertex, triangle) entries, triangles increasing.
+    pub fn groups(&self) -> impl Iterator<Item = (u64, &[(u32, u32)])> + '_ {
+        self.starts.windows(2).enumerate().flat_map(move |(lo, w)| {
+            self.entries[w[0] as usize..w[1] as usize]
+                .chunk_by(|x, y| x.0 == y.0)
+                .map(move |g| ((lo as u64) << 32 | u64::from(g[0].0), g))
+        })
+    }
+
+    /// The triangles of edge `{a, b}`, in increasing order.
+    pub fn triangles_of(&self, a: u32, b: u32) -> impl Iterator<Item = u32> + '_ {
+        let (lo, hi) = (a.min(b) as usize, a.max(b));
+        let bucket = &self.entries[self.starts[lo] as usize..self.starts[lo + 1] as usize];
+        let from = bucket.partition_point(|e| e.0 < hi);
+        bucket[from..].iter().take_while(move |e| e.0 == hi).map(|e| e.1)
+    }
+
+    /// How the edges are shared, with `triangles` giving the directions
+    /// (the triangles the incidence was made of, possibly reoriented).
+    pub fn report(&self, triangles: &[[u32; 3]]) -> EdgeReport {
+        let mut report = EdgeReport::default();
+        for (key, group) in self.groups() {
+            report.edges += 1;
+            match group.len() {
+                1 => report.boundary_edges += 1,
+                2 if runs_up(triangles, key, group[0].1) == runs_up(triangles, key, group[1].1) => {
+                    report.inconsistent_edges += 1;
+                }
+                2 => {}
+                _ => report.non_manifold_edges += 1,
+            }
+        }
+        report
+    }
+
+    /// The triangles with the same three corners (in any order: a copy, or
+    /// the same triangle facing the other way) as one of lower index, in
+    /// increasing order. Such a pair shares every edge, so each edge's
+    /// triangles are compared among themselves only.
+    pub fn later_duplicates(&self, triangles: &[[u32; 3]]) -> Vec<u32> {
+        let corners = |t: u32| {
+            let mut k = triangles[t as usize];
+            k.sort_unstable();
+            k
+        };
+        let mut later: Vec<u32> = (0..self.starts.len() - 1)
+            .into_par_iter()
+            .with_min_len(1024)
+            .flat_map_iter(|lo| {
+                let bucket = &self.entries[self.starts[lo] as usize..self.starts[lo + 1] as usize];
+                let mut found = Vec::new();
+                for group in bucket.chunk_by(|x, y| x.0 == y.0).filter(|g| g.len() > 1) {
+                    let mut keyed: Vec<([u32; 3], u32)> = group.iter().map(|&(_, t)| (corners(t), t)).collect();
+                    keyed.sort_unstable();
+                    found.extend(keyed.windows(2).filter(|w| w[0].0 == w[1].0).map(|w| w[1].1));
+                }
+                found
+            })
+            .collect();
+        // Each duplicate is found once per edge.
+        later.par_sort_unstable();
+        later.dedup();
+        later
+    }
+
+    /// [`folded_edges`] of the mesh the incidence was made of.
+    pub fn folded(&self, mesh: &Mesh) -> usize {
+        let normal: Vec<DVec3> = (0..mesh.triangles.len())
+            .into_par_iter()
+            .map(|t| {
+                let [a, b, c] = mesh.triangle(t);
+                (b - a).cross(c - a).normalize_or_zero()
+            })
+            .collect();
+        let n = |t: u32| normal[t as usize];
+        self.groups().filter(|(_, g)| g.len() == 2 && n(g[0].1).dot(n(g[1].1)) < -0.95).count()
+    }
+}
+
+/// Whether triangle `t` runs along edge `key` from the lower vertex index
+/// to the higher.
+#[inline]
+pub(crate) fn runs_up(triangles: &[[u32; 3]], key: u64, t: u32) -> bool {
+    let lo = (key >> 32) as u32;
+    let tri = triangles[t as usize];
+    let k = tri.iter().position(|&v| v == lo).unwrap_or(0);
+    u64::from(tri[(k + 1) % 3]) == key & 0xffff_ffff
+}
+
+/// Edge topology of a triangle mesh.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct EdgeReport {
+    /// Distinct undirected edges.
+    pub edges: usize,
+    /// Edges of exactly one triangle.
+    pub boundary_edges: usize,
+    /// Edges of three or more triangles.
+    pub non_manifold_edges: usize,
+    /// Edges of two triangles that run along them in the same direction.
+    pub inconsistent_edges: usize,
+}
+
+impl EdgeReport {
+    /// Every edge is shared by exactly two triangles with opposite
+    /// orientation (vacuously true for an empty mesh).
+    pub fn is_closed_manifold(&self) -> bool {
+        self.boundary_edges == 0 && self.non_manifold_edges == 0 && self.inconsistent_edges == 0
+    }
+}
+
+/// Counts edges by how many triangles share them and how those run along
+/// them (triangles with a repeated corner are not expected).
+pub fn edge_report(mesh: &Mesh) -> EdgeReport {
+    EdgeIncidence::new(&mesh.triangles, mesh.vertices.len()).report(&mesh.triangles)
+}
+
+/// Edges where the two triangles fold back onto each other (their normals
+/// nearly opposite, dihedral angle under about 18°): the sign of such a
+/// closed mesh is not safe with pseudo-normals, as happens when noise flips
+/// small triangles.
+pub fn folded_edges(mesh: &Mesh) -> usize {
+    EdgeIncidence::new(&mesh.triangles, mesh.vertices.len()).folded(mesh)
+}
