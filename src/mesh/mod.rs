@@ -115,7 +115,7 @@ pub struct LoadedMesh {
     pub dropped_duplicate: usize,
     /// How many closed components wound inward were flipped.
     pub flipped_components: usize,
-    /// How the mesh's edges are shared, after the flips.
+    /// How the mesh's edges are shared.
     pub edges: EdgeReport,
     /// [`folded_edges`] of a closed, consistently oriented mesh; 0 for any
     /// other (its sign does not use pseudo-normals).
@@ -306,7 +306,7 @@ fn finish(path: &Path, format: MeshFormat, parsed: Parsed) -> Result<LoadedMesh,
     // Two triangles that share an edge are in one component and flip
     // together, so how edges are shared and folded does not depend on the
     // flips.
-    let (edges, folded) = (incidence.report(&mesh.triangles), incidence.folded(&mesh));
+    let edges = incidence.report(&mesh.triangles);
     let flipped = orient_with(&mut mesh, &incidence);
     if flipped > 0 {
         warnings.push(format!("flipped {flipped} closed components wound inward (their triangles faced into the solid)"));
@@ -323,7 +323,7 @@ fn finish(path: &Path, format: MeshFormat, parsed: Parsed) -> Result<LoadedMesh,
             edges.inconsistent_edges
         ));
     }
-    let folded = if edges.is_closed_manifold() { folded } else { 0 };
+    let folded = if edges.is_closed_manifold() { incidence.folded(&mesh) } else { 0 };
     Ok(LoadedMesh {
         mesh,
         format,
