@@ -55,11 +55,17 @@ impl EdgeIncidence {
         EdgeIncidence { starts, entries }
     }
 
+    /// The (higher vertex, triangle) entries of the edges whose lower
+    /// vertex is `lo`.
+    fn bucket(&self, lo: usize) -> &[(u32, u32)] {
+        &self.entries[self.starts[lo] as usize..self.starts[lo + 1] as usize]
+    }
+
     /// The triangles of each edge, in increasing key order: the edge's key
     /// and its (higher vertex, triangle) entries, triangles increasing.
     pub fn groups(&self) -> impl Iterator<Item = (u64, &[(u32, u32)])> + '_ {
-        self.starts.windows(2).enumerate().flat_map(move |(lo, w)| {
-            self.entries[w[0] as usize..w[1] as usize]
+        (0..self.starts.len() - 1).flat_map(move |lo| {
+            self.bucket(lo)
                 .chunk_by(|x, y| x.0 == y.0)
                 .map(move |g| ((lo as u64) << 32 | u64::from(g[0].0), g))
         })
@@ -68,7 +74,7 @@ impl EdgeIncidence {
     /// The triangles of edge `{a, b}`, in increasing order.
     pub fn triangles_of(&self, a: u32, b: u32) -> impl Iterator<Item = u32> + '_ {
         let (lo, hi) = (a.min(b) as usize, a.max(b));
-        let bucket = &self.entries[self.starts[lo] as usize..self.starts[lo + 1] as usize];
+        let bucket = self.bucket(lo);
         let from = bucket.partition_point(|e| e.0 < hi);
         bucket[from..].iter().take_while(move |e| e.0 == hi).map(|e| e.1)
     }
@@ -105,7 +111,7 @@ impl EdgeIncidence {
             .into_par_iter()
             .with_min_len(1024)
             .flat_map_iter(|lo| {
-                let bucket = &self.entries[self.starts[lo] as usize..self.starts[lo + 1] as usize];
+                let bucket = self.bucket(lo);
                 let mut found = Vec::new();
                 for group in bucket.chunk_by(|x, y| x.0 == y.0).filter(|g| g.len() > 1) {
                     let mut keyed: Vec<([u32; 3], u32)> = group.iter().map(|&(_, t)| (corners(t), t)).collect();
