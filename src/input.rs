@@ -52,7 +52,7 @@ pub struct InputOptions {
 pub fn content_hash(path: &std::path::Path, opts: &InputOptions) -> std::io::Result<String> {
     let mut h = crate::cache::file_hash(path)?;
     if path.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("gltf")) {
-        let bytes = std::fs::read(path)?;
+        let bytes = crate::infile::read(path)?;
         let mut all = h.clone();
         for f in mesh::gltf_external_files(path, &bytes) {
             all.push('/');

@@ -8,6 +8,7 @@ pub mod cache;
 pub mod distance;
 pub mod error;
 pub mod geom;
+pub mod infile;
 pub mod input;
 pub mod lattice;
 pub mod medial;

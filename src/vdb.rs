@@ -33,7 +33,6 @@
 //! count and length is checked against the file size and every failure is a
 //! [`VdbError`].
 
-use std::fs::File;
 use std::io::{Read, Seek, Write};
 use std::path::Path;
 
@@ -403,7 +402,7 @@ pub fn write_views_to<W: Write + Seek>(w: &mut W, grids: &[GridView<'_>], opts: 
 /// [`VdbError::Corrupt`] (with what and where), [`VdbError::Unsupported`],
 /// [`VdbError::Io`].
 pub fn read_file(path: &Path) -> Result<VdbFile, VdbError> {
-    let mut f = File::open(path)?;
+    let mut f = crate::infile::open(path)?;
     read_from(&mut f)
 }
 

@@ -43,7 +43,17 @@ fn bad_inputs_fail_cleanly() {
         (write(d, "bad.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n"), "vertex"),
         (write(d, "empty.off", b"OFF\n3 0 0\n0 0 0\n1 0 0\n0 1 0\n"), "no triangles"),
         (write(d, "nan.off", b"OFF\n3 1 0\n0 0 0\nnan 0 0\n0 1 0\n3 0 1 2\n"), "finite"),
+        // Not regular files: refused before a byte is read, so a FIFO
+        // with no writer does not hang and /dev/zero does not run on.
+        (d.join("fifo.stl"), "a fifo, not a regular file"),
+        (d.join("fifo.vdb"), "a fifo, not a regular file"),
+        (d.join("zero.stl"), "a device, not a regular file"),
+        (d.join("folder.obj"), "a directory, not a regular file"),
     ];
+    mkfifo(&d.join("fifo.stl"));
+    mkfifo(&d.join("fifo.vdb"));
+    std::os::unix::fs::symlink("/dev/zero", d.join("zero.stl")).unwrap();
+    std::fs::create_dir(d.join("folder.obj")).unwrap();
     let mut messages = Vec::new();
     for (input, expect) in &cases {
         let out_path = d.join("out.vdb");

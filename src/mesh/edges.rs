@@ -42,16 +42,23 @@ impl EdgeIncidence {
             }
         }
         drop(fill);
-        // Buckets hold a handful of entries each (a vertex's edges).
-        let mut buckets: Vec<&mut [(u32, u32)]> = Vec::with_capacity(vertices);
+        // Buckets hold a handful of entries each (a vertex's edges): sorted
+        // in runs of whole buckets, one task a run.
+        const RUN: usize = 4096;
+        let mut runs: Vec<(usize, &mut [(u32, u32)])> = Vec::with_capacity(vertices / RUN + 1);
         let mut rest = &mut entries[..];
-        for v in 0..vertices {
-            let (bucket, tail) = rest.split_at_mut((starts[v + 1] - starts[v]) as usize);
-            buckets.push(bucket);
+        for first in (0..vertices).step_by(RUN) {
+            let last = (first + RUN).min(vertices);
+            let (run, tail) = rest.split_at_mut((starts[last] - starts[first]) as usize);
+            runs.push((first, run));
             rest = tail;
         }
-        buckets.par_iter_mut().with_min_len(4096).for_each(|b| b.sort_unstable());
-        drop(buckets);
+        runs.into_par_iter().for_each(|(first, run)| {
+            let base = starts[first];
+            for v in first..(first + RUN).min(vertices) {
+                run[(starts[v] - base) as usize..(starts[v + 1] - base) as usize].sort_unstable();
+            }
+        });
         EdgeIncidence { starts, entries }
     }
 
@@ -99,45 +106,59 @@ impl EdgeIncidence {
 
     /// The triangles with the same three corners (in any order: a copy, or
     /// the same triangle facing the other way) as one of lower index, in
-    /// increasing order. Such a pair shares every edge, so each edge's
-    /// triangles are compared among themselves only.
+    /// increasing order. Two triangles of an edge are such a pair when
+    /// their third corners agree; each pair is compared at one edge only,
+    /// the one joining its two lowest corners.
     pub fn later_duplicates(&self, triangles: &[[u32; 3]]) -> Vec<u32> {
-        let corners = |t: u32| {
-            let mut k = triangles[t as usize];
-            k.sort_unstable();
-            k
+        let third = |lo: u32, hi: u32, t: u32| {
+            let [a, b, c] = triangles[t as usize];
+            (u64::from(a) + u64::from(b) + u64::from(c) - u64::from(lo) - u64::from(hi)) as u32
         };
         let mut later: Vec<u32> = (0..self.starts.len() - 1)
             .into_par_iter()
             .with_min_len(1024)
             .flat_map_iter(|lo| {
-                let bucket = self.bucket(lo);
                 let mut found = Vec::new();
-                for group in bucket.chunk_by(|x, y| x.0 == y.0).filter(|g| g.len() > 1) {
-                    let mut keyed: Vec<([u32; 3], u32)> = group.iter().map(|&(_, t)| (corners(t), t)).collect();
+                for group in self.bucket(lo).chunk_by(|x, y| x.0 == y.0).filter(|g| g.len() > 1) {
+                    let hi = group[0].0;
+                    let lowest = |&(_, t): &(u32, u32)| Some((third(lo as u32, hi, t), t)).filter(|&(z, _)| z > hi);
+                    if let [x, y] = group {
+                        // Increasing triangles: `y` is the later one.
+                        if let (Some((zx, _)), Some((zy, ty))) = (lowest(x), lowest(y)) {
+                            if zx == zy {
+                                found.push(ty);
+                            }
+                        }
+                        continue;
+                    }
+                    let mut keyed: Vec<(u32, u32)> = group.iter().filter_map(lowest).collect();
                     keyed.sort_unstable();
                     found.extend(keyed.windows(2).filter(|w| w[0].0 == w[1].0).map(|w| w[1].1));
                 }
                 found
             })
             .collect();
-        // Each duplicate is found once per edge.
         later.par_sort_unstable();
-        later.dedup();
         later
     }
 
     /// [`folded_edges`] of the mesh the incidence was made of.
     pub fn folded(&self, mesh: &Mesh) -> usize {
-        let normal: Vec<DVec3> = (0..mesh.triangles.len())
+        let normal = |t: u32| {
+            let [a, b, c] = mesh.triangle(t as usize);
+            (b - a).cross(c - a).normalize_or_zero()
+        };
+        (0..self.starts.len() - 1)
             .into_par_iter()
-            .map(|t| {
-                let [a, b, c] = mesh.triangle(t);
-                (b - a).cross(c - a).normalize_or_zero()
+            .with_min_len(1024)
+            .map(|lo| {
+                let two = self.bucket(lo).chunk_by(|x, y| x.0 == y.0).filter_map(|g| match g {
+                    [x, y] => Some((x.1, y.1)),
+                    _ => None,
+                });
+                two.filter(|&(s, t)| normal(s).dot(normal(t)) < -0.95).count()
             })
-            .collect();
-        let n = |t: u32| normal[t as usize];
-        self.groups().filter(|(_, g)| g.len() == 2 && n(g[0].1).dot(n(g[1].1)) < -0.95).count()
+            .sum()
     }
 }
 

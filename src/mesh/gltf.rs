@@ -70,7 +70,7 @@ fn read_uri(uri: &str, path: &Path) -> Result<Vec<u8>, String> {
     }
     let name = percent_decode(uri).ok_or_else(|| format!("URI {uri:?} has a bad percent-escape"))?;
     let file = path.parent().unwrap_or(Path::new(".")).join(&name);
-    std::fs::read(&file).map_err(|e| format!("external file {} cannot be read: {e}", file.display()))
+    crate::infile::read(&file).map_err(|e| format!("external file {} cannot be read: {e}", file.display()))
 }
 
 fn percent_decode(s: &str) -> Option<String> {

@@ -4,7 +4,7 @@
 
 use std::fmt;
 use std::fs;
-use std::io::{self, Cursor, Write};
+use std::io::{self, Cursor, Read, Write};
 use std::path::{Path, PathBuf};
 
 use glam::DVec3;
@@ -199,6 +199,8 @@ enum Bad {
     Malformed(String),
     Truncated(String),
     NonFinite(String),
+    /// Reading the file failed part way.
+    Io(io::Error),
 }
 
 impl Bad {
@@ -208,6 +210,7 @@ impl Bad {
             Bad::Malformed(detail) => MeshError::Malformed { path, format, detail },
             Bad::Truncated(detail) => MeshError::Truncated { path, format, detail },
             Bad::NonFinite(what) => MeshError::NonFinite { path, what },
+            Bad::Io(source) => MeshError::Read { path, source },
         }
     }
 }
@@ -233,30 +236,51 @@ struct Parsed {
 /// ([`orient_closed_components`]). A mesh that is not a consistently
 /// oriented closed manifold loads with a warning.
 pub fn load(path: &Path) -> Result<LoadedMesh, MeshError> {
-    if MeshFormat::from_path(path).is_none() {
-        return Err(MeshError::UnknownFormat { path: path.to_owned() });
-    }
-    let bytes = fs::read(path).map_err(|source| match source.kind() {
+    let format = mesh_format(path)?;
+    let read_error = |source: io::Error| match source.kind() {
         io::ErrorKind::NotFound => MeshError::NotFound { path: path.to_owned() },
         _ => MeshError::Read { path: path.to_owned(), source },
+    };
+    let mut file = crate::infile::open(path).map_err(read_error)?;
+    let parsed = if format == MeshFormat::Stl {
+        stl::read_stl(&mut file)
+    } else {
+        let mut bytes = Vec::with_capacity(file.metadata().map_or(0, |m| m.len() as usize));
+        file.read_to_end(&mut bytes).map_err(read_error)?;
+        parse_as(path, format, &bytes)
+    };
+    let parsed = parsed.map_err(|bad| match bad {
+        Bad::Io(source) => read_error(source),
+        bad => bad.into_error(path, format),
     })?;
-    parse(path, &bytes)
+    finish(path, format, parsed)
 }
 
 /// [`load`] of a file's content `bytes`; `path` gives the format (by its
 /// extension) and names the file in errors.
 pub fn parse(path: &Path, bytes: &[u8]) -> Result<LoadedMesh, MeshError> {
-    let format = MeshFormat::from_path(path).ok_or_else(|| MeshError::UnknownFormat { path: path.to_owned() })?;
-    let parsed = match format {
+    let format = mesh_format(path)?;
+    let parsed = parse_as(path, format, bytes).map_err(|bad| bad.into_error(path, format))?;
+    finish(path, format, parsed)
+}
+
+/// The mesh format `path`'s extension names (a `.vdb` file is no mesh).
+fn mesh_format(path: &Path) -> Result<MeshFormat, MeshError> {
+    match MeshFormat::from_path(path) {
+        Some(MeshFormat::LevelSet) | None => Err(MeshError::UnknownFormat { path: path.to_owned() }),
+        Some(format) => Ok(format),
+    }
+}
+
+fn parse_as(path: &Path, format: MeshFormat, bytes: &[u8]) -> Result<Parsed, Bad> {
+    match format {
         MeshFormat::Stl => parse_stl(bytes),
         MeshFormat::Obj => parse_obj(bytes),
         MeshFormat::Ply => parse_ply(bytes),
         MeshFormat::Off => parse_off(bytes),
         MeshFormat::Gltf | MeshFormat::Glb => gltf_file::parse_gltf(path, bytes),
-        MeshFormat::LevelSet => return Err(MeshError::UnknownFormat { path: path.to_owned() }),
+        MeshFormat::LevelSet => Err(Bad::Malformed("a .vdb file is read by the level-set input, not as a mesh".into())),
     }
-    .map_err(|bad| bad.into_error(path, format))?;
-    finish(path, format, parsed)
 }
 
 /// [`load`]'s checks and repairs on a mesh made in memory (`format` says
@@ -390,24 +414,23 @@ fn orient_with(mesh: &mut Mesh, incidence: &EdgeIncidence) -> usize {
             open_triangles.push(group[0].1);
         }
     }
-    // Components numbered in the order of their first triangle.
-    let mut component_of_root = vec![usize::MAX; nt];
+    // Components numbered in the order of their first triangle, in place:
+    // every link points to a lower triangle of the same component (a root
+    // is its component's first triangle), whose number is known by then.
+    let mut component = parent;
     let mut nc = 0;
-    let component: Vec<usize> = (0..nt as u32)
-        .map(|t| {
-            let r = root(&mut parent, t) as usize;
-            if component_of_root[r] == usize::MAX {
-                component_of_root[r] = nc;
-                nc += 1;
-            }
-            component_of_root[r]
-        })
-        .collect();
-    drop(parent);
-    drop(component_of_root);
+    for t in 0..nt {
+        let p = component[t] as usize;
+        component[t] = if p == t {
+            nc += 1;
+            (nc - 1) as u32
+        } else {
+            component[p]
+        };
+    }
     let mut closed = vec![true; nc];
     for t in open_triangles {
-        closed[component[t as usize]] = false;
+        closed[component[t as usize] as usize] = false;
     }
     // Signed volumes about the mesh's centre and in units of its size
     // (smaller round-off than about the origin, and no overflow for huge
@@ -422,7 +445,7 @@ fn orient_with(mesh: &mut Mesh, incidence: &EdgeIncidence) -> usize {
     let mut size = vec![0u64; nc];
     let mut point: Vec<Option<DVec3>> = vec![None; nc];
     for (t, tri) in mesh.triangles.iter().enumerate() {
-        let c = component[t];
+        let c = component[t] as usize;
         if !closed[c] {
             continue;
         }
@@ -462,8 +485,8 @@ fn orient_with(mesh: &mut Mesh, incidence: &EdgeIncidence) -> usize {
         let mut depth = vec![0i64; nc];
         let mut by_component: Vec<Vec<usize>> = vec![Vec::new(); nc];
         for (t, &c) in component.iter().enumerate() {
-            if closed[c] {
-                by_component[c].push(t);
+            if closed[c as usize] {
+                by_component[c as usize].push(t);
             }
         }
         for &(i, j) in &pairs {
@@ -484,7 +507,7 @@ fn orient_with(mesh: &mut Mesh, incidence: &EdgeIncidence) -> usize {
         }
     }
     for (t, tri) in mesh.triangles.iter_mut().enumerate() {
-        if flip[component[t]] {
+        if flip[component[t] as usize] {
             tri.swap(1, 2);
         }
     }
@@ -495,22 +518,70 @@ fn orient_with(mesh: &mut Mesh, incidence: &EdgeIncidence) -> usize {
 /// Merges vertices with identical coordinates (`-0.0` equals `0.0`), in
 /// first-seen order.
 fn weld(mesh: Mesh) -> Mesh {
-    let mut first: ahash::AHashMap<[u64; 3], u32> = ahash::AHashMap::with_capacity(mesh.vertices.len() / 4);
+    let mut welder = Welder::with_capacity(mesh.vertices.len() / 4);
     let mut vertices = Vec::new();
-    let remap: Vec<u32> = mesh
-        .vertices
-        .iter()
-        .map(|&v| {
-            let v = v + DVec3::ZERO; // turns -0.0 into +0.0
-            *first.entry(v.to_array().map(f64::to_bits)).or_insert_with(|| {
-                vertices.push(v);
-                // Fits: there are no more welded vertices than input vertices.
-                (vertices.len() - 1) as u32
-            })
-        })
-        .collect();
+    let remap: Vec<u32> = mesh.vertices.iter().map(|&v| welder.index(&mut vertices, v)).collect();
     let triangles = mesh.triangles.par_iter().map(|t| t.map(|i| remap[i as usize])).collect();
     Mesh { vertices, triangles }
+}
+
+/// Vertices welded as they come: each distinct point (`-0.0` as `0.0`) is
+/// numbered in first-seen order. The table holds indices into the
+/// vertices themselves, 4 bytes a slot. In front of it, a small
+/// direct-mapped memo of recent points answers most lookups from cache:
+/// a file lists a mesh's triangles mostly in surface order, so a vertex's
+/// corners come close together.
+pub(super) struct Welder {
+    table: hashbrown::HashTable<u32>,
+    state: ahash::RandomState,
+    /// A vertex index per slot (`u32::MAX`: none), the slot taken from
+    /// the point's hash.
+    recent: Vec<u32>,
+}
+
+/// Slots of [`Welder`]'s memo (a power of two; 16 KiB).
+const RECENT: usize = 4096;
+
+impl Welder {
+    pub(super) fn with_capacity(n: usize) -> Self {
+        // Fixed seeds: the numbering does not depend on them, and a run
+        // needs no entropy.
+        Welder {
+            table: hashbrown::HashTable::with_capacity(n),
+            state: ahash::RandomState::with_seeds(1, 2, 3, 4),
+            recent: vec![u32::MAX; RECENT],
+        }
+    }
+
+    fn hash(state: &ahash::RandomState, p: DVec3) -> u64 {
+        state.hash_one((p.x.to_bits(), p.y.to_bits(), p.z.to_bits()))
+    }
+
+    /// The index of `p` (finite) in `vertices`, which it is pushed onto if
+    /// it is new. The caller keeps `vertices` under 2^32 long.
+    pub(super) fn index(&mut self, vertices: &mut Vec<DVec3>, p: DVec3) -> u32 {
+        let p = p + DVec3::ZERO; // turns -0.0 into +0.0
+        let state = &self.state;
+        let hash = Self::hash(state, p);
+        // The top bits: hashbrown takes the bucket from the low ones.
+        let slot = (hash >> 52) as usize % RECENT;
+        let seen = self.recent[slot];
+        if seen != u32::MAX && vertices[seen as usize] == p {
+            return seen;
+        }
+        let rehash = |&i: &u32| Self::hash(state, vertices[i as usize]);
+        let i = match self.table.entry(hash, |&i| vertices[i as usize] == p, rehash) {
+            hashbrown::hash_table::Entry::Occupied(e) => *e.get(),
+            hashbrown::hash_table::Entry::Vacant(e) => {
+                let next = vertices.len() as u32;
+                e.insert(next);
+                vertices.push(p);
+                next
+            }
+        };
+        self.recent[slot] = i;
+        i
+    }
 }
 
 /// Runs a third-party parser, turning a panic inside it into an error.

@@ -8,61 +8,101 @@ pub(super) const STL_RECORD: usize = 50;
 /// Binary or ASCII STL. A file whose size matches its binary triangle count
 /// is binary even if its header begins with `solid`.
 pub(super) fn parse_stl(bytes: &[u8]) -> Result<Parsed, Bad> {
-    let declared = bytes.get(80..STL_HEADER).map(|c| u64::from(u32::from_le_bytes([c[0], c[1], c[2], c[3]])));
-    let exact_binary = declared.is_some_and(|n| (STL_HEADER as u64) + (STL_RECORD as u64) * n == bytes.len() as u64);
+    let header = bytes.get(..STL_HEADER);
+    let exact_binary = header.is_some_and(|h| binary_size(h) == bytes.len() as u64);
     if !exact_binary && looks_like_ascii_stl(bytes) {
         return parse_ascii_stl(bytes);
     }
-    let Some(declared) = declared else {
+    let Some(header) = header else {
         return Err(Bad::Truncated(format!(
             "{} bytes is shorter than the {STL_HEADER}-byte binary STL header",
             bytes.len()
         )));
     };
-    let body = &bytes[STL_HEADER..];
-    let complete = body.len() / STL_RECORD;
-    if (complete as u64) < declared {
+    read_binary_stl(header, &mut &bytes[STL_HEADER..], bytes.len() as u64)
+}
+
+/// [`parse_stl`] of an open file: a binary STL is read in chunks, never
+/// whole, and welded as read; anything else is read whole and parsed.
+pub(super) fn read_stl(file: &mut fs::File) -> Result<Parsed, Bad> {
+    let size = file.metadata().map_err(Bad::Io)?.len();
+    let whole = |file: &mut fs::File, start: &[u8]| {
+        let mut bytes = start.to_vec();
+        file.read_to_end(&mut bytes).map_err(Bad::Io)?;
+        parse_stl(&bytes)
+    };
+    if size < STL_HEADER as u64 {
+        return whole(file, &[]);
+    }
+    let mut header = [0u8; STL_HEADER];
+    file.read_exact(&mut header).map_err(Bad::Io)?;
+    if header.starts_with(b"solid") && binary_size(&header) != size {
+        return whole(file, &header);
+    }
+    read_binary_stl(&header, file, size)
+}
+
+/// The size of a binary STL file with `header`'s triangle count.
+fn binary_size(header: &[u8]) -> u64 {
+    let n = u32::from_le_bytes([header[80], header[81], header[82], header[83]]);
+    STL_HEADER as u64 + STL_RECORD as u64 * u64::from(n)
+}
+
+/// Records read per chunk of a binary STL.
+pub(super) const CHUNK_RECORDS: usize = 4096;
+
+/// A binary STL's triangles from `body`, which follows `header`; `size` is
+/// the whole file's size.
+fn read_binary_stl(header: &[u8], body: &mut impl Read, size: u64) -> Result<Parsed, Bad> {
+    let declared = (binary_size(header) - STL_HEADER as u64) / STL_RECORD as u64;
+    let complete = (size - STL_HEADER as u64) / STL_RECORD as u64;
+    if complete < declared {
         return Err(Bad::Truncated(format!("file ends after {complete} of {declared} triangles")));
     }
     let count = declared as usize; // <= complete
     let mut parsed = Parsed::default();
-    let extra = body.len() - count * STL_RECORD;
+    let extra = size - STL_HEADER as u64 - declared * STL_RECORD as u64;
     if extra > 0 {
         parsed.warnings.push(format!("ignored {extra} bytes after the last of {count} triangles"));
     }
     if u32::try_from(3 * count).is_err() {
         return Err(Bad::Malformed("more than 2^32 vertices".into()));
     }
-    // Welded as read: corners with the same coordinates (the f32 bits,
-    // -0.0 as 0.0) get one vertex, numbered in first-seen order, as
-    // `weld` numbers them. A closed mesh has about half as many vertices
-    // as triangles.
-    let mut index: ahash::AHashMap<[u32; 3], u32> = ahash::AHashMap::with_capacity(count / 2 + 4);
+    // Welded as read, numbered as `weld` numbers them (fewer than
+    // 3 · count < 2^32 vertices). A closed mesh has about half as many
+    // vertices as triangles.
+    let mut welder = Welder::with_capacity(count / 2 + 4);
     let vertices = &mut parsed.mesh.vertices;
     vertices.reserve(count / 2 + 4);
     parsed.mesh.triangles.reserve(count);
-    for (t, record) in body[..count * STL_RECORD].chunks_exact(STL_RECORD).enumerate() {
-        let mut tri = [0u32; 3];
-        for (c, corner) in tri.iter_mut().enumerate() {
-            let at = 12 + 12 * c;
-            let bits: [u32; 3] =
-                [0, 4, 8].map(|o| u32::from_le_bytes([record[at + o], record[at + o + 1], record[at + o + 2], record[at + o + 3]]));
-            let point = DVec3::from(bits.map(|b| f64::from(f32::from_bits(b))));
-            if !point.is_finite() {
-                return Err(Bad::NonFinite(format!("triangle {t} corner {c} {point}")));
+    let mut chunk = vec![0u8; CHUNK_RECORDS.min(count) * STL_RECORD];
+    for first in (0..count).step_by(CHUNK_RECORDS) {
+        let records = &mut chunk[..(count - first).min(CHUNK_RECORDS) * STL_RECORD];
+        body.read_exact(records).map_err(|e| match e.kind() {
+            io::ErrorKind::UnexpectedEof => Bad::Truncated(format!("file ends during triangles {first}..{count}")),
+            _ => Bad::Io(e),
+        })?;
+        for (i, record) in records.chunks_exact(STL_RECORD).enumerate() {
+            let mut tri = [0u32; 3];
+            for (c, corner) in tri.iter_mut().enumerate() {
+                let at = 12 + 12 * c;
+                let point = DVec3::new(f32_at(record, at), f32_at(record, at + 4), f32_at(record, at + 8));
+                if !point.is_finite() {
+                    return Err(Bad::NonFinite(format!("triangle {} corner {c} {point}", first + i)));
+                }
+                *corner = welder.index(vertices, point);
             }
-            let key = bits.map(|b| if b == 0x8000_0000 { 0 } else { b });
-            // Fits: fewer than 3 · count < 2^32 vertices.
-            let next = vertices.len() as u32;
-            *corner = *index.entry(key).or_insert_with(|| {
-                vertices.push(point + DVec3::ZERO); // turns -0.0 into +0.0
-                next
-            });
+            parsed.mesh.triangles.push(tri);
         }
-        parsed.mesh.triangles.push(tri);
     }
     parsed.welded = true;
     Ok(parsed)
+}
+
+/// The little-endian f32 at `record[at..at + 4]`, widened.
+#[inline]
+fn f32_at(record: &[u8], at: usize) -> f64 {
+    f64::from(f32::from_le_bytes([record[at], record[at + 1], record[at + 2], record[at + 3]]))
 }
 
 fn push_stl_triangle(parsed: &mut Parsed, corners: [DVec3; 3]) -> Result<(), Bad> {

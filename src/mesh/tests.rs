@@ -683,3 +683,39 @@ proptest::proptest! {
         }
     }
 }
+
+/// A binary STL read from its file in chunks gives what parsing its bytes
+/// whole gives: over several chunks, with a header that begins with
+/// `solid`, with bytes after the last record, and cut short.
+#[test]
+fn stl_files_read_in_chunks_as_parsed_whole() {
+    let (vertices, triangles) = crate::testmesh::icosphere(5); // 20,480 triangles: five chunks
+    assert!(triangles.len() > 4 * stl::CHUNK_RECORDS);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("sphere.stl");
+    write_stl(&Mesh { vertices, triangles }, &path).unwrap();
+    let plain = fs::read(&path).unwrap();
+    let mut solid = plain.clone();
+    solid[..5].copy_from_slice(b"solid");
+    let mut extra = plain.clone();
+    extra.extend([7u8; 30]);
+    let cut = plain[..plain.len() - 70].to_vec();
+    for (name, bytes) in [("plain", plain), ("solid", solid), ("extra", extra), ("cut", cut)] {
+        let file = write(&dir, &format!("{name}.stl"), &bytes);
+        let (read, parsed) = (load(&file), parse(&file, &bytes));
+        match (read, parsed) {
+            (Ok(a), Ok(b)) => {
+                assert_eq!(a.mesh, b.mesh, "{name}");
+                assert_eq!(a.warnings, b.warnings, "{name}");
+                assert_eq!(a.mesh.triangles.len(), 20_480, "{name}");
+                assert_eq!(a.mesh.vertices.len(), 10_242, "{name}: welded");
+            }
+            (Err(a), Err(b)) => {
+                assert_eq!(a.to_string(), b.to_string(), "{name}");
+                assert_eq!(name, "cut");
+                assert!(matches!(a, MeshError::Truncated { .. }), "{name}: {a}");
+            }
+            (a, b) => panic!("{name}: read {:?}, parsed {:?}", a.map(|m| m.warnings), b.map(|m| m.warnings)),
+        }
+    }
+}
