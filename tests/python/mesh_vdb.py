@@ -21,31 +21,39 @@ import pyopenvdb as vdb
 
 def mesh_topology(grid):
     points, tris, quads = grid.convertToPolygons(0.0, 0.0)
-    faces = [list(t) for t in tris] + [list(q) for q in quads]
-    edges = {}
-    for f in faces:
-        for a, b in zip(f, f[1:] + f[:1]):
-            k = (a, b) if a < b else (b, a)
-            edges[k] = edges.get(k, 0) + 1
-    parent = list(range(len(points)))
-
-    def find(i):
-        while parent[i] != i:
-            parent[i] = parent[parent[i]]
-            i = parent[i]
-        return i
-
-    for a, b in edges:
-        ra, rb = find(a), find(b)
-        if ra != rb:
-            parent[ra] = rb
-    used = {v for f in faces for v in f}
+    n = len(points)
+    if n == 0:
+        return {"vertices": 0, "faces": 0, "euler": 0, "shells": 0, "bad_edges": 0}
+    tris = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
+    quads = np.asarray(quads, dtype=np.int64).reshape(-1, 4)
+    # Every face's edges, undirected, as one key each.
+    sides = [np.stack([f[:, k], f[:, (k + 1) % f.shape[1]]], axis=1) for f in (tris, quads) for k in range(f.shape[1])]
+    sides = np.concatenate(sides)
+    keys = sides.min(axis=1) * n + sides.max(axis=1)
+    edges, counts = np.unique(keys, return_counts=True)
+    # Shells: union-find over the edges, whole arrays at a time. Each round
+    # hooks every root to the least root it shares an edge with, then
+    # jumps pointers until each vertex points at its root.
+    a, b = edges // n, edges % n
+    parent = np.arange(n)
+    while True:
+        ra, rb = parent[a], parent[b]
+        if np.array_equal(ra, rb):
+            break
+        np.minimum.at(parent, np.maximum(ra, rb), np.minimum(ra, rb))
+        while True:
+            up = parent[parent]
+            if np.array_equal(up, parent):
+                break
+            parent = up
+    used = np.unique(np.concatenate([tris.ravel(), quads.ravel()]))
+    faces = len(tris) + len(quads)
     return {
-        "vertices": len(points),
-        "faces": len(faces),
-        "euler": len(used) - len(edges) + len(faces),
-        "shells": len({find(v) for v in used}),
-        "bad_edges": sum(1 for n in edges.values() if n != 2),
+        "vertices": n,
+        "faces": faces,
+        "euler": int(len(used) - len(edges) + faces),
+        "shells": int(len(np.unique(parent[used]))),
+        "bad_edges": int(np.count_nonzero(counts != 2)),
     }
 
 
