@@ -1,4 +1,4 @@
-//! The kernel index of the medial axis (DESIGN §3, issue #4 item 3): a k-d
+//! The kernel index of the medial axis (DESIGN §3): a k-d
 //! tree over the MA points, built once per run, whose nodes carry their
 //! points' box and largest and smallest DF. With a scratch folder the tree
 //! and its points (in tree order, so a subtree's points are contiguous) go
