@@ -3,7 +3,6 @@
 //! buffer pass is a loop over leaves that could come from any iterator
 //! (e.g. leaves streamed back from disk), in the same depth-first order.
 
-use std::borrow::Borrow;
 use std::io::{BufWriter, Seek, SeekFrom, Write};
 
 use super::codec::{self, MaskCompress};
@@ -446,7 +445,7 @@ pub(super) fn write_archive<W: Write + Seek>(w: &mut W, grids: &[GridView<'_>], 
             let block_pos = s.abs();
             for (i, lower) in skeleton.lowers().enumerate() {
                 let leaves = g.values.leaves(lower, i).map_err(|e| VdbError::Spill(e.to_string()))?;
-                write_leaf_buffers(&mut s, leaves.iter(), skeleton.background, &mut enc)?;
+                write_leaf_buffers(&mut s, &leaves, skeleton.background, &enc)?;
             }
             let end_pos = s.abs();
             let mut off = [0u8; 24];
@@ -571,19 +570,22 @@ fn write_lower<W: Write + Seek>(
 }
 
 /// Buffer pass (`LeafNode::writeBuffers` in depth-first order): for each
-/// leaf its value mask again, then its compressed values. `leaves` must
-/// yield the leaves in the topology's order.
-fn write_leaf_buffers<W, I, L>(s: &mut Sink<'_, W>, leaves: I, bg: f32, enc: &mut Encoder) -> Result<(), VdbError>
-where
-    W: Write + Seek,
-    I: IntoIterator<Item = L>,
-    L: Borrow<Leaf>,
-{
-    for leaf in leaves {
-        let leaf = leaf.borrow();
+/// leaf its value mask again, then its compressed values. `leaves` must be
+/// in the topology's order. The leaves are encoded side by side, each
+/// thread with an encoder of its own, and written in order: the bytes do
+/// not depend on the thread count.
+fn write_leaf_buffers<W: Write + Seek>(s: &mut Sink<'_, W>, leaves: &[Leaf], bg: f32, enc: &Encoder) -> Result<(), VdbError> {
+    use rayon::prelude::*;
+    let fresh = || Encoder { flags: enc.flags, half: enc.half, ..Default::default() };
+    let encoded: Vec<Result<Vec<u8>, VdbError>> = leaves
+        .par_iter()
+        .with_min_len(64)
+        .map_init(fresh, |e, leaf| e.encode(&leaf.values[..], &leaf.active.words, None, bg).map(<[u8]>::to_vec))
+        .collect();
+    // The first failure in the file's order, whatever the threads did.
+    for (leaf, bytes) in leaves.iter().zip(encoded) {
         s.words(&leaf.active.words)?;
-        let bytes = enc.encode(&leaf.values[..], &leaf.active.words, None, bg)?;
-        s.put(bytes)?;
+        s.put(&bytes?)?;
     }
     Ok(())
 }
