@@ -241,13 +241,10 @@ pub fn load(path: &Path) -> Result<LoadedMesh, MeshError> {
         io::ErrorKind::NotFound => MeshError::NotFound { path: path.to_owned() },
         _ => MeshError::Read { path: path.to_owned(), source },
     };
-    let mut file = crate::infile::open(path).map_err(read_error)?;
     let parsed = if format == MeshFormat::Stl {
-        stl::read_stl(&mut file)
+        stl::read_stl(&mut crate::infile::open(path).map_err(read_error)?)
     } else {
-        let mut bytes = Vec::with_capacity(file.metadata().map_or(0, |m| m.len() as usize));
-        file.read_to_end(&mut bytes).map_err(read_error)?;
-        parse_as(path, format, &bytes)
+        parse_as(path, format, &crate::infile::read(path).map_err(read_error)?)
     };
     let parsed = parsed.map_err(|bad| match bad {
         Bad::Io(source) => read_error(source),
