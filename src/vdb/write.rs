@@ -1,7 +1,8 @@
 //! The archive writer. Topology and leaf buffers are two separate passes:
 //! the topology pass needs only the tree's structure and leaf masks, the
-//! buffer pass is a loop over leaves that could come from any iterator
-//! (e.g. leaves streamed back from disk), in the same depth-first order.
+//! buffer pass takes each lower node's leaves (in memory, or read back
+//! from disk) in the same depth-first order, encodes them side by side and
+//! writes them in that order.
 
 use std::io::{BufWriter, Seek, SeekFrom, Write};
 
