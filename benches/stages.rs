@@ -81,7 +81,7 @@ fn medial_axis(c: &mut Criterion) {
     let marked = medial::extract(&field, &tree, MaMethod::feature(2.0));
     let depth = medial::depth::DepthField::from_field(&field, 2.0);
     g.bench_function("thin_full_torus_96", |b| {
-        b.iter(|| medial::thin(&depth, &domain, marked.clone(), Thinning::Full, MaMethod::feature(2.0), &field.spec, &source, None))
+        b.iter(|| medial::thin(&depth, &domain, marked.clone(), Thinning::Full, MaMethod::feature(2.0), &field.spec, &source, None, None))
     });
     g.finish();
 }

@@ -149,6 +149,9 @@ pub struct Prepared {
     /// Bytes of DF (and of the marked points parked while thinning ran)
     /// written to a scratch file (0 in memory).
     pub depth_scratch_bytes: u64,
+    /// Edge of thinning's shards, if any ([`PrepareOptions::shard_size`]),
+    /// which the zones' tunnel repair uses too.
+    pub shard_size: Option<u32>,
 }
 
 impl Prepared {
@@ -176,6 +179,7 @@ impl Prepared {
         half_width: f64,
         load_seconds: f64,
         scratch: Option<&Path>,
+        shard_size: Option<u32>,
     ) -> Result<Self, StoreError> {
         let domain = VoxelSet::inside_of(&c.level_set);
         let domain_mesh = topology::mesh_topology(&domain, c.domain_betti);
@@ -204,6 +208,7 @@ impl Prepared {
             resumed_tiles: 0,
             refinement: medial::closest::Refinement::default(),
             depth_scratch_bytes: 0,
+            shard_size,
         })
     }
 
@@ -231,11 +236,20 @@ pub struct PrepareOptions<'a> {
     /// The folder of the run's scratch files: DF, the level set's leaves
     /// and the MA points go there (else they stay in memory).
     pub scratch: Option<&'a Path>,
+    /// Edge of thinning's shards, voxels, if any
+    /// ([`crate::thinning::ThinOptions::shard`]): thinning and the zones'
+    /// tunnel repair then order their deletions globally only within a
+    /// shard. Unlike the other options this one
+    /// changes the results (for a domain wider than a shard), so it is in
+    /// the stage key.
+    pub shard_size: Option<u32>,
 }
 
 impl PrepareOptions<'_> {
-    /// Refined, in memory, nothing kept to resume.
-    pub const IN_MEMORY: PrepareOptions<'static> = PrepareOptions { refine: true, checkpoint: None, scratch: None };
+    /// Refined, in memory, nothing kept to resume, one global order of
+    /// thinning.
+    pub const IN_MEMORY: PrepareOptions<'static> =
+        PrepareOptions { refine: true, checkpoint: None, scratch: None, shard_size: None };
 }
 
 /// Runs the stages shared by all γ. With a checkpoint (`options`), the
@@ -257,7 +271,7 @@ pub fn prepare(
     options: &PrepareOptions<'_>,
     progress: &dyn Progress,
 ) -> Result<Prepared, StoreError> {
-    let PrepareOptions { refine, checkpoint, scratch } = *options;
+    let PrepareOptions { refine, checkpoint, scratch, shard_size } = *options;
     let df_spill = scratch.map(Spill::create_in).transpose()?.map(Arc::new);
     let ls_spill = scratch.map(Spill::create_in).transpose()?.map(Arc::new);
     let mut timings = Vec::new();
@@ -304,7 +318,7 @@ pub fn prepare(
     let marked_voxels = marks.marked.len();
     spill_level_set(&mut level_set)?;
     lap(Stage::MedialAxis, Stage::Thinning, &mut t);
-    let ma_points = medial::thin(&marks.depth, &domain, marks.marked, thinning, ma, &spec, source, checkpoint.and_then(|k| k.snapshots()));
+    let ma_points = medial::thin(&marks.depth, &domain, marks.marked, thinning, ma, &spec, source, checkpoint.and_then(|k| k.snapshots()), shard_size);
     if let Some(e) = marks.depth.take_error() {
         return Err(e);
     }
@@ -338,6 +352,7 @@ pub fn prepare(
         resumed_tiles,
         refinement,
         depth_scratch_bytes,
+        shard_size,
     })
 }
 
@@ -438,7 +453,7 @@ pub fn zone(prep: &Prepared, gamma: f64, cfg: &ZoneConfig, storage: &Storage<'_>
 
     // Repairs: voxels of Ω added until the zone has Ω's topology, also as
     // OpenVDB's mesher reads it; each is written strictly inside.
-    let (repairs, added, betti) = crate::repair::repair(&mut set, &prep.domain, prep.domain_betti, &prep.ma_joined);
+    let (repairs, added, betti) = crate::repair::repair(&mut set, &prep.domain, prep.domain_betti, &prep.ma_joined, prep.shard_size);
     level_set.set_voxels(&added, -(prep.spec.voxel_size as f32) * 0.5, true)?;
     // The repairs left exactly `joints_left` critical cells (tested): with
     // none, the mesh's figures are the Betti numbers'; with some, they are

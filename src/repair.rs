@@ -95,8 +95,16 @@ pub fn joined_axis(axis: &VoxelSet, domain: &VoxelSet) -> VoxelSet {
 /// domain `domain` of Betti numbers `domain_betti`, after `core` (the
 /// medial axis with its joints, [`joined_axis`]) is added to it. Returns
 /// what was done (the core's voxels count as joint voxels), the voxels
-/// added (ascending) and the zone's Betti numbers afterwards.
-pub fn repair(set: &mut VoxelSet, domain: &VoxelSet, domain_betti: Betti, core: &VoxelSet) -> (Repairs, Vec<Coord>, Betti) {
+/// added (ascending) and the zone's Betti numbers afterwards. The tunnel
+/// repair's thinning orders its deletions globally only within shards of
+/// edge `shard_size`, when given ([`crate::thinning::ThinOptions::shard`]).
+pub fn repair(
+    set: &mut VoxelSet,
+    domain: &VoxelSet,
+    domain_betti: Betti,
+    core: &VoxelSet,
+    shard_size: Option<u32>,
+) -> (Repairs, Vec<Coord>, Betti) {
     let t0 = Instant::now();
     let mut r = Repairs::default();
     let mut added = core.difference(set);
@@ -120,7 +128,7 @@ pub fn repair(set: &mut VoxelSet, domain: &VoxelSet, domain_betti: Betti, core: 
     if betti != domain_betti {
         let t = Instant::now();
         let before = betti;
-        let (closed, reach) = close_tunnels(set, domain, domain_betti);
+        let (closed, reach) = close_tunnels(set, domain, domain_betti, shard_size);
         let new = closed.difference(set);
         r.tunnel_voxels = new.len();
         r.tunnel_reach = reach;
@@ -149,7 +157,7 @@ pub fn repair(set: &mut VoxelSet, domain: &VoxelSet, domain_betti: Betti, core: 
 /// The zone `set` with patches of Ω across its extra loops: the thinning of
 /// a band of Ω around it (see the module docs). Returns the result and the
 /// reach of the band used.
-fn close_tunnels(set: &VoxelSet, domain: &VoxelSet, domain_betti: Betti) -> (VoxelSet, u32) {
+fn close_tunnels(set: &VoxelSet, domain: &VoxelSet, domain_betti: Betti, shard_size: Option<u32>) -> (VoxelSet, u32) {
     // Layers of Ω around the zone: layers[k] holds the voxels first reached
     // by the (k + 1)-th growth (26-neighbours within Ω).
     let mut band = set.clone();
@@ -159,23 +167,24 @@ fn close_tunnels(set: &VoxelSet, domain: &VoxelSet, domain_betti: Betti) -> (Vox
             let new = dilate26(&band).intersection(domain).difference(&band);
             if new.is_empty() {
                 // Every voxel of Ω the zone can reach is in the band.
-                return (thin_band(&band, set, &layers), u32::MAX);
+                return (thin_band(&band, set, &layers, shard_size), u32::MAX);
             }
             band = union(&band, &new);
             layers.push(new);
         }
         if topology::betti(&band) == domain_betti {
-            return (thin_band(&band, set, &layers), reach);
+            return (thin_band(&band, set, &layers, shard_size), reach);
         }
     }
     // The whole of Ω: beyond the layers, voxels go first, in the thinning's
     // own order.
-    (thin_band(&union(domain, set), set, &layers), u32::MAX)
+    (thin_band(&union(domain, set), set, &layers, shard_size), u32::MAX)
 }
 
 /// `band` thinned homotopically, anchored at `zone`, the voxels of later
-/// `layers` (and those beyond them) first.
-fn thin_band(band: &VoxelSet, zone: &VoxelSet, layers: &[VoxelSet]) -> VoxelSet {
+/// `layers` (and those beyond them) first, by shards of `shard_size` when
+/// given.
+fn thin_band(band: &VoxelSet, zone: &VoxelSet, layers: &[VoxelSet], shard_size: Option<u32>) -> VoxelSet {
     let beyond = layers.len() as f32 + 1.0;
     let order = |c: Coord| -> f32 {
         match layers.iter().position(|l| l.contains(c)) {
@@ -183,15 +192,13 @@ fn thin_band(band: &VoxelSet, zone: &VoxelSet, layers: &[VoxelSet]) -> VoxelSet 
             None => -beyond,
         }
     };
-    thinning::thin(band, zone, &order, &ThinOptions::new(Protect::Anchors)).set
+    thinning::thin(band, zone, &order, &ThinOptions { shard: shard_size, ..ThinOptions::new(Protect::Anchors) }).set
 }
 
 /// The union of two sets.
 fn union(a: &VoxelSet, b: &VoxelSet) -> VoxelSet {
     let mut out = a.clone();
-    for (o, m) in b.blocks() {
-        out.insert_block(o, m);
-    }
+    out.extend_from(b);
     out
 }
 
@@ -410,7 +417,7 @@ mod tests {
         let domain_betti = topology::betti(&domain);
         assert_eq!(topology::betti(&zone).b1, 1);
         let before = zone.clone();
-        let (r, added, betti) = repair(&mut zone, &domain, domain_betti, &VoxelSet::new());
+        let (r, added, betti) = repair(&mut zone, &domain, domain_betti, &VoxelSet::new(), None);
         assert_eq!(betti, domain_betti);
         assert_eq!(topology::betti(&zone), domain_betti);
         assert_eq!(r.tunnels, 1);
@@ -431,7 +438,7 @@ mod tests {
         zone = union(&zone, &raster([4, 4, 1], [6, 6, 5], |_, _, _| true));
         let b = topology::betti(&zone);
         assert!(!topology::critical_cells(&zone).is_empty());
-        let (r, _, betti) = repair(&mut zone, &domain, topology::betti(&domain), &VoxelSet::new());
+        let (r, _, betti) = repair(&mut zone, &domain, topology::betti(&domain), &VoxelSet::new(), None);
         assert_eq!(betti, b);
         assert_eq!(r.joints_left, 0);
         assert!(r.joint_voxels > 0);
@@ -445,7 +452,7 @@ mod tests {
         let mut zone = raster([1, 1, 1], [3, 3, 3], |_, _, _| true);
         zone = union(&zone, &raster([4, 4, 4], [6, 6, 6], |_, _, _| true));
         let domain = zone.clone();
-        let (r, added, _) = repair(&mut zone, &domain, topology::betti(&domain), &VoxelSet::new());
+        let (r, added, _) = repair(&mut zone, &domain, topology::betti(&domain), &VoxelSet::new(), None);
         assert!(added.is_empty());
         assert_eq!(r.joints_left, 1);
     }
@@ -483,7 +490,9 @@ mod tests {
                 zone = union(&zone, &b);
             }
             let before = zone.clone();
-            let (r, _, betti) = repair(&mut zone, &domain, domain_betti, &VoxelSet::new());
+            // Every other trial with shards that cut its domain.
+            let shard = (trial % 2 == 0).then_some(12);
+            let (r, _, betti) = repair(&mut zone, &domain, domain_betti, &VoxelSet::new(), shard);
             assert_eq!(betti, domain_betti, "trial {trial}: {r:?}");
             assert_eq!(topology::betti(&zone), domain_betti);
             assert!(before.difference(&zone).is_empty());

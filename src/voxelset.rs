@@ -529,6 +529,79 @@ impl VoxelSet {
     }
 }
 
+/// The voxels of block `o` (aligned) inside the box `lo..=hi`.
+pub fn box_mask(o: Coord, lo: Coord, hi: Coord) -> BitMask<8> {
+    // Offsets of the box along each axis within the block, as 0..=7.
+    let span = |a: usize| -> Option<(i32, i32)> {
+        let (a0, a1) = ((lo[a] - o[a]).max(0), (hi[a] - o[a]).min(LEAF_DIM - 1));
+        (a0 <= a1).then_some((a0, a1))
+    };
+    let mut m = BitMask::<8>::new();
+    let (Some(x), Some(y), Some(z)) = (span(0), span(1), span(2)) else { return m };
+    // A z row is one byte; a word is one x.
+    let row = ((0xFFu64 >> (7 - (z.1 - z.0))) << z.0) & 0xFF;
+    let mut word = 0u64;
+    for ly in y.0..=y.1 {
+        word |= row << (ly * 8);
+    }
+    for lx in x.0..=x.1 {
+        m.words[lx as usize] = word;
+    }
+    m
+}
+
+impl VoxelSet {
+    /// Calls `f` with every non-empty block of the set that meets the box
+    /// `lo..=hi`, its bits restricted to the box; stops at the first
+    /// `false`. One lookup per block of the box: meant for boxes thin
+    /// along an axis (the faces of a shard).
+    fn each_in_box(&self, lo: Coord, hi: Coord, mut f: impl FnMut(Coord, BitMask<8>) -> bool) {
+        let (blo, bhi) = (align(lo, LEAF_DIM), align(hi, LEAF_DIM));
+        for bx in (blo[0]..=bhi[0]).step_by(LEAF_DIM as usize) {
+            for by in (blo[1]..=bhi[1]).step_by(LEAF_DIM as usize) {
+                for bz in (blo[2]..=bhi[2]).step_by(LEAF_DIM as usize) {
+                    let o = [bx, by, bz];
+                    let Some(b) = self.find(o) else { continue };
+                    let mut m = box_mask(o, lo, hi);
+                    for w in 0..8 {
+                        m.words[w] &= b.words[w];
+                    }
+                    if !m.is_empty() && !f(o, m) {
+                        return;
+                    }
+                }
+            }
+        }
+    }
+
+    /// Whether any voxel of the set lies in the box `lo..=hi`.
+    pub fn meets_box(&self, lo: Coord, hi: Coord) -> bool {
+        let mut any = false;
+        self.each_in_box(lo, hi, |_, _| {
+            any = true;
+            false
+        });
+        any
+    }
+
+    /// The voxels of the set in the box `lo..=hi`.
+    pub fn within(&self, lo: Coord, hi: Coord) -> VoxelSet {
+        let mut out = VoxelSet::new();
+        self.each_in_box(lo, hi, |o, m| {
+            out.insert_block(o, &m);
+            true
+        });
+        out
+    }
+
+    /// Adds every voxel of `o`.
+    pub fn extend_from(&mut self, o: &VoxelSet) {
+        for (k, b) in o.blocks() {
+            self.insert_block(k, b);
+        }
+    }
+}
+
 impl FromIterator<Coord> for VoxelSet {
     fn from_iter<I: IntoIterator<Item = Coord>>(it: I) -> Self {
         let mut s = VoxelSet::new();

@@ -350,7 +350,7 @@ fn medial_tiles_resume_from_a_checkpoint() {
     let source = Source::open("builtin:soccer-ball", &opts).unwrap();
     let spec = GridSpec::with_resolution(source.bounds(), 150, 4);
     let prep = |k: &dyn TileCheckpoint| {
-        pipeline::prepare(&source, spec, 3.0, MaMethod::feature(2.0), Thinning::Full, &pipeline::PrepareOptions { refine: true, checkpoint: Some(k), scratch: Some(dir.path()) }, &NoProgress)
+        pipeline::prepare(&source, spec, 3.0, MaMethod::feature(2.0), Thinning::Full, &pipeline::PrepareOptions { checkpoint: Some(k), scratch: Some(dir.path()), ..pipeline::PrepareOptions::IN_MEMORY }, &NoProgress)
             .unwrap()
     };
     let first = cache.checkpoint().unwrap();
@@ -449,7 +449,7 @@ fn zone_tiles_resume_from_a_checkpoint() {
     let source = Source::open("builtin:soccer-ball", &opts).unwrap();
     let spec = GridSpec::with_resolution(source.bounds(), 96, 4);
     let ma = MaMethod::feature(2.0);
-    let prep = pipeline::prepare(&source, spec, 3.0, ma, Thinning::Full, &pipeline::PrepareOptions { refine: true, checkpoint: None, scratch: Some(dir.path()) }, &NoProgress).unwrap();
+    let prep = pipeline::prepare(&source, spec, 3.0, ma, Thinning::Full, &pipeline::PrepareOptions { scratch: Some(dir.path()), ..pipeline::PrepareOptions::IN_MEMORY }, &NoProgress).unwrap();
     let cfg = ZoneConfig::standard(ma);
     let zone = |gamma: f64, k: &dyn TileCheckpoint| {
         let spill = std::sync::Arc::new(medzone::store::Spill::create_in(dir.path()).unwrap());
@@ -569,7 +569,7 @@ fn laplacian_distance_tiles_resume_from_a_checkpoint() {
     let ma = MaMethod::Laplacian { threshold: MaMethod::DEFAULT_LAPLACIAN_THRESHOLD };
     assert!(ma.reads_level_set());
     let prep = |k: &dyn TileCheckpoint| {
-        pipeline::prepare(&source, spec, 3.0, ma, Thinning::Full, &pipeline::PrepareOptions { refine: true, checkpoint: Some(k), scratch: Some(dir.path()) }, &NoProgress).unwrap()
+        pipeline::prepare(&source, spec, 3.0, ma, Thinning::Full, &pipeline::PrepareOptions { checkpoint: Some(k), scratch: Some(dir.path()), ..pipeline::PrepareOptions::IN_MEMORY }, &NoProgress).unwrap()
     };
     let leaves = |p: &pipeline::Prepared| {
         let t = match &p.level_set {
@@ -720,6 +720,7 @@ fn a_library_call_runs_a_cached_family() {
         cache: Some(d.join("cache")),
         snapshot_interval: Duration::from_secs(300),
         refine: true,
+        shard_size: None,
     };
     let first = run_family(&job, &NoProgress).unwrap();
     assert!(!first.cache.as_ref().unwrap().hit);

@@ -881,3 +881,32 @@ fn inside_out_and_empty_solids() {
         assert!(!d.join("s.vdb").exists(), "{cmd} wrote a file");
     }
 }
+
+/// `--shard-size`: a solid within one shard gives the bytes of one global
+/// order; one cut by seams keeps Ω's topology in every zone and gives the
+/// same bytes on one thread and two (on the clean gear they are even the
+/// bytes of one global order, as on the other clean builtins at 96³); a
+/// size that is not a multiple of 64 is refused.
+#[test]
+fn runs_in_shards() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let run = |name: &str, extra: &[&str]| -> Vec<u8> {
+        let mut args = vec!["run", "builtin:gear", "-r", "96", "--gamma", "0.5", "-o", name, "--report"];
+        let report = format!("{name}.json");
+        args.push(&report);
+        args.extend_from_slice(extra);
+        ok(&medzone(&args, d));
+        std::fs::read(d.join(name)).unwrap()
+    };
+    let whole = run("whole.vdb", &[]);
+    assert!(run("one.vdb", &["--shard-size", "128"]) == whole, "a solid within one shard changed");
+    let cut = run("cut.vdb", &["--shard-size", "64"]);
+    assert!(run("cut1.vdb", &["--shard-size", "64", "--threads", "1"]) == cut, "shards differ with the thread count");
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("cut.vdb.json")).unwrap()).unwrap();
+    assert_eq!(r["shard_size"], 64);
+    assert_eq!(r["zones"][0]["betti"], r["domain_betti"]);
+    let w: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("whole.vdb.json")).unwrap()).unwrap();
+    assert!(w["shard_size"].is_null());
+    refused(&["run", "builtin:gear", "-r", "32", "-o", "x.vdb", "--shard-size", "100"], d, "--shard-size must be a multiple of 64");
+}

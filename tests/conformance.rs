@@ -167,7 +167,7 @@ fn medial_and_thinning() {
     let thin = |s: &Storage<'_>| -> Vec<MaPoint> {
         let m = marks(&Storage { checkpoint: None, ..*s });
         let snapshots = s.checkpoint.and_then(|k| k.snapshots());
-        medial::thin(&m.depth, &prep.domain, m.marked, Thinning::Full, cfg.ma, &prep.spec, &source, snapshots).unwrap()
+        medial::thin(&m.depth, &prep.domain, m.marked, Thinning::Full, cfg.ma, &prep.spec, &source, snapshots, None).unwrap()
     };
     conform("thinning", true, false, thin);
 }

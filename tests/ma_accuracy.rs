@@ -13,6 +13,9 @@
 //! with `--nocapture`) gives per mode: MA voxels, the within-one-voxel and
 //! covered fractions, the largest distances both ways (voxels), and the
 //! MZ/Ω volume ratio at γ = 0.1 (mixed DFker, k = 2, τ = 0.01, exact σ).
+//! The thinning modes also run in shards of [`SMALL_SHARD`] voxels, which
+//! put seams through every shape (DESIGN §2.2), and must meet the same
+//! figures.
 
 use std::time::Instant;
 
@@ -32,6 +35,9 @@ const LAMBDA: f64 = MaMethod::DEFAULT_LAMBDA;
 const GAMMA: f64 = 0.1;
 const RESOLUTIONS: [u32; 2] = [96, 192];
 const MODES: [Thinning; 3] = [Thinning::Off, Thinning::Anchored, Thinning::Full];
+/// Shards small enough for seams through every shape at both resolutions.
+const SMALL_SHARD: u32 = 64;
+const SHARDS: [Option<u32>; 2] = [None, Some(SMALL_SHARD)];
 
 fn config(thinning: Thinning) -> ZoneConfig {
     ZoneConfig {
@@ -48,6 +54,7 @@ fn config(thinning: Thinning) -> ZoneConfig {
 /// Figures of one (shape, resolution, thinning mode).
 struct Row {
     thinning: Thinning,
+    shard: Option<u32>,
     acc: MaAccuracy,
     volume_ratio: f64,
 }
@@ -61,8 +68,10 @@ fn measure(name: &str, resolution: u32) -> Vec<Row> {
     let mut prep = pipeline::prepare(&source, spec, 3.0, config(Thinning::Off).ma, Thinning::Off, &pipeline::PrepareOptions::IN_MEMORY, &NoProgress).unwrap();
     let marked = prep.ma.view().unwrap().to_vec();
     let mut rows: Vec<Row> = Vec::new();
-    for thinning in MODES {
-        let ma = medial::thin(prep.depth.as_ref().unwrap(), &prep.domain, marked.clone(), thinning, config(thinning).ma, &prep.spec, &source, None).expect("in-memory thinning does no I/O");
+    let runs = SHARDS.iter().flat_map(|&s| MODES.iter().filter(move |&&m| s == SHARDS[0] || m != Thinning::Off).map(move |&m| (m, s)));
+    for (thinning, shard) in runs {
+        let ma = medial::thin(prep.depth.as_ref().unwrap(), &prep.domain, marked.clone(), thinning, config(thinning).ma, &prep.spec, &source, None, shard)
+            .expect("in-memory thinning does no I/O");
         let same = ma[..] == prep.ma.view().unwrap()[..];
         prep.ma_set = medial::points::voxel_set(&ma);
         prep.ma = ma.into();
@@ -72,14 +81,14 @@ fn measure(name: &str, resolution: u32) -> Vec<Row> {
             Some(last) if same => last.volume_ratio,
             _ => pipeline::zone(&prep, GAMMA, &config(thinning), &Storage::MEMORY, &NoProgress).unwrap().summary.volume_ratio,
         };
-        rows.push(Row { thinning, acc, volume_ratio });
+        rows.push(Row { thinning, shard, acc, volume_ratio });
     }
     rows
 }
 
 /// Measures `name` at every resolution, prints its table rows, and returns
-/// the `Full` figures per resolution.
-fn run(name: &str) -> Vec<(u32, MaAccuracy)> {
+/// the `Full` figures per resolution and shard edge.
+fn run(name: &str) -> Vec<(u32, Option<u32>, MaAccuracy)> {
     let mut table = String::new();
     let mut full = Vec::new();
     for resolution in RESOLUTIONS {
@@ -89,7 +98,8 @@ fn run(name: &str) -> Vec<(u32, MaAccuracy)> {
         for r in rows {
             let a = &r.acc;
             table += &format!(
-                "{name:<14} {resolution:>4} {:<9} {:>8} {:>8.4} {:>8.4} {:>8.2} {:>8.2} {:>10.4}   {} considered, {} pruned; {secs:.1} s\n",
+                "{name:<14} {resolution:>4} {:>5} {:<9} {:>8} {:>8.4} {:>8.4} {:>8.2} {:>8.2} {:>10.4}   {} considered, {} pruned; {secs:.1} s\n",
+                r.shard.map_or("-".to_string(), |s| s.to_string()),
                 r.thinning.name(),
                 a.ma_voxels,
                 a.within_one_voxel,
@@ -101,19 +111,19 @@ fn run(name: &str) -> Vec<(u32, MaAccuracy)> {
                 a.samples_pruned,
             );
             if r.thinning == Thinning::Full {
-                full.push((resolution, r.acc));
+                full.push((resolution, r.shard, r.acc));
             }
         }
     }
     eprint!(
-        "shape           res thinning    MA vox   within  covered  maxdist   maxgap  MZ/Ω γ=0.1   true-MA samples\n{table}"
+        "shape           res shard thinning    MA vox   within  covered  maxdist   maxgap  MZ/Ω γ=0.1   true-MA samples\n{table}"
     );
     full
 }
 
 /// The figures every shape meets (the 99 %), and the strict ones.
-fn check(name: &str, a: &MaAccuracy, resolution: u32, strict: bool) {
-    let at = format!("{name} at {resolution}³: {a:?}");
+fn check(name: &str, a: &MaAccuracy, resolution: u32, shard: Option<u32>, strict: bool) {
+    let at = format!("{name} at {resolution}³ in shards of {shard:?}: {a:?}");
     assert!(a.ma_voxels > 0, "{at}");
     assert!(a.samples_considered > 0, "{at}");
     assert!(a.within_one_voxel >= 0.99, "{at}");
@@ -126,8 +136,8 @@ fn check(name: &str, a: &MaAccuracy, resolution: u32, strict: bool) {
 
 #[test]
 fn box_ma_is_accurate() {
-    for (res, a) in run("box") {
-        check("box", &a, res, true);
+    for (res, shard, a) in run("box") {
+        check("box", &a, res, shard, true);
         assert!(a.samples_pruned > 0);
     }
 }
@@ -147,8 +157,8 @@ fn box_ma_is_accurate() {
 /// and no considered sample farther than 2.1 voxels from an MA voxel.
 #[test]
 fn cylinder_ma_is_accurate() {
-    for (res, a) in run("cylinder") {
-        check("cylinder", &a, res, false);
+    for (res, shard, a) in run("cylinder") {
+        check("cylinder", &a, res, shard, false);
         assert!(a.covered >= 0.995, "cylinder at {res}³: {a:?}");
         assert!(a.max_distance <= 2.0 && a.max_gap <= 2.1, "cylinder at {res}³: {a:?}");
         assert!(a.samples_pruned > 0);
@@ -157,24 +167,24 @@ fn cylinder_ma_is_accurate() {
 
 #[test]
 fn torus_ma_is_accurate() {
-    for (res, a) in run("torus") {
-        check("torus", &a, res, true);
+    for (res, shard, a) in run("torus") {
+        check("torus", &a, res, shard, true);
         assert_eq!(a.samples_pruned, 0);
     }
 }
 
 #[test]
 fn hollow_sphere_ma_is_accurate() {
-    for (res, a) in run("hollow-sphere") {
-        check("hollow-sphere", &a, res, true);
+    for (res, shard, a) in run("hollow-sphere") {
+        check("hollow-sphere", &a, res, shard, true);
         assert_eq!(a.samples_pruned, 0);
     }
 }
 
 #[test]
 fn capsule_ma_is_accurate() {
-    for (res, a) in run("capsule") {
-        check("capsule", &a, res, true);
+    for (res, shard, a) in run("capsule") {
+        check("capsule", &a, res, shard, true);
         assert_eq!(a.samples_pruned, 0);
     }
 }
@@ -199,7 +209,7 @@ fn torus_ma_stays_thin_at_512() {
     let prep = prepared("torus", 512, Thinning::Full);
     let acc = reference::accuracy("torus", &prep.ma_positions().unwrap(), prep.spec.voxel_size, LAMBDA).unwrap();
     eprintln!("torus at 512³: {} marked, {acc:?}", prep.marked_voxels);
-    check("torus", &acc, 512, true);
+    check("torus", &acc, 512, None, true);
     assert!(prep.marked_voxels < 100_000, "{} marked", prep.marked_voxels);
 }
 

@@ -13,13 +13,18 @@
 //! grows spurious branches out to the surface: more than 2 voxels, far more
 //! on most shapes. Both figures are printed (and quoted in the README,
 //! whose table `MEDZONE_ALL_FIGURES=1 cargo test --test ma_stability --
-//! --nocapture` prints whole). Every builtin is checked.
+//! --nocapture` prints whole). Every builtin is checked. Thinned in shards
+//! of [`SMALL_SHARD`] voxels, whose seams cut every shape (DESIGN §2.2),
+//! the clean solid's pruned axis must lie within 2 voxels of the one of a
+//! single global order; the noisy mesh's sharded axis is measured and
+//! printed only: its connectors can run along the seams (the README gives
+//! the figures).
 
 use medzone::builtin::{builtin, BuiltinParams};
 use medzone::distance::SignMode;
 use medzone::lattice::GridSpec;
 use medzone::input::{InputOptions, Source};
-use medzone::medial::Thinning;
+use medzone::medial::{self, Thinning};
 use medzone::medial::points::MaPoint;
 use medzone::medial::rule::MaMethod;
 use medzone::mesh;
@@ -30,11 +35,22 @@ use medzone::spatial::BallTree;
 const RESOLUTION: u32 = 96;
 /// Vertex perturbation amplitude, voxels.
 const NOISE: f64 = 0.3;
+/// Shards of a third of the lattice: seams through every shape, as shards
+/// of 64 put them at 192³.
+const SMALL_SHARD: u32 = 32;
 
 /// The medial axis of builtin `name` on a `RESOLUTION` lattice: of the solid
 /// itself (exact distances) when `noise` is `None`, else of its mesh with
-/// vertices moved by up to `noise` voxels.
+/// vertices moved by up to `noise` voxels; thinned in shards of the default
+/// edge.
 fn medial_axis(dir: &std::path::Path, name: &str, noise: Option<f64>, ma: MaMethod) -> (Vec<MaPoint>, f64) {
+    let (axes, h) = medial_axes(dir, name, noise, ma, &[None]);
+    (axes.into_iter().next().unwrap(), h)
+}
+
+/// As [`medial_axis`], thinned in shards of each edge of `shards` from the
+/// same marked voxels.
+fn medial_axes(dir: &std::path::Path, name: &str, noise: Option<f64>, ma: MaMethod, shards: &[Option<u32>]) -> (Vec<Vec<MaPoint>>, f64) {
     let solid = builtin(name, &BuiltinParams::default()).unwrap();
     let b = solid.bounds();
     let h = b.size().max_element() / RESOLUTION as f64;
@@ -52,10 +68,15 @@ fn medial_axis(dir: &std::path::Path, name: &str, noise: Option<f64>, ma: MaMeth
     };
     let source = Source::open(&input, &options).unwrap();
     let spec = GridSpec::with_voxel_size(b, h, 4);
-    let prep = pipeline::prepare(&source, spec, 3.0, ma, Thinning::Full, &pipeline::PrepareOptions::IN_MEMORY, &NoProgress).unwrap();
+    let prep = pipeline::prepare(&source, spec, 3.0, ma, Thinning::Off, &pipeline::PrepareOptions::IN_MEMORY, &NoProgress).unwrap();
     assert_eq!(prep.domain_betti, builtin_betti(name), "{name} (noise {noise:?}): the voxel domain has the wrong topology");
-    let ma = prep.ma.view().unwrap().to_vec();
-    (ma, h)
+    let marked = prep.ma.view().unwrap().to_vec();
+    let depth = prep.depth.as_ref().unwrap();
+    let axes = shards
+        .iter()
+        .map(|&s| medial::thin(depth, &prep.domain, marked.clone(), Thinning::Full, ma, &prep.spec, &source, None, s).unwrap())
+        .collect();
+    (axes, h)
 }
 
 fn builtin_betti(name: &str) -> medzone::topology::Betti {
@@ -86,10 +107,18 @@ fn check(name: &str, spurs_without_pruning: bool) {
     let dir = tempfile::tempdir().unwrap();
     let pruned = MaMethod::Feature { lambda: MaMethod::DEFAULT_LAMBDA, growth: MaMethod::DEFAULT_LAMBDA_GROWTH, noise: NOISE };
     let unpruned = MaMethod::Feature { lambda: 0.0, growth: 0.0, noise: 0.0 };
-    let (clean, h) = medial_axis(dir.path(), name, None, pruned);
-    let (noisy, _) = medial_axis(dir.path(), name, Some(NOISE), pruned);
-    let d = hausdorff(&clean, &noisy, h);
+    let shards = [None, Some(SMALL_SHARD)];
+    let (clean_axes, h) = medial_axes(dir.path(), name, None, pruned, &shards);
+    let (noisy_axes, _) = medial_axes(dir.path(), name, Some(NOISE), pruned, &shards);
+    let (clean, noisy) = (&clean_axes[0], &noisy_axes[0]);
+    let d = hausdorff(clean, noisy, h);
     eprintln!("{name}: pruned (λ = {}, ε = {NOISE}) Hausdorff {d:.2} voxels ({} → {} points)", MaMethod::DEFAULT_LAMBDA, clean.len(), noisy.len());
+    // In small shards: stable under the noise, and near the axis of one
+    // global order.
+    let (clean_s, noisy_s) = (&clean_axes[1], &noisy_axes[1]);
+    let ds = hausdorff(clean_s, noisy_s, h);
+    let seams = hausdorff(clean, clean_s, h);
+    eprintln!("{name}: in shards of {SMALL_SHARD}: Hausdorff {ds:.2} voxels under the noise, {seams:.2} from one global order");
     if spurs_without_pruning || all_figures {
         let (clean0, _) = medial_axis(dir.path(), name, None, unpruned);
         let (noisy0, _) = medial_axis(dir.path(), name, Some(NOISE), unpruned);
@@ -101,10 +130,11 @@ fn check(name: &str, spurs_without_pruning: bool) {
     }
     if all_figures {
         let (undeclared, _) = medial_axis(dir.path(), name, Some(NOISE), MaMethod::feature(MaMethod::DEFAULT_LAMBDA));
-        let du = hausdorff(&clean, &undeclared, h);
+        let du = hausdorff(clean, &undeclared, h);
         eprintln!("{name}: noise not declared {du:.2} voxels ({} points)", undeclared.len());
     }
     assert!(d <= bound + 1e-9, "{name}: the pruned axis moved {d:.2} voxels under {NOISE}-voxel noise (bound {bound})");
+    assert!(seams <= bound + 1e-9, "{name}: shards of {SMALL_SHARD} moved the axis {seams:.2} voxels from one global order");
 }
 
 #[test]

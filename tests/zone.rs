@@ -230,7 +230,7 @@ fn spilled_shared_stages_equal_the_ones_in_memory() {
         let spec = GridSpec::with_resolution(source.bounds(), n, 4);
         let a = pipeline::prepare(&source, spec, 3.0, config().ma, config().thinning, &pipeline::PrepareOptions::IN_MEMORY, &NoProgress).unwrap();
         let dir = tempfile::tempdir().unwrap();
-        let b = pipeline::prepare(&source, spec, 3.0, config().ma, config().thinning, &pipeline::PrepareOptions { refine: true, checkpoint: None, scratch: Some(dir.path()) }, &NoProgress).unwrap();
+        let b = pipeline::prepare(&source, spec, 3.0, config().ma, config().thinning, &pipeline::PrepareOptions { scratch: Some(dir.path()), ..pipeline::PrepareOptions::IN_MEMORY }, &NoProgress).unwrap();
         assert!(b.depth_scratch_bytes > 0, "{name}: nothing went to the scratch file");
         assert!(!a.ma.is_empty() && a.ma.len() < a.marked_voxels, "{name}: thinning removed nothing");
         assert!(b.ma.scratch_bytes() == 16 * b.ma.len() as u64 && a.ma.scratch_bytes() == 0, "{name}: the MA points not in a scratch file");

@@ -359,8 +359,10 @@ impl Thinning {
 /// closest points from `source`). While thinning runs the
 /// marked points wait in `depth`'s scratch file, when it has one; thinning
 /// snapshots its state into `snapshots` and resumes from the last one
-/// there ([`crate::thinning::ThinOptions::snapshots`]). Fails
-/// only when that file does.
+/// there ([`crate::thinning::ThinOptions::snapshots`]); with a
+/// `shard_size`, a domain wider than it is thinned by shards
+/// ([`crate::thinning::ThinOptions::shard`]). Fails only when that file
+/// does.
 #[allow(clippy::too_many_arguments)]
 pub fn thin(
     depth: &DepthField,
@@ -371,6 +373,7 @@ pub fn thin(
     spec: &GridSpec,
     source: &dyn ClosestPoint,
     snapshots: Option<&dyn Snapshots>,
+    shard_size: Option<u32>,
 ) -> Result<Vec<MaPoint>, StoreError> {
     let exact = |c| exact_df(source, spec, c);
     let spur_tolerance = ma.spur_tolerance();
@@ -387,7 +390,7 @@ pub fn thin(
     let order = |c: Coord| depth.get(c).unwrap_or(0.0);
     let step = 0.25 * spec.voxel_size as f32;
     let sheet = |c| depth.sheet(c);
-    let options = crate::thinning::ThinOptions { protect, sheet: Some(&sheet), step, snapshots };
+    let options = crate::thinning::ThinOptions { protect, sheet: Some(&sheet), step, snapshots, shard: shard_size };
     let mut set = crate::thinning::thin(domain, &anchors, &order, &options).set;
     drop(anchors);
     // The rounded DF has served: the rest reads exact values.

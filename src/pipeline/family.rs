@@ -67,6 +67,9 @@ pub struct FamilyJob {
     /// Whether the medial stage searches closest points only where a
     /// coarse cell's closest feature is not known (the result is the same).
     pub refine: bool,
+    /// Edge of thinning's shards, voxels, if any
+    /// ([`stages::PrepareOptions::shard_size`]).
+    pub shard_size: Option<u32>,
 }
 
 /// A resume checkpoint a failed run left on disk.
@@ -244,7 +247,7 @@ impl Family<'_> {
         let out_dir = crate::output::folder_of(&job.output).to_path_buf();
         let stage_cache = match &job.cache {
             Some(root) => {
-                let key = StageKey::of(&job.input, &job.input_options, &spec, job.half_width, cfg.ma, cfg.thinning)?;
+                let key = StageKey::of(&job.input, &job.input_options, &spec, job.half_width, cfg.ma, cfg.thinning, job.shard_size)?;
                 let cache = StageCache::new(root, key.cache_key());
                 cache.check_writable().step(|| format!("the cache folder {} is not writable", root.display()))?;
                 Some(cache)
@@ -334,6 +337,7 @@ impl Family<'_> {
             ma_lambda_growth: cfg.ma.growth(),
             ma_noise: cfg.ma.noise(),
             thinning: cfg.thinning.name(),
+            shard_size: job.shard_size,
             marked_voxels: prep.marked_voxels,
             stage_seconds,
             total_seconds: t0.elapsed().as_secs_f64(),
@@ -382,7 +386,7 @@ impl Family<'_> {
         let progress = self.observer.progress();
         let spill_context = || format!("using a scratch file in {}", scratch.display());
         let prepare = |k: Option<&dyn TileCheckpoint>| {
-            let options = stages::PrepareOptions { refine: job.refine, checkpoint: k, scratch: Some(scratch) };
+            let options = stages::PrepareOptions { refine: job.refine, checkpoint: k, scratch: Some(scratch), shard_size: job.shard_size };
             stages::prepare(source, spec, job.half_width, cfg.ma, cfg.thinning, &options, progress)
         };
         let Some(cache) = cache else {
@@ -395,7 +399,8 @@ impl Family<'_> {
         let rejected = match cache.load() {
             Lookup::Hit(cached) => {
                 let mut prep =
-                    Prepared::from_cached(*cached, spec, job.half_width, t.elapsed().as_secs_f64(), Some(scratch)).step(spill_context)?;
+                    Prepared::from_cached(*cached, spec, job.half_width, t.elapsed().as_secs_f64(), Some(scratch), job.shard_size)
+                        .step(spill_context)?;
                 let spill = Arc::new(Spill::create_in(scratch).step(spill_context)?);
                 prep.level_set.spill(&spill).step(spill_context)?;
                 crate::memory::release_free();

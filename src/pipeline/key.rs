@@ -59,6 +59,8 @@ pub struct StageKey {
     pub ma: MaMethod,
     /// Thinning mode.
     pub thinning: Thinning,
+    /// Edge of thinning's shards, voxels (`None`: one global order).
+    pub shard_size: Option<u32>,
 }
 
 impl StageKey {
@@ -67,18 +69,36 @@ impl StageKey {
     ///
     /// # Errors
     /// [`crate::Error::Step`] when a mesh file cannot be read to hash it.
-    pub fn of(input: &str, opts: &InputOptions, spec: &GridSpec, half_width: f64, ma: MaMethod, thinning: Thinning) -> Result<Self> {
+    pub fn of(
+        input: &str,
+        opts: &InputOptions,
+        spec: &GridSpec,
+        half_width: f64,
+        ma: MaMethod,
+        thinning: Thinning,
+        shard_size: Option<u32>,
+    ) -> Result<Self> {
         let input = match input.strip_prefix(BUILTIN_PREFIX) {
             Some(name) => InputKey::Builtin { name: name.to_string(), alpha: opts.builtin.alpha, fin_thickness: opts.builtin.fin_thickness },
             None => InputKey::File { xxh3: crate::input::content_hash(Path::new(input), opts).step(|| format!("reading {input}"))? },
         };
-        Ok(StageKey { input, voxel_size: spec.voxel_size, grid_min: spec.min, grid_max: spec.max, half_width, sign: opts.sign, ma, thinning })
+        Ok(StageKey {
+            input,
+            voxel_size: spec.voxel_size,
+            grid_min: spec.min,
+            grid_max: spec.max,
+            half_width,
+            sign: opts.sign,
+            ma,
+            thinning,
+            shard_size,
+        })
     }
 
     /// The cache key: the crate version, [`crate::cache::CACHE_FORMAT`]
     /// and every field.
     pub fn cache_key(&self) -> CacheKey {
-        let StageKey { input, voxel_size, grid_min, grid_max, half_width, sign, ma, thinning } = self;
+        let StageKey { input, voxel_size, grid_min, grid_max, half_width, sign, ma, thinning, shard_size } = self;
         let mut k = CacheKey::new();
         match input {
             InputKey::Builtin { name, alpha, fin_thickness } => {
@@ -120,6 +140,7 @@ impl StageKey {
                 Thinning::Full => "full",
             },
         );
+        k.push("shard_size", shard_size.map_or(crate::cache::KeyValue::from("none"), crate::cache::KeyValue::from));
         k
     }
 }
@@ -223,6 +244,7 @@ mod tests {
             sign: SignMode::Auto,
             ma: MaMethod::Feature { lambda: 2.0, growth: 0.125, noise: 0.0 },
             thinning: Thinning::Full,
+            shard_size: None,
         }
     }
 
@@ -247,6 +269,7 @@ mod tests {
             with(|k| k.ma = MaMethod::Feature { lambda: 2.0, growth: 0.0, noise: 0.0 }),
             with(|k| k.ma = MaMethod::Feature { lambda: 2.0, growth: 0.125, noise: 0.3 }),
             with(|k| k.thinning = Thinning::Anchored),
+            with(|k| k.shard_size = Some(128)),
         ];
         // `ma`, the rule's name, changes only with the rule's own fields:
         // the other shapes of the enums (a mesh file, the Laplacian rule)
@@ -266,7 +289,7 @@ mod tests {
             with(|k| k.input = InputKey::File { xxh3: "00112233aabbccde".into() }),
             with(|k| k.ma = MaMethod::Laplacian { threshold: -0.2 }),
         ];
-        let fixed = ["medzone", "cache_format", "voxel_size", "grid_min", "grid_max", "half_width", "sign", "ma", "thinning"];
+        let fixed = ["medzone", "cache_format", "voxel_size", "grid_min", "grid_max", "half_width", "sign", "ma", "thinning", "shard_size"];
         every_field_changes_the_key(&file.cache_key(), &variants, &fixed);
         assert_ne!(file.cache_key().hash(), base.cache_key().hash());
     }

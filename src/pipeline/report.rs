@@ -45,6 +45,8 @@ pub struct FamilyReport {
     pub ma_noise: f64,
     /// Thinning mode.
     pub thinning: &'static str,
+    /// Edge of thinning's shards, voxels (null: one global order).
+    pub shard_size: Option<u32>,
     /// Voxels the MA rule marked, before thinning.
     pub marked_voxels: usize,
     /// Wall time of each stage that ran, seconds, by [`crate::pipeline::Stage::key`].

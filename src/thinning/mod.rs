@@ -13,6 +13,14 @@
 //! same [`crate::topology::betti`], by construction. When the queue empties
 //! every remaining voxel that is not an anchor is non-simple.
 //!
+//! **Shards.** With [`ThinOptions::shard`], a domain wider than one shard
+//! along some axis runs the first phase shard by shard, on four grids
+//! shifted by a quarter shard, each shard keeping its frozen border
+//! (`shards`, DESIGN §2.2): the order of deletion is global only within a
+//! shard, the result a fixed point of the whole set with the domain's
+//! topology. The second phase then runs in one global order over the
+//! first phase's result. A sharded run takes no snapshots.
+//!
 //! [`Protect`] selects what survives:
 //! - [`Protect::Anchors`]: one phase; the result contains every anchor that
 //!   lies in the domain (anchors outside the domain are ignored) plus the
@@ -40,6 +48,7 @@
 mod pages;
 pub mod prune;
 mod schedule;
+mod shards;
 pub mod simple;
 mod snapshot;
 
@@ -133,13 +142,21 @@ pub struct ThinOptions<'a> {
     /// must pass the same inputs as the run that wrote the snapshot (the
     /// stage cache keys them).
     pub snapshots: Option<&'a dyn Snapshots>,
+    /// Edge of the shards (voxels, a multiple of 4 from 8 up, so that the
+    /// seams of the four passes never meet): a domain wider than
+    /// this along some axis is thinned by shards on four shifted grids with
+    /// frozen borders (`shards`, DESIGN §2.2), the order of deletion global
+    /// only within a shard; a narrower one (and every domain with `None`)
+    /// in one global order. Only a run in one global order takes or
+    /// resumes from snapshots.
+    pub shard: Option<u32>,
 }
 
 impl ThinOptions<'static> {
     /// `protect`, surface points frozen anywhere, buckets of 0.25, no
     /// snapshots.
     pub fn new(protect: Protect) -> Self {
-        ThinOptions { protect, sheet: None, step: 0.25, snapshots: None }
+        ThinOptions { protect, sheet: None, step: 0.25, snapshots: None, shard: None }
     }
 }
 
@@ -153,12 +170,16 @@ pub fn thin(
     df: &(dyn Fn([i32; 3]) -> f32 + Sync),
     options: &ThinOptions<'_>,
 ) -> Thinned {
-    let ThinOptions { protect, sheet, step, snapshots } = *options;
+    let ThinOptions { protect, sheet, step, snapshots, shard } = *options;
     let everywhere = |_: [i32; 3]| true;
     let sheet: &(dyn Fn([i32; 3]) -> bool + Sync) = sheet.unwrap_or(&everywhere);
     let Some((lo, hi)) = domain.bbox() else {
         return Thinned { set: VoxelSet::new(), stats: ThinStats::default() };
     };
+    if let Some(size) = shard.filter(|&s| (0..3).any(|a| (hi[a] as i64 - lo[a] as i64) >= s as i64)) {
+        assert!(size >= 8 && size % 4 == 0 && size <= 1 << 30, "shard edge {size} is not a multiple of 4 from 8 up");
+        return shards::thin_sharded(domain, anchors, df, sheet, protect, step, size as i32);
+    }
     let mut snap = snapshots.map(|s| Snapshotter { to: s, last: std::time::Instant::now() });
     let (mut g, mut stats, phase, heap) = match snapshots.and_then(|s| Snapshot::load(s, lo, hi, step)) {
         Some(r) => {
@@ -184,23 +205,7 @@ pub fn thin(
             heap
         } else {
             g.drop_layer(Layer::Anchor);
-            let mut heap = g.tile_lists();
-            for (o, b) in domain.blocks() {
-                let left = g.read_block(o, b);
-                for n in left.iter_ones() {
-                    let c = crate::tree::leaf_voxel(o, n);
-                    let i = g.index(c);
-                    if mode == Mode::EndsAndSurfaces && topological_numbers(g.neighbourhood(i)).1 >= 2 && sheet(c) {
-                        g.set(Layer::Frozen, i, true);
-                        stats.frozen += 1;
-                        continue;
-                    }
-                    if g.is_border(i) {
-                        g.queue_initial(&mut heap, i, df(c));
-                    }
-                }
-            }
-            heap
+            second_phase_queue(&g, &mut stats, domain, df, sheet, mode)
         };
         g.run(heap, df, sheet, mode, &mut stats, 2, snap.as_mut());
     }
@@ -230,6 +235,65 @@ fn initial_state(
     anchors: &VoxelSet,
     df: &(dyn Fn([i32; 3]) -> f32 + Sync),
 ) -> Vec<Vec<u64>> {
+    load(g, stats, domain, anchors);
+    // Phase 1: anchored thinning. Keys go straight to their tile's heap
+    // (one list of Ω's whole border at a time would be held twice). A full
+    // block whose six face neighbours are full has no border voxel.
+    let mut heap = g.tile_lists();
+    for (o, b) in domain.blocks() {
+        let d = LEAF_DIM;
+        if b.is_full()
+            && [[d, 0, 0], [-d, 0, 0], [0, d, 0], [0, -d, 0], [0, 0, d], [0, 0, -d]]
+                .iter()
+                .all(|s| domain.block([o[0] + s[0], o[1] + s[1], o[2] + s[2]]).is_full())
+        {
+            continue;
+        }
+        for n in b.iter_ones() {
+            let c = crate::tree::leaf_voxel(o, n);
+            let i = g.index(c);
+            if !g.get(Layer::Anchor, i) && g.is_border(i) {
+                g.queue_initial(&mut heap, i, df(c));
+            }
+        }
+    }
+    heap
+}
+
+/// The start of the second phase on a grid holding its set: under
+/// [`Mode::EndsAndSurfaces`] every surface-interior point (where `sheet`
+/// allows) is frozen; the other border voxels are queued.
+/// Returns their heap keys, one list per tile.
+fn second_phase_queue(
+    g: &Grid,
+    stats: &mut ThinStats,
+    domain: &VoxelSet,
+    df: &(dyn Fn([i32; 3]) -> f32 + Sync),
+    sheet: &(dyn Fn([i32; 3]) -> bool + Sync),
+    mode: Mode,
+) -> Vec<Vec<u64>> {
+    let mut heap = g.tile_lists();
+    for (o, b) in domain.blocks() {
+        let left = g.read_block(o, b);
+        for n in left.iter_ones() {
+            let c = crate::tree::leaf_voxel(o, n);
+            let i = g.index(c);
+            if mode == Mode::EndsAndSurfaces && topological_numbers(g.neighbourhood(i)).1 >= 2 && sheet(c) {
+                g.set(Layer::Frozen, i, true);
+                stats.frozen += 1;
+                continue;
+            }
+            if g.is_border(i) {
+                g.queue_initial(&mut heap, i, df(c));
+            }
+        }
+    }
+    heap
+}
+
+/// Loads the domain and the anchors (those in the domain) into a new grid,
+/// counting both into `stats`.
+fn load(g: &mut Grid, stats: &mut ThinStats, domain: &VoxelSet, anchors: &VoxelSet) {
     // Pages wholly in the domain and free of anchors stay unallocated, as
     // full pages.
     let mut full_blocks = vec![0u8; g.pages.len()];
@@ -260,27 +324,4 @@ fn initial_state(
         };
     }
     drop(full_blocks);
-
-    // Phase 1: anchored thinning. Keys go straight to their tile's heap
-    // (one list of Ω's whole border at a time would be held twice). A full
-    // block whose six face neighbours are full has no border voxel.
-    let mut heap = g.tile_lists();
-    for (o, b) in domain.blocks() {
-        let d = LEAF_DIM;
-        if b.is_full()
-            && [[d, 0, 0], [-d, 0, 0], [0, d, 0], [0, -d, 0], [0, 0, d], [0, 0, -d]]
-                .iter()
-                .all(|s| domain.block([o[0] + s[0], o[1] + s[1], o[2] + s[2]]).is_full())
-        {
-            continue;
-        }
-        for n in b.iter_ones() {
-            let c = crate::tree::leaf_voxel(o, n);
-            let i = g.index(c);
-            if !g.get(Layer::Anchor, i) && g.is_border(i) {
-                g.queue_initial(&mut heap, i, df(c));
-            }
-        }
-    }
-    heap
 }

@@ -255,7 +255,20 @@ fn check(
     df: &(dyn Fn([i32; 3]) -> f32 + Sync),
     protect: Protect,
 ) -> Thinned {
-    let t = thin(domain, anchors, df, &ThinOptions::new(protect));
+    check_sharded(domain, anchors, df, protect, None)
+}
+
+/// Checks the invariants of an anchored thinning by shards of `shard`:
+/// the domain's topology, and a fixed point of the whole set (no voxel
+/// left that the phase could still delete).
+fn check_sharded(
+    domain: &VoxelSet,
+    anchors: &VoxelSet,
+    df: &(dyn Fn([i32; 3]) -> f32 + Sync),
+    protect: Protect,
+    shard: Option<u32>,
+) -> Thinned {
+    let t = thin(domain, anchors, df, &ThinOptions { shard, ..ThinOptions::new(protect) });
     let r = &t.set;
     assert_eq!(betti(r), betti(domain), "topology");
     assert!(r.difference(domain).is_empty(), "result within domain");
@@ -362,6 +375,81 @@ fn random_solids_keep_topology_and_anchors() {
         seen.iter().any(|s| s.0 > 1) && seen.iter().any(|s| s.1 > 0) && seen.iter().any(|s| s.2 > 0),
         "{seen:?}"
     );
+}
+
+#[test]
+fn shards_keep_topology_anchors_and_a_fixed_point() {
+    // Domains of 12³ in shards of 8: seams through every one, and passes
+    // whose seams cross.
+    let mut rng = Rng::new(77);
+    let mut cut = 0;
+    for case in 0..48 {
+        let domain = random_solid(&mut rng, case % 4);
+        if domain.is_empty() {
+            continue;
+        }
+        let df = brute_df(&domain);
+        let anchors: VoxelSet = domain.iter().step_by(7 + (rng.next() % 30) as usize).collect();
+        let (lo, hi) = domain.bbox().unwrap();
+        cut += (0..3).any(|a| hi[a] - lo[a] >= 8) as u32;
+        for protect in [Protect::Anchors, Protect::AnchorsAndEnds, Protect::AnchorsEndsAndSurfaces] {
+            let t = check_sharded(&domain, &anchors, &df, protect, Some(8));
+            assert!(t.set.len() < domain.len() || domain.len() <= 1, "case {case}");
+        }
+    }
+    assert!(cut > 30, "{cut} domains cut by seams");
+}
+
+#[test]
+fn a_torus_in_shards_thins_to_its_anchored_core_on_any_pool() {
+    // Anchored at a tube about its core circle, as the feature rule marks
+    // a curve-like axis: the loop stays in it whatever the seams. (Without
+    // anchors the loop may follow the seams: a frozen border is thinned
+    // after the voxels beside it, out of the global distance order.)
+    let (domain, df) = torus(30.0, 7.0);
+    let core = |c: Coord| {
+        let q = ((c[0] * c[0] + c[1] * c[1]) as f32).sqrt() - 30.0;
+        (q * q + (c[2] * c[2]) as f32).sqrt()
+    };
+    let anchors: VoxelSet = domain.iter().filter(|&c| core(c) <= 1.5).collect();
+    let on = |threads: usize, shard: Option<u32>| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| check_sharded(&domain, &anchors, &df, Protect::AnchorsAndEnds, shard))
+    };
+    let whole = on(2, None);
+    for shard in [16, 24, 40] {
+        let (one, two) = (on(1, Some(shard)), on(2, Some(shard)));
+        assert_eq!(one, two, "shards of {shard}");
+        assert_eq!(betti(&one.set), b(1, 1, 0));
+        for c in one.set.iter() {
+            assert!(core(c) <= 1.5, "shards of {shard}: {c:?}");
+            let k = (nb_in(&one.set, c) & N26_STAR).count_ones();
+            assert!((2..=4).contains(&k), "shards of {shard}: {c:?} has {k} neighbours");
+        }
+        // A curve about as long as one global order gives.
+        let (n, m) = (one.set.len() as f64, whole.set.len() as f64);
+        assert!((n - m).abs() <= 0.1 * m, "shards of {shard}: {n} voxels against {m}");
+        // Anchored only: every anchor kept, the connectors few.
+        let anchored = check_sharded(&domain, &anchors, &df, Protect::Anchors, Some(shard));
+        assert_eq!(anchored.set, anchors);
+    }
+    // Without anchors the topology and the fixed point still hold.
+    check_sharded(&domain, &VoxelSet::new(), &df, Protect::AnchorsAndEnds, Some(16));
+}
+
+#[test]
+fn a_domain_within_one_shard_is_thinned_in_one_global_order() {
+    let (domain, df) = torus(30.0, 7.0);
+    let (lo, hi) = domain.bbox().unwrap();
+    let span = (0..3).map(|a| hi[a] - lo[a] + 1).max().unwrap() as u32;
+    let span = span.next_multiple_of(4);
+    for protect in [Protect::Anchors, Protect::AnchorsEndsAndSurfaces] {
+        let whole = thin(&domain, &VoxelSet::new(), &df, &ThinOptions::new(protect));
+        let one = thin(&domain, &VoxelSet::new(), &df, &ThinOptions { shard: Some(span), ..ThinOptions::new(protect) });
+        let cut = thin(&domain, &VoxelSet::new(), &df, &ThinOptions { shard: Some(span - 4), ..ThinOptions::new(protect) });
+        assert_eq!(one, whole);
+        assert_ne!(cut.stats, whole.stats, "shards of {} cut the torus", span - 4);
+    }
 }
 
 #[test]
@@ -818,3 +906,4 @@ fn branches_that_carry_shape_stay() {
     let (out, _) = prune_spurs(&line, &|_| 1.0, 100.0);
     assert_eq!(out, line);
 }
+

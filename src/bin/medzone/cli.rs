@@ -217,6 +217,15 @@ pub(crate) struct RunArgs {
     /// distance buckets, which slows thinning down)
     #[arg(long, value_name = "SECS", default_value_t = 300.0, allow_negative_numbers = true)]
     pub(crate) snapshot_interval: f64,
+    /// Thin in shards of VOXELS³ (a multiple of 64): a solid wider than
+    /// this along some axis is thinned shard by shard, on four grids
+    /// shifted by a quarter shard, so the order of deletion is global only
+    /// within a shard and the connectors near the seams can differ from
+    /// one global order (on noisy meshes they can make spurs along the
+    /// seams). Without it, and for a solid that fits in one shard, thinning
+    /// runs in one global order.
+    #[arg(long, value_name = "VOXELS")]
+    pub(crate) shard_size: Option<u32>,
     /// Search the closest boundary feature at every interior voxel instead
     /// of refining coarse cells only where it is not known: the dense
     /// computation, for comparison (the output is the same, only slower).
@@ -507,6 +516,9 @@ impl RunArgs {
         if !(self.snapshot_interval >= 0.0 && self.snapshot_interval <= 1e9) {
             bail!("--snapshot-interval must be a number of seconds ≥ 0, got {}", self.snapshot_interval);
         }
+        if let Some(s) = self.shard_size.filter(|&s| s < 64 || s % 64 != 0 || s > 1 << 20) {
+            bail!("--shard-size must be a multiple of 64 voxels from 64 to 1048576, got {s}");
+        }
         let gammas = parse_gammas(&self.zone.gamma)?;
         let config = zone_config(&self.zone)?;
         Ok(FamilyJob {
@@ -524,6 +536,7 @@ impl RunArgs {
             cache: self.cache.clone(),
             snapshot_interval: Duration::from_secs_f64(self.snapshot_interval),
             refine: !self.no_refine,
+            shard_size: self.shard_size,
         })
     }
 }

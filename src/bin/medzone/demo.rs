@@ -49,6 +49,7 @@ pub(crate) fn demo(ui: &Ui, output: &Path) -> Result<()> {
         ma_points: None,
         cache: None,
         snapshot_interval: 300.0,
+        shard_size: None,
         no_refine: false,
     };
     crate::run::run(ui, &args)?;
