@@ -80,6 +80,26 @@ pub enum Protect {
     AnchorsEndsAndSurfaces,
 }
 
+impl Protect {
+    /// The mode of the second phase, if there is one.
+    fn second_phase(self) -> Option<Mode> {
+        match self {
+            Protect::Anchors => None,
+            Protect::AnchorsAndEnds => Some(Mode::Ends),
+            Protect::AnchorsEndsAndSurfaces => Some(Mode::EndsAndSurfaces),
+        }
+    }
+}
+
+/// The voxels of `domain` left in `g`'s set, block by block.
+fn read_back(g: &Grid, domain: &VoxelSet) -> VoxelSet {
+    let mut set = VoxelSet::new();
+    for (o, b) in domain.blocks() {
+        set.insert_block(o, &g.read_block(o, b));
+    }
+    set
+}
+
 /// Counters from one [`thin`] run.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct ThinStats {
@@ -199,8 +219,7 @@ pub fn thin(
         g.run(heap.take().expect("phase 1 heap"), df, sheet, Mode::Anchored, &mut stats, 1, snap.as_mut());
     }
     // Phase 2: thin the anchors too (the anchor bits are not read again).
-    if protect != Protect::Anchors {
-        let mode = if protect == Protect::AnchorsEndsAndSurfaces { Mode::EndsAndSurfaces } else { Mode::Ends };
+    if let Some(mode) = protect.second_phase() {
         let heap = if let Some(heap) = heap.take() {
             heap
         } else {
@@ -210,17 +229,9 @@ pub fn thin(
         g.run(heap, df, sheet, mode, &mut stats, 2, snap.as_mut());
     }
 
-    // Read back, block by block of the domain.
-    let mut set = VoxelSet::new();
-    for (o, b) in domain.blocks() {
-        let m = g.read_block(o, b);
-        set.insert_block(o, &m);
-        let a = anchors.block(o);
-        for w in 0..8 {
-            stats.kept += m.words[w].count_ones() as u64;
-            stats.connectors += (m.words[w] & !a.words[w]).count_ones() as u64;
-        }
-    }
+    let set = read_back(&g, domain);
+    stats.kept = set.len();
+    stats.connectors = set.difference(anchors).len();
     stats.peak_pages = g.peak.load(Relaxed) as u64;
     stats.peak_page_bytes = g.peak_bytes.load(Relaxed) as u64;
     Thinned { set, stats }

@@ -41,7 +41,7 @@ use crate::voxelset::VoxelSet;
 
 use super::pages::Grid;
 use super::schedule::Mode;
-use super::{initial_state, load, second_phase_queue, ThinStats, Thinned};
+use super::{initial_state, load, read_back, second_phase_queue, ThinStats, Thinned};
 use std::sync::atomic::Ordering::Relaxed;
 
 /// Shard index along each axis (of one pass's decomposition).
@@ -163,7 +163,7 @@ pub(super) fn thin_sharded(
     let mut k = 0;
     while changes.iter().any(|c| c.as_ref().is_none_or(|c| !c.is_empty())) {
         let d = Decomposition::pass(lo, size, k);
-        let parts = d.split(&set);
+        let mut parts = d.split(&set);
         let run: Vec<Shard> = match &changes[k] {
             None => parts.keys().copied().collect(),
             Some(c) => {
@@ -189,7 +189,6 @@ pub(super) fn thin_sharded(
             })
             .collect();
         drop(anchor_parts);
-        let mut parts = parts;
         let mut changed: HashMap<Coord, Option<Shard>> = HashMap::new();
         for (s, o) in outcomes {
             stats.deleted += o.stats.deleted;
@@ -214,12 +213,7 @@ pub(super) fn thin_sharded(
         }
         k = (k + 1) % 4;
     }
-    let mode = match protect {
-        super::Protect::Anchors => None,
-        super::Protect::AnchorsAndEnds => Some(Mode::Ends),
-        super::Protect::AnchorsEndsAndSurfaces => Some(Mode::EndsAndSurfaces),
-    };
-    if let (Some(mode), Some((lo, hi))) = (mode, set.bbox()) {
+    if let (Some(mode), Some((lo, hi))) = (protect.second_phase(), set.bbox()) {
         let mut g = Grid::new(lo, hi, step);
         let mut second = ThinStats::default();
         load(&mut g, &mut second, &set, &VoxelSet::new());
@@ -235,15 +229,6 @@ pub(super) fn thin_sharded(
     stats.kept = set.len();
     stats.connectors = set.difference(&anchors).len();
     Thinned { set, stats }
-}
-
-/// The voxels of `part` left in `g`'s set.
-fn read_back(g: &Grid, part: &VoxelSet) -> VoxelSet {
-    let mut set = VoxelSet::new();
-    for (o, b) in part.blocks() {
-        set.insert_block(o, &g.read_block(o, b));
-    }
-    set
 }
 
 /// The first phase of thinning of one shard's `part`, on a grid of its
