@@ -399,9 +399,16 @@ pub struct EntryLock {
 }
 
 impl EntryLock {
+    /// Whether a process holds the lock at `path` (a missing file is not
+    /// held; nothing is created).
+    pub fn is_held(path: &Path) -> bool {
+        let Ok(file) = std::fs::OpenOptions::new().write(true).open(path) else { return false };
+        matches!(file.try_lock(), Err(std::fs::TryLockError::WouldBlock))
+    }
+
     /// Locks `path` (created if missing), calling `on_wait` first when
     /// another process holds it, then waiting for it.
-    fn acquire(path: &Path, on_wait: impl FnOnce()) -> Result<EntryLock, StoreError> {
+    pub fn acquire(path: &Path, on_wait: impl FnOnce()) -> Result<EntryLock, StoreError> {
         let file = std::fs::OpenOptions::new().create(true).truncate(false).write(true).open(path).map_err(io_err(path))?;
         match file.try_lock() {
             Ok(()) => {}

@@ -54,7 +54,7 @@ use crate::tree::{
 };
 
 /// How the inside of a mesh is decided.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum SignMode {
     /// Pseudo-normals when the mesh is closed and manifold, winding numbers otherwise.
     Auto,

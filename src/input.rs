@@ -31,7 +31,7 @@ fn solid_field(solid: &dyn Solid) -> FnField<impl Fn(DVec3) -> f64 + Sync + '_> 
 pub const BUILTIN_PREFIX: &str = "builtin:";
 
 /// Options that shape how an input is read and signed.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct InputOptions {
     /// Sign rule for meshes.
     pub sign: SignMode,

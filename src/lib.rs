@@ -5,6 +5,7 @@
 //! the stages are in [`pipeline`] one by one.
 pub mod builtin;
 pub mod cache;
+pub mod cluster;
 pub mod distance;
 pub mod error;
 pub mod geom;

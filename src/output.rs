@@ -371,6 +371,21 @@ fn identity_of_output(path: &Path) -> io::Result<Identity> {
 /// # Errors
 /// One message naming the output (by its label) and what is wrong.
 pub fn prepare(outputs: &[Planned], inputs: &[&Path]) -> io::Result<Vec<PathBuf>> {
+    let mut removed = Vec::new();
+    for dir in &check(outputs, inputs)? {
+        removed.extend(remove_stale(dir)?);
+    }
+    Ok(removed)
+}
+
+/// [`prepare`] without removing stale temporaries: for a task of a plan,
+/// which may share its output folders with tasks on other machines, whose
+/// process ids mean nothing here. Gives the outputs' folders, canonical
+/// and distinct.
+///
+/// # Errors
+/// As [`prepare`].
+pub fn check(outputs: &[Planned], inputs: &[&Path]) -> io::Result<Vec<PathBuf>> {
     for o in outputs {
         let dir = folder_of(&o.path);
         let max = name_max(dir.ancestors().find(|a| a.exists()).unwrap_or(Path::new(".")));
@@ -410,11 +425,7 @@ pub fn prepare(outputs: &[Planned], inputs: &[&Path]) -> io::Result<Vec<PathBuf>
             )));
         }
     }
-    let mut removed = Vec::new();
-    for dir in &folders {
-        removed.extend(remove_stale(dir)?);
-    }
-    Ok(removed)
+    Ok(folders)
 }
 
 /// The signals [`end_on_signals`] handles.

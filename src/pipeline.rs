@@ -12,6 +12,7 @@
 pub mod family;
 pub mod key;
 pub mod metadata;
+pub mod plan;
 pub mod report;
 pub mod sampling;
 pub mod sdf;
@@ -47,7 +48,7 @@ use crate::voxelset::VoxelSet;
 use crate::zone::{self, DfkerMode, KernelIndex, KernelRule, Kernels, SigmaRule};
 
 /// Parameters of the medial-axis and zone stages.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct ZoneConfig {
     /// Medial-axis rule.
     pub ma: MaMethod,

@@ -230,7 +230,7 @@ impl<'a> From<&'a Grid> for GridView<'a> {
 }
 
 /// The codec applied to value blocks.
-#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+#[derive(Clone, Copy, PartialEq, Eq, Debug, serde::Serialize, serde::Deserialize)]
 pub enum Codec {
     /// Raw values.
     None,

@@ -31,7 +31,7 @@ mod index;
 pub use index::{IndexView, KernelIndex, KernelRule, KernelView, Kernels};
 
 /// Kernel width rule.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum DfkerMode {
     /// DFker = γ · DF.
     Linear,
@@ -54,7 +54,7 @@ impl DfkerMode {
 }
 
 /// How σ follows from DFker.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum SigmaRule {
     /// σ = DFker / sqrt(−2 ln τ): the ball radius is exactly DFker.
     Exact,

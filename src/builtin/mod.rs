@@ -93,7 +93,7 @@ pub trait Solid: Send + Sync {
 }
 
 /// Parameters of the built-in solids.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct BuiltinParams {
     /// R-function parameter α in (0, 1]; 1 gives exact min/max.
     pub alpha: f64,

@@ -318,7 +318,7 @@ pub fn extract_tiled(
 }
 
 /// How the marked medial voxels are thinned (DESIGN §2.2).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum Thinning {
     /// The marked set as it is (may have holes and cavities that break topology).
     Off,

@@ -7,7 +7,7 @@ use crate::lattice::{lattice_point, GridSpec};
 use crate::tree::{Coord, Tree};
 
 /// How the medial axis is extracted.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum MaMethod {
     /// Closest-point divergence with pruning length λ (voxels).
     Feature {

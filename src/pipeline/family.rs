@@ -25,7 +25,7 @@ use crate::tiles::{Storage, TileCheckpoint};
 use crate::output::Planned;
 use crate::pipeline::key::{StageKey, ZoneKey};
 use crate::pipeline::metadata::{self, Meta};
-use crate::pipeline::report::{CacheReport, FamilyReport, RefinementReport, ScratchReport, ZoneReport};
+use crate::pipeline::report::{CacheReport, FamilyReport, PhaseReport, RefinementReport, ScratchReport, ZoneReport};
 use crate::pipeline::sampling::{check_half_width, Sampling};
 use crate::pipeline::{self as stages, Prepared, Stage, ZoneConfig, ZoneResult, ZoneSummary};
 use crate::progress::Observer;
@@ -34,7 +34,7 @@ use crate::vdb::{self, Codec, GridClass, GridView, Transform, WriteOptions};
 
 /// A family run: the input, the lattice, the parameters, the γ values and
 /// where everything goes.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct FamilyJob {
     /// A mesh file (.stl, .obj, .ply, .off) or `builtin:NAME`.
     pub input: String,
@@ -140,6 +140,14 @@ pub fn prepare_outputs(observer: &dyn Observer, outputs: &[Planned], input: &str
     Ok(())
 }
 
+/// [`prepare_outputs`] for a task of a plan: the same checks, no stale
+/// temporaries removed ([`crate::output::check`]).
+fn check_outputs(outputs: &[Planned], input: &str) -> Result<()> {
+    let inputs: Vec<&Path> = if input.starts_with(BUILTIN_PREFIX) { Vec::new() } else { vec![Path::new(input)] };
+    crate::output::check(outputs, &inputs).map_err(|e| Error::Other(Box::new(e)))?;
+    Ok(())
+}
+
 /// The error for a solid with no voxel inside: there is nothing to write.
 pub fn empty_solid(source: &Source, spec: &GridSpec) -> Error {
     Error::Invalid(format!(
@@ -164,8 +172,105 @@ pub fn empty_solid(source: &Source, spec: &GridSpec) -> Error {
 /// failing write (of an output, a scratch file or the cache); the error
 /// names the checkpoints kept for resuming.
 pub fn run_family(job: &FamilyJob, observer: &dyn Observer) -> Result<FamilyReport, FamilyError> {
+    let report = run_part(job, Part::All, &[], None, observer)?;
+    Ok(report.expect("a whole run gives its report"))
+}
+
+/// A part of a family run: the whole of it, as `medzone run` does, or one
+/// task of its plan ([`crate::pipeline::plan`]), which passes its results
+/// on through the stage cache.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Part {
+    /// Everything, in this process.
+    All,
+    /// The shared stages (distance, Ω's topology, medial, thinning),
+    /// stored in the cache.
+    Shared,
+    /// Member `i` (from 0) from the cached shared stages: its file written
+    /// and recorded in the cache.
+    Member(usize),
+    /// Every member kept from the cache's records, then the point cloud
+    /// and the report.
+    Finish,
+}
+
+/// The phases of a run, in order; the tasks of one phase are independent
+/// of each other and need every task of the phases before.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Phase {
+    /// One task: [`Part::Shared`].
+    Shared,
+    /// A task per member: [`Part::Member`].
+    Zones,
+    /// One task: [`Part::Finish`].
+    Finish,
+}
+
+impl Phase {
+    /// Every phase, in order.
+    pub const ALL: [Phase; 3] = [Phase::Shared, Phase::Zones, Phase::Finish];
+
+    /// Its name (the plan's, the command line's, the report's).
+    pub const fn name(self) -> &'static str {
+        match self {
+            Phase::Shared => "shared",
+            Phase::Zones => "zones",
+            Phase::Finish => "finish",
+        }
+    }
+
+    /// Its tasks in a family of `members`.
+    pub fn tasks(self, members: usize) -> usize {
+        match self {
+            Phase::Zones => members,
+            Phase::Shared | Phase::Finish => 1,
+        }
+    }
+
+    /// Task `index` of the phase (within [`Phase::tasks`]).
+    pub fn part(self, index: usize) -> Part {
+        match self {
+            Phase::Shared => Part::Shared,
+            Phase::Zones => Part::Member(index),
+            Phase::Finish => Part::Finish,
+        }
+    }
+}
+
+/// Runs `part` of `job`; the whole run and [`Part::Finish`] give the
+/// report, whose phases are `earlier` followed by what this process did
+/// (for [`Part::All`], every phase). A part other than [`Part::All`] needs
+/// the job's cache, checks its outputs without removing other processes'
+/// temporaries ([`crate::output::check`]: they may run on other machines)
+/// and fails on a member index out of range. With `stage_key`, the run
+/// fails unless the stage cache key it computes has that hash ([`stage_key`]):
+/// a plan's input changed after planning is refused, not recomputed.
+///
+/// # Errors
+/// As [`run_family`].
+pub fn run_part(
+    job: &FamilyJob,
+    part: Part,
+    earlier: &[PhaseReport],
+    stage_key: Option<&str>,
+    observer: &dyn Observer,
+) -> Result<Option<FamilyReport>, FamilyError> {
     let open = OpenCheckpoints::default();
-    Family { job, observer, open: &open }.run().map_err(|error| FamilyError { error, kept: open.kept() })
+    Family { job, observer, open: &open, stage_key }.run(part, earlier).map_err(|error| FamilyError { error, kept: open.kept() })
+}
+
+/// The hash of the stage cache key of `job` (its input read and hashed,
+/// its lattice chosen): what [`run_part`] checks a plan's tasks against.
+///
+/// # Errors
+/// An input that cannot be read; parameters out of range.
+pub fn stage_key(job: &FamilyJob) -> Result<String> {
+    check_half_width(job.half_width)?;
+    let source = Source::open(&job.input, &job.input_options)?;
+    let spec = job.sampling.lattice(&source, job.half_width)?;
+    let key = StageKey::of(&job.input, &job.input_options, &spec, job.half_width, job.config.ma, job.config.thinning, job.shard_size)?;
+    Ok(key.cache_key().hash())
 }
 
 /// The resume checkpoints (`DIR/<key>.wip/`, `DIR/<key>.zones/<id>.wip/`)
@@ -204,6 +309,8 @@ struct Family<'a> {
     job: &'a FamilyJob,
     observer: &'a dyn Observer,
     open: &'a OpenCheckpoints,
+    /// The stage key's hash this run must have ([`run_part`]).
+    stage_key: Option<&'a str>,
 }
 
 /// The lock, or a warning that this run goes on without one (a file system
@@ -221,7 +328,7 @@ impl Family<'_> {
         self.observer.warn(line.as_ref());
     }
 
-    fn run(&self) -> Result<FamilyReport> {
+    fn run(&self, part: Part, earlier: &[PhaseReport]) -> Result<Option<FamilyReport>> {
         let t0 = Instant::now();
         let job = self.job;
         let cfg = &job.config;
@@ -229,6 +336,14 @@ impl Family<'_> {
         let gammas = &job.gammas;
         if gammas.is_empty() || gammas.windows(2).any(|w| !(w[0] < w[1])) || gammas.iter().any(|g| !(0.0..=1.0).contains(g)) {
             return Err(Error::Invalid(format!("a family's γ values must be ascending, distinct and in [0, 1], got {gammas:?}")));
+        }
+        if part != Part::All && job.cache.is_none() {
+            return Err(Error::Invalid("a part of a run passes its results on through the stage cache, and this job has none".into()));
+        }
+        if let Part::Member(i) = part {
+            if i >= gammas.len() {
+                return Err(Error::Invalid(format!("member {i} of a family of {} (they count from 0)", gammas.len())));
+            }
         }
         let paths = member_paths(&job.output, gammas.len());
         let mut outputs: Vec<Planned> = if gammas.len() == 1 {
@@ -238,7 +353,12 @@ impl Family<'_> {
         };
         outputs.extend(job.report.iter().map(|r| planned("--report", r)));
         outputs.extend(job.ma_points.iter().map(|m| planned("--ma-points", m)));
-        prepare_outputs(self.observer, &outputs, &job.input)?;
+        match part {
+            Part::All => prepare_outputs(self.observer, &outputs, &job.input)?,
+            Part::Shared => {}
+            Part::Member(i) => check_outputs(&outputs[i..=i], &job.input)?,
+            Part::Finish => check_outputs(&outputs, &job.input)?,
+        }
         let source = Source::open(&job.input, &job.input_options)?;
         for w in source.warnings() {
             self.warn(w);
@@ -247,27 +367,40 @@ impl Family<'_> {
         let out_dir = crate::output::folder_of(&job.output).to_path_buf();
         let stage_cache = match &job.cache {
             Some(root) => {
-                let key = StageKey::of(&job.input, &job.input_options, &spec, job.half_width, cfg.ma, cfg.thinning, job.shard_size)?;
-                let cache = StageCache::new(root, key.cache_key());
+                let key = StageKey::of(&job.input, &job.input_options, &spec, job.half_width, cfg.ma, cfg.thinning, job.shard_size)?.cache_key();
+                if let Some(planned) = self.stage_key.filter(|&k| k != key.hash()) {
+                    return Err(Error::Invalid(format!(
+                        "{} is not the input the plan was made for (its stage key is {} now, {planned} in the plan): plan the run again in a new folder",
+                        job.input,
+                        key.hash()
+                    )));
+                }
+                let cache = StageCache::new(root, key);
                 cache.check_writable().step(|| format!("the cache folder {} is not writable", root.display()))?;
                 Some(cache)
             }
             None => None,
         };
         // Another run sharing the cache entry finishes its shared stages (and
-        // stores them) before this one reads the entry.
-        let entry_lock = stage_cache.as_ref().and_then(|k| {
+        // stores them) before this one reads the entry. A plan's later tasks
+        // read an entry its shared task finished, all at once.
+        let reads_only = matches!(part, Part::Member(_) | Part::Finish);
+        let entry_lock = stage_cache.as_ref().filter(|_| !reads_only).and_then(|k| {
             let entry = k.dir().display().to_string();
             lock_or_warn(self.observer, &entry, k.lock(|| self.say(format!("waiting for another run using the cache entry {entry}"))))
         });
-        let (prep, cache_report) = self.prepare_cached(&source, spec, stage_cache.as_ref(), &out_dir)?;
+        let (prep, cache_report) = self.prepare_cached(&source, spec, stage_cache.as_ref(), reads_only, &out_dir)?;
         drop(entry_lock);
+        let shared_phase = PhaseReport::of(Phase::Shared.name(), [(t0.elapsed().as_secs_f64(), prep.stage_peaks.iter().map(|p| p.1).max().unwrap_or(0))]);
         let ma_context = || format!("reading the medial axis from its scratch file in {}", out_dir.display());
         // Ω holds the voxels ≤ 0; a solid with volume has some strictly inside,
         // and so an MA point of positive DF.
         let has_volume = !prep.domain.is_empty() && prep.ma.view().step(ma_context)?.iter().any(|p| p.df > 0.0);
         if !has_volume {
             return Err(empty_solid(&source, &spec));
+        }
+        if part == Part::Shared {
+            return Ok(None);
         }
         let zone_records = stage_cache.as_ref().map(|k| k.zone_records());
         self.say(format!(
@@ -301,11 +434,19 @@ impl Family<'_> {
             zone_peak: 0,
             write_peak: crate::memory::take_stage_peak(),
             zone_scratch: 0,
+            tasks: Vec::new(),
         };
-        for (&g, path) in gammas.iter().zip(&paths) {
+        for (i, (&g, path)) in gammas.iter().zip(&paths).enumerate() {
+            if matches!(part, Part::Member(m) if m != i) {
+                continue;
+            }
             let zone = ZoneKey::new(cfg, job.codec, job.half_float, g).cache_key();
             self.member(&shared, g, path, &zone, &mut members)?;
         }
+        if let Part::Member(_) = part {
+            return Ok(None);
+        }
+        let finish_start = Instant::now();
         if let Some(ply) = &job.ma_points {
             let ma = prep.ma.view().step(ma_context)?;
             let extra: Vec<(String, Vec<f64>)> = gammas
@@ -325,6 +466,16 @@ impl Family<'_> {
         stage_seconds.insert(Stage::Write.key().into(), members.write_secs);
         stage_peak_rss_bytes.insert(Stage::Zones.key().into(), members.zone_peak);
         stage_peak_rss_bytes.insert(Stage::Write.key().into(), members.write_peak.max(crate::memory::take_stage_peak()));
+        let mut phases = earlier.to_vec();
+        if part == Part::All {
+            phases.push(shared_phase);
+            phases.push(PhaseReport::of(Phase::Zones.name(), members.tasks.iter().copied()));
+            phases.push(PhaseReport::of(Phase::Finish.name(), [(finish_start.elapsed().as_secs_f64(), crate::memory::take_stage_peak())]));
+        } else {
+            // This process is the finish task: its peak is the process's.
+            let peak = crate::memory::peak_rss().unwrap_or(0);
+            phases.push(PhaseReport::of(Phase::Finish.name(), [(t0.elapsed().as_secs_f64(), peak)]));
+        }
         let report = FamilyReport {
             medzone_version: env!("CARGO_PKG_VERSION"),
             input: source.label(),
@@ -370,17 +521,26 @@ impl Family<'_> {
             },
             cache: members.cache,
             zones: members.zones,
+            phases,
         };
         if let Some(r) = &job.report {
             let text = serde_json::to_string_pretty(&report).map_err(|e| Error::Other(Box::new(e)))?;
             crate::output::write_with(r, |f| f.write_all(text.as_bytes())).step(|| format!("writing {}", r.display()))?;
         }
-        Ok(report)
+        Ok(Some(report))
     }
 
     /// The shared stages: from the cache when it holds them, else computed
-    /// (and stored when a cache is given).
-    fn prepare_cached(&self, source: &Source, spec: GridSpec, cache: Option<&StageCache>, scratch: &Path) -> Result<(Prepared, Option<CacheReport>)> {
+    /// (and stored when a cache is given); with `reads_only`, an entry that
+    /// is not there whole is an error.
+    fn prepare_cached(
+        &self,
+        source: &Source,
+        spec: GridSpec,
+        cache: Option<&StageCache>,
+        reads_only: bool,
+        scratch: &Path,
+    ) -> Result<(Prepared, Option<CacheReport>)> {
         let job = self.job;
         let cfg = &job.config;
         let progress = self.observer.progress();
@@ -396,7 +556,15 @@ impl Family<'_> {
         };
         let entry = cache.dir().display().to_string();
         let t = Instant::now();
-        let rejected = match cache.load() {
+        let lookup = cache.load();
+        if reads_only && !matches!(lookup, Lookup::Hit(_)) {
+            let why = match lookup {
+                Lookup::Corrupt(why) => format!("it is damaged: {why}"),
+                _ => "it is not there".into(),
+            };
+            return Err(Error::Invalid(format!("the shared stages' cache entry {entry} cannot be read ({why}): run the plan's shared task again")));
+        }
+        let rejected = match lookup {
             Lookup::Hit(cached) => {
                 let mut prep =
                     Prepared::from_cached(*cached, spec, job.half_width, t.elapsed().as_secs_f64(), Some(scratch), job.shard_size)
@@ -479,6 +647,7 @@ impl Family<'_> {
             _ => None,
         };
         if let Some(summary) = recorded {
+            members.tasks.push((0.0, 0));
             self.say(format!("γ {g:.3}: {} (finished by an earlier run, kept)", path.display()));
             if let Some(r) = members.cache.as_mut() {
                 r.resumed_zones += 1;
@@ -518,7 +687,8 @@ impl Family<'_> {
         }
         members.zone_scratch = members.zone_scratch.max(zone_spill.len());
         members.zone_secs += tz.elapsed().as_secs_f64();
-        members.zone_peak = members.zone_peak.max(crate::memory::take_stage_peak());
+        let zone_peak = crate::memory::take_stage_peak();
+        members.zone_peak = members.zone_peak.max(zone_peak);
         let summary = z.summary.clone();
         let tw = Instant::now();
         let meta = metadata::zone_metadata(run_meta, cfg, &summary);
@@ -533,7 +703,9 @@ impl Family<'_> {
             self.open.finished(k);
         }
         members.write_secs += tw.elapsed().as_secs_f64();
-        members.write_peak = members.write_peak.max(crate::memory::take_stage_peak());
+        let write_peak = crate::memory::take_stage_peak();
+        members.write_peak = members.write_peak.max(write_peak);
+        members.tasks.push((tz.elapsed().as_secs_f64(), zone_peak.max(write_peak)));
         let flag = if summary.betti_matches_domain { "" } else { "  <-- Betti differs from the domain" };
         let r = &summary.repairs;
         self.say(format!(
@@ -589,6 +761,8 @@ struct Members {
     zone_peak: u64,
     write_peak: u64,
     zone_scratch: u64,
+    /// Each member's wall time and largest stage peak (zeros for one kept).
+    tasks: Vec<(f64, u64)>,
 }
 
 /// Writes one family member: `mz` (and `mz_kernel`) of this γ beside the

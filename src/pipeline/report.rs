@@ -82,6 +82,39 @@ pub struct FamilyReport {
     pub cache: Option<CacheReport>,
     /// Every family member, in γ order.
     pub zones: Vec<ZoneReport>,
+    /// The run's phases ([`crate::pipeline::plan::Phase`]) in order: the
+    /// tasks of a plan, or the same parts of a run in one process.
+    pub phases: Vec<PhaseReport>,
+}
+
+/// One phase of a run: its tasks, their time and the largest peak.
+#[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
+pub struct PhaseReport {
+    /// The phase's name (`shared`, `zones`, `finish`).
+    pub phase: String,
+    /// Tasks in the phase.
+    pub tasks: usize,
+    /// The tasks' wall times added up, seconds.
+    pub seconds: f64,
+    /// The longest task's wall time, seconds.
+    pub longest_task_seconds: f64,
+    /// The largest resident set of a task, bytes: a task's process peak
+    /// in a plan, the largest stage peak of the part in one process.
+    pub largest_task_peak_rss_bytes: u64,
+}
+
+impl PhaseReport {
+    /// A phase of tasks that took `(seconds, peak bytes)` each.
+    pub fn of(phase: &str, tasks: impl IntoIterator<Item = (f64, u64)>) -> Self {
+        let mut r = PhaseReport { phase: phase.into(), tasks: 0, seconds: 0.0, longest_task_seconds: 0.0, largest_task_peak_rss_bytes: 0 };
+        for (s, peak) in tasks {
+            r.tasks += 1;
+            r.seconds += s;
+            r.longest_task_seconds = r.longest_task_seconds.max(s);
+            r.largest_task_peak_rss_bytes = r.largest_task_peak_rss_bytes.max(peak);
+        }
+        r
+    }
 }
 
 /// The medial stage's refinement against a dense computation.

@@ -12,7 +12,7 @@ use crate::input::Source;
 pub const MIN_VOXEL_DETERMINANT: f64 = 3e-15;
 
 /// How the lattice is chosen.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum Sampling {
     /// Voxels along the longest side of the input's bounding box (≥ 2).
     Resolution(u32),

@@ -41,12 +41,53 @@ pub(crate) struct Cli {
     pub(crate) command: Command,
 }
 
+/// `medzone [--quiet] plan --status DIR` alone: [`Cli`] would ask for the
+/// run's arguments a plan needs, which `--status` does not take, so `main`
+/// tries this when [`Cli`] refuses the command line.
+#[derive(Parser)]
+#[command(name = "medzone")]
+pub(crate) struct StatusCli {
+    #[arg(long, short, global = true)]
+    pub(crate) quiet: bool,
+    #[command(subcommand)]
+    pub(crate) command: StatusCommand,
+}
+
+#[derive(Subcommand)]
+pub(crate) enum StatusCommand {
+    Plan {
+        #[arg(long, value_name = "DIR")]
+        status: PathBuf,
+    },
+}
+
 #[derive(Subcommand)]
 pub(crate) enum Command {
     /// Signed distance of a solid as an OpenVDB level set (grid `df`).
     Sdf(SdfArgs),
     /// Medial axis and the medial-zone family of a solid, one VDB per γ.
     Run(RunArgs),
+    /// Write a run as a plan of tasks in a work folder every worker can
+    /// reach (`task`, `slurm` and `k8s` run it); with `--status DIR`, say
+    /// which tasks of the plan in DIR are done, running, missing or damaged.
+    Plan(PlanArgs),
+    /// Run one task of a plan (again, safely: a finished task does nothing,
+    /// an interrupted one resumes and writes the same bytes).
+    Task {
+        /// The work folder of the plan.
+        dir: PathBuf,
+        /// The phase: shared, zones or finish.
+        #[arg(long, value_enum)]
+        phase: PhaseArg,
+        /// The task's index in its phase, from 0.
+        #[arg(long)]
+        index: usize,
+    },
+    /// Submit a plan to Slurm: one job array per phase, each after the one
+    /// before ended well (`--dependency=afterok`).
+    Slurm(SlurmArgs),
+    /// Print a plan as Kubernetes Indexed Jobs (YAML), one per phase.
+    K8s(K8sArgs),
     /// Betti numbers (components, tunnels, cavities) of a grid's inside
     /// (level sets) or active voxels (other grids).
     Topology {
@@ -231,6 +272,92 @@ pub(crate) struct RunArgs {
     /// computation, for comparison (the output is the same, only slower).
     #[arg(long)]
     pub(crate) no_refine: bool,
+}
+
+#[derive(Args)]
+pub(crate) struct PlanArgs {
+    /// Say where the tasks of the plan in DIR stand instead of planning
+    /// (alone: `medzone plan --status DIR`).
+    #[arg(long, value_name = "DIR", exclusive = true)]
+    pub(crate) status: Option<PathBuf>,
+    /// The work folder: the plan, the tasks' records and (unless `--cache`
+    /// names another) the stage cache. Every worker must reach it, the
+    /// input and the outputs at the same paths.
+    #[arg(long, value_name = "DIR", required = true)]
+    pub(crate) work: Option<PathBuf>,
+    #[command(flatten)]
+    pub(crate) run: RunArgs,
+}
+
+/// A plan's phase on the command line.
+#[derive(Clone, Copy, ValueEnum)]
+pub(crate) enum PhaseArg {
+    Shared,
+    Zones,
+    Finish,
+}
+
+impl PhaseArg {
+    pub(crate) fn phase(self) -> medzone::pipeline::family::Phase {
+        use medzone::pipeline::family::Phase;
+        match self {
+            PhaseArg::Shared => Phase::Shared,
+            PhaseArg::Zones => Phase::Zones,
+            PhaseArg::Finish => Phase::Finish,
+        }
+    }
+}
+
+#[derive(Args)]
+pub(crate) struct SlurmArgs {
+    /// The work folder of the plan (`medzone plan --work DIR`).
+    pub(crate) dir: PathBuf,
+    /// Slurm partition.
+    #[arg(long)]
+    pub(crate) partition: Option<String>,
+    /// CPUs per task (also each task's `--threads`).
+    #[arg(long, value_name = "N")]
+    pub(crate) cpus_per_task: Option<u32>,
+    /// Memory per task, as `--memory-limit` (also each task's budget).
+    #[arg(long, value_name = "SIZE", value_parser = parse_memory)]
+    pub(crate) mem: Option<u64>,
+    /// Time limit per task, in Slurm's notation (`30`, `2:00:00`).
+    #[arg(long, value_name = "TIME")]
+    pub(crate) time: Option<String>,
+    /// Return when the last phase has ended; exit non-zero if a task failed.
+    #[arg(long, conflicts_with = "dry_run")]
+    pub(crate) wait: bool,
+    /// Print the scripts instead of writing and submitting them.
+    #[arg(long)]
+    pub(crate) dry_run: bool,
+}
+
+#[derive(Args)]
+pub(crate) struct K8sArgs {
+    /// The work folder of the plan (`medzone plan --work DIR`).
+    pub(crate) dir: PathBuf,
+    /// Container image with `medzone` on its PATH.
+    #[arg(long)]
+    pub(crate) image: String,
+    /// PersistentVolumeClaim of the shared file system.
+    #[arg(long, value_name = "NAME")]
+    pub(crate) claim: String,
+    /// Where the claim is mounted (default: the work folder). The plan's
+    /// paths must be valid in the container as they are.
+    #[arg(long, value_name = "PATH")]
+    pub(crate) mount: Option<PathBuf>,
+    /// CPUs per task (requests, limits and `--threads`).
+    #[arg(long, value_name = "N")]
+    pub(crate) cpus: Option<u32>,
+    /// Memory per task (requests, limits and `--memory-limit`).
+    #[arg(long, value_name = "SIZE", value_parser = parse_memory)]
+    pub(crate) memory: Option<u64>,
+    /// Tasks of a phase at once, at most (default: all).
+    #[arg(long, value_name = "N")]
+    pub(crate) parallelism: Option<u32>,
+    /// Print only this phase's Job (default: all, in order).
+    #[arg(long, value_enum)]
+    pub(crate) phase: Option<PhaseArg>,
 }
 
 #[derive(Args, Clone)]

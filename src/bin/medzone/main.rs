@@ -20,6 +20,7 @@ mod cli;
 mod demo;
 mod inspect;
 mod mesh;
+mod plan;
 mod preview;
 mod run;
 mod sdf;
@@ -44,7 +45,18 @@ fn main() -> ExitCode {
     }
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
-        Err(e) => return argument_error(&e),
+        Err(e) => {
+            return match cli::StatusCli::try_parse() {
+                Ok(cli::StatusCli { command: cli::StatusCommand::Plan { status }, .. }) => match plan::status(&status) {
+                    Ok(()) => ExitCode::SUCCESS,
+                    Err(e) => {
+                        let _ = writeln!(std::io::stderr(), "error: {}", error_chain(&e));
+                        ExitCode::from(2)
+                    }
+                },
+                Err(_) => argument_error(&e),
+            }
+        }
     };
     let result = run(cli);
     // A stop signal that came as the work ended ends the process by it.
@@ -203,6 +215,10 @@ fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Sdf(args) => sdf::sdf(&ui, &args),
         Command::Run(args) => run::run(&ui, &args),
+        Command::Plan(args) => plan::plan(&ui, &args),
+        Command::Task { dir, phase, index } => plan::task(&ui, &dir, phase.phase(), index),
+        Command::Slurm(args) => plan::slurm(&ui, &args),
+        Command::K8s(args) => plan::k8s(&args),
         Command::Topology { file, grid } => inspect::topology(&file, &grid),
         Command::Inspect { file } => inspect::inspect(&file),
         Command::Mesh { input, output, resolution, noise, seed, solid } => {

@@ -1,0 +1,398 @@
+//! A family run as a plan of tasks in a work folder that every worker can
+//! reach (a shared file system), for a cluster: `medzone plan` writes it,
+//! `medzone task` runs one task, `medzone plan --status` says where it
+//! stands, and the scheduler front ends ([`crate::cluster`]) submit it.
+//!
+//! The work folder holds
+//! - `plan.json`: the job (every path absolute, the stage cache in
+//!   `cache/` unless the job names one), the stage key's hash the input had
+//!   when planned, and the phases with their tasks;
+//! - `tasks/PHASE-INDEX.json`: a finished task's record (its wall time,
+//!   its process' peak resident set, and the xxh3 of each of its outputs),
+//!   written after its outputs, by a rename;
+//! - `tasks/PHASE-INDEX.lock`: held by a running task (`flock`).
+//!
+//! The phases are [`Phase::ALL`]: the shared stages, a task per family
+//! member, then the report. A task runs [`run_part`], the code
+//! `medzone run` runs as a whole ([`crate::pipeline::run_family`]); the
+//! tasks pass their results on through the stage cache, whose entries and
+//! records are checksummed and written by renames. So a task that is run
+//! again (retried, requeued, or after a kill) either finds its record and
+//! outputs intact and does nothing, or resumes from the cache's
+//! checkpoints and writes the same bytes; two copies of one task at once
+//! wait for each other on the task's lock.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use crate::cache::{file_hash, EntryLock};
+use crate::error::{Error, Result, StepContext};
+use crate::input::BUILTIN_PREFIX;
+use crate::pipeline::family::{member_paths, run_part, stage_key, FamilyError, FamilyJob, Phase};
+use crate::pipeline::report::{FamilyReport, PhaseReport};
+use crate::progress::Observer;
+
+/// The plan file in a work folder.
+pub const PLAN_FILE: &str = "plan.json";
+
+/// The version of the work folder's layout.
+const PLAN_FORMAT: u32 = 1;
+
+/// A run's plan, as `plan.json` holds it.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Plan {
+    /// The work folder's layout version.
+    pub format: u32,
+    /// The medzone version that made the plan: tasks of another refuse it.
+    pub medzone_version: String,
+    /// The run, with absolute paths and a stage cache.
+    pub job: FamilyJob,
+    /// The hash of the stage cache key when planned
+    /// ([`crate::pipeline::family::stage_key`]).
+    pub stage_key: String,
+    /// The phases in order, each with its tasks' labels.
+    pub phases: Vec<PlannedPhase>,
+}
+
+/// One phase of a plan.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlannedPhase {
+    /// Which phase.
+    pub phase: Phase,
+    /// A label per task (`γ 0.300`), in index order.
+    pub tasks: Vec<String>,
+}
+
+/// One output of a finished task and its xxh3.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TaskOutput {
+    /// The file.
+    pub path: PathBuf,
+    /// Its xxh3, hex.
+    pub xxh3: String,
+}
+
+/// What a finished task recorded (`tasks/PHASE-INDEX.json`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TaskRecord {
+    /// Its phase.
+    pub phase: Phase,
+    /// Its index in the phase.
+    pub index: usize,
+    /// Its label.
+    pub label: String,
+    /// Wall time, seconds.
+    pub seconds: f64,
+    /// Peak resident set of its process, bytes (0 if unknown).
+    pub peak_rss_bytes: u64,
+    /// The machine it ran on.
+    pub host: String,
+    /// Its outputs.
+    pub outputs: Vec<TaskOutput>,
+}
+
+/// Where a task stands.
+#[derive(Clone, Debug, PartialEq)]
+pub enum TaskState {
+    /// Its record is there and its outputs have the recorded bytes.
+    Done(TaskRecord),
+    /// A process holds its lock.
+    Running,
+    /// Not run, or it failed or was killed before it finished.
+    Missing,
+    /// Its record or an output is unreadable or altered: it runs again.
+    Damaged(String),
+}
+
+impl TaskState {
+    /// One word: `done`, `running`, `missing`, `damaged`.
+    pub fn word(&self) -> &'static str {
+        match self {
+            TaskState::Done(_) => "done",
+            TaskState::Running => "running",
+            TaskState::Missing => "missing",
+            TaskState::Damaged(_) => "damaged",
+        }
+    }
+}
+
+/// One task of a plan and where it stands.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TaskStatus {
+    /// Its phase.
+    pub phase: Phase,
+    /// Its index in the phase.
+    pub index: usize,
+    /// Its label.
+    pub label: String,
+    /// Where it stands.
+    pub state: TaskState,
+}
+
+fn invalid(msg: String) -> Error {
+    Error::Invalid(msg)
+}
+
+/// `path` made absolute against the current folder (not resolved: a link
+/// stays a link for the output checks to refuse).
+fn absolute(path: &Path) -> Result<PathBuf> {
+    std::path::absolute(path).map_err(|e| invalid(format!("{}: {e}", path.display())))
+}
+
+impl Plan {
+    /// The phase `phase` of the plan.
+    pub fn phase(&self, phase: Phase) -> Option<&PlannedPhase> {
+        self.phases.iter().find(|p| p.phase == phase)
+    }
+
+    /// The stage cache's folder.
+    pub fn cache(&self) -> &Path {
+        self.job.cache.as_deref().expect("a plan's job has a cache")
+    }
+
+    /// The outputs task `index` of `phase` writes, as they are named before
+    /// it runs (the shared task's cache entry is found when it has run).
+    fn outputs(&self, phase: Phase, index: usize) -> Vec<PathBuf> {
+        let job = &self.job;
+        match phase {
+            Phase::Shared => vec![self.cache().join(&self.stage_key).join("index.mzi")],
+            Phase::Zones => vec![member_paths(&job.output, job.gammas.len())[index].clone()],
+            Phase::Finish => job.report.iter().chain(&job.ma_points).cloned().collect(),
+        }
+    }
+}
+
+/// The plan of `job` in the work folder `dir`: the job's paths made
+/// absolute (the tasks run elsewhere, in other folders), its cache in
+/// `dir/cache` unless it names one, its outputs checked as `medzone run`
+/// checks them, its input read once for the stage key; written to
+/// `dir/plan.json`. A folder that holds the same plan already is taken as
+/// it is (its finished tasks stay finished); one that holds another plan is
+/// refused.
+///
+/// # Errors
+/// An input that cannot be read, an output refused, a folder that cannot
+/// be written, or a folder holding another plan.
+pub fn make(job: &FamilyJob, dir: &Path, observer: &dyn Observer) -> Result<Plan> {
+    let dir = absolute(dir)?;
+    let mut job = job.clone();
+    if !job.input.starts_with(BUILTIN_PREFIX) {
+        job.input = absolute(Path::new(&job.input))?.to_string_lossy().into_owned();
+    }
+    job.output = absolute(&job.output)?;
+    job.report = job.report.as_deref().map(absolute).transpose()?;
+    job.ma_points = job.ma_points.as_deref().map(absolute).transpose()?;
+    job.cache = Some(absolute(job.cache.as_deref().unwrap_or(&dir.join("cache")))?);
+    // The same checks (and the removal of killed runs' temporaries) as a run.
+    let paths = member_paths(&job.output, job.gammas.len());
+    let mut outputs: Vec<crate::output::Planned> =
+        paths.iter().map(|p| crate::output::Planned { label: p.display().to_string(), path: p.clone() }).collect();
+    outputs.extend(job.report.iter().map(|r| crate::pipeline::family::planned("--report", r)));
+    outputs.extend(job.ma_points.iter().map(|m| crate::pipeline::family::planned("--ma-points", m)));
+    crate::pipeline::family::prepare_outputs(observer, &outputs, &job.input)?;
+    let key = stage_key(&job)?;
+    let phases = Phase::ALL
+        .iter()
+        .map(|&phase| PlannedPhase {
+            phase,
+            tasks: (0..phase.tasks(job.gammas.len()))
+                .map(|i| match phase {
+                    Phase::Shared => "distance, Ω's topology, medial axis, thinning".to_string(),
+                    Phase::Zones => format!("γ {:.3} → {}", job.gammas[i], paths[i].display()),
+                    Phase::Finish => "report and point cloud".to_string(),
+                })
+                .collect(),
+        })
+        .collect();
+    let plan = Plan { format: PLAN_FORMAT, medzone_version: env!("CARGO_PKG_VERSION").into(), job, stage_key: key, phases };
+    std::fs::create_dir_all(dir.join("tasks")).step(|| format!("creating the work folder {}", dir.display()))?;
+    let file = dir.join(PLAN_FILE);
+    if file.exists() {
+        let there = load(&dir)?;
+        let same = serde_json::to_value(&there.job).ok() == serde_json::to_value(&plan.job).ok() && there.stage_key == plan.stage_key;
+        if !same {
+            return Err(invalid(format!(
+                "{} holds the plan of another run; plan this one in a folder of its own (or remove that one)",
+                dir.display()
+            )));
+        }
+        observer.say(&format!("{}: the same plan is there already; its finished tasks stay finished", dir.display()));
+        return Ok(there);
+    }
+    let text = serde_json::to_vec_pretty(&plan).map_err(|e| Error::Other(Box::new(e)))?;
+    crate::output::write_with(&file, |f| std::io::Write::write_all(f, &text)).step(|| format!("writing {}", file.display()))?;
+    Ok(plan)
+}
+
+/// The plan in the work folder `dir`.
+///
+/// # Errors
+/// No plan there, an unreadable one, or one of another layout or version.
+pub fn load(dir: &Path) -> Result<Plan> {
+    let file = dir.join(PLAN_FILE);
+    let bytes = crate::infile::read(&file).step(|| format!("reading the plan {} (made by `medzone plan`)", file.display()))?;
+    let plan: Plan = serde_json::from_slice(&bytes).map_err(|e| invalid(format!("{} is not a plan medzone can read: {e}", file.display())))?;
+    if plan.format != PLAN_FORMAT || plan.medzone_version != env!("CARGO_PKG_VERSION") {
+        return Err(invalid(format!(
+            "{} was made by medzone {} (layout {}); this is medzone {}: plan the run again with this version",
+            file.display(),
+            plan.medzone_version,
+            plan.format,
+            env!("CARGO_PKG_VERSION")
+        )));
+    }
+    if plan.job.cache.is_none() || plan.phases.iter().map(|p| p.phase).ne(Phase::ALL) {
+        return Err(invalid(format!("{} is not a plan medzone can read: its cache or phases are missing", file.display())));
+    }
+    for p in &plan.phases {
+        if p.tasks.len() != p.phase.tasks(plan.job.gammas.len()) {
+            return Err(invalid(format!("{} is not a plan medzone can read: phase {} has {} tasks", file.display(), p.phase.name(), p.tasks.len())));
+        }
+    }
+    Ok(plan)
+}
+
+fn record_path(dir: &Path, phase: Phase, index: usize) -> PathBuf {
+    dir.join("tasks").join(format!("{}-{index}.json", phase.name()))
+}
+
+fn lock_path(dir: &Path, phase: Phase, index: usize) -> PathBuf {
+    dir.join("tasks").join(format!("{}-{index}.lock", phase.name()))
+}
+
+/// Where task `index` of `phase` stands, from its lock, its record and
+/// its outputs' bytes.
+fn state(dir: &Path, phase: Phase, index: usize) -> TaskState {
+    if EntryLock::is_held(&lock_path(dir, phase, index)) {
+        return TaskState::Running;
+    }
+    recorded(dir, phase, index)
+}
+
+/// Where task `index` of `phase` stands from its record and its outputs'
+/// bytes alone (for the holder of its lock).
+fn recorded(dir: &Path, phase: Phase, index: usize) -> TaskState {
+    let path = record_path(dir, phase, index);
+    let bytes = match std::fs::read(&path) {
+        Ok(b) => b,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return TaskState::Missing,
+        Err(e) => return TaskState::Damaged(format!("{}: {e}", path.display())),
+    };
+    let record: TaskRecord = match serde_json::from_slice(&bytes) {
+        Ok(r) => r,
+        Err(e) => return TaskState::Damaged(format!("{}: {e}", path.display())),
+    };
+    if record.phase != phase || record.index != index {
+        return TaskState::Damaged(format!("{} records task {} of phase {}", path.display(), record.index, record.phase.name()));
+    }
+    for o in &record.outputs {
+        match file_hash(&o.path) {
+            Ok(h) if h == o.xxh3 => {}
+            Ok(_) => return TaskState::Damaged(format!("{} has changed since the task wrote it", o.path.display())),
+            Err(e) => return TaskState::Damaged(format!("{}: {e}", o.path.display())),
+        }
+    }
+    TaskState::Done(record)
+}
+
+/// Every task of the plan in `dir` and where it stands.
+///
+/// # Errors
+/// As [`load`].
+pub fn status(dir: &Path) -> Result<Vec<TaskStatus>> {
+    let plan = load(dir)?;
+    Ok(plan
+        .phases
+        .iter()
+        .flat_map(|p| {
+            p.tasks.iter().enumerate().map(|(index, label)| TaskStatus { phase: p.phase, index, label: label.clone(), state: state(dir, p.phase, index) })
+        })
+        .collect())
+}
+
+/// What running a task came to.
+#[derive(Debug)]
+pub struct TaskOutcome {
+    /// Its record.
+    pub record: TaskRecord,
+    /// Whether an earlier run had finished it (nothing was done).
+    pub already_done: bool,
+    /// The report, from the finish task.
+    pub report: Option<FamilyReport>,
+}
+
+/// Runs task `index` of `phase` of the plan in `dir` (waiting while
+/// another process runs the same task), unless it is done: its part of
+/// the run ([`run_part`]), then its record. The tasks of the phases before
+/// must be done.
+///
+/// # Errors
+/// An unreadable plan, a task out of range, earlier tasks not done, or the
+/// part's failure (with the checkpoints it kept for the next try).
+pub fn run_task(dir: &Path, phase: Phase, index: usize, observer: &dyn Observer) -> Result<TaskOutcome, FamilyError> {
+    let plain = |error: Error| FamilyError { error, kept: Vec::new() };
+    let t0 = Instant::now();
+    let plan = load(dir).map_err(plain)?;
+    let planned = plan.phase(phase).expect("a loaded plan has every phase");
+    let Some(label) = planned.tasks.get(index) else {
+        return Err(plain(invalid(format!(
+            "phase {} of the plan in {} has {} tasks (indices 0 to {}), not {index}",
+            phase.name(),
+            dir.display(),
+            planned.tasks.len(),
+            planned.tasks.len().saturating_sub(1)
+        ))));
+    };
+    let lock = lock_path(dir, phase, index);
+    let _lock = EntryLock::acquire(&lock, || observer.say(&format!("task {} {index}: waiting for another process running it", phase.name())))
+        .map_err(|e| plain(Error::Other(Box::new(e))))?;
+    if let TaskState::Done(record) = recorded(dir, phase, index) {
+        observer.say(&format!("task {} {index} ({label}) was finished by an earlier run; nothing to do", phase.name()));
+        return Ok(TaskOutcome { record, already_done: true, report: None });
+    }
+    let mut earlier = Vec::new();
+    for p in plan.phases.iter().take_while(|p| p.phase != phase) {
+        let mut tasks = Vec::new();
+        for i in 0..p.tasks.len() {
+            match state(dir, p.phase, i) {
+                TaskState::Done(r) => tasks.push((r.seconds, r.peak_rss_bytes)),
+                other => {
+                    return Err(plain(invalid(format!(
+                        "task {} {i} ({}) is {}: the tasks of phase {} need every task of the phases before",
+                        p.phase.name(),
+                        p.tasks[i],
+                        other.word(),
+                        phase.name()
+                    ))))
+                }
+            }
+        }
+        earlier.push(PhaseReport::of(p.phase.name(), tasks));
+    }
+    let report = run_part(&plan.job, phase.part(index), &earlier, Some(&plan.stage_key), observer)?;
+    let mut outputs = Vec::new();
+    for path in plan.outputs(phase, index) {
+        let xxh3 = file_hash(&path).step(|| format!("reading {}, an output of task {} {index}", path.display(), phase.name())).map_err(plain)?;
+        outputs.push(TaskOutput { path, xxh3 });
+    }
+    let record = TaskRecord {
+        phase,
+        index,
+        label: label.clone(),
+        seconds: t0.elapsed().as_secs_f64(),
+        peak_rss_bytes: crate::memory::peak_rss().unwrap_or(0),
+        host: host_name(),
+        outputs,
+    };
+    let path = record_path(dir, phase, index);
+    let text = serde_json::to_vec_pretty(&record).map_err(|e| plain(Error::Other(Box::new(e))))?;
+    crate::output::write_with(&path, |f| std::io::Write::write_all(f, &text)).step(|| format!("writing {}", path.display())).map_err(plain)?;
+    Ok(TaskOutcome { record, already_done: false, report })
+}
+
+/// This machine's name, for the task records.
+fn host_name() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname").map(|s| s.trim().to_string()).unwrap_or_default()
+}
