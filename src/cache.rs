@@ -469,7 +469,7 @@ impl StageCache {
     /// Reads the entry, checking every tile.
     pub fn load(&self) -> Lookup {
         let dir = self.dir();
-        if !dir.join("index.mzi").exists() {
+        if !dir.join(crate::store::INDEX_NAME).exists() {
             return Lookup::Miss;
         }
         match self.read(&dir) {

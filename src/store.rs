@@ -58,7 +58,8 @@ pub const FORMAT_VERSION: u32 = 1;
 const ZSTD_LEVEL: i32 = 1;
 const RECORD_MAGIC: [u8; 4] = *b"MZTL";
 const INDEX_MAGIC: [u8; 4] = *b"MZIX";
-const INDEX_NAME: &str = "index.mzi";
+/// A store's index file in its folder: what commits a store.
+pub const INDEX_NAME: &str = "index.mzi";
 const INDEX_TMP_NAME: &str = "index.mzi.tmp";
 /// Bytes of one index entry: kind u16, reserved u16, key 3×i32, segment u32, offset u64, length u64.
 const INDEX_ENTRY_LEN: usize = 36;

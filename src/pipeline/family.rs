@@ -125,6 +125,21 @@ pub fn planned(option: &str, path: &Path) -> Planned {
     Planned { label: format!("{option} {}", path.display()), path: path.to_path_buf() }
 }
 
+/// The outputs of `job` as its messages name them: the members' files (by
+/// `-o` for one), then `--report` and `--ma-points` if given.
+pub fn planned_outputs(job: &FamilyJob) -> Vec<Planned> {
+    let gammas = &job.gammas;
+    let mut outputs: Vec<Planned> = if gammas.len() == 1 {
+        vec![planned("-o", &job.output)]
+    } else {
+        let paths = member_paths(&job.output, gammas.len());
+        paths.iter().zip(gammas).map(|(p, g)| Planned { label: format!("{} (the file of γ {g})", p.display()), path: p.clone() }).collect()
+    };
+    outputs.extend(job.report.iter().map(|r| planned("--report", r)));
+    outputs.extend(job.ma_points.iter().map(|m| planned("--ma-points", m)));
+    outputs
+}
+
 /// Checks a command's outputs before any work ([`crate::output::prepare`]:
 /// regular files or new names, none the input, no two the same, names
 /// that fit; their folders created) and says which stale temporaries of
@@ -346,13 +361,7 @@ impl Family<'_> {
             }
         }
         let paths = member_paths(&job.output, gammas.len());
-        let mut outputs: Vec<Planned> = if gammas.len() == 1 {
-            vec![planned("-o", &job.output)]
-        } else {
-            paths.iter().zip(gammas).map(|(p, g)| Planned { label: format!("{} (the file of γ {g})", p.display()), path: p.clone() }).collect()
-        };
-        outputs.extend(job.report.iter().map(|r| planned("--report", r)));
-        outputs.extend(job.ma_points.iter().map(|m| planned("--ma-points", m)));
+        let outputs = planned_outputs(job);
         match part {
             Part::All => prepare_outputs(self.observer, &outputs, &job.input)?,
             Part::Shared => {}

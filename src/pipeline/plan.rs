@@ -30,7 +30,7 @@ use serde::{Deserialize, Serialize};
 use crate::cache::{file_hash, EntryLock};
 use crate::error::{Error, Result, StepContext};
 use crate::input::BUILTIN_PREFIX;
-use crate::pipeline::family::{member_paths, run_part, stage_key, FamilyError, FamilyJob, Phase};
+use crate::pipeline::family::{member_paths, planned_outputs, prepare_outputs, run_part, stage_key, FamilyError, FamilyJob, Phase};
 use crate::pipeline::report::{FamilyReport, PhaseReport};
 use crate::progress::Observer;
 
@@ -157,7 +157,7 @@ impl Plan {
     fn outputs(&self, phase: Phase, index: usize) -> Vec<PathBuf> {
         let job = &self.job;
         match phase {
-            Phase::Shared => vec![self.cache().join(&self.stage_key).join("index.mzi")],
+            Phase::Shared => vec![self.cache().join(&self.stage_key).join(crate::store::INDEX_NAME)],
             Phase::Zones => vec![member_paths(&job.output, job.gammas.len())[index].clone()],
             Phase::Finish => job.report.iter().chain(&job.ma_points).cloned().collect(),
         }
@@ -186,12 +186,8 @@ pub fn make(job: &FamilyJob, dir: &Path, observer: &dyn Observer) -> Result<Plan
     job.ma_points = job.ma_points.as_deref().map(absolute).transpose()?;
     job.cache = Some(absolute(job.cache.as_deref().unwrap_or(&dir.join("cache")))?);
     // The same checks (and the removal of killed runs' temporaries) as a run.
+    prepare_outputs(observer, &planned_outputs(&job), &job.input)?;
     let paths = member_paths(&job.output, job.gammas.len());
-    let mut outputs: Vec<crate::output::Planned> =
-        paths.iter().map(|p| crate::output::Planned { label: p.display().to_string(), path: p.clone() }).collect();
-    outputs.extend(job.report.iter().map(|r| crate::pipeline::family::planned("--report", r)));
-    outputs.extend(job.ma_points.iter().map(|m| crate::pipeline::family::planned("--ma-points", m)));
-    crate::pipeline::family::prepare_outputs(observer, &outputs, &job.input)?;
     let key = stage_key(&job)?;
     let phases = Phase::ALL
         .iter()
