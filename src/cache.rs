@@ -330,6 +330,12 @@ impl ZoneRecords {
     }
 }
 
+/// The folder of a plan's tile tasks' stores under the cache folder
+/// `root`, for the stage key of hash `key`: `root/<key>.tasks`.
+pub fn tile_tasks_dir(root: &Path, key: &str) -> PathBuf {
+    root.join(format!("{key}.tasks"))
+}
+
 /// xxh3-64 of a file's bytes, in hex (the input part of a key, and the
 /// record of a finished output). Read in 1 MiB pieces: outputs at 2048³
 /// are gigabytes.
@@ -612,6 +618,11 @@ pub struct Checkpoint {
     resumed_thinning: std::sync::atomic::AtomicBool,
     resumed_distance: std::sync::atomic::AtomicU64,
     resumed_zone: std::sync::atomic::AtomicU64,
+    /// Finished stores of a plan's tile tasks, read when this one does not
+    /// hold a tile.
+    shared_from: Vec<TileStore>,
+    /// This process's share of one tiled stage: (stage, index, of).
+    share: Option<(TileKind, usize, usize)>,
 }
 
 impl StageCache {
@@ -619,6 +630,24 @@ impl StageCache {
     /// tiles) or starts an empty one.
     pub fn checkpoint(&self) -> Result<Checkpoint, StoreError> {
         Checkpoint::open(self.root.join(format!("{}.wip", self.key.hash())), self.key.description())
+    }
+
+    /// The folder of a plan's tile tasks' stores ([`tile_tasks_dir`]).
+    pub fn tile_tasks_dir(&self) -> PathBuf {
+        tile_tasks_dir(&self.root, &self.key.hash())
+    }
+
+    /// The store of tile task `index` of the phase `phase` of a plan
+    /// (`DIR/<key>.tasks/<phase>-<index>`).
+    pub fn tile_task_dir(&self, phase: &str, index: usize) -> PathBuf {
+        self.tile_tasks_dir().join(format!("{phase}-{index}"))
+    }
+
+    /// Opens the store of a plan's tile task as a checkpoint (resuming
+    /// what a killed try of it finished).
+    pub fn tile_task(&self, phase: &str, index: usize) -> Result<Checkpoint, StoreError> {
+        std::fs::create_dir_all(self.tile_tasks_dir()).map_err(io_err(&self.tile_tasks_dir()))?;
+        Checkpoint::open(self.tile_task_dir(phase, index), self.key.description())
     }
 }
 
@@ -654,7 +683,28 @@ impl Checkpoint {
             resumed_thinning: Default::default(),
             resumed_distance: Default::default(),
             resumed_zone: Default::default(),
+            shared_from: Vec::new(),
+            share: None,
         })
+    }
+
+    /// Also reads the tiles of the finished stores in `dirs` (a plan's
+    /// tile tasks) when this one does not hold them.
+    ///
+    /// # Errors
+    /// A store that cannot be opened.
+    pub fn reading(mut self, dirs: &[PathBuf]) -> Result<Self, StoreError> {
+        for d in dirs {
+            self.shared_from.push(TileStore::open(d)?);
+        }
+        Ok(self)
+    }
+
+    /// Computes only share `index` of `of` of `kind`'s tiles: those at
+    /// positions `index`, `index + of`, … of the stage's list.
+    pub fn sharing(mut self, kind: TileKind, index: usize, of: usize) -> Self {
+        self.share = Some((kind, index, of.max(1)));
+        self
     }
 
     /// Sets the thinning time between two snapshots (default 5 minutes).
@@ -703,6 +753,16 @@ impl Checkpoint {
         &self.dir
     }
 
+    /// The tiles of `kind` this checkpoint's own store holds.
+    pub fn tiles(&self, kind: TileKind) -> usize {
+        self.store.keys(store_kind(kind)).len()
+    }
+
+    /// Whether every tile saved was kept (a failed write stops keeping).
+    pub fn kept_all(&self) -> bool {
+        !self.failed.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
     /// Deletes the checkpoint (the entry it led to is saved).
     pub fn finish(self) {
         let dir = self.dir.clone();
@@ -715,13 +775,13 @@ impl Checkpoint {
     /// Tile `tile` of `kind`, if kept and intact (a damaged one counts as
     /// rejected).
     fn load_kind(&self, kind: u16, tile: Coord) -> Option<Vec<u32>> {
-        match self.store.get::<u32>(kind, tile) {
+        std::iter::once(&self.store).chain(&self.shared_from).find_map(|st| match st.get::<u32>(kind, tile) {
             Ok(w) => w,
             Err(_) => {
                 self.rejected.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                 None
             }
-        }
+        })
     }
 
     /// Keeps tile `tile` of `kind`, committing every [`COMMIT_EVERY`] tiles
@@ -791,6 +851,10 @@ impl crate::tiles::TileCheckpoint for Checkpoint {
         if !self.failed.load(Relaxed) && self.store.commit().is_err() {
             self.failed.store(true, Relaxed);
         }
+    }
+
+    fn computes(&self, kind: TileKind, position: usize) -> bool {
+        self.share.is_none_or(|(k, index, of)| k != kind || position % of == index)
     }
 }
 

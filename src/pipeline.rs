@@ -357,6 +357,44 @@ pub fn prepare(
     })
 }
 
+/// The tiles of the distance stage, or those of the medial stage (the
+/// distance stage's then all from `options.checkpoint`), that
+/// `options.checkpoint` computes ([`TileCheckpoint::computes`]), kept there:
+/// a plan's tile task. Nothing is assembled beyond what the stage needs.
+///
+/// # Errors
+/// A scratch file that fails.
+///
+/// # Panics
+/// For a stage other than [`Stage::Distance`] and [`Stage::MedialAxis`].
+pub fn prepare_tiles(
+    source: &Source,
+    spec: GridSpec,
+    half_width: f64,
+    ma: MaMethod,
+    options: &PrepareOptions<'_>,
+    stage: Stage,
+    progress: &dyn Progress,
+) -> Result<(), StoreError> {
+    assert!(matches!(stage, Stage::Distance | Stage::MedialAxis), "{stage:?} is not a tiled shared stage");
+    let PrepareOptions { refine, checkpoint, scratch, .. } = *options;
+    let ls_spill = scratch.map(Spill::create_in).transpose()?.map(Arc::new);
+    stage.enter();
+    let storage = Storage { spill: ls_spill.as_ref().filter(|_| !ma.reads_level_set() && stage == Stage::MedialAxis), checkpoint };
+    let level_set = source.level_set(&spec, half_width, &storage, progress)?;
+    if stage == Stage::MedialAxis {
+        let df_spill = scratch.map(Spill::create_in).transpose()?.map(Arc::new);
+        let dense = medial::closest::Dense(source);
+        let closest: &dyn medial::closest::ClosestPoint = if refine { source } else { &dense };
+        let storage = Storage { spill: df_spill.as_ref(), checkpoint };
+        medial::extract_tiled(closest, &level_set.inside, &spec, level_set.tree.in_memory(), ma, &storage, progress)?;
+    }
+    if let Some(k) = checkpoint {
+        k.flush();
+    }
+    Ok(())
+}
+
 /// One medial zone and its checks.
 pub struct ZoneResult {
     /// The γ.

@@ -75,6 +75,14 @@ pub trait TileCheckpoint: Sync {
     /// Makes every tile kept so far survive a kill (best effort; called at
     /// the end of a stage).
     fn flush(&self) {}
+    /// Whether this process computes the tile of `kind` at `position` in
+    /// its stage's list; one that does not is left out of the stage's
+    /// result (a task of a plan computing its share of the tiles, whose
+    /// stage then ends there).
+    fn computes(&self, kind: TileKind, position: usize) -> bool {
+        let _ = (kind, position);
+        true
+    }
 }
 
 /// Where a stage keeps snapshots of its state, so that a run killed
@@ -223,7 +231,8 @@ pub struct Ran<K> {
     pub resumed: u64,
 }
 
-/// Runs a tiled stage: every tile of `tiles`, in parallel, is taken from
+/// Runs a tiled stage: every tile of `tiles` (those of this process's
+/// share, [`TileCheckpoint::computes`]), in parallel, is taken from
 /// `resume` when it holds it in `format`, or else computed by `compute`
 /// (and kept there), then handed to `sink`; `progress` shows the stage by
 /// [`TileKind::label`] and ticks once per tile. Fails when the sink does.
@@ -236,9 +245,13 @@ pub fn run<T: Send, S: TileSink<T>>(
     progress: &dyn Progress,
 ) -> Result<Ran<S::Kept>, StoreError> {
     let kind = format.kind();
-    progress.start(kind.label(), tiles.len() as u64);
+    let share: Vec<Coord> = match resume {
+        Some(k) => tiles.iter().enumerate().filter(|&(i, _)| k.computes(kind, i)).map(|(_, &o)| o).collect(),
+        None => tiles.to_vec(),
+    };
+    progress.start(kind.label(), share.len() as u64);
     let resumed = AtomicU64::new(0);
-    let tiles = tiles
+    let tiles = share
         .par_iter()
         .map(|&o| {
             let read = |w: &[u32]| format.read(o, w);

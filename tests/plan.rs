@@ -26,7 +26,7 @@ fn refused(out: &Output) -> String {
     err
 }
 
-const RUN: [&str; 7] = ["builtin:torus", "-r", "48", "--gamma", "0.2,0.5,0.8", "--shard-size", "64"];
+const RUN: [&str; 7] = ["builtin:gear", "-r", "96", "--gamma", "0.2,0.5,0.8", "--shard-size", "64"];
 
 /// The run's arguments with outputs in `out/`.
 fn run_args(out: &str) -> Vec<String> {
@@ -54,22 +54,41 @@ fn tasks_in_any_allowed_order_and_run_again_write_the_bytes_of_a_run() {
     run.extend(here.iter().map(String::as_str));
     ok(&medzone(&run, dir));
 
-    let mut plan = vec!["--quiet", "plan", "--work", "w"];
+    let mut plan = vec!["--quiet", "plan", "--work", "w", "--tile-tasks", "3"];
     let there = run_args("there");
     plan.extend(there.iter().map(String::as_str));
     ok(&medzone(&plan, dir));
+    // distance 3, medial 3, shared 1, zones 3, finish 1.
     let before = status(dir, "w");
-    assert_eq!(before.len(), 6, "{before:?}");
-    assert!(before[..5].iter().all(|l| l.contains(" missing ")), "{before:?}");
-    assert_eq!(before[5], "0 done, 0 running, 5 missing, 0 damaged");
+    assert_eq!(before.len(), 12, "{before:?}");
+    assert!(before[..11].iter().all(|l| l.contains(" missing ")), "{before:?}");
+    assert_eq!(before[11], "0 done, 0 running, 11 missing, 0 damaged");
 
-    // The phases' order is kept: a member needs the shared task.
+    // The phases' order is kept: a member needs the shared task, which
+    // needs the tile tasks.
     let err = refused(&task(dir, "w", "zones", 1));
-    assert!(err.contains("task shared 0") && err.contains("is missing"), "{err}");
+    assert!(err.contains("task distance 0") && err.contains("is missing"), "{err}");
     let err = refused(&task(dir, "w", "zones", 3));
     assert!(err.contains("has 3 tasks (indices 0 to 2), not 3"), "{err}");
-
-    ok(&task(dir, "w", "shared", 0));
+    // Each tile task says how many tiles it kept: `kept N distance tiles …`.
+    let kept = |phase: &str, i: usize| -> u64 {
+        let out = ok(&medzone(&["task", "w", "--phase", phase, "--index", &i.to_string()], dir));
+        let line = out.lines().find(|l| l.starts_with("kept ")).unwrap_or_else(|| panic!("{out}"));
+        line.split(' ').nth(1).unwrap().parse().unwrap()
+    };
+    let distance_tiles: u64 = [2, 0, 1].iter().map(|&i| kept("distance", i)).sum();
+    let err = refused(&task(dir, "w", "shared", 0));
+    assert!(err.contains("task medial 0") && err.contains("is missing"), "{err}");
+    let medial_tiles: u64 = [1, 2, 0].iter().map(|&i| kept("medial", i)).sum();
+    assert!(distance_tiles > 3 && medial_tiles > 3, "{distance_tiles} {medial_tiles}");
+    // The shared task takes every tile from the tile tasks' stores, which
+    // then go; the tile tasks stay done.
+    let shared = ok(&medzone(&["task", "w", "--phase", "shared", "--index", "0"], dir));
+    assert!(shared.contains(&format!("resumed {distance_tiles} distance tiles of the plan's tile tasks")), "{shared}");
+    assert!(shared.contains(&format!("resumed {medial_tiles} medial-axis tiles of the plan's tile tasks")), "{shared}");
+    let cache: Vec<String> = std::fs::read_dir(dir.join("w/cache")).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    assert!(!cache.iter().any(|n| n.ends_with(".tasks")), "{cache:?}");
+    assert!(status(dir, "w")[..7].iter().all(|l| l.contains(" done ")));
     // Members in reverse order; the finish task refuses until all are done.
     ok(&task(dir, "w", "zones", 2));
     ok(&task(dir, "w", "zones", 1));
@@ -78,7 +97,7 @@ fn tasks_in_any_allowed_order_and_run_again_write_the_bytes_of_a_run() {
     ok(&task(dir, "w", "zones", 0));
     ok(&task(dir, "w", "finish", 0));
     let after = status(dir, "w");
-    assert_eq!(after[5], "5 done, 0 running, 0 missing, 0 damaged", "{after:?}");
+    assert_eq!(after[11], "11 done, 0 running, 0 missing, 0 damaged", "{after:?}");
     for name in MEMBERS.iter().chain(&["ma.ply"]) {
         assert!(std::fs::read(dir.join("here").join(name)).unwrap() == std::fs::read(dir.join("there").join(name)).unwrap(), "{name} differs");
     }
@@ -95,7 +114,7 @@ fn tasks_in_any_allowed_order_and_run_again_write_the_bytes_of_a_run() {
     bad[mid] ^= 1;
     std::fs::write(&member, &bad).unwrap();
     let s = status(dir, "w");
-    assert!(s[2].contains(" damaged ") && s[2].contains("has changed since the task wrote it"), "{s:?}");
+    assert!(s[8].contains(" damaged ") && s[8].contains("has changed since the task wrote it"), "{s:?}");
     ok(&task(dir, "w", "zones", 1));
     assert!(std::fs::read(&member).unwrap() == good);
 
@@ -103,7 +122,7 @@ fn tasks_in_any_allowed_order_and_run_again_write_the_bytes_of_a_run() {
     let report: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("there/r.json")).unwrap()).unwrap();
     let phases = report["phases"].as_array().unwrap();
     let shape: Vec<(String, u64)> = phases.iter().map(|p| (p["phase"].as_str().unwrap().to_string(), p["tasks"].as_u64().unwrap())).collect();
-    assert_eq!(shape, [("shared".into(), 1), ("zones".into(), 3), ("finish".into(), 1)]);
+    assert_eq!(shape, [("distance".into(), 3), ("medial".into(), 3), ("shared".into(), 1), ("zones".into(), 3), ("finish".into(), 1)]);
     for p in phases {
         assert!(p["largest_task_peak_rss_bytes"].as_u64().unwrap() > 1 << 20, "{p}");
         assert!(p["seconds"].as_f64().unwrap() >= p["longest_task_seconds"].as_f64().unwrap(), "{p}");
@@ -116,13 +135,13 @@ fn tasks_in_any_allowed_order_and_run_again_write_the_bytes_of_a_run() {
 fn a_running_task_is_seen_and_waited_for() {
     let d = tempfile::tempdir().unwrap();
     let dir = d.path();
-    ok(&medzone(&["--quiet", "plan", "builtin:box", "-r", "24", "-o", "o/z.vdb", "--work", "w"], dir));
-    let lock = dir.join("w/tasks/shared-0.lock");
+    ok(&medzone(&["--quiet", "plan", "builtin:box", "-r", "24", "-o", "o/z.vdb", "--work", "w", "--tile-tasks", "1"], dir));
+    let lock = dir.join("w/tasks/distance-0.lock");
     let file = std::fs::OpenOptions::new().create(true).truncate(false).write(true).open(&lock).unwrap();
     file.lock().unwrap();
     assert!(status(dir, "w")[0].contains(" running "));
     let mut child = Command::new(env!("CARGO_BIN_EXE_medzone"))
-        .args(["task", "w", "--phase", "shared", "--index", "0"])
+        .args(["task", "w", "--phase", "distance", "--index", "0"])
         .current_dir(dir)
         .stdout(std::process::Stdio::piped())
         .spawn()
@@ -148,7 +167,7 @@ fn a_plan_is_refused_for_another_run_or_a_changed_input() {
     assert!(err.contains("holds the plan of another run"), "{err}");
     // The input changed after planning: the task refuses it.
     ok(&medzone(&["--quiet", "mesh", "builtin:torus", "-o", "t.stl", "--resolution", "20"], dir));
-    let err = refused(&task(dir, "w", "shared", 0));
+    let err = refused(&task(dir, "w", "distance", 0));
     assert!(err.contains("is not the input the plan was made for"), "{err}");
     // No plan there.
     let err = refused(&medzone(&["plan", "--status", "nowhere"], dir));
@@ -161,19 +180,19 @@ fn a_plan_is_refused_for_another_run_or_a_changed_input() {
 fn slurm_scripts_and_kubernetes_jobs_run_every_task() {
     let d = tempfile::tempdir().unwrap();
     let dir = d.path();
-    ok(&medzone(&["--quiet", "plan", "builtin:box", "-r", "24", "--gamma", "0.2,0.4,0.6,0.8", "-o", "o/z.vdb", "--work", "my work"], dir));
+    ok(&medzone(&["--quiet", "plan", "builtin:box", "-r", "24", "--gamma", "0.2,0.4,0.6,0.8", "-o", "o/z.vdb", "--work", "my work", "--tile-tasks", "2"], dir));
     let work = dir.join("my work").canonicalize().unwrap();
     let scripts = ok(&medzone(
         &["slurm", "my work", "--dry-run", "--partition", "batch", "--cpus-per-task", "4", "--mem", "3GiB", "--time", "1:00:00"],
         dir,
     ));
-    for (phase, n) in [("shared", 1), ("zones", 4), ("finish", 1)] {
+    for (phase, n) in [("distance", 2), ("medial", 2), ("shared", 1), ("zones", 4), ("finish", 1)] {
         assert!(scripts.contains(&format!("#SBATCH --job-name=medzone-{phase}\n#SBATCH --array=0-{}\n", n - 1)), "{scripts}");
         let exec = format!("--threads 4 --memory-limit 3221225472 task '{}' --phase {phase} --index \"$SLURM_ARRAY_TASK_ID\"\n", work.display());
         assert!(scripts.contains(&exec), "{scripts}");
     }
     for line in ["#SBATCH --partition=batch", "#SBATCH --cpus-per-task=4", "#SBATCH --mem=3072M", "#SBATCH --time=1:00:00", "#SBATCH --kill-on-invalid-dep=yes"] {
-        assert_eq!(scripts.matches(line).count(), 3, "{line}\n{scripts}");
+        assert_eq!(scripts.matches(line).count(), 5, "{line}\n{scripts}");
     }
     assert!(!work.join("slurm").exists(), "--dry-run wrote the scripts");
     let err = refused(&medzone(&["slurm", "my work", "--time", "an hour"], dir));
@@ -184,8 +203,8 @@ fn slurm_scripts_and_kubernetes_jobs_run_every_task() {
 import sys, yaml
 docs = [d for d in yaml.safe_load_all(sys.stdin) if d]
 work = sys.argv[1]
-assert [d["kind"] for d in docs] == ["Job"] * 3, docs
-for d, (phase, n) in zip(docs, [("shared", 1), ("zones", 4), ("finish", 1)]):
+assert [d["kind"] for d in docs] == ["Job"] * 5, docs
+for d, (phase, n) in zip(docs, [("distance", 2), ("medial", 2), ("shared", 1), ("zones", 4), ("finish", 1)]):
     s = d["spec"]
     assert d["apiVersion"] == "batch/v1" and d["metadata"]["name"].endswith("-" + phase)
     assert d["metadata"]["labels"]["medzone/phase"] == phase and len(d["metadata"]["labels"]["medzone/plan"]) == 8

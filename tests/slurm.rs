@@ -90,7 +90,7 @@ fn soccer_here() -> &'static Path {
 /// Plans the soccer ball in `dir/work` with outputs in `dir/there`.
 fn plan_soccer(dir: &Path) -> PathBuf {
     let work = dir.join("work");
-    let mut args = vec!["--quiet".to_string(), "plan".into(), "--work".into(), work.display().to_string()];
+    let mut args = vec!["--quiet".to_string(), "plan".into(), "--work".into(), work.display().to_string(), "--tile-tasks".into(), "4".into()];
     args.extend(soccer(&dir.join("there")));
     run(Command::new(env!("CARGO_BIN_EXE_medzone")).args(&args));
     work
@@ -112,10 +112,10 @@ fn a_plan_submitted_to_slurm_writes_the_bytes_of_a_local_run() {
     let work = plan_soccer(dir.path());
     let out = run(Command::new(env!("CARGO_BIN_EXE_medzone")).args(["slurm", &work.display().to_string(), "--wait", "--time", "20"]));
     let jobs: Vec<&str> = out.lines().filter(|l| l.contains(" tasks)")).collect();
-    assert_eq!(jobs.len(), 3, "one job array per phase: {out}");
+    assert_eq!(jobs.len(), 5, "one job array per phase: {out}");
     same_files(soccer_here(), &dir.path().join("there"));
     let status = run(Command::new(env!("CARGO_BIN_EXE_medzone")).args(["plan", "--status", &work.display().to_string()]));
-    assert!(status.ends_with("4 done, 0 running, 0 missing, 0 damaged\n"), "{status}");
+    assert!(status.ends_with("12 done, 0 running, 0 missing, 0 damaged\n"), "{status}");
 }
 
 #[test]
@@ -127,7 +127,7 @@ fn a_task_killed_on_slurm_fails_its_phase_and_the_plan_submitted_again_ends_with
     let work = plan_soccer(dir.path());
     let w = work.display().to_string();
     let bin = env!("CARGO_BIN_EXE_medzone");
-    // Submitted and waited for; its first line names the shared phase's job.
+    // Submitted and waited for; its lines name each phase's job.
     let mut first = Command::new(bin)
         .args(["slurm", &w, "--wait"])
         .stdout(std::process::Stdio::piped())
@@ -135,16 +135,20 @@ fn a_task_killed_on_slurm_fails_its_phase_and_the_plan_submitted_again_ends_with
         .spawn()
         .unwrap();
     let mut lines = std::io::BufRead::lines(std::io::BufReader::new(first.stdout.take().unwrap()));
-    let line = lines.next().unwrap().unwrap();
-    let shared = line.strip_prefix("shared ").and_then(|l| l.split(' ').next()).unwrap_or_else(|| panic!("{line}")).to_string();
-    // Kill the shared task once it has written some of its checkpoint.
+    let shared = lines
+        .by_ref()
+        .map_while(Result::ok)
+        .find_map(|l| l.strip_prefix("shared ").and_then(|l| l.split(' ').next()).map(String::from))
+        .expect("the shared phase's job id");
+    // Kill the shared task once it has opened its checkpoint (it then
+    // reads the tile tasks' tiles and thins, a few seconds).
     let deadline = Instant::now() + Duration::from_secs(120);
     let checkpoint = || std::fs::read_dir(work.join("cache")).is_ok_and(|d| d.filter_map(|e| e.ok()).any(|e| e.file_name().to_string_lossy().ends_with(".wip")));
     while !checkpoint() {
         assert!(Instant::now() < deadline, "the shared task did not start");
         std::thread::sleep(Duration::from_millis(100));
     }
-    std::thread::sleep(Duration::from_millis(1500));
+    std::thread::sleep(Duration::from_millis(500));
     run(Command::new("scancel").args(["--signal=KILL", "--full", &shared]));
     let rest: Vec<String> = lines.map_while(Result::ok).collect();
     let out = first.wait_with_output().unwrap();
@@ -152,7 +156,8 @@ fn a_task_killed_on_slurm_fails_its_phase_and_the_plan_submitted_again_ends_with
     assert_eq!(out.status.code(), Some(2), "{rest:?}\n{err}");
     assert!(err.contains("error: phase shared did not finish: task shared 0") && err.contains("logs/shared-0.out"), "{err}");
     let status = run(Command::new(bin).args(["plan", "--status", &w]));
-    assert!(status.lines().next().unwrap().contains(" missing "), "{status}");
+    let shared_line = status.lines().find(|l| l.starts_with("shared ")).unwrap();
+    assert!(shared_line.contains(" missing "), "{status}");
     let again = run(Command::new(bin).args(["slurm", &w, "--wait"]));
     assert!(again.contains("finish "), "{again}");
     same_files(soccer_here(), &dir.path().join("there"));

@@ -21,7 +21,7 @@ use crate::lattice::GridSpec;
 use crate::error::{Error, Result, StepContext};
 use crate::input::{InputOptions, Source, BUILTIN_PREFIX};
 use crate::medial::rule::MaMethod;
-use crate::tiles::{Storage, TileCheckpoint};
+use crate::tiles::{Storage, TileCheckpoint, TileKind};
 use crate::output::Planned;
 use crate::pipeline::key::{StageKey, ZoneKey};
 use crate::pipeline::metadata::{self, Meta};
@@ -198,9 +198,24 @@ pub fn run_family(job: &FamilyJob, observer: &dyn Observer) -> Result<FamilyRepo
 pub enum Part {
     /// Everything, in this process.
     All,
+    /// Share `index` of `of` of the tiles of the distance stage
+    /// ([`Phase::Distance`]) or of the medial stage ([`Phase::Medial`]),
+    /// kept in the task's store ([`StageCache::tile_task`]).
+    Tiles {
+        /// The tiled phase.
+        phase: Phase,
+        /// The share.
+        index: usize,
+        /// Of how many.
+        of: usize,
+    },
     /// The shared stages (distance, Ω's topology, medial, thinning),
-    /// stored in the cache.
-    Shared,
+    /// stored in the cache, taking the tiles of `tile_tasks` tasks of each
+    /// tiled phase from their stores.
+    Shared {
+        /// Tasks per tiled phase (0: none ran).
+        tile_tasks: usize,
+    },
     /// Member `i` (from 0) from the cached shared stages: its file written
     /// and recorded in the cache.
     Member(usize),
@@ -214,6 +229,10 @@ pub enum Part {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Phase {
+    /// The distance stage's tiles, in shares: [`Part::Tiles`].
+    Distance,
+    /// The medial stage's tiles, in shares: [`Part::Tiles`].
+    Medial,
     /// One task: [`Part::Shared`].
     Shared,
     /// A task per member: [`Part::Member`].
@@ -224,29 +243,34 @@ pub enum Phase {
 
 impl Phase {
     /// Every phase, in order.
-    pub const ALL: [Phase; 3] = [Phase::Shared, Phase::Zones, Phase::Finish];
+    pub const ALL: [Phase; 5] = [Phase::Distance, Phase::Medial, Phase::Shared, Phase::Zones, Phase::Finish];
 
     /// Its name (the plan's, the command line's, the report's).
     pub const fn name(self) -> &'static str {
         match self {
+            Phase::Distance => "distance",
+            Phase::Medial => "medial",
             Phase::Shared => "shared",
             Phase::Zones => "zones",
             Phase::Finish => "finish",
         }
     }
 
-    /// Its tasks in a family of `members`.
-    pub fn tasks(self, members: usize) -> usize {
+    /// Its tasks in a family of `members` with `tile_tasks` tasks per
+    /// tiled phase.
+    pub fn tasks(self, members: usize, tile_tasks: usize) -> usize {
         match self {
+            Phase::Distance | Phase::Medial => tile_tasks,
             Phase::Zones => members,
             Phase::Shared | Phase::Finish => 1,
         }
     }
 
     /// Task `index` of the phase (within [`Phase::tasks`]).
-    pub fn part(self, index: usize) -> Part {
+    pub fn part(self, index: usize, tile_tasks: usize) -> Part {
         match self {
-            Phase::Shared => Part::Shared,
+            Phase::Distance | Phase::Medial => Part::Tiles { phase: self, index, of: tile_tasks },
+            Phase::Shared => Part::Shared { tile_tasks },
             Phase::Zones => Part::Member(index),
             Phase::Finish => Part::Finish,
         }
@@ -364,7 +388,7 @@ impl Family<'_> {
         let outputs = planned_outputs(job);
         match part {
             Part::All => prepare_outputs(self.observer, &outputs, &job.input)?,
-            Part::Shared => {}
+            Part::Tiles { .. } | Part::Shared { .. } => {}
             Part::Member(i) => check_outputs(&outputs[i..=i], &job.input)?,
             Part::Finish => check_outputs(&outputs, &job.input)?,
         }
@@ -390,6 +414,14 @@ impl Family<'_> {
             }
             None => None,
         };
+        if let (Part::Tiles { phase, index, of }, Some(cache)) = (part, &stage_cache) {
+            self.tile_task(&source, spec, cache, phase, index, of, &out_dir)?;
+            return Ok(None);
+        }
+        let tile_tasks = match part {
+            Part::Shared { tile_tasks } => tile_tasks,
+            _ => 0,
+        };
         // Another run sharing the cache entry finishes its shared stages (and
         // stores them) before this one reads the entry. A plan's later tasks
         // read an entry its shared task finished, all at once.
@@ -398,7 +430,7 @@ impl Family<'_> {
             let entry = k.dir().display().to_string();
             lock_or_warn(self.observer, &entry, k.lock(|| self.say(format!("waiting for another run using the cache entry {entry}"))))
         });
-        let (prep, cache_report) = self.prepare_cached(&source, spec, stage_cache.as_ref(), reads_only, &out_dir)?;
+        let (prep, cache_report) = self.prepare_cached(&source, spec, stage_cache.as_ref(), reads_only, tile_tasks, &out_dir)?;
         drop(entry_lock);
         let shared_phase = PhaseReport::of(Phase::Shared.name(), [(t0.elapsed().as_secs_f64(), prep.stage_peaks.iter().map(|p| p.1).max().unwrap_or(0))]);
         let ma_context = || format!("reading the medial axis from its scratch file in {}", out_dir.display());
@@ -408,7 +440,7 @@ impl Family<'_> {
         if !has_volume {
             return Err(empty_solid(&source, &spec));
         }
-        if part == Part::Shared {
+        if let Part::Shared { .. } = part {
             return Ok(None);
         }
         let zone_records = stage_cache.as_ref().map(|k| k.zone_records());
@@ -539,15 +571,48 @@ impl Family<'_> {
         Ok(Some(report))
     }
 
+    /// A plan's tile task: share `index` of `of` of a tiled stage's tiles
+    /// into the task's store; the medial stage's tasks read the distance
+    /// stage's tiles from the stores of that phase's tasks.
+    #[allow(clippy::too_many_arguments)]
+    fn tile_task(&self, source: &Source, spec: GridSpec, cache: &StageCache, phase: Phase, index: usize, of: usize, scratch: &Path) -> Result<()> {
+        let job = self.job;
+        let (stage, kind) = match phase {
+            Phase::Distance => (Stage::Distance, TileKind::Distance),
+            Phase::Medial => (Stage::MedialAxis, TileKind::Medial),
+            _ => return Err(Error::Invalid(format!("phase {} is not tiled", phase.name()))),
+        };
+        if index >= of {
+            return Err(Error::Invalid(format!("share {index} of {of} (they count from 0)")));
+        }
+        let reads: Vec<PathBuf> = match phase {
+            Phase::Medial => (0..of).map(|j| cache.tile_task_dir(Phase::Distance.name(), j)).collect(),
+            _ => Vec::new(),
+        };
+        let store = cache.tile_task_dir(phase.name(), index);
+        let context = || format!("the store {}", store.display());
+        let k = cache.tile_task(phase.name(), index).step(context)?.reading(&reads).step(|| "reading the distance tasks' stores".to_string())?.sharing(kind, index, of);
+        let options = stages::PrepareOptions { refine: job.refine, checkpoint: Some(&k), scratch: Some(scratch), shard_size: job.shard_size };
+        stages::prepare_tiles(source, spec, job.half_width, job.config.ma, &options, stage, self.observer.progress())
+            .step(|| format!("using a scratch file in {}", scratch.display()))?;
+        if !k.kept_all() {
+            return Err(Error::Invalid(format!("could not keep every tile in {}: the disk may be full", store.display())));
+        }
+        self.say(format!("kept {} {} tiles (share {} of {of}) in {}", k.tiles(kind), kind.label(), index + 1, store.display()));
+        Ok(())
+    }
+
     /// The shared stages: from the cache when it holds them, else computed
-    /// (and stored when a cache is given); with `reads_only`, an entry that
-    /// is not there whole is an error.
+    /// (and stored when a cache is given), taking the tiles of a plan's
+    /// `tile_tasks` tasks per tiled phase from their stores; with
+    /// `reads_only`, an entry that is not there whole is an error.
     fn prepare_cached(
         &self,
         source: &Source,
         spec: GridSpec,
         cache: Option<&StageCache>,
         reads_only: bool,
+        tile_tasks: usize,
         scratch: &Path,
     ) -> Result<(Prepared, Option<CacheReport>)> {
         let job = self.job;
@@ -600,14 +665,23 @@ impl Family<'_> {
                 None
             }
         };
+        let tile_stores: Vec<PathBuf> = [Phase::Distance, Phase::Medial]
+            .iter()
+            .flat_map(|p| (0..tile_tasks).map(move |j| cache.tile_task_dir(p.name(), j)))
+            .collect();
+        let checkpoint = match checkpoint {
+            Some(k) if tile_tasks > 0 => Some(k.reading(&tile_stores).step(|| format!("reading the tile tasks' stores in {}", cache.tile_tasks_dir().display()))?),
+            other => other,
+        };
         let mut prep = prepare(checkpoint.as_ref().map(|k| k as &dyn TileCheckpoint)).step(spill_context)?;
         prep.release_depth();
+        let of = if tile_tasks > 0 { "the plan's tile tasks (or an earlier try)" } else { "an earlier run" };
         if prep.resumed_tiles > 0 {
-            self.say(format!("resumed {} medial-axis tiles of an earlier run", prep.resumed_tiles));
+            self.say(format!("resumed {} medial-axis tiles of {of}", prep.resumed_tiles));
         }
         let resumed_distance_tiles = checkpoint.as_ref().map_or(0, |k| k.resumed_distance_tiles());
         if resumed_distance_tiles > 0 {
-            self.say(format!("resumed {resumed_distance_tiles} distance tiles of an earlier run"));
+            self.say(format!("resumed {resumed_distance_tiles} distance tiles of {of}"));
         }
         let resumed_thinning = checkpoint.as_ref().is_some_and(|k| k.resumed_thinning());
         if resumed_thinning {

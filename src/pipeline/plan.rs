@@ -12,11 +12,14 @@
 //!   written after its outputs, by a rename;
 //! - `tasks/PHASE-INDEX.lock`: held by a running task (`flock`).
 //!
-//! The phases are [`Phase::ALL`]: the shared stages, a task per family
-//! member, then the report. A task runs [`run_part`], the code
-//! `medzone run` runs as a whole ([`crate::pipeline::run_family`]); the
-//! tasks pass their results on through the stage cache, whose entries and
-//! records are checksummed and written by renames. So a task that is run
+//! The phases are [`Phase::ALL`]: shares of the distance stage's tiles,
+//! shares of the medial stage's tiles, the shared stages (every tile taken
+//! from the tile tasks' stores), a task per family member, then the report.
+//! A task runs [`run_part`], the code `medzone run` runs as a whole
+//! ([`crate::pipeline::run_family`]); the tasks pass their results on
+//! through the stage cache (the tile tasks through stores of their own in
+//! it, `cache/KEY.tasks/PHASE-INDEX`, gone once the shared task is done),
+//! whose entries and records are checksummed and written by renames. So a task that is run
 //! again (retried, requeued, or after a kill) either finds its record and
 //! outputs intact and does nothing, or resumes from the cache's
 //! checkpoints and writes the same bytes; two copies of one task at once
@@ -40,6 +43,9 @@ pub const PLAN_FILE: &str = "plan.json";
 /// The version of the work folder's layout.
 const PLAN_FORMAT: u32 = 1;
 
+/// The most tasks a tiled phase can have.
+pub const MAX_TILE_TASKS: usize = 4096;
+
 /// A run's plan, as `plan.json` holds it.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Plan {
@@ -52,6 +58,8 @@ pub struct Plan {
     /// The hash of the stage cache key when planned
     /// ([`crate::pipeline::family::stage_key`]).
     pub stage_key: String,
+    /// Tasks per tiled phase (distance, medial).
+    pub tile_tasks: usize,
     /// The phases in order, each with its tasks' labels.
     pub phases: Vec<PlannedPhase>,
 }
@@ -152,11 +160,20 @@ impl Plan {
         self.job.cache.as_deref().expect("a plan's job has a cache")
     }
 
+    /// The folder of the tile tasks' stores.
+    fn tile_stores(&self) -> PathBuf {
+        crate::cache::tile_tasks_dir(self.cache(), &self.stage_key)
+    }
+
     /// The outputs task `index` of `phase` writes, as they are named before
-    /// it runs (the shared task's cache entry is found when it has run).
+    /// it runs: a tile task's store, the shared task's cache entry, the
+    /// members' files, the report and point cloud.
     fn outputs(&self, phase: Phase, index: usize) -> Vec<PathBuf> {
         let job = &self.job;
         match phase {
+            Phase::Distance | Phase::Medial => {
+                vec![self.tile_stores().join(format!("{}-{index}", phase.name())).join(crate::store::INDEX_NAME)]
+            }
             Phase::Shared => vec![self.cache().join(&self.stage_key).join(crate::store::INDEX_NAME)],
             Phase::Zones => vec![member_paths(&job.output, job.gammas.len())[index].clone()],
             Phase::Finish => job.report.iter().chain(&job.ma_points).cloned().collect(),
@@ -164,7 +181,8 @@ impl Plan {
     }
 }
 
-/// The plan of `job` in the work folder `dir`: the job's paths made
+/// The plan of `job` in the work folder `dir`, with `tile_tasks` tasks
+/// for each tiled phase (at least 1): the job's paths made
 /// absolute (the tasks run elsewhere, in other folders), its cache in
 /// `dir/cache` unless it names one, its outputs checked as `medzone run`
 /// checks them, its input read once for the stage key; written to
@@ -175,7 +193,10 @@ impl Plan {
 /// # Errors
 /// An input that cannot be read, an output refused, a folder that cannot
 /// be written, or a folder holding another plan.
-pub fn make(job: &FamilyJob, dir: &Path, observer: &dyn Observer) -> Result<Plan> {
+pub fn make(job: &FamilyJob, dir: &Path, tile_tasks: usize, observer: &dyn Observer) -> Result<Plan> {
+    if !(1..=MAX_TILE_TASKS).contains(&tile_tasks) {
+        return Err(invalid(format!("a plan has 1 to {MAX_TILE_TASKS} tasks per tiled phase, not {tile_tasks}")));
+    }
     let dir = absolute(dir)?;
     let mut job = job.clone();
     if !job.input.starts_with(BUILTIN_PREFIX) {
@@ -193,8 +214,10 @@ pub fn make(job: &FamilyJob, dir: &Path, observer: &dyn Observer) -> Result<Plan
         .iter()
         .map(|&phase| PlannedPhase {
             phase,
-            tasks: (0..phase.tasks(job.gammas.len()))
+            tasks: (0..phase.tasks(job.gammas.len(), tile_tasks))
                 .map(|i| match phase {
+                    Phase::Distance => format!("distance tiles, share {} of {tile_tasks}", i + 1),
+                    Phase::Medial => format!("medial-axis tiles, share {} of {tile_tasks}", i + 1),
                     Phase::Shared => "distance, Ω's topology, medial axis, thinning".to_string(),
                     Phase::Zones => format!("γ {:.3} → {}", job.gammas[i], paths[i].display()),
                     Phase::Finish => "report and point cloud".to_string(),
@@ -202,12 +225,14 @@ pub fn make(job: &FamilyJob, dir: &Path, observer: &dyn Observer) -> Result<Plan
                 .collect(),
         })
         .collect();
-    let plan = Plan { format: PLAN_FORMAT, medzone_version: env!("CARGO_PKG_VERSION").into(), job, stage_key: key, phases };
+    let plan = Plan { format: PLAN_FORMAT, medzone_version: env!("CARGO_PKG_VERSION").into(), job, stage_key: key, tile_tasks, phases };
     std::fs::create_dir_all(dir.join("tasks")).step(|| format!("creating the work folder {}", dir.display()))?;
     let file = dir.join(PLAN_FILE);
     if file.exists() {
         let there = load(&dir)?;
-        let same = serde_json::to_value(&there.job).ok() == serde_json::to_value(&plan.job).ok() && there.stage_key == plan.stage_key;
+        let same = serde_json::to_value(&there.job).ok() == serde_json::to_value(&plan.job).ok()
+            && there.stage_key == plan.stage_key
+            && there.tile_tasks == plan.tile_tasks;
         if !same {
             return Err(invalid(format!(
                 "{} holds the plan of another run; plan this one in a folder of its own (or remove that one)",
@@ -243,7 +268,7 @@ pub fn load(dir: &Path) -> Result<Plan> {
         return Err(invalid(format!("{} is not a plan medzone can read: its cache or phases are missing", file.display())));
     }
     for p in &plan.phases {
-        if p.tasks.len() != p.phase.tasks(plan.job.gammas.len()) {
+        if p.tasks.len() != p.phase.tasks(plan.job.gammas.len(), plan.tile_tasks) {
             return Err(invalid(format!("{} is not a plan medzone can read: phase {} has {} tasks", file.display(), p.phase.name(), p.tasks.len())));
         }
     }
@@ -268,8 +293,26 @@ fn state(dir: &Path, phase: Phase, index: usize) -> TaskState {
 }
 
 /// Where task `index` of `phase` stands from its record and its outputs'
-/// bytes alone (for the holder of its lock).
+/// bytes alone (for the holder of its lock). A tile task's store is gone
+/// once the shared task, which takes its tiles, is done: it is done then.
 fn recorded(dir: &Path, phase: Phase, index: usize) -> TaskState {
+    let state = recorded_alone(dir, phase, index);
+    match (&state, phase) {
+        (TaskState::Damaged(_), Phase::Distance | Phase::Medial) if record_path(dir, phase, index).exists() => {
+            match recorded_alone(dir, Phase::Shared, 0) {
+                TaskState::Done(_) => match std::fs::read(record_path(dir, phase, index)).ok().and_then(|b| serde_json::from_slice(&b).ok()) {
+                    Some(record) => TaskState::Done(record),
+                    None => state,
+                },
+                _ => state,
+            }
+        }
+        _ => state,
+    }
+}
+
+/// [`recorded`] for one task alone.
+fn recorded_alone(dir: &Path, phase: Phase, index: usize) -> TaskState {
     let path = record_path(dir, phase, index);
     let bytes = match std::fs::read(&path) {
         Ok(b) => b,
@@ -367,7 +410,7 @@ pub fn run_task(dir: &Path, phase: Phase, index: usize, observer: &dyn Observer)
         }
         earlier.push(PhaseReport::of(p.phase.name(), tasks));
     }
-    let report = run_part(&plan.job, phase.part(index), &earlier, Some(&plan.stage_key), observer)?;
+    let report = run_part(&plan.job, phase.part(index, plan.tile_tasks), &earlier, Some(&plan.stage_key), observer)?;
     let mut outputs = Vec::new();
     for path in plan.outputs(phase, index) {
         let xxh3 = file_hash(&path).step(|| format!("reading {}, an output of task {} {index}", path.display(), phase.name())).map_err(plain)?;
@@ -385,6 +428,13 @@ pub fn run_task(dir: &Path, phase: Phase, index: usize, observer: &dyn Observer)
     let path = record_path(dir, phase, index);
     let text = serde_json::to_vec_pretty(&record).map_err(|e| plain(Error::Other(Box::new(e))))?;
     crate::output::write_with(&path, |f| std::io::Write::write_all(f, &text)).step(|| format!("writing {}", path.display())).map_err(plain)?;
+    if phase == Phase::Shared {
+        // Its cache entry holds what the tile tasks' stores did.
+        let stores = plan.tile_stores();
+        if stores.exists() {
+            std::fs::remove_dir_all(&stores).step(|| format!("removing {}, the tile tasks' stores", stores.display())).map_err(plain)?;
+        }
+    }
     Ok(TaskOutcome { record, already_done: false, report })
 }
 

@@ -76,7 +76,7 @@ pub(crate) enum Command {
     Task {
         /// The work folder of the plan.
         dir: PathBuf,
-        /// The phase: shared, zones or finish.
+        /// The phase: distance, medial, shared, zones or finish.
         #[arg(long, value_enum)]
         phase: PhaseArg,
         /// The task's index in its phase, from 0.
@@ -285,6 +285,10 @@ pub(crate) struct PlanArgs {
     /// input and the outputs at the same paths.
     #[arg(long, value_name = "DIR", required = true)]
     pub(crate) work: Option<PathBuf>,
+    /// Tasks of each tiled phase (the distance and the medial stages'
+    /// tiles, in shares), 1 to 4096: about the number of workers.
+    #[arg(long, value_name = "N", default_value_t = 8)]
+    pub(crate) tile_tasks: usize,
     #[command(flatten)]
     pub(crate) run: RunArgs,
 }
@@ -292,6 +296,8 @@ pub(crate) struct PlanArgs {
 /// A plan's phase on the command line.
 #[derive(Clone, Copy, ValueEnum)]
 pub(crate) enum PhaseArg {
+    Distance,
+    Medial,
     Shared,
     Zones,
     Finish,
@@ -301,6 +307,8 @@ impl PhaseArg {
     pub(crate) fn phase(self) -> medzone::pipeline::family::Phase {
         use medzone::pipeline::family::Phase;
         match self {
+            PhaseArg::Distance => Phase::Distance,
+            PhaseArg::Medial => Phase::Medial,
             PhaseArg::Shared => Phase::Shared,
             PhaseArg::Zones => Phase::Zones,
             PhaseArg::Finish => Phase::Finish,

@@ -23,7 +23,7 @@ pub(crate) fn plan(ui: &Ui, a: &PlanArgs) -> Result<()> {
     let Some(dir) = &a.work else { bail!("`medzone plan` needs --work DIR") };
     let job = a.run.job()?;
     crate::writes_files();
-    let p = plan::make(&job, dir, ui)?;
+    let p = plan::make(&job, dir, a.tile_tasks, ui)?;
     let tasks: usize = p.phases.iter().map(|ph| ph.tasks.len()).sum();
     let each: Vec<String> = p.phases.iter().map(|ph| format!("{} {}", ph.phase.name(), ph.tasks.len())).collect();
     ui.say(&format!("planned {tasks} tasks in {} ({}); run them with `medzone slurm`, `medzone k8s` or `medzone task`", dir.display(), each.join(", ")));
@@ -43,7 +43,7 @@ pub(crate) fn status(dir: &Path) -> Result<()> {
             TaskState::Damaged(why) => (3, format!(": {why}")),
         };
         counts[slot] += 1;
-        println!("{:<7} {:>4}  {:<8} {}{extra}", t.phase.name(), t.index, t.state.word(), t.label);
+        println!("{:<8} {:>4}  {:<8} {}{extra}", t.phase.name(), t.index, t.state.word(), t.label);
     }
     println!("{} done, {} running, {} missing, {} damaged", counts[0], counts[1], counts[2], counts[3]);
     Ok(())
