@@ -1043,6 +1043,39 @@ mod tests {
         assert_eq!(records.lookup::<u32>(&zone(0.5, "p"), &out), ZoneLookup::Missing);
     }
 
+    #[test]
+    fn tile_tasks_split_a_stage_and_their_stores_are_read_back() {
+        use crate::tiles::TileCheckpoint;
+        let dir = tempfile::tempdir().unwrap();
+        let mut key = CacheKey::new();
+        key.push("input", "x");
+        let cache = StageCache::new(&dir.path().join("c"), key);
+        let of = 3;
+        let tasks: Vec<Checkpoint> = (0..of).map(|i| cache.tile_task("distance", i).unwrap().sharing(TileKind::Distance, i, of)).collect();
+        // Every position of the stage's list falls to exactly one share;
+        // another kind is computed whole.
+        for position in 0..20 {
+            assert_eq!(tasks.iter().filter(|k| k.computes(TileKind::Distance, position)).count(), 1);
+            assert!(tasks.iter().all(|k| k.computes(TileKind::Medial, position)));
+        }
+        for (i, k) in tasks.iter().enumerate() {
+            k.save(TileKind::Distance, [i as i32 * 128, 0, 0], &[i as u32, 7]);
+            k.flush();
+            assert!(k.kept_all() && k.tiles(TileKind::Distance) == 1);
+        }
+        drop(tasks);
+        // The shared task's checkpoint reads each task's tile from its store.
+        let stores: Vec<PathBuf> = (0..of).map(|i| cache.tile_task_dir("distance", i)).collect();
+        let shared = cache.checkpoint().unwrap().reading(&stores).unwrap();
+        for i in 0..of {
+            assert_eq!(shared.load(TileKind::Distance, [i as i32 * 128, 0, 0]), Some(vec![i as u32, 7]));
+        }
+        assert_eq!(shared.load(TileKind::Distance, [999, 0, 0]), None);
+        assert!(shared.computes(TileKind::Distance, 5));
+        // A missing store is an error, not an empty one.
+        assert!(cache.checkpoint().unwrap().reading(&[cache.tile_task_dir("medial", 0)]).is_err());
+    }
+
     fn sample_tree() -> Tree {
         let mut leaves = Vec::new();
         for (i, o) in [[0, 0, 0], [8, 0, 0], [-8, 16, 120], [128, 0, -8]].into_iter().enumerate() {

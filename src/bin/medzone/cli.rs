@@ -326,7 +326,8 @@ pub(crate) struct SlurmArgs {
     /// CPUs per task (also each task's `--threads`).
     #[arg(long, value_name = "N")]
     pub(crate) cpus_per_task: Option<u32>,
-    /// Memory per task, as `--memory-limit` (also each task's budget).
+    /// Memory per task, as `--memory-limit` (also each task's budget; `0`:
+    /// the whole node to Slurm, no budget).
     #[arg(long, value_name = "SIZE", value_parser = parse_memory)]
     pub(crate) mem: Option<u64>,
     /// Time limit per task, in Slurm's notation (`30`, `2:00:00`).
