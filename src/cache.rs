@@ -370,8 +370,10 @@ struct Meta {
 
 /// The shared stages' results, as stored.
 pub struct Cached {
-    /// Level set of the solid.
-    pub level_set: Tree,
+    /// Level set of the solid, in memory or spilled as the load was asked.
+    pub level_set: crate::store::TreeData,
+    /// Ω: the level set's voxels ≤ 0.
+    pub domain: crate::voxelset::VoxelSet,
     /// Distance-stage figures.
     pub sdf_stats: SdfStats,
     /// Betti numbers of Ω.
@@ -474,18 +476,24 @@ impl StageCache {
 
     /// Reads the entry, checking every tile.
     pub fn load(&self) -> Lookup {
+        self.load_into(None)
+    }
+
+    /// [`Self::load`], with the level set's leaves written to `spill` one
+    /// lower node at a time as they are read (never all in memory).
+    pub fn load_into(&self, spill: Option<&std::sync::Arc<crate::store::Spill>>) -> Lookup {
         let dir = self.dir();
         if !dir.join(crate::store::INDEX_NAME).exists() {
             return Lookup::Miss;
         }
-        match self.read(&dir) {
+        match self.read(&dir, spill) {
             Ok(Some(c)) => Lookup::Hit(Box::new(c)),
             Ok(None) => Lookup::Miss,
             Err(e) => Lookup::Corrupt(e.to_string()),
         }
     }
 
-    fn read(&self, dir: &Path) -> Result<Option<Cached>, StoreError> {
+    fn read(&self, dir: &Path, spill: Option<&std::sync::Arc<crate::store::Spill>>) -> Result<Option<Cached>, StoreError> {
         let store = TileStore::open(dir)?;
         let Some(meta) = store.get::<u8>(KIND_META, [0; 3])? else {
             return Err(corrupt("cache entry without its figures"));
@@ -494,7 +502,10 @@ impl StageCache {
         if meta.description != self.key.description() {
             return Ok(None);
         }
-        let level_set = read_tree(&store, meta.background)?;
+        let (level_set, domain) = match spill {
+            Some(spill) => read_level_set(&store, meta.background, &crate::tiles::ToSpill(spill))?,
+            None => read_level_set(&store, meta.background, &crate::tiles::InMemory)?,
+        };
         let mut ma = Vec::with_capacity(meta.ma_points);
         for cell in store.keys(KIND_MA) {
             let words = store.get::<u32>(KIND_MA, cell)?.ok_or_else(|| corrupt("MA cell vanished"))?;
@@ -515,6 +526,7 @@ impl StageCache {
         ma.sort_by_key(|m| m.coord);
         Ok(Some(Cached {
             level_set,
+            domain,
             sdf_stats: meta.sdf_stats,
             domain_betti: meta.domain_betti,
             marked_voxels: meta.marked_voxels,
@@ -942,6 +954,59 @@ fn write_tree(store: &TileStore, values: &dyn LeafSource) -> Result<(), StoreErr
     Ok(())
 }
 
+/// Rebuilds the tree [`write_tree`] stored, as [`read_tree`], each lower
+/// node handed to `sink` as it is read (a spill writes its leaves out at
+/// once), and Ω from it on the way ([`VoxelSet::inside_of`]'s rule). A tree
+/// with root tiles (the distance stage makes none) is read whole.
+fn read_level_set<S: crate::tiles::LowerSink>(store: &TileStore, background: f32, sink: &S) -> Result<(crate::store::TreeData, crate::voxelset::VoxelSet), StoreError> {
+    use crate::voxelset::VoxelSet;
+    let roots = store.get::<u32>(KIND_ROOT, [0; 3])?.ok_or_else(|| corrupt("level set without its root"))?;
+    if !roots.is_empty() {
+        let tree = read_tree(store, background)?;
+        let domain = VoxelSet::inside_of(&tree);
+        return Ok((crate::store::TreeData::Memory(tree), domain));
+    }
+    let mut domain = VoxelSet::new();
+    let (mut lowers, mut tiles, mut blocks) = (Vec::new(), Vec::new(), Vec::new());
+    let mut read_lowers = 0;
+    for uo in store.keys(KIND_UPPER) {
+        let w = store.get::<u32>(KIND_UPPER, uo)?.ok_or_else(|| corrupt("upper node vanished"))?;
+        if w.len() != UPPER_WORDS {
+            return Err(corrupt(format!("upper node {uo:?}: {} words", w.len())));
+        }
+        // The node's masks; its tiles and children go to the sink's tree.
+        let mut up = UpperNode::filled(uo, background);
+        up.value_mask = BitMask::from_u32_words(&w[UPPER_SLOTS..UPPER_SLOTS + 1024]);
+        up.child_mask = BitMask::from_u32_words(&w[UPPER_SLOTS + 1024..]);
+        for slot in 0..UPPER_SLOTS {
+            let o = up.slot_origin(slot);
+            if up.child_mask.get(slot) {
+                let lw = store.get::<u32>(KIND_LOWER, o)?.ok_or_else(|| corrupt(format!("lower node {o:?} missing")))?;
+                let low = LowerNode::from_words(o, background, &lw).map_err(|e| corrupt(format!("lower node {o:?}: {e}")))?;
+                blocks.clear();
+                VoxelSet::inside_blocks_of_lower(&low, &mut blocks);
+                for (b, m) in &blocks {
+                    domain.insert_block(*b, m);
+                }
+                lowers.push(sink.keep(o, low)?);
+                read_lowers += 1;
+                continue;
+            }
+            let (value, active) = (f32::from_bits(w[slot]), up.value_mask.get(slot));
+            if value.to_bits() != background.to_bits() || active {
+                tiles.push((o, value, active));
+            }
+            if value <= 0.0 {
+                domain.insert_region(o, crate::tree::LOWER_SPAN);
+            }
+        }
+    }
+    if store.keys(KIND_LOWER).len() != read_lowers {
+        return Err(corrupt("lower nodes outside every upper node"));
+    }
+    Ok((sink.tree(background, lowers, &tiles), domain))
+}
+
 /// Rebuilds the tree [`write_tree`] stored, checking every shape.
 fn read_tree(store: &TileStore, background: f32) -> Result<Tree, StoreError> {
     let roots = store.get::<u32>(KIND_ROOT, [0; 3])?.ok_or_else(|| corrupt("level set without its root"))?;
@@ -1139,9 +1204,17 @@ mod tests {
         let mut points = ma();
         cache.save(&tree, stats, betti, 42, &points, &[("distance".into(), 1.5)]).unwrap();
         let Lookup::Hit(c) = cache.load() else { panic!("no hit") };
-        assert_eq!(c.level_set.uppers, tree.uppers);
-        assert_eq!(c.level_set.root_tiles, tree.root_tiles);
-        assert_eq!(c.level_set.background, tree.background);
+        let read = c.level_set.in_memory().expect("loaded in memory");
+        assert_eq!(read.uppers, tree.uppers);
+        assert_eq!(read.root_tiles, tree.root_tiles);
+        assert_eq!(read.background, tree.background);
+        assert_eq!(c.domain, crate::voxelset::VoxelSet::inside_of(&tree));
+        // Loaded into a spill, the same tree and Ω.
+        let spill = std::sync::Arc::new(crate::store::Spill::create_in(dir.path()).unwrap());
+        let Lookup::Hit(s) = cache.load_into(Some(&spill)) else { panic!("no hit") };
+        assert!(s.level_set.in_memory().is_none());
+        assert_eq!(s.level_set.into_memory().unwrap().uppers, tree.uppers);
+        assert_eq!(s.domain, c.domain);
         points.sort_by_key(|m| m.coord);
         assert_eq!(c.ma, points);
         assert_eq!((c.sdf_stats, c.domain_betti, c.marked_voxels), (stats, betti, 42));

@@ -182,7 +182,7 @@ impl Prepared {
         scratch: Option<&Path>,
         shard_size: Option<u32>,
     ) -> Result<Self, StoreError> {
-        let domain = VoxelSet::inside_of(&c.level_set);
+        let domain = c.domain;
         let domain_mesh = topology::mesh_topology(&domain, c.domain_betti);
         let ma_set = medial::points::voxel_set(&c.ma);
         let ma_joined = crate::repair::joined_axis(&ma_set, &domain);
@@ -191,7 +191,7 @@ impl Prepared {
         Ok(Prepared {
             spec,
             half_width,
-            level_set: TreeData::Memory(c.level_set),
+            level_set: c.level_set,
             sdf_stats: c.sdf_stats,
             domain,
             domain_betti: c.domain_betti,

@@ -630,7 +630,9 @@ impl Family<'_> {
         };
         let entry = cache.dir().display().to_string();
         let t = Instant::now();
-        let lookup = cache.load();
+        // A hit's level set goes to a scratch file as it is read.
+        let spill = Arc::new(Spill::create_in(scratch).step(spill_context)?);
+        let lookup = cache.load_into(Some(&spill));
         if reads_only && !matches!(lookup, Lookup::Hit(_)) {
             let why = match lookup {
                 Lookup::Corrupt(why) => format!("it is damaged: {why}"),
@@ -640,12 +642,9 @@ impl Family<'_> {
         }
         let rejected = match lookup {
             Lookup::Hit(cached) => {
-                let mut prep =
+                let prep =
                     Prepared::from_cached(*cached, spec, job.half_width, t.elapsed().as_secs_f64(), Some(scratch), job.shard_size)
                         .step(spill_context)?;
-                let spill = Arc::new(Spill::create_in(scratch).step(spill_context)?);
-                prep.level_set.spill(&spill).step(spill_context)?;
-                crate::memory::release_free();
                 let skipped: Vec<String> = Stage::SHARED.iter().map(|s| s.key().to_string()).collect();
                 self.say(format!("cache hit: {entry} (skipped {})", skipped.join(", ")));
                 let report = CacheReport { entry, hit: true, skipped_stages: skipped, ..CacheReport::default() };
