@@ -278,6 +278,17 @@ impl ZoneRecords {
         Checkpoint::open(self.dir.join(format!("{}.wip", search.hash())), search.description())
     }
 
+    /// Removes what is left of one γ's checkpoint (a run killed after its
+    /// record was stored, while it removed the checkpoint); best effort.
+    pub fn discard_checkpoint(&self, zone: &CacheKey) {
+        if let Ok(search) = self.search(zone) {
+            let dir = self.dir.join(format!("{}.wip", search.hash()));
+            if dir.exists() {
+                let _ = std::fs::remove_dir_all(dir);
+            }
+        }
+    }
+
     /// What one γ's kernel search depends on, whose hash names its
     /// checkpoint and lock; creates the records' folder.
     fn search(&self, zone: &CacheKey) -> Result<CacheKey, StoreError> {
@@ -330,10 +341,11 @@ impl ZoneRecords {
     }
 }
 
-/// The folder of a plan's tile tasks' stores under the cache folder
-/// `root`, for the stage key of hash `key`: `root/<key>.tasks`.
-pub fn tile_tasks_dir(root: &Path, key: &str) -> PathBuf {
-    root.join(format!("{key}.tasks"))
+/// The folder of the tile tasks' stores of plan `plan` under the cache
+/// folder `root`, for the stage key of hash `key`:
+/// `root/<key>.tasks/<plan>` (plans sharing a cache keep theirs apart).
+pub fn tile_tasks_dir(root: &Path, key: &str, plan: u64) -> PathBuf {
+    root.join(format!("{key}.tasks")).join(format!("{plan:016x}"))
 }
 
 /// xxh3-64 of a file's bytes, in hex (the input part of a key, and the
@@ -644,22 +656,32 @@ impl StageCache {
         Checkpoint::open(self.root.join(format!("{}.wip", self.key.hash())), self.key.description())
     }
 
-    /// The folder of a plan's tile tasks' stores ([`tile_tasks_dir`]).
-    pub fn tile_tasks_dir(&self) -> PathBuf {
-        tile_tasks_dir(&self.root, &self.key.hash())
+    /// Removes what is left of this key's checkpoint (a run killed after
+    /// the entry was saved, while it removed the checkpoint); best effort.
+    pub fn discard_checkpoint(&self) {
+        let dir = self.root.join(format!("{}.wip", self.key.hash()));
+        if dir.exists() {
+            let _ = std::fs::remove_dir_all(dir);
+        }
     }
 
-    /// The store of tile task `index` of the phase `phase` of a plan
-    /// (`DIR/<key>.tasks/<phase>-<index>`).
-    pub fn tile_task_dir(&self, phase: &str, index: usize) -> PathBuf {
-        self.tile_tasks_dir().join(format!("{phase}-{index}"))
+    /// The folder of plan `plan`'s tile tasks' stores ([`tile_tasks_dir`]).
+    pub fn tile_tasks_dir(&self, plan: u64) -> PathBuf {
+        tile_tasks_dir(&self.root, &self.key.hash(), plan)
+    }
+
+    /// The store of tile task `index` of the phase `phase` of plan `plan`
+    /// (`DIR/<key>.tasks/<plan>/<phase>-<index>`).
+    pub fn tile_task_dir(&self, plan: u64, phase: &str, index: usize) -> PathBuf {
+        self.tile_tasks_dir(plan).join(format!("{phase}-{index}"))
     }
 
     /// Opens the store of a plan's tile task as a checkpoint (resuming
     /// what a killed try of it finished).
-    pub fn tile_task(&self, phase: &str, index: usize) -> Result<Checkpoint, StoreError> {
-        std::fs::create_dir_all(self.tile_tasks_dir()).map_err(io_err(&self.tile_tasks_dir()))?;
-        Checkpoint::open(self.tile_task_dir(phase, index), self.key.description())
+    pub fn tile_task(&self, plan: u64, phase: &str, index: usize) -> Result<Checkpoint, StoreError> {
+        let dir = self.tile_tasks_dir(plan);
+        std::fs::create_dir_all(&dir).map_err(io_err(&dir))?;
+        Checkpoint::open(self.tile_task_dir(plan, phase, index), self.key.description())
     }
 }
 
@@ -1116,7 +1138,7 @@ mod tests {
         key.push("input", "x");
         let cache = StageCache::new(&dir.path().join("c"), key);
         let of = 3;
-        let tasks: Vec<Checkpoint> = (0..of).map(|i| cache.tile_task("distance", i).unwrap().sharing(TileKind::Distance, i, of)).collect();
+        let tasks: Vec<Checkpoint> = (0..of).map(|i| cache.tile_task(7, "distance", i).unwrap().sharing(TileKind::Distance, i, of)).collect();
         // Every position of the stage's list falls to exactly one share;
         // another kind is computed whole.
         for position in 0..20 {
@@ -1130,7 +1152,7 @@ mod tests {
         }
         drop(tasks);
         // The shared task's checkpoint reads each task's tile from its store.
-        let stores: Vec<PathBuf> = (0..of).map(|i| cache.tile_task_dir("distance", i)).collect();
+        let stores: Vec<PathBuf> = (0..of).map(|i| cache.tile_task_dir(7, "distance", i)).collect();
         let shared = cache.checkpoint().unwrap().reading(&stores).unwrap();
         for i in 0..of {
             assert_eq!(shared.load(TileKind::Distance, [i as i32 * 128, 0, 0]), Some(vec![i as u32, 7]));
@@ -1138,7 +1160,7 @@ mod tests {
         assert_eq!(shared.load(TileKind::Distance, [999, 0, 0]), None);
         assert!(shared.computes(TileKind::Distance, 5));
         // A missing store is an error, not an empty one.
-        assert!(cache.checkpoint().unwrap().reading(&[cache.tile_task_dir("medial", 0)]).is_err());
+        assert!(cache.checkpoint().unwrap().reading(&[cache.tile_task_dir(7, "medial", 0)]).is_err());
     }
 
     fn sample_tree() -> Tree {

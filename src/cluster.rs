@@ -90,8 +90,8 @@ pub fn log_dir(dir: &Path) -> PathBuf {
 /// not in Slurm's notation, or a partition name with spaces.
 pub fn slurm_scripts(dir: &Path, plan: &Plan, exe: &Path, opts: &SlurmOptions) -> Result<Vec<SlurmScript>> {
     let text = dir.to_string_lossy();
-    if text.contains('\n') || text.contains('"') {
-        return Err(invalid(format!("{}: a work folder for Slurm cannot have a newline or a double quote in its name", dir.display())));
+    if text.contains(['\n', '"', '\\']) {
+        return Err(invalid(format!("{}: a work folder for Slurm cannot have a newline, a double quote or a backslash in its name", dir.display())));
     }
     if let Some(t) = &opts.time {
         if t.is_empty() || !t.bytes().all(|b| b.is_ascii_digit() || b == b':' || b == b'-') {
@@ -184,13 +184,20 @@ pub fn submit(dir: &Path, scripts: &[SlurmScript]) -> Result<Vec<SubmittedJob>> 
 }
 
 /// Whether any of `jobs` is still queued or running (a job Slurm no
-/// longer knows has ended).
-fn any_queued(jobs: &[SubmittedJob]) -> Result<bool> {
+/// longer knows has ended); `None` when `squeue` failed otherwise (the
+/// controller busy, say).
+fn any_queued(jobs: &[SubmittedJob]) -> Result<Option<bool>> {
     let ids: Vec<&str> = jobs.iter().map(|j| j.id.as_str()).collect();
     let out = Command::new("squeue").args(["-h", "-o", "%i", "-j", &ids.join(",")]).output().step(|| "running squeue".to_string())?;
-    // squeue fails on a list of ids none of which it knows: all have ended.
-    Ok(out.status.success() && !out.stdout.trim_ascii().is_empty())
+    if out.status.success() {
+        return Ok(Some(!out.stdout.trim_ascii().is_empty()));
+    }
+    // squeue refuses a list of ids none of which it knows: all have ended.
+    Ok(String::from_utf8_lossy(&out.stderr).contains("Invalid job id").then_some(false))
 }
+
+/// How long `wait` goes on polling through failures of `squeue`.
+const SQUEUE_PATIENCE: Duration = Duration::from_secs(300);
 
 /// Waits until `jobs` have left the queue, polling every `poll`, then
 /// checks the plan: every task done.
@@ -199,7 +206,18 @@ fn any_queued(jobs: &[SubmittedJob]) -> Result<bool> {
 /// `squeue` missing, or a task not done: the message names each such task
 /// (phase, index, label), what it is, and the last line of its log.
 pub fn wait(dir: &Path, jobs: &[SubmittedJob], poll: Duration) -> Result<()> {
-    while any_queued(jobs)? {
+    let mut failing_since: Option<std::time::Instant> = None;
+    loop {
+        match any_queued(jobs)? {
+            Some(false) => break,
+            Some(true) => failing_since = None,
+            None => {
+                let since = *failing_since.get_or_insert_with(std::time::Instant::now);
+                if since.elapsed() > SQUEUE_PATIENCE {
+                    return Err(invalid(format!("squeue has failed for {} s; the jobs may still run", SQUEUE_PATIENCE.as_secs())));
+                }
+            }
+        }
         std::thread::sleep(poll);
     }
     check_done(dir)
@@ -275,8 +293,14 @@ pub fn k8s_jobs(dir: &Path, plan: &Plan, opts: &K8sOptions) -> Result<String> {
     if !dns(&opts.claim) {
         return Err(invalid(format!("--claim {:?}: a claim's name is lower-case letters, digits and '-'", opts.claim)));
     }
-    // Job names: medzone-<the stage key's first 8 hex digits>-<phase>.
-    let id = &plan.stage_key[..8.min(plan.stage_key.len())];
+    // `$(…)` and `$$` mean something to Kubernetes in a command.
+    for p in [dir, opts.mount.as_path()] {
+        if p.to_string_lossy().contains('$') {
+            return Err(invalid(format!("{}: a path for Kubernetes cannot have a `$` in it", p.display())));
+        }
+    }
+    // Job names: medzone-<the plan id's first 8 hex digits>-<phase>.
+    let id = plan.id.get(..8).unwrap_or(&plan.id);
     let command = TaskCommand { exe: PathBuf::from("medzone"), threads: opts.cpus, memory_limit: opts.memory };
     let mut y = format!(
         "# The medzone plan in {}, as Kubernetes Indexed Jobs: one per phase,\n# each applied once the one before is complete.\n",

@@ -165,6 +165,15 @@ impl Source {
         }
     }
 
+    /// The same input, named `path` in its [`Self::label`] (a mesh read
+    /// through an absolute path, shown as the user named it).
+    pub fn shown_as(mut self, shown: &std::path::Path) -> Self {
+        if let Source::Mesh { path, .. } = &mut self {
+            *path = shown.to_path_buf();
+        }
+        self
+    }
+
     /// A short human description.
     pub fn label(&self) -> String {
         match self {

@@ -26,7 +26,8 @@ fn refused(out: &Output) -> String {
     err
 }
 
-const RUN: [&str; 7] = ["builtin:gear", "-r", "96", "--gamma", "0.2,0.5,0.8", "--shard-size", "64"];
+// A γ whose decimal a plain JSON parser reads one unit off in the last place.
+const RUN: [&str; 7] = ["builtin:gear", "-r", "96", "--gamma", "0.09090909090909091,0.5,0.8", "--shard-size", "64"];
 
 /// The run's arguments with outputs in `out/`.
 fn run_args(out: &str) -> Vec<String> {
@@ -129,6 +130,25 @@ fn tasks_in_any_allowed_order_and_run_again_write_the_bytes_of_a_run() {
     }
     let local: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("here/r.json")).unwrap()).unwrap();
     assert_eq!(local["phases"].as_array().unwrap().len(), 3);
+}
+
+#[test]
+fn a_mesh_named_by_a_relative_path_gives_the_bytes_of_a_run_from_any_folder() {
+    let d = tempfile::tempdir().unwrap();
+    let dir = d.path();
+    ok(&medzone(&["--quiet", "mesh", "builtin:torus", "-o", "t.stl", "--resolution", "24"], dir));
+    ok(&medzone(&["--quiet", "run", "t.stl", "-r", "40", "-o", "here/z.vdb"], dir));
+    ok(&medzone(&["--quiet", "plan", "t.stl", "-r", "40", "-o", "there/z.vdb", "--work", "w", "--tile-tasks", "2"], dir));
+    // The tasks run elsewhere, as on another machine.
+    let elsewhere = dir.join("elsewhere");
+    std::fs::create_dir(&elsewhere).unwrap();
+    let work = dir.join("w").display().to_string();
+    for (phase, tasks) in [("distance", 2), ("medial", 2), ("shared", 1), ("zones", 1), ("finish", 1)] {
+        for i in 0..tasks {
+            ok(&task(&elsewhere, &work, phase, i));
+        }
+    }
+    assert!(std::fs::read(dir.join("here/z.vdb")).unwrap() == std::fs::read(dir.join("there/z.vdb")).unwrap(), "the plan's file differs");
 }
 
 #[test]

@@ -187,7 +187,7 @@ pub fn empty_solid(source: &Source, spec: &GridSpec) -> Error {
 /// failing write (of an output, a scratch file or the cache); the error
 /// names the checkpoints kept for resuming.
 pub fn run_family(job: &FamilyJob, observer: &dyn Observer) -> Result<FamilyReport, FamilyError> {
-    let report = run_part(job, Part::All, &[], None, observer)?;
+    let report = run_part(job, Part::All, TaskContext::default(), observer)?;
     Ok(report.expect("a whole run gives its report"))
 }
 
@@ -208,6 +208,8 @@ pub enum Part {
         index: usize,
         /// Of how many.
         of: usize,
+        /// The plan's id (its tile stores are its own).
+        plan: u64,
     },
     /// The shared stages (distance, Ω's topology, medial, thinning),
     /// stored in the cache, taking the tiles of `tile_tasks` tasks of each
@@ -215,6 +217,8 @@ pub enum Part {
     Shared {
         /// Tasks per tiled phase (0: none ran).
         tile_tasks: usize,
+        /// The plan's id (whose tile stores it reads).
+        plan: u64,
     },
     /// Member `i` (from 0) from the cached shared stages: its file written
     /// and recorded in the cache.
@@ -266,37 +270,46 @@ impl Phase {
         }
     }
 
-    /// Task `index` of the phase (within [`Phase::tasks`]).
-    pub fn part(self, index: usize, tile_tasks: usize) -> Part {
+    /// Task `index` of the phase (within [`Phase::tasks`]) of plan `plan`.
+    pub fn part(self, index: usize, tile_tasks: usize, plan: u64) -> Part {
         match self {
-            Phase::Distance | Phase::Medial => Part::Tiles { phase: self, index, of: tile_tasks },
-            Phase::Shared => Part::Shared { tile_tasks },
+            Phase::Distance | Phase::Medial => Part::Tiles { phase: self, index, of: tile_tasks, plan },
+            Phase::Shared => Part::Shared { tile_tasks, plan },
             Phase::Zones => Part::Member(index),
             Phase::Finish => Part::Finish,
         }
     }
 }
 
+/// What a plan's task adds to its part of the run ([`run_part`]).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct TaskContext<'a> {
+    /// The phases before (the finish task's report gives them).
+    pub earlier: &'a [PhaseReport],
+    /// The hash of the stage key the plan was made for ([`stage_key`]).
+    pub stage_key: Option<&'a str>,
+    /// The input as named when planning: the files' metadata names it so,
+    /// as `medzone run` would, though the job holds it made absolute.
+    pub shown_input: Option<&'a str>,
+}
+
 /// Runs `part` of `job`; the whole run and [`Part::Finish`] give the
-/// report, whose phases are `earlier` followed by what this process did
-/// (for [`Part::All`], every phase). A part other than [`Part::All`] needs
+/// report, whose phases are `task.earlier` followed by what this process
+/// did (for [`Part::All`], every phase). A part other than [`Part::All`] needs
 /// the job's cache, checks its outputs without removing other processes'
 /// temporaries ([`crate::output::check`]: they may run on other machines)
-/// and fails on a member index out of range. With `stage_key`, the run
-/// fails unless the stage cache key it computes has that hash ([`stage_key`]):
-/// a plan's input changed after planning is refused, not recomputed.
+/// and fails on a member index out of range. With `task.stage_key`, the
+/// run fails unless the stage cache key it computes has that hash
+/// ([`stage_key`]): a plan's input changed after planning is refused, not
+/// recomputed.
 ///
 /// # Errors
 /// As [`run_family`].
-pub fn run_part(
-    job: &FamilyJob,
-    part: Part,
-    earlier: &[PhaseReport],
-    stage_key: Option<&str>,
-    observer: &dyn Observer,
-) -> Result<Option<FamilyReport>, FamilyError> {
+pub fn run_part(job: &FamilyJob, part: Part, task: TaskContext<'_>, observer: &dyn Observer) -> Result<Option<FamilyReport>, FamilyError> {
     let open = OpenCheckpoints::default();
-    Family { job, observer, open: &open, stage_key }.run(part, earlier).map_err(|error| FamilyError { error, kept: open.kept() })
+    Family { job, observer, open: &open, stage_key: task.stage_key, shown_input: task.shown_input }
+        .run(part, task.earlier)
+        .map_err(|error| FamilyError { error, kept: open.kept() })
 }
 
 /// The hash of the stage cache key of `job` (its input read and hashed,
@@ -350,6 +363,8 @@ struct Family<'a> {
     open: &'a OpenCheckpoints,
     /// The stage key's hash this run must have ([`run_part`]).
     stage_key: Option<&'a str>,
+    /// How the input is named in the files ([`TaskContext::shown_input`]).
+    shown_input: Option<&'a str>,
 }
 
 /// The lock, or a warning that this run goes on without one (a file system
@@ -393,6 +408,10 @@ impl Family<'_> {
             Part::Finish => check_outputs(&outputs, &job.input)?,
         }
         let source = Source::open(&job.input, &job.input_options)?;
+        let source = match self.shown_input {
+            Some(shown) => source.shown_as(Path::new(shown)),
+            None => source,
+        };
         for w in source.warnings() {
             self.warn(w);
         }
@@ -414,13 +433,13 @@ impl Family<'_> {
             }
             None => None,
         };
-        if let (Part::Tiles { phase, index, of }, Some(cache)) = (part, &stage_cache) {
-            self.tile_task(&source, spec, cache, phase, index, of, &out_dir)?;
+        if let (Part::Tiles { phase, index, of, plan }, Some(cache)) = (part, &stage_cache) {
+            self.tile_task(&source, spec, cache, (phase, index, of, plan), &out_dir)?;
             return Ok(None);
         }
-        let tile_tasks = match part {
-            Part::Shared { tile_tasks } => tile_tasks,
-            _ => 0,
+        let tiles_of = match part {
+            Part::Shared { tile_tasks, plan } => (tile_tasks, plan),
+            _ => (0, 0),
         };
         // Another run sharing the cache entry finishes its shared stages (and
         // stores them) before this one reads the entry. A plan's later tasks
@@ -430,7 +449,7 @@ impl Family<'_> {
             let entry = k.dir().display().to_string();
             lock_or_warn(self.observer, &entry, k.lock(|| self.say(format!("waiting for another run using the cache entry {entry}"))))
         });
-        let (prep, cache_report) = self.prepare_cached(&source, spec, stage_cache.as_ref(), reads_only, tile_tasks, &out_dir)?;
+        let (prep, cache_report) = self.prepare_cached(&source, spec, stage_cache.as_ref(), reads_only, tiles_of, &out_dir)?;
         drop(entry_lock);
         let shared_phase = PhaseReport::of(Phase::Shared.name(), [(t0.elapsed().as_secs_f64(), prep.stage_peaks.iter().map(|p| p.1).max().unwrap_or(0))]);
         let ma_context = || format!("reading the medial axis from its scratch file in {}", out_dir.display());
@@ -574,8 +593,8 @@ impl Family<'_> {
     /// A plan's tile task: share `index` of `of` of a tiled stage's tiles
     /// into the task's store; the medial stage's tasks read the distance
     /// stage's tiles from the stores of that phase's tasks.
-    #[allow(clippy::too_many_arguments)]
-    fn tile_task(&self, source: &Source, spec: GridSpec, cache: &StageCache, phase: Phase, index: usize, of: usize, scratch: &Path) -> Result<()> {
+    fn tile_task(&self, source: &Source, spec: GridSpec, cache: &StageCache, task: (Phase, usize, usize, u64), scratch: &Path) -> Result<()> {
+        let (phase, index, of, plan) = task;
         let job = self.job;
         let (stage, kind) = match phase {
             Phase::Distance => (Stage::Distance, TileKind::Distance),
@@ -586,12 +605,12 @@ impl Family<'_> {
             return Err(Error::Invalid(format!("share {index} of {of} (they count from 0)")));
         }
         let reads: Vec<PathBuf> = match phase {
-            Phase::Medial => (0..of).map(|j| cache.tile_task_dir(Phase::Distance.name(), j)).collect(),
+            Phase::Medial => (0..of).map(|j| cache.tile_task_dir(plan, Phase::Distance.name(), j)).collect(),
             _ => Vec::new(),
         };
-        let store = cache.tile_task_dir(phase.name(), index);
+        let store = cache.tile_task_dir(plan, phase.name(), index);
         let context = || format!("the store {}", store.display());
-        let k = cache.tile_task(phase.name(), index).step(context)?.reading(&reads).step(|| "reading the distance tasks' stores".to_string())?.sharing(kind, index, of);
+        let k = cache.tile_task(plan, phase.name(), index).step(context)?.reading(&reads).step(|| "reading the distance tasks' stores".to_string())?.sharing(kind, index, of);
         let options = stages::PrepareOptions { refine: job.refine, checkpoint: Some(&k), scratch: Some(scratch), shard_size: job.shard_size };
         stages::prepare_tiles(source, spec, job.half_width, job.config.ma, &options, stage, self.observer.progress())
             .step(|| format!("using a scratch file in {}", scratch.display()))?;
@@ -604,7 +623,8 @@ impl Family<'_> {
 
     /// The shared stages: from the cache when it holds them, else computed
     /// (and stored when a cache is given), taking the tiles of a plan's
-    /// `tile_tasks` tasks per tiled phase from their stores; with
+    /// `tiles_of.0` tasks per tiled phase of plan `tiles_of.1` from their
+    /// stores; with
     /// `reads_only`, an entry that is not there whole is an error.
     fn prepare_cached(
         &self,
@@ -612,7 +632,7 @@ impl Family<'_> {
         spec: GridSpec,
         cache: Option<&StageCache>,
         reads_only: bool,
-        tile_tasks: usize,
+        tiles_of: (usize, u64),
         scratch: &Path,
     ) -> Result<(Prepared, Option<CacheReport>)> {
         let job = self.job;
@@ -642,6 +662,9 @@ impl Family<'_> {
         }
         let rejected = match lookup {
             Lookup::Hit(cached) => {
+                if !reads_only {
+                    cache.discard_checkpoint();
+                }
                 let prep =
                     Prepared::from_cached(*cached, spec, job.half_width, t.elapsed().as_secs_f64(), Some(scratch), job.shard_size)
                         .step(spill_context)?;
@@ -664,12 +687,15 @@ impl Family<'_> {
                 None
             }
         };
+        let (tile_tasks, plan) = tiles_of;
         let tile_stores: Vec<PathBuf> = [Phase::Distance, Phase::Medial]
             .iter()
-            .flat_map(|p| (0..tile_tasks).map(move |j| cache.tile_task_dir(p.name(), j)))
+            .flat_map(|p| (0..tile_tasks).map(move |j| cache.tile_task_dir(plan, p.name(), j)))
             .collect();
         let checkpoint = match checkpoint {
-            Some(k) if tile_tasks > 0 => Some(k.reading(&tile_stores).step(|| format!("reading the tile tasks' stores in {}", cache.tile_tasks_dir().display()))?),
+            Some(k) if tile_tasks > 0 => {
+                Some(k.reading(&tile_stores).step(|| format!("reading the tile tasks' stores in {}", cache.tile_tasks_dir(plan).display()))?)
+            }
             other => other,
         };
         let mut prep = prepare(checkpoint.as_ref().map(|k| k as &dyn TileCheckpoint)).step(spill_context)?;
@@ -729,6 +755,9 @@ impl Family<'_> {
             _ => None,
         };
         if let Some(summary) = recorded {
+            if let Some(r) = records {
+                r.discard_checkpoint(zone);
+            }
             members.tasks.push((0.0, 0));
             self.say(format!("γ {g:.3}: {} (finished by an earlier run, kept)", path.display()));
             if let Some(r) = members.cache.as_mut() {

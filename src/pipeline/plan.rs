@@ -33,7 +33,7 @@ use serde::{Deserialize, Serialize};
 use crate::cache::{file_hash, EntryLock};
 use crate::error::{Error, Result, StepContext};
 use crate::input::BUILTIN_PREFIX;
-use crate::pipeline::family::{member_paths, planned_outputs, prepare_outputs, run_part, stage_key, FamilyError, FamilyJob, Phase};
+use crate::pipeline::family::{member_paths, planned_outputs, prepare_outputs, run_part, stage_key, FamilyError, FamilyJob, Phase, TaskContext};
 use crate::pipeline::report::{FamilyReport, PhaseReport};
 use crate::progress::Observer;
 
@@ -53,8 +53,13 @@ pub struct Plan {
     pub format: u32,
     /// The medzone version that made the plan: tasks of another refuse it.
     pub medzone_version: String,
+    /// The plan's id, 16 hex digits (from its folder's path when planned):
+    /// its tile stores in a shared cache are its own.
+    pub id: String,
     /// The run, with absolute paths and a stage cache.
     pub job: FamilyJob,
+    /// The input as named when planning (the files' metadata shows it so).
+    pub input_shown: String,
     /// The hash of the stage cache key when planned
     /// ([`crate::pipeline::family::stage_key`]).
     pub stage_key: String,
@@ -160,9 +165,14 @@ impl Plan {
         self.job.cache.as_deref().expect("a plan's job has a cache")
     }
 
+    /// The id as a number.
+    pub fn id_number(&self) -> u64 {
+        u64::from_str_radix(&self.id, 16).expect("a loaded plan's id is hex")
+    }
+
     /// The folder of the tile tasks' stores.
     fn tile_stores(&self) -> PathBuf {
-        crate::cache::tile_tasks_dir(self.cache(), &self.stage_key)
+        crate::cache::tile_tasks_dir(self.cache(), &self.stage_key, self.id_number())
     }
 
     /// The outputs task `index` of `phase` writes, as they are named before
@@ -199,6 +209,7 @@ pub fn make(job: &FamilyJob, dir: &Path, tile_tasks: usize, observer: &dyn Obser
     }
     let dir = absolute(dir)?;
     let mut job = job.clone();
+    let input_shown = job.input.clone();
     if !job.input.starts_with(BUILTIN_PREFIX) {
         job.input = absolute(Path::new(&job.input))?.to_string_lossy().into_owned();
     }
@@ -206,8 +217,11 @@ pub fn make(job: &FamilyJob, dir: &Path, tile_tasks: usize, observer: &dyn Obser
     job.report = job.report.as_deref().map(absolute).transpose()?;
     job.ma_points = job.ma_points.as_deref().map(absolute).transpose()?;
     job.cache = Some(absolute(job.cache.as_deref().unwrap_or(&dir.join("cache")))?);
-    // The same checks (and the removal of killed runs' temporaries) as a run.
-    prepare_outputs(observer, &planned_outputs(&job), &job.input)?;
+    // The checks of a run; killed runs' temporaries are removed only for a
+    // new plan (the tasks of one already there may be writing theirs).
+    let outputs = planned_outputs(&job);
+    let inputs: Vec<&Path> = if job.input.starts_with(BUILTIN_PREFIX) { Vec::new() } else { vec![Path::new(&job.input)] };
+    crate::output::check(&outputs, &inputs).map_err(|e| Error::Other(Box::new(e)))?;
     let paths = member_paths(&job.output, job.gammas.len());
     let key = stage_key(&job)?;
     let phases = Phase::ALL
@@ -225,13 +239,15 @@ pub fn make(job: &FamilyJob, dir: &Path, tile_tasks: usize, observer: &dyn Obser
                 .collect(),
         })
         .collect();
-    let plan = Plan { format: PLAN_FORMAT, medzone_version: env!("CARGO_PKG_VERSION").into(), job, stage_key: key, tile_tasks, phases };
+    let id = format!("{:016x}", xxhash_rust::xxh3::xxh3_64(dir.as_os_str().as_encoded_bytes()));
+    let plan = Plan { format: PLAN_FORMAT, medzone_version: env!("CARGO_PKG_VERSION").into(), id, job, input_shown, stage_key: key, tile_tasks, phases };
     std::fs::create_dir_all(dir.join("tasks")).step(|| format!("creating the work folder {}", dir.display()))?;
     let file = dir.join(PLAN_FILE);
     if file.exists() {
         let there = load(&dir)?;
         let same = serde_json::to_value(&there.job).ok() == serde_json::to_value(&plan.job).ok()
             && there.stage_key == plan.stage_key
+            && there.input_shown == plan.input_shown
             && there.tile_tasks == plan.tile_tasks;
         if !same {
             return Err(invalid(format!(
@@ -242,6 +258,7 @@ pub fn make(job: &FamilyJob, dir: &Path, tile_tasks: usize, observer: &dyn Obser
         observer.say(&format!("{}: the same plan is there already; its finished tasks stay finished", dir.display()));
         return Ok(there);
     }
+    prepare_outputs(observer, &outputs, &plan.job.input)?;
     let text = serde_json::to_vec_pretty(&plan).map_err(|e| Error::Other(Box::new(e)))?;
     crate::output::write_with(&file, |f| std::io::Write::write_all(f, &text)).step(|| format!("writing {}", file.display()))?;
     Ok(plan)
@@ -264,8 +281,16 @@ pub fn load(dir: &Path) -> Result<Plan> {
             env!("CARGO_PKG_VERSION")
         )));
     }
+    let hex16 = |s: &str| s.len() == 16 && s.bytes().all(|b| b.is_ascii_hexdigit() && !b.is_ascii_uppercase());
+    let damaged = |what: &str| invalid(format!("{} is not a plan medzone can read: {what}", file.display()));
     if plan.job.cache.is_none() || plan.phases.iter().map(|p| p.phase).ne(Phase::ALL) {
-        return Err(invalid(format!("{} is not a plan medzone can read: its cache or phases are missing", file.display())));
+        return Err(damaged("its cache or phases are missing"));
+    }
+    if !hex16(&plan.id) || !hex16(&plan.stage_key) {
+        return Err(damaged("its id or stage key is not 16 hex digits"));
+    }
+    if plan.job.gammas.is_empty() || !(1..=MAX_TILE_TASKS).contains(&plan.tile_tasks) {
+        return Err(damaged("it has no γ, or tile tasks out of range"));
     }
     for p in &plan.phases {
         if p.tasks.len() != p.phase.tasks(plan.job.gammas.len(), plan.tile_tasks) {
@@ -410,7 +435,8 @@ pub fn run_task(dir: &Path, phase: Phase, index: usize, observer: &dyn Observer)
         }
         earlier.push(PhaseReport::of(p.phase.name(), tasks));
     }
-    let report = run_part(&plan.job, phase.part(index, plan.tile_tasks), &earlier, Some(&plan.stage_key), observer)?;
+    let task = TaskContext { earlier: &earlier, stage_key: Some(&plan.stage_key), shown_input: Some(&plan.input_shown) };
+    let report = run_part(&plan.job, phase.part(index, plan.tile_tasks, plan.id_number()), task, observer)?;
     let mut outputs = Vec::new();
     for path in plan.outputs(phase, index) {
         let xxh3 = file_hash(&path).step(|| format!("reading {}, an output of task {} {index}", path.display(), phase.name())).map_err(plain)?;
@@ -433,6 +459,10 @@ pub fn run_task(dir: &Path, phase: Phase, index: usize, observer: &dyn Observer)
         let stores = plan.tile_stores();
         if stores.exists() {
             std::fs::remove_dir_all(&stores).step(|| format!("removing {}, the tile tasks' stores", stores.display())).map_err(plain)?;
+        }
+        // The key's folder of plans' stores, when no other plan has any.
+        if let Some(parent) = stores.parent() {
+            let _ = std::fs::remove_dir(parent);
         }
     }
     Ok(TaskOutcome { record, already_done: false, report })
