@@ -1000,7 +1000,7 @@ fn read_level_set<S: crate::tiles::LowerSink>(store: &TileStore, background: f32
         let mut up = UpperNode::filled(uo, background);
         up.value_mask = BitMask::from_u32_words(&w[UPPER_SLOTS..UPPER_SLOTS + 1024]);
         up.child_mask = BitMask::from_u32_words(&w[UPPER_SLOTS + 1024..]);
-        for slot in 0..UPPER_SLOTS {
+        for (slot, &bits) in w[..UPPER_SLOTS].iter().enumerate() {
             let o = up.slot_origin(slot);
             if up.child_mask.get(slot) {
                 let lw = store.get::<u32>(KIND_LOWER, o)?.ok_or_else(|| corrupt(format!("lower node {o:?} missing")))?;
@@ -1014,7 +1014,7 @@ fn read_level_set<S: crate::tiles::LowerSink>(store: &TileStore, background: f32
                 read_lowers += 1;
                 continue;
             }
-            let (value, active) = (f32::from_bits(w[slot]), up.value_mask.get(slot));
+            let (value, active) = (f32::from_bits(bits), up.value_mask.get(slot));
             if value.to_bits() != background.to_bits() || active {
                 tiles.push((o, value, active));
             }
