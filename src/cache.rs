@@ -43,7 +43,7 @@ use crate::store::LeafSource;
 use crate::tiles::TileKind;
 use crate::topology::Betti;
 use crate::tree::{
-    align, BitMask, Coord, LowerNode, RootTile, Tree, UpperNode, UPPER_SLOTS,
+    align, BitMask, Coord, LowerNode, RootTile, UpperNode, UPPER_SLOTS,
 };
 
 /// Version of the cache's tile layout (2: medial checkpoints hold
@@ -976,18 +976,40 @@ fn write_tree(store: &TileStore, values: &dyn LeafSource) -> Result<(), StoreErr
     Ok(())
 }
 
-/// Rebuilds the tree [`write_tree`] stored, as [`read_tree`], each lower
-/// node handed to `sink` as it is read (a spill writes its leaves out at
-/// once), and Ω from it on the way ([`VoxelSet::inside_of`]'s rule). A tree
-/// with root tiles (the distance stage makes none) is read whole.
-fn read_level_set<S: crate::tiles::LowerSink>(store: &TileStore, background: f32, sink: &S) -> Result<(crate::store::TreeData, crate::voxelset::VoxelSet), StoreError> {
-    use crate::voxelset::VoxelSet;
+/// Rebuilds the tree [`write_tree`] stored, checking every shape, each
+/// lower node handed to `sink` as it is read (a spill writes its leaves
+/// out at once), and Ω from it on the way ([`VoxelSet::inside_of`]'s
+/// rule). A tree with root tiles (the distance stage makes none) is read
+/// into memory.
+fn read_level_set<S: crate::tiles::LowerSink>(
+    store: &TileStore,
+    background: f32,
+    sink: &S,
+) -> Result<(crate::store::TreeData, crate::voxelset::VoxelSet), StoreError> {
     let roots = store.get::<u32>(KIND_ROOT, [0; 3])?.ok_or_else(|| corrupt("level set without its root"))?;
-    if !roots.is_empty() {
-        let tree = read_tree(store, background)?;
-        let domain = VoxelSet::inside_of(&tree);
-        return Ok((crate::store::TreeData::Memory(tree), domain));
+    if roots.len() % 5 != 0 {
+        return Err(corrupt("root tiles of the wrong size"));
     }
+    if roots.is_empty() {
+        return read_uppers(store, background, sink);
+    }
+    let (mut tree, domain) = read_uppers(store, background, &crate::tiles::InMemory)?;
+    if let crate::store::TreeData::Memory(t) = &mut tree {
+        t.root_tiles = roots
+            .chunks_exact(5)
+            .map(|t| RootTile { origin: [t[0] as i32, t[1] as i32, t[2] as i32], value: f32::from_bits(t[3]), active: t[4] != 0 })
+            .collect();
+    }
+    Ok((tree, domain))
+}
+
+/// The upper nodes of a stored tree and their lower nodes ([`read_level_set`]).
+fn read_uppers<S: crate::tiles::LowerSink>(
+    store: &TileStore,
+    background: f32,
+    sink: &S,
+) -> Result<(crate::store::TreeData, crate::voxelset::VoxelSet), StoreError> {
+    use crate::voxelset::VoxelSet;
     let mut domain = VoxelSet::new();
     let (mut lowers, mut tiles, mut blocks) = (Vec::new(), Vec::new(), Vec::new());
     let mut read_lowers = 0;
@@ -1029,46 +1051,10 @@ fn read_level_set<S: crate::tiles::LowerSink>(store: &TileStore, background: f32
     Ok((sink.tree(background, lowers, &tiles), domain))
 }
 
-/// Rebuilds the tree [`write_tree`] stored, checking every shape.
-fn read_tree(store: &TileStore, background: f32) -> Result<Tree, StoreError> {
-    let roots = store.get::<u32>(KIND_ROOT, [0; 3])?.ok_or_else(|| corrupt("level set without its root"))?;
-    if roots.len() % 5 != 0 {
-        return Err(corrupt("root tiles of the wrong size"));
-    }
-    let root_tiles = roots
-        .chunks_exact(5)
-        .map(|t| RootTile { origin: [t[0] as i32, t[1] as i32, t[2] as i32], value: f32::from_bits(t[3]), active: t[4] != 0 })
-        .collect();
-    let mut uppers = Vec::new();
-    for uo in store.keys(KIND_UPPER) {
-        let w = store.get::<u32>(KIND_UPPER, uo)?.ok_or_else(|| corrupt("upper node vanished"))?;
-        if w.len() != UPPER_WORDS {
-            return Err(corrupt(format!("upper node {uo:?}: {} words", w.len())));
-        }
-        let mut up = UpperNode::filled(uo, background);
-        for (v, b) in up.values.iter_mut().zip(&w[..UPPER_SLOTS]) {
-            *v = f32::from_bits(*b);
-        }
-        up.value_mask = BitMask::from_u32_words(&w[UPPER_SLOTS..UPPER_SLOTS + 1024]);
-        up.child_mask = BitMask::from_u32_words(&w[UPPER_SLOTS + 1024..]);
-        for s in up.child_mask.iter_ones() {
-            let lo = up.slot_origin(s);
-            let w = store.get::<u32>(KIND_LOWER, lo)?.ok_or_else(|| corrupt(format!("lower node {lo:?} missing")))?;
-            let low = LowerNode::from_words(lo, background, &w).map_err(|e| corrupt(format!("lower node {lo:?}: {e}")))?;
-            up.children.push(low);
-        }
-        uppers.push(up);
-    }
-    if store.keys(KIND_LOWER).len() != uppers.iter().map(|u| u.children.len()).sum::<usize>() {
-        return Err(corrupt("lower nodes outside every upper node"));
-    }
-    Ok(Tree { background, root_tiles, uppers })
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::tree::Leaf;
+    use crate::tree::{Leaf, Tree};
     use xxhash_rust::xxh3::xxh3_64;
     use crate::tree::{LEAF_VOXELS, LOWER_SLOTS};
 

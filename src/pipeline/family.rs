@@ -148,19 +148,29 @@ pub fn planned_outputs(job: &FamilyJob) -> Vec<Planned> {
 /// # Errors
 /// [`Error::Other`] with the first output refused.
 pub fn prepare_outputs(observer: &dyn Observer, outputs: &[Planned], input: &str) -> Result<()> {
-    let inputs: Vec<&Path> = if input.starts_with(BUILTIN_PREFIX) { Vec::new() } else { vec![Path::new(input)] };
-    for p in crate::output::prepare(outputs, &inputs).map_err(|e| Error::Other(Box::new(e)))? {
+    for p in crate::output::prepare(outputs, &inputs_of(input)).map_err(|e| Error::Other(Box::new(e)))? {
         observer.say(&format!("removed {}, a temporary file left by a run that was killed", p.display()));
     }
     Ok(())
 }
 
-/// [`prepare_outputs`] for a task of a plan: the same checks, no stale
-/// temporaries removed ([`crate::output::check`]).
-fn check_outputs(outputs: &[Planned], input: &str) -> Result<()> {
-    let inputs: Vec<&Path> = if input.starts_with(BUILTIN_PREFIX) { Vec::new() } else { vec![Path::new(input)] };
-    crate::output::check(outputs, &inputs).map_err(|e| Error::Other(Box::new(e)))?;
+/// [`prepare_outputs`] without removing stale temporaries
+/// ([`crate::output::check`]): for a plan's tasks, and a plan already there.
+///
+/// # Errors
+/// As [`prepare_outputs`].
+pub fn check_outputs(outputs: &[Planned], input: &str) -> Result<()> {
+    crate::output::check(outputs, &inputs_of(input)).map_err(|e| Error::Other(Box::new(e)))?;
     Ok(())
+}
+
+/// The input files an output may not replace: `input`, unless a builtin.
+fn inputs_of(input: &str) -> Vec<&Path> {
+    if input.starts_with(BUILTIN_PREFIX) {
+        Vec::new()
+    } else {
+        vec![Path::new(input)]
+    }
 }
 
 /// The error for a solid with no voxel inside: there is nothing to write.

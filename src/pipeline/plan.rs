@@ -33,7 +33,7 @@ use serde::{Deserialize, Serialize};
 use crate::cache::{file_hash, EntryLock};
 use crate::error::{Error, Result, StepContext};
 use crate::input::BUILTIN_PREFIX;
-use crate::pipeline::family::{member_paths, planned_outputs, prepare_outputs, run_part, stage_key, FamilyError, FamilyJob, Phase, TaskContext};
+use crate::pipeline::family::{check_outputs, member_paths, planned_outputs, prepare_outputs, run_part, stage_key, FamilyError, FamilyJob, Phase, TaskContext};
 use crate::pipeline::report::{FamilyReport, PhaseReport};
 use crate::progress::Observer;
 
@@ -220,8 +220,7 @@ pub fn make(job: &FamilyJob, dir: &Path, tile_tasks: usize, observer: &dyn Obser
     // The checks of a run; killed runs' temporaries are removed only for a
     // new plan (the tasks of one already there may be writing theirs).
     let outputs = planned_outputs(&job);
-    let inputs: Vec<&Path> = if job.input.starts_with(BUILTIN_PREFIX) { Vec::new() } else { vec![Path::new(&job.input)] };
-    crate::output::check(&outputs, &inputs).map_err(|e| Error::Other(Box::new(e)))?;
+    check_outputs(&outputs, &job.input)?;
     let paths = member_paths(&job.output, job.gammas.len());
     let key = stage_key(&job)?;
     let phases = Phase::ALL
@@ -321,23 +320,6 @@ fn state(dir: &Path, phase: Phase, index: usize) -> TaskState {
 /// bytes alone (for the holder of its lock). A tile task's store is gone
 /// once the shared task, which takes its tiles, is done: it is done then.
 fn recorded(dir: &Path, phase: Phase, index: usize) -> TaskState {
-    let state = recorded_alone(dir, phase, index);
-    match (&state, phase) {
-        (TaskState::Damaged(_), Phase::Distance | Phase::Medial) if record_path(dir, phase, index).exists() => {
-            match recorded_alone(dir, Phase::Shared, 0) {
-                TaskState::Done(_) => match std::fs::read(record_path(dir, phase, index)).ok().and_then(|b| serde_json::from_slice(&b).ok()) {
-                    Some(record) => TaskState::Done(record),
-                    None => state,
-                },
-                _ => state,
-            }
-        }
-        _ => state,
-    }
-}
-
-/// [`recorded`] for one task alone.
-fn recorded_alone(dir: &Path, phase: Phase, index: usize) -> TaskState {
     let path = record_path(dir, phase, index);
     let bytes = match std::fs::read(&path) {
         Ok(b) => b,
@@ -351,14 +333,17 @@ fn recorded_alone(dir: &Path, phase: Phase, index: usize) -> TaskState {
     if record.phase != phase || record.index != index {
         return TaskState::Damaged(format!("{} records task {} of phase {}", path.display(), record.index, record.phase.name()));
     }
-    for o in &record.outputs {
-        match file_hash(&o.path) {
-            Ok(h) if h == o.xxh3 => {}
-            Ok(_) => return TaskState::Damaged(format!("{} has changed since the task wrote it", o.path.display())),
-            Err(e) => return TaskState::Damaged(format!("{}: {e}", o.path.display())),
+    let altered = record.outputs.iter().find_map(|o| match file_hash(&o.path) {
+        Ok(h) if h == o.xxh3 => None,
+        Ok(_) => Some(format!("{} has changed since the task wrote it", o.path.display())),
+        Err(e) => Some(format!("{}: {e}", o.path.display())),
+    });
+    match altered {
+        Some(why) if !(matches!(phase, Phase::Distance | Phase::Medial) && matches!(recorded(dir, Phase::Shared, 0), TaskState::Done(_))) => {
+            TaskState::Damaged(why)
         }
+        _ => TaskState::Done(record),
     }
-    TaskState::Done(record)
 }
 
 /// Every task of the plan in `dir` and where it stands.
