@@ -172,9 +172,16 @@ pub fn inside_distance(kernels: &dyn BallSet, p: DVec3, tol: f64) -> f64 {
         if d >= *best {
             return;
         }
+        if spheres.len() >= MAX_SPHERES {
+            // Only whether x is covered matters now.
+            if !kernels.covers(x, tol) {
+                *best = d;
+            }
+            return;
+        }
         match kernels.argmax_reach(x) {
             Some((v, mc, rc)) if v > tol => {
-                if spheres.len() < MAX_SPHERES && !spheres.iter().any(|s| s.0 == mc && s.1 == rc) {
+                if !spheres.iter().any(|s| s.0 == mc && s.1 == rc) {
                     spheres.push((mc, rc));
                 }
             }
@@ -265,6 +272,12 @@ fn circle_foot(p: DVec3, (m1, r1): (DVec3, f64), (m2, r2): (DVec3, f64)) -> Opti
 pub trait BallSet {
     /// `(value, centre, radius)` of the ball maximising R − |p − m|.
     fn argmax_reach(&self, p: DVec3) -> Option<(f64, DVec3, f64)>;
+
+    /// Whether some ball has R − |p − m| > `tol`: the same answer as
+    /// [`BallSet::argmax_reach`]'s value, sooner where a set can tell.
+    fn covers(&self, p: DVec3, tol: f64) -> bool {
+        self.argmax_reach(p).is_some_and(|(v, _, _)| v > tol)
+    }
 }
 
 impl<P: Points> BallSet for BallTree<P> {
@@ -273,9 +286,12 @@ impl<P: Points> BallSet for BallTree<P> {
     }
 }
 
-/// A short list of balls, searched by brute force.
+/// A short list of balls, searched by brute force in list order: the
+/// reference [`SortedBalls`] is tested against.
+#[cfg(test)]
 struct BallList<'a>(&'a [(DVec3, f64)]);
 
+#[cfg(test)]
 impl BallSet for BallList<'_> {
     fn argmax_reach(&self, p: DVec3) -> Option<(f64, DVec3, f64)> {
         let mut best: Option<(f64, DVec3, f64)> = None;
@@ -290,6 +306,118 @@ impl BallSet for BallList<'_> {
             }
         }
         best
+    }
+}
+
+/// The balls of a [`BallList`] grouped by their reach at a centre c,
+/// u = R − |c − m|, deepest group first, each ball with its place in the
+/// list. A ball's reach at x is at most u + |x − c|, so a search stops at
+/// the first group whose deepest ball falls short of the best found, and
+/// passes over a ball that does (with a margin far above the rounding of
+/// either side). Ties in value go to the ball earliest in the list, so the
+/// answer is the [`BallList`]'s, ball for ball.
+struct SortedBalls {
+    centre: DVec3,
+    margin: f64,
+    balls: Vec<Ball>,
+    /// `groups[g]` = (end of group g in `balls`, the largest u in it).
+    groups: Vec<(u32, f64)>,
+}
+
+#[derive(Clone, Copy)]
+struct Ball {
+    m: DVec3,
+    r: f64,
+    u: f64,
+    index: u32,
+}
+
+/// How many groups of equal width in u a [`SortedBalls`] splits its range into.
+const GROUPS: usize = 32;
+
+impl SortedBalls {
+    fn new(list: &[(DVec3, f64)], centre: DVec3, margin: f64) -> Self {
+        let us: Vec<f64> = list.iter().map(|&(m, r)| r - (centre - m).length()).collect();
+        let top = us.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let low = us.iter().copied().fold(f64::INFINITY, f64::min);
+        let width = (top - low) / GROUPS as f64;
+        let group = |u: f64| if width > 0.0 { (((top - u) / width) as usize).min(GROUPS - 1) } else { 0 };
+        let mut counts = [0u32; GROUPS + 1];
+        for &u in &us {
+            counts[group(u) + 1] += 1;
+        }
+        for g in 0..GROUPS {
+            counts[g + 1] += counts[g];
+        }
+        let mut next = counts;
+        let mut groups: Vec<(u32, f64)> = (0..GROUPS).map(|g| (counts[g + 1], f64::NEG_INFINITY)).collect();
+        let mut balls = vec![Ball { m: DVec3::ZERO, r: 0.0, u: 0.0, index: 0 }; list.len()];
+        for (i, (&(m, r), &u)) in list.iter().zip(&us).enumerate() {
+            let g = group(u);
+            balls[next[g] as usize] = Ball { m, r, u, index: i as u32 };
+            next[g] += 1;
+            groups[g].1 = groups[g].1.max(u);
+        }
+        SortedBalls { centre, margin, balls, groups }
+    }
+
+    /// The balls group by group, deepest first, each passed to `visit`
+    /// unless its bound at a point `reach` from the centre falls short of
+    /// the bar: `floor` at first, then what `visit` last returned. The
+    /// search ends at the first group whose deepest ball falls short.
+    #[inline]
+    fn search(&self, reach: f64, floor: f64, mut visit: impl FnMut(&Ball) -> f64) {
+        let mut start = 0;
+        let mut bar = floor;
+        for &(end, top) in &self.groups {
+            if end == start {
+                continue;
+            }
+            if top + reach < bar {
+                break;
+            }
+            for ball in &self.balls[start as usize..end as usize] {
+                if ball.u + reach >= bar {
+                    bar = visit(ball);
+                }
+            }
+            start = end;
+        }
+    }
+}
+
+impl BallSet for SortedBalls {
+    fn argmax_reach(&self, p: DVec3) -> Option<(f64, DVec3, f64)> {
+        let reach = (p - self.centre).length() + self.margin;
+        let mut best: Option<(f64, Ball)> = None;
+        self.search(reach, f64::NEG_INFINITY, |ball| {
+            let d2 = (p - ball.m).length_squared();
+            if let Some((b, held)) = best {
+                // An earlier ball must fall strictly short to be passed
+                // over; a later one may tie.
+                let bar = if ball.index < held.index { b.next_down() } else { b };
+                if !may_exceed(ball.r, d2, bar) {
+                    return b;
+                }
+            }
+            let v = ball.r - d2.sqrt();
+            if best.is_none_or(|(b, held)| v > b || (v == b && ball.index < held.index)) {
+                best = Some((v, *ball));
+            }
+            best.map_or(f64::NEG_INFINITY, |(b, _)| b)
+        });
+        best.map(|(v, b)| (v, b.m, b.r))
+    }
+
+    fn covers(&self, p: DVec3, tol: f64) -> bool {
+        let reach = (p - self.centre).length() + self.margin;
+        let mut found = false;
+        self.search(reach, tol, |ball| {
+            let d2 = (p - ball.m).length_squared();
+            found = may_exceed(ball.r, d2, tol) && ball.r - d2.sqrt() > tol;
+            if found { f64::INFINITY } else { tol }
+        });
+        found
     }
 }
 
@@ -365,7 +493,10 @@ impl Field for ZoneField<'_> {
 /// at a sub-block's centre and every voxel of it within ρ of c, only kernels with
 /// R_m − |c − m| ≥ F(c) − 2ρ can attain the maximum at any voxel of the leaf
 /// (F(v) ≥ F(c) − ρ and R_m − |v − m| ≤ R_m − |c − m| + ρ), so those are
-/// gathered once and the sub-block's voxels are maximised over them alone.
+/// gathered once and the sub-block's voxels are maximised over them alone,
+/// deepest first ([`SortedBalls`]). A voxel beyond the band, and a whole
+/// sub-block with F(c) more than ρ beyond it, gets a value on its side of
+/// the band but not F itself: [`field_sdf`] reads only the side there.
 ///
 /// Inside band voxels then get [`inside_distance`] from a local list: every
 /// ball that can cover a point within the band of the sub-block satisfies
@@ -377,6 +508,33 @@ struct TileZone<'a> {
 
 /// Edge of the sub-blocks a leaf is evaluated by (a divisor of 8).
 const SUB_BLOCK: i32 = 4;
+
+/// The margin, in voxels, by which a [`SortedBalls`] bound must fall short
+/// before a search stops: far above the rounding of world coordinates, far
+/// below a voxel.
+const MARGIN: f64 = 1e-9;
+
+/// max over `list` of R − |p − m| at `p`, as the plain fold over `list`
+/// gives it, where it lies within `band` of 0; beyond, some value beyond
+/// `band` on the same side (−∞ when no ball comes within `band`). It is
+/// searched through `sorted` (the same balls, deepest at its centre
+/// first). A zero is taken from the fold itself, since the fold's ±0 may
+/// depend on the order.
+fn max_reach_in(sorted: &SortedBalls, list: &[(DVec3, f64)], p: DVec3, band: f64) -> f64 {
+    let reach = (p - sorted.centre).length() + sorted.margin;
+    let mut best = f64::NEG_INFINITY;
+    sorted.search(reach, -band, |ball| {
+        let d2 = (p - ball.m).length_squared();
+        if may_exceed(ball.r, d2, best.max(-band)) {
+            best = best.max(ball.r - d2.sqrt());
+        }
+        if best >= band { f64::INFINITY } else { best.max(-band) }
+    });
+    if best == 0.0 {
+        return list.iter().map(|&(m, w)| w - (p - m).length()).fold(f64::NEG_INFINITY, f64::max);
+    }
+    best
+}
 
 impl Field for TileZone<'_> {
     fn value(&self, p: DVec3) -> f64 {
@@ -398,17 +556,30 @@ impl Field for TileZone<'_> {
             let o = [origin[0] + S * (sub / (per * per)), origin[1] + S * (sub / per % per), origin[2] + S * (sub % per)];
             let c = spec.world(o) + DVec3::splat(half * h);
             let fc = self.kernels.max_reach(c);
+            // F is 1-Lipschitz: a sub-block whose centre is more than ρ
+            // beyond the band lies beyond it whole, where only the side is
+            // read.
+            let whole = rho + MARGIN * h;
+            if fc - whole >= self.band || fc + whole <= -self.band {
+                for n in 0..S * S * S {
+                    out[crate::tree::leaf_offset([o[0] + n / (S * S), o[1] + n / S % S, o[2] + n % S])] = -fc;
+                }
+                continue;
+            }
             let cand = self.kernels.reaching(c, fc - 2.0 * rho - 1e-9 * h);
-            let mut near: Option<Vec<(DVec3, f64)>> = None;
+            let sorted = SortedBalls::new(&cand, c, MARGIN * h);
+            let mut near: Option<SortedBalls> = None;
             for x in 0..S {
                 for y in 0..S {
                     for z in 0..S {
                         let v = [o[0] + x, o[1] + y, o[2] + z];
                         let p = spec.world(v);
-                        let best = cand.iter().map(|&(m, w)| w - (p - m).length()).fold(f64::NEG_INFINITY, f64::max);
+                        let best = max_reach_in(&sorted, &cand, p, self.band);
                         let value = if best > 0.0 && best < self.band {
-                            let list = near.get_or_insert_with(|| self.kernels.reaching(c, -(rho + self.band) - 1e-9 * h));
-                            -inside_distance(&BallList(list), p, 1e-7 * h)
+                            let list = near.get_or_insert_with(|| {
+                                SortedBalls::new(&self.kernels.reaching(c, -(rho + self.band) - 1e-9 * h), c, MARGIN * h)
+                            });
+                            -inside_distance(list, p, 1e-7 * h)
                         } else {
                             -best
                         };
@@ -462,6 +633,60 @@ mod tests {
                 assert!(r - d2.sqrt() <= b, "r {r:e}, b {b:e}, d2 {d2:e}");
             }
         }
+    }
+
+    #[test]
+    fn sorted_balls_answer_as_the_list_does() {
+        // Balls on a coarse lattice with few distinct radii, and queries on
+        // a finer one, so that exact ties in value are common: the grouped
+        // search must return the list's first ball attaining the maximum,
+        // and the plain fold's value, bit for bit.
+        let mut s = Rng::new(31);
+        let h = 0.25;
+        let mut ties = 0;
+        for trial in 0..300 {
+            let n = 1 + (s.next() % 200) as usize;
+            let lattice = |s: &mut Rng, k: u64| (s.next() % k) as f64 * h - 2.0;
+            let list: Vec<(DVec3, f64)> = (0..n)
+                .map(|_| {
+                    let k = if trial % 2 == 0 { 8 } else { 16 };
+                    let m = DVec3::new(lattice(&mut s, k), lattice(&mut s, k), lattice(&mut s, k));
+                    let r = if trial % 2 == 0 { ((s.next() % 2) as f64 + 1.0) * h } else { s.range(0.0, 1.5) };
+                    (m, r)
+                })
+                .collect();
+            let centre = DVec3::new(s.range(-1.0, 1.0), s.range(-1.0, 1.0), s.range(-1.0, 1.0));
+            let sorted = SortedBalls::new(&list, centre, MARGIN * h);
+            for q in 0..100 {
+                let p = if q % 2 == 0 {
+                    DVec3::new(lattice(&mut s, 32) / 2.0, lattice(&mut s, 32) / 2.0, lattice(&mut s, 32) / 2.0)
+                } else {
+                    centre + DVec3::new(s.range(-1.0, 1.0), s.range(-1.0, 1.0), s.range(-1.0, 1.0)) * 3.0
+                };
+                let want = BallList(&list).argmax_reach(p).unwrap();
+                let got = sorted.argmax_reach(p).unwrap();
+                assert_eq!(want.0.to_bits(), got.0.to_bits());
+                assert_eq!((want.1, want.2), (got.1, got.2), "another ball of the same value");
+                ties += list.iter().filter(|&&(m, r)| r - (p - m).length() == want.0 && (m, r) != (want.1, want.2)).count();
+                for tol in [0.0, want.0, want.0.next_down(), s.range(-0.5, 0.5)] {
+                    assert_eq!(sorted.covers(p, tol), want.0 > tol, "covers({tol}) with the best at {}", want.0);
+                }
+                let fold = list.iter().map(|&(m, w)| w - (p - m).length()).fold(f64::NEG_INFINITY, f64::max);
+                assert_eq!(max_reach_in(&sorted, &list, p, f64::INFINITY).to_bits(), fold.to_bits());
+                // Within a band the value is exact; beyond, on the same side.
+                let band = s.range(0.1, 1.0);
+                let got = max_reach_in(&sorted, &list, p, band);
+                if fold.abs() < band {
+                    assert_eq!(got.to_bits(), fold.to_bits());
+                } else {
+                    assert!(got.abs() >= band && (got < 0.0) == (fold < 0.0), "{got} for {fold} beyond {band}");
+                }
+            }
+        }
+        assert!(ties > 300, "too few ties to test their order: {ties}");
+        let empty = SortedBalls::new(&[], DVec3::ZERO, 0.0);
+        assert_eq!(empty.argmax_reach(DVec3::ONE), None);
+        assert_eq!(max_reach_in(&empty, &[], DVec3::ONE, 1.0), f64::NEG_INFINITY);
     }
 
     #[test]
