@@ -1003,6 +1003,9 @@ pub trait Field: Sync {
     /// `centre_value` is the value at the leaf's centre and `reach` the
     /// largest centre-to-voxel distance; fields with a faster whole-leaf
     /// evaluation override this. The default samples voxel by voxel.
+    /// [`field_sdf`] reads a value at least its band (half-width times the
+    /// voxel size) from 0 only for its sign, so a field may give any value
+    /// of that sign and magnitude there.
     fn leaf_values(&self, spec: &GridSpec, origin: Coord, centre_value: f64, reach: f64, out: &mut [f64; LEAF_VOXELS]) {
         let _ = (centre_value, reach);
         for (n, v) in out.iter_mut().enumerate() {
@@ -1069,6 +1072,7 @@ fn field_tile<'a>(field: &'a dyn Field, spec: &'a GridSpec, half_width: f64) -> 
     let floor = inside_floor(h);
     let lipschitz = field.lipschitz();
     let leaf_reach = 3.5 * 3f64.sqrt() * h;
+    let block_reach = 12.0 * 3f64.sqrt() * h;
     let tile_reach = 63.5 * 3f64.sqrt() * h;
     move |origin| {
         let local = field.for_tile(origin);
@@ -1080,10 +1084,26 @@ fn field_tile<'a>(field: &'a dyn Field, spec: &'a GridSpec, half_width: f64) -> 
         if fc.abs() > band + lipschitz * tile_reach {
             return (TileOut::Constant(fc < 0.0), stats);
         }
+        // Blocks of 4³ leaves first: a block whose centre value rules the
+        // band out for every leaf centre in it (those lie within
+        // `block_reach` of it) decides its leaves whole, with its sign.
+        let mut blocks = [None; 64];
+        for (b, decided) in blocks.iter_mut().enumerate() {
+            let lo = [origin[0] + 32 * (b >> 4) as i32, origin[1] + 32 * ((b >> 2) & 3) as i32, origin[2] + 32 * (b & 3) as i32];
+            let fb = field.value(spec.world(lo) + DVec3::splat(15.5 * h));
+            stats.evaluations += 1;
+            if fb.abs() > band + lipschitz * (leaf_reach + block_reach) + 1e-9 * h {
+                *decided = Some(fb < 0.0);
+            }
+        }
         let mut leaves = Vec::new();
         let mut slot_sign = vec![false; LOWER_SLOTS];
         let mut values = [0.0f64; LEAF_VOXELS];
         for (s, inside) in slot_sign.iter_mut().enumerate() {
+            if let Some(sign) = blocks[(s >> 10 & 3) << 4 | (s >> 6 & 3) << 2 | (s >> 2 & 3)] {
+                *inside = sign;
+                continue;
+            }
             let lo = slot_origin(origin, s);
             let c = spec.world(lo) + DVec3::splat(3.5 * h);
             let fc = field.value(c);
