@@ -941,13 +941,17 @@ fn with_mesh_tiles<R>(
                 for &t in cand {
                     let (lo, hi) = clipped(t);
                     let [p0, p1, p2] = md.tris[t as usize];
+                    let bound = DistanceBound::new([p0, p1, p2], h);
                     for x in lo[0]..=hi[0] {
                         for y in lo[1]..=hi[1] {
                             for z in lo[2]..=hi[2] {
                                 let p = spec.world([x, y, z]);
+                                let n = leaf_offset([x, y, z]);
+                                if bound.exceeds(p, best_d2[n]) {
+                                    continue;
+                                }
                                 let (q, _) = closest_point_on_triangle(p, p0, p1, p2);
                                 let d2 = (p - q).length_squared();
-                                let n = leaf_offset([x, y, z]);
                                 // In the band strictly (|d| < W·h, OpenVDB's
                                 // convention); ties go to the lower triangle
                                 // index, so the result does not depend on
@@ -988,6 +992,53 @@ fn with_mesh_tiles<R>(
         let leaves = done.into_iter().filter_map(|d| d.0).collect();
         (fill_empty_slots(origin, leaves, background, inside_far, &mut stats), stats)
     })
+}
+
+/// A lower bound of the distance from a point to a well-shaped triangle:
+/// the larger of its distances to the triangle's plane and to its bounding
+/// box, less a margin far above the rounding of either side (the closest
+/// point [`closest_point_on_triangle`] computes lies in both, up to that
+/// rounding). A sliver (its smallest angle's sine below 10⁻³, where the
+/// computed normal and closest point lose accuracy) gets no bound.
+struct DistanceBound {
+    lo: DVec3,
+    hi: DVec3,
+    /// Unit normal and its offset n·a; `None` for a sliver.
+    plane: Option<(DVec3, f64)>,
+    margin: f64,
+}
+
+impl DistanceBound {
+    fn new([a, b, c]: [DVec3; 3], h: f64) -> Self {
+        let (lo, hi) = (a.min(b).min(c), a.max(b).max(c));
+        let cross = (b - a).cross(c - a);
+        let edges = [(b - a).length(), (c - b).length(), (a - c).length()];
+        let longest = edges.iter().copied().fold(0.0, f64::max);
+        let (e0, e1) = {
+            let mut e = edges;
+            e.sort_by(f64::total_cmp);
+            (e[1], e[2])
+        };
+        // |cross| = 2·area = the product of the two longest edges times the
+        // sine of the angle between them (the smallest angle's sine is no
+        // larger).
+        let plane = (cross.length() >= 1e-3 * e0 * e1 && e0 > 0.0).then(|| {
+            let n = cross.normalize();
+            (n, n.dot(a))
+        });
+        let scale = lo.abs().max(hi.abs()).max_element();
+        DistanceBound { lo, hi, plane, margin: 1e-6 * h + 1e-9 * longest + 1e-12 * scale }
+    }
+
+    /// True when the computed squared distance from `p` to the triangle
+    /// is certainly above `d2` (so it cannot win against it, nor tie).
+    #[inline]
+    fn exceeds(&self, p: DVec3, d2: f64) -> bool {
+        let Some((n, offset)) = self.plane else { return false };
+        let outside = (self.lo - p).max(p - self.hi).max(DVec3::ZERO);
+        let bound = outside.length().max((n.dot(p) - offset).abs()) - self.margin - 1e-12 * p.abs().max_element();
+        bound > 0.0 && bound * bound > d2
+    }
 }
 
 /// A scalar field that [`field_sdf`] samples: a signed distance (negative
@@ -1136,6 +1187,41 @@ fn field_tile<'a>(field: &'a dyn Field, spec: &'a GridSpec, half_width: f64) -> 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_distance_bound_never_passes_over_the_computed_distance() {
+        // Triangles of every shape (slivers and needles included), near
+        // and far from the origin, and points near their planes, edges and
+        // corners: the bound may pass over a triangle for a squared
+        // distance d2 only when the computed one is above d2, so never for
+        // the computed one itself.
+        let mut s = crate::test_util::Rng::new(17);
+        let mut bounded = 0;
+        for i in 0..20_000 {
+            let offset = DVec3::splat([0.0, 1.0, 1e3, 1e6][i % 4]);
+            let scale = [1e-3, 1.0, 1e2][i % 3];
+            let pt = |s: &mut crate::test_util::Rng| DVec3::new(s.range(-1.0, 1.0), s.range(-1.0, 1.0), s.range(-1.0, 1.0));
+            let a = pt(&mut s) * scale;
+            let b = a + pt(&mut s) * scale;
+            let thin = [1.0, 1e-2, 1e-4, 1e-8][i / 4 % 4];
+            let c = a + (b - a) * s.unit() + pt(&mut s) * scale * thin;
+            let [a, b, c] = [a + offset, b + offset, c + offset];
+            let h = scale * [1e-3, 1e-2, 0.1][i % 3];
+            let bound = DistanceBound::new([a, b, c], h);
+            for k in 0..20 {
+                let on = a + (b - a) * s.unit() + (c - a) * s.unit() * 0.5;
+                let p = on + pt(&mut s) * scale * [1e-9, 1e-6, 1e-3, 0.1, 1.0][k % 5];
+                let (q, _) = crate::geom::closest_point_on_triangle(p, a, b, c);
+                let d2 = (p - q).length_squared();
+                assert!(!bound.exceeds(p, d2), "passed over its own distance: {a} {b} {c} at {p}");
+                if bound.exceeds(p, d2 * 0.5) {
+                    bounded += 1;
+                }
+            }
+        }
+        // The bound must do its work: most far points are passed over.
+        assert!(bounded > 50_000, "only {bounded} points bounded");
+    }
 
     /// An octahedron |x|+|y|+|z| = 1, closed and outward oriented.
     fn octahedron() -> (Vec<DVec3>, Vec<[u32; 3]>) {
