@@ -1012,17 +1012,13 @@ impl DistanceBound {
     fn new([a, b, c]: [DVec3; 3], h: f64) -> Self {
         let (lo, hi) = (a.min(b).min(c), a.max(b).max(c));
         let cross = (b - a).cross(c - a);
-        let edges = [(b - a).length(), (c - b).length(), (a - c).length()];
-        let longest = edges.iter().copied().fold(0.0, f64::max);
-        let (e0, e1) = {
-            let mut e = edges;
-            e.sort_by(f64::total_cmp);
-            (e[1], e[2])
-        };
+        let mut edges = [(b - a).length(), (c - b).length(), (a - c).length()];
+        edges.sort_by(f64::total_cmp);
+        let [_, e1, longest] = edges;
         // |cross| = 2·area = the product of the two longest edges times the
         // sine of the angle between them (the smallest angle's sine is no
         // larger).
-        let plane = (cross.length() >= 1e-3 * e0 * e1 && e0 > 0.0).then(|| {
+        let plane = (cross.length() >= 1e-3 * e1 * longest && e1 > 0.0).then(|| {
             let n = cross.normalize();
             (n, n.dot(a))
         });

@@ -321,7 +321,7 @@ struct SortedBalls {
     margin: f64,
     balls: Vec<Ball>,
     /// `groups[g]` = (end of group g in `balls`, the largest u in it).
-    groups: Vec<(u32, f64)>,
+    groups: [(u32, f64); GROUPS],
 }
 
 #[derive(Clone, Copy)]
@@ -350,7 +350,7 @@ impl SortedBalls {
             counts[g + 1] += counts[g];
         }
         let mut next = counts;
-        let mut groups: Vec<(u32, f64)> = (0..GROUPS).map(|g| (counts[g + 1], f64::NEG_INFINITY)).collect();
+        let mut groups: [(u32, f64); GROUPS] = std::array::from_fn(|g| (counts[g + 1], f64::NEG_INFINITY));
         let mut balls = vec![Ball { m: DVec3::ZERO, r: 0.0, u: 0.0, index: 0 }; list.len()];
         for (i, (&(m, r), &u)) in list.iter().zip(&us).enumerate() {
             let g = group(u);
