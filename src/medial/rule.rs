@@ -138,13 +138,32 @@ pub(super) fn v3(a: [f32; 3]) -> DVec3 {
 
 /// DF and closest point at a voxel of Ω (`None` outside Ω): the interior
 /// field as the MA rules read it, from the whole field or from one tile.
-pub(super) type Feet<'a> = dyn Fn(Coord) -> Option<(f32, [f32; 3])> + 'a;
+/// The rules are generic over it, so that a tile's lookup is inlined.
+pub(super) trait Feet: Fn(Coord) -> Option<(f32, [f32; 3])> {}
+
+impl<T: Fn(Coord) -> Option<(f32, [f32; 3])> + ?Sized> Feet for T {}
+
+/// `v.length() > r`, the same answer bit for bit, with the square root
+/// taken only when |v|² lies within a relative 10⁻⁹ of r² (`r` ≥ 0 and
+/// finite). Outside that margin the rounding of |v|² and r² (a few ulps)
+/// cannot change the comparison.
+#[inline]
+pub(super) fn longer_than(v: DVec3, r: f64) -> bool {
+    let (d2, r2) = (v.length_squared(), r * r);
+    if d2 < r2 * (1.0 - 1e-9) {
+        false
+    } else if d2 > r2 * (1.0 + 1e-9) {
+        true
+    } else {
+        v.length() > r
+    }
+}
 
 /// The feature rule at voxel `c` (closest point `cp`): medial when some face
 /// neighbour pair diverges and `c` is the pair's voxel nearer the bisector.
 /// `lambda` and `noise` in voxels, `growth` per voxel of depth.
 #[allow(clippy::too_many_arguments)]
-fn feature_medial(get: &Feet, spec: &GridSpec, c: Coord, cp: [f32; 3], lambda: f64, growth: f64, noise: f64) -> bool {
+fn feature_medial(get: &(impl Feet + ?Sized), spec: &GridSpec, c: Coord, cp: [f32; 3], lambda: f64, growth: f64, noise: f64) -> bool {
     let h = spec.voxel_size;
     // Under declared noise a one-voxel layer is within what the noise makes.
     if noise == 0.0 && in_layer(get, h, c, cp) {
@@ -158,7 +177,7 @@ fn feature_medial(get: &Feet, spec: &GridSpec, c: Coord, cp: [f32; 3], lambda: f
         let qc = add(c, d);
         let Some((_, cq)) = get(qc) else { continue };
         let cq = v3(cq);
-        if (cp - cq).length() <= lambda_world {
+        if !longer_than(cp - cq, lambda_world) {
             continue;
         }
         let q = spec.world(qc);
@@ -178,13 +197,15 @@ fn feature_medial(get: &Feet, spec: &GridSpec, c: Coord, cp: [f32; 3], lambda: f
 /// sheet passes within half a voxel of `c`. Where a row of voxels just
 /// grazes a curved surface it holds one voxel too, but there the spoke is
 /// across the row: not a layer.
-pub(super) fn in_layer(get: &Feet, h: f64, c: Coord, cp: [f32; 3]) -> bool {
+pub(super) fn in_layer(get: &(impl Feet + ?Sized), h: f64, c: Coord, cp: [f32; 3]) -> bool {
     let spoke = lattice_point(c, h) - v3(cp);
-    let len = spoke.length();
     // A neighbour outside puts the boundary within a voxel: deeper voxels
     // (nearly all) are never in a layer.
+    if longer_than(spoke, h * (1.0 + 1e-6)) {
+        return false;
+    }
+    let len = spoke.length();
     len > 0.0
-        && len <= h * (1.0 + 1e-6)
         && (0..3).any(|a| {
             let (mut lo, mut hi) = (c, c);
             lo[a] -= 1;
@@ -195,7 +216,7 @@ pub(super) fn in_layer(get: &Feet, h: f64, c: Coord, cp: [f32; 3]) -> bool {
 
 /// The Laplacian rule at voxel `c` (DF `f`): neighbours outside Ω read −sdf
 /// from the level set.
-fn laplacian_medial(get: &Feet, level_set: &Tree, h: f64, c: Coord, f: f32, threshold: f64) -> bool {
+fn laplacian_medial(get: &(impl Feet + ?Sized), level_set: &Tree, h: f64, c: Coord, f: f32, threshold: f64) -> bool {
     let sum: f64 = FACE
         .iter()
         .map(|d| {
@@ -208,12 +229,44 @@ fn laplacian_medial(get: &Feet, level_set: &Tree, h: f64, c: Coord, f: f32, thre
 
 /// Whether voxel `c` is medial by `method`.
 /// `level_set` may be `None` unless [`MaMethod::reads_level_set`].
-pub(super) fn is_medial(get: &Feet, spec: &GridSpec, level_set: Option<&Tree>, method: MaMethod, c: Coord, df: f32, cp: [f32; 3]) -> bool {
+pub(super) fn is_medial(get: &(impl Feet + ?Sized), spec: &GridSpec, level_set: Option<&Tree>, method: MaMethod, c: Coord, df: f32, cp: [f32; 3]) -> bool {
     match method {
         MaMethod::Feature { lambda, growth, noise } => feature_medial(get, spec, c, cp, lambda, growth, noise),
         MaMethod::Laplacian { threshold } => {
             let level_set = level_set.expect("the Laplacian rule is given the level set");
             laplacian_medial(get, level_set, spec.voxel_size, c, df, threshold)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `longer_than` answers as `length() > r` does, also for lengths a
+    /// few ulps either side of `r`, where comparing squares alone would
+    /// not (a length one ulp above `r` can square to exactly `r²`'s
+    /// neighbour and round back to `r`).
+    #[test]
+    fn longer_than_is_the_length_comparison() {
+        let mut rng = crate::test_util::Rng::new(5);
+        let mut near = 0;
+        for _ in 0..200_000 {
+            let r = 10f64.powf(rng.range(-4.0, 3.0));
+            let dir = DVec3::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), rng.range(-1.0, 1.0)).normalize_or(DVec3::X);
+            let mut v = dir * r;
+            // Walk the length by a few ulps either way.
+            for _ in 0..(rng.next() % 5) {
+                v = if rng.next() % 2 == 0 { v.map(f64::next_up) } else { v.map(f64::next_down) };
+            }
+            near += (v.length() == r) as u32;
+            assert_eq!(longer_than(v, r), v.length() > r, "v = {v:?}, r = {r}");
+            let far = v * rng.range(0.5, 1.5);
+            assert_eq!(longer_than(far, r), far.length() > r, "v = {far:?}, r = {r}");
+        }
+        assert!(near > 1000, "only {near} lengths landed on r: the boundary is not exercised");
+        for (v, r) in [(DVec3::ZERO, 0.0), (DVec3::X, 0.0), (DVec3::X * 1e-300, 0.0), (DVec3::Y * 1e-300, 1e-300)] {
+            assert_eq!(longer_than(v, r), v.length() > r, "v = {v:?}, r = {r}");
         }
     }
 }

@@ -8,7 +8,7 @@ use crate::tree::Coord;
 use crate::voxelset::VoxelSet;
 
 use super::closest::{ClosestPoint, InteriorField};
-use super::rule::{add, in_layer, v3, Feet, MaMethod};
+use super::rule::{add, in_layer, longer_than, v3, Feet, MaMethod};
 
 /// The λ the sheet test uses for `method` (1 voxel for the Laplacian).
 pub(super) fn sheet_lambda(method: MaMethod) -> f64 {
@@ -109,7 +109,7 @@ impl SheetTest<'_> {
 }
 
 /// [`SheetTest`] at voxel `c` over `get` (`h` the voxel size).
-pub(super) fn sheet_at(get: &Feet, h: f64, lambda: f64, layers: bool, c: Coord) -> bool {
+pub(super) fn sheet_at(get: &(impl Feet + ?Sized), h: f64, lambda: f64, layers: bool, c: Coord) -> bool {
     let Some((df, a)) = get(c) else { return false };
     // A one-voxel layer is a sheet whose two sides' feet are within a voxel.
     if layers && in_layer(get, h, c, a) {
@@ -137,7 +137,7 @@ pub(super) fn sheet_at(get: &Feet, h: f64, lambda: f64, layers: bool, c: Coord) 
                 let q = add(c, [dx, dy, dz]);
                 if let Some((_, f)) = get(q) {
                     let f = v3(f);
-                    beyond |= (f - a).length() > reach;
+                    beyond |= longer_than(f - a, reach);
                     voxels[n] = q;
                     feet[n].0 = f;
                     n += 1;
