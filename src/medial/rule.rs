@@ -257,7 +257,7 @@ mod tests {
             let mut v = dir * r;
             // Walk the length by a few ulps either way.
             for _ in 0..(rng.next() % 5) {
-                v = if rng.next() % 2 == 0 { v.map(f64::next_up) } else { v.map(f64::next_down) };
+                v = if rng.next() & 1 == 0 { v.map(f64::next_up) } else { v.map(f64::next_down) };
             }
             near += (v.length() == r) as u32;
             assert_eq!(longer_than(v, r), v.length() > r, "v = {v:?}, r = {r}");
