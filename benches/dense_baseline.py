@@ -2,7 +2,7 @@
 
 Run with Debian's interpreter (numpy and python3-scipy):
     /usr/bin/python3 benches/dense_baseline.py [--resolutions 128,256,512,768,1024] \
-        [--solids torus,box] [--gamma 0.5] [--memory-limit-gib 16] \
+        [--solids torus,box,soccer-ball] [--gamma 0.5] [--memory-limit-gib 16] \
         [--medzone target/release/medzone] [--json OUT.json] [--markdown OUT.md]
 
 What it measures, for each solid and resolution N:
@@ -16,12 +16,19 @@ What it measures, for each solid and resolution N:
 - medzone: `medzone run builtin:SOLID --resolution N --gamma G -q` (exact
   distances, feature medial axis, thinning, the zone at γ = G, writing).
 
-The solids are medzone's builtins, in closed form: `torus` (R = 1, r = 0.35,
+The solids are medzone's builtins, `torus` and `box` in closed form:
+`torus` (R = 1, r = 0.35,
 axis z) and `box` (3 x 2 x 1, centred), on medzone's lattice for
 `--resolution N`: voxel size h = (longest side of the bounds) / N, voxel
 (i, j, k) at (i, j, k)·h, the index box from floor(min/h) - 4 to
 ceil(max/h) + 4 (the 3-voxel band plus one), so both see the same voxels and
 the inside voxel count of the dense run equals medzone's `domain_voxels`.
+Any other builtin (`--solids soccer-ball,gear`) has no closed form here: its
+medzone run goes first, and the dense run's inside mask is the negative
+voxels of that run's `df` grid over the run's index box (read with Debian's
+pyopenvdb, a slab at a time, timed as "voxelize"), so both work on the same
+voxels by construction; the EDT and the Laplacian are timed as for the
+others.
 
 Every run is a child process: its wall time and its peak resident memory
 (ru_maxrss from os.wait4) are measured from outside, the same way for both
@@ -71,24 +78,50 @@ def inside(solid, x, y, z):
     return (np.abs(x) <= hx) & (np.abs(y) <= hy) & (np.abs(z) <= hz)
 
 
-def child(solid, n, threshold):
-    """One dense run; prints one JSON line."""
+def vdb_mask(path, lo, hi):
+    """The negative voxels of the `df` grid of medzone's output `path` over
+    the index box lo..hi, read a slab of x-planes at a time."""
+    import numpy as np
+    import pyopenvdb
+
+    grid = pyopenvdb.read(path, "df")
+    shape = tuple(hi[a] - lo[a] + 1 for a in range(3))
+    vox = np.empty(shape, dtype=bool)
+    step = max(1, (1 << 22) // (shape[1] * shape[2]))
+    slab = np.empty((step, shape[1], shape[2]), dtype=np.float32)
+    for i in range(0, shape[0], step):
+        k = min(step, shape[0] - i)
+        part = slab[:k]
+        grid.copyToArray(part, ijk=(lo[0] + i, lo[1], lo[2]))
+        vox[i:i + k] = part < 0
+    return vox
+
+
+def child(solid, n, threshold, mask=None):
+    """One dense run; prints one JSON line. `mask`: (medzone VDB, index
+    min, index max) for a solid without a closed form here."""
     import numpy as np
     from scipy import ndimage
 
     out = {"solid": solid, "resolution": n, "status": "ok", "stage_seconds": {}}
     stage = "voxelize"
     try:
-        h, lo, hi = lattice(solid, n)
+        if mask is None:
+            h, lo, hi = lattice(solid, n)
+        else:
+            path, lo, hi = mask
         shape = tuple(hi[a] - lo[a] + 1 for a in range(3))
         out["shape"] = shape
         out["voxels"] = int(np.prod(shape))
         t = time.perf_counter()
-        xs, ys, zs = (np.arange(lo[a], hi[a] + 1, dtype=np.float64) * h for a in range(3))
-        vox = np.empty(shape, dtype=bool)
-        step = max(1, (1 << 22) // (shape[1] * shape[2]))
-        for i in range(0, shape[0], step):
-            vox[i:i + step] = inside(solid, xs[i:i + step, None, None], ys[None, :, None], zs[None, None, :])
+        if mask is not None:
+            vox = vdb_mask(path, lo, hi)
+        else:
+            xs, ys, zs = (np.arange(lo[a], hi[a] + 1, dtype=np.float64) * h for a in range(3))
+            vox = np.empty(shape, dtype=bool)
+            step = max(1, (1 << 22) // (shape[1] * shape[2]))
+            for i in range(0, shape[0], step):
+                vox[i:i + step] = inside(solid, xs[i:i + step, None, None], ys[None, :, None], zs[None, None, :])
         out["inside_voxels"] = int(np.count_nonzero(vox))
         out["stage_seconds"]["voxelize"] = time.perf_counter() - t
 
@@ -128,16 +161,27 @@ def measured(cmd, limit_bytes=None):
         return p.returncode, wall, ru.ru_maxrss * 1024, fo.read().decode(), fe.read().decode()
 
 
-def run_dense(solid, n, a, predicted):
-    h, lo, hi = lattice(solid, n)
+def box(solid, n, m):
+    """The index box (min, max) of the lattice: in closed form, or from the
+    medzone row `m` of a solid without one."""
+    if solid in HALF:
+        return lattice(solid, n)[1:]
+    return m["grid_min"], m["grid_max"]
+
+
+def run_dense(solid, n, a, predicted, m=None):
+    """The dense run; `m`, the medzone row whose `df` grid is the mask of a
+    solid without a closed form here (its VDB at `m["vdb"]`)."""
+    lo, hi = box(solid, n, m)
     voxels = math.prod(hi[k] - lo[k] + 1 for k in range(3))
     row = {"tool": "dense", "solid": solid, "resolution": n, "voxels": voxels, "loadavg_before": os.getloadavg()}
     if predicted is not None and predicted > a.memory_limit_gib * GIB:
         row.update(status="skipped", reason=f"predicted peak {predicted / GIB:.1f} GiB > {a.memory_limit_gib:g} GiB")
         return row
-    code, wall, rss, out, err = measured(
-        [sys.executable, os.path.abspath(__file__), "--child", solid, str(n), repr(a.threshold)],
-        int(a.memory_limit_gib * GIB))
+    cmd = [sys.executable, os.path.abspath(__file__), "--child", solid, str(n), repr(a.threshold)]
+    if solid not in HALF:
+        cmd += [m["vdb"], json.dumps(lo), json.dumps(hi)]
+    code, wall, rss, out, err = measured(cmd, int(a.memory_limit_gib * GIB))
     row.update(wall_seconds=wall, peak_rss_bytes=rss, exit_code=code)
     try:
         row.update(json.loads(out.strip().splitlines()[-1]))
@@ -147,19 +191,24 @@ def run_dense(solid, n, a, predicted):
     return row
 
 
-def run_medzone(solid, n, a):
+def run_medzone(solid, n, a, keep=None):
+    """The medzone run; with `keep` (a folder), its VDB stays there and the
+    row says where (`vdb`)."""
     row = {"tool": "medzone", "solid": solid, "resolution": n, "loadavg_before": os.getloadavg()}
     with tempfile.TemporaryDirectory() as d:
         rep = os.path.join(d, "r.json")
+        vdb = os.path.join(keep or d, f"{solid}-{n}.vdb")
         code, wall, rss, _, err = measured(
             [a.medzone, "run", f"builtin:{solid}", "--resolution", str(n), "--gamma", a.gamma,
-             "-o", os.path.join(d, "out.vdb"), "--report", rep, "-q", "--memory-limit", "0"])
+             "-o", vdb, "--report", rep, "-q", "--memory-limit", "0"])
         row.update(wall_seconds=wall, peak_rss_bytes=rss, exit_code=code)
         if code != 0:
             row.update(status="failed", stderr_tail=err[-2000:])
             return row
         with open(rep) as f:
             r = json.load(f)
+    if keep:
+        row["vdb"] = vdb
     st = r["stage_seconds"]
     row.update(
         status="ok",
@@ -168,6 +217,8 @@ def run_medzone(solid, n, a):
         report_peak_rss_bytes=r["peak_rss_bytes"],
         through_medial_axis_seconds=sum(st.get(k, 0.0) for k in ("distance", "domain_topology", "interior_distance", "medial_axis")),
         inside_voxels=r["domain_voxels"],
+        grid_min=r["grid_min"],
+        grid_max=r["grid_max"],
         df_active_voxels=r["df_active_voxels"],
         marked_voxels=r["marked_voxels"],
         ma_points=r["ma_points"],
@@ -215,8 +266,9 @@ def markdown(rows):
 
 
 def main():
-    if len(sys.argv) == 5 and sys.argv[1] == "--child":
-        sys.exit(child(sys.argv[2], int(sys.argv[3]), float(sys.argv[4])))
+    if len(sys.argv) in (5, 8) and sys.argv[1] == "--child":
+        mask = (sys.argv[5], json.loads(sys.argv[6]), json.loads(sys.argv[7])) if len(sys.argv) == 8 else None
+        sys.exit(child(sys.argv[2], int(sys.argv[3]), float(sys.argv[4]), mask))
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--resolutions", default="128,256,512,768,1024")
     ap.add_argument("--solids", default="torus,box")
@@ -233,21 +285,32 @@ def main():
     for solid in a.solids.split(","):
         seen = []  # (voxels, peak RSS) of the dense runs that worked
         for n in (int(s) for s in a.resolutions.split(",")):
-            h, lo, hi = lattice(solid, n)
-            voxels = math.prod(hi[k] - lo[k] + 1 for k in range(3))
-            predicted = None
-            if len(seen) >= 2:  # peak = fixed + per-voxel, through the last two runs
-                (v0, r0), (v1, r1) = seen[-2:]
-                predicted = r1 + (r1 - r0) / (v1 - v0) * (voxels - v1)
-            d = run_dense(solid, n, a, predicted)
-            if d.get("status") == "ok":
-                seen.append((voxels, d["peak_rss_bytes"]))
-            rows.append(d)
-            print(json.dumps(d), file=sys.stderr)
-            if not a.skip_medzone:
-                m = run_medzone(solid, n, a)
-                rows.append(m)
-                print(json.dumps(m), file=sys.stderr)
+            with tempfile.TemporaryDirectory() as keep:
+                m = None
+                if solid not in HALF:
+                    # The mask comes from this run's `df` grid: it goes first.
+                    m = run_medzone(solid, n, a, keep)
+                    if m.get("status") != "ok":
+                        rows.append(m)
+                        print(json.dumps(m), file=sys.stderr)
+                        continue
+                lo, hi = box(solid, n, m)
+                voxels = math.prod(hi[k] - lo[k] + 1 for k in range(3))
+                predicted = None
+                if len(seen) >= 2:  # peak = fixed + per-voxel, through the last two runs
+                    (v0, r0), (v1, r1) = seen[-2:]
+                    predicted = r1 + (r1 - r0) / (v1 - v0) * (voxels - v1)
+                d = run_dense(solid, n, a, predicted, m)
+                if d.get("status") == "ok":
+                    seen.append((voxels, d["peak_rss_bytes"]))
+                rows.append(d)
+                print(json.dumps(d), file=sys.stderr)
+                if m is None and not a.skip_medzone:
+                    m = run_medzone(solid, n, a)
+                if m is not None:
+                    m.pop("vdb", None)
+                    rows.append(m)
+                    print(json.dumps(m), file=sys.stderr)
     meta = {"machine": {"cpus": os.cpu_count(), "mem_total_gib": os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") / GIB},
             "gamma": a.gamma, "threshold": a.threshold, "memory_limit_gib": a.memory_limit_gib, "rows": rows}
     if a.json:
