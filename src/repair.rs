@@ -275,6 +275,9 @@ fn neighbourhood(set: &VoxelSet, c: Coord) -> u32 {
     m
 }
 
+/// Additions whose cells [`fix_joints`] gathers at a time.
+const TOUCHED_CHUNK: usize = 1 << 16;
+
 /// Adds simple voxels of `domain` to `set` until it has no critical cell, or
 /// none of those left can be fixed. Returns the joints fixed, the voxels
 /// added (in the order added) and the critical cells left.
@@ -336,16 +339,28 @@ fn fix_joints(set: &mut VoxelSet, domain: &VoxelSet) -> (u64, Vec<Coord>, u64) {
             }
             added.extend(&round);
         }
-        // Next: the cells an addition touched, and those still critical.
+        // Next: the cells an addition touched, and those still critical,
+        // ascending. The touched cells are gathered a chunk of additions at
+        // a time and only the critical ones kept, so that eight cells per
+        // addition are never held at once (a thin axis takes about one
+        // addition per voxel).
+        let critical = |c: &Coord| topology::is_critical(topology::cell_config(set, *c));
         let mut next: Vec<Coord> = stuck;
-        for v in round {
-            for i in 0..8 {
-                next.push([v[0] - (i >> 2 & 1), v[1] - (i >> 1 & 1), v[2] - (i & 1)]);
+        next.retain(critical);
+        let mut touched = Vec::with_capacity(8 * TOUCHED_CHUNK);
+        for chunk in round.chunks(TOUCHED_CHUNK) {
+            touched.clear();
+            for v in chunk {
+                for i in 0..8 {
+                    touched.push([v[0] - (i >> 2 & 1), v[1] - (i >> 1 & 1), v[2] - (i & 1)]);
+                }
             }
+            touched.sort_unstable();
+            touched.dedup();
+            next.extend(touched.iter().filter(|c| critical(c)));
         }
         next.sort_unstable();
         next.dedup();
-        next.retain(|&c| topology::is_critical(topology::cell_config(set, c)));
         cells = next;
     }
     (fixed, added, left)
