@@ -49,9 +49,10 @@
 //! **compare**: reads the last two sweeps of the file and prints, for every
 //! (input, resolution) in both, every stage's seconds before and after; it
 //! exits with status 1 when any stage (or the total wall time) got slower by
-//! more than `--threshold` (10 %), or a run that worked before failed now.
-//! Stages under `--min-seconds` (0.05 s) in both sweeps are not judged:
-//! there timer noise and scheduling dominate.
+//! more than `--threshold` (10 %), a run's peak RSS grew by more than that,
+//! or a run that worked before failed now. Stages under `--min-seconds`
+//! (0.05 s) in both sweeps are not judged: there timer noise and scheduling
+//! dominate; nor are peaks under 32 MiB in both, the process's fixed cost.
 //!
 //! The medzone binary is the one cargo builds beside this bench
 //! (`CARGO_BIN_EXE_medzone`: `cargo bench` builds it with the release
@@ -78,8 +79,9 @@ use serde_json::{json, Map, Value};
     bin_name = "cargo bench --bench sweep --",
     args_conflicts_with_subcommands = true,
     after_help = "Without a subcommand it runs a sweep. `compare` exits 1 when a stage got more than \
-                  --threshold slower; stages under --min-seconds (0.05 s) in both sweeps are ignored, \
-                  since noise dominates there."
+                  --threshold slower or a run's peak RSS more than --threshold larger; stages under \
+                  --min-seconds (0.05 s) and peaks under 32 MiB in both sweeps are ignored, since noise \
+                  and the process's fixed cost dominate there."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -529,6 +531,9 @@ fn by_run(recs: &[Value]) -> BTreeMap<(String, u64), &Value> {
         .collect()
 }
 
+/// Peak RSS (MiB) below which `compare` does not judge a run's memory.
+const MIN_PEAK_MIB: f64 = 32.0;
+
 fn compare(file: &Path, threshold: f64, min_seconds: f64) -> Result<bool> {
     let all = sweeps(file)?;
     if all.len() < 2 {
@@ -540,7 +545,10 @@ fn compare(file: &Path, threshold: f64, min_seconds: f64) -> Result<bool> {
     let commit = |recs: &[Value]| recs[0]["git_commit"].as_str().unwrap_or("?").chars().take(12).collect::<String>();
     println!("before: {old_id} (commit {})", commit(old));
     println!("after:  {new_id} (commit {})", commit(new));
-    println!("a stage counts as slower above +{:.0} %; stages under {min_seconds} s in both sweeps are not judged (noise)\n", threshold * 100.0);
+    println!(
+        "a stage counts as slower, and a peak RSS as larger, above +{:.0} %; stages under {min_seconds} s and peaks under {MIN_PEAK_MIB} MiB in both sweeps are not judged\n",
+        threshold * 100.0
+    );
     let (old, new) = (by_run(old), by_run(new));
     let mut regressions = Vec::new();
     println!("| input | N | stage | before s | after s | change | |");
@@ -581,6 +589,22 @@ fn compare(file: &Path, threshold: f64, min_seconds: f64) -> Result<bool> {
                 ""
             };
             println!("| {} | {} | {stage} | {b:.3} | {a:.3} | {:+.1} % | {flag} |", key.0, key.1, change * 100.0);
+        }
+        // Peak memory is judged too, by the same threshold: a run may not
+        // buy its time with memory unseen. Peaks under MIN_PEAK_MIB in both
+        // are the process's fixed cost and are not judged.
+        let mib = |r: &Value| r["peak_rss_bytes"].as_f64().map(|b| b / (1u64 << 20) as f64);
+        if let (Some(b), Some(a)) = (mib(o), mib(n)) {
+            let change = if b > 0.0 { a / b - 1.0 } else { 0.0 };
+            let flag = if b < MIN_PEAK_MIB && a < MIN_PEAK_MIB {
+                "(small)"
+            } else if change > threshold {
+                regressions.push(format!("{} @ {} peak RSS: {b:.0} MiB -> {a:.0} MiB ({:+.1} %)", key.0, key.1, change * 100.0));
+                "LARGER"
+            } else {
+                ""
+            };
+            println!("| {} | {} | (peak RSS, MiB) | {b:.0} | {a:.0} | {:+.1} % | {flag} |", key.0, key.1, change * 100.0);
         }
     }
     for key in old.keys().filter(|k| !new.contains_key(*k)) {
