@@ -87,7 +87,7 @@ impl Repairs {
 /// the zones stay nested.
 pub fn joined_axis(axis: &VoxelSet, domain: &VoxelSet) -> VoxelSet {
     let mut out = axis.clone();
-    fix_joints(&mut out, domain);
+    fix_joints(&mut out, domain, None);
     out
 }
 
@@ -142,7 +142,8 @@ pub fn repair(
     }
 
     let t = Instant::now();
-    let (joints, joint_voxels, left) = fix_joints(set, domain);
+    let mut joint_voxels = Vec::new();
+    let (joints, left) = fix_joints(set, domain, Some(&mut joint_voxels));
     r.joint_seconds = t.elapsed().as_secs_f64();
     r.joints = joints;
     r.joint_voxels += joint_voxels.len() as u64;
@@ -279,11 +280,12 @@ fn neighbourhood(set: &VoxelSet, c: Coord) -> u32 {
 const TOUCHED_CHUNK: usize = 1 << 16;
 
 /// Adds simple voxels of `domain` to `set` until it has no critical cell, or
-/// none of those left can be fixed. Returns the joints fixed, the voxels
-/// added (in the order added) and the critical cells left.
-fn fix_joints(set: &mut VoxelSet, domain: &VoxelSet) -> (u64, Vec<Coord>, u64) {
+/// none of those left can be fixed. Returns the joints fixed and the
+/// critical cells left; the voxels added go to `added` (in the order
+/// added) when it is given (the medial axis's joints, about one voxel per
+/// axis voxel, are not listed).
+fn fix_joints(set: &mut VoxelSet, domain: &VoxelSet, mut added: Option<&mut Vec<Coord>>) -> (u64, u64) {
     let mut cells = topology::critical_cells(set);
-    let mut added = Vec::new();
     let mut fixed = 0u64;
     let mut left = 0u64;
     let mut copied = std::collections::HashSet::new();
@@ -314,7 +316,9 @@ fn fix_joints(set: &mut VoxelSet, domain: &VoxelSet) -> (u64, Vec<Coord>, u64) {
             match best {
                 Some((at_once, v)) => {
                     set.insert(v);
-                    added.push(v);
+                    if let Some(a) = added.as_deref_mut() {
+                        a.push(v);
+                    }
                     round.push(v);
                     if at_once {
                         fixed += 1;
@@ -337,7 +341,9 @@ fn fix_joints(set: &mut VoxelSet, domain: &VoxelSet) -> (u64, Vec<Coord>, u64) {
                 left = stuck.len() as u64;
                 break;
             }
-            added.extend(&round);
+            if let Some(a) = added.as_deref_mut() {
+                a.extend(&round);
+            }
         }
         // Next: the cells an addition touched, and those still critical,
         // ascending. The touched cells are gathered a chunk of additions at
@@ -363,7 +369,7 @@ fn fix_joints(set: &mut VoxelSet, domain: &VoxelSet) -> (u64, Vec<Coord>, u64) {
         next.dedup();
         cells = next;
     }
-    (fixed, added, left)
+    (fixed, left)
 }
 
 /// Adds to `set` the voxels of `domain` around each of `cells` (the 4³
