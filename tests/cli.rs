@@ -275,7 +275,7 @@ fn medial_axis_point_cloud() {
     }
 }
 
-/// `--memory-limit` (issue #4): a run under a small budget that fits
+/// `--memory-limit`: a run under a small budget that fits
 /// completes and records the budget, its peak under it; one that does not
 /// fit stops with exit status 3 and a clear message, leaving neither the
 /// output nor a temporary file; bad sizes are refused.

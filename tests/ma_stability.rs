@@ -1,4 +1,4 @@
-//! Stability of the medial axis under boundary noise (issue #6, item 3).
+//! Stability of the medial axis under boundary noise.
 //!
 //! Each builtin is polygonized (cell = one voxel) and the mesh's vertices
 //! are moved along their normals by up to 0.3 voxel. With the default λ,

@@ -1,4 +1,4 @@
-//! The medial stage's adaptive refinement (issue #4 item 2) against the
+//! The medial stage's adaptive refinement against the
 //! dense computation, which searches the closest boundary feature at every
 //! interior voxel (`medial::closest::Dense`, `--no-refine`): on every builtin, on
 //! `fin` with a plate one voxel thick, on a coarse mesh (a rotated box of

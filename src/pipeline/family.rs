@@ -530,17 +530,31 @@ impl Family<'_> {
             crate::medial::points::write_ply(ply, &ma, prep.spec.voxel_size, &extra, &comments).step(|| format!("writing {}", ply.display()))?;
             self.say(format!("wrote {}: {} medial-axis points", ply.display(), prep.ma.len()));
         }
+        // The axis against its closed form (five builtins), sampled at a
+        // quarter voxel over the true axis: on a solid of sheets (the box)
+        // it takes more memory than the stages, so it comes before the
+        // finish phase's and the run's peak and time are read (not the
+        // write stage's).
+        let write_peak = members.write_peak.max(crate::memory::take_stage_peak());
+        let ma_accuracy = match (&source, cfg.ma) {
+            (Source::Builtin { name, .. }, MaMethod::Feature { lambda, .. }) => {
+                let positions = prep.ma_positions().step(ma_context)?;
+                crate::reference::accuracy(name, &positions, spec.voxel_size, lambda)
+            }
+            _ => None,
+        };
+        let accuracy_peak = crate::memory::take_stage_peak();
         let mut stage_seconds: std::collections::BTreeMap<String, f64> = prep.timings.iter().cloned().collect();
         let mut stage_peak_rss_bytes: std::collections::BTreeMap<String, u64> = prep.stage_peaks.iter().cloned().collect();
         stage_seconds.insert(Stage::Zones.key().into(), members.zone_secs);
         stage_seconds.insert(Stage::Write.key().into(), members.write_secs);
         stage_peak_rss_bytes.insert(Stage::Zones.key().into(), members.zone_peak);
-        stage_peak_rss_bytes.insert(Stage::Write.key().into(), members.write_peak.max(crate::memory::take_stage_peak()));
+        stage_peak_rss_bytes.insert(Stage::Write.key().into(), write_peak);
         let mut phases = earlier.to_vec();
         if part == Part::All {
             phases.push(shared_phase);
             phases.push(PhaseReport::of(Phase::Zones.name(), members.tasks.iter().copied()));
-            phases.push(PhaseReport::of(Phase::Finish.name(), [(finish_start.elapsed().as_secs_f64(), crate::memory::take_stage_peak())]));
+            phases.push(PhaseReport::of(Phase::Finish.name(), [(finish_start.elapsed().as_secs_f64(), crate::memory::take_stage_peak().max(accuracy_peak))]));
         } else {
             // This process is the finish task: its peak is the process's.
             let peak = crate::memory::peak_rss().unwrap_or(0);
@@ -582,13 +596,7 @@ impl Family<'_> {
             domain_mesh: prep.domain_mesh,
             ma_points: prep.ma.len(),
             refinement: (!prep.from_cache).then(|| RefinementReport::of(&prep.refinement)),
-            ma_accuracy: match (&source, cfg.ma) {
-                (Source::Builtin { name, .. }, MaMethod::Feature { lambda, .. }) => {
-                    let positions = prep.ma_positions().step(ma_context)?;
-                    crate::reference::accuracy(name, &positions, spec.voxel_size, lambda)
-                }
-                _ => None,
-            },
+            ma_accuracy,
             cache: members.cache,
             zones: members.zones,
             phases,

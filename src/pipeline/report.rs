@@ -51,9 +51,12 @@ pub struct FamilyReport {
     pub marked_voxels: usize,
     /// Wall time of each stage that ran, seconds, by [`crate::pipeline::Stage::key`].
     pub stage_seconds: BTreeMap<String, f64>,
-    /// Wall time of the run, seconds.
+    /// Wall time of the run, seconds, up to the report (with
+    /// [`Self::ma_accuracy`]'s check).
     pub total_seconds: f64,
-    /// Peak resident set size of the process, bytes.
+    /// Peak resident set size of the process, bytes, up to the report
+    /// (with [`Self::ma_accuracy`]'s check, which on a builtin of sheets,
+    /// such as the box, takes more than the stages).
     pub peak_rss_bytes: Option<u64>,
     /// `--memory-limit` in bytes (`None` for no limit).
     pub memory_limit_bytes: Option<u64>,
