@@ -329,6 +329,9 @@ fn fix_joints(set: &mut VoxelSet, domain: &VoxelSet, mut added: Option<&mut Vec<
                 None => stuck.push(cell),
             }
         }
+        // This round's cells are done with; the next round's are gathered
+        // without them.
+        drop(std::mem::take(&mut cells));
         if round.is_empty() {
             stuck.retain(|&c| topology::is_critical(topology::cell_config(set, c)));
             // Where Ω itself forces the contact, the mesher decides it from
