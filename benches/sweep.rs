@@ -578,16 +578,10 @@ fn compare(file: &Path, threshold: f64, min_seconds: f64) -> Result<bool> {
                 println!("| {} | {} | {stage} | {} | {} | | |", key.0, key.1, fmt_opt(b), fmt_opt(a));
                 continue;
             };
-            let change = if b > 0.0 { a / b - 1.0 } else { 0.0 };
-            let judged = b >= min_seconds || a >= min_seconds;
-            let flag = if !judged {
-                "(noise)"
-            } else if change > threshold {
+            let (change, flag) = judge(b, a, b >= min_seconds || a >= min_seconds, threshold, "(noise)", "SLOWER");
+            if flag == "SLOWER" {
                 regressions.push(format!("{} @ {} {stage}: {b:.3} s -> {a:.3} s ({:+.1} %)", key.0, key.1, change * 100.0));
-                "SLOWER"
-            } else {
-                ""
-            };
+            }
             println!("| {} | {} | {stage} | {b:.3} | {a:.3} | {:+.1} % | {flag} |", key.0, key.1, change * 100.0);
         }
         // Peak memory is judged too, by the same threshold: a run may not
@@ -595,15 +589,10 @@ fn compare(file: &Path, threshold: f64, min_seconds: f64) -> Result<bool> {
         // are the process's fixed cost and are not judged.
         let mib = |r: &Value| r["peak_rss_bytes"].as_f64().map(|b| b / (1u64 << 20) as f64);
         if let (Some(b), Some(a)) = (mib(o), mib(n)) {
-            let change = if b > 0.0 { a / b - 1.0 } else { 0.0 };
-            let flag = if b < MIN_PEAK_MIB && a < MIN_PEAK_MIB {
-                "(small)"
-            } else if change > threshold {
+            let (change, flag) = judge(b, a, b >= MIN_PEAK_MIB || a >= MIN_PEAK_MIB, threshold, "(small)", "LARGER");
+            if flag == "LARGER" {
                 regressions.push(format!("{} @ {} peak RSS: {b:.0} MiB -> {a:.0} MiB ({:+.1} %)", key.0, key.1, change * 100.0));
-                "LARGER"
-            } else {
-                ""
-            };
+            }
             println!("| {} | {} | (peak RSS, MiB) | {b:.0} | {a:.0} | {:+.1} % | {flag} |", key.0, key.1, change * 100.0);
         }
     }
@@ -621,6 +610,20 @@ fn compare(file: &Path, threshold: f64, min_seconds: f64) -> Result<bool> {
         }
         Ok(false)
     }
+}
+
+/// The relative change from `b` to `a`, and its flag: `quiet` when it is
+/// not `judged`, `worse` above `threshold`, else none.
+fn judge(b: f64, a: f64, judged: bool, threshold: f64, quiet: &'static str, worse: &'static str) -> (f64, &'static str) {
+    let change = if b > 0.0 { a / b - 1.0 } else { 0.0 };
+    let flag = if !judged {
+        quiet
+    } else if change > threshold {
+        worse
+    } else {
+        ""
+    };
+    (change, flag)
 }
 
 /// The stage names of `recs`, in pipeline order (unknown ones after, by name).
