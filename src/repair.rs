@@ -276,6 +276,11 @@ fn neighbourhood(set: &VoxelSet, c: Coord) -> u32 {
     m
 }
 
+/// Whether the cell whose lowest voxel is `c` is critical in `set`.
+fn critical(set: &VoxelSet, c: Coord) -> bool {
+    topology::is_critical(topology::cell_config(set, c))
+}
+
 /// Additions whose cells [`fix_joints`] gathers at a time.
 const TOUCHED_CHUNK: usize = 1 << 16;
 
@@ -333,7 +338,7 @@ fn fix_joints(set: &mut VoxelSet, domain: &VoxelSet, mut added: Option<&mut Vec<
         // without them.
         drop(std::mem::take(&mut cells));
         if round.is_empty() {
-            stuck.retain(|&c| topology::is_critical(topology::cell_config(set, c)));
+            stuck.retain(|&c| critical(set, c));
             // Where Ω itself forces the contact, the mesher decides it from
             // the cells around it: make those look like Ω's (once per
             // cell), so that the zone comes apart there only where the
@@ -353,9 +358,8 @@ fn fix_joints(set: &mut VoxelSet, domain: &VoxelSet, mut added: Option<&mut Vec<
         // a time and only the critical ones kept, so that eight cells per
         // addition are never held at once (a thin axis takes about one
         // addition per voxel).
-        let critical = |c: &Coord| topology::is_critical(topology::cell_config(set, *c));
         let mut next: Vec<Coord> = stuck;
-        next.retain(critical);
+        next.retain(|&c| critical(set, c));
         let mut touched = Vec::with_capacity(8 * TOUCHED_CHUNK);
         for chunk in round.chunks(TOUCHED_CHUNK) {
             touched.clear();
@@ -366,7 +370,7 @@ fn fix_joints(set: &mut VoxelSet, domain: &VoxelSet, mut added: Option<&mut Vec<
             }
             touched.sort_unstable();
             touched.dedup();
-            next.extend(touched.iter().filter(|c| critical(c)));
+            next.extend(touched.iter().filter(|&&c| critical(set, c)));
         }
         next.sort_unstable();
         next.dedup();
