@@ -418,26 +418,36 @@ pub struct EntryLock {
     _file: std::fs::File,
 }
 
+/// How many more times [`EntryLock::acquire`] tries a lock it found taken
+/// before it waits.
+const PROBE_RETRIES: u32 = 5;
+
 impl EntryLock {
     /// Whether a process holds the lock at `path` (a missing file is not
-    /// held; nothing is created).
+    /// held; nothing is created). The probe takes a shared lock for an
+    /// instant, so probes at once from many processes never see each
+    /// other as holders.
     pub fn is_held(path: &Path) -> bool {
         let Ok(file) = std::fs::OpenOptions::new().write(true).open(path) else { return false };
-        matches!(file.try_lock(), Err(std::fs::TryLockError::WouldBlock))
+        matches!(file.try_lock_shared(), Err(std::fs::TryLockError::WouldBlock))
     }
 
     /// Locks `path` (created if missing), calling `on_wait` first when
-    /// another process holds it, then waiting for it.
+    /// another process holds it, then waiting for it. A lock taken away
+    /// only by a probe of [`EntryLock::is_held`] is tried again a few
+    /// times over some milliseconds before that counts as waiting.
     pub fn acquire(path: &Path, on_wait: impl FnOnce()) -> Result<EntryLock, StoreError> {
         let file = std::fs::OpenOptions::new().create(true).truncate(false).write(true).open(path).map_err(io_err(path))?;
-        match file.try_lock() {
-            Ok(()) => {}
-            Err(std::fs::TryLockError::WouldBlock) => {
-                on_wait();
-                file.lock().map_err(io_err(path))?;
+        for attempt in 0..=PROBE_RETRIES {
+            match file.try_lock() {
+                Ok(()) => return Ok(EntryLock { _file: file }),
+                Err(std::fs::TryLockError::WouldBlock) if attempt < PROBE_RETRIES => std::thread::sleep(std::time::Duration::from_millis(2)),
+                Err(std::fs::TryLockError::WouldBlock) => {}
+                Err(std::fs::TryLockError::Error(e)) => return Err(io_err(path)(e)),
             }
-            Err(std::fs::TryLockError::Error(e)) => return Err(io_err(path)(e)),
         }
+        on_wait();
+        file.lock().map_err(io_err(path))?;
         Ok(EntryLock { _file: file })
     }
 }
@@ -1289,6 +1299,26 @@ mod tests {
         assert_eq!(visible(std::time::Duration::from_secs(3600), [0, 0, 0]), None);
         // ... and committed with its save once the interval has passed.
         assert_eq!(visible(std::time::Duration::ZERO, [64, 0, 0]), Some(vec![7, 8, 9]));
+    }
+
+    #[test]
+    fn probes_of_a_lock_never_see_each_other_as_its_holder() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("t.lock");
+        assert!(!EntryLock::is_held(&path), "a missing lock is not held");
+        assert!(!path.exists(), "a probe creates nothing");
+        let held = EntryLock::acquire(&path, || panic!("nobody holds it yet")).unwrap();
+        assert!(EntryLock::is_held(&path));
+        drop(held);
+        assert!(!EntryLock::is_held(&path));
+        // Another process's probe in progress (a shared lock held on its own
+        // open file) is not a holder to this probe ...
+        let probe = std::fs::OpenOptions::new().write(true).open(&path).unwrap();
+        probe.lock_shared().unwrap();
+        assert!(!EntryLock::is_held(&path), "a probe took another probe for the lock's holder");
+        // ... and a taker held off by a probe gets the lock once it ends.
+        let mut probe = Some(probe);
+        drop(EntryLock::acquire(&path, || drop(probe.take())).unwrap());
     }
 
     #[test]
