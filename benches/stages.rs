@@ -4,20 +4,20 @@
 //! Throughput is in triangles, voxels, queries or bytes.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use medzone::tiles::Storage;
-use medzone::distance::{field_sdf, mesh_sdf, FnField, MeshDistance, SignMode};
-use medzone::lattice::GridSpec;
-use medzone::geom::Aabb;
-use medzone::progress::NoProgress;
 use medzone::builtin::BuiltinParams;
+use medzone::distance::{field_sdf, mesh_sdf, FnField, MeshDistance, SignMode};
+use medzone::geom::Aabb;
 use medzone::input::{InputOptions, Source};
-use medzone::medial::{self, Thinning};
+use medzone::lattice::GridSpec;
 use medzone::medial::closest::InteriorField;
 use medzone::medial::rule::MaMethod;
+use medzone::medial::{self, Thinning};
+use medzone::progress::NoProgress;
+use medzone::spatial::BallTree;
 use medzone::testmesh::icosphere;
+use medzone::tiles::Storage;
 use medzone::vdb::{self, Codec, Grid, GridClass, Transform, WriteOptions};
 use medzone::voxelset::VoxelSet;
-use medzone::spatial::BallTree;
 use rand::{Rng, SeedableRng};
 
 fn bvh_build(c: &mut Criterion) {
@@ -25,9 +25,7 @@ fn bvh_build(c: &mut Criterion) {
     for level in [4u32, 6] {
         let (v, f) = icosphere(level);
         g.throughput(Throughput::Elements(f.len() as u64));
-        g.bench_with_input(BenchmarkId::from_parameter(f.len()), &(v, f), |b, (v, f)| {
-            b.iter(|| MeshDistance::new(v, f, SignMode::PseudoNormal, true))
-        });
+        g.bench_with_input(BenchmarkId::from_parameter(f.len()), &(v, f), |b, (v, f)| b.iter(|| MeshDistance::new(v, f, SignMode::PseudoNormal, true)));
     }
     g.finish();
 }
@@ -75,9 +73,7 @@ fn medial_axis(c: &mut Criterion) {
     g.sample_size(10);
     let (source, tree, domain, field) = torus_field();
     g.throughput(Throughput::Elements(domain.len()));
-    g.bench_function("extract_feature_torus_96", |b| {
-        b.iter(|| medial::extract(&field, &tree, MaMethod::feature(2.0)))
-    });
+    g.bench_function("extract_feature_torus_96", |b| b.iter(|| medial::extract(&field, &tree, MaMethod::feature(2.0))));
     let marked = medial::extract(&field, &tree, MaMethod::feature(2.0));
     let depth = medial::depth::DepthField::from_field(&field, 2.0);
     g.bench_function("thin_full_torus_96", |b| {
@@ -89,12 +85,10 @@ fn medial_axis(c: &mut Criterion) {
 fn pmc(c: &mut Criterion) {
     let mut g = c.benchmark_group("pmc_per_voxel");
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
-    let queries: Vec<glam::DVec3> =
-        (0..4096).map(|_| glam::DVec3::new(rng.random(), rng.random(), rng.random()) * 2.0 - glam::DVec3::ONE).collect();
+    let queries: Vec<glam::DVec3> = (0..4096).map(|_| glam::DVec3::new(rng.random(), rng.random(), rng.random()) * 2.0 - glam::DVec3::ONE).collect();
     g.throughput(Throughput::Elements(queries.len() as u64));
     for n in [1_000usize, 10_000, 100_000] {
-        let pos: Vec<glam::DVec3> =
-            (0..n).map(|_| glam::DVec3::new(rng.random(), rng.random(), rng.random()) * 2.0 - glam::DVec3::ONE).collect();
+        let pos: Vec<glam::DVec3> = (0..n).map(|_| glam::DVec3::new(rng.random(), rng.random(), rng.random()) * 2.0 - glam::DVec3::ONE).collect();
         let radii: Vec<f64> = (0..n).map(|_| rng.random::<f64>() * 0.3).collect();
         let tree = BallTree::new(pos, radii);
         g.bench_with_input(BenchmarkId::new("max_reach", n), &tree, |b, t| {

@@ -227,8 +227,7 @@ fn sweep(a: &SweepArgs) -> Result<()> {
                 }
             }
             eprintln!("  {}", summary_line(&rec));
-            let mut f = OpenOptions::new().create(true).append(true).open(&history)
-                .with_context(|| format!("opening {}", history.display()))?;
+            let mut f = OpenOptions::new().create(true).append(true).open(&history).with_context(|| format!("opening {}", history.display()))?;
             writeln!(f, "{}", Value::Object(rec))?;
         }
     }
@@ -239,15 +238,7 @@ fn sweep(a: &SweepArgs) -> Result<()> {
 }
 
 /// One `medzone run` under wait4: the record's measured fields.
-fn run_one(
-    medzone: &Path,
-    input: &str,
-    n: u32,
-    gamma: &str,
-    out: &Path,
-    timeout: u64,
-    limit: Option<u64>,
-) -> Result<Map<String, Value>> {
+fn run_one(medzone: &Path, input: &str, n: u32, gamma: &str, out: &Path, timeout: u64, limit: Option<u64>) -> Result<Map<String, Value>> {
     let scratch = tempfile::Builder::new().prefix("run-").tempdir_in(out)?;
     let vdb = scratch.path().join("out.vdb");
     let report = scratch.path().join("report.json");
@@ -316,8 +307,7 @@ fn run_one(
         rec.insert("stderr_tail".into(), json!(tail));
         return Ok(rec);
     }
-    let r: Value = serde_json::from_str(&fs::read_to_string(&report).context("reading the run report")?)
-        .context("parsing the run report")?;
+    let r: Value = serde_json::from_str(&fs::read_to_string(&report).context("reading the run report")?).context("parsing the run report")?;
     let stages = r["stage_seconds"].clone();
     let secs = |k: &str| stages[k].as_f64().unwrap_or(0.0);
     let df = r["df_active_voxels"].as_u64().unwrap_or(0);
@@ -383,10 +373,7 @@ fn fastest(mut runs: Vec<Map<String, Value>>) -> Map<String, Value> {
     let secs = |k: &str| stages.get(k).and_then(Value::as_f64).unwrap_or(0.0);
     out.insert("voxels_per_second".into(), ratio(out["voxels_evaluated"].as_u64(), min_of("report_total_seconds")));
     out.insert("distance_voxels_per_second".into(), ratio(out["df_active_voxels"].as_u64(), secs("distance")));
-    out.insert(
-        "interior_voxels_per_second".into(),
-        ratio(out["domain_voxels"].as_u64(), secs("interior_distance") + secs("medial_axis")),
-    );
+    out.insert("interior_voxels_per_second".into(), ratio(out["domain_voxels"].as_u64(), secs("interior_distance") + secs("medial_axis")));
     out.insert("stage_seconds".into(), Value::Object(stages));
     out.insert("wall_seconds_runs".into(), json!(runs.iter().map(|r| r["wall_seconds"].clone()).collect::<Vec<_>>()));
     out.insert("stage_seconds_runs".into(), json!(runs.iter().map(|r| r["stage_seconds"].clone()).collect::<Vec<_>>()));
@@ -446,7 +433,13 @@ fn summary_line(rec: &Map<String, Value>) -> String {
 fn git_commit() -> (String, bool) {
     let dir = env!("CARGO_MANIFEST_DIR");
     let git = |args: &[&str]| {
-        Command::new("git").arg("-C").arg(dir).args(args).output().ok().filter(|o| o.status.success())
+        Command::new("git")
+            .arg("-C")
+            .arg(dir)
+            .args(args)
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
             .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
     };
     let commit = git(&["rev-parse", "HEAD"]).unwrap_or_else(|| "unknown".into());
@@ -457,11 +450,9 @@ fn git_commit() -> (String, bool) {
 /// Cores, memory and processor of this machine.
 fn machine() -> Value {
     let meminfo = fs::read_to_string("/proc/meminfo").unwrap_or_default();
-    let mem = meminfo.lines().find(|l| l.starts_with("MemTotal:"))
-        .and_then(|l| l.split_whitespace().nth(1)?.parse::<u64>().ok()).map(|kb| kb * 1024);
+    let mem = meminfo.lines().find(|l| l.starts_with("MemTotal:")).and_then(|l| l.split_whitespace().nth(1)?.parse::<u64>().ok()).map(|kb| kb * 1024);
     let cpuinfo = fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
-    let model = cpuinfo.lines().find(|l| l.starts_with("model name"))
-        .and_then(|l| l.split_once(':')).map(|(_, m)| m.trim().to_string());
+    let model = cpuinfo.lines().find(|l| l.starts_with("model name")).and_then(|l| l.split_once(':')).map(|(_, m)| m.trim().to_string());
     json!({
         "cpus": std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
         "mem_total_bytes": mem,
@@ -526,9 +517,7 @@ fn sweeps(file: &Path) -> Result<Vec<(String, Vec<Value>)>> {
 
 /// (input, resolution) → record; a later record of the same pair wins.
 fn by_run(recs: &[Value]) -> BTreeMap<(String, u64), &Value> {
-    recs.iter()
-        .map(|r| ((r["input"].as_str().unwrap_or("").to_string(), r["resolution"].as_u64().unwrap_or(0)), r))
-        .collect()
+    recs.iter().map(|r| ((r["input"].as_str().unwrap_or("").to_string(), r["resolution"].as_u64().unwrap_or(0)), r)).collect()
 }
 
 /// Peak RSS (MiB) below which `compare` does not judge a run's memory.
@@ -568,10 +557,8 @@ fn compare(file: &Path, threshold: f64, min_seconds: f64) -> Result<bool> {
             continue;
         }
         let stage_names = ordered_stages([*o, *n].into_iter());
-        let mut rows: Vec<(String, Option<f64>, Option<f64>)> = stage_names
-            .into_iter()
-            .map(|s| (s.clone(), o["stage_seconds"][&s].as_f64(), n["stage_seconds"][&s].as_f64()))
-            .collect();
+        let mut rows: Vec<(String, Option<f64>, Option<f64>)> =
+            stage_names.into_iter().map(|s| (s.clone(), o["stage_seconds"][&s].as_f64(), n["stage_seconds"][&s].as_f64())).collect();
         rows.push(("(wall)".into(), o["wall_seconds"].as_f64(), n["wall_seconds"].as_f64()));
         for (stage, b, a) in rows {
             let (Some(b), Some(a)) = (b, a) else {
@@ -656,13 +643,8 @@ fn table(file: &Path) -> Result<()> {
     println!("|{}", "---|".repeat(10 + stages.len()));
     for r in recs {
         let status = r["status"].as_str().unwrap_or("?");
-        let num = |k: &str, scale: f64, digits: usize| {
-            r[k].as_f64().map_or_else(|| "—".to_string(), |v| format!("{:.*}", digits, v / scale))
-        };
-        let st: Vec<String> = stages
-            .iter()
-            .map(|s| r["stage_seconds"][s].as_f64().map_or_else(|| "—".into(), |v| format!("{v:.2}")))
-            .collect();
+        let num = |k: &str, scale: f64, digits: usize| r[k].as_f64().map_or_else(|| "—".to_string(), |v| format!("{:.*}", digits, v / scale));
+        let st: Vec<String> = stages.iter().map(|s| r["stage_seconds"][s].as_f64().map_or_else(|| "—".into(), |v| format!("{v:.2}"))).collect();
         let mib = (1u64 << 20) as f64;
         println!(
             "| {} | {} | {status} | {} | {} | {} | {} | {} | {} | {} | {} |",
@@ -743,8 +725,10 @@ fn load_font() -> Result<()> {
             }
         }
     }
-    bail!("no TrueType font found (tried {}); set MEDZONE_PLOT_FONT or install fonts-dejavu-core",
-        candidates.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "))
+    bail!(
+        "no TrueType font found (tried {}); set MEDZONE_PLOT_FONT or install fonts-dejavu-core",
+        candidates.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
+    )
 }
 
 /// (resolution, wall seconds, peak RSS MiB) of one run.
@@ -792,12 +776,10 @@ fn plot(file: &Path, png: &Path) -> Result<()> {
     let gamma = recs[0]["gamma"].as_str().unwrap_or("?").to_string();
     let root = root.titled(&format!("medzone run, γ {gamma}: sweep {id} (commit {commit})"), ("sans-serif", 22))?;
     let panels = root.split_evenly((1, 2));
-    let palette = [RGBColor(31, 119, 180), RGBColor(214, 39, 40), RGBColor(44, 160, 44), RGBColor(148, 103, 189), RGBColor(255, 127, 14), RGBColor(23, 190, 207)];
-    for (k, (area, (name, pick))) in panels.iter().zip([
-        ("wall time [s]", (|p: &PlotPoint| p.1) as fn(&PlotPoint) -> f64),
-        ("peak RSS [MiB]", |p: &PlotPoint| p.2),
-    ])
-    .enumerate()
+    let palette =
+        [RGBColor(31, 119, 180), RGBColor(214, 39, 40), RGBColor(44, 160, 44), RGBColor(148, 103, 189), RGBColor(255, 127, 14), RGBColor(23, 190, 207)];
+    for (k, (area, (name, pick))) in
+        panels.iter().zip([("wall time [s]", (|p: &PlotPoint| p.1) as fn(&PlotPoint) -> f64), ("peak RSS [MiB]", |p: &PlotPoint| p.2)]).enumerate()
     {
         let yr = range(&pick);
         let mut chart = ChartBuilder::on(area)

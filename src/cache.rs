@@ -38,13 +38,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::distance::SdfStats;
 use crate::medial::points::MaPoint;
-use crate::store::{io_err, StoreError, TileStore};
 use crate::store::LeafSource;
+use crate::store::{io_err, StoreError, TileStore};
 use crate::tiles::TileKind;
 use crate::topology::Betti;
-use crate::tree::{
-    align, BitMask, Coord, LowerNode, RootTile, UpperNode, UPPER_SLOTS,
-};
+use crate::tree::{align, BitMask, Coord, LowerNode, RootTile, UpperNode, UPPER_SLOTS};
 
 /// Version of the cache's tile layout (2: medial checkpoints hold
 /// [`crate::medial::depth::DepthBlock`]s; 3: and their sheet voxels as bits per
@@ -699,9 +697,7 @@ impl Checkpoint {
     /// The checkpoint in `dir` if it was made for `description` (else it is
     /// removed), or a new one there.
     fn open(dir: PathBuf, description: String) -> Result<Self, StoreError> {
-        let reusable = TileStore::open(&dir)
-            .ok()
-            .filter(|st| st.get::<u8>(KIND_META, [0; 3]).ok().flatten().is_some_and(|d| d == description.as_bytes()));
+        let reusable = TileStore::open(&dir).ok().filter(|st| st.get::<u8>(KIND_META, [0; 3]).ok().flatten().is_some_and(|d| d == description.as_bytes()));
         let store = match reusable {
             Some(st) => st,
             None => {
@@ -964,11 +960,8 @@ const UPPER_WORDS: usize = UPPER_SLOTS + 2 * 2 * 512;
 /// leaves are read back one lower node at a time.
 fn write_tree(store: &TileStore, values: &dyn LeafSource) -> Result<(), StoreError> {
     let tree = values.skeleton();
-    let roots: Vec<u32> = tree
-        .root_tiles
-        .iter()
-        .flat_map(|t| [t.origin[0] as u32, t.origin[1] as u32, t.origin[2] as u32, t.value.to_bits(), t.active as u32])
-        .collect();
+    let roots: Vec<u32> =
+        tree.root_tiles.iter().flat_map(|t| [t.origin[0] as u32, t.origin[1] as u32, t.origin[2] as u32, t.value.to_bits(), t.active as u32]).collect();
     store.put(KIND_ROOT, [0; 3], &roots)?;
     let mut lower = 0;
     for up in &tree.uppers {
@@ -1065,8 +1058,8 @@ fn read_uppers<S: crate::tiles::LowerSink>(
 mod tests {
     use super::*;
     use crate::tree::{Leaf, Tree};
-    use xxhash_rust::xxh3::xxh3_64;
     use crate::tree::{LEAF_VOXELS, LOWER_SLOTS};
+    use xxhash_rust::xxh3::xxh3_64;
 
     /// A γ's zone key in these tests: γ and a parameter text.
     fn zone(gamma: f64, params: &str) -> CacheKey {
@@ -1187,10 +1180,7 @@ mod tests {
     }
 
     fn ma() -> Vec<MaPoint> {
-        [[0, 0, 0], [70, -3, 2], [-65, 1, 1], [1, 2, 3]]
-            .into_iter()
-            .map(|c| MaPoint { coord: c, df: c[0] as f32 * 0.125 + 2.0 })
-            .collect()
+        [[0, 0, 0], [70, -3, 2], [-65, 1, 1], [1, 2, 3]].into_iter().map(|c| MaPoint { coord: c, df: c[0] as f32 * 0.125 + 2.0 }).collect()
     }
 
     fn key(extra: &str) -> CacheKey {
@@ -1247,11 +1237,8 @@ mod tests {
         let cache = StageCache::new(dir.path(), key("a"));
         cache.save(&sample_tree(), SdfStats::default(), Betti { b0: 1, b1: 0, b2: 0 }, 1, &ma(), &[]).unwrap();
         // Flip one byte in the middle of every data segment, one at a time.
-        let segs: Vec<PathBuf> = std::fs::read_dir(cache.dir())
-            .unwrap()
-            .map(|e| e.unwrap().path())
-            .filter(|p| p.extension().is_some_and(|e| e == "mzs"))
-            .collect();
+        let segs: Vec<PathBuf> =
+            std::fs::read_dir(cache.dir()).unwrap().map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|e| e == "mzs")).collect();
         assert!(!segs.is_empty());
         for seg in segs {
             let good = std::fs::read(&seg).unwrap();

@@ -302,10 +302,8 @@ pub fn k8s_jobs(dir: &Path, plan: &Plan, opts: &K8sOptions) -> Result<String> {
     // Job names: medzone-<the plan id's first 8 hex digits>-<phase>.
     let id = plan.id.get(..8).unwrap_or(&plan.id);
     let command = TaskCommand { exe: PathBuf::from("medzone"), threads: opts.cpus, memory_limit: opts.memory };
-    let mut y = format!(
-        "# The medzone plan in {}, as Kubernetes Indexed Jobs: one per phase,\n# each applied once the one before is complete.\n",
-        dir.display()
-    );
+    let mut y =
+        format!("# The medzone plan in {}, as Kubernetes Indexed Jobs: one per phase,\n# each applied once the one before is complete.\n", dir.display());
     for p in plan.phases.iter().filter(|p| opts.phase.is_none_or(|only| only == p.phase)) {
         let name = p.phase.name();
         let args: Vec<String> = command.args(dir, p.phase, "$(JOB_COMPLETION_INDEX)").into_iter().map(|a| yaml_str(&a)).collect();

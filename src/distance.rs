@@ -48,10 +48,8 @@ use crate::mesh::EdgeIncidence;
 use crate::progress::Progress;
 use crate::store::{StoreError, TreeData};
 use crate::tiles::{self, InMemory, LowerSink, Storage, TileFormat, TileKind, TileSink, ToSpill};
+use crate::tree::{align, leaf_offset, leaf_voxel, lower_slot, BitMask, Coord, Leaf, LowerNode, Tree, LEAF_DIM, LEAF_VOXELS, LOWER_SLOTS, LOWER_SPAN};
 use crate::voxelset::VoxelSet;
-use crate::tree::{
-    align, leaf_offset, leaf_voxel, lower_slot, BitMask, Coord, Leaf, LowerNode, Tree, LEAF_DIM, LEAF_VOXELS, LOWER_SLOTS, LOWER_SPAN,
-};
 
 /// How the inside of a mesh is decided.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -148,13 +146,9 @@ impl MeshDistance {
     /// been dropped by mesh input). `closed` says whether the mesh is a
     /// closed, consistently oriented manifold; it decides [`SignMode::Auto`].
     pub fn new(vertices: &[DVec3], triangles: &[[u32; 3]], sign: SignMode, closed: bool) -> Self {
-        let tris: Vec<[DVec3; 3]> = triangles
-            .par_iter()
-            .map(|t| [vertices[t[0] as usize], vertices[t[1] as usize], vertices[t[2] as usize]])
-            .collect();
+        let tris: Vec<[DVec3; 3]> = triangles.par_iter().map(|t| [vertices[t[0] as usize], vertices[t[1] as usize], vertices[t[2] as usize]]).collect();
         // The BVH (a serial build) beside the normals (parallel).
-        let ((bvh, node_box), (face_normal, edge_normal, vertex_normal)) =
-            rayon::join(|| build_bvh(&tris), || pseudo_normals(vertices, triangles, &tris));
+        let ((bvh, node_box), (face_normal, edge_normal, vertex_normal)) = rayon::join(|| build_bvh(&tris), || pseudo_normals(vertices, triangles, &tris));
         let bounds = Aabb::from_points(vertices.iter().copied());
         let mut md = MeshDistance {
             tris,
@@ -224,11 +218,7 @@ impl MeshDistance {
                 })
             } else {
                 let (l, r) = (nodes[i].first_index as usize, nodes[i].first_index as usize + 1);
-                (
-                    out[l].normal + out[r].normal,
-                    out[l].center * area[l] + out[r].center * area[r],
-                    area[l] + area[r],
-                )
+                (out[l].normal + out[r].normal, out[l].center * area[l] + out[r].center * area[r], area[l] + area[r])
             };
             let b = self.node_box[i];
             let center = if a > 0.0 { centroid_sum / a } else { b.center() };
@@ -475,16 +465,8 @@ fn build_bvh(tris: &[[DVec3; 3]]) -> (Bvh2, Vec<Aabb>) {
         })
         .collect();
     let mut build_time = Duration::ZERO;
-    let bvh = if boxes.is_empty() {
-        Bvh2::default()
-    } else {
-        obvhs::bvh2::builder::build_bvh2(&boxes, BvhBuildParams::fast_build(), &mut build_time)
-    };
-    let node_box = bvh
-        .nodes
-        .iter()
-        .map(|n| Aabb::new(Vec3::from(n.aabb.min).as_dvec3(), Vec3::from(n.aabb.max).as_dvec3()))
-        .collect();
+    let bvh = if boxes.is_empty() { Bvh2::default() } else { obvhs::bvh2::builder::build_bvh2(&boxes, BvhBuildParams::fast_build(), &mut build_time) };
+    let node_box = bvh.nodes.iter().map(|n| Aabb::new(Vec3::from(n.aabb.min).as_dvec3(), Vec3::from(n.aabb.max).as_dvec3())).collect();
     (bvh, node_box)
 }
 
@@ -515,11 +497,7 @@ fn pseudo_normals(vertices: &[DVec3], triangles: &[[u32; 3]], tris: &[[DVec3; 3]
     let incidence = EdgeIncidence::new(triangles, vertices.len());
     let edge_normal = triangles
         .par_iter()
-        .map(|ids| {
-            std::array::from_fn(|i| {
-                incidence.triangles_of(ids[i], ids[(i + 1) % 3]).fold(DVec3::ZERO, |s, t| s + face_normal[t as usize])
-            })
-        })
+        .map(|ids| std::array::from_fn(|i| incidence.triangles_of(ids[i], ids[(i + 1) % 3]).fold(DVec3::ZERO, |s, t| s + face_normal[t as usize])))
         .collect();
     (face_normal, edge_normal, vertex_normal)
 }
@@ -620,8 +598,8 @@ impl<S: LowerSink> TileSink<(TileOut, SdfStats)> for LevelSetSink<S> {
             TileOut::Constant(inside) => TileOut::Constant(inside),
             TileOut::Node(n) => {
                 s.leaves += n.children.len() as u64;
-                s.active_voxels += n.children.iter().map(|l| l.active.count_ones() as u64).sum::<u64>()
-                    + n.value_mask.count_ones() as u64 * (LEAF_DIM as u64).pow(3);
+                s.active_voxels +=
+                    n.children.iter().map(|l| l.active.count_ones() as u64).sum::<u64>() + n.value_mask.count_ones() as u64 * (LEAF_DIM as u64).pow(3);
                 // Each tile's inside blocks go into the set as soon as it is
                 // done (a set does not depend on the order), not all into
                 // one list first.
@@ -692,13 +670,7 @@ fn assemble_in<S: LowerSink>(
 
 /// Assigns ±background to the slots without a leaf, one sign query per
 /// 6-connected run of empty slots (see the module docs for why this is exact).
-fn fill_empty_slots(
-    origin: Coord,
-    leaves: Vec<Leaf>,
-    background: f32,
-    mut inside_at: impl FnMut(Coord) -> bool,
-    stats: &mut SdfStats,
-) -> TileOut {
+fn fill_empty_slots(origin: Coord, leaves: Vec<Leaf>, background: f32, mut inside_at: impl FnMut(Coord) -> bool, stats: &mut SdfStats) -> TileOut {
     let mut occupied = BitMask::<64>::new();
     for l in &leaves {
         occupied.set(lower_slot(l.origin), true);
@@ -737,23 +709,31 @@ fn fill_empty_slots(
 }
 
 fn slot_origin(origin: Coord, s: usize) -> Coord {
-    [
-        origin[0] + ((s >> 8) & 15) as i32 * LEAF_DIM,
-        origin[1] + ((s >> 4) & 15) as i32 * LEAF_DIM,
-        origin[2] + (s & 15) as i32 * LEAF_DIM,
-    ]
+    [origin[0] + ((s >> 8) & 15) as i32 * LEAF_DIM, origin[1] + ((s >> 4) & 15) as i32 * LEAF_DIM, origin[2] + (s & 15) as i32 * LEAF_DIM]
 }
 
 /// Face neighbours of lower-node slot `s` inside the node.
 fn slot_neighbours(s: usize) -> impl Iterator<Item = usize> {
     let (x, y, z) = ((s >> 8) & 15, (s >> 4) & 15, s & 15);
     let mut v = [usize::MAX; 6];
-    if x > 0 { v[0] = s - 256; }
-    if x < 15 { v[1] = s + 256; }
-    if y > 0 { v[2] = s - 16; }
-    if y < 15 { v[3] = s + 16; }
-    if z > 0 { v[4] = s - 1; }
-    if z < 15 { v[5] = s + 1; }
+    if x > 0 {
+        v[0] = s - 256;
+    }
+    if x < 15 {
+        v[1] = s + 256;
+    }
+    if y > 0 {
+        v[2] = s - 16;
+    }
+    if y < 15 {
+        v[3] = s + 16;
+    }
+    if z > 0 {
+        v[4] = s - 1;
+    }
+    if z < 15 {
+        v[5] = s + 1;
+    }
     v.into_iter().filter(|&n| n != usize::MAX)
 }
 
@@ -761,12 +741,24 @@ fn slot_neighbours(s: usize) -> impl Iterator<Item = usize> {
 fn voxel_neighbours(n: usize) -> impl Iterator<Item = usize> {
     let (x, y, z) = ((n >> 6) & 7, (n >> 3) & 7, n & 7);
     let mut v = [usize::MAX; 6];
-    if x > 0 { v[0] = n - 64; }
-    if x < 7 { v[1] = n + 64; }
-    if y > 0 { v[2] = n - 8; }
-    if y < 7 { v[3] = n + 8; }
-    if z > 0 { v[4] = n - 1; }
-    if z < 7 { v[5] = n + 1; }
+    if x > 0 {
+        v[0] = n - 64;
+    }
+    if x < 7 {
+        v[1] = n + 64;
+    }
+    if y > 0 {
+        v[2] = n - 8;
+    }
+    if y < 7 {
+        v[3] = n + 8;
+    }
+    if z > 0 {
+        v[4] = n - 1;
+    }
+    if z < 7 {
+        v[5] = n + 1;
+    }
     v.into_iter().filter(|&m| m != usize::MAX)
 }
 
@@ -813,13 +805,7 @@ pub fn strictly_inside(v: f32, floor: f32) -> f32 {
 /// every finished tile kept in its checkpoint (a tile the checkpoint
 /// already holds is taken from it instead of computed). Fails only when
 /// the spill does.
-pub fn mesh_sdf(
-    md: &MeshDistance,
-    spec: &GridSpec,
-    half_width: f64,
-    storage: &Storage<'_>,
-    progress: &dyn Progress,
-) -> Result<LevelSet, StoreError> {
+pub fn mesh_sdf(md: &MeshDistance, spec: &GridSpec, half_width: f64, storage: &Storage<'_>, progress: &dyn Progress) -> Result<LevelSet, StoreError> {
     let background = (half_width * spec.voxel_size) as f32;
     with_mesh_tiles(md, spec, half_width, |tile| assemble(spec, background, TileKind::Distance, tile, storage, progress))
 }
@@ -832,12 +818,7 @@ const SEARCH_COST: u64 = 64;
 
 /// Calls `run` with the per-tile work of [`mesh_sdf`]: the lower node at an
 /// origin, from the triangles binned to that tile.
-fn with_mesh_tiles<R>(
-    md: &MeshDistance,
-    spec: &GridSpec,
-    half_width: f64,
-    run: impl FnOnce(&(dyn Fn(Coord) -> (TileOut, SdfStats) + Sync)) -> R,
-) -> R {
+fn with_mesh_tiles<R>(md: &MeshDistance, spec: &GridSpec, half_width: f64, run: impl FnOnce(&(dyn Fn(Coord) -> (TileOut, SdfStats) + Sync)) -> R) -> R {
     assert!(half_width >= 1.0, "half-width below one voxel");
     let h = spec.voxel_size;
     let band = half_width * h;
@@ -849,8 +830,7 @@ fn with_mesh_tiles<R>(
     // triangle's box despite round-off, so the per-voxel search below
     // (over all triangles) and the per-triangle one agree.
     let slack = 1e-9 * (band + md.bounds.min.abs().max(md.bounds.max.abs()).max_element());
-    let grown: Vec<Aabb> =
-        md.tris.par_iter().map(|t| Aabb::from_points(t.iter().copied()).expand(band + slack)).collect();
+    let grown: Vec<Aabb> = md.tris.par_iter().map(|t| Aabb::from_points(t.iter().copied()).expand(band + slack)).collect();
     let mut per_tile: ahash::AHashMap<Coord, Vec<u32>> = ahash::AHashMap::new();
     for (t, b) in grown.iter().enumerate() {
         let (lo, hi) = index_range(b, h);
@@ -923,9 +903,7 @@ fn with_mesh_tiles<R>(
                 }
                 (lo, hi)
             };
-            let volume = |(lo, hi): ([i32; 3], [i32; 3])| -> u64 {
-                (0..3).map(|a| (hi[a] - lo[a] + 1).max(0) as u64).product()
-            };
+            let volume = |(lo, hi): ([i32; 3], [i32; 3])| -> u64 { (0..3).map(|a| (hi[a] - lo[a] + 1).max(0) as u64).product() };
             let pairs: u64 = cand.iter().map(|&t| volume(clipped(t))).sum();
             if pairs > SEARCH_COST * LEAF_VOXELS as u64 {
                 for n in 0..LEAF_VOXELS {
@@ -986,8 +964,7 @@ fn with_mesh_tiles<R>(
             propagate_leaf_sign(&mut leaf, background);
             (Some(leaf), evaluations)
         };
-        let done: Vec<(Option<Leaf>, u64)> =
-            slots.par_iter().enumerate().filter(|(_, c)| !c.is_empty()).map(|(s, c)| leaf_at(s, c)).collect();
+        let done: Vec<(Option<Leaf>, u64)> = slots.par_iter().enumerate().filter(|(_, c)| !c.is_empty()).map(|(s, c)| leaf_at(s, c)).collect();
         stats.evaluations += done.iter().map(|d| d.1).sum::<u64>();
         let leaves = done.into_iter().filter_map(|d| d.0).collect();
         (fill_empty_slots(origin, leaves, background, inside_far, &mut stats), stats)
@@ -1099,13 +1076,7 @@ impl<F: Fn(DVec3) -> f64 + Sync> Field for FnField<F> {
 /// `storage` says (as [`mesh_sdf`]); its tiles are [`Field::stage`]'s.
 /// Tiles and leaves are skipped where |f(centre)| rules the band out
 /// (|f(v)| ≥ |f(c)| − L·|v − c|). Fails only when the spill does.
-pub fn field_sdf(
-    field: &dyn Field,
-    spec: &GridSpec,
-    half_width: f64,
-    storage: &Storage<'_>,
-    progress: &dyn Progress,
-) -> Result<LevelSet, StoreError> {
+pub fn field_sdf(field: &dyn Field, spec: &GridSpec, half_width: f64, storage: &Storage<'_>, progress: &dyn Progress) -> Result<LevelSet, StoreError> {
     assert!(half_width >= 1.0, "half-width below one voxel");
     let background = (half_width * spec.voxel_size) as f32;
     assemble(spec, background, field.stage(), field_tile(field, spec, half_width), storage, progress)
@@ -1270,10 +1241,12 @@ mod tests {
             let radius = rng.range(0.0, 0.3);
             let reach = hit.distance2.sqrt() + 2.0 * radius;
             assert!(md.triangles_within(p, reach * reach * (1.0 + 1e-9), 16, &mut found));
-            let brute: Vec<u32> = (0..16).filter(|&i| {
-                let [a, b, c] = md.tris[i as usize];
-                (p - closest_point_on_triangle(p, a, b, c).0).length_squared() <= reach * reach * (1.0 + 1e-9)
-            }).collect();
+            let brute: Vec<u32> = (0..16)
+                .filter(|&i| {
+                    let [a, b, c] = md.tris[i as usize];
+                    (p - closest_point_on_triangle(p, a, b, c).0).length_squared() <= reach * reach * (1.0 + 1e-9)
+                })
+                .collect();
             let mut ids: Vec<u32> = found.iter().map(|f| f.1).collect();
             ids.sort_unstable();
             assert_eq!(ids, brute, "triangles within reach of {p}");

@@ -15,10 +15,7 @@ pub struct Aabb {
 
 impl Aabb {
     /// The empty box (grows from nothing with [`Aabb::grow`]).
-    pub const EMPTY: Aabb = Aabb {
-        min: DVec3::splat(f64::INFINITY),
-        max: DVec3::splat(f64::NEG_INFINITY),
-    };
+    pub const EMPTY: Aabb = Aabb { min: DVec3::splat(f64::INFINITY), max: DVec3::splat(f64::NEG_INFINITY) };
 
     /// A box from its two corners.
     pub fn new(min: DVec3, max: DVec3) -> Self {

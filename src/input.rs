@@ -11,13 +11,13 @@ use crate::distance::{field_sdf, mesh_sdf, FnField, LevelSet, MeshDistance, Sign
 use crate::error::Result;
 use crate::geom::Aabb;
 use crate::lattice::GridSpec;
-use glam::DVec3;
 use crate::medial::closest::{CellFeatures, ClosestPoint};
 use crate::mesh::{self, LoadedMesh};
 use crate::progress::Progress;
 use crate::store::StoreError;
 use crate::tiles::Storage;
 use crate::vdb::MetaValue;
+use glam::DVec3;
 
 #[path = "input/level_set.rs"]
 pub mod level_set;
@@ -192,13 +192,7 @@ impl Source {
     /// written to a spill file tile by tile, its finished tiles kept in a
     /// checkpoint, and the tiles it holds taken from it. Fails only when
     /// the spill does.
-    pub fn level_set(
-        &self,
-        spec: &GridSpec,
-        half_width: f64,
-        storage: &Storage<'_>,
-        progress: &dyn Progress,
-    ) -> std::result::Result<LevelSet, StoreError> {
+    pub fn level_set(&self, spec: &GridSpec, half_width: f64, storage: &Storage<'_>, progress: &dyn Progress) -> std::result::Result<LevelSet, StoreError> {
         match self {
             Source::Mesh { distance, .. } => mesh_sdf(distance, spec, half_width, storage, progress),
             Source::Builtin { solid, .. } => field_sdf(&solid_field(solid.as_ref()), spec, half_width, storage, progress),
@@ -228,10 +222,7 @@ impl ClosestPoint for Source {
             Source::Mesh { distance, .. } => {
                 // The bound may be a hair short after rounding: fall back to
                 // an unbounded query when nothing is found within it.
-                let hit = distance
-                    .closest_within(p, bound * bound * (1.0 + 1e-9) + 1e-300)
-                    .or_else(|| distance.closest(p))
-                    .expect("a mesh with triangles");
+                let hit = distance.closest_within(p, bound * bound * (1.0 + 1e-9) + 1e-300).or_else(|| distance.closest(p)).expect("a mesh with triangles");
                 (hit.distance2.sqrt(), hit.point)
             }
             Source::Builtin { solid, .. } => (solid.sdf(p).abs(), solid.closest(p)),

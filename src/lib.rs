@@ -18,11 +18,11 @@ pub mod mesh;
 pub mod output;
 pub mod pipeline;
 pub mod preview;
+pub mod progress;
 pub mod reference;
 pub mod repair;
 pub mod spatial;
 pub mod store;
-pub mod progress;
 #[cfg(test)]
 mod test_util;
 pub mod testmesh;

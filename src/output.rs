@@ -87,9 +87,7 @@ fn check_target_named(path: &Path, name: &str) -> io::Result<()> {
     let what = if t.is_file() {
         return Ok(());
     } else if t.is_symlink() {
-        return Err(refused(format!(
-            "{name} is a symbolic link; outputs are never written through links (give the path it points to, or remove the link)"
-        )));
+        return Err(refused(format!("{name} is a symbolic link; outputs are never written through links (give the path it points to, or remove the link)")));
     } else if t.is_dir() {
         "a folder"
     } else if t.is_char_device() {
@@ -419,10 +417,7 @@ pub fn check(outputs: &[Planned], inputs: &[&Path]) -> io::Result<Vec<PathBuf>> 
     }
     for (i, a) in ids.iter().enumerate() {
         if let Some(j) = ids[..i].iter().position(|b| b.same(a)) {
-            return Err(refused(format!(
-                "{} and {} are the same file; each output of a run needs a path of its own",
-                outputs[j].label, outputs[i].label
-            )));
+            return Err(refused(format!("{} and {} are the same file; each output of a run needs a path of its own", outputs[j].label, outputs[i].label)));
         }
     }
     Ok(folders)
@@ -502,8 +497,7 @@ pub fn hold_if_stopping() {
     // reads it and `set`.
     let pending = unsafe {
         let mut pending: libc::sigset_t = std::mem::zeroed();
-        libc::sigpending(&mut pending) == 0
-            && STOP_SIGNALS.iter().any(|&(sig, _)| libc::sigismember(&set, sig) == 1 && libc::sigismember(&pending, sig) == 1)
+        libc::sigpending(&mut pending) == 0 && STOP_SIGNALS.iter().any(|&(sig, _)| libc::sigismember(&set, sig) == 1 && libc::sigismember(&pending, sig) == 1)
     };
     if STOPPING.load(Ordering::SeqCst) || pending {
         loop {
@@ -537,13 +531,7 @@ mod tests {
         // SAFETY: a valid path string.
         assert_eq!(unsafe { libc::mkfifo(fifo.as_ptr(), 0o644) }, 0);
         let _sock = std::os::unix::net::UnixListener::bind(d.join("sock")).unwrap();
-        for (name, what) in [
-            ("link.vdb", "symbolic link"),
-            ("dangling.vdb", "symbolic link"),
-            ("sub", "a folder"),
-            ("fifo", "a FIFO"),
-            ("sock", "a socket"),
-        ] {
+        for (name, what) in [("link.vdb", "symbolic link"), ("dangling.vdb", "symbolic link"), ("sub", "a folder"), ("fifo", "a FIFO"), ("sock", "a socket")] {
             let e = check_target(&d.join(name)).unwrap_err();
             assert!(e.to_string().contains(what), "{name}: {e}");
         }

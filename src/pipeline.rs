@@ -30,18 +30,18 @@ use std::time::Instant;
 
 use serde::Serialize;
 
+use crate::distance::LevelSet;
 use crate::distance::SdfStats;
-use crate::lattice::GridSpec;
 use crate::input::Source;
-use crate::medial::{self, Thinning};
+use crate::lattice::GridSpec;
 use crate::medial::depth::DepthField;
 use crate::medial::points::MaPoints;
 use crate::medial::rule::MaMethod;
+use crate::medial::{self, Thinning};
 use crate::progress::Progress;
-use crate::distance::LevelSet;
+use crate::repair::Repairs;
 use crate::store::{Spill, StoreError, TreeData};
 use crate::tiles::{InMemory, LowerSink, Storage, TileCheckpoint, ToSpill};
-use crate::repair::Repairs;
 use crate::topology::{self, Betti, MeshTopology};
 use crate::tree::{leaf_offset, Leaf, Tree, LEAF_VOXELS};
 use crate::voxelset::VoxelSet;
@@ -249,8 +249,7 @@ pub struct PrepareOptions<'a> {
 impl PrepareOptions<'_> {
     /// Refined, in memory, nothing kept to resume, one global order of
     /// thinning.
-    pub const IN_MEMORY: PrepareOptions<'static> =
-        PrepareOptions { refine: true, checkpoint: None, scratch: None, shard_size: None };
+    pub const IN_MEMORY: PrepareOptions<'static> = PrepareOptions { refine: true, checkpoint: None, scratch: None, shard_size: None };
 }
 
 /// Runs the stages shared by all γ. With a checkpoint (`options`), the

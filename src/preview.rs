@@ -266,7 +266,11 @@ fn shaded_grid(file: &VdbFile, path: &Path, grid: Option<&str>) -> Result<(Strin
         None if file.grids.iter().any(|g| g.info.name == "mz") => "mz".into(),
         None if file.grids.iter().any(|g| g.info.name == "df") => "df".into(),
         None => {
-            return Err(PreviewError::NoGrid { path: path.display().to_string(), wanted: "mz or df (--grid NAME picks another)".into(), available: grid_names(file) })
+            return Err(PreviewError::NoGrid {
+                path: path.display().to_string(),
+                wanted: "mz or df (--grid NAME picks another)".into(),
+                available: grid_names(file),
+            })
         }
     };
     let colour = if name == "mz" { shade::ZONE_COLOUR } else { shade::SURFACE_COLOUR };

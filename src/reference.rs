@@ -235,9 +235,7 @@ fn samples(name: &str, spacing: f64) -> Option<Vec<Sample>> {
         }
         "capsule" => {
             let (half, r) = (0.7, 0.3);
-            steps(-half, half, spacing)
-                .map(|z| Sample { pos: DVec3::new(0.0, 0.0, z), df: r, spread: 2.0 * r })
-                .collect()
+            steps(-half, half, spacing).map(|z| Sample { pos: DVec3::new(0.0, 0.0, z), df: r, spread: 2.0 * r }).collect()
         }
         _ => return None,
     };
@@ -391,10 +389,7 @@ impl PointGrid {
         let mut d: Vec<Option<f64>> = queries.par_iter().map(|p| self.near(*p)).collect();
         if d.iter().any(Option::is_none) && !self.points.is_empty() {
             let tree = BallTree::new(self.points.clone(), vec![0.0; self.points.len()]);
-            d.par_iter_mut()
-                .zip(queries)
-                .filter(|(x, _)| x.is_none())
-                .for_each(|(x, p)| *x = Some(-tree.max_reach(*p)));
+            d.par_iter_mut().zip(queries).filter(|(x, _)| x.is_none()).for_each(|(x, p)| *x = Some(-tree.max_reach(*p)));
         }
         d.into_iter().map(|x| x.unwrap_or(f64::INFINITY)).collect()
     }
@@ -447,10 +442,7 @@ impl PointGrid {
             for y in lo[1]..=hi[1] {
                 for z in lo[2]..=hi[2] {
                     if let Some(&(a, b)) = self.cells.get(&[x, y, z]) {
-                        if self.order[a as usize..b as usize]
-                            .iter()
-                            .any(|&i| (self.points[i as usize] - p).length_squared() <= r2)
-                        {
+                        if self.order[a as usize..b as usize].iter().any(|&i| (self.points[i as usize] - p).length_squared() <= r2) {
                             return true;
                         }
                     }
@@ -468,10 +460,7 @@ mod tests {
 
     /// Largest distance from a point of `probe` to the nearest sample.
     fn max_gap(samples: &[Sample], probe: &[DVec3]) -> f64 {
-        probe
-            .iter()
-            .map(|p| samples.iter().map(|s| (s.pos - *p).length()).fold(f64::INFINITY, f64::min))
-            .fold(0.0, f64::max)
+        probe.iter().map(|p| samples.iter().map(|s| (s.pos - *p).length()).fold(f64::INFINITY, f64::min)).fold(0.0, f64::max)
     }
 
     #[test]
@@ -484,11 +473,7 @@ mod tests {
             for x in &samples {
                 let depth = -solid.sdf(x.pos);
                 assert!((depth - x.df).abs() < 1e-12, "{name} at {}: depth {depth}, sample says {}", x.pos, x.df);
-                assert!(
-                    (x.spread > 0.0 || x.df < 1e-9) && x.spread <= 2.0 * x.df + 1e-12,
-                    "{name}: spread {}",
-                    x.spread
-                );
+                assert!((x.spread > 0.0 || x.df < 1e-9) && x.spread <= 2.0 * x.df + 1e-12, "{name}: spread {}", x.spread);
                 // Medial: off the MA, stepping ε along ± a direction, the
                 // closest points of the two sides differ by much more than ε.
                 let eps = 1e-7;
@@ -551,10 +536,7 @@ mod tests {
         let g = PointGrid::new(b.iter().map(|x| x.pos).collect(), s);
         for (i, x) in b.iter().enumerate() {
             let dup = g.cells[&g.key(x.pos)];
-            let n = g.order[dup.0 as usize..dup.1 as usize]
-                .iter()
-                .filter(|&&k| k as usize != i && (b[k as usize].pos - x.pos).length() < 1e-12)
-                .count();
+            let n = g.order[dup.0 as usize..dup.1 as usize].iter().filter(|&&k| k as usize != i && (b[k as usize].pos - x.pos).length() < 1e-12).count();
             assert_eq!(n, 0, "box sample {} repeated", x.pos);
         }
         // Pruning spread: √2·d on the edge sheets, 1 on the mid-plane.
@@ -600,10 +582,7 @@ mod tests {
             assert_eq!(a.covered, 1.0, "{name}");
             assert!(a.max_distance <= 1.0 / SAMPLES_PER_VOXEL + 1e-9, "{name}: {a:?}");
             assert!(a.max_gap <= 1.0, "{name}: {a:?}");
-            assert_eq!(
-                a.samples_considered + a.samples_pruned,
-                samples(name, h / SAMPLES_PER_VOXEL).unwrap().len() as u64
-            );
+            assert_eq!(a.samples_considered + a.samples_pruned, samples(name, h / SAMPLES_PER_VOXEL).unwrap().len() as u64);
             let shifted: Vec<DVec3> = ma.iter().map(|m| *m + DVec3::splat(2.0 * h)).collect();
             let b = accuracy(name, &shifted, h, 2.0).unwrap();
             assert!(b.within_one_voxel < 1.0 && b.covered < 1.0, "{name}: {b:?}");

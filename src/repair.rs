@@ -98,13 +98,7 @@ pub fn joined_axis(axis: &VoxelSet, domain: &VoxelSet) -> VoxelSet {
 /// added (ascending) and the zone's Betti numbers afterwards. The tunnel
 /// repair's thinning orders its deletions globally only within shards of
 /// edge `shard_size`, when given ([`crate::thinning::ThinOptions::shard`]).
-pub fn repair(
-    set: &mut VoxelSet,
-    domain: &VoxelSet,
-    domain_betti: Betti,
-    core: &VoxelSet,
-    shard_size: Option<u32>,
-) -> (Repairs, Vec<Coord>, Betti) {
+pub fn repair(set: &mut VoxelSet, domain: &VoxelSet, domain_betti: Betti, core: &VoxelSet, shard_size: Option<u32>) -> (Repairs, Vec<Coord>, Betti) {
     let t0 = Instant::now();
     let mut r = Repairs::default();
     let mut added = core.difference(set);

@@ -194,12 +194,8 @@ impl<P: Points> BallTree<P> {
     /// `(value, m, w_m)`; `None` without points. Ties go to the point the
     /// (deterministic) traversal meets first.
     pub fn argmax_reach(&self, p: DVec3) -> Option<(f64, DVec3, f64)> {
-        let (v, j) = best_first(
-            &self.nodes,
-            f64::NEG_INFINITY,
-            |_, n| n.bound[0] as f64 - n.box_dist2(p).sqrt(),
-            |j| self.weight[j] - (p - self.pos.at(j)).length(),
-        )?;
+        let (v, j) =
+            best_first(&self.nodes, f64::NEG_INFINITY, |_, n| n.bound[0] as f64 - n.box_dist2(p).sqrt(), |j| self.weight[j] - (p - self.pos.at(j)).length())?;
         Some((v, self.pos.at(j), self.weight[j]))
     }
 
@@ -207,24 +203,23 @@ impl<P: Points> BallTree<P> {
     /// points with σ = 0 count only at their own position.
     pub fn max_gaussian(&self, p: DVec3) -> f64 {
         assert!(self.is_empty() || !self.sigma.is_empty(), "max_gaussian on a tree built without Gaussian widths");
-        best_first(
-            &self.nodes,
-            0.0,
-            |_, n| gauss(n.box_dist2(p), n.bound[1] as f64),
-            |j| gauss((p - self.pos.at(j)).length_squared(), self.sigma[j]),
-        )
-        .map_or(0.0, |(v, _)| v)
+        best_first(&self.nodes, 0.0, |_, n| gauss(n.box_dist2(p), n.bound[1] as f64), |j| gauss((p - self.pos.at(j)).length_squared(), self.sigma[j]))
+            .map_or(0.0, |(v, _)| v)
     }
 
     /// Every point with w_m − |p − m| ≥ `t`, as (position, weight), in tree order.
     pub fn reaching(&self, p: DVec3, t: f64) -> Vec<(DVec3, f64)> {
         let mut out = Vec::new();
-        in_tree_order(&self.nodes, |_, n| (n.bound[0] as f64) - n.box_dist2(p).sqrt() >= t, |j| {
-            let m = self.pos.at(j);
-            if self.weight[j] - (p - m).length() >= t {
-                out.push((m, self.weight[j]));
-            }
-        });
+        in_tree_order(
+            &self.nodes,
+            |_, n| (n.bound[0] as f64) - n.box_dist2(p).sqrt() >= t,
+            |j| {
+                let m = self.pos.at(j);
+                if self.weight[j] - (p - m).length() >= t {
+                    out.push((m, self.weight[j]));
+                }
+            },
+        );
         out
     }
 
@@ -276,7 +271,13 @@ pub(crate) fn build_nodes<P: Points>(pos: &P, bound: impl Fn(&[u32]) -> [f32; 2]
             continue;
         }
         let ext = hi - lo;
-        let axis = if ext.x >= ext.y && ext.x >= ext.z { 0 } else if ext.y >= ext.z { 1 } else { 2 };
+        let axis = if ext.x >= ext.y && ext.x >= ext.z {
+            0
+        } else if ext.y >= ext.z {
+            1
+        } else {
+            2
+        };
         let mid = (e - s) / 2;
         idx.select_nth_unstable_by(mid, |&a, &b| pos.at(a as usize)[axis].total_cmp(&pos.at(b as usize)[axis]).then(a.cmp(&b)));
         let left = nodes.len();

@@ -71,7 +71,11 @@ const INDEX_HEAD_LEN: usize = 16;
 pub enum StoreError {
     /// An I/O operation failed (full disk, permissions, missing file, ...).
     #[error("{}: {source}", path.display())]
-    Io { path: PathBuf, #[source] source: io::Error },
+    Io {
+        path: PathBuf,
+        #[source]
+        source: io::Error,
+    },
     /// Stored bytes fail a check (checksum, magic, length, truncation).
     #[error("{} at byte {offset}: {what}", path.display())]
     Corrupt { what: String, path: PathBuf, offset: u64 },
@@ -309,10 +313,8 @@ impl TileStore {
     pub fn put<T: Pod>(&self, kind: u16, key: Coord, data: &[T]) -> Result<(), StoreError> {
         let raw: &[u8] = bytemuck::cast_slice(data);
         let elem_size = std::mem::size_of::<T>();
-        let elem_size_u32 = u32::try_from(elem_size)
-            .map_err(|_| StoreError::TooLarge { kind, key, bytes: raw.len() as u64, elem_size })?;
-        let frame = zstd::bulk::compress(raw, ZSTD_LEVEL)
-            .map_err(|e| StoreError::Io { path: self.dir.clone(), source: e })?;
+        let elem_size_u32 = u32::try_from(elem_size).map_err(|_| StoreError::TooLarge { kind, key, bytes: raw.len() as u64, elem_size })?;
+        let frame = zstd::bulk::compress(raw, ZSTD_LEVEL).map_err(|e| StoreError::Io { path: self.dir.clone(), source: e })?;
         let header = RecordHeader {
             version: FORMAT_VERSION,
             kind,
@@ -363,10 +365,7 @@ impl TileStore {
                     // Unsynced records may be lost: forget them so they are recomputed.
                     let (id, synced, path) = (seg.id, seg.synced, seg.path.clone());
                     w.active = None;
-                    self.entries
-                        .write()
-                        .unwrap_or_else(|e| e.into_inner())
-                        .retain(|_, l| !(l.seg == id && l.offset >= synced));
+                    self.entries.write().unwrap_or_else(|e| e.into_inner()).retain(|_, l| !(l.seg == id && l.offset >= synced));
                     return Err(StoreError::Io { path, source });
                 }
                 seg.synced = seg.len;
@@ -420,8 +419,8 @@ impl TileStore {
         let mut out = vec![T::zeroed(); count];
         let dst: &mut [u8] = bytemuck::cast_slice_mut(&mut out);
         let frame = &rec[RecordHeader::LEN..];
-        let n = zstd::bulk::decompress_to_buffer(frame, dst)
-            .map_err(|e| corrupt(format!("{}: zstd frame: {e}", tile()), loc.offset + RecordHeader::LEN as u64))?;
+        let n =
+            zstd::bulk::decompress_to_buffer(frame, dst).map_err(|e| corrupt(format!("{}: zstd frame: {e}", tile()), loc.offset + RecordHeader::LEN as u64))?;
         if n as u64 != h.raw_len || xxh3_64(dst) != h.checksum {
             return Err(corrupt(format!("{}: payload checksum mismatch", tile()), loc.offset + RecordHeader::LEN as u64));
         }
@@ -437,11 +436,7 @@ impl TileStore {
         }
         let len = fs::metadata(path).map_err(io_err(path))?.len();
         if len < end {
-            return Err(StoreError::Corrupt {
-                what: format!("segment truncated: {len} bytes, record ends at {end}"),
-                path: path.to_path_buf(),
-                offset: len,
-            });
+            return Err(StoreError::Corrupt { what: format!("segment truncated: {len} bytes, record ends at {end}"), path: path.to_path_buf(), offset: len });
         }
         let m = Arc::new(SegmentMap::open(path)?);
         if (m.bytes().len() as u64) < end {

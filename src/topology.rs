@@ -120,9 +120,7 @@ pub fn components(set: &VoxelSet) -> u64 {
             let o = blocks.origins[i];
             let n = [o[0] + LEAF_DIM * d[0], o[1] + LEAF_DIM * d[1], o[2] + LEAF_DIM * d[2]];
             if let Some(j) = blocks.find(n) {
-                contacts26(blocks.bits[i], blocks.bits[j], d, &locals[i], &locals[j], |a, b| {
-                    out.push((offset[i] + a, offset[j] + b))
-                });
+                contacts26(blocks.bits[i], blocks.bits[j], d, &locals[i], &locals[j], |a, b| out.push((offset[i] + a, offset[j] + b)));
             }
         }
         out
@@ -278,13 +276,7 @@ fn dilate6(m: &Bits) -> Bits {
     let mut r = [0u64; 8];
     for x in 0..8 {
         let w = m[x];
-        r[x] = w
-            | ((w << 1) & !Z0)
-            | ((w >> 1) & !Z7)
-            | (w << 8)
-            | (w >> 8)
-            | if x > 0 { m[x - 1] } else { 0 }
-            | if x < 7 { m[x + 1] } else { 0 };
+        r[x] = w | ((w << 1) & !Z0) | ((w >> 1) & !Z7) | (w << 8) | (w >> 8) | if x > 0 { m[x - 1] } else { 0 } | if x < 7 { m[x + 1] } else { 0 };
     }
     r
 }
@@ -613,16 +605,7 @@ impl<'a> Complement<'a> {
             total = total.checked_add(n).expect("too many complement components");
         }
         let outside = total;
-        let mut c = Complement {
-            base: lo,
-            dims,
-            cell_block,
-            node_offset,
-            bits,
-            locals,
-            uf: UnionFind::new(total as usize + 1),
-            outside,
-        };
+        let mut c = Complement { base: lo, dims, cell_block, node_offset, bits, locals, uf: UnionFind::new(total as usize + 1), outside };
         let mut uf = std::mem::replace(&mut c.uf, UnionFind::new(0));
         for_pairs_in_chunks(cells, &mut uf, |cell| c.cell_pairs(cell));
         c.uf = uf;
@@ -700,10 +683,7 @@ impl<'a> Complement<'a> {
                     }
                     for p in ones(contact) {
                         let (u, v) = (p >> 3, p & 7);
-                        out.push((
-                            na + la.label(slab_offset(axis, 7, u, v)),
-                            nb + lb.label(slab_offset(axis, 0, u, v)),
-                        ));
+                        out.push((na + la.label(slab_offset(axis, 7, u, v)), nb + lb.label(slab_offset(axis, 0, u, v))));
                     }
                 }
             }
@@ -720,11 +700,9 @@ mod tests {
 
     // --- fixtures -----------------------------------------------------------
 
-
     fn shifted(s: &VoxelSet, t: Coord) -> VoxelSet {
         s.iter().map(|c| [c[0] + t[0], c[1] + t[1], c[2] + t[2]]).collect()
     }
-
 
     fn b(b0: u64, b1: u64, b2: u64) -> Betti {
         Betti { b0, b1, b2 }
@@ -839,8 +817,6 @@ mod tests {
         betti(s)
     }
 
-
-
     // --- tests -----------------------------------------------------------------
 
     #[test]
@@ -914,15 +890,11 @@ mod tests {
     #[test]
     fn solid_torus() {
         let torus = |c: [f64; 3]| {
-            raster(
-                [-29 + c[0] as i32, -29 + c[1] as i32, -9 + c[2] as i32],
-                [29 + c[0] as i32, 29 + c[1] as i32, 9 + c[2] as i32],
-                |x, y, z| {
-                    let (x, y, z) = (x as f64 - c[0], y as f64 - c[1], z as f64 - c[2]);
-                    let q = (x * x + y * y).sqrt() - 20.0;
-                    q * q + z * z <= 49.0
-                },
-            )
+            raster([-29 + c[0] as i32, -29 + c[1] as i32, -9 + c[2] as i32], [29 + c[0] as i32, 29 + c[1] as i32, 9 + c[2] as i32], |x, y, z| {
+                let (x, y, z) = (x as f64 - c[0], y as f64 - c[1], z as f64 - c[2]);
+                let q = (x * x + y * y).sqrt() - 20.0;
+                q * q + z * z <= 49.0
+            })
         };
         assert_eq!(check_all(&torus([0.0; 3])), b(1, 1, 0));
         assert_eq!(betti(&torus([-3.0, 11.0, -17.0])), b(1, 1, 0));
@@ -949,8 +921,7 @@ mod tests {
         assert_eq!(diamond.len(), 20);
         assert_eq!(check_all(&diamond), b(1, 1, 0));
         // A tilted loop whose consecutive voxels touch only at corners.
-        let corner_ring: VoxelSet =
-            [[0, 0, 0], [1, 1, 1], [2, 2, 0], [1, 3, -1], [0, 2, -2], [-1, 1, -1]].into_iter().collect();
+        let corner_ring: VoxelSet = [[0, 0, 0], [1, 1, 1], [2, 2, 0], [1, 3, -1], [0, 2, -2], [-1, 1, -1]].into_iter().collect();
         assert_eq!(check_all(&corner_ring), b(1, 1, 0));
     }
 
@@ -977,8 +948,7 @@ mod tests {
     fn full_blocks_and_block_sized_cavities() {
         // A 24³ block-aligned cube (27 full blocks) minus its central block:
         // the cavity is one absent block.
-        let s =
-            raster([0; 3], [23; 3], |x, y, z| !((8..16).contains(&x) && (8..16).contains(&y) && (8..16).contains(&z)));
+        let s = raster([0; 3], [23; 3], |x, y, z| !((8..16).contains(&x) && (8..16).contains(&y) && (8..16).contains(&z)));
         assert_eq!(check_all(&s), b(1, 0, 1));
         let cav = cavity_sets(&s);
         assert_eq!(cav.len(), 1);

@@ -229,13 +229,7 @@ impl LowerNode {
     /// A node whose every slot is an inactive tile of `value`.
     pub fn filled(origin: Coord, value: f32) -> Self {
         debug_assert_eq!(align(origin, LOWER_SPAN), origin);
-        LowerNode {
-            origin,
-            child_mask: BitMask::new(),
-            value_mask: BitMask::new(),
-            values: Box::new([value; LOWER_SLOTS]),
-            children: Vec::new(),
-        }
+        LowerNode { origin, child_mask: BitMask::new(), value_mask: BitMask::new(), values: Box::new([value; LOWER_SLOTS]), children: Vec::new() }
     }
 
     /// Builds a node from tile values and leaves (any order; they are sorted
@@ -460,10 +454,7 @@ impl Tree {
         for l in leaves {
             by_lower.entry(align(l.origin, LOWER_SPAN)).or_default().push(l);
         }
-        let lowers = by_lower
-            .into_iter()
-            .map(|(o, ls)| LowerNode::from_parts(o, Box::new([background; LOWER_SLOTS]), BitMask::new(), ls))
-            .collect();
+        let lowers = by_lower.into_iter().map(|(o, ls)| LowerNode::from_parts(o, Box::new([background; LOWER_SLOTS]), BitMask::new(), ls)).collect();
         Tree::from_lowers(background, lowers, &[])
     }
 
@@ -471,10 +462,7 @@ impl Tree {
     /// that covered it, keeping its active state) when absent.
     pub fn leaf_mut(&mut self, c: Coord) -> &mut Leaf {
         let uo = align(c, UPPER_SPAN);
-        assert!(
-            self.root_tiles.binary_search_by(|t| t.origin.cmp(&uo)).is_err(),
-            "densifying a root tile is not supported"
-        );
+        assert!(self.root_tiles.binary_search_by(|t| t.origin.cmp(&uo)).is_err(), "densifying a root tile is not supported");
         let ui = match self.uppers.binary_search_by(|u| u.origin.cmp(&uo)) {
             Ok(i) => i,
             Err(i) => {

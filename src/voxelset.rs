@@ -350,10 +350,7 @@ impl VoxelSet {
                 }
             }
         }
-        assert!(
-            tree.root_tiles.iter().all(|t| t.value > 0.0),
-            "inside root tiles (4096³) are not supported"
-        );
+        assert!(tree.root_tiles.iter().all(|t| t.value > 0.0), "inside root tiles (4096³) are not supported");
         s
     }
 
@@ -785,7 +782,11 @@ mod tests {
         let mut halves = VoxelSet::new();
         let (mut a, mut b) = (BitMask::<8>::new(), BitMask::<8>::new());
         for n in 0..512 {
-            if n % 2 == 0 { a.set(n, true) } else { b.set(n, true) }
+            if n % 2 == 0 {
+                a.set(n, true)
+            } else {
+                b.set(n, true)
+            }
         }
         halves.insert_block([8, -8, 0], &a);
         halves.insert_block([8, -8, 0], &b);
@@ -797,9 +798,7 @@ mod tests {
         let mut mixed = whole.clone();
         mixed.insert([-3, 20, 5]);
         mixed.insert([30, -9, -1]);
-        let brute = mixed.iter().fold(([i32::MAX; 3], [i32::MIN; 3]), |(lo, hi), c| {
-            ([0, 1, 2].map(|a| lo[a].min(c[a])), [0, 1, 2].map(|a| hi[a].max(c[a])))
-        });
+        let brute = mixed.iter().fold(([i32::MAX; 3], [i32::MIN; 3]), |(lo, hi), c| ([0, 1, 2].map(|a| lo[a].min(c[a])), [0, 1, 2].map(|a| hi[a].max(c[a]))));
         assert_eq!(mixed.bbox(), Some(brute));
         assert_eq!(whole.bbox(), Some(([8, -8, 0], [15, -1, 7])));
         whole.remove([9, -3, 7]);

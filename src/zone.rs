@@ -20,11 +20,11 @@ use glam::DVec3;
 
 use crate::distance::{field_sdf, Field, LevelSet};
 use crate::lattice::GridSpec;
-use crate::store::StoreError;
-use crate::tiles::{Storage, TileKind};
 use crate::medial::points::MaPoint;
 use crate::progress::Progress;
 use crate::spatial::{BallTree, Lattice, Points};
+use crate::store::StoreError;
+use crate::tiles::{Storage, TileKind};
 use crate::tree::{Coord, LEAF_VOXELS};
 
 mod index;
@@ -132,13 +132,7 @@ pub fn kernel_widths(points: &[MaPoint], voxel_size: f64, gamma: f64, mode: Dfke
 /// finished tile kept in the checkpoint as [`TileKind::Zone`] and a tile
 /// kept by an earlier, killed run taken from it instead of searched again.
 /// Fails only when mapping a view of the kernels or the spill does.
-pub fn zone_level_set(
-    kernels: &Kernels,
-    spec: &GridSpec,
-    half_width: f64,
-    storage: &Storage<'_>,
-    progress: &dyn Progress,
-) -> Result<LevelSet, StoreError> {
+pub fn zone_level_set(kernels: &Kernels, spec: &GridSpec, half_width: f64, storage: &Storage<'_>, progress: &dyn Progress) -> Result<LevelSet, StoreError> {
     let field = ZoneField::new(kernels, half_width * spec.voxel_size);
     let out = field_sdf(&field, spec, half_width, storage, progress);
     field.finish()?;
@@ -209,7 +203,11 @@ pub fn inside_distance(kernels: &dyn BallSet, p: DVec3, tol: f64) -> f64 {
         }
         done = n;
     }
-    if best.is_finite() { best.max(f) } else { f }
+    if best.is_finite() {
+        best.max(f)
+    } else {
+        f
+    }
 }
 
 /// How many spheres [`inside_distance`] gathers at most.
@@ -415,7 +413,11 @@ impl BallSet for SortedBalls {
         self.search(reach, tol, |ball| {
             let d2 = (p - ball.m).length_squared();
             found = may_exceed(ball.r, d2, tol) && ball.r - d2.sqrt() > tol;
-            if found { f64::INFINITY } else { tol }
+            if found {
+                f64::INFINITY
+            } else {
+                tol
+            }
         });
         found
     }
@@ -528,7 +530,11 @@ fn max_reach_in(sorted: &SortedBalls, list: &[(DVec3, f64)], p: DVec3, band: f64
         if may_exceed(ball.r, d2, best.max(-band)) {
             best = best.max(ball.r - d2.sqrt());
         }
-        if best >= band { f64::INFINITY } else { best.max(-band) }
+        if best >= band {
+            f64::INFINITY
+        } else {
+            best.max(-band)
+        }
     });
     if best == 0.0 {
         return list.iter().map(|&(m, w)| w - (p - m).length()).fold(f64::NEG_INFINITY, f64::max);
@@ -576,9 +582,7 @@ impl Field for TileZone<'_> {
                         let p = spec.world(v);
                         let best = max_reach_in(&sorted, &cand, p, self.band);
                         let value = if best > 0.0 && best < self.band {
-                            let list = near.get_or_insert_with(|| {
-                                SortedBalls::new(&self.kernels.reaching(c, -(rho + self.band) - 1e-9 * h), c, MARGIN * h)
-                            });
+                            let list = near.get_or_insert_with(|| SortedBalls::new(&self.kernels.reaching(c, -(rho + self.band) - 1e-9 * h), c, MARGIN * h));
                             -inside_distance(list, p, 1e-7 * h)
                         } else {
                             -best
@@ -732,7 +736,7 @@ mod tests {
                 if d <= brute + 1e-9 && d >= brute - 0.03 {
                     exact += 1;
                 } else {
-                    }
+                }
             }
         }
         assert!(total > 300);
@@ -753,8 +757,7 @@ mod tests {
         let raw = kernel_widths(&points, h, 0.8, DfkerMode::Linear, false);
         let reg = kernel_widths(&points, h, 0.8, DfkerMode::Linear, true);
         for (i, m) in points.iter().enumerate() {
-            let brute =
-                points.iter().zip(&raw).map(|(q, r)| r + (m.pos(h) - q.pos(h)).length()).fold(f64::INFINITY, f64::min);
+            let brute = points.iter().zip(&raw).map(|(q, r)| r + (m.pos(h) - q.pos(h)).length()).fold(f64::INFINITY, f64::min);
             assert!((reg[i] - brute).abs() < 1e-12);
             assert!(reg[i] <= raw[i]);
         }

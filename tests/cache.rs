@@ -159,9 +159,7 @@ fn killed_in_thinning_resumes_from_its_snapshot() {
     let rep = d.join("thin.json");
     let args = run_args(&out, GAMMAS, &["--cache", cache.to_str().unwrap(), "--snapshot-interval", "0", "--report", rep.to_str().unwrap()]);
     let mut child = bin().args(&args).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
-    let snapshot = || {
-        std::fs::read_dir(&cache).into_iter().flatten().any(|e| e.unwrap().path().join("thin").is_dir())
-    };
+    let snapshot = || std::fs::read_dir(&cache).into_iter().flatten().any(|e| e.unwrap().path().join("thin").is_dir());
     while !snapshot() {
         assert!(child.try_wait().unwrap().is_none(), "the run finished before thinning wrote a snapshot");
         std::thread::sleep(Duration::from_millis(2));
@@ -192,8 +190,7 @@ fn flipped_byte_in_a_cached_tile_is_caught_and_recomputed() {
     let out = d.join("after.vdb");
     let rep = d.join("after.json");
     // Not quiet: warnings are printed then (`-q` keeps only errors).
-    let args: Vec<String> =
-        run_args(&out, GAMMAS, &["--cache", cache_s, "--report", rep.to_str().unwrap()]).into_iter().filter(|a| a != "-q").collect();
+    let args: Vec<String> = run_args(&out, GAMMAS, &["--cache", cache_s, "--report", rep.to_str().unwrap()]).into_iter().filter(|a| a != "-q").collect();
     let o = ok(run(&args));
     let err = String::from_utf8_lossy(&o.stderr);
     // The zstd frame check or the xxh3 checksum catches it, depending on
@@ -307,8 +304,7 @@ fn failing_writes_are_clear_errors_and_leave_nothing() {
     // No entry and no partial one; at most the resume checkpoint (`.wip`),
     // whose tiles are committed and checksummed, and the entry's lock (an
     // empty file).
-    let entries: Vec<String> =
-        std::fs::read_dir(&cache).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    let entries: Vec<String> = std::fs::read_dir(&cache).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
     let empty = |e: &str| std::fs::metadata(cache.join(e)).unwrap().len() == 0;
     assert!(entries.iter().all(|e| e.ends_with(".wip") || (e.ends_with(".lock") && empty(e))), "cache left: {entries:?}");
 }
@@ -335,13 +331,13 @@ fn walk(dir: &Path) -> Vec<std::path::PathBuf> {
 fn medial_tiles_resume_from_a_checkpoint() {
     use medzone::cache::{CacheKey, StageCache};
     use medzone::distance::SignMode;
-    use medzone::lattice::GridSpec;
     use medzone::input::{InputOptions, Source};
-    use medzone::medial::Thinning;
+    use medzone::lattice::GridSpec;
     use medzone::medial::rule::MaMethod;
-    use medzone::tiles::TileCheckpoint;
+    use medzone::medial::Thinning;
     use medzone::pipeline;
     use medzone::progress::NoProgress;
+    use medzone::tiles::TileCheckpoint;
     let dir = tempfile::tempdir().unwrap();
     let mut key = CacheKey::new();
     key.push("test", "resume");
@@ -350,8 +346,16 @@ fn medial_tiles_resume_from_a_checkpoint() {
     let source = Source::open("builtin:soccer-ball", &opts).unwrap();
     let spec = GridSpec::with_resolution(source.bounds(), 150, 4);
     let prep = |k: &dyn TileCheckpoint| {
-        pipeline::prepare(&source, spec, 3.0, MaMethod::feature(2.0), Thinning::Full, &pipeline::PrepareOptions { checkpoint: Some(k), scratch: Some(dir.path()), ..pipeline::PrepareOptions::IN_MEMORY }, &NoProgress)
-            .unwrap()
+        pipeline::prepare(
+            &source,
+            spec,
+            3.0,
+            MaMethod::feature(2.0),
+            Thinning::Full,
+            &pipeline::PrepareOptions { checkpoint: Some(k), scratch: Some(dir.path()), ..pipeline::PrepareOptions::IN_MEMORY },
+            &NoProgress,
+        )
+        .unwrap()
     };
     let first = cache.checkpoint().unwrap();
     let a = prep(&first);
@@ -360,12 +364,8 @@ fn medial_tiles_resume_from_a_checkpoint() {
     let second = cache.checkpoint().unwrap();
     let b = prep(&second);
     // Every tile: the last ones were committed at the end of the stage.
-    let medial_tiles = a
-        .domain
-        .blocks()
-        .map(|(o, _)| medzone::tree::align(o, medzone::medial::MEDIAL_TILE))
-        .collect::<std::collections::BTreeSet<_>>()
-        .len() as u64;
+    let medial_tiles =
+        a.domain.blocks().map(|(o, _)| medzone::tree::align(o, medzone::medial::MEDIAL_TILE)).collect::<std::collections::BTreeSet<_>>().len() as u64;
     assert!(medial_tiles >= 8 && b.resumed_tiles == medial_tiles, "{} of {medial_tiles} tiles resumed", b.resumed_tiles);
     let tiles = a.sdf_stats.tiles;
     assert!(tiles >= 8 && second.resumed_distance_tiles() == tiles, "{} of {tiles} distance tiles resumed", second.resumed_distance_tiles());
@@ -434,13 +434,13 @@ fn finished_family_members_are_kept() {
 fn zone_tiles_resume_from_a_checkpoint() {
     use medzone::cache::{CacheKey, StageCache};
     use medzone::distance::SignMode;
-    use medzone::lattice::GridSpec;
     use medzone::input::{InputOptions, Source};
-    use medzone::medial::Thinning;
+    use medzone::lattice::GridSpec;
     use medzone::medial::rule::MaMethod;
-    use medzone::tiles::TileCheckpoint;
+    use medzone::medial::Thinning;
     use medzone::pipeline::{self, ZoneConfig};
     use medzone::progress::NoProgress;
+    use medzone::tiles::TileCheckpoint;
     let dir = tempfile::tempdir().unwrap();
     let mut key = CacheKey::new();
     key.push("test", "zone resume");
@@ -449,7 +449,16 @@ fn zone_tiles_resume_from_a_checkpoint() {
     let source = Source::open("builtin:soccer-ball", &opts).unwrap();
     let spec = GridSpec::with_resolution(source.bounds(), 96, 4);
     let ma = MaMethod::feature(2.0);
-    let prep = pipeline::prepare(&source, spec, 3.0, ma, Thinning::Full, &pipeline::PrepareOptions { scratch: Some(dir.path()), ..pipeline::PrepareOptions::IN_MEMORY }, &NoProgress).unwrap();
+    let prep = pipeline::prepare(
+        &source,
+        spec,
+        3.0,
+        ma,
+        Thinning::Full,
+        &pipeline::PrepareOptions { scratch: Some(dir.path()), ..pipeline::PrepareOptions::IN_MEMORY },
+        &NoProgress,
+    )
+    .unwrap();
     let cfg = ZoneConfig::standard(ma);
     let zone = |gamma: f64, k: &dyn TileCheckpoint| {
         let spill = std::sync::Arc::new(medzone::store::Spill::create_in(dir.path()).unwrap());
@@ -507,9 +516,9 @@ fn killed_in_a_zone_resumes_its_kernel_search() {
     // its 16-byte head and 36 bytes per entry, the description's included).
     let committed = |cache: &Path| {
         let zones = std::fs::read_dir(cache).into_iter().flatten().map(|e| e.unwrap().path()).filter(|p| p.to_string_lossy().ends_with(".zones"));
-        zones.flat_map(|z| std::fs::read_dir(z).into_iter().flatten()).any(|w| {
-            std::fs::metadata(w.unwrap().path().join("index.mzi")).is_ok_and(|m| m.len() >= 16 + 36 * 2)
-        })
+        zones
+            .flat_map(|z| std::fs::read_dir(z).into_iter().flatten())
+            .any(|w| std::fs::metadata(w.unwrap().path().join("index.mzi")).is_ok_and(|m| m.len() >= 16 + 36 * 2))
     };
     for attempt in 0..5 {
         let cache = d.join(format!("cache{attempt}"));
@@ -552,13 +561,13 @@ fn killed_in_a_zone_resumes_its_kernel_search() {
 fn laplacian_distance_tiles_resume_from_a_checkpoint() {
     use medzone::cache::{CacheKey, StageCache};
     use medzone::distance::SignMode;
-    use medzone::lattice::GridSpec;
     use medzone::input::{InputOptions, Source};
-    use medzone::medial::Thinning;
+    use medzone::lattice::GridSpec;
     use medzone::medial::rule::MaMethod;
-    use medzone::tiles::TileCheckpoint;
+    use medzone::medial::Thinning;
     use medzone::pipeline;
     use medzone::progress::NoProgress;
+    use medzone::tiles::TileCheckpoint;
     let dir = tempfile::tempdir().unwrap();
     let mut key = CacheKey::new();
     key.push("test", "laplacian resume");
@@ -569,7 +578,16 @@ fn laplacian_distance_tiles_resume_from_a_checkpoint() {
     let ma = MaMethod::Laplacian { threshold: MaMethod::DEFAULT_LAPLACIAN_THRESHOLD };
     assert!(ma.reads_level_set());
     let prep = |k: &dyn TileCheckpoint| {
-        pipeline::prepare(&source, spec, 3.0, ma, Thinning::Full, &pipeline::PrepareOptions { checkpoint: Some(k), scratch: Some(dir.path()), ..pipeline::PrepareOptions::IN_MEMORY }, &NoProgress).unwrap()
+        pipeline::prepare(
+            &source,
+            spec,
+            3.0,
+            ma,
+            Thinning::Full,
+            &pipeline::PrepareOptions { checkpoint: Some(k), scratch: Some(dir.path()), ..pipeline::PrepareOptions::IN_MEMORY },
+            &NoProgress,
+        )
+        .unwrap()
     };
     let leaves = |p: &pipeline::Prepared| {
         let t = match &p.level_set {
@@ -670,9 +688,22 @@ fn a_damaged_zone_record_is_reported() {
     let cache = d.join("cache");
     let out = d.join("box.vdb");
     let rep = d.join("r.json");
-    let args: Vec<String> = ["run", "builtin:box", "-r", "24", "--gamma", "0.5", "-o", out.to_str().unwrap(), "--cache", cache.to_str().unwrap(), "--report", rep.to_str().unwrap()]
-        .map(String::from)
-        .to_vec();
+    let args: Vec<String> = [
+        "run",
+        "builtin:box",
+        "-r",
+        "24",
+        "--gamma",
+        "0.5",
+        "-o",
+        out.to_str().unwrap(),
+        "--cache",
+        cache.to_str().unwrap(),
+        "--report",
+        rep.to_str().unwrap(),
+    ]
+    .map(String::from)
+    .to_vec();
     ok(run(&args));
     let want = std::fs::read(&out).unwrap();
     let zones = std::fs::read_dir(&cache).unwrap().map(|e| e.unwrap().path()).find(|p| p.to_string_lossy().ends_with(".zones")).unwrap();

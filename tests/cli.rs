@@ -130,8 +130,7 @@ fn sdf_files_are_read_by_openvdb_and_vdb_rs() {
         if codec == "none" {
             let mut r = vdb_rs::VdbReader::new(std::io::BufReader::new(std::fs::File::open(&out).unwrap())).unwrap();
             let g = r.read_grid::<f32>("df").unwrap();
-            let theirs: HashMap<[i32; 3], f32> =
-                g.iter().map(|(c, v, _)| ([c.x as i32, c.y as i32, c.z as i32], v)).collect();
+            let theirs: HashMap<[i32; 3], f32> = g.iter().map(|(c, v, _)| ([c.x as i32, c.y as i32, c.z as i32], v)).collect();
             assert_eq!(theirs, ours(&out, "df").0, "vdb-rs disagrees");
         }
     }
@@ -157,10 +156,7 @@ fn family_files_report_and_topology() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let report = d.join("r.json");
-    let stdout = ok(&medzone(
-        &["run", "builtin:torus", "-o", "fam/torus.vdb", "-r", "64", "--gamma", "0.2:0.8:0.3", "--kernel-grid", "--report", "r.json"],
-        d,
-    ));
+    let stdout = ok(&medzone(&["run", "builtin:torus", "-o", "fam/torus.vdb", "-r", "64", "--gamma", "0.2:0.8:0.3", "--kernel-grid", "--report", "r.json"], d));
     assert!(stdout.contains("fam/torus_0003.vdb"));
     for i in 1..=3 {
         let f = d.join(format!("fam/torus_{i:04}.vdb"));
@@ -244,13 +240,13 @@ fn demo_writes_the_family() {
 
 #[test]
 fn medial_axis_point_cloud() {
-    use ply_rs_bw::{parser::Parser, ply::{DefaultElement, Property}};
+    use ply_rs_bw::{
+        parser::Parser,
+        ply::{DefaultElement, Property},
+    };
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    ok(&medzone(
-        &["run", "builtin:torus", "-o", "c.vdb", "-r", "48", "--gamma", "0.5,1", "--ma-points", "ma.ply", "--report", "r.json"],
-        d,
-    ));
+    ok(&medzone(&["run", "builtin:torus", "-o", "c.vdb", "-r", "48", "--gamma", "0.5,1", "--ma-points", "ma.ply", "--report", "r.json"], d));
     let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("r.json")).unwrap()).unwrap();
     let ply = Parser::<DefaultElement>::new().read_ply(&mut std::fs::File::open(d.join("ma.ply")).unwrap()).unwrap();
     let pts = &ply.payload["vertex"];
@@ -283,14 +279,16 @@ fn medial_axis_point_cloud() {
 fn memory_limit_is_honoured() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let fits = medzone(&["run", "builtin:soccer-ball", "-r", "160", "--gamma", "0.5", "-q", "--memory-limit", "200MiB", "-o", "fits.vdb", "--report", "fits.json"], d);
+    let fits =
+        medzone(&["run", "builtin:soccer-ball", "-r", "160", "--gamma", "0.5", "-q", "--memory-limit", "200MiB", "-o", "fits.vdb", "--report", "fits.json"], d);
     ok(&fits);
     let report: serde_json::Value = serde_json::from_slice(&std::fs::read(d.join("fits.json")).unwrap()).unwrap();
     assert_eq!(report["memory_limit_bytes"], 200u64 << 20);
     assert!(report["peak_rss_bytes"].as_u64().unwrap() <= 200 << 20);
     assert!(d.join("fits.vdb").exists());
     // The same solid at 320³ needs well over 40 MiB (51 MiB at 256³).
-    let over = medzone(&["run", "builtin:soccer-ball", "-r", "320", "--gamma", "0.3,0.6", "--memory-limit", "40MiB", "-o", "over.vdb", "--report", "over.json"], d);
+    let over =
+        medzone(&["run", "builtin:soccer-ball", "-r", "320", "--gamma", "0.3,0.6", "--memory-limit", "40MiB", "-o", "over.vdb", "--report", "over.json"], d);
     let err = String::from_utf8_lossy(&over.stderr);
     assert_eq!(over.status.code(), Some(3), "exit status; stderr {err}");
     assert!(err.contains("--memory-limit 40 MiB") && err.contains("stopped"), "{err}");
@@ -431,7 +429,10 @@ fn outputs_are_neither_the_input_nor_each_other() {
         (vec!["run", "./sub/../tetra.off", "-r", "16", "-o", "x.vdb", "--report", "tetra.off"], "--report tetra.off is the input"),
         (with(&["-o", "x.vdb", "--report", "x.vdb"]), "-o x.vdb and --report x.vdb are the same file"),
         (with(&["-o", "x.vdb", "--ma-points", "sub/../x.vdb"]), "the same file"),
-        (with(&["-o", "f.vdb", "--gamma", "0.2,0.5", "--ma-points", "f_0002.vdb"]), "f_0002.vdb (the file of γ 0.5) and --ma-points f_0002.vdb are the same file"),
+        (
+            with(&["-o", "f.vdb", "--gamma", "0.2,0.5", "--ma-points", "f_0002.vdb"]),
+            "f_0002.vdb (the file of γ 0.5) and --ma-points f_0002.vdb are the same file",
+        ),
         (with(&["-o", "x.vdb", "--report", "r.json", "--ma-points", "r.json"]), "the same file"),
     ] {
         refused(&args, d, expect);
@@ -578,20 +579,12 @@ fn closed_pipes_end_quietly() {
         assert_eq!(out.status.code(), Some(0), "{args:?}: {:?}, stderr {}", out.status, String::from_utf8_lossy(&out.stderr));
         assert!(out.stderr.is_empty(), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));
     }
-    let out = Command::new(env!("CARGO_BIN_EXE_medzone"))
-        .args(["run", "builtin:torus", "-r", "32", "-o", "r.vdb"])
-        .current_dir(d)
-        .stdout(closed())
-        .output()
-        .unwrap();
+    let out =
+        Command::new(env!("CARGO_BIN_EXE_medzone")).args(["run", "builtin:torus", "-r", "32", "-o", "r.vdb"]).current_dir(d).stdout(closed()).output().unwrap();
     assert_eq!(out.status.code(), Some(141), "run: {:?}, stderr {}", out.status, String::from_utf8_lossy(&out.stderr));
     assert!(out.stderr.is_empty(), "{}", String::from_utf8_lossy(&out.stderr));
-    let out = Command::new(env!("CARGO_BIN_EXE_medzone"))
-        .args(["sdf", "open.off", "-r", "16", "-o", "o.vdb"])
-        .current_dir(d)
-        .stderr(closed())
-        .output()
-        .unwrap();
+    let out =
+        Command::new(env!("CARGO_BIN_EXE_medzone")).args(["sdf", "open.off", "-r", "16", "-o", "o.vdb"]).current_dir(d).stderr(closed()).output().unwrap();
     assert_eq!(out.status.code(), Some(141), "sdf with a warning: {:?}", out.status);
     assert_eq!(names(d), ["open.off", "t.vdb"]);
 }
@@ -772,17 +765,16 @@ fn costs_follow_the_input() {
     let out = medzone_within(&["sdf", poly.to_str().unwrap(), "-o", "p.vdb", "-r", "16"], d, 60).expect("a 200k-gon still reading after 60 s");
     ok(&out);
     // One tetrahedron's faces repeated 20,000 times, and some degenerate ones.
-    let (v, t): (Vec<glam::DVec3>, Vec<[u32; 3]>) = (
-        vec![glam::DVec3::ZERO, glam::DVec3::X, glam::DVec3::Y, glam::DVec3::Z],
-        vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]],
-    );
+    let (v, t): (Vec<glam::DVec3>, Vec<[u32; 3]>) =
+        (vec![glam::DVec3::ZERO, glam::DVec3::X, glam::DVec3::Y, glam::DVec3::Z], vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]);
     let mut many: Vec<[u32; 3]> = Vec::new();
     for k in 0..20_000 {
         many.extend(t.iter().map(|f| if k % 2 == 0 { *f } else { [f[1], f[2], f[0]] }));
     }
     many.extend([[0, 0, 1], [1, 2, 1]]);
     let dup = write(d, "dup.off", off_text(&v, &many).as_bytes());
-    let out = medzone_within(&["sdf", dup.to_str().unwrap(), "-o", "dup.vdb", "-r", "16"], d, 30).expect("80,000 triangles of one tetrahedron still running after 30 s");
+    let out = medzone_within(&["sdf", dup.to_str().unwrap(), "-o", "dup.vdb", "-r", "16"], d, 30)
+        .expect("80,000 triangles of one tetrahedron still running after 30 s");
     ok(&out);
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(err.lines().count(), 1, "{err}");

@@ -3,11 +3,11 @@
 
 use glam::DVec3;
 use medzone::distance::{mesh_sdf, MeshDistance, SignMode};
-use medzone::lattice::GridSpec;
 use medzone::geom::{closest_point_on_triangle, Aabb};
+use medzone::lattice::GridSpec;
 use medzone::progress::NoProgress;
-use medzone::tiles::Storage;
 use medzone::testmesh::{icosphere, torus, TriMesh};
+use medzone::tiles::Storage;
 use medzone::tree::{Probe, Tree};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -136,7 +136,11 @@ fn thread_count_does_not_change_the_tree() {
     let md = MeshDistance::new(&mesh.0, &mesh.1, SignMode::Auto, true);
     let spec = GridSpec::with_resolution(bounds(&mesh), 300, 4);
     let run = |n| {
-        rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap().install(|| mesh_sdf(&md, &spec, 3.0, &Storage::MEMORY, &NoProgress).unwrap().into_memory().unwrap().0)
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .unwrap()
+            .install(|| mesh_sdf(&md, &spec, 3.0, &Storage::MEMORY, &NoProgress).unwrap().into_memory().unwrap().0)
     };
     assert_eq!(run(1), run(2));
 }

@@ -100,11 +100,7 @@ struct Tmpfs {
 
 fn mount(args: &[&str]) {
     let out = Command::new("mount").args(args).output().expect("running mount");
-    assert!(
-        out.status.success(),
-        "mount {args:?} failed (these tests need root, as in CI): {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "mount {args:?} failed (these tests need root, as in CI): {}", String::from_utf8_lossy(&out.stderr));
 }
 
 impl Tmpfs {
@@ -181,9 +177,8 @@ fn full_cache_disk_is_a_clear_error_and_damages_nothing() {
     let reference = roomy.path().join("ref.vdb");
     ok(run(&run_args(&reference, gammas, &[])));
     let want = bytes(&outputs(&reference, 2));
-    for (k, (size, what)) in [(64u64 << 10, "writing the cache entry"), (256 << 10, "writing the cache entry"), (400 << 10, "in the cache")]
-        .into_iter()
-        .enumerate()
+    for (k, (size, what)) in
+        [(64u64 << 10, "writing the cache entry"), (256 << 10, "writing the cache entry"), (400 << 10, "in the cache")].into_iter().enumerate()
     {
         let disk = Tmpfs::new(size);
         let cache = disk.path();
@@ -208,8 +203,11 @@ fn full_cache_disk_is_a_clear_error_and_damages_nothing() {
         }
         for w in &wips {
             let held: u64 = walk(w).iter().map(|p| std::fs::metadata(p).unwrap().len()).sum();
-            assert!(err.contains(&format!("kept {held} bytes in {}", w.display())) || err.contains(&format!("and {held} bytes in {}", w.display())),
-                "a cache disk of {size} B: the checkpoint {} ({held} B) is not reported: {err}", w.display());
+            assert!(
+                err.contains(&format!("kept {held} bytes in {}", w.display())) || err.contains(&format!("and {held} bytes in {}", w.display())),
+                "a cache disk of {size} B: the checkpoint {} ({held} B) is not reported: {err}",
+                w.display()
+            );
         }
         disk.remount(&format!("size={ROOMY}"));
         ok(run(&args));

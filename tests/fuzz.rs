@@ -32,8 +32,8 @@ use glam::DVec3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use medzone::tiles::Storage;
 use medzone::mesh::{self, Mesh};
+use medzone::tiles::Storage;
 use medzone::vdb::{self, Codec, Grid, GridClass, Transform, WriteOptions};
 use medzone::voxelset::VoxelSet;
 
@@ -170,8 +170,22 @@ const HUGE: [u64; 10] = [u32::MAX as u64, i32::MAX as u64, 1 << 31, 1 << 30, 1 <
 
 /// Text that replaces a token of a text format.
 const TOKENS: [&str; 16] = [
-    "nan", "inf", "-inf", "1e999", "-1", "0", "4294967295", "4294967296", "99999999999999999999", "-2147483648", "2147483647",
-    "3000000000", "", "x", "1.5", "1e-320",
+    "nan",
+    "inf",
+    "-inf",
+    "1e999",
+    "-1",
+    "0",
+    "4294967295",
+    "4294967296",
+    "99999999999999999999",
+    "-2147483648",
+    "2147483647",
+    "3000000000",
+    "",
+    "x",
+    "1.5",
+    "1e-320",
 ];
 
 fn mutate(rng: &mut ChaCha8Rng, seed: &[u8], text: bool) -> Vec<u8> {
@@ -537,11 +551,8 @@ fn read_vdb(b: &[u8]) -> bool {
                 assert!(mesh::edge_report(&m).is_closed_manifold(), "a zero crossing's mesh is not closed");
             }
         }
-        let set = if g.info.class == Some(GridClass::LevelSet) {
-            VoxelSet::inside_of_checked(t, FUZZ_BLOCKS)
-        } else {
-            VoxelSet::active_of_checked(t, FUZZ_BLOCKS)
-        };
+        let set =
+            if g.info.class == Some(GridClass::LevelSet) { VoxelSet::inside_of_checked(t, FUZZ_BLOCKS) } else { VoxelSet::active_of_checked(t, FUZZ_BLOCKS) };
         if let Ok(set) = set {
             let _ = medzone::topology::betti(&set);
         }

@@ -122,7 +122,12 @@ fn bad_gltf_files_fail_with_one_line() {
             "index 0 is 131072",
         ),
         (gltf_with(d, "cycle.gltf", |j| j["nodes"] = serde_json::json!([{"mesh": 0, "children": [1]}, {"children": [0]}])), "reached twice"),
-        (gltf_with(d, "sparse.gltf", |j| j["accessors"][0]["sparse"] = serde_json::json!({"count": 1, "indices": {"bufferView": 1, "componentType": 5123}, "values": {"bufferView": 0}})), "sparse"),
+        (
+            gltf_with(d, "sparse.gltf", |j| {
+                j["accessors"][0]["sparse"] = serde_json::json!({"count": 1, "indices": {"bufferView": 1, "componentType": 5123}, "values": {"bufferView": 0}})
+            }),
+            "sparse",
+        ),
         (gltf_with(d, "nomesh.gltf", |j| j["nodes"] = serde_json::json!([{}])), "places no mesh"),
         (d.join("nobin.glb"), "binary chunk"),
         (d.join("short.glb"), "the glb header states a length of 4 bytes"),

@@ -287,9 +287,9 @@ fn check(case: &Case) {
         update_golden(name, &want);
         eprintln!("{name}: wrote its hashes to {HASH_FILE}");
     } else {
-        let golden = read_golden().remove(name).unwrap_or_else(|| {
-            panic!("case {name} has no hashes in {HASH_FILE}; generate them with `UPDATE_GOLDEN=1 cargo test --test golden`")
-        });
+        let golden = read_golden()
+            .remove(name)
+            .unwrap_or_else(|| panic!("case {name} has no hashes in {HASH_FILE}; generate them with `UPDATE_GOLDEN=1 cargo test --test golden`"));
         compare(name, "plain", &golden, &want);
         want = golden;
     }

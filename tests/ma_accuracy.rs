@@ -19,16 +19,16 @@
 
 use std::time::Instant;
 
-use medzone::tiles::Storage;
 use medzone::builtin::BuiltinParams;
 use medzone::distance::SignMode;
-use medzone::lattice::GridSpec;
 use medzone::input::{InputOptions, Source};
-use medzone::medial::{self, Thinning};
+use medzone::lattice::GridSpec;
 use medzone::medial::rule::MaMethod;
+use medzone::medial::{self, Thinning};
 use medzone::pipeline::{self, ZoneConfig};
 use medzone::progress::NoProgress;
 use medzone::reference::{self, MaAccuracy};
+use medzone::tiles::Storage;
 use medzone::zone::{DfkerMode, SigmaRule};
 
 const LAMBDA: f64 = MaMethod::DEFAULT_LAMBDA;
@@ -115,9 +115,7 @@ fn run(name: &str) -> Vec<(u32, Option<u32>, MaAccuracy)> {
             }
         }
     }
-    eprint!(
-        "shape           res shard thinning    MA vox   within  covered  maxdist   maxgap  MZ/Ω γ=0.1   true-MA samples\n{table}"
-    );
+    eprint!("shape           res shard thinning    MA vox   within  covered  maxdist   maxgap  MZ/Ω γ=0.1   true-MA samples\n{table}");
     full
 }
 

@@ -22,11 +22,11 @@
 
 use medzone::builtin::{builtin, BuiltinParams};
 use medzone::distance::SignMode;
-use medzone::lattice::GridSpec;
 use medzone::input::{InputOptions, Source};
-use medzone::medial::{self, Thinning};
+use medzone::lattice::GridSpec;
 use medzone::medial::points::MaPoint;
 use medzone::medial::rule::MaMethod;
+use medzone::medial::{self, Thinning};
 use medzone::mesh;
 use medzone::pipeline;
 use medzone::progress::NoProgress;
@@ -72,10 +72,7 @@ fn medial_axes(dir: &std::path::Path, name: &str, noise: Option<f64>, ma: MaMeth
     assert_eq!(prep.domain_betti, builtin_betti(name), "{name} (noise {noise:?}): the voxel domain has the wrong topology");
     let marked = prep.ma.view().unwrap().to_vec();
     let depth = prep.depth.as_ref().unwrap();
-    let axes = shards
-        .iter()
-        .map(|&s| medial::thin(depth, &prep.domain, marked.clone(), Thinning::Full, ma, &prep.spec, &source, None, s).unwrap())
-        .collect();
+    let axes = shards.iter().map(|&s| medial::thin(depth, &prep.domain, marked.clone(), Thinning::Full, ma, &prep.spec, &source, None, s).unwrap()).collect();
     (axes, h)
 }
 

@@ -36,11 +36,7 @@ fn mesh_script() -> PathBuf {
 /// OpenVDB's figures for each file: one JSON object per file.
 fn openvdb_meshes(files: &[PathBuf]) -> Vec<Value> {
     let out = Command::new(PYTHON).arg(mesh_script()).args(files).output().expect("running /usr/bin/python3");
-    assert!(
-        out.status.success(),
-        "mesh_vdb.py failed (Debian's python3-openvdb is needed): {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "mesh_vdb.py failed (Debian's python3-openvdb is needed): {}", String::from_utf8_lossy(&out.stderr));
     String::from_utf8(out.stdout).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect()
 }
 
@@ -78,13 +74,7 @@ fn sets_mesh_as_openvdb_meshes_them() {
     let mut well_composed = 0;
     let mut write = |name: String, set: &VoxelSet, m: MeshTopology| {
         let path = dir.path().join(name);
-        let grid = Grid {
-            name: "mz".into(),
-            class: GridClass::LevelSet,
-            transform: Transform::uniform(0.1),
-            tree: level_set_of(set, 0.1),
-            metadata: vec![],
-        };
+        let grid = Grid { name: "mz".into(), class: GridClass::LevelSet, transform: Transform::uniform(0.1), tree: level_set_of(set, 0.1), metadata: vec![] };
         write_file(&path, &[&grid], &WriteOptions::default()).unwrap();
         files.push(path);
         ours.push(m);
@@ -238,11 +228,7 @@ fn check_members(input: &str, res: u32, gammas: &str, count: usize) {
         assert_eq!(ov["ma_outside"]["df"], 0, "{what}: ma voxels OpenVDB reads outside df");
         assert_eq!(ov["ma_outside"]["mz"], 0, "{what}: ma voxels OpenVDB reads outside mz");
         assert_eq!((&z["mesh"]["shells"], &z["mesh"]["euler"]), (&mz["shells"], &mz["euler"]), "{what}: the report's mesh figures");
-        assert_eq!(
-            (&r["domain_mesh"]["shells"], &r["domain_mesh"]["euler"]),
-            (&df["shells"], &df["euler"]),
-            "{what}: the report's mesh figures of df"
-        );
+        assert_eq!((&r["domain_mesh"]["shells"], &r["domain_mesh"]["euler"]), (&df["shells"], &df["euler"]), "{what}: the report's mesh figures of df");
     }
 }
 

@@ -35,10 +35,7 @@ pub fn require_pyopenvdb() {
     let out = Command::new(SYSTEM_PYTHON).args(["-c", "import pyopenvdb"]).output();
     match out {
         Ok(o) if o.status.success() => {}
-        Ok(o) => panic!(
-            "{SYSTEM_PYTHON} cannot import pyopenvdb (install Debian's python3-openvdb): {}",
-            String::from_utf8_lossy(&o.stderr)
-        ),
+        Ok(o) => panic!("{SYSTEM_PYTHON} cannot import pyopenvdb (install Debian's python3-openvdb): {}", String::from_utf8_lossy(&o.stderr)),
         Err(e) => panic!("cannot run {SYSTEM_PYTHON} (needed with pyopenvdb for OpenVDB cross-checks): {e}"),
     }
 }
@@ -46,12 +43,7 @@ pub fn require_pyopenvdb() {
 /// Runs `/usr/bin/python3 -c script args…`; panics with its stderr on failure.
 pub fn run_python(script: &str, args: &[&str]) -> String {
     let out = Command::new(SYSTEM_PYTHON).arg("-c").arg(script).args(args).output().expect("run /usr/bin/python3");
-    assert!(
-        out.status.success(),
-        "python failed ({}):\n{}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "python failed ({}):\n{}", out.status, String::from_utf8_lossy(&out.stderr));
     String::from_utf8(out.stdout).expect("python output is UTF-8")
 }
 
@@ -279,9 +271,7 @@ pub fn pyopenvdb_dump(vdb: &Path, probes: &[Coord]) -> PyDump {
 /// Our active values and tiles in pyopenvdb's form, sorted.
 pub fn active_items(tree: &Tree) -> Vec<PyActive> {
     let mut v = Vec::new();
-    tree.for_each_active(|c, span, value| {
-        v.push(PyActive { min: c, max: [c[0] + span - 1, c[1] + span - 1, c[2] + span - 1], bits: value.to_bits() })
-    });
+    tree.for_each_active(|c, span, value| v.push(PyActive { min: c, max: [c[0] + span - 1, c[1] + span - 1, c[2] + span - 1], bits: value.to_bits() }));
     v.sort();
     v
 }
@@ -773,7 +763,11 @@ fn we_read_files_written_by_openvdb() {
     assert_eq!(blosc.grids[4].info.transform.scale, [0.0, 0.0, 0.5], "AffineMap: the matrix diagonal");
     assert_eq!(blosc.grids[3].info.name, "fog_instance");
     assert_eq!(blosc.grids[3].tree.as_ref(), Some(fog), "an instance shares its parent's tree");
-    assert!(blosc.grids[1].info.metadata.iter().any(|(k, v)| k == "file_delayed_load" && matches!(v, MetaValue::Other { type_name, .. } if type_name == "__delayedload")));
+    assert!(blosc.grids[1]
+        .info
+        .metadata
+        .iter()
+        .any(|(k, v)| k == "file_delayed_load" && matches!(v, MetaValue::Other { type_name, .. } if type_name == "__delayedload")));
 
     let half = check_foreign_file(&dir.path().join("py_half.vdb"), true);
     assert_eq!(half.grids[0].info.compression, 0x6);

@@ -8,12 +8,12 @@ use std::path::Path;
 use std::process::Command;
 
 use glam::DVec3;
-use medzone::tiles::Storage;
 use medzone::distance::{mesh_sdf, MeshDistance, SignMode};
-use medzone::lattice::GridSpec;
 use medzone::geom::Aabb;
+use medzone::lattice::GridSpec;
 use medzone::progress::NoProgress;
 use medzone::testmesh::{icosphere, torus, TriMesh};
+use medzone::tiles::Storage;
 
 const SCRIPT: &str = r#"
 import sys, numpy as np, pyopenvdb as vdb
@@ -67,8 +67,7 @@ fn compare(name: &str, mesh: TriMesh, resolution: u32) {
 
     let dir = tempfile::tempdir().unwrap();
     let theirs = openvdb_level_set(dir.path(), &mesh, spec.voxel_size, hw);
-    let common: Vec<([i32; 3], f32, f32)> =
-        ours.iter().filter_map(|(c, &a)| theirs.get(c).map(|&b| (*c, a, b))).collect();
+    let common: Vec<([i32; 3], f32, f32)> = ours.iter().filter_map(|(c, &a)| theirs.get(c).map(|&b| (*c, a, b))).collect();
     let union = ours.len() + theirs.len() - common.len();
     let iou = common.len() as f64 / union as f64;
     let h = spec.voxel_size as f32;
@@ -76,12 +75,7 @@ fn compare(name: &str, mesh: TriMesh, resolution: u32) {
     diffs.sort_by(f32::total_cmp);
     let median = diffs[diffs.len() / 2];
     let p99 = diffs[diffs.len() * 99 / 100];
-    eprintln!(
-        "{name}: ours {} theirs {} common {} IoU {iou:.4} median {median:.2e} p99 {p99:.2e} voxel",
-        ours.len(),
-        theirs.len(),
-        common.len()
-    );
+    eprintln!("{name}: ours {} theirs {} common {} IoU {iou:.4} median {median:.2e} p99 {p99:.2e} voxel", ours.len(), theirs.len(), common.len());
     // Signs agree away from the surface. Within 5 % of a voxel of it
     // OpenVDB renormalizes and its sign can flip; there ours must agree
     // with the exact winding number instead.

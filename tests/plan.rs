@@ -202,16 +202,14 @@ fn slurm_scripts_and_kubernetes_jobs_run_every_task() {
     let dir = d.path();
     ok(&medzone(&["--quiet", "plan", "builtin:box", "-r", "24", "--gamma", "0.2,0.4,0.6,0.8", "-o", "o/z.vdb", "--work", "my work", "--tile-tasks", "2"], dir));
     let work = dir.join("my work").canonicalize().unwrap();
-    let scripts = ok(&medzone(
-        &["slurm", "my work", "--dry-run", "--partition", "batch", "--cpus-per-task", "4", "--mem", "3GiB", "--time", "1:00:00"],
-        dir,
-    ));
+    let scripts = ok(&medzone(&["slurm", "my work", "--dry-run", "--partition", "batch", "--cpus-per-task", "4", "--mem", "3GiB", "--time", "1:00:00"], dir));
     for (phase, n) in [("distance", 2), ("medial", 2), ("shared", 1), ("zones", 4), ("finish", 1)] {
         assert!(scripts.contains(&format!("#SBATCH --job-name=medzone-{phase}\n#SBATCH --array=0-{}\n", n - 1)), "{scripts}");
         let exec = format!("--threads 4 --memory-limit 3221225472 task '{}' --phase {phase} --index \"$SLURM_ARRAY_TASK_ID\"\n", work.display());
         assert!(scripts.contains(&exec), "{scripts}");
     }
-    for line in ["#SBATCH --partition=batch", "#SBATCH --cpus-per-task=4", "#SBATCH --mem=3072M", "#SBATCH --time=1:00:00", "#SBATCH --kill-on-invalid-dep=yes"] {
+    for line in ["#SBATCH --partition=batch", "#SBATCH --cpus-per-task=4", "#SBATCH --mem=3072M", "#SBATCH --time=1:00:00", "#SBATCH --kill-on-invalid-dep=yes"]
+    {
         assert_eq!(scripts.matches(line).count(), 5, "{line}\n{scripts}");
     }
     assert!(!work.join("slurm").exists(), "--dry-run wrote the scripts");

@@ -11,10 +11,10 @@
 use glam::DVec3;
 use medzone::builtin::{self, BuiltinParams};
 use medzone::distance::SignMode;
-use medzone::lattice::GridSpec;
 use medzone::input::{InputOptions, Source};
-use medzone::medial::Thinning;
+use medzone::lattice::GridSpec;
 use medzone::medial::rule::MaMethod;
+use medzone::medial::Thinning;
 use medzone::mesh::Mesh;
 use medzone::pipeline::{self, Prepared};
 use medzone::progress::NoProgress;
@@ -22,7 +22,7 @@ use medzone::progress::NoProgress;
 fn prepare(source: &Source, spec: GridSpec, refine: bool) -> Prepared {
     let options = pipeline::PrepareOptions { refine, ..pipeline::PrepareOptions::IN_MEMORY };
     pipeline::prepare(source, spec, 3.0, MaMethod::feature(MaMethod::DEFAULT_LAMBDA), Thinning::Full, &options, &NoProgress)
-    .expect("in memory the shared stages do no I/O")
+        .expect("in memory the shared stages do no I/O")
 }
 
 /// Runs the shared stages refined and dense and asserts they agree; returns
@@ -32,44 +32,18 @@ fn check(label: &str, source: &Source, resolution: u32) -> f64 {
     let refined = prepare(source, spec, true);
     let dense = prepare(source, spec, false);
     let (r, d) = (refined.refinement, dense.refinement);
-    assert_eq!(
-        d.searches, d.voxels,
-        "{label}: the dense run searches every voxel"
-    );
-    assert_eq!(
-        (d.cells, d.coherent_cells),
-        (0, 0),
-        "{label}: the dense run tests no cell"
-    );
-    assert_eq!(
-        r.voxels, d.voxels,
-        "{label}: both runs need the same voxels"
-    );
-    assert!(
-        r.voxels >= refined.domain.len(),
-        "{label}: every Ω voxel is evaluated"
-    );
-    let (rd, dd) = (
-        refined.depth.as_ref().unwrap(),
-        dense.depth.as_ref().unwrap(),
-    );
+    assert_eq!(d.searches, d.voxels, "{label}: the dense run searches every voxel");
+    assert_eq!((d.cells, d.coherent_cells), (0, 0), "{label}: the dense run tests no cell");
+    assert_eq!(r.voxels, d.voxels, "{label}: both runs need the same voxels");
+    assert!(r.voxels >= refined.domain.len(), "{label}: every Ω voxel is evaluated");
+    let (rd, dd) = (refined.depth.as_ref().unwrap(), dense.depth.as_ref().unwrap());
     for c in refined.domain.iter() {
-        assert_eq!(
-            rd.get(c).map(f32::to_bits),
-            dd.get(c).map(f32::to_bits),
-            "{label} at {c:?}: DF"
-        );
+        assert_eq!(rd.get(c).map(f32::to_bits), dd.get(c).map(f32::to_bits), "{label} at {c:?}: DF");
         assert_eq!(rd.sheet(c), dd.sheet(c), "{label} at {c:?}: sheet test");
     }
-    assert_eq!(
-        refined.marked_voxels, dense.marked_voxels,
-        "{label}: marked voxels"
-    );
+    assert_eq!(refined.marked_voxels, dense.marked_voxels, "{label}: marked voxels");
     assert!(!refined.ma.is_empty(), "{label}: an MA");
-    assert!(
-        refined.ma.view().unwrap()[..] == dense.ma.view().unwrap()[..],
-        "{label}: the thinned MA differs from the dense run's"
-    );
+    assert!(refined.ma.view().unwrap()[..] == dense.ma.view().unwrap()[..], "{label}: the thinned MA differs from the dense run's");
     let fraction = r.searches as f64 / r.voxels as f64;
     eprintln!(
         "{label:>16}: {} Ω voxels, refined searches {:.2} % of dense ({} of {} cells coherent)",
@@ -82,11 +56,7 @@ fn check(label: &str, source: &Source, resolution: u32) -> f64 {
 }
 
 fn builtin_source(name: &str, params: BuiltinParams) -> Source {
-    let opts = InputOptions {
-        sign: SignMode::Auto,
-        builtin: params,
-        grid: None,
-    };
+    let opts = InputOptions { sign: SignMode::Auto, builtin: params, grid: None };
     Source::open(&format!("builtin:{name}"), &opts).unwrap()
 }
 
@@ -96,22 +66,10 @@ fn builtin_source(name: &str, params: BuiltinParams) -> Source {
 #[test]
 fn refined_medial_axis_equals_dense_on_every_builtin() {
     for info in builtin::catalog() {
-        let fraction = check(
-            info.name,
-            &builtin_source(info.name, BuiltinParams::default()),
-            80,
-        );
-        assert!(
-            fraction < 0.05,
-            "{}: the refinement searched {:.1} % of the dense run",
-            info.name,
-            100.0 * fraction
-        );
+        let fraction = check(info.name, &builtin_source(info.name, BuiltinParams::default()), 80);
+        assert!(fraction < 0.05, "{}: the refinement searched {:.1} % of the dense run", info.name, 100.0 * fraction);
     }
-    let smooth = BuiltinParams {
-        alpha: 0.6,
-        ..BuiltinParams::default()
-    };
+    let smooth = BuiltinParams { alpha: 0.6, ..BuiltinParams::default() };
     let fraction = check("gear α = 0.6", &builtin_source("gear", smooth), 64);
     assert!(fraction >= 1.0, "α < 1: no cell is coherent");
 }
@@ -129,17 +87,8 @@ fn refined_medial_axis_keeps_a_one_voxel_fin() {
     let probe = builtin_source("fin", BuiltinParams::default());
     let h = probe.bounds().size().max_element() / resolution as f64;
     for (voxels, planes) in [(1.0, 1), (2.5, 3)] {
-        let source = builtin_source(
-            "fin",
-            BuiltinParams {
-                fin_thickness: voxels * h,
-                ..BuiltinParams::default()
-            },
-        );
-        assert!(
-            (source.bounds().size().max_element() / resolution as f64 - h).abs() < 1e-12,
-            "the plate does not change the bounds"
-        );
+        let source = builtin_source("fin", BuiltinParams { fin_thickness: voxels * h, ..BuiltinParams::default() });
+        assert!((source.bounds().size().max_element() / resolution as f64 - h).abs() < 1e-12, "the plate does not change the bounds");
         let fraction = check(&format!("fin, {voxels}-voxel plate"), &source, resolution);
         assert!(fraction < 0.05);
         let spec = GridSpec::with_resolution(source.bounds(), resolution, 4);
@@ -147,18 +96,11 @@ fn refined_medial_axis_keeps_a_one_voxel_fin() {
         let in_plate = |c: [i32; 3]| c[2] > 2;
         let omega: Vec<_> = prep.domain.iter().filter(|&c| in_plate(c)).collect();
         let half = planes / 2;
-        assert!(
-            omega.len() > 1000 * planes as usize && omega.iter().all(|c| c[0].abs() <= half),
-            "{} plate voxels of Ω",
-            omega.len()
-        );
+        assert!(omega.len() > 1000 * planes as usize && omega.iter().all(|c| c[0].abs() <= half), "{} plate voxels of Ω", omega.len());
         let mid = omega.iter().filter(|c| c[0] == 0).count();
         let ma = prep.ma.view().unwrap();
         let on_ma = ma.iter().filter(|m| in_plate(m.coord)).count();
-        eprintln!(
-            "{voxels}-voxel plate: {} voxels of Ω, {mid} at x = 0, {on_ma} on the MA",
-            omega.len()
-        );
+        eprintln!("{voxels}-voxel plate: {} voxels of Ω, {mid} at x = 0, {on_ma} on the MA", omega.len());
         assert!(mid * planes as usize == omega.len());
         let mid_on_ma = ma.iter().filter(|m| in_plate(m.coord) && m.coord[0] == 0).count();
         assert!(mid_on_ma * 100 >= mid * 85, "{mid_on_ma} of the {voxels}-voxel plate's {mid} mid-plane voxels on the MA");
@@ -180,14 +122,7 @@ fn rotated_box() -> Mesh {
             }
         }
     }
-    let quads = [
-        [0, 1, 3, 2],
-        [4, 6, 7, 5],
-        [0, 4, 5, 1],
-        [2, 3, 7, 6],
-        [0, 2, 6, 4],
-        [1, 5, 7, 3],
-    ];
+    let quads = [[0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1], [2, 3, 7, 6], [0, 2, 6, 4], [1, 5, 7, 3]];
     let mut triangles = Vec::new();
     for q in quads {
         for t in [[q[0], q[1], q[2]], [q[0], q[2], q[3]]] {
@@ -197,20 +132,13 @@ fn rotated_box() -> Mesh {
             triangles.push(if outward { t } else { [t[0], t[2], t[1]] });
         }
     }
-    Mesh {
-        vertices,
-        triangles,
-    }
+    Mesh { vertices, triangles }
 }
 
 fn mesh_source(mesh: &Mesh, dir: &std::path::Path, name: &str) -> Source {
     let path = dir.join(name);
     medzone::mesh::write_stl(mesh, &path).unwrap();
-    let opts = InputOptions {
-        sign: SignMode::Auto,
-        builtin: BuiltinParams::default(),
-        grid: None,
-    };
+    let opts = InputOptions { sign: SignMode::Auto, builtin: BuiltinParams::default(), grid: None };
     Source::open(path.to_str().unwrap(), &opts).unwrap()
 }
 
@@ -219,18 +147,10 @@ fn refined_medial_axis_equals_dense_on_meshes() {
     let dir = tempfile::tempdir().unwrap();
     let coarse = mesh_source(&rotated_box(), dir.path(), "box.stl");
     let fraction = check("box mesh", &coarse, 96);
-    assert!(
-        fraction < 0.05,
-        "twelve triangles: the refinement searched {:.1} %",
-        100.0 * fraction
-    );
+    assert!(fraction < 0.05, "twelve triangles: the refinement searched {:.1} %", 100.0 * fraction);
     // Finely tessellated: few cells have few triangles; same result anyway.
     let solid = builtin::builtin("gear", &BuiltinParams::default()).unwrap();
     let f = |p| solid.sdf(p);
-    let fine = medzone::mesh::polygonize(
-        &f,
-        solid.bounds(),
-        solid.bounds().size().max_element() / 60.0,
-    );
+    let fine = medzone::mesh::polygonize(&f, solid.bounds(), solid.bounds().size().max_element() / 60.0);
     check("gear mesh", &mesh_source(&fine, dir.path(), "gear.stl"), 96);
 }

@@ -128,12 +128,7 @@ fn a_task_killed_on_slurm_fails_its_phase_and_the_plan_submitted_again_ends_with
     let w = work.display().to_string();
     let bin = env!("CARGO_BIN_EXE_medzone");
     // Submitted and waited for; its lines name each phase's job.
-    let mut first = Command::new(bin)
-        .args(["slurm", &w, "--wait"])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut first = Command::new(bin).args(["slurm", &w, "--wait"]).stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().unwrap();
     let mut lines = std::io::BufRead::lines(std::io::BufReader::new(first.stdout.take().unwrap()));
     let shared = lines
         .by_ref()
@@ -143,7 +138,8 @@ fn a_task_killed_on_slurm_fails_its_phase_and_the_plan_submitted_again_ends_with
     // Kill the shared task once it has opened its checkpoint (it then
     // reads the tile tasks' tiles and thins, a few seconds).
     let deadline = Instant::now() + Duration::from_secs(120);
-    let checkpoint = || std::fs::read_dir(work.join("cache")).is_ok_and(|d| d.filter_map(|e| e.ok()).any(|e| e.file_name().to_string_lossy().ends_with(".wip")));
+    let checkpoint =
+        || std::fs::read_dir(work.join("cache")).is_ok_and(|d| d.filter_map(|e| e.ok()).any(|e| e.file_name().to_string_lossy().ends_with(".wip")));
     while !checkpoint() {
         assert!(Instant::now() < deadline, "the shared task did not start");
         std::thread::sleep(Duration::from_millis(100));

@@ -85,9 +85,7 @@ fn openvdb_inside(name: &str) -> HashSet<[i32; 3]> {
 /// The largest distance, in voxels, from a voxel of `a` to the nearest of `b`.
 fn directed_hausdorff(a: &HashSet<[i32; 3]>, b: &HashSet<[i32; 3]>) -> f64 {
     let b: Vec<[i32; 3]> = b.iter().copied().collect();
-    a.iter()
-        .map(|p| b.iter().map(|q| (0..3).map(|k| f64::from(p[k] - q[k]).powi(2)).sum::<f64>()).fold(f64::INFINITY, f64::min).sqrt())
-        .fold(0.0, f64::max)
+    a.iter().map(|p| b.iter().map(|q| (0..3).map(|k| f64::from(p[k] - q[k]).powi(2)).sum::<f64>()).fold(f64::INFINITY, f64::min).sqrt()).fold(0.0, f64::max)
 }
 
 #[test]

@@ -2,16 +2,16 @@
 //! double convergence, and exactness of the indexed kernel search against
 //! brute force. Builtins at 96³ and a mesh through the mesh path.
 
-use medzone::tiles::Storage;
 use medzone::builtin::{self, BuiltinParams};
 use medzone::distance::SignMode;
-use medzone::lattice::GridSpec;
 use medzone::input::{InputOptions, Source};
+use medzone::lattice::GridSpec;
 use medzone::medial;
 use medzone::medial::rule::MaMethod;
 use medzone::mesh;
 use medzone::pipeline::{self, Prepared, ZoneConfig};
 use medzone::progress::NoProgress;
+use medzone::tiles::Storage;
 use medzone::voxelset::VoxelSet;
 use medzone::zone;
 
@@ -77,12 +77,7 @@ fn every_builtin_family() {
     for b in builtin::catalog() {
         let source = open(&format!("builtin:{}", b.name));
         let prep = prepare(&source, 96, config().ma);
-        assert_eq!(
-            [prep.domain_betti.b0, prep.domain_betti.b1, prep.domain_betti.b2],
-            b.betti.map(u64::from),
-            "{}: Betti numbers of Ω",
-            b.name
-        );
+        assert_eq!([prep.domain_betti.b0, prep.domain_betti.b1, prep.domain_betti.b2], b.betti.map(u64::from), "{}: Betti numbers of Ω", b.name);
         check_family(b.name, &source, &prep);
     }
 }
@@ -230,7 +225,16 @@ fn spilled_shared_stages_equal_the_ones_in_memory() {
         let spec = GridSpec::with_resolution(source.bounds(), n, 4);
         let a = pipeline::prepare(&source, spec, 3.0, config().ma, config().thinning, &pipeline::PrepareOptions::IN_MEMORY, &NoProgress).unwrap();
         let dir = tempfile::tempdir().unwrap();
-        let b = pipeline::prepare(&source, spec, 3.0, config().ma, config().thinning, &pipeline::PrepareOptions { scratch: Some(dir.path()), ..pipeline::PrepareOptions::IN_MEMORY }, &NoProgress).unwrap();
+        let b = pipeline::prepare(
+            &source,
+            spec,
+            3.0,
+            config().ma,
+            config().thinning,
+            &pipeline::PrepareOptions { scratch: Some(dir.path()), ..pipeline::PrepareOptions::IN_MEMORY },
+            &NoProgress,
+        )
+        .unwrap();
         assert!(b.depth_scratch_bytes > 0, "{name}: nothing went to the scratch file");
         assert!(!a.ma.is_empty() && a.ma.len() < a.marked_voxels, "{name}: thinning removed nothing");
         assert!(b.ma.scratch_bytes() == 16 * b.ma.len() as u64 && a.ma.scratch_bytes() == 0, "{name}: the MA points not in a scratch file");

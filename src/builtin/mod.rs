@@ -121,48 +121,16 @@ pub struct BuiltinInfo {
 
 static CATALOG: [BuiltinInfo; 11] = [
     BuiltinInfo { name: "box", description: "box 3 × 2 × 1 (x, y, z)", betti: [1, 0, 0] },
-    BuiltinInfo {
-        name: "lblock",
-        description: "L-shaped block: box 2 × 2 × 1 minus the 1 × 1 corner quarter x > 0, y > 0",
-        betti: [1, 0, 0],
-    },
+    BuiltinInfo { name: "lblock", description: "L-shaped block: box 2 × 2 × 1 minus the 1 × 1 corner quarter x > 0, y > 0", betti: [1, 0, 0] },
     BuiltinInfo { name: "cylinder", description: "cylinder radius 0.5, height 2 along z", betti: [1, 0, 0] },
     BuiltinInfo { name: "torus", description: "torus R = 1, r = 0.35, axis z", betti: [1, 1, 0] },
-    BuiltinInfo {
-        name: "hollow-sphere",
-        description: "ball radius 1 with a concentric spherical cavity radius 0.5",
-        betti: [1, 0, 1],
-    },
-    BuiltinInfo {
-        name: "gear",
-        description: "spur gear, 16 teeth, tip radius 1, root radius 0.82, thickness 0.4, bore radius 0.25",
-        betti: [1, 1, 0],
-    },
-    BuiltinInfo {
-        name: "gasket",
-        description: "plate 3 × 2 × 0.2 with a central hole (radius 0.45) and four bolt holes (radius 0.2)",
-        betti: [1, 5, 0],
-    },
-    BuiltinInfo {
-        name: "soccer-ball",
-        description: "truncated icosahedron (12 pentagons, 20 hexagons, equal edges), circumradius 1",
-        betti: [1, 0, 0],
-    },
-    BuiltinInfo {
-        name: "genus3",
-        description: "plate 3 × 1.2 × 0.4 with three through holes radius 0.3",
-        betti: [1, 3, 0],
-    },
-    BuiltinInfo {
-        name: "fin",
-        description: "block 2 × 1.2 × 0.6 carrying a plate 0.6 high, fin_thickness thick, full length in y",
-        betti: [1, 0, 0],
-    },
-    BuiltinInfo {
-        name: "capsule",
-        description: "capsule: segment (0, 0, ±0.7) along z swept by a ball radius 0.3",
-        betti: [1, 0, 0],
-    },
+    BuiltinInfo { name: "hollow-sphere", description: "ball radius 1 with a concentric spherical cavity radius 0.5", betti: [1, 0, 1] },
+    BuiltinInfo { name: "gear", description: "spur gear, 16 teeth, tip radius 1, root radius 0.82, thickness 0.4, bore radius 0.25", betti: [1, 1, 0] },
+    BuiltinInfo { name: "gasket", description: "plate 3 × 2 × 0.2 with a central hole (radius 0.45) and four bolt holes (radius 0.2)", betti: [1, 5, 0] },
+    BuiltinInfo { name: "soccer-ball", description: "truncated icosahedron (12 pentagons, 20 hexagons, equal edges), circumradius 1", betti: [1, 0, 0] },
+    BuiltinInfo { name: "genus3", description: "plate 3 × 1.2 × 0.4 with three through holes radius 0.3", betti: [1, 3, 0] },
+    BuiltinInfo { name: "fin", description: "block 2 × 1.2 × 0.6 carrying a plate 0.6 high, fin_thickness thick, full length in y", betti: [1, 0, 0] },
+    BuiltinInfo { name: "capsule", description: "capsule: segment (0, 0, ±0.7) along z swept by a ball radius 0.3", betti: [1, 0, 0] },
 ];
 
 /// Every built-in solid with its description and Betti numbers.

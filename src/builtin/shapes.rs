@@ -82,9 +82,7 @@ pub(super) fn build(name: &str, params: &BuiltinParams) -> Result<Intersection, 
         }
         "fin" => {
             if t >= 2.0 {
-                return Err(BuiltinError::BadParameter(format!(
-                    "fin_thickness must be < 2 (the block width), got {t}"
-                )));
+                return Err(BuiltinError::BadParameter(format!("fin_thickness must be < 2 (the block width), got {t}")));
             }
             // Block z ∈ [−0.6, 0], plate |x| ≤ t/2, z ∈ [0, 0.6]; the notches
             // x ∈ [−1.5, −t/2] and [t/2, 1.5], |y| ≤ 1, z ∈ [0, CUT] overshoot
@@ -115,12 +113,7 @@ pub(super) fn build(name: &str, params: &BuiltinParams) -> Result<Intersection, 
 fn gear() -> (Vec<Piece>, Aabb) {
     const TEETH: usize = 16;
     let mut pieces = vec![Piece::solid(zcyl(0.0, 0.0, 1.0, 0.2)), Piece::hole(zcyl(0.0, 0.0, 0.25, CUT))];
-    let local = [
-        DVec2::new(0.82, -0.07),
-        DVec2::new(1.15, -0.167),
-        DVec2::new(1.15, 0.167),
-        DVec2::new(0.82, 0.07),
-    ];
+    let local = [DVec2::new(0.82, -0.07), DVec2::new(1.15, -0.167), DVec2::new(1.15, 0.167), DVec2::new(0.82, 0.07)];
     for k in 0..TEETH {
         let theta = (k as f64 + 0.5) * std::f64::consts::TAU / TEETH as f64;
         let rot = DVec2::from_angle(theta);

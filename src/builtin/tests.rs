@@ -1,5 +1,5 @@
-use super::*;
 use super::shapes::truncated_icosahedron;
+use super::*;
 use crate::test_util::Rng;
 
 /// Test helpers on the shared generator.
@@ -119,12 +119,7 @@ fn single_primitives_match_independent_closed_forms() {
 fn every_primitive_is_consistent() {
     let mut rng = Rng::new(7);
     let c = DVec3::new(0.1, -0.2, 0.3);
-    let square = ConvexPolygon::new(vec![
-        DVec2::new(-0.4, -0.3),
-        DVec2::new(0.5, -0.2),
-        DVec2::new(0.3, 0.6),
-        DVec2::new(-0.5, 0.4),
-    ]);
+    let square = ConvexPolygon::new(vec![DVec2::new(-0.4, -0.3), DVec2::new(0.5, -0.2), DVec2::new(0.3, 0.6), DVec2::new(-0.5, 0.4)]);
     let prims = [
         Primitive::HalfSpace { normal: DVec3::new(1.0, 2.0, -2.0) / 3.0, offset: 0.2 },
         Primitive::Box { center: c, half: DVec3::new(0.3, 0.5, 0.7) },
@@ -428,8 +423,7 @@ fn face_min(s: &Intersection, axis: usize, side: f64) -> f64 {
     let mut step = b.size().max_element() / (n - 1) as f64;
     while step > 1e-14 {
         let mut moved = false;
-        const MOVES: [(f64, f64); 8] =
-            [(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0), (1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)];
+        const MOVES: [(f64, f64); 8] = [(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0), (1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)];
         for (da, dc) in MOVES {
             let (a, c) = (ba + da * step, bc + dc * step);
             let f = at(a, c);
@@ -602,13 +596,7 @@ fn voxel_betti(s: &Intersection, h: f64) -> [i64; 3] {
         }
     }
     let get = |i: isize, j: isize, k: isize| {
-        i >= 0
-            && j >= 0
-            && k >= 0
-            && (i as usize) < nx
-            && (j as usize) < ny
-            && (k as usize) < nz
-            && occ[idx(i as usize, j as usize, k as usize)]
+        i >= 0 && j >= 0 && k >= 0 && (i as usize) < nx && (j as usize) < ny && (k as usize) < nz && occ[idx(i as usize, j as usize, k as usize)]
     };
     // Cells of the cubical complex at corner lattice (i, j, k) ∈ [0, n]³;
     // a cell is present when a voxel containing it is occupied.
@@ -616,9 +604,7 @@ fn voxel_betti(s: &Intersection, h: f64) -> [i64; 3] {
     for k in 0..=nz as isize {
         for j in 0..=ny as isize {
             for i in 0..=nx as isize {
-                let any = |di: &[isize], dj: &[isize], dk: &[isize]| {
-                    di.iter().any(|&a| dj.iter().any(|&b2| dk.iter().any(|&c| get(i + a, j + b2, k + c))))
-                };
+                let any = |di: &[isize], dj: &[isize], dk: &[isize]| di.iter().any(|&a| dj.iter().any(|&b2| dk.iter().any(|&c| get(i + a, j + b2, k + c))));
                 let (m, z) = (&[-1isize, 0][..], &[0isize][..]);
                 chi += any(m, m, m) as i64; // vertex
                 chi -= any(z, m, m) as i64 + any(m, z, m) as i64 + any(m, m, z) as i64; // edges

@@ -9,10 +9,10 @@ use std::sync::{Arc, Mutex};
 use crate::store::{Spill, StoreError};
 use crate::tree::{leaf_offset, BitMask, Coord, LEAF_DIM, LEAF_VOXELS};
 
-use super::MEDIAL_TILE;
 use super::closest::InteriorField;
 use super::points::MaPoint;
 use super::sheet::SheetTest;
+use super::MEDIAL_TILE;
 
 /// Steps of DF per voxel in a [`DepthBlock`]: the resolution at which
 /// thinning orders voxels (its buckets are 12 steps wide).
@@ -395,10 +395,7 @@ impl DepthField {
         let DepthBlocks::Spilled { spill, .. } = &self.blocks else {
             return Ok(Parked::Memory(points));
         };
-        let records = points
-            .chunks(PARK_POINTS)
-            .map(|c| spill.put(&c.iter().flat_map(MaPoint::to_words).collect::<Vec<u32>>()))
-            .collect::<Result<_, _>>()?;
+        let records = points.chunks(PARK_POINTS).map(|c| spill.put(&c.iter().flat_map(MaPoint::to_words).collect::<Vec<u32>>())).collect::<Result<_, _>>()?;
         Ok(Parked::Spilled { n: points.len(), records })
     }
 
@@ -501,8 +498,7 @@ mod tests {
             by_tile.entry(crate::tree::align(b.origin, MEDIAL_TILE)).or_default().push(b.clone());
         }
         assert!(by_tile.len() >= 5);
-        let tiles: Vec<SpilledTile> =
-            by_tile.iter().rev().map(|(t, bs)| SpilledTile::write(*t, bs, &spill).unwrap()).collect();
+        let tiles: Vec<SpilledTile> = by_tile.iter().rev().map(|(t, bs)| SpilledTile::write(*t, bs, &spill).unwrap()).collect();
         let mem = DepthField::new(blocks, h);
         let disk = DepthField::spilled(tiles, spill.clone(), h);
         for k in 0..40 {

@@ -264,12 +264,7 @@ pub fn extract_tiled(
     storage: &Storage<'_>,
     progress: &dyn crate::progress::Progress,
 ) -> Result<Marks, StoreError> {
-    let tiles: Vec<Coord> = domain
-        .blocks()
-        .map(|(o, _)| crate::tree::align(o, MEDIAL_TILE))
-        .collect::<std::collections::BTreeSet<_>>()
-        .into_iter()
-        .collect();
+    let tiles: Vec<Coord> = domain.blocks().map(|(o, _)| crate::tree::align(o, MEDIAL_TILE)).collect::<std::collections::BTreeSet<_>>().into_iter().collect();
     let lambda = sheet_lambda(method);
     // One-voxel layers count as sheets on exact input only, as they count
     // as medial (`feature_medial`).

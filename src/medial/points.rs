@@ -56,9 +56,7 @@ impl MaPoints {
     /// else kept in memory. Fails when writing the file does.
     pub fn new(points: Vec<MaPoint>, dir: Option<&std::path::Path>) -> Result<Self, StoreError> {
         let dir = dir.filter(|_| !points.is_empty());
-        let bytes = crate::store::Scratch::write(dir, "ma-points", std::mem::size_of_val(&points[..]), |w| {
-            w.write_all(bytemuck::cast_slice(&points))
-        })?;
+        let bytes = crate::store::Scratch::write(dir, "ma-points", std::mem::size_of_val(&points[..]), |w| w.write_all(bytemuck::cast_slice(&points)))?;
         Ok(MaPoints(bytes))
     }
 
@@ -111,13 +109,7 @@ pub fn voxel_set(points: &[MaPoint]) -> VoxelSet {
 /// spheres), `df`, and one float property per entry of `extra` (e.g. DFker
 /// for each γ), with `comments` in the header. Written to a temporary file
 /// and renamed into place ([`crate::output`]).
-pub fn write_ply(
-    path: &std::path::Path,
-    points: &[MaPoint],
-    voxel_size: f64,
-    extra: &[(String, Vec<f64>)],
-    comments: &[String],
-) -> std::io::Result<()> {
+pub fn write_ply(path: &std::path::Path, points: &[MaPoint], voxel_size: f64, extra: &[(String, Vec<f64>)], comments: &[String]) -> std::io::Result<()> {
     use std::io::Write;
     for (name, v) in extra {
         assert_eq!(v.len(), points.len(), "property {name} has the wrong length");

@@ -170,10 +170,13 @@ pub(super) fn sheet_at(get: &(impl Feet + ?Sized), h: f64, lambda: f64, layers: 
     let mut seeds = [(a, own); MAX_SHEET_CLUSTERS];
     let mut k = 1;
     loop {
-        let (far, dist) = feet
-            .iter()
-            .map(|f| (*f, seeds[..k].iter().map(|s| apart(f, s)).fold(f64::INFINITY, f64::min)))
-            .fold(((a, own), 0.0), |m, x| if x.1 > m.1 { x } else { m });
+        let (far, dist) = feet.iter().map(|f| (*f, seeds[..k].iter().map(|s| apart(f, s)).fold(f64::INFINITY, f64::min))).fold(((a, own), 0.0), |m, x| {
+            if x.1 > m.1 {
+                x
+            } else {
+                m
+            }
+        });
         if dist <= tol {
             break;
         }
@@ -212,7 +215,11 @@ mod tests {
     impl ClosestPoint for Wedge {
         fn interior_closest(&self, p: DVec3, _: f64) -> (f64, DVec3) {
             let (d1, d2) = (-self.n1.dot(p), -self.n2.dot(p));
-            if d1 <= d2 { (d1, p + d1 * self.n1) } else { (d2, p + d2 * self.n2) }
+            if d1 <= d2 {
+                (d1, p + d1 * self.n1)
+            } else {
+                (d2, p + d2 * self.n2)
+            }
         }
     }
 

@@ -71,11 +71,7 @@ impl EdgeIncidence {
     /// The triangles of each edge, in increasing key order: the edge's key
     /// and its (higher vertex, triangle) entries, triangles increasing.
     pub fn groups(&self) -> impl Iterator<Item = (u64, &[(u32, u32)])> + '_ {
-        (0..self.starts.len() - 1).flat_map(move |lo| {
-            self.bucket(lo)
-                .chunk_by(|x, y| x.0 == y.0)
-                .map(move |g| ((lo as u64) << 32 | u64::from(g[0].0), g))
-        })
+        (0..self.starts.len() - 1).flat_map(move |lo| self.bucket(lo).chunk_by(|x, y| x.0 == y.0).map(move |g| ((lo as u64) << 32 | u64::from(g[0].0), g)))
     }
 
     /// The triangles of edge `{a, b}`, in increasing order.

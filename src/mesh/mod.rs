@@ -320,9 +320,9 @@ fn finish(path: &Path, format: MeshFormat, parsed: Parsed) -> Result<LoadedMesh,
         (0, 0) => {}
         (d, 0) => warnings.push(format!("dropped {d} degenerate triangles (zero area or a repeated vertex)")),
         (0, u) => warnings.push(format!("dropped {u} duplicate triangles (the same corners as an earlier one)")),
-        (d, u) => warnings.push(format!(
-            "dropped {d} degenerate and {u} duplicate triangles (zero area or a repeated vertex; the same corners as an earlier one)"
-        )),
+        (d, u) => {
+            warnings.push(format!("dropped {d} degenerate and {u} duplicate triangles (zero area or a repeated vertex; the same corners as an earlier one)"))
+        }
     }
     // Two triangles that share an edge are in one component and flip
     // together, so how edges are shared and folded does not depend on the
@@ -488,8 +488,7 @@ fn orient_with(mesh: &mut Mesh, incidence: &EdgeIncidence) -> usize {
         }
         for &(i, j) in &pairs {
             let p = point[i].unwrap_or_default();
-            let w: f64 = by_component[j].iter().map(|&t| crate::geom::solid_angle(mesh.triangle(t), p)).sum::<f64>()
-                / (4.0 * std::f64::consts::PI);
+            let w: f64 = by_component[j].iter().map(|&t| crate::geom::solid_angle(mesh.triangle(t), p)).sum::<f64>() / (4.0 * std::f64::consts::PI);
             depth[i] += (w * volume[j].signum()).round() as i64;
         }
         for &c in &shells {
@@ -510,7 +509,6 @@ fn orient_with(mesh: &mut Mesh, incidence: &EdgeIncidence) -> usize {
     }
     flipped
 }
-
 
 /// Merges vertices with identical coordinates (`-0.0` equals `0.0`), in
 /// first-seen order.
@@ -543,11 +541,7 @@ impl Welder {
     pub(super) fn with_capacity(n: usize) -> Self {
         // Fixed seeds: the numbering does not depend on them, and a run
         // needs no entropy.
-        Welder {
-            table: hashbrown::HashTable::with_capacity(n),
-            state: ahash::RandomState::with_seeds(1, 2, 3, 4),
-            recent: vec![u32::MAX; RECENT],
-        }
+        Welder { table: hashbrown::HashTable::with_capacity(n), state: ahash::RandomState::with_seeds(1, 2, 3, 4), recent: vec![u32::MAX; RECENT] }
     }
 
     fn hash(state: &ahash::RandomState, p: DVec3) -> u64 {
@@ -583,8 +577,7 @@ impl Welder {
 
 /// Runs a third-party parser, turning a panic inside it into an error.
 fn guard<T>(parse: impl FnOnce() -> T) -> Result<T, Bad> {
-    std::panic::catch_unwind(std::panic::AssertUnwindSafe(parse))
-        .map_err(|_| Bad::Malformed("the parser failed on this content".into()))
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(parse)).map_err(|_| Bad::Malformed("the parser failed on this content".into()))
 }
 
 /// The next vertex index, if the mesh can still be indexed with `u32`.

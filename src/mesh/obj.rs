@@ -8,11 +8,9 @@ pub(super) fn parse_obj(bytes: &[u8]) -> Result<Parsed, Bad> {
     let text = String::from_utf8_lossy(bytes);
     // Polygons come as they are and are triangulated here
     // (`triangulate_polygon`), in linear time.
-    let options =
-        tobj::LoadOptions { triangulate: false, ignore_points: true, ignore_lines: true, ..Default::default() };
+    let options = tobj::LoadOptions { triangulate: false, ignore_points: true, ignore_lines: true, ..Default::default() };
     let (models, _materials) =
-        guard(|| tobj::load_obj_buf(&mut text.as_bytes(), &options, |_| Err(tobj::LoadError::OpenFileFailed)))?
-            .map_err(|e| Bad::Malformed(e.to_string()))?;
+        guard(|| tobj::load_obj_buf(&mut text.as_bytes(), &options, |_| Err(tobj::LoadError::OpenFileFailed)))?.map_err(|e| Bad::Malformed(e.to_string()))?;
     let mut parsed = Parsed::default();
     let mut face = 0;
     for model in &models {

@@ -24,8 +24,7 @@ pub(super) fn parse_off(bytes: &[u8]) -> Result<Parsed, Bad> {
             return Err(Bad::Malformed(format!("line {line_no}: binary OFF is not supported")));
         }
         if counts.is_empty() {
-            (line_no, counts) =
-                lines.next().ok_or_else(|| Bad::Truncated("file ends before the counts line".into()))?;
+            (line_no, counts) = lines.next().ok_or_else(|| Bad::Truncated("file ends before the counts line".into()))?;
         }
     }
     let numbers: Vec<Option<u64>> = counts.split_whitespace().map(|t| t.parse().ok()).collect();
@@ -38,17 +37,12 @@ pub(super) fn parse_off(bytes: &[u8]) -> Result<Parsed, Bad> {
 
     let mut parsed = Parsed::default();
     for v in 0..vertex_count {
-        let (line_no, line) =
-            lines.next().ok_or_else(|| Bad::Truncated(format!("file ends after {v} of {vertex_count} vertices")))?;
+        let (line_no, line) = lines.next().ok_or_else(|| Bad::Truncated(format!("file ends after {v} of {vertex_count} vertices")))?;
         let mut p = [0.0; 3];
         let mut tokens = line.split_whitespace();
         for c in &mut p {
-            let token = tokens
-                .next()
-                .ok_or_else(|| Bad::Malformed(format!("line {line_no}: vertex {v} has fewer than 3 coordinates")))?;
-            *c = token
-                .parse()
-                .map_err(|_| Bad::Malformed(format!("line {line_no}: vertex {v}: '{token}' is not a number")))?;
+            let token = tokens.next().ok_or_else(|| Bad::Malformed(format!("line {line_no}: vertex {v} has fewer than 3 coordinates")))?;
+            *c = token.parse().map_err(|_| Bad::Malformed(format!("line {line_no}: vertex {v}: '{token}' is not a number")))?;
         }
         let p = DVec3::from(p);
         if !p.is_finite() {
@@ -59,21 +53,14 @@ pub(super) fn parse_off(bytes: &[u8]) -> Result<Parsed, Bad> {
 
     let mut indices = Vec::new();
     for f in 0..face_count {
-        let (line_no, line) =
-            lines.next().ok_or_else(|| Bad::Truncated(format!("file ends after {f} of {face_count} faces")))?;
+        let (line_no, line) = lines.next().ok_or_else(|| Bad::Truncated(format!("file ends after {f} of {face_count} faces")))?;
         let mut tokens = line.split_whitespace();
-        let n: u64 = tokens
-            .next()
-            .and_then(|t| t.parse().ok())
-            .ok_or_else(|| Bad::Malformed(format!("line {line_no}: face {f} does not start with a vertex count")))?;
+        let n: u64 =
+            tokens.next().and_then(|t| t.parse().ok()).ok_or_else(|| Bad::Malformed(format!("line {line_no}: face {f} does not start with a vertex count")))?;
         indices.clear();
         for k in 0..n {
-            let token = tokens
-                .next()
-                .ok_or_else(|| Bad::Malformed(format!("line {line_no}: face {f} lists {k} of its {n} vertices")))?;
-            let index = token
-                .parse()
-                .map_err(|_| Bad::Malformed(format!("line {line_no}: face {f}: '{token}' is not a vertex index")))?;
+            let token = tokens.next().ok_or_else(|| Bad::Malformed(format!("line {line_no}: face {f} lists {k} of its {n} vertices")))?;
+            let index = token.parse().map_err(|_| Bad::Malformed(format!("line {line_no}: face {f}: '{token}' is not a vertex index")))?;
             indices.push(index);
         }
         push_face(&mut parsed, f as usize, &indices)?;

@@ -112,19 +112,15 @@ pub(super) fn parse_ply(bytes: &[u8]) -> Result<Parsed, Bad> {
     for (name, element) in &header.elements {
         match name.as_str() {
             "vertex" => {
-                vertices =
-                    guard(|| Parser::<PlyVertex>::new().read_payload_for_element(&mut reader, element, &header))?
-                        .map_err(ply_error)?;
+                vertices = guard(|| Parser::<PlyVertex>::new().read_payload_for_element(&mut reader, element, &header))?.map_err(ply_error)?;
             }
             "face" => {
-                faces = guard(|| Parser::<PlyFace>::new().read_payload_for_element(&mut reader, element, &header))?
-                    .map_err(ply_error)?;
+                faces = guard(|| Parser::<PlyFace>::new().read_payload_for_element(&mut reader, element, &header))?.map_err(ply_error)?;
             }
             // Takes no bytes; reading it would only spin through its count.
             _ if header.encoding != Encoding::Ascii && element.properties.is_empty() => {}
             _ => {
-                guard(|| Parser::<PlySkip>::new().read_payload_for_element(&mut reader, element, &header))?
-                    .map_err(ply_error)?;
+                guard(|| Parser::<PlySkip>::new().read_payload_for_element(&mut reader, element, &header))?.map_err(ply_error)?;
             }
         }
     }

@@ -14,10 +14,7 @@ pub(super) fn parse_stl(bytes: &[u8]) -> Result<Parsed, Bad> {
         return parse_ascii_stl(bytes);
     }
     let Some(header) = header else {
-        return Err(Bad::Truncated(format!(
-            "{} bytes is shorter than the {STL_HEADER}-byte binary STL header",
-            bytes.len()
-        )));
+        return Err(Bad::Truncated(format!("{} bytes is shorter than the {STL_HEADER}-byte binary STL header", bytes.len())));
     };
     read_binary_stl(header, &mut &bytes[STL_HEADER..], bytes.len() as u64)
 }
@@ -138,9 +135,9 @@ fn parse_ascii_stl(bytes: &[u8]) -> Result<Parsed, Bad> {
         Err(e) => failure = Some(Bad::Malformed(e.to_string())),
         Ok(reader) => {
             for (t, triangle) in reader.enumerate() {
-                let result = triangle.map_err(|e| ascii_stl_error(t, &e)).and_then(|tri| {
-                    push_stl_triangle(&mut parsed, tri.vertices.map(|v| DVec3::from(v.0.map(f64::from))))
-                });
+                let result = triangle
+                    .map_err(|e| ascii_stl_error(t, &e))
+                    .and_then(|tri| push_stl_triangle(&mut parsed, tri.vertices.map(|v| DVec3::from(v.0.map(f64::from)))));
                 if let Err(bad) = result {
                     failure = Some(bad);
                     break;
@@ -163,13 +160,11 @@ fn ascii_stl_error(t: usize, e: &io::Error) -> Bad {
     }
 }
 
-
 /// Writes `mesh` as binary STL through a temporary file renamed over
 /// `path` when complete ([`crate::output`]: `path` must be a regular file
 /// or a new name), so a failure leaves no partial file.
 pub fn write_stl(mesh: &Mesh, path: &Path) -> Result<(), MeshError> {
-    crate::output::write_with(path, |file| write_stl_to(mesh, file))
-        .map_err(|source| MeshError::Write { path: path.to_owned(), source })
+    crate::output::write_with(path, |file| write_stl_to(mesh, file)).map_err(|source| MeshError::Write { path: path.to_owned(), source })
 }
 
 fn write_stl_to(mesh: &Mesh, file: &mut fs::File) -> io::Result<()> {

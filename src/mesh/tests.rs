@@ -1,18 +1,9 @@
-use super::*;
 use super::stl::{STL_HEADER, STL_RECORD};
+use super::*;
 use std::f64::consts::PI;
 
 /// Unit cube, quads counter-clockwise from outside.
-const CUBE_V: [[f64; 3]; 8] = [
-    [0., 0., 0.],
-    [1., 0., 0.],
-    [1., 1., 0.],
-    [0., 1., 0.],
-    [0., 0., 1.],
-    [1., 0., 1.],
-    [1., 1., 1.],
-    [0., 1., 1.],
-];
+const CUBE_V: [[f64; 3]; 8] = [[0., 0., 0.], [1., 0., 0.], [1., 1., 0.], [0., 1., 0.], [0., 0., 1.], [1., 0., 1.], [1., 1., 1.], [0., 1., 1.]];
 const CUBE_F: [[u32; 4]; 6] = [[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [3, 7, 6, 2], [0, 4, 7, 3], [1, 2, 6, 5]];
 
 fn cube_mesh() -> Mesh {
@@ -200,8 +191,7 @@ fn off_variants() {
     assert_cube(&load_bytes("c.off", cube_off().as_bytes()).unwrap(), MeshFormat::Off);
     let headerless = cube_off().replacen("OFF\n", "", 1);
     assert_cube(&load_bytes("c.off", headerless.as_bytes()).unwrap(), MeshFormat::Off);
-    let one_line =
-        cube_off().replacen("OFF\n# a unit cube\n8 6 12", "COFF 8 6 0", 1).replace(" 0\n", " 0 1 0 0 1\n");
+    let one_line = cube_off().replacen("OFF\n# a unit cube\n8 6 12", "COFF 8 6 0", 1).replace(" 0\n", " 0 1 0 0 1\n");
     assert_cube(&load_bytes("c.off", one_line.as_bytes()).unwrap(), MeshFormat::Off);
 }
 
@@ -233,10 +223,7 @@ fn duplicates_are_dropped_and_counted_with_degenerate_ones() {
     let loaded = load_bytes("d.off", text.as_bytes()).unwrap();
     assert_eq!(loaded.mesh, once.mesh, "the first of each set of corners stays, in its place");
     assert_eq!((loaded.dropped_degenerate, loaded.dropped_duplicate), (1, 10));
-    assert_eq!(
-        loaded.warnings,
-        ["dropped 1 degenerate and 10 duplicate triangles (zero area or a repeated vertex; the same corners as an earlier one)"]
-    );
+    assert_eq!(loaded.warnings, ["dropped 1 degenerate and 10 duplicate triangles (zero area or a repeated vertex; the same corners as an earlier one)"]);
     let only = format!("OFF\n4 5 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n{}3 1 3 2\n", &faces[..32]);
     let loaded = load_bytes("d.off", only.as_bytes()).unwrap();
     assert_eq!(loaded.warnings, ["dropped 1 duplicate triangles (the same corners as an earlier one)"]);
@@ -394,10 +381,7 @@ fn errors() {
     assert!(matches!(e, MeshError::Truncated { .. }), "{e}");
     let e = err("noz.ply", cube_ply_ascii().replace("property float z\n", "").as_bytes());
     assert!(e.to_string().contains("no property 'z'"), "{e}");
-    let e = err(
-        "float.ply",
-        cube_ply_ascii().replace("uchar int vertex_indices", "uchar float vertex_indices").as_bytes(),
-    );
+    let e = err("float.ply", cube_ply_ascii().replace("uchar int vertex_indices", "uchar float vertex_indices").as_bytes());
     assert!(matches!(e, MeshError::Malformed { .. }), "{e}");
 
     let off = cube_off();
@@ -488,10 +472,7 @@ fn mutated_files_never_panic() {
 
 #[test]
 fn edge_reports() {
-    let tetra = Mesh {
-        vertices: vec![DVec3::ZERO, DVec3::X, DVec3::Y, DVec3::Z],
-        triangles: vec![[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]],
-    };
+    let tetra = Mesh { vertices: vec![DVec3::ZERO, DVec3::X, DVec3::Y, DVec3::Z], triangles: vec![[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]] };
     let r = edge_report(&tetra);
     assert_eq!(r, EdgeReport { edges: 6, ..Default::default() });
     assert!(r.is_closed_manifold());
@@ -571,11 +552,7 @@ fn polygonize_exact_zeros_and_clipping() {
     check_closed(&m);
     assert_eq!(euler(&m), 2);
     // NaN counts as outside; no crossing gives an empty mesh.
-    let m = polygonize(
-        &|p: DVec3| if p.x > 0.0 { f64::NAN } else { p.length() - 0.5 },
-        Aabb::new(-DVec3::ONE, DVec3::ONE),
-        0.1,
-    );
+    let m = polygonize(&|p: DVec3| if p.x > 0.0 { f64::NAN } else { p.length() - 0.5 }, Aabb::new(-DVec3::ONE, DVec3::ONE), 0.1);
     check_closed(&m);
     assert!(polygonize(&|_| 1.0, Aabb::new(-DVec3::ONE, DVec3::ONE), 0.1).triangles.is_empty());
     assert!(polygonize(&|_| 1.0, Aabb::EMPTY, 0.1).triangles.is_empty());
@@ -585,9 +562,7 @@ fn polygonize_exact_zeros_and_clipping() {
 fn polygonize_is_deterministic() {
     let f = |p: DVec3| (p - DVec3::new(0.1, 0.2, 0.3)).length() - 0.7 + 0.1 * (5.0 * p.x).sin();
     let b = Aabb::new(DVec3::splat(-1.0), DVec3::splat(1.0));
-    let run = |threads| {
-        rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap().install(|| polygonize(&f, b, 0.07))
-    };
+    let run = |threads| rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap().install(|| polygonize(&f, b, 0.07));
     let one = run(1);
     check_closed(&one);
     assert_eq!(one, run(2));

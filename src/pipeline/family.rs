@@ -17,11 +17,10 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use crate::cache::{Checkpoint, EntryLock, Lookup, StageCache, ZoneLookup, ZoneRecords};
-use crate::lattice::GridSpec;
 use crate::error::{Error, Result, StepContext};
 use crate::input::{InputOptions, Source, BUILTIN_PREFIX};
+use crate::lattice::GridSpec;
 use crate::medial::rule::MaMethod;
-use crate::tiles::{Storage, TileCheckpoint, TileKind};
 use crate::output::Planned;
 use crate::pipeline::key::{StageKey, ZoneKey};
 use crate::pipeline::metadata::{self, Meta};
@@ -30,6 +29,7 @@ use crate::pipeline::sampling::{check_half_width, Sampling};
 use crate::pipeline::{self as stages, Prepared, Stage, ZoneConfig, ZoneResult, ZoneSummary};
 use crate::progress::Observer;
 use crate::store::{LeafSource, Spill, StoreError, TreeData};
+use crate::tiles::{Storage, TileCheckpoint, TileKind};
 use crate::vdb::{self, Codec, GridClass, GridView, Transform, WriteOptions};
 
 /// A family run: the input, the lattice, the parameters, the γ values and
@@ -492,8 +492,7 @@ impl Family<'_> {
         // mostly empty around a thin axis) would sit in memory through every
         // zone.
         let ma_spill = Arc::new(Spill::create_in(&out_dir).step(|| format!("creating a scratch file in {}", out_dir.display()))?);
-        let ma_grid = stages::ma_tree(&prep, Some(&ma_spill))
-            .step(|| format!("writing the medial axis to the scratch file {}", ma_spill.path().display()))?;
+        let ma_grid = stages::ma_tree(&prep, Some(&ma_spill)).step(|| format!("writing the medial axis to the scratch file {}", ma_spill.path().display()))?;
         crate::memory::release_free();
         let shared = Shared { prep: &prep, records: zone_records.as_ref(), run_meta: &run_meta, ma_grid: &ma_grid, out_dir: &out_dir };
         let mut members = Members {
@@ -628,7 +627,12 @@ impl Family<'_> {
         };
         let store = cache.tile_task_dir(plan, phase.name(), index);
         let context = || format!("the store {}", store.display());
-        let k = cache.tile_task(plan, phase.name(), index).step(context)?.reading(&reads).step(|| "reading the distance tasks' stores".to_string())?.sharing(kind, index, of);
+        let k = cache
+            .tile_task(plan, phase.name(), index)
+            .step(context)?
+            .reading(&reads)
+            .step(|| "reading the distance tasks' stores".to_string())?
+            .sharing(kind, index, of);
         let options = stages::PrepareOptions { refine: job.refine, checkpoint: Some(&k), scratch: Some(scratch), shard_size: job.shard_size };
         stages::prepare_tiles(source, spec, job.half_width, job.config.ma, &options, stage, self.observer.progress())
             .step(|| format!("using a scratch file in {}", scratch.display()))?;
@@ -684,8 +688,7 @@ impl Family<'_> {
                     cache.discard_checkpoint();
                 }
                 let prep =
-                    Prepared::from_cached(*cached, spec, job.half_width, t.elapsed().as_secs_f64(), Some(scratch), job.shard_size)
-                        .step(spill_context)?;
+                    Prepared::from_cached(*cached, spec, job.half_width, t.elapsed().as_secs_f64(), Some(scratch), job.shard_size).step(spill_context)?;
                 let skipped: Vec<String> = Stage::SHARED.iter().map(|s| s.key().to_string()).collect();
                 self.say(format!("cache hit: {entry} (skipped {})", skipped.join(", ")));
                 let report = CacheReport { entry, hit: true, skipped_stages: skipped, ..CacheReport::default() };
@@ -706,10 +709,8 @@ impl Family<'_> {
             }
         };
         let (tile_tasks, plan) = tiles_of;
-        let tile_stores: Vec<PathBuf> = [Phase::Distance, Phase::Medial]
-            .iter()
-            .flat_map(|p| (0..tile_tasks).map(move |j| cache.tile_task_dir(plan, p.name(), j)))
-            .collect();
+        let tile_stores: Vec<PathBuf> =
+            [Phase::Distance, Phase::Medial].iter().flat_map(|p| (0..tile_tasks).map(move |j| cache.tile_task_dir(plan, p.name(), j))).collect();
         let checkpoint = match checkpoint {
             Some(k) if tile_tasks > 0 => {
                 Some(k.reading(&tile_stores).step(|| format!("reading the tile tasks' stores in {}", cache.tile_tasks_dir(plan).display()))?)
@@ -799,8 +800,8 @@ impl Family<'_> {
         });
         let progress = self.observer.progress();
         let storage = Storage::spilled(&zone_spill, checkpoint.as_ref().map(|k| k as &dyn TileCheckpoint));
-        let z = stages::zone(prep, g, cfg, &storage, progress)
-            .step(|| format!("writing the zone's leaves to the scratch file {}", zone_spill.path().display()))?;
+        let z =
+            stages::zone(prep, g, cfg, &storage, progress).step(|| format!("writing the zone's leaves to the scratch file {}", zone_spill.path().display()))?;
         if let Some(k) = &checkpoint {
             k.flush();
             let (resumed, rejected) = (k.resumed_zone_tiles(), k.rejected());
@@ -905,11 +906,7 @@ fn write_zone_file(path: &Path, h: f64, z: ZoneResult, df: &dyn LeafSource, ma: 
     crate::memory::release_free();
     let transform = Transform::uniform(h);
     let view = |name, class, values| GridView { name, class, transform: &transform, values, metadata: meta };
-    let mut views = vec![
-        view("mz", GridClass::LevelSet, level_set.as_ref()),
-        view("df", GridClass::LevelSet, df),
-        view("ma", GridClass::Unknown, ma),
-    ];
+    let mut views = vec![view("mz", GridClass::LevelSet, level_set.as_ref()), view("df", GridClass::LevelSet, df), view("ma", GridClass::Unknown, ma)];
     if let Some(k) = &kernel {
         views.push(view("mz_kernel", GridClass::FogVolume, k.as_ref()));
     }

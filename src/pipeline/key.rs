@@ -11,9 +11,9 @@ use std::path::Path;
 
 use crate::cache::CacheKey;
 use crate::distance::SignMode;
-use crate::lattice::GridSpec;
 use crate::error::{Result, StepContext};
 use crate::input::{InputOptions, BUILTIN_PREFIX};
+use crate::lattice::GridSpec;
 use crate::medial::rule::MaMethod;
 use crate::medial::Thinning;
 use crate::pipeline::ZoneConfig;
@@ -69,30 +69,12 @@ impl StageKey {
     ///
     /// # Errors
     /// [`crate::Error::Step`] when a mesh file cannot be read to hash it.
-    pub fn of(
-        input: &str,
-        opts: &InputOptions,
-        spec: &GridSpec,
-        half_width: f64,
-        ma: MaMethod,
-        thinning: Thinning,
-        shard_size: Option<u32>,
-    ) -> Result<Self> {
+    pub fn of(input: &str, opts: &InputOptions, spec: &GridSpec, half_width: f64, ma: MaMethod, thinning: Thinning, shard_size: Option<u32>) -> Result<Self> {
         let input = match input.strip_prefix(BUILTIN_PREFIX) {
             Some(name) => InputKey::Builtin { name: name.to_string(), alpha: opts.builtin.alpha, fin_thickness: opts.builtin.fin_thickness },
             None => InputKey::File { xxh3: crate::input::content_hash(Path::new(input), opts).step(|| format!("reading {input}"))? },
         };
-        Ok(StageKey {
-            input,
-            voxel_size: spec.voxel_size,
-            grid_min: spec.min,
-            grid_max: spec.max,
-            half_width,
-            sign: opts.sign,
-            ma,
-            thinning,
-            shard_size,
-        })
+        Ok(StageKey { input, voxel_size: spec.voxel_size, grid_min: spec.min, grid_max: spec.max, half_width, sign: opts.sign, ma, thinning, shard_size })
     }
 
     /// The cache key: the crate version, [`crate::cache::CACHE_FORMAT`]
@@ -275,20 +257,13 @@ mod tests {
         // the other shapes of the enums (a mesh file, the Laplacian rule)
         // are another base, checked the same way.
         every_field_changes_the_key(&base.cache_key(), &variants, &["medzone", "cache_format", "ma"]);
-        let file = StageKey {
-            input: InputKey::File { xxh3: "00112233aabbccdd".into() },
-            ma: MaMethod::Laplacian { threshold: -0.3 },
-            ..builtin_feature()
-        };
+        let file = StageKey { input: InputKey::File { xxh3: "00112233aabbccdd".into() }, ma: MaMethod::Laplacian { threshold: -0.3 }, ..builtin_feature() };
         let with = |f: fn(&mut StageKey)| {
             let mut k = file.clone();
             f(&mut k);
             k.cache_key()
         };
-        let variants = [
-            with(|k| k.input = InputKey::File { xxh3: "00112233aabbccde".into() }),
-            with(|k| k.ma = MaMethod::Laplacian { threshold: -0.2 }),
-        ];
+        let variants = [with(|k| k.input = InputKey::File { xxh3: "00112233aabbccde".into() }), with(|k| k.ma = MaMethod::Laplacian { threshold: -0.2 })];
         let fixed = ["medzone", "cache_format", "voxel_size", "grid_min", "grid_max", "half_width", "sign", "ma", "thinning", "shard_size"];
         every_field_changes_the_key(&file.cache_key(), &variants, &fixed);
         assert_ne!(file.cache_key().hash(), base.cache_key().hash());

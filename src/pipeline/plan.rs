@@ -249,10 +249,7 @@ pub fn make(job: &FamilyJob, dir: &Path, tile_tasks: usize, observer: &dyn Obser
             && there.input_shown == plan.input_shown
             && there.tile_tasks == plan.tile_tasks;
         if !same {
-            return Err(invalid(format!(
-                "{} holds the plan of another run; plan this one in a folder of its own (or remove that one)",
-                dir.display()
-            )));
+            return Err(invalid(format!("{} holds the plan of another run; plan this one in a folder of its own (or remove that one)", dir.display())));
         }
         observer.say(&format!("{}: the same plan is there already; its finished tasks stay finished", dir.display()));
         return Ok(there);

@@ -3,9 +3,9 @@
 //! arithmetic hold before the lattice is made. The messages name the
 //! command line's options (`--resolution`, `--voxel-size`).
 
-use crate::lattice::GridSpec;
 use crate::error::{Error, Result};
 use crate::input::Source;
+use crate::lattice::GridSpec;
 
 /// The smallest voxel size: OpenVDB's scale maps need a determinant
 /// h³ ≥ 3·10⁻¹⁵, about (1.443·10⁻⁵)³, and so does our writer.
@@ -52,9 +52,7 @@ impl Sampling {
                     return Err(invalid(format!("--voxel-size must be a positive, finite voxel size, got {h}")));
                 }
                 if longest / h < 2.0 {
-                    return Err(invalid(format!(
-                        "--voxel-size {h} gives fewer than 2 voxels along the input's longest side ({longest})"
-                    )));
+                    return Err(invalid(format!("--voxel-size {h} gives fewer than 2 voxels along the input's longest side ({longest})")));
                 }
                 h
             }

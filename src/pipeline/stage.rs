@@ -24,8 +24,7 @@ pub enum Stage {
 
 impl Stage {
     /// Every stage, in run order.
-    pub const ALL: [Stage; 7] =
-        [Stage::Distance, Stage::DomainTopology, Stage::MedialAxis, Stage::Thinning, Stage::CacheLoad, Stage::Zones, Stage::Write];
+    pub const ALL: [Stage; 7] = [Stage::Distance, Stage::DomainTopology, Stage::MedialAxis, Stage::Thinning, Stage::CacheLoad, Stage::Zones, Stage::Write];
 
     /// The stages a cache hit skips ([`Stage::CacheLoad`] stands for them).
     pub const SHARED: [Stage; 4] = [Stage::Distance, Stage::DomainTopology, Stage::MedialAxis, Stage::Thinning];

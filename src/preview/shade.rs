@@ -170,9 +170,7 @@ pub fn render(tree: &Tree, transform: &Transform, frame_box: Bounds, camera: &Ca
                 let u = ((x as f64 + 0.5) / n as f64 * 2.0 - 1.0) * half_view;
                 let v = (1.0 - (y as f64 + 0.5) / n as f64 * 2.0) * half_view;
                 let origin = add(add(add(centre, mul(to_camera, 2.0 * radius)), mul(right, u)), mul(up, v));
-                let c = trace(&mut s, origin, forward, lo, hi, min_step)
-                    .map(|p| shade(&mut s, p, voxel, to_camera, key, colour))
-                    .unwrap_or(BACKGROUND);
+                let c = trace(&mut s, origin, forward, lo, hi, min_step).map(|p| shade(&mut s, p, voxel, to_camera, key, colour)).unwrap_or(BACKGROUND);
                 row.extend_from_slice(&c);
             }
             row

@@ -10,8 +10,8 @@ use std::path::Path;
 
 use super::{float_grid, grid_names, is_in, Bounds, Image, PreviewError};
 use crate::tree::Coord;
-use crate::vdb::{ReadGrid, VdbFile};
 use crate::tree::Tree;
+use crate::vdb::{ReadGrid, VdbFile};
 
 /// Outside the solid.
 pub const BACKGROUND: [u8; 3] = [255, 255, 255];

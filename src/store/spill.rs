@@ -9,9 +9,9 @@
 //! tile values, 16 KiB per 128³ lower node) and 64 bytes per leaf, where
 //! the tree in memory costs 2.1 KiB per leaf.
 
+use std::borrow::Cow;
 use std::fs::{File, OpenOptions};
 use std::os::unix::fs::FileExt;
-use std::borrow::Cow;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 use std::sync::{Arc, Mutex};
@@ -127,8 +127,7 @@ impl Spill {
         let mut frame = vec![0u8; len as usize];
         self.file.read_exact_at(&mut frame, offset).map_err(io_err(&self.path))?;
         let raw_len = 4 * words + 8;
-        let raw = with_codec(|c| c.decompress.decompress(&frame, raw_len))
-            .map_err(|_| corrupt("spill frame does not decompress"))?;
+        let raw = with_codec(|c| c.decompress.decompress(&frame, raw_len)).map_err(|_| corrupt("spill frame does not decompress"))?;
         if raw.len() != raw_len {
             return Err(corrupt("spill frame has the wrong size"));
         }
@@ -152,8 +151,7 @@ impl Spill {
         let corrupt = |what: &str| StoreError::Corrupt { what: what.into(), path: self.path.clone(), offset: r.offset };
         let mut frame = vec![0u8; r.len as usize];
         self.file.read_exact_at(&mut frame, r.offset).map_err(io_err(&self.path))?;
-        let raw = with_codec(|c| c.decompress.decompress(&frame, r.raw_len as usize))
-            .map_err(|_| corrupt("spill record does not decompress"))?;
+        let raw = with_codec(|c| c.decompress.decompress(&frame, r.raw_len as usize)).map_err(|_| corrupt("spill record does not decompress"))?;
         if raw.len() as u64 != r.raw_len || raw.len() % 4 != 0 || xxh3_64(&raw) != r.checksum {
             return Err(corrupt("spill record fails its checksum"));
         }
@@ -269,8 +267,7 @@ impl SpilledTree {
             nodes.push(h.node);
         }
         let skeleton = Tree::from_lowers(background, nodes, tiles);
-        let lowers: Vec<SpilledLower> =
-            skeleton.lowers().map(|l| by_origin.remove(&l.origin).expect("every hollow node is in the tree")).collect();
+        let lowers: Vec<SpilledLower> = skeleton.lowers().map(|l| by_origin.remove(&l.origin).expect("every hollow node is in the tree")).collect();
         let leaves = lowers.iter().map(|l| l.masks.len()).sum();
         let mut t = SpilledTree { skeleton, lowers, spill, active_voxels: 0, active_bbox: None, leaves };
         t.active_voxels = t.count_active();
@@ -366,7 +363,13 @@ impl SpilledTree {
             for node in &up.children {
                 let l = lowers.next().expect("one spilled entry per lower node");
                 let children = self.leaves_of(node, l)?;
-                u.children.push(LowerNode { origin: node.origin, child_mask: node.child_mask.clone(), value_mask: node.value_mask.clone(), values: node.values.clone(), children });
+                u.children.push(LowerNode {
+                    origin: node.origin,
+                    child_mask: node.child_mask.clone(),
+                    value_mask: node.value_mask.clone(),
+                    values: node.values.clone(),
+                    children,
+                });
             }
             t.uppers.push(u);
         }

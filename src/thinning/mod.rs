@@ -57,7 +57,6 @@ mod tests;
 
 use std::sync::atomic::Ordering::Relaxed;
 
-
 use crate::tiles::Snapshots;
 use crate::tree::{BitMask, LEAF_DIM};
 use crate::voxelset::VoxelSet;
@@ -184,12 +183,7 @@ impl ThinOptions<'static> {
 /// order of increasing `df` (ties by coordinate), never an anchor (anchors
 /// outside the domain are ignored), as `options` says. The result has the
 /// Betti numbers of the domain.
-pub fn thin(
-    domain: &VoxelSet,
-    anchors: &VoxelSet,
-    df: &(dyn Fn([i32; 3]) -> f32 + Sync),
-    options: &ThinOptions<'_>,
-) -> Thinned {
+pub fn thin(domain: &VoxelSet, anchors: &VoxelSet, df: &(dyn Fn([i32; 3]) -> f32 + Sync), options: &ThinOptions<'_>) -> Thinned {
     let ThinOptions { protect, sheet, step, snapshots, shard } = *options;
     let everywhere = |_: [i32; 3]| true;
     let sheet: &(dyn Fn([i32; 3]) -> bool + Sync) = sheet.unwrap_or(&everywhere);
@@ -239,13 +233,7 @@ pub fn thin(
 
 /// Loads the domain and the anchors into a new grid and queues the first
 /// phase's border voxels; returns their heap keys, one list per tile.
-fn initial_state(
-    g: &mut Grid,
-    stats: &mut ThinStats,
-    domain: &VoxelSet,
-    anchors: &VoxelSet,
-    df: &(dyn Fn([i32; 3]) -> f32 + Sync),
-) -> Vec<Vec<u64>> {
+fn initial_state(g: &mut Grid, stats: &mut ThinStats, domain: &VoxelSet, anchors: &VoxelSet, df: &(dyn Fn([i32; 3]) -> f32 + Sync)) -> Vec<Vec<u64>> {
     load(g, stats, domain, anchors);
     // Phase 1: anchored thinning. Keys go straight to their tile's heap
     // (one list of Ω's whole border at a time would be held twice). A full
@@ -328,11 +316,7 @@ fn load(g: &mut Grid, stats: &mut ThinStats, domain: &VoxelSet, anchors: &VoxelS
         *f.get_mut() = n == per_page;
     }
     for (o, b) in domain.blocks() {
-        stats.domain += if full_blocks[g.block_place(o).0] == per_page {
-            b.count_ones() as u64
-        } else {
-            g.load_block(Layer::X, o, b) as u64
-        };
+        stats.domain += if full_blocks[g.block_place(o).0] == per_page { b.count_ones() as u64 } else { g.load_block(Layer::X, o, b) as u64 };
     }
     drop(full_blocks);
 }

@@ -82,10 +82,7 @@ impl Page {
     /// A page with no bits set, or with all of `X` set.
     pub(super) fn new(full: bool) -> Box<Page> {
         let fill = if full { u64::MAX } else { 0 };
-        Box::new(Page {
-            x: std::array::from_fn(|_| AtomicU64::new(fill)),
-            layers: std::array::from_fn(|_| AtomicPtr::new(std::ptr::null_mut())),
-        })
+        Box::new(Page { x: std::array::from_fn(|_| AtomicU64::new(fill)), layers: std::array::from_fn(|_| AtomicPtr::new(std::ptr::null_mut())) })
     }
 
     /// Layer `l`, when it has been allocated (`X` always is).
@@ -201,7 +198,6 @@ impl Drop for Grid {
         }
     }
 }
-
 
 impl Grid {
     /// An empty grid for a domain inside `lo..=hi`.
@@ -430,11 +426,7 @@ impl Grid {
     /// Whether voxel `i` (in `X`) has a face neighbour outside `X`.
     #[inline]
     pub(super) fn is_border(&self, i: usize) -> bool {
-        self.x3(i) != 7
-            || !self.get(Layer::X, i - SY)
-            || !self.get(Layer::X, i + SY)
-            || !self.get(Layer::X, i - SX)
-            || !self.get(Layer::X, i + SX)
+        self.x3(i) != 7 || !self.get(Layer::X, i - SY) || !self.get(Layer::X, i + SY) || !self.get(Layer::X, i - SX) || !self.get(Layer::X, i + SX)
     }
 }
 

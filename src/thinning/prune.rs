@@ -148,10 +148,7 @@ pub fn prune_spurs(set: &VoxelSet, df: &dyn Fn(Coord) -> f32, slack: f64) -> (Vo
 pub(super) fn prune_spurs_indexed(set: &VoxelSet, df: &dyn Fn(Coord) -> f32, slack: f64, near: bool) -> (VoxelSet, PruneStats) {
     let mut out = set.clone();
     let mut stats = PruneStats::default();
-    let ends: Vec<Coord> = set
-        .iter()
-        .filter(|&c| is_branch_end(set_neighbourhood(set, c)))
-        .collect();
+    let ends: Vec<Coord> = set.iter().filter(|&c| is_branch_end(set_neighbourhood(set, c))).collect();
     let nbrs = |c: Coord| {
         let n = set_neighbourhood(set, c) & N26_STAR;
         (0..27u32).filter(move |j| n >> j & 1 == 1).map(move |j| [c[0] + (j / 9) as i32 - 1, c[1] + ((j / 3) % 3) as i32 - 1, c[2] + (j % 3) as i32 - 1])
@@ -218,9 +215,7 @@ pub(super) fn prune_spurs_indexed(set: &VoxelSet, df: &dyn Fn(Coord) -> f32, sla
     };
     for path in branches {
         let on_path: std::collections::HashSet<Coord> = path.iter().copied().collect();
-        let covered = |v: Coord| {
-            balls.reaching(at(v), df(v) as f64 - slack).iter().any(|(m, _)| !on_path.contains(&[m.x as i32, m.y as i32, m.z as i32]))
-        };
+        let covered = |v: Coord| balls.reaching(at(v), df(v) as f64 - slack).iter().any(|(m, _)| !on_path.contains(&[m.x as i32, m.y as i32, m.z as i32]));
         if !path.iter().all(|&v| covered(v)) {
             continue;
         }

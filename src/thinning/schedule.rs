@@ -11,10 +11,10 @@ use std::sync::Mutex;
 
 use rayon::prelude::*;
 
-use super::ThinStats;
 use super::pages::{Grid, Layer, AXIS_BITS, AXIS_MASK, SX, SY};
 use super::simple::{is_end_point, is_simple, topological_numbers, N26_STAR};
 use super::snapshot::{Snapshot, Snapshotter};
+use super::ThinStats;
 
 /// Heap key: `df` as order-preserving bits, then the voxel's index in its
 /// tile (x-major, z fastest, so within a tile index order is lexicographic

@@ -124,8 +124,7 @@ impl Decomposition {
     /// The shards whose box, grown by one voxel, meets block `o`.
     fn shards_near_block(&self, o: Coord) -> impl Iterator<Item = Shard> {
         let (first, last) = (self.shard_of(o.map(|v| v - 1)), self.shard_of(o.map(|v| v + LEAF_DIM)));
-        (first[0]..=last[0])
-            .flat_map(move |x| (first[1]..=last[1]).flat_map(move |y| (first[2]..=last[2]).map(move |z| [x, y, z])))
+        (first[0]..=last[0]).flat_map(move |x| (first[1]..=last[1]).flat_map(move |y| (first[2]..=last[2]).map(move |z| [x, y, z])))
     }
 }
 
@@ -167,11 +166,8 @@ pub(super) fn thin_sharded(
         let run: Vec<Shard> = match &changes[k] {
             None => parts.keys().copied().collect(),
             Some(c) => {
-                let mut near: Vec<Shard> = c
-                    .iter()
-                    .flat_map(|(&o, &by)| d.shards_near_block(o).filter(move |&s| by != Some(s)))
-                    .filter(|s| parts.contains_key(s))
-                    .collect();
+                let mut near: Vec<Shard> =
+                    c.iter().flat_map(|(&o, &by)| d.shards_near_block(o).filter(move |&s| by != Some(s))).filter(|s| parts.contains_key(s)).collect();
                 near.sort_unstable();
                 near.dedup();
                 near

@@ -58,12 +58,7 @@ pub(super) fn dilate26(m: u32) -> u32 {
 /// `m` grown by one step of 6-adjacency inside the 3×3×3 cube.
 #[inline(always)]
 pub(super) fn dilate6(m: u32) -> u32 {
-    m | ((m & !Z_HI) << 1)
-        | ((m & !Z_LO) >> 1)
-        | ((m & !Y_HI) << 3)
-        | ((m & !Y_LO) >> 3)
-        | ((m & !X_HI) << 9)
-        | ((m & !X_LO) >> 9)
+    m | ((m & !Z_HI) << 1) | ((m & !Z_LO) >> 1) | ((m & !Y_HI) << 3) | ((m & !Y_LO) >> 3) | ((m & !X_HI) << 9) | ((m & !X_LO) >> 9)
 }
 
 /// The component of `set` containing `seed` (a subset of `set`).

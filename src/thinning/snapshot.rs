@@ -8,8 +8,8 @@ use std::sync::Mutex;
 use crate::tiles::Snapshots;
 use crate::tree::Coord;
 
-use super::ThinStats;
 use super::pages::{Bits, Grid, LAYERS};
+use super::ThinStats;
 
 /// A [`Snapshots`] and when it last took a snapshot.
 pub(super) struct Snapshotter<'a> {

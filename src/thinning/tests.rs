@@ -6,8 +6,8 @@ use std::sync::atomic::{AtomicBool, Ordering::Relaxed};
 use std::sync::Mutex;
 
 use crate::test_util::{ball, raster, Rng};
-use crate::topology::{betti, Betti};
 use crate::tiles::Snapshots;
+use crate::topology::{betti, Betti};
 use crate::tree::Coord;
 use crate::voxelset::VoxelSet;
 
@@ -20,7 +20,6 @@ use super::*;
 fn b(b0: u64, b1: u64, b2: u64) -> Betti {
     Betti { b0, b1, b2 }
 }
-
 
 fn bit(d: [i32; 3]) -> u32 {
     1 << ((d[0] + 1) * 9 + (d[1] + 1) * 3 + (d[2] + 1))
@@ -93,10 +92,7 @@ fn l1(d: [i32; 3]) -> i32 {
 fn brute_numbers(nb: u32, complement_in_n26: bool) -> (u32, u32) {
     let inx = |d: [i32; 3]| nb & bit(d) != 0;
     let xs: Vec<_> = cube_offsets().into_iter().filter(|&d| d != [0, 0, 0] && inx(d)).collect();
-    let ys: Vec<_> = cube_offsets()
-        .into_iter()
-        .filter(|&d| d != [0, 0, 0] && !inx(d) && (complement_in_n26 || l1(d) <= 2))
-        .collect();
+    let ys: Vec<_> = cube_offsets().into_iter().filter(|&d| d != [0, 0, 0] && !inx(d) && (complement_in_n26 || l1(d) <= 2)).collect();
     (bfs_count(&xs, adj26, |_| true), bfs_count(&ys, adj6, |d| l1(d) == 1))
 }
 
@@ -106,11 +102,7 @@ fn brute_simple(nb: u32) -> bool {
 
 /// The configuration as a voxel set at `at`, centre forced to `centre`.
 fn config(nb: u32, at: Coord, centre: bool) -> VoxelSet {
-    cube_offsets()
-        .into_iter()
-        .filter(|&d| if d == [0, 0, 0] { centre } else { nb & bit(d) != 0 })
-        .map(|d| [at[0] + d[0], at[1] + d[1], at[2] + d[2]])
-        .collect()
+    cube_offsets().into_iter().filter(|&d| if d == [0, 0, 0] { centre } else { nb & bit(d) != 0 }).map(|d| [at[0] + d[0], at[1] + d[1], at[2] + d[2]]).collect()
 }
 
 fn random_nb(rng: &mut Rng) -> u32 {
@@ -218,8 +210,7 @@ fn simple_agrees_with_betti_numbers() {
     // A hand-built case where the two criteria differ: the loop of X
     // voxels around the +y face encloses it (T̄6 = 2 in N18*), but the
     // corner (1, 1, 1) joins both sides in N26*.
-    let nb =
-        [[1, 0, 0], [0, 1, 1], [-1, 1, 0], [0, 1, -1], [-1, 0, 1], [0, -1, 1]].iter().fold(0, |m, &d| m | bit(d));
+    let nb = [[1, 0, 0], [0, 1, 1], [-1, 1, 0], [0, 1, -1], [-1, 0, 1], [0, -1, 1]].iter().fold(0, |m, &d| m | bit(d));
     assert_eq!(topological_numbers(nb), (1, 3));
     assert_eq!(brute_numbers(nb, true), (1, 1));
     assert!(!is_simple(nb));
@@ -236,8 +227,7 @@ fn nb_in(s: &VoxelSet, c: Coord) -> u32 {
 /// (brute force over the padded box's complement), square-rooted.
 fn brute_df(s: &VoxelSet) -> impl Fn([i32; 3]) -> f32 + Sync {
     let (lo, hi) = s.bbox().unwrap();
-    let out: Vec<Coord> =
-        raster(lo.map(|v| v - 1), hi.map(|v| v + 1), |x, y, z| !s.contains([x, y, z])).iter().collect();
+    let out: Vec<Coord> = raster(lo.map(|v| v - 1), hi.map(|v| v + 1), |x, y, z| !s.contains([x, y, z])).iter().collect();
     let vals: std::collections::HashMap<Coord, f32> = s
         .iter()
         .map(|c| {
@@ -249,25 +239,14 @@ fn brute_df(s: &VoxelSet) -> impl Fn([i32; 3]) -> f32 + Sync {
 }
 
 /// Checks the invariants of an anchored thinning.
-fn check(
-    domain: &VoxelSet,
-    anchors: &VoxelSet,
-    df: &(dyn Fn([i32; 3]) -> f32 + Sync),
-    protect: Protect,
-) -> Thinned {
+fn check(domain: &VoxelSet, anchors: &VoxelSet, df: &(dyn Fn([i32; 3]) -> f32 + Sync), protect: Protect) -> Thinned {
     check_sharded(domain, anchors, df, protect, None)
 }
 
 /// Checks the invariants of an anchored thinning by shards of `shard`:
 /// the domain's topology, and a fixed point of the whole set (no voxel
 /// left that the phase could still delete).
-fn check_sharded(
-    domain: &VoxelSet,
-    anchors: &VoxelSet,
-    df: &(dyn Fn([i32; 3]) -> f32 + Sync),
-    protect: Protect,
-    shard: Option<u32>,
-) -> Thinned {
+fn check_sharded(domain: &VoxelSet, anchors: &VoxelSet, df: &(dyn Fn([i32; 3]) -> f32 + Sync), protect: Protect, shard: Option<u32>) -> Thinned {
     let t = thin(domain, anchors, df, &ThinOptions { shard, ..ThinOptions::new(protect) });
     let r = &t.set;
     assert_eq!(betti(r), betti(domain), "topology");
@@ -291,16 +270,14 @@ fn check_sharded(
     t
 }
 
-
 fn random_solid(rng: &mut Rng, kind: u64) -> VoxelSet {
     let o = [0; 3].map(|_: i32| (rng.next() % 20) as i32 - 10);
     let n = 12;
     match kind {
         // A union of random balls.
         0 => {
-            let balls: Vec<([f64; 3], f64)> = (0..(2 + rng.next() % 4))
-                .map(|_| ([0; 3].map(|_: i32| 2.0 + rng.unit() * 8.0), 1.5 + rng.unit() * 3.0))
-                .collect();
+            let balls: Vec<([f64; 3], f64)> =
+                (0..(2 + rng.next() % 4)).map(|_| ([0; 3].map(|_: i32| 2.0 + rng.unit() * 8.0), 1.5 + rng.unit() * 3.0)).collect();
             raster(o, o.map(|v| v + n - 1), |x, y, z| {
                 let p = [x - o[0], y - o[1], z - o[2]].map(|v| v as f64);
                 balls.iter().any(|(c, r)| (0..3).map(|k| (p[k] - c[k]).powi(2)).sum::<f64>() <= r * r)
@@ -319,8 +296,7 @@ fn random_solid(rng: &mut Rng, kind: u64) -> VoxelSet {
         }
         // A ball with cavities.
         2 => {
-            let holes: Vec<[f64; 3]> =
-                (0..(1 + rng.next() % 3)).map(|_| [0; 3].map(|_: i32| 3.5 + rng.unit() * 4.0)).collect();
+            let holes: Vec<[f64; 3]> = (0..(1 + rng.next() % 3)).map(|_| [0; 3].map(|_: i32| 3.5 + rng.unit() * 4.0)).collect();
             raster(o, o.map(|v| v + n - 1), |x, y, z| {
                 let p = [x - o[0], y - o[1], z - o[2]].map(|v| v as f64);
                 let d2 = |c: [f64; 3]| (0..3).map(|k| (p[k] - c[k]).powi(2)).sum::<f64>();
@@ -352,9 +328,7 @@ fn random_solids_keep_topology_and_anchors() {
         // A few random anchors, some outside the domain.
         let (lo, hi) = domain.bbox().unwrap();
         let nanchors = rng.next() % 6;
-        let mut anchors: VoxelSet = (0..nanchors)
-            .map(|_| [0, 1, 2].map(|k| lo[k] - 1 + (rng.next() % (hi[k] - lo[k] + 3) as u64) as i32))
-            .collect();
+        let mut anchors: VoxelSet = (0..nanchors).map(|_| [0, 1, 2].map(|k| lo[k] - 1 + (rng.next() % (hi[k] - lo[k] + 3) as u64) as i32)).collect();
         if case % 3 == 2 {
             // Many anchors: every k-th voxel of the domain.
             for c in domain.iter().step_by(5 + (rng.next() % 20) as usize) {
@@ -371,10 +345,7 @@ fn random_solids_keep_topology_and_anchors() {
         let one = thin(&domain, &anchors, &df, &ThinOptions::new(Protect::Anchors)).set;
         assert!(thin(&domain, &anchors, &df, &ThinOptions::new(Protect::AnchorsAndEnds)).set.difference(&one).is_empty());
     }
-    assert!(
-        seen.iter().any(|s| s.0 > 1) && seen.iter().any(|s| s.1 > 0) && seen.iter().any(|s| s.2 > 0),
-        "{seen:?}"
-    );
+    assert!(seen.iter().any(|s| s.0 > 1) && seen.iter().any(|s| s.1 > 0) && seen.iter().any(|s| s.2 > 0), "{seen:?}");
 }
 
 #[test]
@@ -588,10 +559,7 @@ fn box_keeps_its_anchored_mid_plane() {
     let ends = check(&domain, &slab, &df, Protect::AnchorsAndEnds);
     assert!(ends.set.len() < core.len() / 2, "{}", ends.set.len());
     for c in surf.set.iter() {
-        assert!(
-            !(surf.set.contains([c[0], c[1], c[2] + 1]) && surf.set.contains([c[0], c[1], c[2] - 1])),
-            "thick at {c:?}"
-        );
+        assert!(!(surf.set.contains([c[0], c[1], c[2] + 1]) && surf.set.contains([c[0], c[1], c[2] - 1])), "thick at {c:?}");
     }
 }
 
@@ -640,8 +608,7 @@ fn deterministic_across_thread_pools() {
     let anchors: VoxelSet = domain.iter().step_by(37).collect();
     let run = |n: usize| {
         rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap().install(|| {
-            [Protect::Anchors, Protect::AnchorsAndEnds, Protect::AnchorsEndsAndSurfaces]
-                .map(|p| thin(&domain, &anchors, &df, &ThinOptions::new(p)))
+            [Protect::Anchors, Protect::AnchorsAndEnds, Protect::AnchorsEndsAndSurfaces].map(|p| thin(&domain, &anchors, &df, &ThinOptions::new(p)))
         })
     };
     assert_eq!(run(1), run(2));
@@ -660,7 +627,11 @@ struct Memory {
 
 impl Snapshots for Memory {
     fn interval(&self) -> std::time::Duration {
-        if self.every { std::time::Duration::ZERO } else { std::time::Duration::MAX }
+        if self.every {
+            std::time::Duration::ZERO
+        } else {
+            std::time::Duration::MAX
+        }
     }
     fn record(&self, i: u32) -> Option<Vec<u32>> {
         self.chosen.as_ref()?.get(&i).cloned()
@@ -872,7 +843,11 @@ fn shallow_rims_erode_to_each_voxels_depth() {
     let asked = std::sync::Mutex::new(Vec::new());
     let depth = |c: Coord| {
         asked.lock().unwrap().push(c);
-        if c[0] >= 0 { 5.0 } else { 3.0 }
+        if c[0] >= 0 {
+            5.0
+        } else {
+            3.0
+        }
     };
     let (out, deleted) = erode_shallow(&plate, &df, 5.0, &depth);
     assert_eq!(betti(&out), b(1, 0, 0));
@@ -906,4 +881,3 @@ fn branches_that_carry_shape_stay() {
     let (out, _) = prune_spurs(&line, &|_| 1.0, 100.0);
     assert_eq!(out, line);
 }
-

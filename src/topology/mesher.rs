@@ -139,10 +139,12 @@ fn cells_where<T: Send>(set: &VoxelSet, want: &(dyn Fn(u8) -> bool + Sync), f: i
     let mut out_blocks: Vec<Coord> = blocks
         .origins
         .iter()
-        .flat_map(|o| (0..8).map(move |i| {
-            let d = corner(i);
-            [o[0] - LEAF_DIM * d[0], o[1] - LEAF_DIM * d[1], o[2] - LEAF_DIM * d[2]]
-        }))
+        .flat_map(|o| {
+            (0..8).map(move |i| {
+                let d = corner(i);
+                [o[0] - LEAF_DIM * d[0], o[1] - LEAF_DIM * d[1], o[2] - LEAF_DIM * d[2]]
+            })
+        })
         .collect();
     out_blocks.sort_unstable();
     out_blocks.dedup();
@@ -507,7 +509,7 @@ mod tests {
         assert_eq!(count(!0b0000_0110), 2); // its complement: the outside corners apart
         assert_eq!(count(0b0111_1110), 2); // two outside corners, opposite
         assert_eq!(count(0b0000_1111), 1); // a half
-        // Each crossed edge in one group, each group with at least three.
+                                           // Each crossed edge in one group, each group with at least three.
         for cfg in 0..=255u8 {
             let (g, n) = GROUPS[cfg as usize];
             for e in 0..12 {
@@ -529,9 +531,7 @@ mod tests {
         let mut checked = 0;
         for trial in 0..300 {
             // Unions of balls, which seldom touch only at an edge or a corner.
-            let balls: Vec<([f64; 3], f64)> = (0..1 + trial % 7)
-                .map(|_| ([0, 1, 2].map(|_| -6.0 + 20.0 * rng.unit()), 1.2 + 3.0 * rng.unit()))
-                .collect();
+            let balls: Vec<([f64; 3], f64)> = (0..1 + trial % 7).map(|_| ([0, 1, 2].map(|_| -6.0 + 20.0 * rng.unit()), 1.2 + 3.0 * rng.unit())).collect();
             let set = raster([-8, -8, -8], [16, 16, 16], |x, y, z| {
                 balls.iter().any(|(c, r)| (x as f64 - c[0]).powi(2) + (y as f64 - c[1]).powi(2) + (z as f64 - c[2]).powi(2) <= r * r)
             });

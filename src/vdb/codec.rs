@@ -184,11 +184,7 @@ pub(super) fn blosc_compress(raw: &[u8], typesize: usize, shuffled: &mut Vec<u8>
         f
     };
     // c-blosc's compute_blocksize with a forced block size of `n`.
-    let blocksize = if n < typesize {
-        1
-    } else {
-        n / typesize * typesize
-    };
+    let blocksize = if n < typesize { 1 } else { n / typesize * typesize };
     if n < BLOSC_MIN_BUFFERSIZE {
         return memcpyed(blocksize);
     }
@@ -223,9 +219,7 @@ pub(super) fn blosc_compress(raw: &[u8], typesize: usize, shuffled: &mut Vec<u8>
 }
 
 fn le32(b: &[u8], at: usize) -> Result<usize, String> {
-    b.get(at..at + 4)
-        .map(|s| u32::from_le_bytes([s[0], s[1], s[2], s[3]]) as usize)
-        .ok_or_else(|| format!("blosc frame truncated at byte {at}"))
+    b.get(at..at + 4).map(|s| u32::from_le_bytes([s[0], s[1], s[2], s[3]]) as usize).ok_or_else(|| format!("blosc frame truncated at byte {at}"))
 }
 
 /// Decompresses one Blosc 1 frame into exactly `out.len()` bytes. Accepts
@@ -286,11 +280,7 @@ pub(super) fn blosc_decompress(frame: &[u8], out: &mut [u8]) -> Result<(), Strin
         if flags & BLOSC_DOBITSHUFFLE != 0 && bsize >= typesize {
             return Err("bit-shuffled blosc frames are not supported".into());
         }
-        let nsplits = if !dont_split && typesize <= BLOSC_MAX_SPLITS && bsize / typesize >= BLOSC_MIN_BUFFERSIZE && !leftover {
-            typesize
-        } else {
-            1
-        };
+        let nsplits = if !dont_split && typesize <= BLOSC_MAX_SPLITS && bsize / typesize >= BLOSC_MIN_BUFFERSIZE && !leftover { typesize } else { 1 };
         let neblock = bsize / nsplits;
         let mut off = le32(frame, BLOSC_HEADER + 4 * b)?;
         let dst: &mut [u8] = if do_shuffle { &mut tmp[..bsize] } else { &mut out[bstart..bstart + bsize] };

@@ -339,11 +339,7 @@ fn mem_bytes_estimate(tree: &Tree, leaves: usize) -> i64 {
     const UPPER: u64 = 8 * UPPER_SLOTS as u64 + 2 * 4096 + 16;
     const ROOT_ENTRY: u64 = 64;
     let lowers: u64 = tree.uppers.iter().map(|u| u.children.len() as u64).sum();
-    let total = 64
-        + ROOT_ENTRY * (tree.uppers.len() + tree.root_tiles.len()) as u64
-        + UPPER * tree.uppers.len() as u64
-        + LOWER * lowers
-        + LEAF * leaves as u64;
+    let total = 64 + ROOT_ENTRY * (tree.uppers.len() + tree.root_tiles.len()) as u64 + UPPER * tree.uppers.len() as u64 + LOWER * lowers + LEAF * leaves as u64;
     total as i64
 }
 
@@ -578,11 +574,8 @@ fn write_lower<W: Write + Seek>(
 fn write_leaf_buffers<W: Write + Seek>(s: &mut Sink<'_, W>, leaves: &[Leaf], bg: f32, enc: &Encoder) -> Result<(), VdbError> {
     use rayon::prelude::*;
     let fresh = || Encoder { flags: enc.flags, half: enc.half, ..Default::default() };
-    let encoded: Vec<Result<Vec<u8>, VdbError>> = leaves
-        .par_iter()
-        .with_min_len(64)
-        .map_init(fresh, |e, leaf| e.encode(&leaf.values[..], &leaf.active.words, None, bg).map(<[u8]>::to_vec))
-        .collect();
+    let encoded: Vec<Result<Vec<u8>, VdbError>> =
+        leaves.par_iter().with_min_len(64).map_init(fresh, |e, leaf| e.encode(&leaf.values[..], &leaf.active.words, None, bg).map(<[u8]>::to_vec)).collect();
     // The first failure in the file's order, whatever the threads did.
     for (leaf, bytes) in leaves.iter().zip(encoded) {
         s.words(&leaf.active.words)?;

@@ -27,9 +27,9 @@ use glam::DVec3;
 use rayon::prelude::*;
 
 use super::{dfker, DfkerMode, SigmaRule};
-use crate::spatial::{best_first, build_nodes, gauss, in_tree_order, Lattice, Node};
 use crate::geom::f32_up;
 use crate::medial::points::{MaPoint, MaPoints};
+use crate::spatial::{best_first, build_nodes, gauss, in_tree_order, Lattice, Node};
 use crate::store::{Scratch, ScratchView, ScratchWriter, StoreError};
 
 const MAGIC: [u8; 8] = *b"MZKINDEX";
@@ -85,12 +85,7 @@ impl KernelIndex {
     }
 
     /// The build over `n` points that `read(s, e)` gives in chunks.
-    fn build_with(
-        n: usize,
-        read: impl Fn(usize, usize) -> Result<Vec<MaPoint>, StoreError>,
-        voxel_size: f64,
-        dir: Option<&Path>,
-    ) -> Result<Self, StoreError> {
+    fn build_with(n: usize, read: impl Fn(usize, usize) -> Result<Vec<MaPoint>, StoreError>, voxel_size: f64, dir: Option<&Path>) -> Result<Self, StoreError> {
         let (mut coords, mut df) = (Vec::with_capacity(n), Vec::with_capacity(n));
         for s in (0..n).step_by(CHUNK) {
             for m in read(s, (s + CHUNK).min(n))? {
@@ -382,12 +377,16 @@ impl KernelView<'_> {
     pub fn reaching(&self, p: DVec3, t: f64) -> Vec<(DVec3, f64)> {
         let (nodes, points, bounds, radii, h) = (self.index.nodes(), self.index.points(), self.bounds(), self.radii(), self.index.voxel_size);
         let mut out = Vec::new();
-        in_tree_order(nodes, |i, n| bounds[i][0] as f64 - n.box_dist2(p).sqrt() >= t, |j| {
-            let m = points[j].pos(h);
-            if radii[j] - (p - m).length() >= t {
-                out.push((m, radii[j]));
-            }
-        });
+        in_tree_order(
+            nodes,
+            |i, n| bounds[i][0] as f64 - n.box_dist2(p).sqrt() >= t,
+            |j| {
+                let m = points[j].pos(h);
+                if radii[j] - (p - m).length() >= t {
+                    out.push((m, radii[j]));
+                }
+            },
+        );
         out
     }
 
@@ -395,18 +394,16 @@ impl KernelView<'_> {
     /// count only at their own centre. Panics without σ.
     pub fn max_gaussian(&self, p: DVec3) -> f64 {
         let (nodes, points, bounds, sigma, h) = (self.index.nodes(), self.index.points(), self.bounds(), self.sigma(), self.index.voxel_size);
-        best_first(nodes, 0.0, |i, n| gauss(n.box_dist2(p), bounds[i][1] as f64), |j| {
-            gauss((p - points[j].pos(h)).length_squared(), sigma[j])
-        })
-        .map_or(0.0, |(v, _)| v)
+        best_first(nodes, 0.0, |i, n| gauss(n.box_dist2(p), bounds[i][1] as f64), |j| gauss((p - points[j].pos(h)).length_squared(), sigma[j]))
+            .map_or(0.0, |(v, _)| v)
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::test_util::Rng;
     use crate::spatial::BallTree;
+    use crate::test_util::Rng;
 
     fn rule(regularize: bool, mode: DfkerMode) -> KernelRule {
         KernelRule { gamma: 0.6, mode, sigma_rule: SigmaRule::Thesis, tau: 0.01, margin: 1e-5, regularize, with_sigma: true }
@@ -414,9 +411,8 @@ mod tests {
 
     fn cloud(n: usize, seed: u64) -> Vec<MaPoint> {
         let mut rng = Rng::new(seed);
-        let mut pts: Vec<MaPoint> = (0..n)
-            .map(|_| MaPoint { coord: [0, 1, 2].map(|_| (rng.unit() * 40.0) as i32 - 20), df: (rng.unit() * 9.0) as f32 })
-            .collect();
+        let mut pts: Vec<MaPoint> =
+            (0..n).map(|_| MaPoint { coord: [0, 1, 2].map(|_| (rng.unit() * 40.0) as i32 - 20), df: (rng.unit() * 9.0) as f32 }).collect();
         pts.sort_by_key(|m| m.coord);
         pts.dedup_by_key(|m| m.coord);
         pts

@@ -31,13 +31,7 @@ pub fn openvdb_active(path: &Path, name: &str) -> (HashMap<[i32; 3], f32>, Strin
     let script = dir.path().join("dump.py");
     std::fs::write(&script, DUMP).unwrap();
     let out = dir.path().join("dump");
-    let res = Command::new(PYTHON)
-        .arg(&script)
-        .arg(path)
-        .arg(name)
-        .arg(&out)
-        .output()
-        .expect("running /usr/bin/python3 (Debian's, with python3-openvdb)");
+    let res = Command::new(PYTHON).arg(&script).arg(path).arg(name).arg(&out).output().expect("running /usr/bin/python3 (Debian's, with python3-openvdb)");
     assert!(res.status.success(), "pyopenvdb failed on {}: {}", path.display(), String::from_utf8_lossy(&res.stderr));
     let ijk = std::fs::read(out.with_extension("ijk")).unwrap();
     let val = std::fs::read(out.with_extension("val")).unwrap();

@@ -477,7 +477,6 @@ pub(crate) enum CodecArg {
     Blosc,
 }
 
-
 /// The most members a family (`--gamma`) may have.
 const MAX_GAMMAS: usize = 10_000;
 
@@ -497,12 +496,8 @@ pub(crate) fn parse_memory(s: &str) -> std::result::Result<u64, String> {
         Some(u @ ('k' | 'K' | 'm' | 'M' | 'g' | 'G' | 't' | 'T')) => Some(format!("{}{}iB", &t[..t.len() - 1], u.to_ascii_uppercase())),
         _ => None,
     };
-    let bytes = binary
-        .as_deref()
-        .unwrap_or(t)
-        .parse::<bytesize::ByteSize>()
-        .map_err(|_| format!("`{s}` is not a size: write e.g. 512MiB, 2GiB or 3G"))?
-        .as_u64();
+    let bytes =
+        binary.as_deref().unwrap_or(t).parse::<bytesize::ByteSize>().map_err(|_| format!("`{s}` is not a size: write e.g. 512MiB, 2GiB or 3G"))?.as_u64();
     if bytes < MIN_MEMORY_LIMIT {
         return Err(format!("`{s}` is below the smallest budget, 16 MiB (0 for no limit)"));
     }
@@ -531,9 +526,7 @@ pub(crate) fn builtin_params(s: &SolidArgs) -> BuiltinParams {
 
 /// Parses `0.5`, `0.2,0.5,0.8` or `start:stop:step` into ascending, distinct γ in [0, 1].
 pub(crate) fn parse_gammas(spec: &str) -> Result<Vec<f64>> {
-    let num = |t: &str| -> Result<f64> {
-        t.trim().parse::<f64>().with_context(|| format!("--gamma: {t:?} is not a number"))
-    };
+    let num = |t: &str| -> Result<f64> { t.trim().parse::<f64>().with_context(|| format!("--gamma: {t:?} is not a number")) };
     let mut v: Vec<f64> = if spec.contains(':') {
         let parts: Vec<&str> = spec.split(':').collect();
         if parts.len() != 3 {

@@ -27,14 +27,7 @@ fn meta_text(v: &MetaValue) -> String {
 
 pub(crate) fn inspect(file: &Path) -> Result<()> {
     let f = vdb::read_file(file).with_context(|| format!("reading {}", file.display()))?;
-    println!(
-        "{}: VDB file format {}, library {}.{}, {} grid(s)",
-        file.display(),
-        f.file_version,
-        f.library_version.0,
-        f.library_version.1,
-        f.grids.len()
-    );
+    println!("{}: VDB file format {}, library {}.{}, {} grid(s)", file.display(), f.file_version, f.library_version.0, f.library_version.1, f.grids.len());
     for (k, v) in &f.metadata {
         println!("  file metadata {k} ({}) = {}", v.type_name(), meta_text(v));
     }

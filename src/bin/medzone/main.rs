@@ -221,9 +221,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::K8s(args) => plan::k8s(&args),
         Command::Topology { file, grid } => inspect::topology(&file, &grid),
         Command::Inspect { file } => inspect::inspect(&file),
-        Command::Mesh { input, output, resolution, noise, seed, solid } => {
-            mesh::write_mesh(&ui, &input, &output, resolution, (noise, seed), &solid)
-        }
+        Command::Mesh { input, output, resolution, noise, seed, solid } => mesh::write_mesh(&ui, &input, &output, resolution, (noise, seed), &solid),
         Command::Builtins => {
             for b in medzone::builtin::catalog() {
                 println!("{:<14} betti {:?}  {}", b.name, b.betti, b.description);
@@ -275,9 +273,7 @@ impl Progress for Bar {
         self.0.reset();
         self.0.set_length(total);
         self.0.set_style(
-            ProgressStyle::with_template("{prefix:>10} [{bar:40}] {pos}/{len} tiles, {elapsed} (ETA {eta})")
-                .expect("valid template")
-                .progress_chars("=> "),
+            ProgressStyle::with_template("{prefix:>10} [{bar:40}] {pos}/{len} tiles, {elapsed} (ETA {eta})").expect("valid template").progress_chars("=> "),
         );
         self.0.set_prefix(stage.to_string());
     }
