@@ -316,7 +316,7 @@ pub(super) fn parse_gltf(path: &Path, bytes: &[u8]) -> Result<Parsed, Bad> {
 /// The external files a `.gltf` file's buffers name (not `data:` URIs),
 /// for hashing an input's whole content; unreadable content gives none.
 pub fn external_files(path: &Path, bytes: &[u8]) -> Vec<std::path::PathBuf> {
-    let Ok(Ok(g)) = std::panic::catch_unwind(|| gltf::Gltf::from_slice(bytes)) else { return Vec::new() };
+    let Ok(Ok(g)) = super::guard(|| gltf::Gltf::from_slice(bytes)) else { return Vec::new() };
     g.document
         .buffers()
         .filter_map(|b| match b.source() {

@@ -575,8 +575,28 @@ impl Welder {
     }
 }
 
+thread_local! {
+    /// How many [`guard`]s this thread is inside.
+    static GUARDED: std::cell::Cell<u32> = const { std::cell::Cell::new(0) };
+}
+
+/// Whether this thread runs a third-party parser under [`guard`], whose
+/// panic becomes an input error: a panic hook stays quiet then, so the
+/// error's one line is all a user sees.
+pub fn in_guarded_parser() -> bool {
+    GUARDED.with(|g| g.get() > 0)
+}
+
 /// Runs a third-party parser, turning a panic inside it into an error.
 fn guard<T>(parse: impl FnOnce() -> T) -> Result<T, Bad> {
+    struct Inside;
+    impl Drop for Inside {
+        fn drop(&mut self) {
+            GUARDED.with(|g| g.set(g.get() - 1));
+        }
+    }
+    GUARDED.with(|g| g.set(g.get() + 1));
+    let _inside = Inside;
     std::panic::catch_unwind(std::panic::AssertUnwindSafe(parse)).map_err(|_| Bad::Malformed("the parser failed on this content".into()))
 }
 

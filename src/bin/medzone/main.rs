@@ -43,6 +43,13 @@ fn main() -> ExitCode {
     if let Err(e) = medzone::output::end_on_signals(report_signal) {
         eprintln!("warning: SIGINT and SIGTERM will not remove temporary files: {e}");
     }
+    // A third-party parser's panic is the input's error line, nothing more.
+    let report_panic = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        if !medzone::mesh::in_guarded_parser() {
+            report_panic(info);
+        }
+    }));
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) => {
