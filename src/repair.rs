@@ -37,7 +37,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::thinning::{self, Protect, ThinOptions};
 use crate::topology::{self, Betti};
-use crate::tree::{align, leaf_offset, BitMask, Coord, LEAF_DIM};
+use crate::tree::{BitMask, Coord, LEAF_DIM};
 use crate::voxelset::VoxelSet;
 
 /// Reaches (voxels) of the bands the tunnel repair thins, in order; after
@@ -251,25 +251,6 @@ fn dilate26(set: &VoxelSet) -> VoxelSet {
     out
 }
 
-/// The 27-bit neighbourhood of `c` in `set` (bit `(dx+1)·9 + (dy+1)·3 +
-/// (dz+1)`, the layout of [`thinning::simple::is_simple`]).
-fn neighbourhood(set: &VoxelSet, c: Coord) -> u32 {
-    let mut m = 0u32;
-    let o = align(c, LEAF_DIM);
-    let inner = (0..3).all(|k| c[k] > o[k] && c[k] < o[k] + LEAF_DIM - 1);
-    let block = inner.then(|| set.block(o));
-    for n in 0..27u32 {
-        let d = [n as i32 / 9 - 1, n as i32 / 3 % 3 - 1, n as i32 % 3 - 1];
-        let p = [c[0] + d[0], c[1] + d[1], c[2] + d[2]];
-        let inside = match &block {
-            Some(b) => b.get(leaf_offset(p)),
-            None => set.contains(p),
-        };
-        m |= (inside as u32) << n;
-    }
-    m
-}
-
 /// Whether the cell whose lowest voxel is `c` is critical in `set`.
 fn critical(set: &VoxelSet, c: Coord) -> bool {
     topology::is_critical(topology::cell_config(set, c))
@@ -304,7 +285,7 @@ fn fix_joints(set: &mut VoxelSet, domain: &VoxelSet, mut added: Option<&mut Vec<
                     continue;
                 }
                 let v = [cell[0] + (i >> 2 & 1), cell[1] + (i >> 1 & 1), cell[2] + (i & 1)];
-                if !domain.contains(v) || !thinning::simple::is_simple(neighbourhood(set, v)) {
+                if !domain.contains(v) || !thinning::simple::is_simple(set.neighbourhood(v)) {
                     continue;
                 }
                 let at_once = !topology::is_critical(cfg | 1 << i);
@@ -385,7 +366,7 @@ fn copy_domain_around(set: &mut VoxelSet, domain: &VoxelSet, cells: &[Coord]) ->
             for n in 0..AROUND * AROUND * AROUND {
                 let r = (AROUND - 2) / 2;
                 let v = [cell[0] - r + n / (AROUND * AROUND), cell[1] - r + n / AROUND % AROUND, cell[2] - r + n % AROUND];
-                if !set.contains(v) && domain.contains(v) && thinning::simple::is_simple(neighbourhood(set, v)) {
+                if !set.contains(v) && domain.contains(v) && thinning::simple::is_simple(set.neighbourhood(v)) {
                     set.insert(v);
                     added.push(v);
                     any = true;

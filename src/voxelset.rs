@@ -30,6 +30,17 @@ enum Block {
 /// The bits of a full block, for [`VoxelSet::blocks`].
 static FULL: BitMask<8> = BitMask { words: [u64::MAX; 8] };
 
+/// The offsets of a 27-neighbourhood in [`VoxelSet::neighbourhood`]'s order.
+const N27: [[i32; 3]; 27] = {
+    let mut d = [[0; 3]; 27];
+    let mut n = 0;
+    while n < 27 {
+        d[n] = [n as i32 / 9 - 1, n as i32 / 3 % 3 - 1, n as i32 % 3 - 1];
+        n += 1;
+    }
+    d
+};
+
 /// Block `k` of the run from `o` along z.
 #[inline]
 fn along(o: Coord, k: u32) -> Coord {
@@ -143,6 +154,45 @@ impl VoxelSet {
     #[inline]
     pub fn contains(&self, c: Coord) -> bool {
         self.find(align(c, LEAF_DIM)).is_some_and(|b| b.get(leaf_offset(c)))
+    }
+
+    /// Bit `n` set when `c + offsets[n]` is in the set (at most 32
+    /// offsets, each coordinate within one block of `c`), each block
+    /// looked up once: a voxel's 27-neighbourhood or a cell's corners
+    /// cost one to eight lookups rather than one per voxel.
+    #[inline]
+    pub fn gather(&self, c: Coord, offsets: &[[i32; 3]]) -> u32 {
+        debug_assert!(offsets.len() <= 32);
+        let mut seen: [(Coord, Option<&BitMask<8>>); 8] = [([i32::MIN; 3], None); 8];
+        let mut n_seen = 0;
+        let mut m = 0u32;
+        for (n, d) in offsets.iter().enumerate() {
+            let p = [c[0] + d[0], c[1] + d[1], c[2] + d[2]];
+            let o = align(p, LEAF_DIM);
+            let block = match seen[..n_seen].iter().find(|(k, _)| *k == o) {
+                Some(&(_, b)) => b,
+                None => {
+                    let b = self.find(o);
+                    if n_seen < seen.len() {
+                        seen[n_seen] = (o, b);
+                        n_seen += 1;
+                    }
+                    b
+                }
+            };
+            if block.is_some_and(|b| b.get(leaf_offset(p))) {
+                m |= 1 << n;
+            }
+        }
+        m
+    }
+
+    /// The 27-neighbourhood of `c`: bit `(dx+1)·9 + (dy+1)·3 + (dz+1)` set
+    /// when `c + (dx, dy, dz)` is in the set (the layout of thinning's
+    /// simple-point test).
+    #[inline]
+    pub fn neighbourhood(&self, c: Coord) -> u32 {
+        self.gather(c, &N27)
     }
 
     /// Adds every voxel of block `origin` that is set in `bits`.
@@ -612,6 +662,35 @@ impl FromIterator<Coord> for VoxelSet {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_gathered_neighbourhood_is_membership_voxel_by_voxel() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        // Bits blocks, full runs along z and empty blocks side by side.
+        let mut s = VoxelSet::new();
+        for x in -9..9 {
+            for y in -9..9 {
+                for z in -20..20 {
+                    if (z > 0 && z < 16) || rng.random_bool(0.4) {
+                        s.insert([x, y, z]);
+                    }
+                }
+            }
+        }
+        let cell: Vec<[i32; 3]> = (0..8).map(|i| [i >> 2 & 1, i >> 1 & 1, i & 1]).collect();
+        for x in -10..10 {
+            for y in -10..10 {
+                for z in -21..21 {
+                    let c = [x, y, z];
+                    let one_by_one =
+                        |ds: &[[i32; 3]]| ds.iter().enumerate().map(|(n, d)| u32::from(s.contains([x + d[0], y + d[1], z + d[2]])) << n).sum::<u32>();
+                    assert_eq!(s.neighbourhood(c), one_by_one(&N27), "{c:?}");
+                    assert_eq!(s.gather(c, &cell), one_by_one(&cell), "{c:?}");
+                }
+            }
+        }
+    }
 
     #[test]
     fn insert_remove_iterate() {

@@ -25,11 +25,11 @@ pub fn erode_shallow(set: &VoxelSet, df: &dyn Fn(Coord) -> f32, cap: f32, depth:
         // The depths a pass will ask for first, found in parallel: the
         // simple voxels now. Deletions during the pass expose a few more.
         let ask: Vec<Coord> =
-            shallow.iter().map(|&(_, c)| c).filter(|&c| out.contains(c) && !known.contains_key(&c) && is_simple(set_neighbourhood(&out, c))).collect();
+            shallow.iter().map(|&(_, c)| c).filter(|&c| out.contains(c) && !known.contains_key(&c) && is_simple(out.neighbourhood(c))).collect();
         known.extend(ask.par_iter().map(|&c| (c, depth(c))).collect::<Vec<_>>());
         let before = deleted;
         for &(d, c) in &shallow {
-            if out.contains(c) && is_simple(set_neighbourhood(&out, c)) && d < *known.entry(c).or_insert_with(|| depth(c)) {
+            if out.contains(c) && is_simple(out.neighbourhood(c)) && d < *known.entry(c).or_insert_with(|| depth(c)) {
                 out.remove(c);
                 deleted += 1;
             }
@@ -80,10 +80,10 @@ pub fn trim_nested_ends(set: &VoxelSet, df: &dyn Fn(Coord) -> f32, slack: f64) -
         false
     };
     loop {
-        let ends: Vec<Coord> = out.iter().filter(|&c| is_branch_end(set_neighbourhood(&out, c))).collect();
+        let ends: Vec<Coord> = out.iter().filter(|&c| is_branch_end(out.neighbourhood(c))).collect();
         let before = deleted;
         for e in ends {
-            let n = set_neighbourhood(&out, e);
+            let n = out.neighbourhood(e);
             if is_branch_end(n) && is_simple(n) && nested(&out, e) {
                 out.remove(e);
                 deleted += 1;
@@ -105,18 +105,6 @@ pub struct PruneStats {
     pub branches: u64,
     /// Voxels removed.
     pub voxels: u64,
-}
-
-/// The 27-bit neighbourhood of `c` in `set` (bit `9·(dx+1) + 3·(dy+1) + (dz+1)`).
-fn set_neighbourhood(set: &VoxelSet, c: Coord) -> u32 {
-    let mut m = 0;
-    for j in 0..27u32 {
-        let d = [(j / 9) as i32 - 1, ((j / 3) % 3) as i32 - 1, (j % 3) as i32 - 1];
-        if set.contains([c[0] + d[0], c[1] + d[1], c[2] + d[2]]) {
-            m |= 1 << j;
-        }
-    }
-    m
 }
 
 /// Removes *nested spurs* of a thinned set: curve branches whose medial
@@ -148,9 +136,9 @@ pub fn prune_spurs(set: &VoxelSet, df: &dyn Fn(Coord) -> f32, slack: f64) -> (Vo
 pub(super) fn prune_spurs_indexed(set: &VoxelSet, df: &dyn Fn(Coord) -> f32, slack: f64, near: bool) -> (VoxelSet, PruneStats) {
     let mut out = set.clone();
     let mut stats = PruneStats::default();
-    let ends: Vec<Coord> = set.iter().filter(|&c| is_branch_end(set_neighbourhood(set, c))).collect();
+    let ends: Vec<Coord> = set.iter().filter(|&c| is_branch_end(set.neighbourhood(c))).collect();
     let nbrs = |c: Coord| {
-        let n = set_neighbourhood(set, c) & N26_STAR;
+        let n = set.neighbourhood(c) & N26_STAR;
         (0..27u32).filter(move |j| n >> j & 1 == 1).map(move |j| [c[0] + (j / 9) as i32 - 1, c[1] + ((j / 3) % 3) as i32 - 1, c[2] + (j % 3) as i32 - 1])
     };
     let adjacent = |a: Coord, b: Coord| (0..3).all(|k| (a[k] - b[k]).abs() <= 1);
@@ -221,7 +209,7 @@ pub(super) fn prune_spurs_indexed(set: &VoxelSet, df: &dyn Fn(Coord) -> f32, sla
         }
         let mut removed = 0;
         for &v in &path {
-            if !out.contains(v) || !is_simple(set_neighbourhood(&out, v)) {
+            if !out.contains(v) || !is_simple(out.neighbourhood(v)) {
                 break;
             }
             out.remove(v);

@@ -119,14 +119,8 @@ pub fn is_critical(cfg: u8) -> bool {
 
 /// The configuration of the cell whose lowest voxel is `c`, in `set`.
 pub fn cell_config(set: &VoxelSet, c: Coord) -> u8 {
-    let mut cfg = 0u8;
-    for i in 0..8 {
-        let d = corner(i);
-        if set.contains([c[0] + d[0], c[1] + d[1], c[2] + d[2]]) {
-            cfg |= 1 << i;
-        }
-    }
-    cfg
+    const CORNERS: [[i32; 3]; 8] = [corner(0), corner(1), corner(2), corner(3), corner(4), corner(5), corner(6), corner(7)];
+    set.gather(c, &CORNERS) as u8
 }
 
 /// Calls `f(lowest voxel, configuration)` for every cell of `set` whose
