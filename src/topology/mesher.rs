@@ -129,19 +129,24 @@ pub fn cell_config(set: &VoxelSet, c: Coord) -> u8 {
 fn cells_where<T: Send>(set: &VoxelSet, want: &(dyn Fn(u8) -> bool + Sync), f: impl Fn(Coord, u8) -> T + Sync) -> Vec<T> {
     let blocks = Blocks::of(set);
     // A cell lies in the block of its lowest voxel, which is a block of the
-    // set or a lower neighbour of one.
-    let mut out_blocks: Vec<Coord> = blocks
+    // set or a lower neighbour of one: the set's blocks, and beside them
+    // the lower neighbours outside the set (only along its boundary).
+    let mut beside: Vec<Coord> = blocks
         .origins
-        .iter()
-        .flat_map(|o| {
-            (0..8).map(move |i| {
+        .par_iter()
+        .flat_map_iter(|o| {
+            (1..8).map(move |i| {
                 let d = corner(i);
                 [o[0] - LEAF_DIM * d[0], o[1] - LEAF_DIM * d[1], o[2] - LEAF_DIM * d[2]]
             })
         })
+        .filter(|&n| blocks.find(n).is_none())
         .collect();
-    out_blocks.sort_unstable();
-    out_blocks.dedup();
+    beside.par_sort_unstable();
+    beside.dedup();
+    let mut out_blocks = blocks.origins.clone();
+    out_blocks.append(&mut beside);
+    out_blocks.par_sort_unstable();
     out_blocks
         .par_iter()
         .map(|&o| {
