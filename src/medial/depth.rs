@@ -83,6 +83,19 @@ impl DepthBlock {
         (steps as f64 * h / DEPTH_STEPS_PER_VOXEL) as f32
     }
 
+    /// The largest encoded DF of its Ω voxels (world units; 0 when it has
+    /// none), `h` the voxel size.
+    pub fn deepest(&self, h: f64) -> f32 {
+        // Voxels outside Ω have code 0, and an octant without any, base 0.
+        let mut top = [0u8; 8];
+        for (n, &c) in self.code.iter().enumerate() {
+            let o = octant(n);
+            top[o] = top[o].max(c);
+        }
+        let steps = (0..8).map(|o| self.base[o] as u64 + ((top[o] as u64) << self.shift[o])).max().unwrap_or(0);
+        (steps as f64 * h / DEPTH_STEPS_PER_VOXEL) as f32
+    }
+
     /// As words: origin (3), mask (16), sheet voxels (16), bases (8),
     /// shifts (2), codes (128).
     pub(super) fn to_words(&self, w: &mut Vec<u32>) {
@@ -253,11 +266,18 @@ const CACHE_SLOTS: usize = 1 << 17;
 
 /// A direct-mapped cache of decoded blocks, shared by thinning's threads.
 struct BlockCache {
-    slots: Vec<Mutex<Option<Box<DepthBlock>>>>,
+    slots: Vec<Mutex<Option<Cached>>>,
+}
+
+/// A decoded block in the cache, with the DF of its deepest voxel (world
+/// units) for [`DepthField::forget_shallower_than`].
+struct Cached {
+    block: Box<DepthBlock>,
+    deepest: f32,
 }
 
 /// Bytes a cached block takes: the boxed block and its slot.
-const CACHED_BLOCK_BYTES: u64 = (std::mem::size_of::<DepthBlock>() + 24) as u64;
+const CACHED_BLOCK_BYTES: u64 = (std::mem::size_of::<DepthBlock>() + std::mem::size_of::<Mutex<Option<Cached>>>()) as u64;
 
 impl BlockCache {
     /// [`CACHE_SLOTS`] slots, fewer (a power of two, at least 2¹⁰) when they
@@ -270,7 +290,7 @@ impl BlockCache {
 
     /// The slot block `o` maps to.
     #[inline]
-    fn slot(&self, o: Coord) -> &Mutex<Option<Box<DepthBlock>>> {
+    fn slot(&self, o: Coord) -> &Mutex<Option<Cached>> {
         &self.slots[Self::hash(o) % self.slots.len()]
     }
 
@@ -355,17 +375,21 @@ impl DepthField {
                     return None;
                 }
                 let mut slot = cache.slot(o).lock().unwrap_or_else(|e| e.into_inner());
-                if slot.as_ref().is_none_or(|b| b.origin != o) {
+                if slot.as_ref().is_none_or(|c| c.block.origin != o) {
                     let (at, len) = tile.frame(s).expect("slot has a frame");
                     match spill.get_frame(at, len, DEPTH_BLOCK_WORDS) {
-                        Ok(w) => *slot = Some(Box::new(DepthBlock::from_words(&w))),
+                        Ok(w) => {
+                            let block = Box::new(DepthBlock::from_words(&w));
+                            let deepest = block.deepest(self.voxel_size);
+                            *slot = Some(Cached { block, deepest });
+                        }
                         Err(e) => {
                             error.lock().unwrap_or_else(|e| e.into_inner()).get_or_insert(e);
                             return None;
                         }
                     }
                 }
-                Some(f(slot.as_ref().expect("slot just filled"), n))
+                Some(f(&slot.as_ref().expect("slot just filled").block, n))
             }
         }
     }
@@ -376,6 +400,21 @@ impl DepthField {
         if let DepthBlocks::Spilled { cache, .. } = &self.blocks {
             for s in &cache.slots {
                 *s.lock().unwrap_or_else(|e| e.into_inner()) = None;
+            }
+        }
+    }
+
+    /// Lets the cached blocks of a spilled field whose every voxel is
+    /// shallower than `d` (world units) go: thinning's front has passed
+    /// them ([`crate::thinning::ThinOptions::front`]). Later reads of them
+    /// read them back.
+    pub fn forget_shallower_than(&self, d: f32) {
+        if let DepthBlocks::Spilled { cache, .. } = &self.blocks {
+            for s in &cache.slots {
+                let mut slot = s.lock().unwrap_or_else(|e| e.into_inner());
+                if slot.as_ref().is_some_and(|c| c.deepest < d) {
+                    *slot = None;
+                }
             }
         }
     }
@@ -469,6 +508,8 @@ mod tests {
             } else {
                 assert!(b.shift.iter().any(|s| *s > 0));
             }
+            let deepest = inside.iter_ones().map(|n| b.get(n, h)).fold(f32::MIN, f32::max);
+            assert_eq!(b.deepest(h), deepest, "slope {slope}");
             let mut w = Vec::new();
             b.to_words(&mut w);
             assert_eq!(w.len(), DEPTH_BLOCK_WORDS);
@@ -484,7 +525,9 @@ mod tests {
         let mut blocks = Vec::new();
         for k in 0..40 {
             let o = [8 * k, -16, 8 * (k % 3)];
-            let (inside, df) = block(|c| (c[0] + 2 * c[1] + c[2] + 300) as f32 * 0.1);
+            let (inside, mut df) = block(|c| (c[0] + 2 * c[1] + c[2] + 300) as f32 * 0.1);
+            // Deeper block by block.
+            df.iter_mut().for_each(|d| *d += k as f32);
             let mut sheet = BitMask::<8>::new();
             for n in inside.iter_ones().filter(|n| n % (k as usize + 2) == 0) {
                 sheet.set(n, true);
@@ -514,10 +557,26 @@ mod tests {
         assert_eq!(disk.get([8, -16, 16]), None);
         assert_eq!(mem.get([8, -16, 16]), None);
         assert!(disk.take_error().is_none());
+        // The front passes the shallower half of the blocks: they leave the
+        // cache, the others stay.
+        let mut depths: Vec<f32> = mem.blocks().unwrap().iter().map(|b| b.deepest(h)).collect();
+        depths.sort_by(f32::total_cmp);
+        let cut = depths[20];
+        assert!(depths[19] < cut);
+        disk.forget_shallower_than(cut);
         // Damage every record; blocks still cached read fine, the others fail.
         for at in (0..spill.len()).step_by(7) {
             spill.damage(at);
         }
+        for b in mem.blocks().unwrap() {
+            let c = crate::tree::leaf_voxel(b.origin, 0);
+            if b.deepest(h) < cut {
+                assert_eq!(disk.get(c), None, "a block the front passed is read back");
+            } else {
+                assert_eq!(disk.get(c), mem.get(c), "a block the front has not passed stays");
+            }
+        }
+        assert!(disk.take_error().is_some());
         let fresh = DepthField::spilled(
             match &disk.blocks {
                 DepthBlocks::Spilled { tiles, .. } => tiles.clone(),

@@ -385,7 +385,10 @@ pub fn thin(
     let order = |c: Coord| depth.get(c).unwrap_or(0.0);
     let step = 0.25 * spec.voxel_size as f32;
     let sheet = |c| depth.sheet(c);
-    let options = crate::thinning::ThinOptions { protect, sheet: Some(&sheet), step, snapshots, shard: shard_size };
+    // Blocks the front has passed leave the cache of a spilled field.
+    let two_voxels = 2.0 * spec.voxel_size as f32;
+    let front = |d: f32| depth.forget_shallower_than(d - two_voxels);
+    let options = crate::thinning::ThinOptions { protect, sheet: Some(&sheet), step, snapshots, shard: shard_size, front: Some(&front) };
     let mut set = crate::thinning::thin(domain, &anchors, &order, &options).set;
     drop(anchors);
     // The rounded DF has served: the rest reads exact values.

@@ -169,13 +169,20 @@ pub struct ThinOptions<'a> {
     /// in one global order. Only a run in one global order takes or
     /// resumes from snapshots.
     pub shard: Option<u32>,
+    /// Told the smallest queued distance `d` every few distance buckets
+    /// of a run in one global order. The phase then reads `df` only at
+    /// neighbours of voxels it deletes, at `d` or deeper, so a 1-Lipschitz
+    /// `df` is not read below `d` less two voxels again in that phase: a
+    /// reader that caches `df` may let those values go. A hint only: what
+    /// it does never changes the result.
+    pub front: Option<&'a (dyn Fn(f32) + Sync)>,
 }
 
 impl ThinOptions<'static> {
     /// `protect`, surface points frozen anywhere, buckets of 0.25, no
     /// snapshots.
     pub fn new(protect: Protect) -> Self {
-        ThinOptions { protect, sheet: None, step: 0.25, snapshots: None, shard: None }
+        ThinOptions { protect, sheet: None, step: 0.25, snapshots: None, shard: None, front: None }
     }
 }
 
@@ -184,7 +191,7 @@ impl ThinOptions<'static> {
 /// outside the domain are ignored), as `options` says. The result has the
 /// Betti numbers of the domain.
 pub fn thin(domain: &VoxelSet, anchors: &VoxelSet, df: &(dyn Fn([i32; 3]) -> f32 + Sync), options: &ThinOptions<'_>) -> Thinned {
-    let ThinOptions { protect, sheet, step, snapshots, shard } = *options;
+    let ThinOptions { protect, sheet, step, snapshots, shard, front } = *options;
     let everywhere = |_: [i32; 3]| true;
     let sheet: &(dyn Fn([i32; 3]) -> bool + Sync) = sheet.unwrap_or(&everywhere);
     let Some((lo, hi)) = domain.bbox() else {
@@ -210,7 +217,7 @@ pub fn thin(domain: &VoxelSet, anchors: &VoxelSet, df: &(dyn Fn([i32; 3]) -> f32
     // The heap of the phase a snapshot was taken in.
     let mut heap = Some(heap);
     if phase == 1 {
-        g.run(heap.take().expect("phase 1 heap"), df, sheet, Mode::Anchored, &mut stats, 1, snap.as_mut());
+        g.run(heap.take().expect("phase 1 heap"), df, sheet, Mode::Anchored, &mut stats, 1, snap.as_mut(), front);
     }
     // Phase 2: thin the anchors too (the anchor bits are not read again).
     if let Some(mode) = protect.second_phase() {
@@ -220,7 +227,7 @@ pub fn thin(domain: &VoxelSet, anchors: &VoxelSet, df: &(dyn Fn([i32; 3]) -> f32
             g.drop_layer(Layer::Anchor);
             second_phase_queue(&g, &mut stats, domain, df, sheet, mode)
         };
-        g.run(heap, df, sheet, mode, &mut stats, 2, snap.as_mut());
+        g.run(heap, df, sheet, mode, &mut stats, 2, snap.as_mut(), front);
     }
 
     let set = read_back(&g, domain);

@@ -91,9 +91,10 @@ impl Grid {
 
     /// Deletes per `mode` until no queued voxel is left, starting from the
     /// heap keys `initial` (one list per tile, [`Grid::tile_lists`]),
-    /// counting into `stats` (deletions as those of `phase`, 1 or 2), and
+    /// counting into `stats` (deletions as those of `phase`, 1 or 2),
     /// snapshotting the state between buckets to `snap` when its interval
-    /// has passed.
+    /// has passed, and telling `front` the smallest queued distance every
+    /// [`TRIM_EVERY`] buckets ([`super::ThinOptions::front`]).
     ///
     /// **Schedule.** The box is cut into tiles of [`TILE`]³ voxels, each with
     /// its own heap, and coloured by the parities of its tile coordinates
@@ -120,6 +121,7 @@ impl Grid {
         stats: &mut ThinStats,
         phase: u32,
         mut snap: Option<&mut Snapshotter>,
+        front: Option<&(dyn Fn(f32) + Sync)>,
     ) {
         let ntiles = self.tiles.iter().product::<usize>();
         debug_assert_eq!(initial.len(), ntiles);
@@ -142,6 +144,9 @@ impl Grid {
             // told.
             buckets += 1;
             if buckets % TRIM_EVERY == 0 {
+                if let Some(front) = front {
+                    front(key_distance(first));
+                }
                 crate::memory::release_free();
             }
             if let Some(s) = snap.as_deref_mut() {

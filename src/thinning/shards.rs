@@ -214,7 +214,7 @@ pub(super) fn thin_sharded(
         let mut second = ThinStats::default();
         load(&mut g, &mut second, &set, &VoxelSet::new());
         let heap = second_phase_queue(&g, &mut second, &set, df, sheet, mode);
-        g.run(heap, df, sheet, mode, &mut second, 2, None);
+        g.run(heap, df, sheet, mode, &mut second, 2, None, None);
         set = read_back(&g, &set);
         stats.deleted_second = second.deleted_second;
         stats.frozen = second.frozen;
@@ -234,7 +234,7 @@ fn thin_shard(part: &VoxelSet, keep: &VoxelSet, df: &(dyn Fn([i32; 3]) -> f32 + 
     let mut g = Grid::new(lo, hi, step);
     let mut stats = ThinStats::default();
     let heap = initial_state(&mut g, &mut stats, part, keep, df);
-    g.run(heap, df, &|_| true, Mode::Anchored, &mut stats, 1, None);
+    g.run(heap, df, &|_| true, Mode::Anchored, &mut stats, 1, None, None);
     let set = read_back(&g, part);
     let changed = part.blocks().filter(|&(o, b)| set.block(o) != *b).map(|(o, _)| o).collect();
     stats.peak_pages = g.peak.load(Relaxed) as u64;
