@@ -12,7 +12,7 @@ use std::sync::Mutex;
 use rayon::prelude::*;
 
 use super::pages::{Grid, Layer, AXIS_BITS, AXIS_MASK, SX, SY};
-use super::simple::{is_end_point, is_simple, topological_numbers, N26_STAR};
+use super::simple::{is_end_point, is_simple, topological_numbers, N26_STAR, N6};
 use super::snapshot::{Snapshot, Snapshotter};
 use super::ThinStats;
 
@@ -237,7 +237,8 @@ impl Grid {
                     }
                     _ => {}
                 }
-                if !self.get(Layer::Queued, q) && self.is_border(q) {
+                // A face neighbour of `i` borders it now that `i` is gone.
+                if !self.get(Layer::Queued, q) && (N6 >> j & 1 == 1 || self.is_border(q)) {
                     self.set(Layer::Queued, q, true);
                     let (tq, local) = self.tile_of(q);
                     let kq = !key(df(self.coord(q)), local);
