@@ -185,9 +185,10 @@ impl Prepared {
         let domain = c.domain;
         let domain_mesh = topology::mesh_topology(&domain, c.domain_betti);
         let ma_set = medial::points::voxel_set(&c.ma);
-        let ma_joined = crate::repair::joined_axis(&ma_set, &domain);
+        // The points leave memory before the joints are made, as in [`prepare`].
         let ma = MaPoints::new(c.ma, scratch)?;
         crate::memory::release_free();
+        let ma_joined = crate::repair::joined_axis(&ma_set, &domain);
         Ok(Prepared {
             spec,
             half_width,
@@ -325,11 +326,12 @@ pub fn prepare(
     let ma_points = ma_points?;
     let depth_scratch_bytes = df_spill.as_ref().map_or(0, |s| s.len());
     let ma_set = medial::points::voxel_set(&ma_points);
-    let ma_joined = crate::repair::joined_axis(&ma_set, &domain);
     // The points go to a scratch file (when there is a folder for them)
-    // for the zones, which read them only in a few passes.
+    // for the zones, which read them only in a few passes: before the
+    // joints are made, whose cells are the thinning stage's peak.
     let ma = MaPoints::new(ma_points, scratch)?;
     crate::memory::release_free();
+    let ma_joined = crate::repair::joined_axis(&ma_set, &domain);
     lap(Stage::Thinning, Stage::Zones, &mut t);
     Ok(Prepared {
         spec,
