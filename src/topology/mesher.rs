@@ -401,13 +401,15 @@ pub fn mesh_of(set: &VoxelSet) -> MeshTopology {
     assert!(vertices < u32::MAX as u64, "mesh of more than 2³² vertices");
     // Per cell: its lattice edges at corner 0 that are crossed (one quad
     // each), and for its three upper faces the distinct vertex pairs the
-    // quads of the face's crossed edges join (one mesh edge each).
-    let per_cell: Vec<(u64, Vec<(u32, u32)>)> = (0..cells.len())
+    // quads of the face's crossed edges join (one mesh edge each; at most
+    // four a face), listed flat in cell order.
+    let faces: u64 = cells.par_iter().map(|&(_, cfg)| [4, 2, 1].iter().filter(|&&bit| (cfg & 1) != (cfg >> bit & 1)).count() as u64).sum();
+    let pairs: Vec<(u32, u32)> = (0..cells.len())
         .into_par_iter()
-        .map(|i| {
-            let (c, cfg) = cells[i];
-            let quads = [4, 2, 1].iter().filter(|&&bit| (cfg & 1) != (cfg >> bit & 1)).count() as u64;
-            let mut pairs = Vec::new();
+        .flat_map_iter(|i| {
+            let c = cells[i].0;
+            let mut pairs = [(0u32, 0u32); 12];
+            let mut n = 0;
             for f in [1, 3, 5] {
                 let fe = face_edges(f);
                 if !fe.iter().any(|&e| groups[i][e] != NONE) {
@@ -415,7 +417,7 @@ pub fn mesh_of(set: &VoxelSet) -> MeshTopology {
                 }
                 let bit = 4 >> (f / 2);
                 let j = find(shifted(c, face_step(f))).expect("the cell across a crossed face has a crossing");
-                let start = pairs.len();
+                let start = n;
                 for &e in &fe {
                     let ga = groups[i][e];
                     if ga == NONE {
@@ -424,16 +426,17 @@ pub fn mesh_of(set: &VoxelSet) -> MeshTopology {
                     let (a, b) = EDGES[e];
                     let gb = groups[j][edge_of(a ^ bit, b ^ bit)];
                     let pair = (first[i] + ga as u32, first[j] + gb as u32);
-                    if !pairs[start..].contains(&pair) {
-                        pairs.push(pair);
+                    if !pairs[start..n].contains(&pair) {
+                        pairs[n] = pair;
+                        n += 1;
                     }
                 }
             }
-            (quads, pairs)
+            pairs.into_iter().take(n)
         })
         .collect();
-    let faces: u64 = per_cell.iter().map(|p| p.0).sum();
-    let edges: u64 = per_cell.iter().map(|p| p.1.len() as u64).sum();
+    let edges = pairs.len() as u64;
+    drop((groups, first, cells));
     let mut parent: Vec<u32> = (0..vertices as u32).collect();
     fn top(parent: &mut [u32], mut v: u32) -> u32 {
         while parent[v as usize] != v {
@@ -443,7 +446,7 @@ pub fn mesh_of(set: &VoxelSet) -> MeshTopology {
         v
     }
     let mut shells = vertices;
-    for &(a, b) in per_cell.iter().flat_map(|p| &p.1) {
+    for &(a, b) in &pairs {
         let (ra, rb) = (top(&mut parent, a), top(&mut parent, b));
         if ra != rb {
             parent[ra as usize] = rb;
