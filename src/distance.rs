@@ -694,7 +694,7 @@ fn fill_empty_slots(origin: Coord, leaves: Vec<Leaf>, background: f32, mut insid
         queue.push_back(start);
         while let Some(s) = queue.pop_front() {
             values[s] = v;
-            for nb in slot_neighbours(s) {
+            for nb in face_neighbours(s, 4) {
                 if !seen.get(nb) {
                     seen.set(nb, true);
                     queue.push_back(nb);
@@ -712,54 +712,22 @@ fn slot_origin(origin: Coord, s: usize) -> Coord {
     [origin[0] + ((s >> 8) & 15) as i32 * LEAF_DIM, origin[1] + ((s >> 4) & 15) as i32 * LEAF_DIM, origin[2] + (s & 15) as i32 * LEAF_DIM]
 }
 
-/// Face neighbours of lower-node slot `s` inside the node.
-fn slot_neighbours(s: usize) -> impl Iterator<Item = usize> {
-    let (x, y, z) = ((s >> 8) & 15, (s >> 4) & 15, s & 15);
+/// Face neighbours of index `i` inside a cube of `1 << bits` cells a side,
+/// indexed x-major (`x << 2·bits | y << bits | z`): a lower node's slots
+/// (`bits` 4) or a leaf's voxels (`bits` 3).
+fn face_neighbours(i: usize, bits: u32) -> impl Iterator<Item = usize> {
+    let last = (1 << bits) - 1;
     let mut v = [usize::MAX; 6];
-    if x > 0 {
-        v[0] = s - 256;
-    }
-    if x < 15 {
-        v[1] = s + 256;
-    }
-    if y > 0 {
-        v[2] = s - 16;
-    }
-    if y < 15 {
-        v[3] = s + 16;
-    }
-    if z > 0 {
-        v[4] = s - 1;
-    }
-    if z < 15 {
-        v[5] = s + 1;
+    for (axis, shift) in [2 * bits, bits, 0].into_iter().enumerate() {
+        let c = (i >> shift) & last;
+        if c > 0 {
+            v[2 * axis] = i - (1 << shift);
+        }
+        if c < last {
+            v[2 * axis + 1] = i + (1 << shift);
+        }
     }
     v.into_iter().filter(|&n| n != usize::MAX)
-}
-
-/// Face neighbours of voxel offset `n` inside a leaf.
-fn voxel_neighbours(n: usize) -> impl Iterator<Item = usize> {
-    let (x, y, z) = ((n >> 6) & 7, (n >> 3) & 7, n & 7);
-    let mut v = [usize::MAX; 6];
-    if x > 0 {
-        v[0] = n - 64;
-    }
-    if x < 7 {
-        v[1] = n + 64;
-    }
-    if y > 0 {
-        v[2] = n - 8;
-    }
-    if y < 7 {
-        v[3] = n + 8;
-    }
-    if z > 0 {
-        v[4] = n - 1;
-    }
-    if z < 7 {
-        v[5] = n + 1;
-    }
-    v.into_iter().filter(|&m| m != usize::MAX)
 }
 
 /// Gives the inactive voxels of a leaf ±background with the sign of the
@@ -769,7 +737,7 @@ fn propagate_leaf_sign(leaf: &mut Leaf, background: f32) {
     let mut queue: VecDeque<usize> = leaf.active.iter_ones().collect();
     while let Some(n) = queue.pop_front() {
         let v = if leaf.values[n] < 0.0 { -background } else { background };
-        for m in voxel_neighbours(n) {
+        for m in face_neighbours(n, 3) {
             if !seen.get(m) {
                 seen.set(m, true);
                 leaf.values[m] = v;
