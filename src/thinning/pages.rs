@@ -381,34 +381,41 @@ impl Grid {
         m
     }
 
-    /// `X` bits at `i - 1, i, i + 1` as bits 0, 1, 2.
+    /// Layer `l`'s bits at `i - 1, i, i + 1` as bits 0, 1, 2.
     #[inline(always)]
-    fn x3(&self, i: usize) -> u32 {
+    fn row3(&self, l: Layer, i: usize) -> u32 {
         let z = i % PAGE;
         if z != 0 && z != PAGE - 1 {
             let (p, b) = self.page_of(i);
-            (self.word(Layer::X, p, b / 64) >> (b % 64 - 1)) as u32 & 7
+            (self.word(l, p, b / 64) >> (b % 64 - 1)) as u32 & 7
         } else {
-            self.get(Layer::X, i - 1) as u32 | (self.get(Layer::X, i) as u32) << 1 | (self.get(Layer::X, i + 1) as u32) << 2
+            self.get(l, i - 1) as u32 | (self.get(l, i) as u32) << 1 | (self.get(l, i + 1) as u32) << 2
         }
     }
 
     /// The 27-bit neighbourhood of voxel `i` in `X`.
     #[inline]
     pub(super) fn neighbourhood(&self, i: usize) -> u32 {
+        self.layer_neighbourhood(Layer::X, i)
+    }
+
+    /// The 27-bit neighbourhood of voxel `i` in layer `l` (bit
+    /// `(dx+1)*9 + (dy+1)*3 + (dz+1)`, as [`super::simple`] reads it).
+    #[inline]
+    pub(super) fn layer_neighbourhood(&self, l: Layer, i: usize) -> u32 {
         let inner = |v: usize| v % PAGE != 0 && v % PAGE != PAGE - 1;
         if inner(i >> (2 * AXIS_BITS)) && inner(i >> AXIS_BITS) && inner(i) {
             // All 27 voxels in one page.
             let (p, b) = self.page_of(i);
             let Some(page) = self.page(p) else {
-                return if self.full[p].load(Relaxed) { FULL27 } else { 0 };
+                return if l == Layer::X && self.full[p].load(Relaxed) { FULL27 } else { 0 };
             };
-            let x = &page.x;
+            let Some(bits) = page.layer(l) else { return 0 };
             let mut m = 0;
             for a in 0..3 {
                 for c in 0..3 {
                     let bit = b + a * PAGE * PAGE + c * PAGE - PAGE * PAGE - PAGE - 1;
-                    m |= ((x[bit / 64].load(Relaxed) >> (bit % 64)) as u32 & 7) << (a * 9 + c * 3);
+                    m |= ((bits[bit / 64].load(Relaxed) >> (bit % 64)) as u32 & 7) << (a * 9 + c * 3);
                 }
             }
             return m;
@@ -417,7 +424,7 @@ impl Grid {
         let mut m = 0;
         for a in 0..3 {
             for b in 0..3 {
-                m |= self.x3(base + a * SX + b * SY) << (a * 9 + b * 3);
+                m |= self.row3(l, base + a * SX + b * SY) << (a * 9 + b * 3);
             }
         }
         m
@@ -426,7 +433,7 @@ impl Grid {
     /// Whether voxel `i` (in `X`) has a face neighbour outside `X`.
     #[inline]
     pub(super) fn is_border(&self, i: usize) -> bool {
-        self.x3(i) != 7 || !self.get(Layer::X, i - SY) || !self.get(Layer::X, i + SY) || !self.get(Layer::X, i - SX) || !self.get(Layer::X, i + SX)
+        self.row3(Layer::X, i) != 7 || !self.get(Layer::X, i - SY) || !self.get(Layer::X, i + SY) || !self.get(Layer::X, i - SX) || !self.get(Layer::X, i + SX)
     }
 }
 

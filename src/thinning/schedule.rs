@@ -50,7 +50,54 @@ pub(super) const TILE: usize = 32;
 /// ([`crate::memory::release_free`]).
 const TRIM_EVERY: u64 = 32;
 
+/// Per position `j` of a 27-bit neighbourhood, its face neighbours that
+/// lie in the neighbourhood too, without the centre.
+const INNER_FACES: [u32; 27] = {
+    let mut m = [0u32; 27];
+    let mut j = 0;
+    while j < 27 {
+        let d = [(j / 9) as i32 - 1, ((j / 3) % 3) as i32 - 1, (j % 3) as i32 - 1];
+        let mut a = 0;
+        while a < 3 {
+            let mut s = -1;
+            while s <= 1 {
+                let mut e = d;
+                e[a] += s;
+                let inside = e[0].abs() <= 1 && e[1].abs() <= 1 && e[2].abs() <= 1;
+                let k = ((e[0] + 1) * 9 + (e[1] + 1) * 3 + (e[2] + 1)) as u32;
+                if inside && k != 13 {
+                    m[j] |= 1 << k;
+                }
+                s += 2;
+            }
+            a += 1;
+        }
+        j += 1;
+    }
+    m
+};
+
 impl Grid {
+    /// Whether the voxel `q` at position `j` (not a face) of the
+    /// neighbourhood `nb` of a voxel borders: has a face neighbour outside
+    /// `X` ([`Grid::is_border`]), its face neighbours inside `nb` read from
+    /// it, the others, one per axis along which `q` is offset, from the
+    /// grid.
+    #[inline]
+    pub(super) fn borders_beyond(&self, q: usize, j: u32, nb: u32) -> bool {
+        let inner = INNER_FACES[j as usize];
+        if nb & inner != inner {
+            return true;
+        }
+        let d = [j / 9, (j / 3) % 3, j % 3];
+        let step = [SX, SY, 1];
+        (0..3).any(|a| match d[a] {
+            0 => !self.get(Layer::X, q - step[a]),
+            2 => !self.get(Layer::X, q + step[a]),
+            _ => false,
+        })
+    }
+
     /// Coordinates of packed index `i` relative to the tile lattice.
     #[inline]
     fn tile_coords(&self, i: usize) -> [usize; 3] {
@@ -216,29 +263,27 @@ impl Grid {
             }
             self.set(Layer::X, i, false);
             deleted += 1;
+            // Neighbours that cannot be queued are passed over a layer's
+            // neighbourhood at a time; the loop sets bits of `q` only.
             let mut rest = nb & N26_STAR;
+            match mode {
+                Mode::Anchored => rest &= !self.layer_neighbourhood(Layer::Anchor, i) & !self.layer_neighbourhood(Layer::Queued, i),
+                Mode::Ends => rest &= !self.layer_neighbourhood(Layer::Queued, i),
+                Mode::EndsAndSurfaces => rest &= !self.layer_neighbourhood(Layer::Frozen, i),
+            }
             while rest != 0 {
                 let j = rest.trailing_zeros();
                 rest &= rest - 1;
                 let q = (i as isize + self.offsets[j as usize]) as usize;
-                match mode {
-                    Mode::Anchored if self.get(Layer::Anchor, q) => continue,
-                    // Persistence: a surface-interior point, queued or not,
-                    // is frozen the moment it appears.
-                    Mode::EndsAndSurfaces => {
-                        if self.get(Layer::Frozen, q) {
-                            continue;
-                        }
-                        if topological_numbers(self.neighbourhood(q)).1 >= 2 && sheet(self.coord(q)) {
-                            self.set(Layer::Frozen, q, true);
-                            frozen += 1;
-                            continue;
-                        }
-                    }
-                    _ => {}
+                // Persistence: a surface-interior point, queued or not, is
+                // frozen the moment it appears.
+                if mode == Mode::EndsAndSurfaces && topological_numbers(self.neighbourhood(q)).1 >= 2 && sheet(self.coord(q)) {
+                    self.set(Layer::Frozen, q, true);
+                    frozen += 1;
+                    continue;
                 }
                 // A face neighbour of `i` borders it now that `i` is gone.
-                if !self.get(Layer::Queued, q) && (N6 >> j & 1 == 1 || self.is_border(q)) {
+                if (mode != Mode::EndsAndSurfaces || !self.get(Layer::Queued, q)) && (N6 >> j & 1 == 1 || self.borders_beyond(q, j, nb)) {
                     self.set(Layer::Queued, q, true);
                     let (tq, local) = self.tile_of(q);
                     let kq = !key(df(self.coord(q)), local);

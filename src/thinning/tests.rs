@@ -117,6 +117,42 @@ fn random_nb(rng: &mut Rng) -> u32 {
 }
 
 #[test]
+fn a_layer_neighbourhood_and_a_neighbour_s_border_equal_reads_voxel_by_voxel() {
+    let mut rng = Rng::new(23);
+    // Across page edges (pages are 16³) and full, empty and partial pages.
+    let (lo, hi) = ([-20, -3, 5], [21, 30, 40]);
+    let mut g = Grid::new(lo, hi, 0.25);
+    // Ω full below x = 0 (whole pages there stay unallocated, as full
+    // pages), anchors and queued voxels scattered above it.
+    let domain = raster(lo, hi, |x, _, _| x < 0 || rng.unit() < 0.7);
+    let anchors = raster(lo, hi, |x, _, _| x >= 0 && rng.unit() < 0.1);
+    load(&mut g, &mut ThinStats::default(), &domain, &anchors);
+    let queued = raster(lo, hi, |x, _, _| x >= 0 && rng.unit() < 0.2);
+    for (o, b) in queued.blocks() {
+        g.load_block(Layer::Queued, o, b);
+    }
+    assert!((0..g.pages.len()).any(|p| g.page(p).is_none() && g.full[p].load(Relaxed)), "a full page");
+    let n27 = cube_offsets();
+    for _ in 0..20_000 {
+        let c = [0, 1, 2].map(|a| lo[a] + 2 + (rng.next() % (hi[a] - lo[a] - 3) as u64) as i32);
+        let i = g.index(c);
+        let nb = g.neighbourhood(i);
+        for layer in [Layer::X, Layer::Queued, Layer::Anchor] {
+            let want = mask_of(|d| g.get(layer, g.index([c[0] + d[0], c[1] + d[1], c[2] + d[2]])));
+            assert_eq!(g.layer_neighbourhood(layer, i), want, "{c:?}");
+        }
+        for (j, d) in n27.iter().enumerate() {
+            // Neighbours in `X` off the faces, as thinning asks.
+            if d.iter().map(|v| v.abs()).sum::<i32>() < 2 || nb & bit(*d) == 0 {
+                continue;
+            }
+            let q = g.index([c[0] + d[0], c[1] + d[1], c[2] + d[2]]);
+            assert_eq!(g.borders_beyond(q, bit(*d).trailing_zeros(), nb), g.is_border(q), "{c:?} + {d:?}, position {j}");
+        }
+    }
+}
+
+#[test]
 fn masks() {
     assert_eq!(N6.count_ones(), 6);
     assert_eq!(N18_STAR.count_ones(), 18);
