@@ -265,17 +265,21 @@ const TOUCHED_CHUNK: usize = 1 << 16;
 /// added) when it is given (the medial axis's joints, about one voxel per
 /// axis voxel, are not listed).
 fn fix_joints(set: &mut VoxelSet, domain: &VoxelSet, mut added: Option<&mut Vec<Coord>>) -> (u64, u64) {
-    let mut cells = topology::critical_cells(set);
+    // A round's cells, the cells it could not fix at once and its additions
+    // are sets (about a bit a voxel: a thin axis has about one critical
+    // cell and one addition per voxel), visited in ascending order where
+    // the order decides what is added.
+    let mut cells = topology::critical_cell_set(set);
     let mut fixed = 0u64;
     let mut left = 0u64;
     let mut copied = std::collections::HashSet::new();
     while !cells.is_empty() {
-        let mut round = Vec::new();
-        let mut stuck = Vec::new();
-        for &cell in &cells {
+        let mut round = VoxelSet::new();
+        let mut stuck = VoxelSet::new();
+        cells.for_each_ascending(|cell| {
             let cfg = topology::cell_config(set, cell);
             if !topology::is_critical(cfg) {
-                continue;
+                return;
             }
             // The outside corners that are simple voxels of Ω; one that
             // makes the cell uncritical at once first, then the lowest corner.
@@ -299,56 +303,78 @@ fn fix_joints(set: &mut VoxelSet, domain: &VoxelSet, mut added: Option<&mut Vec<
                     if let Some(a) = added.as_deref_mut() {
                         a.push(v);
                     }
-                    round.push(v);
+                    round.insert(v);
                     if at_once {
                         fixed += 1;
                     } else {
-                        stuck.push(cell);
+                        stuck.insert(cell);
                     }
                 }
-                None => stuck.push(cell),
+                None => stuck.insert(cell),
             }
-        }
+        });
         // This round's cells are done with; the next round's are gathered
         // without them.
         drop(std::mem::take(&mut cells));
+        let mut next = VoxelSet::new();
+        stuck.for_each_ascending(|c| {
+            if critical(set, c) {
+                next.insert(c);
+            }
+        });
+        drop(stuck);
         if round.is_empty() {
-            stuck.retain(|&c| critical(set, c));
             // Where Ω itself forces the contact, the mesher decides it from
             // the cells around it: make those look like Ω's (once per
             // cell), so that the zone comes apart there only where the
             // solid does; what that adds is visited like any addition.
-            let fresh: Vec<Coord> = stuck.iter().copied().filter(|c| copied.insert(*c)).collect();
-            round = copy_domain_around(set, domain, &fresh);
-            if round.is_empty() {
-                left = stuck.len() as u64;
+            let mut fresh = Vec::new();
+            next.for_each_ascending(|c| {
+                if copied.insert(c) {
+                    fresh.push(c);
+                }
+            });
+            let copies = copy_domain_around(set, domain, &fresh);
+            if copies.is_empty() {
+                left = next.len();
                 break;
             }
             if let Some(a) = added.as_deref_mut() {
-                a.extend(&round);
+                a.extend(&copies);
             }
+            round = copies.into_iter().collect();
+            // The copies may have made cells uncritical.
+            let mut still = VoxelSet::new();
+            next.for_each_ascending(|c| {
+                if critical(set, c) {
+                    still.insert(c);
+                }
+            });
+            next = still;
         }
-        // Next: the cells an addition touched, and those still critical,
-        // ascending. The touched cells are gathered a chunk of additions at
-        // a time and only the critical ones kept, so that eight cells per
-        // addition are never held at once (a thin axis takes about one
-        // addition per voxel).
-        let mut next: Vec<Coord> = stuck;
-        next.retain(|&c| critical(set, c));
+        // Next: those still critical, and the cells an addition touched
+        // that are. The touched cells are gathered a chunk of additions at
+        // a time, so that eight cells per addition are never held at once.
         let mut touched = Vec::with_capacity(8 * TOUCHED_CHUNK);
-        for chunk in round.chunks(TOUCHED_CHUNK) {
+        let mut additions = round.iter();
+        loop {
             touched.clear();
-            for v in chunk {
+            for v in additions.by_ref().take(TOUCHED_CHUNK) {
                 for i in 0..8 {
                     touched.push([v[0] - (i >> 2 & 1), v[1] - (i >> 1 & 1), v[2] - (i & 1)]);
                 }
             }
+            if touched.is_empty() {
+                break;
+            }
             touched.sort_unstable();
             touched.dedup();
-            next.extend(touched.iter().filter(|&&c| critical(set, c)));
+            for &c in &touched {
+                if critical(set, c) {
+                    next.insert(c);
+                }
+            }
         }
-        next.sort_unstable();
-        next.dedup();
         cells = next;
     }
     (fixed, left)

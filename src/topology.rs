@@ -41,7 +41,7 @@ use crate::tree::{BitMask, Coord, LEAF_DIM};
 use crate::voxelset::VoxelSet;
 
 mod mesher;
-pub use mesher::{cell_config, critical_cells, is_critical, mesh_of, mesh_topology, MeshTopology};
+pub use mesher::{cell_config, critical_cell_set, critical_cells, is_critical, mesh_of, mesh_topology, MeshTopology};
 
 /// The Betti numbers of a voxel set (see the module docs for the convention).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]

@@ -641,6 +641,38 @@ impl VoxelSet {
         out
     }
 
+    /// Calls `f` with every voxel in ascending coordinate order (x, then
+    /// y, then z: the order of a sorted `Vec<Coord>`, which [`VoxelSet::iter`]'s
+    /// block-by-block order is not), reading the set a plane of blocks at a
+    /// time.
+    pub fn for_each_ascending(&self, mut f: impl FnMut(Coord)) {
+        let mut blocks = self.blocks().peekable();
+        let mut plane: Vec<(Coord, &BitMask<8>)> = Vec::new();
+        while let Some(&(first, _)) = blocks.peek() {
+            // The blocks of one x, ascending by (y, z), then each run of
+            // one y among them.
+            plane.clear();
+            while let Some(b) = blocks.next_if(|(o, _)| o[0] == first[0]) {
+                plane.push(b);
+            }
+            let rows: Vec<&[(Coord, &BitMask<8>)]> = plane.chunk_by(|a, b| a.0[1] == b.0[1]).collect();
+            for lx in 0..LEAF_DIM as usize {
+                for row in &rows {
+                    for ly in 0..LEAF_DIM as usize {
+                        for &(o, b) in row.iter() {
+                            let mut zs = (b.words[lx] >> (ly * 8)) & 0xFF;
+                            while zs != 0 {
+                                let lz = zs.trailing_zeros() as i32;
+                                zs &= zs - 1;
+                                f([o[0] + lx as i32, o[1] + ly as i32, o[2] + lz]);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
     /// Adds every voxel of `o`.
     pub fn extend_from(&mut self, o: &VoxelSet) {
         for (k, b) in o.blocks() {
@@ -662,6 +694,26 @@ impl FromIterator<Coord> for VoxelSet {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn ascending_order_is_the_sorted_order_of_the_voxels() {
+        let mut rng = crate::test_util::Rng::new(5);
+        let mut s = VoxelSet::new();
+        // Scattered voxels over several blocks along every axis, negative
+        // coordinates, and a run of full blocks.
+        for _ in 0..3000 {
+            s.insert([0, 1, 2].map(|_| (rng.next() % 40) as i32 - 20));
+        }
+        s.insert_region([8, -16, 0], 16);
+        let mut sorted: Vec<Coord> = s.iter().collect();
+        sorted.sort_unstable();
+        let mut seen = Vec::new();
+        s.for_each_ascending(|c| seen.push(c));
+        assert_eq!(seen, sorted);
+        let mut none = Vec::new();
+        VoxelSet::new().for_each_ascending(|c| none.push(c));
+        assert!(none.is_empty());
+    }
 
     #[test]
     fn a_gathered_neighbourhood_is_membership_voxel_by_voxel() {

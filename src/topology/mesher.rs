@@ -39,7 +39,7 @@
 use rayon::prelude::*;
 
 use super::{Bits, Blocks};
-use crate::tree::{Coord, LEAF_DIM};
+use crate::tree::{leaf_offset, BitMask, Coord, LEAF_DIM};
 use crate::voxelset::VoxelSet;
 
 use super::Betti;
@@ -127,6 +127,20 @@ pub fn cell_config(set: &VoxelSet, c: Coord) -> u8 {
 /// configuration satisfies `want`, block by block in parallel; returns
 /// what `f` gives, block after block (ascending block origin).
 fn cells_where<T: Send>(set: &VoxelSet, want: &(dyn Fn(u8) -> bool + Sync), f: impl Fn(Coord, u8) -> T + Sync) -> Vec<T> {
+    cells_by_block(set, want, |_| Vec::new(), |out, c, cfg| out.push(f(c, cfg))).into_iter().flatten().collect()
+}
+
+/// For every block holding a cell of `set` whose configuration satisfies
+/// `want` (a cell lies in the block of its lowest voxel), in parallel:
+/// `start(block origin)`, then `add` with each such cell and its
+/// configuration in ascending order. Returns what `start` made, ascending
+/// by block origin, a value for each block that may hold a cell.
+fn cells_by_block<B: Send>(
+    set: &VoxelSet,
+    want: &(dyn Fn(u8) -> bool + Sync),
+    start: impl Fn(Coord) -> B + Sync,
+    add: impl Fn(&mut B, Coord, u8) + Sync,
+) -> Vec<B> {
     let blocks = Blocks::of(set);
     // A cell lies in the block of its lowest voxel, which is a block of the
     // set or a lower neighbour of one: the set's blocks, and beside them
@@ -151,7 +165,7 @@ fn cells_where<T: Send>(set: &VoxelSet, want: &(dyn Fn(u8) -> bool + Sync), f: i
         .par_iter()
         .map(|&o| {
             let rows = padded_rows(&blocks, o);
-            let mut out = Vec::new();
+            let mut out = start(o);
             for x in 0..8 {
                 for y in 0..8 {
                     let r = [rows[x][y], rows[x][y + 1], rows[x + 1][y], rows[x + 1][y + 1]];
@@ -169,14 +183,13 @@ fn cells_where<T: Send>(set: &VoxelSet, want: &(dyn Fn(u8) -> bool + Sync), f: i
                             cfg |= ((row >> (z + d[2] as usize) & 1) as u8) << i;
                         }
                         if want(cfg) {
-                            out.push(f([o[0] + x as i32, o[1] + y as i32, o[2] + z as i32], cfg));
+                            add(&mut out, [o[0] + x as i32, o[1] + y as i32, o[2] + z as i32], cfg);
                         }
                     }
                 }
             }
             out
         })
-        .flatten_iter()
         .collect()
 }
 
@@ -202,6 +215,17 @@ pub fn critical_cells(set: &VoxelSet) -> Vec<Coord> {
     let mut cells = cells_where(set, &is_critical, |c, _| c);
     cells.sort_unstable();
     cells
+}
+
+/// The critical cells of `set` as a set of their lowest voxels: about a
+/// bit a cell where [`critical_cells`] takes twelve bytes.
+pub fn critical_cell_set(set: &VoxelSet) -> VoxelSet {
+    let masks = cells_by_block(set, &is_critical, |o| (o, BitMask::<8>::new()), |(_, m), c, _| m.set(leaf_offset(c), true));
+    let mut out = VoxelSet::new();
+    for (o, m) in masks.iter().filter(|(_, m)| !m.is_empty()) {
+        out.insert_block(*o, m);
+    }
+    out
 }
 
 /// The shells and Euler characteristic of OpenVDB's mesh of `set`, whose
@@ -495,10 +519,14 @@ mod tests {
             let p = [0.05, 0.3, 0.6, 0.9][trial % 4];
             // Straddling block faces, edges and corners.
             let set = raster([-5, 3, -12], [10, 17, 2], |_, _, _| rng.unit() < p);
-            assert_eq!(critical_cells(&set), dense_critical(&set), "trial {trial}");
+            let dense = dense_critical(&set);
+            assert_eq!(critical_cells(&set), dense, "trial {trial}");
+            let mut as_set: Vec<Coord> = critical_cell_set(&set).iter().collect();
+            as_set.sort_unstable();
+            assert_eq!(as_set, dense, "trial {trial}, as a set");
         }
         let full = raster([0, 0, 0], [15, 15, 15], |_, _, _| true);
-        assert!(critical_cells(&full).is_empty());
+        assert!(critical_cells(&full).is_empty() && critical_cell_set(&full).is_empty());
     }
 
     #[test]
