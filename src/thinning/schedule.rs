@@ -173,19 +173,38 @@ impl Grid {
         let ntiles = self.tiles.iter().product::<usize>();
         debug_assert_eq!(initial.len(), ntiles);
         let queues: Vec<Mutex<BinaryHeap<u64>>> = initial.into_iter().map(|h| Mutex::new(BinaryHeap::from(h))).collect();
-        let mut colours: Vec<Vec<usize>> = vec![Vec::new(); 8];
-        for tx in 0..self.tiles[0] {
-            for ty in 0..self.tiles[1] {
-                for tz in 0..self.tiles[2] {
-                    let t = (tx * self.tiles[1] + ty) * self.tiles[2] + tz;
-                    colours[(tx & 1) << 2 | (ty & 1) << 1 | (tz & 1)].push(t);
-                }
-            }
-        }
         let top = |t: usize| queues[t].lock().expect("thinning heap").peek().map(|k| !k);
+        let [_, n1, n2] = self.tiles;
+        let colour = |t: usize| ((t / (n1 * n2)) & 1) << 2 | ((t / n2 % n1) & 1) << 1 | (t % n2 & 1);
+        // The tiles that may hold queued voxels, per colour: every tile
+        // whose heap is not empty is among them, because a heap fills only
+        // in a run of its own tile or of one of its 26 neighbours, whose
+        // neighbours join the list after the run. Scanning these finds what
+        // scanning every tile would, in work in proportion to the front.
+        let mut live: Vec<Vec<usize>> = vec![Vec::new(); 8];
+        let mut is_live = vec![false; ntiles];
+        for t in (0..ntiles).filter(|&t| top(t).is_some()) {
+            is_live[t] = true;
+            live[colour(t)].push(t);
+        }
         let mut buckets = 0u64;
-        // Each bucket starts at the smallest queued distance.
-        while let Some(first) = (0..ntiles).filter_map(top).min() {
+        // Each bucket starts at the smallest queued distance; tiles found
+        // empty leave the lists.
+        loop {
+            let mut first = None;
+            for tiles in &mut live {
+                tiles.retain(|&t| match top(t) {
+                    Some(k) => {
+                        first = Some(first.map_or(k, |f: u64| f.min(k)));
+                        true
+                    }
+                    None => {
+                        is_live[t] = false;
+                        false
+                    }
+                });
+            }
+            let Some(first) = first else { break };
             // Pages, layers, heap capacity and cached DF blocks come and go
             // as the front moves; the allocator keeps what is freed unless
             // told.
@@ -205,8 +224,9 @@ impl Grid {
             let bound = key(key_distance(first) + self.step, u32::MAX as usize);
             loop {
                 let mut ran = false;
-                for tiles in &colours {
-                    let active: Vec<usize> = tiles.iter().copied().filter(|&t| top(t).is_some_and(|k| k <= bound)).collect();
+                for c in 0..8 {
+                    live[c].sort_unstable();
+                    let active: Vec<usize> = live[c].iter().copied().filter(|&t| top(t).is_some_and(|k| k <= bound)).collect();
                     if active.is_empty() {
                         continue;
                     }
@@ -219,6 +239,14 @@ impl Grid {
                     *if phase == 1 { &mut stats.deleted } else { &mut stats.deleted_second } += d;
                     stats.pops += p;
                     stats.frozen += f;
+                    for &t in &active {
+                        for n in self.tile_neighbours(t) {
+                            if !is_live[n] {
+                                is_live[n] = true;
+                                live[colour(n)].push(n);
+                            }
+                        }
+                    }
                     self.free_empty(&active);
                 }
                 if !ran {
@@ -226,6 +254,17 @@ impl Grid {
                 }
             }
         }
+    }
+
+    /// The tiles next to tile `t` (faces, edges and corners).
+    fn tile_neighbours(&self, t: usize) -> impl Iterator<Item = usize> {
+        let [n0, n1, n2] = self.tiles;
+        let at = [t / (n1 * n2), t / n2 % n1, t % n2];
+        (0..27).filter(|&j| j != 13).filter_map(move |j| {
+            let d = [j / 9, j / 3 % 3, j % 3];
+            let c: [usize; 3] = [0, 1, 2].map(|a| (at[a] + d[a]).wrapping_sub(1));
+            (c[0] < n0 && c[1] < n1 && c[2] < n2).then(|| (c[0] * n1 + c[1]) * n2 + c[2])
+        })
     }
 
     /// Pops tile `t`'s heap while its keys are at most `bound`, deleting
