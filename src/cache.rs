@@ -543,7 +543,7 @@ impl StageCache {
         if ma.len() != meta.ma_points {
             return Err(corrupt(format!("{} MA points stored, {} expected", ma.len(), meta.ma_points)));
         }
-        ma.sort_by_key(|m| m.coord);
+        ma.sort_unstable_by_key(|m| m.coord);
         Ok(Some(Cached {
             level_set,
             domain,

@@ -237,7 +237,9 @@ fn run_into<S: MedialSink>(
     for (_, kept) in ran.tiles {
         sink.merge(kept, &mut blocks, &mut spilled, &mut marked)?;
     }
-    marked.sort_by_key(|m| m.coord);
+    // Every voxel is marked by one tile at most: no two keys are equal, and
+    // an unstable sort needs no buffer of half the points.
+    marked.sort_unstable_by_key(|m| m.coord);
     Ok((sink.depth(blocks, spilled, h), marked, ran.resumed))
 }
 
