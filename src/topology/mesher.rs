@@ -133,8 +133,9 @@ fn cells_where<T: Send>(set: &VoxelSet, want: &(dyn Fn(u8) -> bool + Sync), f: i
 /// For every block holding a cell of `set` whose configuration satisfies
 /// `want` (a cell lies in the block of its lowest voxel), in parallel:
 /// `start(block origin)`, then `add` with each such cell and its
-/// configuration in ascending order. Returns what `start` made, ascending
-/// by block origin, a value for each block that may hold a cell.
+/// configuration in ascending order. Returns what `start` made for the
+/// blocks that hold such a cell, ascending by block origin (nothing for
+/// the others: a solid's full blocks, most of its blocks, cost nothing).
 fn cells_by_block<B: Send>(
     set: &VoxelSet,
     want: &(dyn Fn(u8) -> bool + Sync),
@@ -165,7 +166,7 @@ fn cells_by_block<B: Send>(
         .par_iter()
         .map(|&o| {
             let rows = padded_rows(&blocks, o);
-            let mut out = start(o);
+            let mut out: Option<B> = None;
             for x in 0..8 {
                 for y in 0..8 {
                     let r = [rows[x][y], rows[x][y + 1], rows[x + 1][y], rows[x + 1][y + 1]];
@@ -183,13 +184,14 @@ fn cells_by_block<B: Send>(
                             cfg |= ((row >> (z + d[2] as usize) & 1) as u8) << i;
                         }
                         if want(cfg) {
-                            add(&mut out, [o[0] + x as i32, o[1] + y as i32, o[2] + z as i32], cfg);
+                            add(out.get_or_insert_with(|| start(o)), [o[0] + x as i32, o[1] + y as i32, o[2] + z as i32], cfg);
                         }
                     }
                 }
             }
             out
         })
+        .flatten_iter()
         .collect()
 }
 
@@ -222,7 +224,7 @@ pub fn critical_cells(set: &VoxelSet) -> Vec<Coord> {
 pub fn critical_cell_set(set: &VoxelSet) -> VoxelSet {
     let masks = cells_by_block(set, &is_critical, |o| (o, BitMask::<8>::new()), |(_, m), c, _| m.set(leaf_offset(c), true));
     let mut out = VoxelSet::new();
-    for (o, m) in masks.iter().filter(|(_, m)| !m.is_empty()) {
+    for (o, m) in &masks {
         out.insert_block(*o, m);
     }
     out
