@@ -256,6 +256,11 @@ fn critical(set: &VoxelSet, c: Coord) -> bool {
     topology::is_critical(topology::cell_config(set, c))
 }
 
+/// The cells of `cells` that are critical in `set`.
+fn still_critical(set: &VoxelSet, cells: &VoxelSet) -> VoxelSet {
+    cells.iter().filter(|&c| critical(set, c)).collect()
+}
+
 /// Additions whose cells [`fix_joints`] gathers at a time.
 const TOUCHED_CHUNK: usize = 1 << 16;
 
@@ -316,12 +321,7 @@ fn fix_joints(set: &mut VoxelSet, domain: &VoxelSet, mut added: Option<&mut Vec<
         // This round's cells are done with; the next round's are gathered
         // without them.
         drop(std::mem::take(&mut cells));
-        let mut next = VoxelSet::new();
-        stuck.for_each_ascending(|c| {
-            if critical(set, c) {
-                next.insert(c);
-            }
-        });
+        let mut next = still_critical(set, &stuck);
         drop(stuck);
         if round.is_empty() {
             // Where Ω itself forces the contact, the mesher decides it from
@@ -344,13 +344,7 @@ fn fix_joints(set: &mut VoxelSet, domain: &VoxelSet, mut added: Option<&mut Vec<
             }
             round = copies.into_iter().collect();
             // The copies may have made cells uncritical.
-            let mut still = VoxelSet::new();
-            next.for_each_ascending(|c| {
-                if critical(set, c) {
-                    still.insert(c);
-                }
-            });
-            next = still;
+            next = still_critical(set, &next);
         }
         // Next: those still critical, and the cells an addition touched
         // that are. The touched cells are gathered a chunk of additions at

@@ -127,7 +127,11 @@ pub fn cell_config(set: &VoxelSet, c: Coord) -> u8 {
 /// configuration satisfies `want`, block by block in parallel; returns
 /// what `f` gives, block after block (ascending block origin).
 fn cells_where<T: Send>(set: &VoxelSet, want: &(dyn Fn(u8) -> bool + Sync), f: impl Fn(Coord, u8) -> T + Sync) -> Vec<T> {
-    cells_by_block(set, want, |_| Vec::new(), |out, c, cfg| out.push(f(c, cfg))).into_iter().flatten().collect()
+    let per_block = cells_by_block(set, want, |_| Vec::new(), |out, c, cfg| out.push(f(c, cfg)));
+    // Sized once: each block's list is freed as it is moved.
+    let mut all = Vec::with_capacity(per_block.iter().map(Vec::len).sum());
+    all.extend(per_block.into_iter().flatten());
+    all
 }
 
 /// For every block holding a cell of `set` whose configuration satisfies
