@@ -11,25 +11,31 @@
 //! - `b2`: cavities, the bounded 6-connected components of `Z³ \ X`;
 //! - `b1`: independent tunnels, from `b1 = b0 + b2 − χ`.
 //!
-//! **Method.** Everything works on the 8³ bit blocks of [`VoxelSet`]; no dense
-//! voxel grid of the bounding box is ever allocated.
+//! **Method.** Everything works on the set as [`VoxelSet`] stores it, by
+//! columns of 8³ blocks along z: runs of full blocks (one entry each) and
+//! single blocks of bits. No dense voxel grid of the bounding box is ever
+//! allocated, and the work grows with the set's surface, not its volume.
 //!
 //! - χ = V − E + F − C over the distinct cells of the complex. Index a cell by
 //!   the voxel "above" its minimal corner: the faces with normal x are then
 //!   exactly the lattice points of `X ⊕ {0, e_x}`, the edges along x those of
 //!   `X ⊕ {0, e_y} ⊕ {0, e_z}`, the vertices those of `X ⊕ {0,1}³`, so
 //!   χ = Σ_{S ⊆ {x,y,z}} (−1)^{|S|+1} |X ⊕ {0,1}^S|. Each dilation is computed
-//!   per output block with bit shifts from its 8 lower neighbour blocks.
-//! - `b0`: each block is split into its local 26-components by bit-parallel
-//!   flood fill (a full block is one node); a union–find over these nodes
-//!   joins components touching across the 13 forward block neighbours.
-//! - `b2`: the same for the complement with 6-connectivity, over every block
-//!   of the set's block-aligned bounding box (a block absent from the set is
-//!   one node); anything reaching the outer faces of that box joins a single
-//!   "outside" node. The block box contains the voxel bounding box padded by
-//!   one, and every complement voxel outside the voxel box reaches the outer
-//!   faces in a straight line, so the bounded classes are exactly the
-//!   cavities of the padded-box definition.
+//!   per output block with bit shifts from its 8 lower neighbour blocks. A
+//!   full block of the set adds 0 (each of its points lies in every
+//!   dilation) and is skipped.
+//! - `b0`: each partial block is split into its local 26-components by
+//!   bit-parallel flood fill, and a run of full blocks is one node; a
+//!   union–find over these nodes joins those touching up their column and
+//!   across the four forward columns, within one block along z.
+//! - `b2`: the same for the complement with 6-connectivity. A column that
+//!   holds a block of the set is cut into segments between its first and
+//!   last entry: runs of full blocks (no complement), partial blocks (their
+//!   local components) and gaps of absent blocks (one node each). Every
+//!   other complement voxel (below a column's first entry, above its last,
+//!   or in a column with no entry) reaches infinity in a straight line, so
+//!   it belongs to a single "outside" node, and the bounded classes are
+//!   exactly the cavities.
 //!
 //! Work per block runs on rayon; results never depend on scheduling.
 
@@ -38,7 +44,7 @@ use std::fmt;
 use rayon::prelude::*;
 
 use crate::tree::{BitMask, Coord, LEAF_DIM};
-use crate::voxelset::VoxelSet;
+use crate::voxelset::{Entry, VoxelSet};
 
 mod mesher;
 pub use mesher::{cell_config, critical_cell_set, critical_cells, is_critical, mesh_of, mesh_topology, MeshTopology};
@@ -63,50 +69,21 @@ impl fmt::Display for Betti {
 /// Euler characteristic V − E + F − C of the union of the closed unit cubes
 /// centred on the voxels of `set` (exact; 0 for the empty set).
 pub fn euler_characteristic(set: &VoxelSet) -> i64 {
-    let blocks = Blocks::of(set);
-    if blocks.is_empty() {
-        return 0;
-    }
+    let cols = Columns::of(set);
     // Every lattice point of a dilation lies in a block whose 2×2×2 lower
-    // neighbourhood holds a block of the set. The output blocks are taken
-    // one x slab at a time (origins ascend x first): slab x gathers the
-    // candidates of the set's slabs x and x − 8, so only one slab's list is
-    // held (all at once: 96 bytes per block, 190 MB at 2·10⁶ blocks).
-    let mut slabs: Vec<(i32, std::ops::Range<usize>)> = Vec::new();
-    for (i, o) in blocks.origins.iter().enumerate() {
-        match slabs.last_mut() {
-            Some((x, r)) if *x == o[0] => r.end = i + 1,
-            _ => slabs.push((o[0], i..i + 1)),
-        }
-    }
-    let slab = |x: i32| slabs.binary_search_by_key(&x, |s| s.0).ok().map_or(0..0, |k| slabs[k].1.clone());
-    let mut xs: Vec<i32> = slabs.iter().flat_map(|s| [s.0, s.0 + LEAF_DIM]).collect();
-    xs.sort_unstable();
-    xs.dedup();
-    let mut chi = 0;
-    for x in xs {
-        let mut out: Vec<Coord> = Vec::new();
-        for r in [slab(x), slab(x - LEAF_DIM)] {
-            for o in &blocks.origins[r] {
-                for d in 0..4 {
-                    out.push([x, o[1] + LEAF_DIM * (d >> 1 & 1), o[2] + LEAF_DIM * (d & 1)]);
-                }
-            }
-        }
-        out.sort_unstable();
-        out.dedup();
-        chi += out.par_iter().map(|&o| euler_block(&blocks, o)).sum::<i64>();
-    }
-    chi
+    // neighbourhood holds a block of the set: in an output column at +0 or
+    // +8 along x and y from a column of the set.
+    let mut out: Vec<[i32; 2]> = cols.xy.iter().flat_map(|&[x, y]| [[x, y], [x + LEAF_DIM, y], [x, y + LEAF_DIM], [x + LEAF_DIM, y + LEAF_DIM]]).collect();
+    out.sort_unstable();
+    out.dedup();
+    out.par_iter().map(|&xy| euler_column(&cols, xy)).sum()
 }
 
 /// Number of 26-connected components of `set`.
 pub fn components(set: &VoxelSet) -> u64 {
-    let blocks = Blocks::of(set);
-    if blocks.is_empty() {
-        return 0;
-    }
-    let locals: Vec<Local> = blocks.bits.par_iter().map(|m| Local::new(m, dilate26)).collect();
+    let cols = Columns::of(set);
+    // A full run is one node; a partial block, its local components.
+    let locals: Vec<Local> = cols.runs.par_iter().map(|r| r.bits.map_or(Local::ONE, |m| Local::new(m, dilate26))).collect();
     let mut offset = Vec::with_capacity(locals.len());
     let mut total = 0u32;
     for l in &locals {
@@ -114,13 +91,40 @@ pub fn components(set: &VoxelSet) -> u64 {
         total = total.checked_add(l.n).expect("too many local components");
     }
     let mut uf = UnionFind::new(total as usize);
-    for_pairs_in_chunks(blocks.len(), &mut uf, |i| {
+    for_pairs_in_chunks(cols.runs.len(), &mut uf, |i| {
         let mut out = Vec::new();
-        for d in forward_dirs() {
-            let o = blocks.origins[i];
-            let n = [o[0] + LEAF_DIM * d[0], o[1] + LEAF_DIM * d[1], o[2] + LEAF_DIM * d[2]];
-            if let Some(j) = blocks.find(n) {
-                contacts26(blocks.bits[i], blocks.bits[j], d, &locals[i], &locals[j], |a, b| out.push((offset[i] + a, offset[j] + b)));
+        let contact = |out: &mut Vec<(u32, u32)>, i: usize, j: usize, zi: i32, zj: i32, d: [i32; 2]| {
+            let d = [d[0], d[1], (zj - zi) / LEAF_DIM];
+            contacts26(cols.runs[i].block_bits(), cols.runs[j].block_bits(), d, &locals[i], &locals[j], |a, b| out.push((offset[i] + a, offset[j] + b)));
+        };
+        let col = cols.column_of(i);
+        let r = cols.runs[i];
+        // Up the column, to the next run if it starts where this one ends.
+        if i + 1 < cols.start[col + 1] && cols.runs[i + 1].z as i64 == r.end() {
+            contact(&mut out, i, i + 1, (r.end() - i64::from(LEAF_DIM)) as i32, cols.runs[i + 1].z, [0, 0]);
+        }
+        // To the runs of the four forward columns within one block along z.
+        let [x, y] = cols.xy[col];
+        for d in [[1, -1], [1, 0], [1, 1], [0, 1]] {
+            let Some(n) = cols.find([x + LEAF_DIM * d[0], y + LEAF_DIM * d[1]]) else { continue };
+            let l = i64::from(LEAF_DIM);
+            for j in cols.meeting(n, i64::from(r.z) - l, r.end() + l) {
+                let q = cols.runs[j];
+                match (r.bits, q.bits) {
+                    (None, None) => out.push((offset[i], offset[j])),
+                    // One block on one side: the blocks within one block
+                    // of it along z on the other.
+                    (Some(_), _) => {
+                        for zb in q.blocks_within(r.z - LEAF_DIM, r.z + LEAF_DIM) {
+                            contact(&mut out, i, j, r.z, zb, d);
+                        }
+                    }
+                    (None, Some(_)) => {
+                        for zb in r.blocks_within(q.z - LEAF_DIM, q.z + LEAF_DIM) {
+                            contact(&mut out, i, j, zb, q.z, d);
+                        }
+                    }
+                }
             }
         }
         out
@@ -155,9 +159,9 @@ pub fn cavities(set: &VoxelSet) -> u64 {
 /// Betti numbers `(b0, b1, b2)` of `set`. Panics if the computed `b1` is
 /// negative (an internal consistency check; it cannot happen for a correct χ).
 pub fn betti(set: &VoxelSet) -> Betti {
-    // One after the other, not joined: each builds its own block index and
-    // union–find, and at 10⁹ voxels the three together would take about
-    // 1.6 GB at once; each is fast (seconds) and parallel inside.
+    // One after the other, not joined: each builds its own column index and
+    // union–find, and only one of them is held at a time; each is parallel
+    // inside.
     let b0 = components(set);
     let b2 = cavities(set);
     let chi = euler_characteristic(set);
@@ -175,29 +179,43 @@ pub fn cavity_sets(set: &VoxelSet) -> Vec<VoxelSet> {
     let mut index: Vec<u32> = vec![u32::MAX; c.outside as usize];
     let mut out: Vec<VoxelSet> = Vec::new();
     let full = BitMask::<8>::full();
-    for cell in 0..c.cell_block.len() {
-        let origin = c.cell_origin(cell);
-        let first = c.node_offset[cell];
-        let push = |node: u32, bits: &BitMask<8>, c: &mut Complement, out: &mut Vec<VoxelSet>, index: &mut Vec<u32>| {
-            let r = c.uf.find(node);
-            if r == outside {
-                return;
-            }
-            if index[r as usize] == u32::MAX {
-                index[r as usize] = out.len() as u32;
-                out.push(VoxelSet::new());
-            }
-            out[index[r as usize] as usize].insert_block(origin, bits);
-        };
-        match c.cell_block[cell] {
-            ABSENT => push(first, &full, &mut c, &mut out, &mut index),
-            FULL_CELL => {}
-            b => {
-                let l = &c.locals[b as usize];
-                let mask = set.block(origin).words.map(|w| !w);
-                let comps: Vec<Bits> = (0..l.n).map(|k| l.component(k, &mask)).collect();
-                for (k, m) in comps.iter().enumerate() {
-                    push(first + k as u32, &BitMask { words: *m }, &mut c, &mut out, &mut index);
+    // The cavity holding `node`, created on first sight; `None` for the outside.
+    let mut cavity = |node: u32, c: &mut Complement, out: &mut Vec<VoxelSet>| -> Option<usize> {
+        let r = c.uf.find(node);
+        if r == outside {
+            return None;
+        }
+        if index[r as usize] == u32::MAX {
+            index[r as usize] = out.len() as u32;
+            out.push(VoxelSet::new());
+        }
+        Some(index[r as usize] as usize)
+    };
+    for col in 0..c.cols.len() {
+        let [x, y] = c.cols[col];
+        for i in c.col_start[col]..c.col_start[col + 1] {
+            let s = c.segs[i];
+            match s.kind {
+                SOLID => {}
+                GAP => {
+                    let Some(k) = cavity(s.node, &mut c, &mut out) else { continue };
+                    let end = c.seg_end(col, i);
+                    let mut z = i64::from(s.z);
+                    while z < end {
+                        out[k].insert_block([x, y, z as i32], &full);
+                        z += i64::from(LEAF_DIM);
+                    }
+                }
+                b => {
+                    let origin = [x, y, s.z];
+                    let l = &c.locals[b as usize];
+                    let mask = set.block(origin).words.map(|w| !w);
+                    let comps: Vec<Bits> = (0..l.n).map(|k| l.component(k, &mask)).collect();
+                    for (k, m) in comps.iter().enumerate() {
+                        if let Some(j) = cavity(s.node + k as u32, &mut c, &mut out) {
+                            out[j].insert_block(origin, &BitMask { words: *m });
+                        }
+                    }
                 }
             }
         }
@@ -229,20 +247,104 @@ impl<'a> Blocks<'a> {
         Blocks { origins, bits }
     }
 
-    fn len(&self) -> usize {
-        self.origins.len()
-    }
-
-    fn is_empty(&self) -> bool {
-        self.origins.is_empty()
-    }
-
     fn find(&self, o: Coord) -> Option<usize> {
         self.origins.binary_search(&o).ok()
     }
 
     fn get(&self, o: Coord) -> Bits {
         self.find(o).map_or([0; 8], |i| *self.bits[i])
+    }
+}
+
+/// The bits of a full block.
+const FULL_BITS: Bits = [u64::MAX; 8];
+
+/// One entry of a column: `n` full blocks from block origin `z` along +z,
+/// or (with `bits`) one block that is neither empty nor full.
+#[derive(Clone, Copy)]
+struct Run<'a> {
+    z: i32,
+    n: u32,
+    bits: Option<&'a Bits>,
+}
+
+impl Run<'_> {
+    /// Where the run ends (z, exclusive).
+    fn end(&self) -> i64 {
+        i64::from(self.z) + i64::from(self.n) * i64::from(LEAF_DIM)
+    }
+
+    /// The bits of each of its blocks.
+    fn block_bits(&self) -> &Bits {
+        self.bits.unwrap_or(&FULL_BITS)
+    }
+
+    /// The origins of its blocks from `lo` to `hi` (both included).
+    fn blocks_within(&self, lo: i32, hi: i32) -> impl Iterator<Item = i32> {
+        let (lo, hi) = (i64::from(lo).max(i64::from(self.z)), i64::from(hi).min(self.end() - 1));
+        (lo..=hi).step_by(LEAF_DIM as usize).map(|z| z as i32)
+    }
+}
+
+/// A set as stored, by columns of blocks along z: the (x, y) origins of
+/// the columns that hold a block, ascending, and each column's runs,
+/// ascending. A run of full blocks is one entry, so this grows with the
+/// set's surface, not its volume.
+struct Columns<'a> {
+    xy: Vec<[i32; 2]>,
+    /// Per column: its first run; one more at the end.
+    start: Vec<usize>,
+    runs: Vec<Run<'a>>,
+}
+
+impl<'a> Columns<'a> {
+    fn of(set: &'a VoxelSet) -> Self {
+        let mut c = Columns { xy: Vec::new(), start: Vec::new(), runs: Vec::new() };
+        for (o, e) in set.entries() {
+            if c.xy.last() != Some(&[o[0], o[1]]) {
+                c.xy.push([o[0], o[1]]);
+                c.start.push(c.runs.len());
+            }
+            c.runs.push(match e {
+                Entry::Full(n) => Run { z: o[2], n, bits: None },
+                Entry::Bits(b) => Run { z: o[2], n: 1, bits: Some(&b.words) },
+            });
+        }
+        c.start.push(c.runs.len());
+        c
+    }
+
+    fn is_empty(&self) -> bool {
+        self.xy.is_empty()
+    }
+
+    /// The column at (x, y), if it holds a block of the set.
+    fn find(&self, xy: [i32; 2]) -> Option<usize> {
+        self.xy.binary_search(&xy).ok()
+    }
+
+    /// The column that run `i` belongs to.
+    fn column_of(&self, i: usize) -> usize {
+        self.start.partition_point(|&s| s <= i) - 1
+    }
+
+    /// The runs of column `col` that meet z in `lo..hi`.
+    fn meeting(&self, col: usize, lo: i64, hi: i64) -> std::ops::Range<usize> {
+        let (s, e) = (self.start[col], self.start[col + 1]);
+        let runs = &self.runs[s..e];
+        let a = runs.partition_point(|r| r.end() <= lo);
+        let b = runs.partition_point(|r| i64::from(r.z) < hi).max(a);
+        s + a..s + b
+    }
+
+    /// The run of column `col` holding the block at `z`.
+    fn run_at(&self, col: usize, z: i32) -> Option<Run<'a>> {
+        self.meeting(col, i64::from(z), i64::from(z) + 1).next().map(|i| self.runs[i])
+    }
+
+    /// The bits of the block at `o`.
+    fn get(&self, o: Coord) -> Bits {
+        self.find([o[0], o[1]]).and_then(|c| self.run_at(c, o[2])).map_or([0; 8], |r| *r.block_bits())
     }
 }
 
@@ -323,21 +425,47 @@ fn ones(mut w: u64) -> impl Iterator<Item = usize> {
     })
 }
 
-/// The 13 block offsets lexicographically greater than (0, 0, 0).
-fn forward_dirs() -> impl Iterator<Item = [i32; 3]> {
-    (0..27).map(|n| [n / 9 - 1, n / 3 % 3 - 1, n % 3 - 1]).filter(|d| *d > [0, 0, 0])
-}
-
 // ---------------------------------------------------------------------------
 // Euler characteristic.
 
+/// Contribution of output column `xy` to χ: its blocks with a block of the
+/// set among their 8 lower neighbours, except the set's full blocks (each
+/// of their points lies in the set, so in every dilation, and adds
+/// Σ_S (−1)^{|S|+1} = 0): the work follows the set's surface.
+fn euler_column(cols: &Columns, [x, y]: [i32; 2]) -> i64 {
+    let l = i64::from(LEAF_DIM);
+    let src = [[0, 0], [1, 0], [0, 1], [1, 1]].map(|[dx, dy]| cols.find([x - LEAF_DIM * dx, y - LEAF_DIM * dy]));
+    // Along z, "some lower neighbour present" changes only at a run's start
+    // or a block past its end, and "full" only at a full run's ends.
+    let mut ends: Vec<i64> = Vec::new();
+    for &c in src.iter().flatten() {
+        for r in &cols.runs[cols.start[c]..cols.start[c + 1]] {
+            ends.extend([i64::from(r.z), r.end(), r.end() + l]);
+        }
+    }
+    ends.sort_unstable();
+    ends.dedup();
+    let mut chi = 0;
+    for w in ends.windows(2) {
+        let a = w[0];
+        let present = src.iter().flatten().any(|&c| !cols.meeting(c, a - l, a + 1).is_empty());
+        let full = src[0].and_then(|c| cols.run_at(c, a as i32)).is_some_and(|r| r.bits.is_none());
+        if present && !full {
+            for z in (a..w[1]).step_by(LEAF_DIM as usize) {
+                chi += euler_block(cols, [x, y, z as i32]);
+            }
+        }
+    }
+    chi
+}
+
 /// Contribution of output block `o` to χ = Σ_S (−1)^{|S|+1} |X ⊕ {0,1}^S|.
-fn euler_block(blocks: &Blocks, o: Coord) -> i64 {
+fn euler_block(cols: &Columns, o: Coord) -> i64 {
     // n[dx][dy][dz]: the block at o − 8·(dx, dy, dz).
     let mut n = [[[[0u64; 8]; 2]; 2]; 2];
     for (d, slot) in n.iter_mut().flatten().flatten().enumerate() {
         let (dx, dy, dz) = ((d >> 2 & 1) as i32, (d >> 1 & 1) as i32, (d & 1) as i32);
-        *slot = blocks.get([o[0] - LEAF_DIM * dx, o[1] - LEAF_DIM * dy, o[2] - LEAF_DIM * dz]);
+        *slot = cols.get([o[0] - LEAF_DIM * dx, o[1] - LEAF_DIM * dy, o[2] - LEAF_DIM * dz]);
     }
     let shz = |a: u64, lower: u64| ((a << 1) & !Z0) | ((lower >> 7) & Z0);
     let shy = |a: u64, lower: u64| (a << 8) | (lower >> 56);
@@ -380,6 +508,9 @@ struct Local {
 }
 
 impl Local {
+    /// A single component (a full block or run) without a flood fill.
+    const ONE: Local = Local { n: 1, labels: None };
+
     fn new(mask: &Bits, dilate: fn(&Bits) -> Bits) -> Self {
         if mask.iter().all(|&w| w == u64::MAX) {
             return Local { n: 1, labels: None };
@@ -543,105 +674,163 @@ impl UnionFind {
 }
 
 // ---------------------------------------------------------------------------
-// The complement, 6-connected, over the block-aligned bounding box.
+// The complement, 6-connected, over the set's columns of blocks.
 
-/// `cell_block` value of a block absent from the set.
-const ABSENT: u32 = u32::MAX;
-/// `cell_block` value of a full block (no complement voxel; most of a
-/// solid's cells, which then cost nothing beyond their cell).
-const FULL_CELL: u32 = u32::MAX - 1;
+/// `kind` of a segment of absent blocks between two entries of a column
+/// (all complement: one node).
+const GAP: u32 = u32::MAX;
+/// `kind` of a segment of full blocks (no complement voxel, no node: most
+/// of a solid, which then costs one segment per run).
+const SOLID: u32 = u32::MAX - 1;
 
+/// A stretch of one column of blocks along z, from block origin `z` to the
+/// next segment's `z` (or the column's end): a gap, a run of full blocks,
+/// or one partial block (`kind` indexes `bits` and `locals`).
+#[derive(Clone, Copy, Debug)]
+struct Seg {
+    z: i32,
+    kind: u32,
+    /// The segment's first node (none for [`SOLID`]).
+    node: u32,
+}
+
+/// The complement of a set as segments of its columns: only the columns
+/// of blocks (along z) that hold a block of the set, and in each only the
+/// stretch from its first entry to its last. Everything else is
+/// complement that reaches infinity in a straight line (along z, or along
+/// z from an empty column), so it is node `outside`: the structure grows
+/// with the set's entries (its surface), not with its bounding box.
 struct Complement<'a> {
-    /// Origin of the first cell.
-    base: Coord,
-    /// Cells per axis.
-    dims: [usize; 3],
-    /// Per cell (x-major, z fastest): index into `bits` and `locals`, or
-    /// [`ABSENT`] or [`FULL_CELL`].
-    cell_block: Vec<u32>,
-    /// Per cell: its first node.
-    node_offset: Vec<u32>,
-    /// The set's blocks that are neither empty nor full, ascending.
+    /// The (x, y) block origins of the columns, ascending.
+    cols: Vec<[i32; 2]>,
+    /// Per column: its first segment; one more at the end.
+    col_start: Vec<usize>,
+    /// Per column: where its last segment ends (z, exclusive).
+    col_end: Vec<i64>,
+    segs: Vec<Seg>,
+    /// The set's partial blocks, in segment order.
     bits: Vec<&'a Bits>,
-    /// Per such block: the 6-components of its complement.
+    /// Per partial block: the 6-components of its complement.
     locals: Vec<Local>,
-    /// Classes over all nodes; node `outside` stands for everything beyond
-    /// the box.
+    /// Classes over all nodes; node `outside` stands for the unbounded
+    /// complement.
     uf: UnionFind,
     outside: u32,
 }
 
 impl<'a> Complement<'a> {
     fn new(set: &'a VoxelSet) -> Option<Self> {
-        // The box of block origins (no voxel of a block needs visiting).
-        let (lo, hi) = set.blocks().fold(None, |acc: Option<(Coord, Coord)>, (o, _)| {
-            Some(acc.map_or((o, o), |(lo, hi)| ([0, 1, 2].map(|k| lo[k].min(o[k])), [0, 1, 2].map(|k| hi[k].max(o[k])))))
-        })?;
-        let dims = [0, 1, 2].map(|k| ((hi[k] as i64 - lo[k] as i64) / LEAF_DIM as i64 + 1) as usize);
-        let cells = dims.iter().try_fold(1usize, |a, &d| a.checked_mul(d)).filter(|&n| n < u32::MAX as usize / 2);
-        let cells = cells.unwrap_or_else(|| panic!("block bounding box {dims:?} too large for the cavity search"));
-        let mut cell_block = vec![ABSENT; cells];
-        let mut bits = Vec::new();
-        for (o, b) in set.blocks() {
-            let c = [0, 1, 2].map(|k| ((o[k] - lo[k]) / LEAF_DIM) as usize);
-            let cell = &mut cell_block[(c[0] * dims[1] + c[1]) * dims[2] + c[2]];
-            if b.is_full() {
-                *cell = FULL_CELL;
-            } else if !b.is_empty() {
-                *cell = bits.len() as u32;
-                bits.push(&b.words);
-            }
+        let columns = Columns::of(set);
+        if columns.is_empty() {
+            return None;
         }
-        let locals: Vec<Local> = bits.par_iter().map(|m| Local::new(&m.map(|w| !w), dilate6)).collect();
-        let mut node_offset = Vec::with_capacity(cells);
+        let mut c = Complement { cols: Vec::new(), col_start: Vec::new(), col_end: Vec::new(), segs: Vec::new(), bits: Vec::new(), locals: Vec::new(), uf: UnionFind::new(0), outside: 0 };
+        for (col, &xy) in columns.xy.iter().enumerate() {
+            let runs = &columns.runs[columns.start[col]..columns.start[col + 1]];
+            c.col_start.push(c.segs.len());
+            for (k, r) in runs.iter().enumerate() {
+                if k > 0 && runs[k - 1].end() < i64::from(r.z) {
+                    c.segs.push(Seg { z: runs[k - 1].end() as i32, kind: GAP, node: 0 });
+                }
+                let kind = r.bits.map_or(SOLID, |b| {
+                    c.bits.push(b);
+                    (c.bits.len() - 1) as u32
+                });
+                c.segs.push(Seg { z: r.z, kind, node: 0 });
+            }
+            c.col_end.push(runs[runs.len() - 1].end());
+            c.cols.push(xy);
+        }
+        c.col_start.push(c.segs.len());
+        c.locals = c.bits.par_iter().map(|m| Local::new(&m.map(|w| !w), dilate6)).collect();
         let mut total = 0u32;
-        for &b in &cell_block {
-            node_offset.push(total);
-            let n = match b {
-                ABSENT => 1,
-                FULL_CELL => 0,
-                b => locals[b as usize].n,
+        for s in &mut c.segs {
+            s.node = total;
+            let n = match s.kind {
+                GAP => 1,
+                SOLID => 0,
+                b => c.locals[b as usize].n,
             };
             total = total.checked_add(n).expect("too many complement components");
         }
-        let outside = total;
-        let mut c = Complement { base: lo, dims, cell_block, node_offset, bits, locals, uf: UnionFind::new(total as usize + 1), outside };
-        let mut uf = std::mem::replace(&mut c.uf, UnionFind::new(0));
-        for_pairs_in_chunks(cells, &mut uf, |cell| c.cell_pairs(cell));
+        c.outside = total;
+        let mut uf = UnionFind::new(total as usize + 1);
+        // Chunks of columns holding about PAIR_CHUNK segments each.
+        let mut ranges = Vec::new();
+        let mut from = 0;
+        for col in 0..c.cols.len() {
+            if c.col_start[col + 1] - c.col_start[from] >= PAIR_CHUNK || col + 1 == c.cols.len() {
+                ranges.push(from..col + 1);
+                from = col + 1;
+            }
+        }
+        for r in ranges {
+            let chunk: Vec<(u32, u32)> = r.into_par_iter().flat_map_iter(|col| c.column_pairs(col)).collect();
+            for (a, b) in chunk {
+                uf.union(a, b);
+            }
+        }
         c.uf = uf;
         Some(c)
     }
 
-    fn cell_coord(&self, cell: usize) -> [usize; 3] {
-        [cell / (self.dims[1] * self.dims[2]), cell / self.dims[2] % self.dims[1], cell % self.dims[2]]
+    /// The column at block origin (x, y), if it holds a block of the set.
+    fn column(&self, xy: [i32; 2]) -> Option<usize> {
+        self.cols.binary_search(&xy).ok()
     }
 
-    fn cell_origin(&self, cell: usize) -> Coord {
-        let c = self.cell_coord(cell);
-        [0, 1, 2].map(|k| self.base[k] + LEAF_DIM * c[k] as i32)
+    /// Where segment `i` of column `col` ends (z, exclusive).
+    fn seg_end(&self, col: usize, i: usize) -> i64 {
+        if i + 1 < self.col_start[col + 1] {
+            i64::from(self.segs[i + 1].z)
+        } else {
+            self.col_end[col]
+        }
     }
 
-    /// Calls `f(node)` for each complement node of `cell` that has a voxel on
-    /// the slab at `axis` coordinate `side` (0 or 7).
-    fn touching(&self, cell: usize, axis: usize, side: usize, mut f: impl FnMut(u32)) {
-        let first = self.node_offset[cell];
-        match self.cell_block[cell] {
-            ABSENT => f(first),
-            FULL_CELL => {}
+    /// What column `col` holds over z in `lo..hi`, ascending: its segments
+    /// there, and `None` for any part beyond its first or last entry (or
+    /// for all of it when there is no such column).
+    fn pieces(&self, col: Option<usize>, lo: i64, hi: i64, out: &mut Vec<Option<usize>>) {
+        out.clear();
+        let Some(col) = col else { return out.push(None) };
+        let segs = &self.segs[self.col_start[col]..self.col_start[col + 1]];
+        let (first, end) = (i64::from(segs[0].z), self.col_end[col]);
+        if lo < first {
+            out.push(None);
+        }
+        let (from, to) = (lo.max(first), hi.min(end));
+        let mut i = segs.partition_point(|s| i64::from(s.z) <= from).saturating_sub(1);
+        while from < to && i < segs.len() && i64::from(segs[i].z) < to {
+            out.push(Some(self.col_start[col] + i));
+            i += 1;
+        }
+        if hi > end {
+            out.push(None);
+        }
+    }
+
+    /// Calls `f(node)` for each complement node of segment `i` that has a
+    /// voxel on its slab at `axis` coordinate `side` (0 or 7).
+    fn touching(&self, i: usize, axis: usize, side: usize, mut f: impl FnMut(u32)) {
+        let s = self.segs[i];
+        match s.kind {
+            GAP => f(s.node),
+            SOLID => {}
             b => {
                 let l = &self.locals[b as usize];
-                let s = !slab(self.bits[b as usize], axis, side);
-                if s == 0 || l.n == 0 {
+                let m = !slab(self.bits[b as usize], axis, side);
+                if m == 0 || l.n == 0 {
                     return;
                 }
                 if l.single() {
-                    return f(first);
+                    return f(s.node);
                 }
                 let mut last = u32::MAX;
-                for p in ones(s) {
+                for p in ones(m) {
                     let k = l.label(slab_offset(axis, side, p >> 3, p & 7));
                     if k != last {
-                        f(first + k);
+                        f(s.node + k);
                         last = k;
                     }
                 }
@@ -649,42 +838,67 @@ impl<'a> Complement<'a> {
         }
     }
 
-    /// Node pairs joined across the +x, +y, +z faces of `cell`, and to the
-    /// outside across the faces of the box.
-    fn cell_pairs(&self, cell: usize) -> Vec<(u32, u32)> {
+    /// Node pairs joined across the faces where segment `a` (its side 7
+    /// along `axis`) meets segment `b` (its side 0).
+    fn face_pairs(&self, a: usize, b: usize, axis: usize, out: &mut Vec<(u32, u32)>) {
+        let (sa, sb) = (self.segs[a], self.segs[b]);
+        match (sa.kind, sb.kind) {
+            (SOLID, _) | (_, SOLID) => {}
+            (GAP, GAP) => out.push((sa.node, sb.node)),
+            (GAP, _) => self.touching(b, axis, 0, |n| out.push((sa.node, n))),
+            (_, GAP) => self.touching(a, axis, 7, |n| out.push((n, sb.node))),
+            (ka, kb) => {
+                let (la, lb) = (&self.locals[ka as usize], &self.locals[kb as usize]);
+                let contact = !slab(self.bits[ka as usize], axis, 7) & !slab(self.bits[kb as usize], axis, 0);
+                if contact == 0 {
+                    return;
+                }
+                if la.single() && lb.single() {
+                    return out.push((sa.node, sb.node));
+                }
+                for p in ones(contact) {
+                    let (u, v) = (p >> 3, p & 7);
+                    out.push((sa.node + la.label(slab_offset(axis, 7, u, v)), sb.node + lb.label(slab_offset(axis, 0, u, v))));
+                }
+            }
+        }
+    }
+
+    /// Node pairs of column `col`: along z inside it and to the outside
+    /// beyond its ends; across its +x and +y faces to the next columns; and
+    /// to the outside wherever a neighbouring column (either side) has no
+    /// entry.
+    fn column_pairs(&self, col: usize) -> Vec<(u32, u32)> {
         let mut out = Vec::new();
-        let c = self.cell_coord(cell);
-        let stride = [self.dims[1] * self.dims[2], self.dims[2], 1];
-        for axis in 0..3 {
-            if c[axis] == 0 {
-                self.touching(cell, axis, 0, |n| out.push((n, self.outside)));
-            }
-            if c[axis] + 1 == self.dims[axis] {
-                self.touching(cell, axis, 7, |n| out.push((n, self.outside)));
-                continue;
-            }
-            let next = cell + stride[axis];
-            let (ba, bb) = (self.cell_block[cell], self.cell_block[next]);
-            let (na, nb) = (self.node_offset[cell], self.node_offset[next]);
-            match (ba, bb) {
-                (FULL_CELL, _) | (_, FULL_CELL) => {}
-                (ABSENT, ABSENT) => out.push((na, nb)),
-                (ABSENT, _) => self.touching(next, axis, 0, |n| out.push((na, n))),
-                (_, ABSENT) => self.touching(cell, axis, 7, |n| out.push((n, nb))),
-                _ => {
-                    let (la, lb) = (&self.locals[ba as usize], &self.locals[bb as usize]);
-                    let contact = !slab(self.bits[ba as usize], axis, 7) & !slab(self.bits[bb as usize], axis, 0);
-                    if contact == 0 {
-                        continue;
+        let outside = self.outside;
+        let segs = self.col_start[col]..self.col_start[col + 1];
+        self.touching(segs.start, 2, 0, |n| out.push((n, outside)));
+        self.touching(segs.end - 1, 2, 7, |n| out.push((n, outside)));
+        for i in segs.start..segs.end - 1 {
+            self.face_pairs(i, i + 1, 2, &mut out);
+        }
+        let [x, y] = self.cols[col];
+        let mut pieces = Vec::new();
+        for axis in 0..2 {
+            let step = |d: i32| if axis == 0 { [x + d, y] } else { [x, y + d] };
+            let (next, prev) = (self.column(step(LEAF_DIM)), self.column(step(-LEAF_DIM)));
+            for i in segs.clone() {
+                if self.segs[i].kind == SOLID {
+                    continue;
+                }
+                let (lo, hi) = (i64::from(self.segs[i].z), self.seg_end(col, i));
+                self.pieces(next, lo, hi, &mut pieces);
+                for &p in &pieces {
+                    match p {
+                        None => self.touching(i, axis, 7, |n| out.push((n, outside))),
+                        Some(j) => self.face_pairs(i, j, axis, &mut out),
                     }
-                    if la.single() && lb.single() {
-                        out.push((na, nb));
-                        continue;
-                    }
-                    for p in ones(contact) {
-                        let (u, v) = (p >> 3, p & 7);
-                        out.push((na + la.label(slab_offset(axis, 7, u, v)), nb + lb.label(slab_offset(axis, 0, u, v))));
-                    }
+                }
+                // The faces towards the previous column: its segments are
+                // joined from there; only the outside is left.
+                self.pieces(prev, lo, hi, &mut pieces);
+                if pieces.contains(&None) {
+                    self.touching(i, axis, 0, |n| out.push((n, outside)));
                 }
             }
         }
@@ -972,6 +1186,52 @@ mod tests {
             s.insert([i, i, i]);
         }
         assert_eq!(check_all(&s), b(1, 0, 0));
+    }
+
+    #[test]
+    fn ragged_columns_match_dense_references() {
+        // Hollow and solid boxes at random heights, so neighbouring columns
+        // of blocks start, end and break at different z: runs and segments
+        // meet partly, or only past another column's last entry.
+        let mut rng = Rng::new(777);
+        let (mut seen, mut runs) = (HashSet::new(), 0);
+        for case in 0..40 {
+            let mut s = VoxelSet::new();
+            for _ in 0..1 + rng.next() % 4 {
+                let o = [0; 3].map(|_: i32| (rng.next() % 40) as i32 - 20);
+                let big = rng.unit() < 0.3;
+                let n = [0; 3].map(|_: i32| 3 + (rng.next() % if big { 28 } else { 14 }) as i32);
+                let wall = 1 + (rng.next() % 3) as i32;
+                let hollow = rng.unit() < 0.7;
+                let part = raster(o, [o[0] + n[0] - 1, o[1] + n[1] - 1, o[2] + n[2] - 1], |x, y, z| {
+                    let d = [x - o[0], y - o[1], z - o[2]];
+                    !hollow || (0..3).any(|k| d[k] < wall || d[k] >= n[k] - wall)
+                });
+                for c in part.iter() {
+                    s.insert(c);
+                }
+            }
+            let bt = check_all(&s);
+            seen.insert(bt.b2);
+            runs += s.entries().filter(|(_, e)| matches!(e, Entry::Full(n) if *n > 1)).count();
+            assert_eq!(betti(&shifted(&s, [3, -8, 13])), bt, "case {case}");
+        }
+        assert!(seen.iter().any(|&b2| b2 > 1), "no sample with several cavities");
+        assert!(runs > 5, "only {runs} runs of full blocks in the sample");
+    }
+
+    #[test]
+    fn far_apart_parts_cost_their_own_size() {
+        // Two hollow cubes 2³¹ voxels apart along every axis: a box over
+        // both would hold ~10²⁵ blocks; the columns hold a few dozen.
+        let shell = |o: Coord| raster(o, [o[0] + 11, o[1] + 11, o[2] + 11], |x, y, z| [x - o[0], y - o[1], z - o[2]].iter().any(|&v| v < 2 || v > 9));
+        let mut s = shell([-1 << 30; 3]);
+        for c in shell([(1 << 30) - 16; 3]).iter() {
+            s.insert(c);
+        }
+        assert_eq!(betti(&s), b(2, 0, 2));
+        let cav = cavity_sets(&s);
+        assert_eq!(cav.iter().map(VoxelSet::len).collect::<Vec<_>>(), vec![512, 512]);
     }
 
     #[test]

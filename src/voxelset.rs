@@ -27,6 +27,15 @@ enum Block {
     Bits(Box<BitMask<8>>),
 }
 
+/// One entry of [`VoxelSet::entries`].
+#[derive(Clone, Copy, Debug)]
+pub enum Entry<'a> {
+    /// This many full blocks from the entry's origin along +z.
+    Full(u32),
+    /// One block's bits: some set, not all.
+    Bits(&'a BitMask<8>),
+}
+
 /// The bits of a full block, for [`VoxelSet::blocks`].
 static FULL: BitMask<8> = BitMask { words: [u64::MAX; 8] };
 
@@ -233,6 +242,19 @@ impl VoxelSet {
                 Block::Bits(b) => (1, &**b),
             };
             (0..n).map(move |k| (along(*o, k), bits))
+        })
+    }
+
+    /// The set as stored, ascending by origin: runs of full blocks along
+    /// +z (maximal) and single blocks that are neither empty nor full.
+    /// Work over these grows with the set's surface, not its volume.
+    pub fn entries(&self) -> impl Iterator<Item = (Coord, Entry<'_>)> + '_ {
+        self.blocks.iter().map(|(o, b)| {
+            let e = match b {
+                Block::Full(n) => Entry::Full(*n),
+                Block::Bits(b) => Entry::Bits(b),
+            };
+            (*o, e)
         })
     }
 
