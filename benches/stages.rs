@@ -1,7 +1,9 @@
 //! Stage benchmarks (criterion): BVH build, narrow-band distance of a mesh
 //! and of an analytic field, medial-axis extraction and thinning, the kernel
-//! search per voxel against MA sets of several sizes, and VDB writing.
-//! Throughput is in triangles, voxels, queries or bytes.
+//! search per voxel against MA sets of several sizes, the topology of
+//! thick shells of several sizes (Betti numbers and critical cells, whose
+//! work follows the surface), and VDB writing. Throughput is in triangles,
+//! voxels, queries or bytes.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use medzone::builtin::BuiltinParams;
@@ -16,6 +18,7 @@ use medzone::progress::NoProgress;
 use medzone::spatial::BallTree;
 use medzone::testmesh::icosphere;
 use medzone::tiles::Storage;
+use medzone::topology;
 use medzone::vdb::{self, Codec, Grid, GridClass, Transform, WriteOptions};
 use medzone::voxelset::VoxelSet;
 use rand::{Rng, SeedableRng};
@@ -98,6 +101,23 @@ fn pmc(c: &mut Criterion) {
     g.finish();
 }
 
+fn topology(c: &mut Criterion) {
+    let mut g = c.benchmark_group("topology");
+    g.sample_size(10);
+    for r in [32i32, 64, 128] {
+        // A ball of radius r with a cavity of radius r/2: b = (1, 0, 1).
+        let shell = VoxelSet::from_fn([-r; 3], [r; 3], |p| {
+            let d2 = p.iter().map(|&v| i64::from(v) * i64::from(v)).sum::<i64>();
+            d2 <= i64::from(r * r) && d2 > i64::from(r * r / 4)
+        });
+        assert_eq!(topology::betti(&shell), topology::Betti { b0: 1, b1: 0, b2: 1 });
+        g.throughput(Throughput::Elements(shell.len()));
+        g.bench_with_input(BenchmarkId::new("betti_shell", r), &shell, |b, s| b.iter(|| topology::betti(s)));
+        g.bench_with_input(BenchmarkId::new("critical_cells_shell", r), &shell, |b, s| b.iter(|| topology::critical_cells(s).len()));
+    }
+    g.finish();
+}
+
 fn vdb_write(c: &mut Criterion) {
     let mut g = c.benchmark_group("vdb_write");
     g.sample_size(10);
@@ -119,5 +139,5 @@ fn vdb_write(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bvh_build, band_distance, field_distance, medial_axis, pmc, vdb_write);
+criterion_group!(benches, bvh_build, band_distance, field_distance, medial_axis, pmc, topology, vdb_write);
 criterion_main!(benches);

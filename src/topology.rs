@@ -71,12 +71,15 @@ impl fmt::Display for Betti {
 pub fn euler_characteristic(set: &VoxelSet) -> i64 {
     let cols = Columns::of(set);
     // Every lattice point of a dilation lies in a block whose 2×2×2 lower
-    // neighbourhood holds a block of the set: in an output column at +0 or
-    // +8 along x and y from a column of the set.
-    let mut out: Vec<[i32; 2]> = cols.xy.iter().flat_map(|&[x, y]| [[x, y], [x + LEAF_DIM, y], [x, y + LEAF_DIM], [x + LEAF_DIM, y + LEAF_DIM]]).collect();
-    out.sort_unstable();
-    out.dedup();
-    out.par_iter().map(|&xy| euler_column(&cols, xy)).sum()
+    // neighbourhood holds a block of the set. A full block of the set adds
+    // 0: each of its points lies in every dilation, and Σ_S (−1)^{|S|+1} = 0.
+    cols.near_columns(-1)
+        .par_iter()
+        .map(|&xy| {
+            let ranges = cols.near_blocks(xy, -1, Skip::Full);
+            ranges.into_iter().flat_map(|r| r.step_by(LEAF_DIM as usize)).map(|z| euler_block(&cols, [xy[0], xy[1], z as i32])).sum::<i64>()
+        })
+        .sum()
 }
 
 /// Number of 26-connected components of `set`.
@@ -234,28 +237,6 @@ const Z0: u64 = 0x0101_0101_0101_0101;
 /// Bits with z = 7 in a slab word.
 const Z7: u64 = Z0 << 7;
 
-/// The non-empty blocks of a set, ascending by origin: the origins, and the
-/// bits borrowed from the set (20 bytes a block, not a 76-byte copy).
-struct Blocks<'a> {
-    origins: Vec<Coord>,
-    bits: Vec<&'a Bits>,
-}
-
-impl<'a> Blocks<'a> {
-    fn of(set: &'a VoxelSet) -> Self {
-        let (origins, bits) = set.blocks().filter(|(_, b)| !b.is_empty()).map(|(o, b)| (o, &b.words)).unzip();
-        Blocks { origins, bits }
-    }
-
-    fn find(&self, o: Coord) -> Option<usize> {
-        self.origins.binary_search(&o).ok()
-    }
-
-    fn get(&self, o: Coord) -> Bits {
-        self.find(o).map_or([0; 8], |i| *self.bits[i])
-    }
-}
-
 /// The bits of a full block.
 const FULL_BITS: Bits = [u64::MAX; 8];
 
@@ -346,6 +327,65 @@ impl<'a> Columns<'a> {
     fn get(&self, o: Coord) -> Bits {
         self.find([o[0], o[1]]).and_then(|c| self.run_at(c, o[2])).map_or([0; 8], |r| *r.block_bits())
     }
+
+    /// The columns of blocks whose 2×2×2 neighbourhood on `side` (−1: the
+    /// block and its lower neighbours, +1: its upper ones) can hold a block
+    /// of the set, ascending.
+    fn near_columns(&self, side: i32) -> Vec<[i32; 2]> {
+        let s = side * LEAF_DIM;
+        let mut out: Vec<[i32; 2]> = self.xy.iter().flat_map(|&[x, y]| [[x, y], [x - s, y], [x, y - s], [x - s, y - s]]).collect();
+        out.sort_unstable();
+        out.dedup();
+        out
+    }
+
+    /// The blocks of column `xy` whose 2×2×2 neighbourhood on `side` holds
+    /// a block of the set, less those `skip` rules out, as ranges of block
+    /// origins along z, ascending. `skip` sees such a block and whether its
+    /// own block and its whole neighbourhood are full.
+    fn near_blocks(&self, [x, y]: [i32; 2], side: i32, skip: Skip) -> Vec<std::ops::Range<i64>> {
+        let l = i64::from(LEAF_DIM);
+        let src = [[0, 0], [1, 0], [0, 1], [1, 1]].map(|[dx, dy]| self.find([x + side * LEAF_DIM * dx, y + side * LEAF_DIM * dy]));
+        // What a block's neighbourhood holds changes only within a block of
+        // a run's ends.
+        let mut ends: Vec<i64> = Vec::new();
+        for &c in src.iter().flatten() {
+            for r in &self.runs[self.start[c]..self.start[c + 1]] {
+                for e in [i64::from(r.z), r.end()] {
+                    ends.extend([e - l, e, e + l]);
+                }
+            }
+        }
+        ends.sort_unstable();
+        ends.dedup();
+        let full = |c: Option<usize>, z: i64| c.and_then(|c| self.run_at(c, z as i32)).is_some_and(|r| r.bits.is_none());
+        let other = i64::from(side) * l;
+        let mut out: Vec<std::ops::Range<i64>> = Vec::new();
+        for w in ends.windows(2) {
+            let a = w[0];
+            let present = src.iter().flatten().any(|&c| !self.meeting(c, a.min(a + other), a.max(a + other) + 1).is_empty());
+            let skipped = match skip {
+                Skip::Full => full(src[0], a),
+                Skip::AllFull => src.iter().all(|&c| full(c, a) && full(c, a + other)),
+            };
+            if present && !skipped {
+                match out.last_mut() {
+                    Some(r) if r.end == a => r.end = w[1],
+                    _ => out.push(a..w[1]),
+                }
+            }
+        }
+        out
+    }
+}
+
+/// Which blocks [`Columns::near_blocks`] leaves out.
+#[derive(Clone, Copy)]
+enum Skip {
+    /// The set's full blocks.
+    Full,
+    /// Blocks whose whole neighbourhood is full.
+    AllFull,
 }
 
 #[inline]
@@ -427,37 +467,6 @@ fn ones(mut w: u64) -> impl Iterator<Item = usize> {
 
 // ---------------------------------------------------------------------------
 // Euler characteristic.
-
-/// Contribution of output column `xy` to χ: its blocks with a block of the
-/// set among their 8 lower neighbours, except the set's full blocks (each
-/// of their points lies in the set, so in every dilation, and adds
-/// Σ_S (−1)^{|S|+1} = 0): the work follows the set's surface.
-fn euler_column(cols: &Columns, [x, y]: [i32; 2]) -> i64 {
-    let l = i64::from(LEAF_DIM);
-    let src = [[0, 0], [1, 0], [0, 1], [1, 1]].map(|[dx, dy]| cols.find([x - LEAF_DIM * dx, y - LEAF_DIM * dy]));
-    // Along z, "some lower neighbour present" changes only at a run's start
-    // or a block past its end, and "full" only at a full run's ends.
-    let mut ends: Vec<i64> = Vec::new();
-    for &c in src.iter().flatten() {
-        for r in &cols.runs[cols.start[c]..cols.start[c + 1]] {
-            ends.extend([i64::from(r.z), r.end(), r.end() + l]);
-        }
-    }
-    ends.sort_unstable();
-    ends.dedup();
-    let mut chi = 0;
-    for w in ends.windows(2) {
-        let a = w[0];
-        let present = src.iter().flatten().any(|&c| !cols.meeting(c, a - l, a + 1).is_empty());
-        let full = src[0].and_then(|c| cols.run_at(c, a as i32)).is_some_and(|r| r.bits.is_none());
-        if present && !full {
-            for z in (a..w[1]).step_by(LEAF_DIM as usize) {
-                chi += euler_block(cols, [x, y, z as i32]);
-            }
-        }
-    }
-    chi
-}
 
 /// Contribution of output block `o` to χ = Σ_S (−1)^{|S|+1} |X ⊕ {0,1}^S|.
 fn euler_block(cols: &Columns, o: Coord) -> i64 {

@@ -38,7 +38,7 @@
 
 use rayon::prelude::*;
 
-use super::{Bits, Blocks};
+use super::{Bits, Columns, Skip};
 use crate::tree::{leaf_offset, BitMask, Coord, LEAF_DIM};
 use crate::voxelset::VoxelSet;
 
@@ -146,30 +146,18 @@ fn cells_by_block<B: Send>(
     start: impl Fn(Coord) -> B + Sync,
     add: impl Fn(&mut B, Coord, u8) + Sync,
 ) -> Vec<B> {
-    let blocks = Blocks::of(set);
-    // A cell lies in the block of its lowest voxel, which is a block of the
-    // set or a lower neighbour of one: the set's blocks, and beside them
-    // the lower neighbours outside the set (only along its boundary).
-    let mut beside: Vec<Coord> = blocks
-        .origins
+    let cols = Columns::of(set);
+    // A cell lies in the block of its lowest voxel, a block whose upper
+    // 2×2×2 neighbourhood holds the cell's voxels; where that neighbourhood
+    // is all full, every cell is inside (most of a solid's blocks).
+    let near: Vec<Coord> = cols
+        .near_columns(1)
         .par_iter()
-        .flat_map_iter(|o| {
-            (1..8).map(move |i| {
-                let d = corner(i);
-                [o[0] - LEAF_DIM * d[0], o[1] - LEAF_DIM * d[1], o[2] - LEAF_DIM * d[2]]
-            })
-        })
-        .filter(|&n| blocks.find(n).is_none())
+        .flat_map_iter(|&[x, y]| cols.near_blocks([x, y], 1, Skip::AllFull).into_iter().flat_map(|r| r.step_by(LEAF_DIM as usize)).map(move |z| [x, y, z as i32]))
         .collect();
-    beside.par_sort_unstable();
-    beside.dedup();
-    let mut out_blocks = blocks.origins.clone();
-    out_blocks.append(&mut beside);
-    out_blocks.par_sort_unstable();
-    out_blocks
-        .par_iter()
+    near.par_iter()
         .map(|&o| {
-            let rows = padded_rows(&blocks, o);
+            let rows = padded_rows(&cols, o);
             let mut out: Option<B> = None;
             for x in 0..8 {
                 for y in 0..8 {
@@ -200,8 +188,8 @@ fn cells_by_block<B: Send>(
 }
 
 /// The voxels `o + (x, y, z)` for x, y, z in 0..=8, as rows over z (bit z).
-fn padded_rows(blocks: &Blocks, o: Coord) -> [[u16; 9]; 9] {
-    let nb = |dx: i32, dy: i32, dz: i32| blocks.get([o[0] + LEAF_DIM * dx, o[1] + LEAF_DIM * dy, o[2] + LEAF_DIM * dz]);
+fn padded_rows(cols: &Columns, o: Coord) -> [[u16; 9]; 9] {
+    let nb = |dx: i32, dy: i32, dz: i32| cols.get([o[0] + LEAF_DIM * dx, o[1] + LEAF_DIM * dy, o[2] + LEAF_DIM * dz]);
     let b: [[[Bits; 2]; 2]; 2] = [0, 1].map(|dx| [0, 1].map(|dy| [0, 1].map(|dz| nb(dx, dy, dz))));
     let mut rows = [[0u16; 9]; 9];
     for (x, row) in rows.iter_mut().enumerate() {
