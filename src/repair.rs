@@ -202,9 +202,12 @@ const Z0: u64 = 0x0101_0101_0101_0101;
 const Z7: u64 = Z0 << 7;
 
 /// `set` grown by one step of 26-adjacency (separably: along z, y, then x,
-/// each from the block's two neighbours on that axis).
+/// each from the block's two neighbours on that axis). Only the set's rim
+/// is grown; its interior blocks are full in the result as they are.
 fn dilate26(set: &VoxelSet) -> VoxelSet {
-    let mut cur: BTreeMap<Coord, Words> = set.blocks().map(|(o, b)| (o, b.words)).collect();
+    let (rim, interior) = set.rim_and_interior();
+    let mut cur: BTreeMap<Coord, Words> = rim.blocks().map(|(o, b)| (o, b.words)).collect();
+    drop(rim);
     for axis in [2usize, 1, 0] {
         let mut keys: Vec<Coord> = cur
             .keys()
@@ -246,8 +249,11 @@ fn dilate26(set: &VoxelSet) -> VoxelSet {
     }
     let mut out = VoxelSet::new();
     for (o, words) in cur {
-        out.insert_block(o, &BitMask { words });
+        if !interior.contains(o) {
+            out.insert_block(o, &BitMask { words });
+        }
     }
+    out.extend_from(&interior);
     out
 }
 
@@ -424,6 +430,12 @@ mod tests {
         }
         let full = raster([0, 0, 0], [23, 15, 15], |_, _, _| true);
         assert_eq!(dilate26(&full), dense_dilate(&full));
+        // Interior blocks: a solid box off the block grid, with a hollow
+        // and a tunnel, and a second box touching it.
+        let mut solid = raster([-5, -3, -9], [36, 30, 44], |x, y, z| !((10..14).contains(&x) && (6..20).contains(&y)) && (x - 16) * (x - 16) + (z - 20) * (z - 20) > 16);
+        solid.extend_from(&raster([37, 0, 0], [60, 23, 31], |_, _, _| true));
+        assert!(!solid.rim_and_interior().1.is_empty());
+        assert_eq!(dilate26(&solid), dense_dilate(&solid));
     }
 
     /// Ω a box and the zone a ring of balls inside it: the ring has a tunnel Ω has not; the repair closes it with a

@@ -695,11 +695,102 @@ impl VoxelSet {
         }
     }
 
-    /// Adds every voxel of `o`.
+    /// Adds every voxel of `o`: its runs of full blocks as runs where none
+    /// of their blocks is stored yet.
     pub fn extend_from(&mut self, o: &VoxelSet) {
-        for (k, b) in o.blocks() {
-            self.insert_block(k, b);
+        for (k, b) in &o.blocks {
+            match b {
+                Block::Full(n) => self.insert_full_run(*k, *n),
+                Block::Bits(b) => self.insert_block(*k, b),
+            }
         }
+    }
+
+    /// The set split into its rim and its interior: the interior is its
+    /// full blocks whose 26 neighbour blocks are all full, the rim all the
+    /// rest. Anything within a voxel of the interior lies in the set, so a
+    /// one-voxel dilation of the set is that of the rim with the interior
+    /// blocks full. The rim grows with the surface; the interior is kept as
+    /// runs.
+    pub fn rim_and_interior(&self) -> (VoxelSet, VoxelSet) {
+        let l = i64::from(LEAF_DIM);
+        let (mut rim, mut interior) = (VoxelSet::new(), VoxelSet::new());
+        for (o, b) in &self.blocks {
+            let &Block::Full(n) = b else {
+                rim.blocks.insert(*o, b.clone());
+                continue;
+            };
+            let (lo, hi) = (i64::from(o[2]), i64::from(o[2]) + l * i64::from(n));
+            // Where all three blocks at z − 8, z, z + 8 are full: in this
+            // column, the run less a block at either end; in each of the 8
+            // columns around, its full runs less a block at either end.
+            let mut inner = vec![(lo + l, hi - l)];
+            for d in 0..9 {
+                let (dx, dy) = (d / 3 - 1, d % 3 - 1);
+                if (dx, dy) == (0, 0) || inner.is_empty() {
+                    continue;
+                }
+                let (x, y) = (i64::from(o[0]) + l * dx, i64::from(o[1]) + l * dy);
+                let (Ok(x), Ok(y)) = (i32::try_from(x), i32::try_from(y)) else {
+                    inner.clear();
+                    continue;
+                };
+                let runs = self.full_runs_meeting([x, y], lo - l, hi + l);
+                inner = intersect(&inner, &runs.iter().map(|&(a, b)| (a + l, b - l)).collect::<Vec<_>>());
+            }
+            // The rest of the run is rim.
+            let mut z = lo;
+            for (a, b) in inner.into_iter().filter(|(a, b)| a < b) {
+                put_run(&mut rim, [o[0], o[1]], z, a);
+                put_run(&mut interior, [o[0], o[1]], a, b);
+                z = b;
+            }
+            put_run(&mut rim, [o[0], o[1]], z, hi);
+        }
+        (rim, interior)
+    }
+
+    /// The runs of full blocks of column `xy` that meet z in `lo..hi`, as
+    /// (start, end) along z, ascending.
+    fn full_runs_meeting(&self, xy: [i32; 2], lo: i64, hi: i64) -> Vec<(i64, i64)> {
+        let clamp = |z: i64| z.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32;
+        let (from, to) = ([xy[0], xy[1], clamp(lo)], [xy[0], xy[1], clamp(hi)]);
+        let before = self.blocks.range(..from).next_back().filter(|(k, _)| k[0] == xy[0] && k[1] == xy[1]);
+        before
+            .into_iter()
+            .chain(self.blocks.range(from..to))
+            .filter_map(|(k, b)| match b {
+                &Block::Full(n) => Some((i64::from(k[2]), i64::from(k[2]) + i64::from(LEAF_DIM) * i64::from(n))),
+                Block::Bits(_) => None,
+            })
+            .filter(|&(a, b)| b > lo && a < hi)
+            .collect()
+    }
+}
+
+/// The intersection of two ascending lists of disjoint intervals.
+fn intersect(a: &[(i64, i64)], b: &[(i64, i64)]) -> Vec<(i64, i64)> {
+    let (mut i, mut j, mut out) = (0, 0, Vec::new());
+    while i < a.len() && j < b.len() {
+        let (lo, hi) = (a[i].0.max(b[j].0), a[i].1.min(b[j].1));
+        if lo < hi {
+            out.push((lo, hi));
+        }
+        if a[i].1 < b[j].1 {
+            i += 1;
+        } else {
+            j += 1;
+        }
+    }
+    out
+}
+
+/// Stores the full blocks of column `xy` from `lo` to `hi` (aligned,
+/// exclusive) in `set` as one run, where nothing of that column is stored
+/// next to them.
+fn put_run(set: &mut VoxelSet, xy: [i32; 2], lo: i64, hi: i64) {
+    if lo < hi {
+        set.blocks.insert([xy[0], xy[1], lo as i32], Block::Full(((hi - lo) / i64::from(LEAF_DIM)) as u32));
     }
 }
 
@@ -716,6 +807,44 @@ impl FromIterator<Coord> for VoxelSet {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn rim_and_interior_split_the_set_at_full_neighbourhoods() {
+        let (mut rng, mut inner) = (crate::test_util::Rng::new(9), 0);
+        for case in 0..12 {
+            // Solid boxes of random size and place (some of several blocks
+            // a side), with a few scattered holes, terraces and a stray
+            // voxel.
+            let mut s = VoxelSet::new();
+            for _ in 0..3 {
+                let o = [0; 3].map(|_: i32| (rng.next() % 48) as i32 - 24);
+                let n = [0; 3].map(|_: i32| 8 + (rng.next() % 40) as i32);
+                s.extend_from(&VoxelSet::from_fn(o, [o[0] + n[0] - 1, o[1] + n[1] - 1, o[2] + n[2] - 1], |_| rng.unit() > 0.00003));
+            }
+            // Terraces: neighbouring columns of blocks end at other heights.
+            let step = [0; 2].map(|_: i32| 4 + (rng.next() % 12) as i32);
+            s.extend_from(&VoxelSet::from_fn([40, 40, -30], [80, 80, 40], |p| p[2] < (p[0] / 8) * step[0] - (p[1] / 8) * step[1]));
+            s.insert([90, 0, -90]);
+            let (rim, interior) = s.rim_and_interior();
+            let mut both = rim.clone();
+            both.extend_from(&interior);
+            assert_eq!(both, s, "case {case}");
+            assert!(rim.intersection(&interior).is_empty());
+            // Block by block: interior exactly where the block and its 26
+            // neighbours are full.
+            for (o, b) in s.blocks() {
+                let all_full = (0..27).all(|d| {
+                    let n = [o[0] + LEAF_DIM * (d / 9 - 1), o[1] + LEAF_DIM * (d / 3 % 3 - 1), o[2] + LEAF_DIM * (d % 3 - 1)];
+                    s.block(n).is_full()
+                });
+                assert_eq!(interior.block(o).is_full(), all_full, "case {case}, block {o:?}");
+                assert_eq!(rim.block(o), if all_full { BitMask::new() } else { b.clone() });
+            }
+            assert!(interior.blocks().all(|(o, b)| b.is_full() && s.block(o).is_full()));
+            inner += interior.len();
+        }
+        assert!(inner > 0, "no interior blocks in the sample");
+    }
 
     #[test]
     fn ascending_order_is_the_sorted_order_of_the_voxels() {
