@@ -432,7 +432,8 @@ mod tests {
         assert_eq!(dilate26(&full), dense_dilate(&full));
         // Interior blocks: a solid box off the block grid, with a hollow
         // and a tunnel, and a second box touching it.
-        let mut solid = raster([-5, -3, -9], [36, 30, 44], |x, y, z| !((10..14).contains(&x) && (6..20).contains(&y)) && (x - 16) * (x - 16) + (z - 20) * (z - 20) > 16);
+        let mut solid =
+            raster([-5, -3, -9], [36, 30, 44], |x, y, z| !((10..14).contains(&x) && (6..20).contains(&y)) && (x - 16) * (x - 16) + (z - 20) * (z - 20) > 16);
         solid.extend_from(&raster([37, 0, 0], [60, 23, 31], |_, _, _| true));
         assert!(!solid.rim_and_interior().1.is_empty());
         assert_eq!(dilate26(&solid), dense_dilate(&solid));

@@ -733,7 +733,16 @@ impl<'a> Complement<'a> {
         if columns.is_empty() {
             return None;
         }
-        let mut c = Complement { cols: Vec::new(), col_start: Vec::new(), col_end: Vec::new(), segs: Vec::new(), bits: Vec::new(), locals: Vec::new(), uf: UnionFind::new(0), outside: 0 };
+        let mut c = Complement {
+            cols: Vec::new(),
+            col_start: Vec::new(),
+            col_end: Vec::new(),
+            segs: Vec::new(),
+            bits: Vec::new(),
+            locals: Vec::new(),
+            uf: UnionFind::new(0),
+            outside: 0,
+        };
         for (col, &xy) in columns.xy.iter().enumerate() {
             let runs = &columns.runs[columns.start[col]..columns.start[col + 1]];
             c.col_start.push(c.segs.len());

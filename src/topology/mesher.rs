@@ -153,7 +153,9 @@ fn cells_by_block<B: Send>(
     let near: Vec<Coord> = cols
         .near_columns(1)
         .par_iter()
-        .flat_map_iter(|&[x, y]| cols.near_blocks([x, y], 1, Skip::AllFull).into_iter().flat_map(|r| r.step_by(LEAF_DIM as usize)).map(move |z| [x, y, z as i32]))
+        .flat_map_iter(|&[x, y]| {
+            cols.near_blocks([x, y], 1, Skip::AllFull).into_iter().flat_map(|r| r.step_by(LEAF_DIM as usize)).map(move |z| [x, y, z as i32])
+        })
         .collect();
     near.par_iter()
         .map(|&o| {
