@@ -341,8 +341,7 @@ impl<'a> Columns<'a> {
 
     /// The blocks of column `xy` whose 2×2×2 neighbourhood on `side` holds
     /// a block of the set, less those `skip` rules out, as ranges of block
-    /// origins along z, ascending. `skip` sees such a block and whether its
-    /// own block and its whole neighbourhood are full.
+    /// origins along z, ascending.
     fn near_blocks(&self, [x, y]: [i32; 2], side: i32, skip: Skip) -> Vec<std::ops::Range<i64>> {
         let l = i64::from(LEAF_DIM);
         let src = [[0, 0], [1, 0], [0, 1], [1, 1]].map(|[dx, dy]| self.find([x + side * LEAF_DIM * dx, y + side * LEAF_DIM * dy]));
