@@ -772,21 +772,7 @@ impl<'a> Complement<'a> {
         }
         c.outside = total;
         let mut uf = UnionFind::new(total as usize + 1);
-        // Chunks of columns holding about PAIR_CHUNK segments each.
-        let mut ranges = Vec::new();
-        let mut from = 0;
-        for col in 0..c.cols.len() {
-            if c.col_start[col + 1] - c.col_start[from] >= PAIR_CHUNK || col + 1 == c.cols.len() {
-                ranges.push(from..col + 1);
-                from = col + 1;
-            }
-        }
-        for r in ranges {
-            let chunk: Vec<(u32, u32)> = r.into_par_iter().flat_map_iter(|col| c.column_pairs(col)).collect();
-            for (a, b) in chunk {
-                uf.union(a, b);
-            }
-        }
+        for_pairs_in_chunks(c.segs.len(), &mut uf, |i| c.seg_pairs(i));
         c.uf = uf;
         Some(c)
     }
@@ -881,42 +867,43 @@ impl<'a> Complement<'a> {
         }
     }
 
-    /// Node pairs of column `col`: along z inside it and to the outside
-    /// beyond its ends; across its +x and +y faces to the next columns; and
-    /// to the outside wherever a neighbouring column (either side) has no
-    /// entry.
-    fn column_pairs(&self, col: usize) -> Vec<(u32, u32)> {
+    /// Node pairs of segment `i`: along z to the next segment of its
+    /// column, or to the outside beyond the column's ends; across its +x
+    /// and +y faces to the next columns; and to the outside wherever a
+    /// neighbouring column (either side) has no entry.
+    fn seg_pairs(&self, i: usize) -> Vec<(u32, u32)> {
         let mut out = Vec::new();
         let outside = self.outside;
+        let col = self.col_start.partition_point(|&s| s <= i) - 1;
         let segs = self.col_start[col]..self.col_start[col + 1];
-        self.touching(segs.start, 2, 0, |n| out.push((n, outside)));
-        self.touching(segs.end - 1, 2, 7, |n| out.push((n, outside)));
-        for i in segs.start..segs.end - 1 {
+        if i == segs.start {
+            self.touching(i, 2, 0, |n| out.push((n, outside)));
+        }
+        if i + 1 == segs.end {
+            self.touching(i, 2, 7, |n| out.push((n, outside)));
+        } else {
             self.face_pairs(i, i + 1, 2, &mut out);
         }
+        if self.segs[i].kind == SOLID {
+            return out;
+        }
         let [x, y] = self.cols[col];
+        let (lo, hi) = (i64::from(self.segs[i].z), self.seg_end(col, i));
         let mut pieces = Vec::new();
         for axis in 0..2 {
             let step = |d: i32| if axis == 0 { [x + d, y] } else { [x, y + d] };
-            let (next, prev) = (self.column(step(LEAF_DIM)), self.column(step(-LEAF_DIM)));
-            for i in segs.clone() {
-                if self.segs[i].kind == SOLID {
-                    continue;
+            self.pieces(self.column(step(LEAF_DIM)), lo, hi, &mut pieces);
+            for &p in &pieces {
+                match p {
+                    None => self.touching(i, axis, 7, |n| out.push((n, outside))),
+                    Some(j) => self.face_pairs(i, j, axis, &mut out),
                 }
-                let (lo, hi) = (i64::from(self.segs[i].z), self.seg_end(col, i));
-                self.pieces(next, lo, hi, &mut pieces);
-                for &p in &pieces {
-                    match p {
-                        None => self.touching(i, axis, 7, |n| out.push((n, outside))),
-                        Some(j) => self.face_pairs(i, j, axis, &mut out),
-                    }
-                }
-                // The faces towards the previous column: its segments are
-                // joined from there; only the outside is left.
-                self.pieces(prev, lo, hi, &mut pieces);
-                if pieces.contains(&None) {
-                    self.touching(i, axis, 0, |n| out.push((n, outside)));
-                }
+            }
+            // The faces towards the previous column: its segments are
+            // joined from there; only the outside is left.
+            self.pieces(self.column(step(-LEAF_DIM)), lo, hi, &mut pieces);
+            if pieces.contains(&None) {
+                self.touching(i, axis, 0, |n| out.push((n, outside)));
             }
         }
         out
