@@ -5,8 +5,9 @@
 //! (`/proc/self/clear_refs`) would also lose the peak a parent reads with
 //! `wait4`, so per-stage peaks come from sampling `VmRSS` instead: a thread
 //! reads it every [`SAMPLE_INTERVAL`] and keeps the largest value since the
-//! last [`take_stage_peak`]. Peaks shorter than the interval can be missed
-//! by the stage figures, never by [`peak_rss`].
+//! last [`take_stage_peak`]. A stage during which the high-water mark rose
+//! reached that mark, so its figure is exact; in the other stages a peak
+//! shorter than the interval can be missed, never by [`peak_rss`].
 //!
 //! **Budget.** [`set_limit`] gives the run a memory budget: the sampler calls
 //! the handler set with [`on_over_limit`] as soon as the resident set
@@ -21,6 +22,8 @@ use std::time::Duration;
 pub const SAMPLE_INTERVAL: Duration = Duration::from_millis(20);
 
 static STAGE_PEAK: AtomicU64 = AtomicU64::new(0);
+/// The high-water mark at the previous [`take_stage_peak`].
+static STAGE_HWM: AtomicU64 = AtomicU64::new(0);
 static SAMPLER: AtomicBool = AtomicBool::new(false);
 /// The budget in bytes; 0 for none.
 static LIMIT: AtomicU64 = AtomicU64::new(0);
@@ -122,16 +125,42 @@ pub fn release_free() {
     }
 }
 
-/// The largest resident set size sampled since the previous call (or since
-/// the sampler started), including the size now; resets the stage peak.
+/// The largest resident set size since the previous call (or since the
+/// sampler started), including the size now; resets the stage peak. It is
+/// the sampled largest, or the high-water mark where that rose since the
+/// previous call: the process's largest size was then reached in between.
 pub fn take_stage_peak() -> u64 {
     let now = current_rss().unwrap_or(0);
-    STAGE_PEAK.swap(0, Relaxed).max(now)
+    let sampled = STAGE_PEAK.swap(0, Relaxed).max(now);
+    let hwm = peak_rss().unwrap_or(0);
+    stage_figure(sampled, STAGE_HWM.swap(hwm, Relaxed), hwm)
+}
+
+/// A stage's peak from its sampled largest size and the high-water mark
+/// before and after it (0 before: not known).
+fn stage_figure(sampled: u64, hwm_before: u64, hwm_after: u64) -> u64 {
+    if hwm_before > 0 && hwm_after > hwm_before {
+        sampled.max(hwm_after)
+    } else {
+        sampled
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_rise_of_the_high_water_mark_is_the_stage_peak() {
+        // The mark rose during the stage: the stage reached it, however
+        // briefly, whatever the sampler saw.
+        assert_eq!(stage_figure(100, 300, 500), 500);
+        // It did not rise: the peak of an earlier stage, not this one's.
+        assert_eq!(stage_figure(100, 500, 500), 100);
+        // No mark before (the first stage figure): only the samples.
+        assert_eq!(stage_figure(100, 0, 500), 100);
+        assert_eq!(stage_figure(700, 300, 500), 700);
+    }
 
     #[test]
     fn stage_peak_sees_an_allocation() {
