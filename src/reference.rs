@@ -286,9 +286,11 @@ pub struct MaAccuracy {
 /// True-MA samples per voxel length used by [`accuracy`].
 pub const SAMPLES_PER_VOXEL: f64 = 4.0;
 
-/// Accuracy figures of the extracted MA `ma` of built-in `name` on a lattice
-/// of voxel size `voxel_size`, extracted with pruning length
-/// `lambda_voxels` (voxels); None for built-ins without a closed form.
+/// Accuracy figures of the extracted MA of built-in `name` on a lattice of
+/// voxel size `voxel_size`, extracted with pruning length `lambda_voxels`
+/// (voxels); None for built-ins without a closed form, for which `ma` (the
+/// MA voxels' centres) is never called: the positions take 24 bytes a
+/// point, more than a run's peak on a large axis.
 ///
 /// The true MA is sampled with spacing h/[`SAMPLES_PER_VOXEL`]. A voxel's
 /// distance to the true MA is taken as its distance to the nearest sample,
@@ -296,29 +298,34 @@ pub const SAMPLES_PER_VOXEL: f64 = 4.0;
 /// conservative). `covered` leaves out the samples where the feature rule
 /// removes the MA by design (see the module docs: nearest boundary points
 /// less than λ·h apart) and those within one voxel of the boundary.
-pub fn accuracy(name: &str, ma: &[DVec3], voxel_size: f64, lambda_voxels: f64) -> Option<MaAccuracy> {
+pub fn accuracy<E>(name: &str, ma: impl FnOnce() -> Result<Vec<DVec3>, E>, voxel_size: f64, lambda_voxels: f64) -> Result<Option<MaAccuracy>, E> {
     let h = voxel_size;
     assert!(h > 0.0 && h.is_finite(), "voxel size must be positive");
-    let samples = samples(name, h / SAMPLES_PER_VOXEL)?;
+    let Some(samples) = samples(name, h / SAMPLES_PER_VOXEL) else {
+        return Ok(None);
+    };
+    let ma = ma()?;
+    let ma_voxels = ma.len() as u64;
     let sample_grid = PointGrid::new(samples.iter().map(|s| s.pos).collect(), h);
-    let dist = sample_grid.nearest_all(ma);
+    let dist = sample_grid.nearest_all(&ma);
+    drop(sample_grid);
     let within = dist.iter().filter(|&&d| d <= h).count() as u64;
-    let ma_grid = PointGrid::new(ma.to_vec(), 1.5 * h);
+    let ma_grid = PointGrid::new(ma, 1.5 * h);
     let lambda = lambda_voxels * h;
     let considered: Vec<&Sample> = samples.iter().filter(|s| s.df >= h && s.spread >= lambda).collect();
     let gap = ma_grid.nearest_all(&considered.iter().map(|s| s.pos).collect::<Vec<_>>());
     let covered = gap.iter().filter(|&&d| d <= 1.5 * h).count() as u64;
     let n = considered.len() as u64;
     let frac = |a: u64, b: u64| if b == 0 { 1.0 } else { a as f64 / b as f64 };
-    Some(MaAccuracy {
-        ma_voxels: ma.len() as u64,
-        within_one_voxel: frac(within, ma.len() as u64),
+    Ok(Some(MaAccuracy {
+        ma_voxels,
+        within_one_voxel: frac(within, ma_voxels),
         covered: frac(covered, n),
         samples_considered: n,
         samples_pruned: samples.len() as u64 - n,
         max_distance: dist.iter().copied().fold(0.0, f64::max) / h,
         max_gap: gap.iter().copied().fold(0.0, f64::max) / h,
-    })
+    }))
 }
 
 /// A cheap multiplicative hasher for cell keys (FxHash's mixing step).
@@ -577,14 +584,15 @@ mod tests {
         let h = 0.02;
         for name in KNOWN {
             let ma: Vec<DVec3> = samples(name, h).unwrap().iter().map(|s| s.pos).collect();
-            let a = accuracy(name, &ma, h, 2.0).unwrap();
+            let ok = |v: &Vec<DVec3>| Ok::<_, ()>(v.clone());
+            let a = accuracy(name, || ok(&ma), h, 2.0).unwrap().unwrap();
             assert_eq!(a.within_one_voxel, 1.0, "{name}");
             assert_eq!(a.covered, 1.0, "{name}");
             assert!(a.max_distance <= 1.0 / SAMPLES_PER_VOXEL + 1e-9, "{name}: {a:?}");
             assert!(a.max_gap <= 1.0, "{name}: {a:?}");
             assert_eq!(a.samples_considered + a.samples_pruned, samples(name, h / SAMPLES_PER_VOXEL).unwrap().len() as u64);
             let shifted: Vec<DVec3> = ma.iter().map(|m| *m + DVec3::splat(2.0 * h)).collect();
-            let b = accuracy(name, &shifted, h, 2.0).unwrap();
+            let b = accuracy(name, || ok(&shifted), h, 2.0).unwrap().unwrap();
             assert!(b.within_one_voxel < 1.0 && b.covered < 1.0, "{name}: {b:?}");
             if matches!(name, "torus" | "hollow-sphere" | "capsule") {
                 assert_eq!(a.samples_pruned, 0, "{name}");
@@ -592,6 +600,8 @@ mod tests {
                 assert!(a.samples_pruned > 0, "{name}");
             }
         }
-        assert!(accuracy("soccer-ball", &[], 0.1, 2.0).is_none());
+        // No closed form: the positions are not even asked for.
+        let never = || -> Result<Vec<DVec3>, ()> { panic!("positions asked for without a closed form") };
+        assert!(matches!(accuracy("soccer-ball", never, 0.1, 2.0), Ok(None)));
     }
 }

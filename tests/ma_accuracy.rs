@@ -75,7 +75,7 @@ fn measure(name: &str, resolution: u32) -> Vec<Row> {
         let same = ma[..] == prep.ma.view().unwrap()[..];
         prep.ma_set = medial::points::voxel_set(&ma);
         prep.ma = ma.into();
-        let acc = reference::accuracy(name, &prep.ma_positions().unwrap(), h, LAMBDA).unwrap();
+        let acc = reference::accuracy(name, || prep.ma_positions(), h, LAMBDA).unwrap().unwrap();
         // The zone depends on the MA only: reuse it when thinning changed nothing.
         let volume_ratio = match rows.last() {
             Some(last) if same => last.volume_ratio,
@@ -205,7 +205,7 @@ fn prepared(name: &str, resolution: u32, thinning: Thinning) -> pipeline::Prepar
 #[test]
 fn torus_ma_stays_thin_at_512() {
     let prep = prepared("torus", 512, Thinning::Full);
-    let acc = reference::accuracy("torus", &prep.ma_positions().unwrap(), prep.spec.voxel_size, LAMBDA).unwrap();
+    let acc = reference::accuracy("torus", || prep.ma_positions(), prep.spec.voxel_size, LAMBDA).unwrap().unwrap();
     eprintln!("torus at 512³: {} marked, {acc:?}", prep.marked_voxels);
     check("torus", &acc, 512, None, true);
     assert!(prep.marked_voxels < 100_000, "{} marked", prep.marked_voxels);

@@ -537,8 +537,7 @@ impl Family<'_> {
         let write_peak = members.write_peak.max(crate::memory::take_stage_peak());
         let ma_accuracy = match (&source, cfg.ma) {
             (Source::Builtin { name, .. }, MaMethod::Feature { lambda, .. }) => {
-                let positions = prep.ma_positions().step(ma_context)?;
-                crate::reference::accuracy(name, &positions, spec.voxel_size, lambda)
+                crate::reference::accuracy(name, || prep.ma_positions(), spec.voxel_size, lambda).step(ma_context)?
             }
             _ => None,
         };
