@@ -36,7 +36,7 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 use crate::thinning::{self, Protect, ThinOptions};
-use crate::topology::{self, Betti};
+use crate::topology::{self, Betti, Z0, Z7};
 use crate::tree::{BitMask, Coord, LEAF_DIM};
 use crate::voxelset::VoxelSet;
 
@@ -198,8 +198,6 @@ fn union(a: &VoxelSet, b: &VoxelSet) -> VoxelSet {
 }
 
 type Words = [u64; 8];
-const Z0: u64 = 0x0101_0101_0101_0101;
-const Z7: u64 = Z0 << 7;
 
 /// `set` grown by one step of 26-adjacency (separably: along z, y, then x,
 /// each from the block's two neighbours on that axis). Only the set's rim

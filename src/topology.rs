@@ -233,9 +233,9 @@ pub fn cavity_sets(set: &VoxelSet) -> Vec<VoxelSet> {
 type Bits = [u64; 8];
 
 /// Bits with z = 0 in a slab word.
-const Z0: u64 = 0x0101_0101_0101_0101;
+pub(crate) const Z0: u64 = 0x0101_0101_0101_0101;
 /// Bits with z = 7 in a slab word.
-const Z7: u64 = Z0 << 7;
+pub(crate) const Z7: u64 = Z0 << 7;
 
 /// The bits of a full block.
 const FULL_BITS: Bits = [u64::MAX; 8];
@@ -709,7 +709,7 @@ struct Seg {
 /// z from an empty column), so it is node `outside`: the structure grows
 /// with the set's entries (its surface), not with its bounding box.
 struct Complement<'a> {
-    /// The (x, y) block origins of the columns, ascending.
+    /// The (x, y) block origins of the columns, ascending ([`Columns`]'s).
     cols: Vec<[i32; 2]>,
     /// Per column: its first segment; one more at the end.
     col_start: Vec<usize>,
@@ -742,7 +742,7 @@ impl<'a> Complement<'a> {
             uf: UnionFind::new(0),
             outside: 0,
         };
-        for (col, &xy) in columns.xy.iter().enumerate() {
+        for col in 0..columns.xy.len() {
             let runs = &columns.runs[columns.start[col]..columns.start[col + 1]];
             c.col_start.push(c.segs.len());
             for (k, r) in runs.iter().enumerate() {
@@ -756,9 +756,9 @@ impl<'a> Complement<'a> {
                 c.segs.push(Seg { z: r.z, kind, node: 0 });
             }
             c.col_end.push(runs[runs.len() - 1].end());
-            c.cols.push(xy);
         }
         c.col_start.push(c.segs.len());
+        c.cols = columns.xy;
         c.locals = c.bits.par_iter().map(|m| Local::new(&m.map(|w| !w), dilate6)).collect();
         let mut total = 0u32;
         for s in &mut c.segs {
