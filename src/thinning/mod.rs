@@ -57,6 +57,8 @@ mod tests;
 
 use std::sync::atomic::Ordering::Relaxed;
 
+use rayon::prelude::*;
+
 use crate::tiles::Snapshots;
 use crate::tree::{BitMask, LEAF_DIM};
 use crate::voxelset::VoxelSet;
@@ -225,7 +227,7 @@ pub fn thin(domain: &VoxelSet, anchors: &VoxelSet, df: &(dyn Fn([i32; 3]) -> f32
             heap
         } else {
             g.drop_layer(Layer::Anchor);
-            second_phase_queue(&g, &mut stats, domain, df, sheet, mode)
+            second_phase_queue(&g, &mut stats, df, sheet, mode)
         };
         g.run(heap, df, sheet, mode, &mut stats, 2, snap.as_mut(), front);
     }
@@ -270,28 +272,41 @@ fn initial_state(g: &mut Grid, stats: &mut ThinStats, domain: &VoxelSet, anchors
 /// [`Mode::EndsAndSurfaces`] every surface-interior point (where `sheet`
 /// allows) is frozen; the other border voxels are queued.
 /// Returns their heap keys, one list per tile.
+///
+/// The pages that still hold voxels are visited in parallel: whether a
+/// voxel is frozen or queued reads `X` only, which nothing here changes,
+/// and each list is in page order, so the lists are the same whatever the
+/// threads.
 fn second_phase_queue(
     g: &Grid,
     stats: &mut ThinStats,
-    domain: &VoxelSet,
     df: &(dyn Fn([i32; 3]) -> f32 + Sync),
     sheet: &(dyn Fn([i32; 3]) -> bool + Sync),
     mode: Mode,
 ) -> Vec<Vec<u64>> {
+    let per_page: Vec<(Vec<(usize, u64)>, u64)> = g
+        .pages_with_x()
+        .par_iter()
+        .map_init(Vec::new, |voxels, &p| {
+            g.x_in_page(p, voxels);
+            let (mut keys, mut frozen) = (Vec::new(), 0);
+            for &i in voxels.iter() {
+                let c = g.coord(i);
+                if mode == Mode::EndsAndSurfaces && topological_numbers(g.neighbourhood(i)).1 >= 2 && sheet(c) {
+                    g.set(Layer::Frozen, i, true);
+                    frozen += 1;
+                } else if g.is_border(i) {
+                    keys.push(g.queued_key(i, df(c)));
+                }
+            }
+            (keys, frozen)
+        })
+        .collect();
     let mut heap = g.tile_lists();
-    for (o, b) in domain.blocks() {
-        let left = g.read_block(o, b);
-        for n in left.iter_ones() {
-            let c = crate::tree::leaf_voxel(o, n);
-            let i = g.index(c);
-            if mode == Mode::EndsAndSurfaces && topological_numbers(g.neighbourhood(i)).1 >= 2 && sheet(c) {
-                g.set(Layer::Frozen, i, true);
-                stats.frozen += 1;
-                continue;
-            }
-            if g.is_border(i) {
-                g.queue_initial(&mut heap, i, df(c));
-            }
+    for (keys, frozen) in per_page {
+        stats.frozen += frozen;
+        for (t, k) in keys {
+            heap[t].push(k);
         }
     }
     heap

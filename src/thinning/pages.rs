@@ -340,6 +340,30 @@ impl Grid {
         }
     }
 
+    /// The pages that may hold voxels of `X` (allocated, or full), ascending:
+    /// a scan of the page directory, 9 bytes per page of the box.
+    pub(super) fn pages_with_x(&self) -> Vec<usize> {
+        (0..self.pages.len()).filter(|&p| self.page(p).is_some() || self.full[p].load(Relaxed)).collect()
+    }
+
+    /// The packed indices of the voxels of `X` in page `p`, ascending by
+    /// bit (the page's x-major order), into `out` (cleared first).
+    pub(super) fn x_in_page(&self, p: usize, out: &mut Vec<usize>) {
+        out.clear();
+        let [_, n1, n2] = self.pages_n;
+        let at = [p / (n1 * n2), p / n2 % n1, p % n2].map(|v| v * PAGE);
+        let origin = at[0] * SX + at[1] * SY + at[2];
+        for w in 0..PAGE_WORDS {
+            let mut bits = self.word(Layer::X, p, w);
+            while bits != 0 {
+                let b = w * 64 + bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                let (x, y, z) = (b / (PAGE * PAGE), b / PAGE % PAGE, b % PAGE);
+                out.push(origin + x * SX + y * SY + z);
+            }
+        }
+    }
+
     /// The page and first bit of 8³ block `o` (a block lies in one page).
     #[inline]
     pub(super) fn block_place(&self, o: Coord) -> (usize, usize) {

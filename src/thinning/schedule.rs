@@ -126,9 +126,16 @@ impl Grid {
 
     /// Queues voxel `i` (with distance `d`) on its tile's list.
     pub(super) fn queue_initial(&self, lists: &mut [Vec<u64>], i: usize, d: f32) {
+        let (t, k) = self.queued_key(i, d);
+        lists[t].push(k);
+    }
+
+    /// Marks voxel `i` (with distance `d`) queued; returns its tile and the
+    /// key for that tile's list.
+    pub(super) fn queued_key(&self, i: usize, d: f32) -> (usize, u64) {
         self.set(Layer::Queued, i, true);
         let (t, local) = self.tile_of(i);
-        lists[t].push(!key(d, local));
+        (t, !key(d, local))
     }
 
     /// One empty key list per tile, for [`Grid::run`]'s `initial`.

@@ -213,7 +213,7 @@ pub(super) fn thin_sharded(
         let mut g = Grid::new(lo, hi, step);
         let mut second = ThinStats::default();
         load(&mut g, &mut second, &set, &VoxelSet::new());
-        let heap = second_phase_queue(&g, &mut second, &set, df, sheet, mode);
+        let heap = second_phase_queue(&g, &mut second, df, sheet, mode);
         g.run(heap, df, sheet, mode, &mut second, 2, None, None);
         set = read_back(&g, &set);
         stats.deleted_second = second.deleted_second;

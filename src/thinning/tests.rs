@@ -153,6 +153,28 @@ fn a_layer_neighbourhood_and_a_neighbour_s_border_equal_reads_voxel_by_voxel() {
 }
 
 #[test]
+fn the_voxels_page_by_page_are_the_set() {
+    let mut rng = Rng::new(29);
+    // Full, partial and empty pages, across page edges and negative
+    // coordinates.
+    let (lo, hi) = ([-20, -3, 5], [21, 30, 40]);
+    let mut g = Grid::new(lo, hi, 0.25);
+    let domain = raster(lo, hi, |x, y, _| x < 0 || (y > 12 && rng.unit() < 0.3));
+    load(&mut g, &mut ThinStats::default(), &domain, &VoxelSet::new());
+    assert!((0..g.pages.len()).any(|p| g.page(p).is_none() && g.full[p].load(Relaxed)), "a full page");
+    let mut seen = Vec::new();
+    let mut voxels = Vec::new();
+    for p in g.pages_with_x() {
+        g.x_in_page(p, &mut voxels);
+        assert!(voxels.windows(2).all(|w| w[0] < w[1]), "page {p} not ascending");
+        seen.extend(voxels.iter().map(|&i| g.coord(i)));
+    }
+    seen.sort_unstable();
+    let want: Vec<Coord> = domain.iter().collect::<std::collections::BTreeSet<_>>().into_iter().collect();
+    assert_eq!(seen, want);
+}
+
+#[test]
 fn masks() {
     assert_eq!(N6.count_ones(), 6);
     assert_eq!(N18_STAR.count_ones(), 18);
