@@ -54,6 +54,8 @@
 use std::collections::HashMap;
 use std::f64::consts::{PI, SQRT_2, TAU};
 use std::hash::BuildHasherDefault;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::OnceLock;
 
 use glam::DVec3;
 use rayon::prelude::*;
@@ -82,22 +84,22 @@ fn steps(a: f64, b: f64, spacing: f64) -> impl Iterator<Item = f64> {
 
 /// Points on the circle of radius `rho` at height `z` around the z axis,
 /// arc spacing ≤ `spacing` (one point when `rho = 0`).
-fn circle(rho: f64, z: f64, spacing: f64, out: &mut Vec<DVec3>) {
+fn circle(rho: f64, z: f64, spacing: f64, out: &mut impl FnMut(DVec3)) {
     if rho <= 0.0 {
-        out.push(DVec3::new(0.0, 0.0, z));
+        out(DVec3::new(0.0, 0.0, z));
         return;
     }
     let n = (TAU * rho / spacing).ceil().max(3.0) as usize;
     for i in 0..n {
         let t = TAU * i as f64 / n as f64;
-        out.push(DVec3::new(rho * t.cos(), rho * t.sin(), z));
+        out(DVec3::new(rho * t.cos(), rho * t.sin(), z));
     }
 }
 
 /// Box with half extents `half`: every pair of faces, its bisector plane
 /// sampled on a grid, points kept where the pair ties for the smallest face
 /// distance inside the box.
-fn box_samples(half: DVec3, spacing: f64) -> Vec<Sample> {
+fn box_samples(half: DVec3, spacing: f64, out: &mut impl FnMut(Sample)) {
     // Face k: axis k / 2, outward sign ±1; distance half[a] − sign·p[a].
     let dist = |p: DVec3, k: usize| {
         let (a, s) = (k / 2, if k % 2 == 0 { 1.0 } else { -1.0 });
@@ -109,7 +111,6 @@ fn box_samples(half: DVec3, spacing: f64) -> Vec<Sample> {
         f[a] = s * half[a];
         f
     };
-    let mut out = Vec::new();
     let mut keep = |p: DVec3, i: usize, j: usize| {
         let d: [f64; 6] = std::array::from_fn(|k| dist(p, k));
         let min = d.iter().copied().fold(f64::INFINITY, f64::min);
@@ -131,7 +132,7 @@ fn box_samples(half: DVec3, spacing: f64) -> Vec<Sample> {
                 spread = spread.max((foot(p, a) - foot(p, b)).length());
             }
         }
-        out.push(Sample { pos: p, df: min, spread });
+        out(Sample { pos: p, df: min, spread });
     };
     for i in 0..6 {
         for j in (i + 1)..6 {
@@ -165,27 +166,22 @@ fn box_samples(half: DVec3, spacing: f64) -> Vec<Sample> {
             }
         }
     }
-    out
 }
 
 /// Capped cylinder of radius `r` and half height `hh` around the z axis.
-fn cylinder_samples(r: f64, hh: f64, spacing: f64) -> Vec<Sample> {
-    let mut out = Vec::new();
-    let mut pts = Vec::new();
+fn cylinder_samples(r: f64, hh: f64, spacing: f64, out: &mut impl FnMut(Sample)) {
     // Where the cones start: the axis end (hh > r) or the rim of the
     // mid-plane disc (hh < r).
     let rho0 = (r - hh).max(0.0);
     if hh > r {
         // The axis: the whole side circle is nearest (and at the ends a cap point).
         for z in steps(-(hh - r), hh - r, spacing) {
-            out.push(Sample { pos: DVec3::new(0.0, 0.0, z), df: r, spread: 2.0 * r });
+            out(Sample { pos: DVec3::new(0.0, 0.0, z), df: r, spread: 2.0 * r });
         }
     } else if hh < r {
         // The mid-plane disc ρ ≤ r − hh: both caps, 2·hh apart.
         for rho in steps(0.0, rho0, spacing) {
-            pts.clear();
-            circle(rho, 0.0, spacing, &mut pts);
-            out.extend(pts.iter().map(|&p| Sample { pos: p, df: hh, spread: 2.0 * hh }));
+            circle(rho, 0.0, spacing, &mut |p| out(Sample { pos: p, df: hh, spread: 2.0 * hh }));
         }
     }
     // The cones |z| = hh − r + ρ: side point (r, z) and cap point (ρ, ±hh) at
@@ -201,45 +197,70 @@ fn cylinder_samples(r: f64, hh: f64, spacing: f64) -> Vec<Sample> {
             if rho == rho0 && (hh != r || side > 0.0) {
                 continue;
             }
-            pts.clear();
-            circle(rho, z, spacing, &mut pts);
-            out.extend(pts.iter().map(|&p| Sample { pos: p, df: d, spread }));
+            circle(rho, z, spacing, &mut |p| out(Sample { pos: p, df: d, spread }));
         }
     }
-    out
 }
 
-/// The true MA samples of `name` (None without a closed form).
-fn samples(name: &str, spacing: f64) -> Option<Vec<Sample>> {
+/// Whether built-in `name` (an optional `builtin:` prefix is accepted) has
+/// a closed-form MA: one of [`KNOWN`].
+fn known(name: &str) -> bool {
+    KNOWN.contains(&name.strip_prefix("builtin:").unwrap_or(name))
+}
+
+/// Hands `out` the true MA samples of `name`, one at a time, in a fixed
+/// order; false (and nothing handed) without a closed form.
+fn each_sample(name: &str, spacing: f64, out: &mut impl FnMut(Sample)) -> bool {
     assert!(spacing > 0.0 && spacing.is_finite(), "spacing must be positive");
-    let name = name.strip_prefix("builtin:").unwrap_or(name);
-    let mut pts = Vec::new();
-    let out = match name {
-        "box" => box_samples(DVec3::new(1.5, 1.0, 0.5), spacing),
-        "cylinder" => cylinder_samples(0.5, 1.0, spacing),
+    match name.strip_prefix("builtin:").unwrap_or(name) {
+        "box" => box_samples(DVec3::new(1.5, 1.0, 0.5), spacing, out),
+        "cylinder" => cylinder_samples(0.5, 1.0, spacing, out),
         "torus" => {
             let (major, minor) = (1.0, 0.35);
-            circle(major, 0.0, spacing, &mut pts);
-            pts.iter().map(|&pos| Sample { pos, df: minor, spread: 2.0 * minor }).collect()
+            circle(major, 0.0, spacing, &mut |pos| out(Sample { pos, df: minor, spread: 2.0 * minor }));
         }
         "hollow-sphere" => {
             let (outer, inner) = (1.0, 0.5);
             let m = 0.5 * (outer + inner);
+            let df = 0.5 * (outer - inner);
             let n = (PI * m / spacing).ceil() as usize;
             for i in 0..=n {
                 let phi = PI * i as f64 / n as f64;
-                circle(m * phi.sin(), m * phi.cos(), spacing, &mut pts);
+                circle(m * phi.sin(), m * phi.cos(), spacing, &mut |pos| out(Sample { pos, df, spread: outer - inner }));
             }
-            let df = 0.5 * (outer - inner);
-            pts.iter().map(|&pos| Sample { pos, df, spread: outer - inner }).collect()
         }
         "capsule" => {
             let (half, r) = (0.7, 0.3);
-            steps(-half, half, spacing).map(|z| Sample { pos: DVec3::new(0.0, 0.0, z), df: r, spread: 2.0 * r }).collect()
+            for z in steps(-half, half, spacing) {
+                out(Sample { pos: DVec3::new(0.0, 0.0, z), df: r, spread: 2.0 * r });
+            }
         }
-        _ => return None,
-    };
-    Some(out)
+        _ => return false,
+    }
+    true
+}
+
+/// [`each_sample`] in chunks of at most `chunk` samples, for `out` to
+/// work on in parallel: a chunk is all the memory the samples take.
+fn each_chunk(name: &str, spacing: f64, chunk: usize, out: &mut impl FnMut(&[Sample])) -> bool {
+    let mut buf = Vec::with_capacity(chunk);
+    let known = each_sample(name, spacing, &mut |s| {
+        buf.push(s);
+        if buf.len() == chunk {
+            out(&buf);
+            buf.clear();
+        }
+    });
+    if !buf.is_empty() {
+        out(&buf);
+    }
+    known
+}
+
+/// The true MA samples of `name` (None without a closed form).
+fn samples(name: &str, spacing: f64) -> Option<Vec<Sample>> {
+    let mut all = Vec::new();
+    each_sample(name, spacing, &mut |s| all.push(s)).then_some(all)
 }
 
 /// Dense samples of the true medial axis of built-in `name` (an optional
@@ -286,6 +307,9 @@ pub struct MaAccuracy {
 /// True-MA samples per voxel length used by [`accuracy`].
 pub const SAMPLES_PER_VOXEL: f64 = 4.0;
 
+/// Samples [`accuracy`] holds at once.
+const CHUNK: usize = 1 << 16;
+
 /// Accuracy figures of the extracted MA of built-in `name` on a lattice of
 /// voxel size `voxel_size`, extracted with pruning length `lambda_voxels`
 /// (voxels); None for built-ins without a closed form, for which `ma` (the
@@ -298,33 +322,128 @@ pub const SAMPLES_PER_VOXEL: f64 = 4.0;
 /// conservative). `covered` leaves out the samples where the feature rule
 /// removes the MA by design (see the module docs: nearest boundary points
 /// less than λ·h apart) and those within one voxel of the boundary.
+///
+/// The samples (16 per voxel of a sheet's area) are never all held: they
+/// are made a chunk at a time and each chunk is checked against a grid of
+/// the MA voxels, which also takes each sample's distance to the MA voxels
+/// within a cell (1.5 voxels) of it. An MA voxel farther than that from
+/// every sample gets its distance in further passes over the samples, with
+/// the reach doubled each time.
 pub fn accuracy<E>(name: &str, ma: impl FnOnce() -> Result<Vec<DVec3>, E>, voxel_size: f64, lambda_voxels: f64) -> Result<Option<MaAccuracy>, E> {
+    accuracy_in_chunks(name, ma, voxel_size, lambda_voxels, CHUNK)
+}
+
+/// The figures of the considered samples, summed over chunks.
+#[derive(Clone, Copy, Default)]
+struct Tally {
+    samples: u64,
+    considered: u64,
+    covered: u64,
+    max_gap: f64,
+}
+
+impl Tally {
+    fn add(self, o: Tally) -> Tally {
+        Tally {
+            samples: self.samples + o.samples,
+            considered: self.considered + o.considered,
+            covered: self.covered + o.covered,
+            max_gap: self.max_gap.max(o.max_gap),
+        }
+    }
+}
+
+/// [`accuracy`] with `chunk` samples held at once.
+fn accuracy_in_chunks<E>(
+    name: &str,
+    ma: impl FnOnce() -> Result<Vec<DVec3>, E>,
+    voxel_size: f64,
+    lambda_voxels: f64,
+    chunk: usize,
+) -> Result<Option<MaAccuracy>, E> {
     let h = voxel_size;
     assert!(h > 0.0 && h.is_finite(), "voxel size must be positive");
-    let Some(samples) = samples(name, h / SAMPLES_PER_VOXEL) else {
+    if !known(name) {
         return Ok(None);
-    };
-    let ma = ma()?;
-    let ma_voxels = ma.len() as u64;
-    let sample_grid = PointGrid::new(samples.iter().map(|s| s.pos).collect(), h);
-    let dist = sample_grid.nearest_all(&ma);
-    drop(sample_grid);
-    let within = dist.iter().filter(|&&d| d <= h).count() as u64;
-    let ma_grid = PointGrid::new(ma, 1.5 * h);
+    }
+    let spacing = h / SAMPLES_PER_VOXEL;
+    let grid = PointGrid::new(ma()?, 1.5 * h);
+    let ma_voxels = grid.points.len() as u64;
+    // Each MA voxel's distance to its nearest sample, as the bits of an
+    // f64: non-negative floats order as their bits, so `fetch_min` takes
+    // the least whatever the order of the updates.
+    let unset = f64::INFINITY.to_bits();
+    let nearest: Vec<AtomicU64> = grid.points.iter().map(|_| AtomicU64::new(unset)).collect();
+    // The exact nearest MA voxel of a sample with none within two cells.
+    let tree = OnceLock::new();
     let lambda = lambda_voxels * h;
-    let considered: Vec<&Sample> = samples.iter().filter(|s| s.df >= h && s.spread >= lambda).collect();
-    let gap = ma_grid.nearest_all(&considered.iter().map(|s| s.pos).collect::<Vec<_>>());
-    let covered = gap.iter().filter(|&&d| d <= 1.5 * h).count() as u64;
-    let n = considered.len() as u64;
+    let mut tally = Tally::default();
+    each_chunk(name, spacing, chunk, &mut |samples| {
+        let t = samples
+            .par_iter()
+            .map(|s| {
+                let c = grid.key(s.pos);
+                let mut best = f64::INFINITY;
+                for k in 0..=1 {
+                    grid.shell(s.pos, c, k, &mut |i, d| {
+                        best = best.min(d);
+                        if d <= grid.cell {
+                            nearest[i as usize].fetch_min(d.to_bits(), Ordering::Relaxed);
+                        }
+                    });
+                }
+                let mut t = Tally { samples: 1, ..Tally::default() };
+                if s.df >= h && s.spread >= lambda {
+                    if best > grid.cell {
+                        grid.shell(s.pos, c, 2, &mut |_, d| best = best.min(d));
+                        if best > 2.0 * grid.cell && !grid.points.is_empty() {
+                            let tree = tree.get_or_init(|| BallTree::new(grid.points.clone(), vec![0.0; grid.points.len()]));
+                            best = -tree.max_reach(s.pos);
+                        }
+                    }
+                    t.considered = 1;
+                    t.covered = (best <= 1.5 * h) as u64;
+                    t.max_gap = best;
+                }
+                t
+            })
+            .reduce(Tally::default, Tally::add);
+        tally = tally.add(t);
+    });
+    let mut dist: Vec<f64> = nearest.into_iter().map(|x| f64::from_bits(x.into_inner())).collect();
+    let mut reach = grid.cell;
+    let mut left: Vec<u32> = (0..dist.len() as u32).filter(|&i| dist[i as usize] == f64::INFINITY).collect();
+    while !left.is_empty() && tally.samples > 0 {
+        reach *= 2.0;
+        let far = PointGrid::new(left.iter().map(|&i| grid.points[i as usize]).collect(), reach);
+        let found: Vec<AtomicU64> = left.iter().map(|_| AtomicU64::new(unset)).collect();
+        each_chunk(name, spacing, chunk, &mut |samples| {
+            samples.par_iter().for_each(|s| {
+                let c = far.key(s.pos);
+                for k in 0..=1 {
+                    far.shell(s.pos, c, k, &mut |j, d| {
+                        if d <= reach {
+                            found[j as usize].fetch_min(d.to_bits(), Ordering::Relaxed);
+                        }
+                    });
+                }
+            })
+        });
+        for (&i, d) in left.iter().zip(found) {
+            dist[i as usize] = f64::from_bits(d.into_inner());
+        }
+        left.retain(|&i| dist[i as usize] == f64::INFINITY);
+    }
+    let within = dist.iter().filter(|&&d| d <= h).count() as u64;
     let frac = |a: u64, b: u64| if b == 0 { 1.0 } else { a as f64 / b as f64 };
     Ok(Some(MaAccuracy {
         ma_voxels,
         within_one_voxel: frac(within, ma_voxels),
-        covered: frac(covered, n),
-        samples_considered: n,
-        samples_pruned: samples.len() as u64 - n,
+        covered: frac(tally.covered, tally.considered),
+        samples_considered: tally.considered,
+        samples_pruned: tally.samples - tally.considered,
         max_distance: dist.iter().copied().fold(0.0, f64::max) / h,
-        max_gap: gap.iter().copied().fold(0.0, f64::max) / h,
+        max_gap: tally.max_gap / h,
     }))
 }
 
@@ -388,55 +507,30 @@ impl PointGrid {
         g
     }
 
-    /// Distance from `p` to the nearest point of each of `queries`
-    /// (infinite when there is none): the grid answers those with a point
-    /// within [`Self::near`]'s reach, an exact k-d tree ([`BallTree`] with
-    /// zero radii: `−max_m(0 − |p − m|)` is the nearest distance) the rest.
-    fn nearest_all(&self, queries: &[DVec3]) -> Vec<f64> {
-        let mut d: Vec<Option<f64>> = queries.par_iter().map(|p| self.near(*p)).collect();
-        if d.iter().any(Option::is_none) && !self.points.is_empty() {
-            let tree = BallTree::new(self.points.clone(), vec![0.0; self.points.len()]);
-            d.par_iter_mut().zip(queries).filter(|(x, _)| x.is_none()).for_each(|(x, p)| *x = Some(-tree.max_reach(*p)));
-        }
-        d.into_iter().map(|x| x.unwrap_or(f64::INFINITY)).collect()
-    }
-
-    /// Distance from `p` to the nearest point if that is at most 2 cells:
-    /// cubes of growing half-width k cells around `p`'s cell, until the best
-    /// distance found is within the ball those cubes are sure to contain (k
-    /// cells); None when 2 cells were not enough.
-    fn near(&self, p: DVec3) -> Option<f64> {
-        let c = self.key(p);
-        let mut best = f64::INFINITY;
-        let scan = |x: i64, y: i64, z: i64, best: &mut f64| {
+    /// Calls `f(i, |points[i] − p|)` for every point i in the cells at
+    /// Chebyshev distance `k` from cell `c` (`p`'s).
+    fn shell(&self, p: DVec3, c: [i64; 3], k: i64, f: &mut impl FnMut(u32, f64)) {
+        let mut scan = |x: i64, y: i64, z: i64| {
             if let Some(&(a, b)) = self.cells.get(&[x, y, z]) {
                 for &i in &self.order[a as usize..b as usize] {
-                    *best = best.min((self.points[i as usize] - p).length());
+                    f(i, (self.points[i as usize] - p).length());
                 }
             }
         };
-        for k in 0..=2i64 {
-            // The shell of cells at Chebyshev distance k from `c`.
-            for x in c[0] - k..=c[0] + k {
-                for y in c[1] - k..=c[1] + k {
-                    let edge = (x - c[0]).abs() == k || (y - c[1]).abs() == k;
-                    if edge {
-                        for z in c[2] - k..=c[2] + k {
-                            scan(x, y, z, &mut best);
-                        }
-                    } else {
-                        scan(x, y, c[2] - k, &mut best);
-                        if k > 0 {
-                            scan(x, y, c[2] + k, &mut best);
-                        }
+        for x in c[0] - k..=c[0] + k {
+            for y in c[1] - k..=c[1] + k {
+                if (x - c[0]).abs() == k || (y - c[1]).abs() == k {
+                    for z in c[2] - k..=c[2] + k {
+                        scan(x, y, z);
+                    }
+                } else {
+                    scan(x, y, c[2] - k);
+                    if k > 0 {
+                        scan(x, y, c[2] + k);
                     }
                 }
             }
-            if best <= k as f64 * self.cell {
-                return Some(best);
-            }
         }
-        None
     }
 
     /// Whether some point lies within distance `r` of `p` (inclusive).
@@ -509,18 +603,76 @@ mod tests {
         let pts: Vec<DVec3> = (0..500).map(|_| DVec3::new(next(), next(), 0.1 * next())).collect();
         let g = PointGrid::new(pts.clone(), 0.05);
         let queries: Vec<DVec3> = (0..2_000).map(|_| DVec3::new(1.5 * next(), 1.5 * next(), 1.5 * next())).collect();
-        let near = g.nearest_all(&queries);
-        let mut far = 0;
-        for (p, d) in queries.iter().zip(&near) {
-            let brute = pts.iter().map(|q| (*q - *p).length()).fold(f64::INFINITY, f64::min);
-            assert_eq!(*d, brute);
-            far += g.near(*p).is_none() as usize;
+        for p in &queries {
+            // Shells 0 ..= k visit each point within k cells once, and hand
+            // it its exact distance.
+            let c = g.key(*p);
+            let mut seen = vec![0u32; pts.len()];
+            for k in 0..=2 {
+                g.shell(*p, c, k, &mut |i, d| {
+                    seen[i as usize] += 1;
+                    assert_eq!(d, (pts[i as usize] - *p).length());
+                });
+                for (q, n) in pts.iter().zip(&seen) {
+                    assert!(*n <= 1);
+                    if (*q - *p).length() <= k as f64 * g.cell {
+                        assert_eq!(*n, 1, "a point within {k} cells not visited");
+                    }
+                }
+            }
             for r in [0.01, 0.05, 0.07] {
-                assert_eq!(g.any_within(*p, r), brute <= r);
+                let brute = pts.iter().any(|q| (*q - *p).length() <= r);
+                assert_eq!(g.any_within(*p, r), brute);
             }
         }
-        assert!(far > 100, "the tree fallback is exercised ({far} queries)");
-        assert_eq!(PointGrid::new(Vec::new(), 1.0).nearest_all(&[DVec3::ZERO]), vec![f64::INFINITY]);
+    }
+
+    /// The figures of [`accuracy`] by brute force over every sample and
+    /// every MA voxel.
+    fn brute_accuracy(name: &str, ma: &[DVec3], h: f64, lambda_voxels: f64) -> MaAccuracy {
+        let samples = samples(name, h / SAMPLES_PER_VOXEL).unwrap();
+        let nearest = |p: DVec3, to: &mut dyn Iterator<Item = DVec3>| to.map(|q| (q - p).length()).fold(f64::INFINITY, f64::min);
+        let dist: Vec<f64> = ma.iter().map(|m| nearest(*m, &mut samples.iter().map(|s| s.pos))).collect();
+        let considered: Vec<&Sample> = samples.iter().filter(|s| s.df >= h && s.spread >= lambda_voxels * h).collect();
+        let gap: Vec<f64> = considered.iter().map(|s| nearest(s.pos, &mut ma.iter().copied())).collect();
+        let frac = |a: usize, b: usize| if b == 0 { 1.0 } else { a as f64 / b as f64 };
+        MaAccuracy {
+            ma_voxels: ma.len() as u64,
+            within_one_voxel: frac(dist.iter().filter(|&&d| d <= h).count(), ma.len()),
+            covered: frac(gap.iter().filter(|&&d| d <= 1.5 * h).count(), considered.len()),
+            samples_considered: considered.len() as u64,
+            samples_pruned: (samples.len() - considered.len()) as u64,
+            max_distance: dist.iter().copied().fold(0.0, f64::max) / h,
+            max_gap: gap.iter().copied().fold(0.0, f64::max) / h,
+        }
+    }
+
+    #[test]
+    fn accuracy_in_chunks_is_the_brute_force_one() {
+        let h = 0.1;
+        let mut x = 99u64;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        for name in KNOWN {
+            let axis: Vec<DVec3> = samples(name, h).unwrap().iter().map(|s| s.pos).collect();
+            // The axis jittered by up to a voxel, a few points far off it
+            // (the passes of doubled reach), and the axis minus a half
+            // (samples with no MA voxel near: the tree's fallback).
+            let mut ma: Vec<DVec3> = axis.iter().map(|m| *m + DVec3::new(next(), next(), next()) * h).collect();
+            ma.extend([DVec3::new(3.0, 0.1, -0.2), DVec3::new(0.2, 2.5, 0.0), DVec3::new(-0.3, 0.3, 9.0)]);
+            let half: Vec<DVec3> = axis.iter().copied().filter(|m| m.x + m.y > 0.0).collect();
+            for set in [&axis, &ma, &half, &Vec::new()] {
+                let want = brute_accuracy(name, set, h, 2.0);
+                for chunk in [7, 1000, CHUNK] {
+                    let got = accuracy_in_chunks(name, || Ok::<_, ()>(set.clone()), h, 2.0, chunk).unwrap().unwrap();
+                    assert_eq!(format!("{got:?}"), format!("{want:?}"), "{name}, {} voxels, chunks of {chunk}", set.len());
+                }
+            }
+        }
     }
 
     #[test]
@@ -574,7 +726,8 @@ mod tests {
         }
         assert!(max_gap(&c, &probe) <= s);
         // A flat cylinder has its mid-plane disc instead of the axis.
-        let flat = cylinder_samples(1.0, 0.25, s);
+        let mut flat = Vec::new();
+        cylinder_samples(1.0, 0.25, s, &mut |x| flat.push(x));
         assert!(flat.iter().any(|x| x.pos.z == 0.0 && x.pos.truncate().length() > 0.5 && x.df == 0.25));
         assert!(!flat.iter().any(|x| x.pos.truncate().length() < 0.7 && x.pos.z != 0.0));
     }
