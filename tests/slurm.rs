@@ -72,6 +72,9 @@ fn soccer(out: &Path) -> Vec<String> {
 
 const SOCCER_FILES: [&str; 3] = ["z_0001.vdb", "z_0002.vdb", "ma.ply"];
 
+/// The folder of a plan's outputs, in the test's folder.
+const THERE: &str = "out there";
+
 /// The soccer ball's files from a run on this machine (once per test binary).
 fn soccer_here() -> &'static Path {
     static HERE: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
@@ -87,11 +90,13 @@ fn soccer_here() -> &'static Path {
         .1
 }
 
-/// Plans the soccer ball in `dir/work` with outputs in `dir/there`.
+/// Plans the soccer ball in `dir/work folder` with outputs in
+/// `dir/out there`: Slurm's directives (the logs' `--output`) and the
+/// tasks' command lines hold names with spaces.
 fn plan_soccer(dir: &Path) -> PathBuf {
-    let work = dir.join("work");
+    let work = dir.join("work folder");
     let mut args = vec!["--quiet".to_string(), "plan".into(), "--work".into(), work.display().to_string(), "--tile-tasks".into(), "4".into()];
-    args.extend(soccer(&dir.join("there")));
+    args.extend(soccer(&dir.join(THERE)));
     run(Command::new(env!("CARGO_BIN_EXE_medzone")).args(&args));
     work
 }
@@ -113,7 +118,7 @@ fn a_plan_submitted_to_slurm_writes_the_bytes_of_a_local_run() {
     let out = run(Command::new(env!("CARGO_BIN_EXE_medzone")).args(["slurm", &work.display().to_string(), "--wait", "--time", "20"]));
     let jobs: Vec<&str> = out.lines().filter(|l| l.contains(" tasks)")).collect();
     assert_eq!(jobs.len(), 5, "one job array per phase: {out}");
-    same_files(soccer_here(), &dir.path().join("there"));
+    same_files(soccer_here(), &dir.path().join(THERE));
     let status = run(Command::new(env!("CARGO_BIN_EXE_medzone")).args(["plan", "--status", &work.display().to_string()]));
     assert!(status.ends_with("12 done, 0 running, 0 missing, 0 damaged\n"), "{status}");
 }
@@ -156,5 +161,5 @@ fn a_task_killed_on_slurm_fails_its_phase_and_the_plan_submitted_again_ends_with
     assert!(shared_line.contains(" missing "), "{status}");
     let again = run(Command::new(bin).args(["slurm", &w, "--wait"]));
     assert!(again.contains("finish "), "{again}");
-    same_files(soccer_here(), &dir.path().join("there"));
+    same_files(soccer_here(), &dir.path().join(THERE));
 }
