@@ -309,18 +309,49 @@ impl BallSet for BallList<'_> {
 
 /// The balls of a [`BallList`] grouped by their reach at a centre c,
 /// u = R − |c − m|, deepest group first, each ball with its place in the
-/// list. A ball's reach at x is at most u + |x − c|, so a search stops at
-/// the first group whose deepest ball falls short of the best found, and
-/// passes over a ball that does (with a margin far above the rounding of
-/// either side). Ties in value go to the ball earliest in the list, so the
-/// answer is the [`BallList`]'s, ball for ball.
+/// list; within a group, the balls are split by the side of c they lie on
+/// (the largest component of e = (m − c)/|m − c|, and its sign), each part
+/// with the box of its directions e.
+///
+/// A ball's reach at x is at most u + |x − c|, and also at most u + (x − c)·e
+/// (|x − m| ≥ (m − x)·e = |m − c| − (x − c)·e), which the box bounds over a
+/// part. So a search stops at the first group whose deepest ball falls
+/// short of the best found even by the first bound, passes over a part
+/// whose deepest ball does by the second, and a ball that does by the
+/// first (each with a margin far above the rounding of either side). Ties
+/// in value go to the ball earliest in the list, so the answer is the
+/// [`BallList`]'s, ball for ball, in whatever order the balls are visited.
 struct SortedBalls {
     centre: DVec3,
     margin: f64,
     balls: Vec<Ball>,
     /// `groups[g]` = (end of group g in `balls`, the largest u in it).
     groups: [(u32, f64); GROUPS],
+    /// Group g's part s is `parts[g * sides + s]`, in that order in `balls`.
+    parts: Vec<Part>,
+    /// Parts per group: [`SIDES`] for a list of at least [`SPLIT_FROM`]
+    /// balls, else 1 (the whole group, with the box of all directions).
+    sides: usize,
 }
+
+/// The balls of one group on one side of a [`SortedBalls`]' centre.
+#[derive(Clone, Copy)]
+struct Part {
+    /// End in `balls`.
+    end: u32,
+    /// The largest u.
+    top: f64,
+    /// The box of the balls' directions e from the centre.
+    lo: DVec3,
+    hi: DVec3,
+}
+
+/// Sides of a centre a [`SortedBalls`] group is split by: ±x, ±y, ±z.
+const SIDES: usize = 6;
+
+/// The fewest balls for which a [`SortedBalls`] splits its groups by
+/// side: below, the parts cost more than they save.
+const SPLIT_FROM: usize = 1024;
 
 #[derive(Clone, Copy)]
 struct Ball {
@@ -333,6 +364,21 @@ struct Ball {
 /// How many groups of equal width in u a [`SortedBalls`] splits its range into.
 const GROUPS: usize = 32;
 
+/// The side of the centre a direction `e` points to: its largest
+/// component's axis and sign.
+#[inline]
+fn side(e: DVec3) -> usize {
+    let a = e.abs();
+    let axis = if a.x >= a.y && a.x >= a.z {
+        0
+    } else if a.y >= a.z {
+        1
+    } else {
+        2
+    };
+    2 * axis + (e[axis] < 0.0) as usize
+}
+
 impl SortedBalls {
     fn new(list: &[(DVec3, f64)], centre: DVec3, margin: f64) -> Self {
         let us: Vec<f64> = list.iter().map(|&(m, r)| r - (centre - m).length()).collect();
@@ -340,55 +386,78 @@ impl SortedBalls {
         let low = us.iter().copied().fold(f64::INFINITY, f64::min);
         let width = (top - low) / GROUPS as f64;
         let group = |u: f64| if width > 0.0 { (((top - u) / width) as usize).min(GROUPS - 1) } else { 0 };
-        let mut counts = [0u32; GROUPS + 1];
-        for &u in &us {
-            counts[group(u) + 1] += 1;
+        let sides = if list.len() >= SPLIT_FROM { SIDES } else { 1 };
+        let dir = |m: DVec3| (m - centre).normalize_or_zero();
+        let part = |i: usize| group(us[i]) * sides + if sides > 1 { side(dir(list[i].0)) } else { 0 };
+        let mut counts = vec![0u32; GROUPS * sides + 1];
+        for i in 0..list.len() {
+            counts[part(i) + 1] += 1;
         }
-        for g in 0..GROUPS {
-            counts[g + 1] += counts[g];
+        for k in 0..GROUPS * sides {
+            counts[k + 1] += counts[k];
         }
-        let mut next = counts;
-        let mut groups: [(u32, f64); GROUPS] = std::array::from_fn(|g| (counts[g + 1], f64::NEG_INFINITY));
+        let mut next = counts.clone();
+        let mut parts: Vec<Part> =
+            (0..GROUPS * sides).map(|k| Part { end: counts[k + 1], top: f64::NEG_INFINITY, lo: DVec3::INFINITY, hi: DVec3::NEG_INFINITY }).collect();
+        let mut groups: [(u32, f64); GROUPS] = std::array::from_fn(|g| (counts[(g + 1) * sides], f64::NEG_INFINITY));
         let mut balls = vec![Ball { m: DVec3::ZERO, r: 0.0, u: 0.0, index: 0 }; list.len()];
         for (i, (&(m, r), &u)) in list.iter().zip(&us).enumerate() {
-            let g = group(u);
-            balls[next[g] as usize] = Ball { m, r, u, index: i as u32 };
-            next[g] += 1;
-            groups[g].1 = groups[g].1.max(u);
+            let k = part(i);
+            let e = dir(m);
+            balls[next[k] as usize] = Ball { m, r, u, index: i as u32 };
+            next[k] += 1;
+            let p = &mut parts[k];
+            p.top = p.top.max(u);
+            p.lo = p.lo.min(e);
+            p.hi = p.hi.max(e);
+            groups[k / sides].1 = groups[k / sides].1.max(u);
         }
-        SortedBalls { centre, margin, balls, groups }
+        SortedBalls { centre, margin, balls, groups, parts, sides }
     }
 
-    /// The balls group by group, deepest first, each passed to `visit`
-    /// unless its bound at a point `reach` from the centre falls short of
-    /// the bar: `floor` at first, then what `visit` last returned. The
-    /// search ends at the first group whose deepest ball falls short.
+    /// The balls that may reach `p` above the bar, group by group, deepest
+    /// first, each passed to `visit` unless a bound of its reach at `p`
+    /// falls short of the bar: `floor` at first, then what `visit` last
+    /// returned. The search ends at the first group whose deepest ball
+    /// falls short.
     #[inline]
-    fn search(&self, reach: f64, floor: f64, mut visit: impl FnMut(&Ball) -> f64) {
+    fn search(&self, p: DVec3, floor: f64, mut visit: impl FnMut(&Ball) -> f64) {
+        let d = p - self.centre;
+        let reach = d.length() + self.margin;
         let mut start = 0;
         let mut bar = floor;
-        for &(end, top) in &self.groups {
+        for (g, &(end, top)) in self.groups.iter().enumerate() {
             if end == start {
                 continue;
             }
             if top + reach < bar {
                 break;
             }
-            for ball in &self.balls[start as usize..end as usize] {
-                if ball.u + reach >= bar {
-                    bar = visit(ball);
+            for part in &self.parts[g * self.sides..(g + 1) * self.sides] {
+                let from = start;
+                start = part.end;
+                if part.end == from {
+                    continue;
+                }
+                // max over the box of d·e, taken per axis.
+                let toward = (d * part.lo).max(d * part.hi);
+                if part.top + toward.x + toward.y + toward.z + self.margin < bar {
+                    continue;
+                }
+                for ball in &self.balls[from as usize..part.end as usize] {
+                    if ball.u + reach >= bar {
+                        bar = visit(ball);
+                    }
                 }
             }
-            start = end;
         }
     }
 }
 
 impl BallSet for SortedBalls {
     fn argmax_reach(&self, p: DVec3) -> Option<(f64, DVec3, f64)> {
-        let reach = (p - self.centre).length() + self.margin;
         let mut best: Option<(f64, Ball)> = None;
-        self.search(reach, f64::NEG_INFINITY, |ball| {
+        self.search(p, f64::NEG_INFINITY, |ball| {
             let d2 = (p - ball.m).length_squared();
             if let Some((b, held)) = best {
                 // An earlier ball must fall strictly short to be passed
@@ -408,9 +477,8 @@ impl BallSet for SortedBalls {
     }
 
     fn covers(&self, p: DVec3, tol: f64) -> bool {
-        let reach = (p - self.centre).length() + self.margin;
         let mut found = false;
-        self.search(reach, tol, |ball| {
+        self.search(p, tol, |ball| {
             let d2 = (p - ball.m).length_squared();
             found = may_exceed(ball.r, d2, tol) && ball.r - d2.sqrt() > tol;
             if found {
@@ -523,9 +591,8 @@ const MARGIN: f64 = 1e-9;
 /// first). A zero is taken from the fold itself, since the fold's ±0 may
 /// depend on the order.
 fn max_reach_in(sorted: &SortedBalls, list: &[(DVec3, f64)], p: DVec3, band: f64) -> f64 {
-    let reach = (p - sorted.centre).length() + sorted.margin;
     let mut best = f64::NEG_INFINITY;
-    sorted.search(reach, -band, |ball| {
+    sorted.search(p, -band, |ball| {
         let d2 = (p - ball.m).length_squared();
         if may_exceed(ball.r, d2, best.max(-band)) {
             best = best.max(ball.r - d2.sqrt());
@@ -648,8 +715,10 @@ mod tests {
         let mut s = Rng::new(31);
         let h = 0.25;
         let mut ties = 0;
+        let mut split = 0;
         for trial in 0..300 {
-            let n = 1 + (s.next() % 200) as usize;
+            // Every fifth list is long enough to be split by sides.
+            let n = if trial % 5 == 4 { SPLIT_FROM + (s.next() % 1000) as usize } else { 1 + (s.next() % 200) as usize };
             let lattice = |s: &mut Rng, k: u64| (s.next() % k) as f64 * h - 2.0;
             let list: Vec<(DVec3, f64)> = (0..n)
                 .map(|_| {
@@ -661,6 +730,7 @@ mod tests {
                 .collect();
             let centre = DVec3::new(s.range(-1.0, 1.0), s.range(-1.0, 1.0), s.range(-1.0, 1.0));
             let sorted = SortedBalls::new(&list, centre, MARGIN * h);
+            split += (sorted.sides == SIDES) as usize;
             for q in 0..100 {
                 let p = if q % 2 == 0 {
                     DVec3::new(lattice(&mut s, 32) / 2.0, lattice(&mut s, 32) / 2.0, lattice(&mut s, 32) / 2.0)
@@ -688,6 +758,7 @@ mod tests {
             }
         }
         assert!(ties > 300, "too few ties to test their order: {ties}");
+        assert_eq!(split, 60);
         let empty = SortedBalls::new(&[], DVec3::ZERO, 0.0);
         assert_eq!(empty.argmax_reach(DVec3::ONE), None);
         assert_eq!(max_reach_in(&empty, &[], DVec3::ONE, 1.0), f64::NEG_INFINITY);
