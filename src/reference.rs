@@ -650,13 +650,8 @@ mod tests {
     #[test]
     fn accuracy_in_chunks_is_the_brute_force_one() {
         let h = 0.1;
-        let mut x = 99u64;
-        let mut next = || {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            (x >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-        };
+        let mut rng = crate::test_util::Rng::new(99);
+        let mut next = || rng.range(-1.0, 1.0);
         for name in KNOWN {
             let axis: Vec<DVec3> = samples(name, h).unwrap().iter().map(|s| s.pos).collect();
             // The axis jittered by up to a voxel, a few points far off it
