@@ -384,14 +384,12 @@ fn accuracy_in_chunks<E>(
             .map(|s| {
                 let c = grid.key(s.pos);
                 let mut best = f64::INFINITY;
-                for k in 0..=1 {
-                    grid.shell(s.pos, c, k, &mut |i, d| {
-                        best = best.min(d);
-                        if d <= grid.cell {
-                            nearest[i as usize].fetch_min(d.to_bits(), Ordering::Relaxed);
-                        }
-                    });
-                }
+                grid.near_cells(s.pos, c, &mut |i, d| {
+                    best = best.min(d);
+                    if d <= grid.cell {
+                        nearest[i as usize].fetch_min(d.to_bits(), Ordering::Relaxed);
+                    }
+                });
                 let mut t = Tally { samples: 1, ..Tally::default() };
                 if s.df >= h && s.spread >= lambda {
                     if best > grid.cell {
@@ -419,14 +417,11 @@ fn accuracy_in_chunks<E>(
         let found: Vec<AtomicU64> = left.iter().map(|_| AtomicU64::new(unset)).collect();
         each_chunk(name, spacing, chunk, &mut |samples| {
             samples.par_iter().for_each(|s| {
-                let c = far.key(s.pos);
-                for k in 0..=1 {
-                    far.shell(s.pos, c, k, &mut |j, d| {
-                        if d <= reach {
-                            found[j as usize].fetch_min(d.to_bits(), Ordering::Relaxed);
-                        }
-                    });
-                }
+                far.near_cells(s.pos, far.key(s.pos), &mut |j, d| {
+                    if d <= reach {
+                        found[j as usize].fetch_min(d.to_bits(), Ordering::Relaxed);
+                    }
+                });
             })
         });
         for (&i, d) in left.iter().zip(found) {
@@ -505,6 +500,13 @@ impl PointGrid {
         }
         g.order = keyed.into_iter().map(|(_, i)| i).collect();
         g
+    }
+
+    /// [`Self::shell`] 0 and 1: among the points it hands `f`, every point
+    /// within one cell of `p`.
+    fn near_cells(&self, p: DVec3, c: [i64; 3], f: &mut impl FnMut(u32, f64)) {
+        self.shell(p, c, 0, f);
+        self.shell(p, c, 1, f);
     }
 
     /// Calls `f(i, |points[i] − p|)` for every point i in the cells at

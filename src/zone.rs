@@ -387,11 +387,18 @@ impl SortedBalls {
         let width = (top - low) / GROUPS as f64;
         let group = |u: f64| if width > 0.0 { (((top - u) / width) as usize).min(GROUPS - 1) } else { 0 };
         let sides = if list.len() >= SPLIT_FROM { SIDES } else { 1 };
-        let dir = |m: DVec3| (m - centre).normalize_or_zero();
-        let part = |i: usize| group(us[i]) * sides + if sides > 1 { side(dir(list[i].0)) } else { 0 };
+        // Each ball's part and direction from the centre.
+        let placed: Vec<(usize, DVec3)> = list
+            .iter()
+            .zip(&us)
+            .map(|(&(m, _), &u)| {
+                let e = (m - centre).normalize_or_zero();
+                (group(u) * sides + if sides > 1 { side(e) } else { 0 }, e)
+            })
+            .collect();
         let mut counts = vec![0u32; GROUPS * sides + 1];
-        for i in 0..list.len() {
-            counts[part(i) + 1] += 1;
+        for &(k, _) in &placed {
+            counts[k + 1] += 1;
         }
         for k in 0..GROUPS * sides {
             counts[k + 1] += counts[k];
@@ -401,9 +408,7 @@ impl SortedBalls {
             (0..GROUPS * sides).map(|k| Part { end: counts[k + 1], top: f64::NEG_INFINITY, lo: DVec3::INFINITY, hi: DVec3::NEG_INFINITY }).collect();
         let mut groups: [(u32, f64); GROUPS] = std::array::from_fn(|g| (counts[(g + 1) * sides], f64::NEG_INFINITY));
         let mut balls = vec![Ball { m: DVec3::ZERO, r: 0.0, u: 0.0, index: 0 }; list.len()];
-        for (i, (&(m, r), &u)) in list.iter().zip(&us).enumerate() {
-            let k = part(i);
-            let e = dir(m);
+        for (i, ((&(m, r), &u), &(k, e))) in list.iter().zip(&us).zip(&placed).enumerate() {
             balls[next[k] as usize] = Ball { m, r, u, index: i as u32 };
             next[k] += 1;
             let p = &mut parts[k];
