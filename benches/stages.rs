@@ -78,7 +78,7 @@ fn medial_axis(c: &mut Criterion) {
     g.throughput(Throughput::Elements(domain.len()));
     g.bench_function("extract_feature_torus_96", |b| b.iter(|| medial::extract(&field, &tree, MaMethod::feature(2.0))));
     let marked = medial::extract(&field, &tree, MaMethod::feature(2.0));
-    let depth = medial::depth::DepthField::from_field(&field, 2.0);
+    let depth = medial::depth::DepthField::from_field(&field, 2.0, &medial::points::voxel_set(&marked));
     g.bench_function("thin_full_torus_96", |b| {
         b.iter(|| medial::thin(&depth, &domain, marked.clone(), Thinning::Full, MaMethod::feature(2.0), &field.spec, &source, None, None))
     });

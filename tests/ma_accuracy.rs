@@ -259,7 +259,9 @@ fn tiled_medial_stage_matches_the_whole_field() {
             let tiled = medial::extract_tiled(&source, &domain, &spec, Some(&tree), method, &Storage::MEMORY, &NoProgress).unwrap();
             assert_eq!(tiled.marked, medial::extract(&whole, &tree, method), "{input}: {method:?}");
             if let MaMethod::Feature { lambda, .. } = method {
-                let sheets = medial::sheet::SheetTest { field: &whole, lambda }.sheet_set(&domain);
+                // The tiles take the sheet test at the marked voxels only.
+                let marked = medial::points::voxel_set(&tiled.marked);
+                let sheets = medial::sheet::SheetTest { field: &whole, lambda }.sheet_set(&marked);
                 assert!(!sheets.is_empty());
                 for c in domain.iter() {
                     assert_eq!(tiled.depth.sheet(c), sheets.contains(c), "{input} at {c:?}: sheet test");
@@ -282,7 +284,7 @@ fn tiled_medial_stage_matches_the_whole_field() {
                 MaMethod::Feature { lambda, .. } => lambda,
                 MaMethod::Laplacian { .. } => 1.0,
             };
-            let whole_depth = medial::depth::DepthField::from_field(&whole, lambda);
+            let whole_depth = medial::depth::DepthField::from_field(&whole, lambda, &medial::points::voxel_set(&tiled.marked));
             assert!(tiled.depth.blocks() == whole_depth.blocks(), "{input}: DF blocks differ");
             for c in domain.iter() {
                 let (exact, approx) = (whole.get(c).unwrap().0, tiled.depth.get(c).unwrap());

@@ -18,6 +18,7 @@ use medzone::medial::Thinning;
 use medzone::mesh::Mesh;
 use medzone::pipeline::{self, Prepared};
 use medzone::progress::NoProgress;
+use medzone::tiles::Storage;
 
 fn prepare(source: &Source, spec: GridSpec, refine: bool) -> Prepared {
     let options = pipeline::PrepareOptions { refine, ..pipeline::PrepareOptions::IN_MEMORY };
@@ -153,4 +154,39 @@ fn refined_medial_axis_equals_dense_on_meshes() {
     let f = |p| solid.sdf(p);
     let fine = medzone::mesh::polygonize(&f, solid.bounds(), solid.bounds().size().max_element() / 60.0);
     check("gear mesh", &mesh_source(&fine, dir.path(), "gear.stl"), 96);
+}
+
+/// At a voxel whose medial tile is gone (a connector of thinning), the
+/// sheet test searches its feet in the source voxel by voxel. On every
+/// builtin, on `fin` with a one-voxel plate (the layers), on the rotated
+/// box (whose coplanar pairs tie) and on a tessellated gear, that is the
+/// whole field's sheet test at every voxel of Ω, and it holds somewhere.
+#[test]
+fn sheet_test_from_the_source_is_the_fields() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut sources: Vec<(String, Source, u32)> =
+        builtin::catalog().iter().map(|info| (info.name.to_string(), builtin_source(info.name, BuiltinParams::default()), 48)).collect();
+    let probe = builtin_source("fin", BuiltinParams::default());
+    let h = probe.bounds().size().max_element() / 100.0;
+    sources.push(("fin, 1-voxel plate".into(), builtin_source("fin", BuiltinParams { fin_thickness: h, ..BuiltinParams::default() }), 100));
+    sources.push(("box mesh".into(), mesh_source(&rotated_box(), dir.path(), "box.stl"), 64));
+    let solid = builtin::builtin("gear", &BuiltinParams::default()).unwrap();
+    let f = |p| solid.sdf(p);
+    let fine = medzone::mesh::polygonize(&f, solid.bounds(), solid.bounds().size().max_element() / 60.0);
+    sources.push(("gear mesh".into(), mesh_source(&fine, dir.path(), "gear.stl"), 64));
+    let lambda = MaMethod::DEFAULT_LAMBDA;
+    for (label, source, resolution) in &sources {
+        let spec = GridSpec::with_resolution(source.bounds(), *resolution, 4);
+        let (tree, _) = source.level_set(&spec, 3.0, &Storage::MEMORY, &NoProgress).unwrap().into_memory().unwrap();
+        let domain = medzone::voxelset::VoxelSet::inside_of(&tree);
+        let field = medzone::medial::closest::InteriorField::compute(source, &domain, &spec);
+        let test = medzone::medial::sheet::SheetTest { field: &field, lambda };
+        let mut sheets = 0;
+        for c in domain.iter() {
+            let from_source = medzone::medial::sheet::sheet_from_source(source, &domain, &spec, lambda, true, c);
+            assert_eq!(from_source, test.is_sheet(c), "{label} at {c:?}");
+            sheets += from_source as usize;
+        }
+        assert!(sheets > 0, "{label}: no sheet voxel");
+    }
 }

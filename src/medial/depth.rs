@@ -8,6 +8,7 @@ use std::sync::{Arc, Mutex};
 
 use crate::store::{Spill, StoreError};
 use crate::tree::{leaf_offset, BitMask, Coord, LEAF_DIM, LEAF_VOXELS};
+use crate::voxelset::VoxelSet;
 
 use super::closest::InteriorField;
 use super::points::MaPoint;
@@ -32,7 +33,8 @@ pub struct DepthBlock {
     pub origin: Coord,
     /// Its Ω voxels.
     pub inside: BitMask<8>,
-    /// Its voxels where the axis is sheet-like ([`SheetTest`]).
+    /// Its marked voxels where the axis is sheet-like ([`SheetTest`]); the
+    /// test is taken nowhere else.
     pub sheet: BitMask<8>,
     base: [u32; 8],
     shift: [u8; 8],
@@ -318,8 +320,8 @@ impl DepthField {
     }
 
     /// The DF of a whole interior field, with the sheet test at pruning
-    /// length `lambda` (voxels).
-    pub fn from_field(field: &InteriorField, lambda: f64) -> Self {
+    /// length `lambda` (voxels) at the `marked` voxels.
+    pub fn from_field(field: &InteriorField, lambda: f64, marked: &VoxelSet) -> Self {
         let h = field.spec.voxel_size;
         let test = SheetTest { field, lambda };
         let blocks = field
@@ -328,7 +330,8 @@ impl DepthField {
             .map(|b| {
                 let mut sheet = BitMask::<8>::new();
                 for n in b.inside.iter_ones() {
-                    sheet.set(n, test.is_sheet(crate::tree::leaf_voxel(b.origin, n)));
+                    let c = crate::tree::leaf_voxel(b.origin, n);
+                    sheet.set(n, marked.contains(c) && test.is_sheet(c));
                 }
                 DepthBlock::encode(b.origin, b.inside.clone(), sheet, &b.df, h)
             })
@@ -353,8 +356,9 @@ impl DepthField {
         self.with_block(c, |b, n| b.inside.get(n).then(|| b.get(n, h))).flatten()
     }
 
-    /// Whether the axis is sheet-like at voxel `c` ([`SheetTest`]; false
-    /// outside Ω, and for a spilled block that cannot be read back).
+    /// Whether the axis is sheet-like at marked voxel `c` ([`SheetTest`];
+    /// false at any other voxel, and for a spilled block that cannot be
+    /// read back).
     #[inline]
     pub fn sheet(&self, c: Coord) -> bool {
         self.with_block(c, |b, n| b.sheet.get(n)).unwrap_or(false)

@@ -55,7 +55,7 @@ use self::closest::{exact_df, ClosestPoint, InteriorField, LocalField, Refinemen
 use self::depth::{DepthBlock, DepthField, SpilledTile, DEPTH_BLOCK_WORDS};
 use self::points::{voxel_set, MaPoint};
 use self::rule::{is_medial, MaMethod};
-use self::sheet::{sheet_at, sheet_lambda, spoke_spread};
+use self::sheet::{sheet_at, sheet_from_source, sheet_lambda, sheet_layers, spoke_spread};
 
 /// Extracts the medial voxels of `field` by `method`. `level_set` gives DF
 /// outside Ω (as −sdf) for the Laplacian's neighbours.
@@ -245,7 +245,9 @@ fn run_into<S: MedialSink>(
 
 /// The medial stage tile by tile: for every [`MEDIAL_TILE`]³ tile of Ω the
 /// closest points of its voxels and of a one-voxel halo, from which the MA
-/// rule, the sheet test and DF are evaluated; the closest points are then
+/// rule, DF and, at the marked voxels, the sheet test are evaluated (the
+/// sheet test is read nowhere else but at thinning's connectors, which
+/// [`thin`] tests on demand); the closest points are then
 /// dropped. Only DF of Ω (4 bytes per voxel) outlives a tile. Gives exactly
 /// what [`InteriorField::compute`], [`extract`] and [`sheet::SheetTest`] give on
 /// the whole field (tested). Ticks `progress` once per tile.
@@ -267,10 +269,7 @@ pub fn extract_tiled(
     progress: &dyn crate::progress::Progress,
 ) -> Result<Marks, StoreError> {
     let tiles: Vec<Coord> = domain.blocks().map(|(o, _)| crate::tree::align(o, MEDIAL_TILE)).collect::<std::collections::BTreeSet<_>>().into_iter().collect();
-    let lambda = sheet_lambda(method);
-    // One-voxel layers count as sheets on exact input only, as they count
-    // as medial (`feature_medial`).
-    let layers = method.noise() == 0.0;
+    let (lambda, layers) = (sheet_lambda(method), sheet_layers(method));
     let refinement = Mutex::new(Refinement::default());
     let compute = |t: Coord| {
         let (local, searched) = LocalField::compute(source, domain, spec, t);
@@ -292,11 +291,12 @@ pub fn extract_tiled(
                         let c = crate::tree::leaf_voxel(o, n);
                         let (d, cp) = local.get(c).expect("tile voxel of Ω");
                         df[n] = d;
+                        // The sheet test at the marked voxels only (above).
                         if is_medial(&get, spec, level_set, method, c, d, cp) {
                             marked.push(MaPoint { coord: c, df: d });
-                        }
-                        if sheet_at(&get, spec.voxel_size, lambda, layers, c) {
-                            sheet_bits.set(n, true);
+                            if sheet_at(&get, spec.voxel_size, lambda, layers, c) {
+                                sheet_bits.set(n, true);
+                            }
                         }
                     }
                     blocks.push(DepthBlock::encode(o, inside, sheet_bits, &df, spec.voxel_size));
@@ -348,7 +348,8 @@ impl Thinning {
 /// medial stage made, repeated).
 /// [`Thinning::Full`] freezes surface points only where
 /// [`sheet::SheetTest`], with the λ of `ma`, 1 voxel for the Laplacian, finds the
-/// axis sheet-like: [`DepthField::sheet`]), and ends with the nested-spur pruning at the slack
+/// axis sheet-like ([`DepthField::sheet`] at the marked voxels, the feet
+/// searched in `source` at a connector), and ends with the nested-spur pruning at the slack
 /// [`MaMethod::spur_tolerance`], repeated until no spur is left, and, when
 /// noise is declared, the erosion of the rims shallower than
 /// [`MaMethod::rim_depth`] of their [`spoke_spread`] and the trimming of
@@ -386,7 +387,10 @@ pub fn thin(
     let parked = depth.park(marked)?;
     let order = |c: Coord| depth.get(c).unwrap_or(0.0);
     let step = 0.25 * spec.voxel_size as f32;
-    let sheet = |c| depth.sheet(c);
+    // The tiles took the sheet test at the marked voxels; a connector
+    // thinning keeps is tested from the source when the second phase asks.
+    let (lambda, layers) = (sheet_lambda(ma), sheet_layers(ma));
+    let sheet = |c| if anchors.contains(c) { depth.sheet(c) } else { sheet_from_source(source, domain, spec, lambda, layers, c) };
     // Blocks the front has passed leave the cache of a spilled field.
     let two_voxels = 2.0 * spec.voxel_size as f32;
     let front = |d: f32| depth.forget_shallower_than(d - two_voxels);

@@ -18,6 +18,26 @@ pub(super) fn sheet_lambda(method: MaMethod) -> f64 {
     }
 }
 
+/// Whether one-voxel layers count as sheets for `method`: on exact input
+/// only, as they count as medial there.
+pub(super) fn sheet_layers(method: MaMethod) -> bool {
+    method.noise() == 0.0
+}
+
+/// [`sheet_at`] at voxel `c`, its feet searched in `source` voxel by voxel
+/// (outside `domain` there are none): for a voxel whose medial tile is
+/// gone. They are the feet the tile held, bit for bit, since the tile's
+/// refinement gives what a search at every voxel gives.
+pub fn sheet_from_source(source: &dyn ClosestPoint, domain: &VoxelSet, spec: &GridSpec, lambda: f64, layers: bool, c: Coord) -> bool {
+    let feet = |q: Coord| {
+        domain.contains(q).then(|| {
+            let (d, foot) = source.interior_closest(spec.world(q), f64::INFINITY);
+            (d as f32, foot.as_vec3().to_array())
+        })
+    };
+    sheet_at(&feet, spec.voxel_size, lambda, layers, c)
+}
+
 /// Half the side of the box of voxels [`spoke_spread`] reads (7³ voxels).
 pub const SPOKE_RADIUS: i32 = 3;
 
