@@ -32,7 +32,7 @@
 //! work and memory follow the axis, not the volume, and a seam there would
 //! move the curve it leaves inside a thick tube of anchors.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, BTreeSet};
 
 use rayon::prelude::*;
 
@@ -128,17 +128,18 @@ impl Decomposition {
     }
 }
 
-/// What changed since a pass last ran: block origin → the shard of that
-/// pass that changed it, `None` when another pass (or more than one shard)
-/// did. `None` for the whole map: everything (the pass has not run yet).
-type Changes = Option<HashMap<Coord, Option<Shard>>>;
+/// The shards of a pass that must run when it comes round again: those
+/// near a block that lost a voxel since the pass last ran, other than by
+/// their own deletions; `None` for every shard (the pass has not run
+/// yet). Its size follows the shards, not the blocks.
+type Dirty = Option<BTreeSet<Shard>>;
 
 /// One shard's work in one pass.
 struct Outcome {
     set: VoxelSet,
     stats: ThinStats,
-    /// Blocks that lost a voxel.
-    changed: Vec<Coord>,
+    /// Per pass, the shards near a block that lost a voxel (see [`Dirty`]).
+    due: [BTreeSet<Shard>; 4],
 }
 
 /// The thinning of `domain` by shards of edge `size` (see the module
@@ -158,20 +159,15 @@ pub(super) fn thin_sharded(
     let anchors = anchors.intersection(domain);
     let mut stats = ThinStats { domain: domain.len(), anchors: anchors.len(), ..ThinStats::default() };
     let mut set = domain.clone();
-    let mut changes: [Changes; 4] = [None, None, None, None];
+    let mut dirty: [Dirty; 4] = [None, None, None, None];
+    let passes = [0, 1, 2, 3].map(|j| Decomposition::pass(lo, size, j));
     let mut k = 0;
-    while changes.iter().any(|c| c.as_ref().is_none_or(|c| !c.is_empty())) {
-        let d = Decomposition::pass(lo, size, k);
+    while dirty.iter().any(|d| d.as_ref().is_none_or(|d| !d.is_empty())) {
+        let d = passes[k];
         let mut parts = d.split(&set);
-        let run: Vec<Shard> = match &changes[k] {
+        let run: Vec<Shard> = match dirty[k].take() {
             None => parts.keys().copied().collect(),
-            Some(c) => {
-                let mut near: Vec<Shard> =
-                    c.iter().flat_map(|(&o, &by)| d.shards_near_block(o).filter(move |&s| by != Some(s))).filter(|s| parts.contains_key(s)).collect();
-                near.sort_unstable();
-                near.dedup();
-                near
-            }
+            Some(due) => due.into_iter().filter(|s| parts.contains_key(s)).collect(),
         };
         let anchor_parts = d.split(&anchors);
         let empty = VoxelSet::new();
@@ -181,31 +177,26 @@ pub(super) fn thin_sharded(
                 let part = &parts[&s];
                 let mut keep = d.frozen_border(s, part, &set);
                 keep.extend_from(anchor_parts.get(&s).unwrap_or(&empty));
-                (s, thin_shard(part, &keep, df, step))
+                (s, thin_shard(part, &keep, df, step, &passes, (k, s)))
             })
             .collect();
         drop(anchor_parts);
-        let mut changed: HashMap<Coord, Option<Shard>> = HashMap::new();
+        dirty[k] = Some(BTreeSet::new());
         for (s, o) in outcomes {
             stats.deleted += o.stats.deleted;
             stats.pops += o.stats.pops;
             stats.peak_pages = stats.peak_pages.max(o.stats.peak_pages);
             stats.peak_page_bytes = stats.peak_page_bytes.max(o.stats.peak_page_bytes);
-            for b in o.changed {
-                changed.entry(b).and_modify(|by| *by = None).or_insert(Some(s));
+            for (due, more) in dirty.iter_mut().zip(o.due) {
+                if let Some(due) = due {
+                    due.extend(more);
+                }
             }
             parts.insert(s, o.set);
         }
         set = VoxelSet::new();
         for p in parts.into_values() {
             set.extend_from(&p);
-        }
-        for (j, c) in changes.iter_mut().enumerate() {
-            if j == k {
-                *c = Some(changed.clone());
-            } else if let Some(c) = c {
-                c.extend(changed.keys().map(|&b| (b, None)));
-            }
         }
         k = (k + 1) % 4;
     }
@@ -228,18 +219,36 @@ pub(super) fn thin_sharded(
 }
 
 /// The first phase of thinning of one shard's `part`, on a grid of its
-/// own, never deleting a voxel of `keep` (its anchors and frozen border).
-fn thin_shard(part: &VoxelSet, keep: &VoxelSet, df: &(dyn Fn([i32; 3]) -> f32 + Sync), step: f32) -> Outcome {
+/// own, never deleting a voxel of `keep` (its anchors and frozen border);
+/// `(k, s)` names the shard, its pass among `passes`.
+fn thin_shard(
+    part: &VoxelSet,
+    keep: &VoxelSet,
+    df: &(dyn Fn([i32; 3]) -> f32 + Sync),
+    step: f32,
+    passes: &[Decomposition; 4],
+    (k, s): (usize, Shard),
+) -> Outcome {
     let (lo, hi) = part.bbox().expect("a shard that meets the set");
     let mut g = Grid::new(lo, hi, step);
     let mut stats = ThinStats::default();
     let heap = initial_state(&mut g, &mut stats, part, keep, df);
     g.run(heap, df, &|_| true, Mode::Anchored, &mut stats, 1, None, None);
     let set = read_back(&g, part);
-    let changed = part.blocks().filter(|&(o, b)| set.block(o) != *b).map(|(o, _)| o).collect();
+    // What the shard deleted is due again in every pass near it: in its
+    // own for the shards around it (a block two shards changed makes both
+    // due), in the others for all of them.
+    let mut due: [BTreeSet<Shard>; 4] = Default::default();
+    for (o, b) in part.blocks() {
+        if set.block(o) != *b {
+            for (j, d) in passes.iter().enumerate() {
+                due[j].extend(d.shards_near_block(o).filter(|&t| j != k || t != s));
+            }
+        }
+    }
     stats.peak_pages = g.peak.load(Relaxed) as u64;
     stats.peak_page_bytes = g.peak_bytes.load(Relaxed) as u64;
-    Outcome { set, stats, changed }
+    Outcome { set, stats, due }
 }
 
 #[cfg(test)]
