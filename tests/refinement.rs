@@ -75,6 +75,13 @@ fn refined_medial_axis_equals_dense_on_every_builtin() {
     assert!(fraction >= 1.0, "α < 1: no cell is coherent");
 }
 
+/// `fin` with a plate `voxels` voxels thick at `resolution` (the plate does
+/// not change the bounds, so the voxel is the default fin's).
+fn fin_source(voxels: f64, resolution: u32) -> Source {
+    let h = builtin_source("fin", BuiltinParams::default()).bounds().size().max_element() / resolution as f64;
+    builtin_source("fin", BuiltinParams { fin_thickness: voxels * h, ..BuiltinParams::default() })
+}
+
 /// `fin` with its plate one voxel thick at the test resolution, and 2.5
 /// voxels thick: refined and dense agree, the plate is in Ω (one voxel
 /// plane x = 0 above the block, or three), and its mid-plane is on the MA:
@@ -85,10 +92,9 @@ fn refined_medial_axis_equals_dense_on_every_builtin() {
 #[test]
 fn refined_medial_axis_keeps_a_one_voxel_fin() {
     let resolution = 100;
-    let probe = builtin_source("fin", BuiltinParams::default());
-    let h = probe.bounds().size().max_element() / resolution as f64;
+    let h = builtin_source("fin", BuiltinParams::default()).bounds().size().max_element() / resolution as f64;
     for (voxels, planes) in [(1.0, 1), (2.5, 3)] {
-        let source = builtin_source("fin", BuiltinParams { fin_thickness: voxels * h, ..BuiltinParams::default() });
+        let source = fin_source(voxels, resolution);
         assert!((source.bounds().size().max_element() / resolution as f64 - h).abs() < 1e-12, "the plate does not change the bounds");
         let fraction = check(&format!("fin, {voxels}-voxel plate"), &source, resolution);
         assert!(fraction < 0.05);
@@ -166,9 +172,7 @@ fn sheet_test_from_the_source_is_the_fields() {
     let dir = tempfile::tempdir().unwrap();
     let mut sources: Vec<(String, Source, u32)> =
         builtin::catalog().iter().map(|info| (info.name.to_string(), builtin_source(info.name, BuiltinParams::default()), 48)).collect();
-    let probe = builtin_source("fin", BuiltinParams::default());
-    let h = probe.bounds().size().max_element() / 100.0;
-    sources.push(("fin, 1-voxel plate".into(), builtin_source("fin", BuiltinParams { fin_thickness: h, ..BuiltinParams::default() }), 100));
+    sources.push(("fin, 1-voxel plate".into(), fin_source(1.0, 100), 100));
     sources.push(("box mesh".into(), mesh_source(&rotated_box(), dir.path(), "box.stl"), 64));
     let solid = builtin::builtin("gear", &BuiltinParams::default()).unwrap();
     let f = |p| solid.sdf(p);
