@@ -343,6 +343,38 @@ impl LocalField {
         }
     }
 
+    /// Whether every pair of face neighbours of Ω with a voxel in the 8³
+    /// block at `o` (a block of the tile) has closest points less than `r`
+    /// apart, with a relative margin of 10⁻⁶ on the squared distance, in f64
+    /// from the f32 feet as the rules read them ([`super::rule::is_medial`]'s
+    /// `near_feet`). Each pair is looked at once: every voxel with its
+    /// neighbours above it, and those on the block's low faces with the one
+    /// below.
+    pub(super) fn feet_closer_than(&self, o: Coord, r: f64) -> bool {
+        let limit = r * r * (1.0 - 1e-6);
+        let span = LOCAL_SPAN;
+        let base = self.index(o).expect("a block of the tile");
+        let foot = |i: usize| super::rule::v3(self.closest[i]);
+        let apart = |i: usize, j: usize| self.inside[j] && (foot(i) - foot(j)).length_squared() >= limit;
+        let steps = [span * span, span, 1];
+        let d = LEAF_DIM as usize;
+        for x in 0..d {
+            for y in 0..d {
+                for z in 0..d {
+                    let i = base + x * steps[0] + y * steps[1] + z;
+                    if !self.inside[i] {
+                        continue;
+                    }
+                    let low = [x == 0, y == 0, z == 0];
+                    if (0..3).any(|a| apart(i, i + steps[a]) || (low[a] && apart(i, i - steps[a]))) {
+                        return false;
+                    }
+                }
+            }
+        }
+        true
+    }
+
     #[inline]
     fn index(&self, c: Coord) -> Option<usize> {
         let d = [c[0] - self.lo[0], c[1] - self.lo[1], c[2] - self.lo[2]];

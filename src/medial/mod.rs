@@ -67,7 +67,7 @@ pub fn extract(field: &InteriorField, level_set: &Tree, method: MaMethod) -> Vec
             let mut out = Vec::new();
             for n in b.inside.iter_ones() {
                 let c = crate::tree::leaf_voxel(b.origin, n);
-                let medial = is_medial(&|q| field.get(q), &field.spec, Some(level_set), method, c, b.df[n], b.closest[n]);
+                let medial = is_medial(&|q| field.get(q), &field.spec, Some(level_set), method, c, b.df[n], b.closest[n], false);
                 if medial {
                     out.push(c);
                 }
@@ -277,6 +277,7 @@ pub fn extract_tiled(
         let get = |c: Coord| local.get(c);
         let (mut blocks, mut marked) = (Vec::new(), Vec::new());
         let step = LEAF_DIM as usize;
+        let shortest = rule::shortest_pruning_length(method, spec.voxel_size);
         for bx in (0..MEDIAL_TILE).step_by(step) {
             for by in (0..MEDIAL_TILE).step_by(step) {
                 for bz in (0..MEDIAL_TILE).step_by(step) {
@@ -287,12 +288,16 @@ pub fn extract_tiled(
                     }
                     let mut df = [0.0f32; LEAF_VOXELS];
                     let mut sheet_bits = BitMask::<8>::new();
+                    // Away from the axis no neighbours' feet are a pruning
+                    // length apart: one pass over the block's pairs answers
+                    // the rule's length test for all of its voxels.
+                    let near_feet = shortest.is_some_and(|r| local.feet_closer_than(o, r));
                     for n in inside.iter_ones() {
                         let c = crate::tree::leaf_voxel(o, n);
                         let (d, cp) = local.get(c).expect("tile voxel of Ω");
                         df[n] = d;
                         // The sheet test at the marked voxels only (above).
-                        if is_medial(&get, spec, level_set, method, c, d, cp) {
+                        if is_medial(&get, spec, level_set, method, c, d, cp, near_feet) {
                             marked.push(MaPoint { coord: c, df: d });
                             if sheet_at(&get, spec.voxel_size, lambda, layers, c) {
                                 sheet_bits.set(n, true);
@@ -469,6 +474,58 @@ fn merge_sorted(mut a: Vec<MaPoint>, b: Vec<MaPoint>) -> Vec<MaPoint> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `LocalField::feet_closer_than` is the all-pairs answer (every face
+    /// neighbour pair of Ω with a voxel in the block, through the rule's own
+    /// lookups), and where it holds the feature rule
+    /// answers the same with `near_feet` as without, with and without
+    /// declared noise. (The one-voxel layer, which the shortcut still tests,
+    /// is in the golden test's `fin` case, a one-voxel plate.)
+    #[test]
+    fn near_feet_blocks_answer_the_rule_as_the_full_test() {
+        use crate::input::{InputOptions, Source};
+        let opts = InputOptions { sign: crate::distance::SignMode::Auto, builtin: Default::default(), grid: None };
+        for (input, res) in [("builtin:soccer-ball", 96), ("builtin:gear", 100)] {
+            let source = Source::open(input, &opts).unwrap();
+            let spec = GridSpec::with_resolution(source.bounds(), res, 4);
+            let (tree, _) = source.level_set(&spec, 3.0, &Storage::MEMORY, &crate::progress::NoProgress).unwrap().into_memory().unwrap();
+            let domain = VoxelSet::inside_of(&tree);
+            let h = spec.voxel_size;
+            let exact = MaMethod::feature(MaMethod::DEFAULT_LAMBDA);
+            let noisy = MaMethod::Feature { lambda: MaMethod::DEFAULT_LAMBDA, growth: MaMethod::DEFAULT_LAMBDA_GROWTH, noise: 0.3 };
+            let r = rule::shortest_pruning_length(exact, h).unwrap();
+            let tiles: std::collections::BTreeSet<Coord> = domain.blocks().map(|(o, _)| crate::tree::align(o, MEDIAL_TILE)).collect();
+            let (mut near, mut far) = (0, 0);
+            for t in tiles {
+                let (local, _) = LocalField::compute(&source, &domain, &spec, t);
+                let get = |c: Coord| local.get(c);
+                for (o, b) in domain.blocks().filter(|(o, _)| crate::tree::align(*o, MEDIAL_TILE) == t) {
+                    let all_pairs = b.iter_ones().all(|n| {
+                        let c = crate::tree::leaf_voxel(o, n);
+                        let cp = rule::v3(local.get(c).unwrap().1);
+                        rule::FACE.iter().all(|&d| get(rule::add(c, d)).is_none_or(|(_, cq)| (cp - rule::v3(cq)).length_squared() < r * r * (1.0 - 1e-6)))
+                    });
+                    let quick = local.feet_closer_than(o, r);
+                    assert_eq!(quick, all_pairs, "{input}: block {o:?}");
+                    if !quick {
+                        far += 1;
+                        continue;
+                    }
+                    near += 1;
+                    for n in b.iter_ones() {
+                        let c = crate::tree::leaf_voxel(o, n);
+                        let (d, cp) = local.get(c).unwrap();
+                        for method in [exact, noisy] {
+                            let full = is_medial(&get, &spec, None, method, c, d, cp, false);
+                            assert_eq!(is_medial(&get, &spec, None, method, c, d, cp, true), full, "{input} at {c:?}: {method:?}");
+                        }
+                    }
+                }
+            }
+            // At this size the axis crosses most blocks: both kinds are many.
+            assert!(near > 50 && far > 50, "{input}: {near} blocks with near feet, {far} without");
+        }
+    }
 
     #[test]
     fn merge_in_place_equals_sorting_the_union() {

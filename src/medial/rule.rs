@@ -159,15 +159,30 @@ pub(super) fn longer_than(v: DVec3, r: f64) -> bool {
     }
 }
 
+/// The shortest pruning length (world units) the feature rule uses at any
+/// voxel, for [`is_medial`]'s `near_feet`: λ·h, since the length at depth d
+/// is λ·h·max(1, g·d) or more (`None` for the Laplacian, which compares no
+/// feet).
+pub(super) fn shortest_pruning_length(method: MaMethod, h: f64) -> Option<f64> {
+    match method {
+        MaMethod::Feature { lambda, .. } => Some(lambda * h),
+        MaMethod::Laplacian { .. } => None,
+    }
+}
+
 /// The feature rule at voxel `c` (closest point `cp`): medial when some face
 /// neighbour pair diverges and `c` is the pair's voxel nearer the bisector.
-/// `lambda` and `noise` in voxels, `growth` per voxel of depth.
+/// `lambda` and `noise` in voxels, `growth` per voxel of depth. With
+/// `near_feet` no pair can diverge, and only the one-voxel layer is tested.
 #[allow(clippy::too_many_arguments)]
-fn feature_medial(get: &(impl Feet + ?Sized), spec: &GridSpec, c: Coord, cp: [f32; 3], lambda: f64, growth: f64, noise: f64) -> bool {
+fn feature_medial(get: &(impl Feet + ?Sized), spec: &GridSpec, c: Coord, cp: [f32; 3], lambda: f64, growth: f64, noise: f64, near_feet: bool) -> bool {
     let h = spec.voxel_size;
     // Under declared noise a one-voxel layer is within what the noise makes.
     if noise == 0.0 && in_layer(get, h, c, cp) {
         return true;
+    }
+    if near_feet {
+        return false;
     }
     let p = spec.world(c);
     let cp = v3(cp);
@@ -229,9 +244,24 @@ fn laplacian_medial(get: &(impl Feet + ?Sized), level_set: &Tree, h: f64, c: Coo
 
 /// Whether voxel `c` is medial by `method`.
 /// `level_set` may be `None` unless [`MaMethod::reads_level_set`].
-pub(super) fn is_medial(get: &(impl Feet + ?Sized), spec: &GridSpec, level_set: Option<&Tree>, method: MaMethod, c: Coord, df: f32, cp: [f32; 3]) -> bool {
+/// `near_feet`: the caller knows that every face neighbour of `c` in Ω has
+/// its closest point nearer to `c`'s than [`shortest_pruning_length`], with
+/// a relative margin of 10⁻⁶ on the squared distance (far above rounding),
+/// so that no pair passes the feature rule's length test; the answer is the
+/// same either way.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn is_medial(
+    get: &(impl Feet + ?Sized),
+    spec: &GridSpec,
+    level_set: Option<&Tree>,
+    method: MaMethod,
+    c: Coord,
+    df: f32,
+    cp: [f32; 3],
+    near_feet: bool,
+) -> bool {
     match method {
-        MaMethod::Feature { lambda, growth, noise } => feature_medial(get, spec, c, cp, lambda, growth, noise),
+        MaMethod::Feature { lambda, growth, noise } => feature_medial(get, spec, c, cp, lambda, growth, noise, near_feet),
         MaMethod::Laplacian { threshold } => {
             let level_set = level_set.expect("the Laplacian rule is given the level set");
             laplacian_medial(get, level_set, spec.voxel_size, c, df, threshold)
