@@ -344,14 +344,12 @@ impl LocalField {
     }
 
     /// Whether every pair of face neighbours of Ω with a voxel in the 8³
-    /// block at `o` (a block of the tile) has closest points less than `r`
-    /// apart, with a relative margin of 10⁻⁶ on the squared distance, in f64
-    /// from the f32 feet as the rules read them ([`super::rule::is_medial`]'s
-    /// `near_feet`). Each pair is looked at once: every voxel with its
-    /// neighbours above it, and those on the block's low faces with the one
-    /// below.
-    pub(super) fn feet_closer_than(&self, o: Coord, r: f64) -> bool {
-        let limit = r * r * (1.0 - 1e-6);
+    /// block at `o` (a block of the tile) has closest points at a squared
+    /// distance below `limit`, in f64 from the f32 feet as the rules read
+    /// them ([`super::rule::near_feet_limit`]). Each pair is looked at once:
+    /// every voxel with its neighbours above it, and those on the block's
+    /// low faces with the one below.
+    pub(super) fn feet_closer_than(&self, o: Coord, limit: f64) -> bool {
         let span = LOCAL_SPAN;
         let base = self.index(o).expect("a block of the tile");
         let foot = |i: usize| super::rule::v3(self.closest[i]);

@@ -277,7 +277,7 @@ pub fn extract_tiled(
         let get = |c: Coord| local.get(c);
         let (mut blocks, mut marked) = (Vec::new(), Vec::new());
         let step = LEAF_DIM as usize;
-        let shortest = rule::shortest_pruning_length(method, spec.voxel_size);
+        let near_limit = rule::near_feet_limit(method, spec.voxel_size);
         for bx in (0..MEDIAL_TILE).step_by(step) {
             for by in (0..MEDIAL_TILE).step_by(step) {
                 for bz in (0..MEDIAL_TILE).step_by(step) {
@@ -291,7 +291,7 @@ pub fn extract_tiled(
                     // Away from the axis no neighbours' feet are a pruning
                     // length apart: one pass over the block's pairs answers
                     // the rule's length test for all of its voxels.
-                    let near_feet = shortest.is_some_and(|r| local.feet_closer_than(o, r));
+                    let near_feet = near_limit.is_some_and(|l| local.feet_closer_than(o, l));
                     for n in inside.iter_ones() {
                         let c = crate::tree::leaf_voxel(o, n);
                         let (d, cp) = local.get(c).expect("tile voxel of Ω");
@@ -493,7 +493,7 @@ mod tests {
             let h = spec.voxel_size;
             let exact = MaMethod::feature(MaMethod::DEFAULT_LAMBDA);
             let noisy = MaMethod::Feature { lambda: MaMethod::DEFAULT_LAMBDA, growth: MaMethod::DEFAULT_LAMBDA_GROWTH, noise: 0.3 };
-            let r = rule::shortest_pruning_length(exact, h).unwrap();
+            let limit = rule::near_feet_limit(exact, h).unwrap();
             let tiles: std::collections::BTreeSet<Coord> = domain.blocks().map(|(o, _)| crate::tree::align(o, MEDIAL_TILE)).collect();
             let (mut near, mut far) = (0, 0);
             for t in tiles {
@@ -503,9 +503,9 @@ mod tests {
                     let all_pairs = b.iter_ones().all(|n| {
                         let c = crate::tree::leaf_voxel(o, n);
                         let cp = rule::v3(local.get(c).unwrap().1);
-                        rule::FACE.iter().all(|&d| get(rule::add(c, d)).is_none_or(|(_, cq)| (cp - rule::v3(cq)).length_squared() < r * r * (1.0 - 1e-6)))
+                        rule::FACE.iter().all(|&d| get(rule::add(c, d)).is_none_or(|(_, cq)| (cp - rule::v3(cq)).length_squared() < limit))
                     });
-                    let quick = local.feet_closer_than(o, r);
+                    let quick = local.feet_closer_than(o, limit);
                     assert_eq!(quick, all_pairs, "{input}: block {o:?}");
                     if !quick {
                         far += 1;

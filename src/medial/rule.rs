@@ -159,13 +159,14 @@ pub(super) fn longer_than(v: DVec3, r: f64) -> bool {
     }
 }
 
-/// The shortest pruning length (world units) the feature rule uses at any
-/// voxel, for [`is_medial`]'s `near_feet`: λ·h, since the length at depth d
-/// is λ·h·max(1, g·d) or more (`None` for the Laplacian, which compares no
-/// feet).
-pub(super) fn shortest_pruning_length(method: MaMethod, h: f64) -> Option<f64> {
+/// The squared distance (world units²) below which two feet cannot pass
+/// the feature rule's length test at any voxel, for [`is_medial`]'s
+/// `near_feet`: the length at depth d is λ·h·max(1, g·d) or more, so
+/// (λ·h)² less a relative margin of 10⁻⁶, far above rounding (`None` for
+/// the Laplacian, which compares no feet).
+pub(super) fn near_feet_limit(method: MaMethod, h: f64) -> Option<f64> {
     match method {
-        MaMethod::Feature { lambda, .. } => Some(lambda * h),
+        MaMethod::Feature { lambda, .. } => Some((lambda * h) * (lambda * h) * (1.0 - 1e-6)),
         MaMethod::Laplacian { .. } => None,
     }
 }
@@ -245,10 +246,9 @@ fn laplacian_medial(get: &(impl Feet + ?Sized), level_set: &Tree, h: f64, c: Coo
 /// Whether voxel `c` is medial by `method`.
 /// `level_set` may be `None` unless [`MaMethod::reads_level_set`].
 /// `near_feet`: the caller knows that every face neighbour of `c` in Ω has
-/// its closest point nearer to `c`'s than [`shortest_pruning_length`], with
-/// a relative margin of 10⁻⁶ on the squared distance (far above rounding),
-/// so that no pair passes the feature rule's length test; the answer is the
-/// same either way.
+/// its closest point within [`near_feet_limit`] (squared) of `c`'s, so that
+/// no pair passes the feature rule's length test; the answer is the same
+/// either way.
 #[allow(clippy::too_many_arguments)]
 pub(super) fn is_medial(
     get: &(impl Feet + ?Sized),
