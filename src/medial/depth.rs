@@ -89,10 +89,11 @@ impl DepthBlock {
     /// none), `h` the voxel size.
     pub fn deepest(&self, h: f64) -> f32 {
         // Voxels outside Ω have code 0, and an octant without any, base 0.
+        // Four consecutive offsets share a z half, so an octant.
         let mut top = [0u8; 8];
-        for (n, &c) in self.code.iter().enumerate() {
-            let o = octant(n);
-            top[o] = top[o].max(c);
+        for (q, c) in self.code.chunks_exact(4).enumerate() {
+            let o = octant(4 * q);
+            top[o] = top[o].max(c[0].max(c[1]).max(c[2].max(c[3])));
         }
         let steps = (0..8).map(|o| self.base[o] as u64 + ((top[o] as u64) << self.shift[o])).max().unwrap_or(0);
         (steps as f64 * h / DEPTH_STEPS_PER_VOXEL) as f32
@@ -262,8 +263,8 @@ impl BlockIndex {
 /// Slots of the direct-mapped block cache of a spilled [`DepthField`]: at
 /// most 2¹⁷ decoded blocks (82 MiB). Thinning's front at depth d holds the
 /// blocks around one level surface of DF, about area/64 of them: at 2048³
-/// that is of the order of the cache, so misses (a positioned read and a
-/// zstd frame each) stay a fraction of the lookups.
+/// that is of the order of the cache, so misses (a positioned read and an
+/// LZ4 frame each, [`Spill::get_frame`]) stay a fraction of the lookups.
 const CACHE_SLOTS: usize = 1 << 17;
 
 /// A direct-mapped cache of decoded blocks, shared by thinning's threads.
@@ -381,16 +382,21 @@ impl DepthField {
                 let mut slot = cache.slot(o).lock().unwrap_or_else(|e| e.into_inner());
                 if slot.as_ref().is_none_or(|c| c.block.origin != o) {
                     let (at, len) = tile.frame(s).expect("slot has a frame");
-                    match spill.get_frame(at, len, DEPTH_BLOCK_WORDS) {
-                        Ok(w) => {
-                            let block = Box::new(DepthBlock::from_words(&w));
-                            let deepest = block.deepest(self.voxel_size);
-                            *slot = Some(Cached { block, deepest });
+                    let mut words = [0u32; DEPTH_BLOCK_WORDS];
+                    if let Err(e) = spill.get_frame(at, len, &mut words) {
+                        error.lock().unwrap_or_else(|e| e.into_inner()).get_or_insert(e);
+                        return None;
+                    }
+                    // The block a slot held gives its allocation to the
+                    // newcomer.
+                    let block = DepthBlock::from_words(&words);
+                    let deepest = block.deepest(self.voxel_size);
+                    match slot.as_mut() {
+                        Some(c) => {
+                            *c.block = block;
+                            c.deepest = deepest;
                         }
-                        Err(e) => {
-                            error.lock().unwrap_or_else(|e| e.into_inner()).get_or_insert(e);
-                            return None;
-                        }
+                        None => *slot = Some(Cached { block: Box::new(block), deepest }),
                     }
                 }
                 Some(f(&slot.as_ref().expect("slot just filled").block, n))

@@ -42,7 +42,8 @@ pub fn scratch_file(dir: &Path, what: &str) -> Result<(PathBuf, File), StoreErro
     Ok((path, file))
 }
 
-/// A scratch file of zstd-compressed records. Its name is unlinked as soon
+/// A scratch file of compressed records (zstd; LZ4 for the small frames
+/// of [`Spill::put_frames`]). Its name is unlinked as soon
 /// as it is created, so the space goes back when the handle is dropped or
 /// the process dies, even by SIGKILL, and nothing is left behind. Records
 /// are appended from any thread and read back with positioned reads; each
@@ -103,7 +104,9 @@ impl Spill {
     /// carrying the xxh3 of its words, so that one frame can be read back
     /// alone ([`Spill::get_frame`]) while the caller keeps only the record's
     /// offset and the frames' lengths (frame `i` starts at the offset plus
-    /// the lengths before it).
+    /// the lengths before it). Frames are LZ4 blocks, not zstd: they are
+    /// small and read back one at a time in an inner loop (thinning's DF
+    /// blocks), where zstd's per-frame set-up costs more than the decoding.
     pub fn put_frames<'a>(&self, frames: impl IntoIterator<Item = &'a [u32]>) -> Result<(u64, Vec<u32>), StoreError> {
         let mut record = Vec::new();
         let mut lens = Vec::new();
@@ -113,29 +116,42 @@ impl Spill {
             raw.extend_from_slice(bytemuck::cast_slice(words));
             let sum = xxh3_64(&raw);
             raw.extend_from_slice(&sum.to_le_bytes());
-            let frame = with_codec(|c| c.compress.compress(&raw)).map_err(io_err(&self.path))?;
+            let frame = lz4_flex::block::compress(&raw);
             lens.push(frame.len() as u32);
             record.extend_from_slice(&frame);
         }
         Ok((self.append(&record)?, lens))
     }
 
-    /// The `words` words of the frame of `len` bytes at `offset` written by
-    /// [`Spill::put_frames`], checked against its checksum.
-    pub fn get_frame(&self, offset: u64, len: u32, words: usize) -> Result<Vec<u32>, StoreError> {
+    /// Fills `out` with the words of the frame of `len` bytes at `offset`
+    /// written by [`Spill::put_frames`] (as many as `out` holds), checked
+    /// against its checksum. Reads through buffers of this thread's, so a
+    /// frame costs one positioned read and no allocation.
+    pub fn get_frame(&self, offset: u64, len: u32, out: &mut [u32]) -> Result<(), StoreError> {
+        thread_local! {
+            static BUFFERS: std::cell::RefCell<(Vec<u8>, Vec<u8>)> = const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
+        }
         let corrupt = |what: &str| StoreError::Corrupt { what: what.into(), path: self.path.clone(), offset };
-        let mut frame = vec![0u8; len as usize];
-        self.file.read_exact_at(&mut frame, offset).map_err(io_err(&self.path))?;
-        let raw_len = 4 * words + 8;
-        let raw = with_codec(|c| c.decompress.decompress(&frame, raw_len)).map_err(|_| corrupt("spill frame does not decompress"))?;
-        if raw.len() != raw_len {
-            return Err(corrupt("spill frame has the wrong size"));
-        }
-        let (data, sum) = raw.split_at(4 * words);
-        if xxh3_64(data).to_le_bytes() != sum {
-            return Err(corrupt("spill frame fails its checksum"));
-        }
-        Ok(le_words(data))
+        BUFFERS.with(|cell| {
+            let (frame, raw) = &mut *cell.borrow_mut();
+            frame.resize(len as usize, 0);
+            self.file.read_exact_at(frame, offset).map_err(io_err(&self.path))?;
+            let raw_len = 4 * out.len() + 8;
+            raw.resize(raw_len, 0);
+            match lz4_flex::block::decompress_into(frame, raw) {
+                Ok(n) if n == raw_len => {}
+                Ok(_) => return Err(corrupt("spill frame has the wrong size")),
+                Err(_) => return Err(corrupt("spill frame does not decompress")),
+            }
+            let (data, sum) = raw.split_at(4 * out.len());
+            if xxh3_64(data).to_le_bytes() != sum {
+                return Err(corrupt("spill frame fails its checksum"));
+            }
+            for (w, c) in out.iter_mut().zip(data.chunks_exact(4)) {
+                *w = u32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+            }
+            Ok(())
+        })
     }
 
     /// Flips bits of byte `at` of the file (tests of damaged spills).
@@ -164,8 +180,8 @@ fn le_words(bytes: &[u8]) -> Vec<u32> {
     bytes.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
 }
 
-/// A thread's zstd contexts: creating one per record cost more than the
-/// decoding itself (thinning reads DF blocks of 628 bytes by the million).
+/// A thread's zstd contexts: creating one per record costs more than
+/// decoding a small one.
 struct Codec {
     compress: zstd::bulk::Compressor<'static>,
     decompress: zstd::bulk::Decompressor<'static>,
@@ -661,17 +677,22 @@ mod tests {
         let (offset, lens) = spill.put_frames(frames.iter().map(|f| f.as_slice())).unwrap();
         assert_eq!(lens.len(), 5);
         let mut at = offset;
+        let get = |at: u64, len: u32, words: usize| {
+            let mut out = vec![0u32; words];
+            spill.get_frame(at, len, &mut out).map(|_| out)
+        };
         for (f, &len) in frames.iter().zip(&lens) {
-            assert_eq!(&spill.get_frame(at, len, 100).unwrap(), f);
+            assert_eq!(&get(at, len, 100).unwrap(), f);
             at += len as u64;
         }
         assert_eq!(at, spill.len());
         // A wrong length, a wrong word count and a flipped byte are errors.
-        assert!(spill.get_frame(offset, lens[0], 99).is_err());
-        assert!(spill.get_frame(offset + 1, lens[1], 100).is_err());
+        assert!(get(offset, lens[0], 99).is_err());
+        assert!(get(offset, lens[0], 101).is_err());
+        assert!(get(offset + 1, lens[1], 100).is_err());
         spill.damage(offset + lens[0] as u64 / 2);
-        assert!(matches!(spill.get_frame(offset, lens[0], 100), Err(StoreError::Corrupt { .. })));
-        assert_eq!(spill.get_frame(offset + lens[0] as u64, lens[1], 100).unwrap(), frames[1]);
+        assert!(matches!(get(offset, lens[0], 100), Err(StoreError::Corrupt { .. })));
+        assert_eq!(get(offset + lens[0] as u64, lens[1], 100).unwrap(), frames[1]);
     }
 
     #[test]
