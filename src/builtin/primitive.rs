@@ -229,7 +229,10 @@ fn radial(v: DVec3, k: usize) -> (f64, DVec3) {
 }
 
 impl Primitive {
-    /// Exact signed distance (formula in the variant's docs).
+    /// Exact signed distance (formula in the variant's docs). Inlined:
+    /// builtins evaluate it once per piece per voxel, and a call per piece
+    /// costs as much as the formula.
+    #[inline]
     pub fn sdf(&self, p: DVec3) -> f64 {
         match self {
             Primitive::HalfSpace { normal, offset } => normal.dot(p) - offset,
