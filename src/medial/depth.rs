@@ -262,9 +262,11 @@ impl BlockIndex {
 
 /// Slots of the direct-mapped block cache of a spilled [`DepthField`]: at
 /// most 2¹⁷ decoded blocks (82 MiB). Thinning's front at depth d holds the
-/// blocks around one level surface of DF, about area/64 of them: at 2048³
-/// that is of the order of the cache, so misses (a positioned read and an
-/// LZ4 frame each, [`Spill::get_frame`]) stay a fraction of the lookups.
+/// blocks around one level surface of DF, about area/64 of them, and a
+/// tile's run in a bucket reads each of its blocks many times: a block
+/// misses at most about once per bucket while the front crosses it (a
+/// positioned read and an LZ4 frame, [`Spill::get_frame`]), which at 2048³,
+/// where the front is about 1.5 times the cache, it mostly does.
 const CACHE_SLOTS: usize = 1 << 17;
 
 /// A direct-mapped cache of decoded blocks, shared by thinning's threads.
