@@ -279,9 +279,10 @@ fn failing_writes_are_clear_errors_and_leave_nothing() {
     // The cache entry does not fit: a limit under its largest file
     // (a segment holding the level set's nodes and leaves and the MA, so
     // larger than the level set's part of the scratch file, written first).
-    // At 48³: the DF scratch file also holds the marked points while
-    // thinning runs, and at 64³ it outgrew the segment.
-    let run_args = |out: &Path, gammas: &str, extra: &[&str]| at("48", out, gammas, extra);
+    // At 40³: the DF scratch file also holds the marked points while
+    // thinning runs, and at 48³ it outgrows the segment (22.8 kB against
+    // 26.9 kB at 40³, 32.9 kB against 34.5 kB at 48³).
+    let run_args = |out: &Path, gammas: &str, extra: &[&str]| at("40", out, gammas, extra);
     let sized = d.join("sized");
     ok(run(&run_args(&out, "0.5", &["--cache", sized.to_str().unwrap(), "--report", report.to_str().unwrap()])));
     let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
