@@ -147,9 +147,7 @@ impl Spill {
             if xxh3_64(data).to_le_bytes() != sum {
                 return Err(corrupt("spill frame fails its checksum"));
             }
-            for (w, c) in out.iter_mut().zip(data.chunks_exact(4)) {
-                *w = u32::from_le_bytes([c[0], c[1], c[2], c[3]]);
-            }
+            fill_le_words(out, data);
             Ok(())
         })
     }
@@ -177,7 +175,16 @@ impl Spill {
 
 /// Little-endian `u32` words of `bytes` (a multiple of 4 long).
 fn le_words(bytes: &[u8]) -> Vec<u32> {
-    bytes.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+    let mut out = vec![0; bytes.len() / 4];
+    fill_le_words(&mut out, bytes);
+    out
+}
+
+/// Fills `out` with the little-endian `u32` words of `bytes` (4 bytes a word).
+fn fill_le_words(out: &mut [u32], bytes: &[u8]) {
+    for (w, c) in out.iter_mut().zip(bytes.chunks_exact(4)) {
+        *w = u32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+    }
 }
 
 /// A thread's zstd contexts: creating one per record costs more than
