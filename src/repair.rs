@@ -33,6 +33,7 @@
 use std::collections::BTreeMap;
 use std::time::Instant;
 
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::thinning::{self, Protect, ThinOptions};
@@ -262,7 +263,40 @@ fn critical(set: &VoxelSet, c: Coord) -> bool {
 
 /// The cells of `cells` that are critical in `set`.
 fn still_critical(set: &VoxelSet, cells: &VoxelSet) -> VoxelSet {
-    cells.iter().filter(|&c| critical(set, c)).collect()
+    let cells: Vec<Coord> = cells.iter().collect();
+    cells.par_iter().copied().filter(|&c| critical(set, c)).collect::<Vec<_>>().into_iter().collect()
+}
+
+/// The 4³ voxels of a set around a cell, from one below its lowest voxel to
+/// one above its highest: the cell's configuration and each corner's
+/// 27-neighbourhood, read from one gather. Bit `x·16 + y·4 + z` is the
+/// voxel at the cell's lowest voxel plus `(x − 1, y − 1, z − 1)`.
+#[derive(Clone, Copy)]
+struct Surroundings(u64);
+
+impl Surroundings {
+    fn of(set: &VoxelSet, cell: Coord) -> Self {
+        Surroundings(set.cube4([cell[0] - 1, cell[1] - 1, cell[2] - 1]))
+    }
+
+    /// The cell's configuration, as [`topology::cell_config`] gives it.
+    fn config(self) -> u8 {
+        (0..8).fold(0, |cfg, i| cfg | (((self.0 >> (((i >> 2 & 1) + 1) * 16 + ((i >> 1 & 1) + 1) * 4 + (i & 1) + 1)) & 1) as u8) << i)
+    }
+
+    /// The 27-neighbourhood of corner `i` of the cell, as
+    /// [`VoxelSet::neighbourhood`] gives it.
+    fn corner_neighbourhood(self, i: usize) -> u32 {
+        let (a, b, c) = (i >> 2 & 1, i >> 1 & 1, i & 1);
+        let mut nb = 0u32;
+        for x in 0..3 {
+            for y in 0..3 {
+                let row = (self.0 >> ((a + x) * 16 + (b + y) * 4 + c)) & 7;
+                nb |= (row as u32) << (x * 9 + y * 3);
+            }
+        }
+        nb
+    }
 }
 
 /// Additions whose cells [`fix_joints`] gathers at a time.
@@ -286,21 +320,20 @@ fn fix_joints(set: &mut VoxelSet, domain: &VoxelSet, mut added: Option<&mut Vec<
         let mut round = VoxelSet::new();
         let mut stuck = VoxelSet::new();
         cells.for_each_ascending(|cell| {
-            let cfg = topology::cell_config(set, cell);
+            let around = Surroundings::of(set, cell);
+            let cfg = around.config();
             if !topology::is_critical(cfg) {
                 return;
             }
             // The outside corners that are simple voxels of Ω; one that
             // makes the cell uncritical at once first, then the lowest corner.
+            let in_domain = topology::cell_config(domain, cell);
             let mut best: Option<(bool, Coord)> = None;
             for i in 0..8 {
-                if cfg >> i & 1 == 1 {
+                if cfg >> i & 1 == 1 || in_domain >> i & 1 == 0 || !thinning::simple::is_simple(around.corner_neighbourhood(i as usize)) {
                     continue;
                 }
                 let v = [cell[0] + (i >> 2 & 1), cell[1] + (i >> 1 & 1), cell[2] + (i & 1)];
-                if !domain.contains(v) || !thinning::simple::is_simple(set.neighbourhood(v)) {
-                    continue;
-                }
                 let at_once = !topology::is_critical(cfg | 1 << i);
                 if best.is_none_or(|(b, _)| at_once && !b) {
                     best = Some((at_once, v));
@@ -365,12 +398,11 @@ fn fix_joints(set: &mut VoxelSet, domain: &VoxelSet, mut added: Option<&mut Vec<
             if touched.is_empty() {
                 break;
             }
-            touched.sort_unstable();
+            touched.par_sort_unstable();
             touched.dedup();
-            for &c in &touched {
-                if critical(set, c) {
-                    next.insert(c);
-                }
+            let set: &VoxelSet = set;
+            for c in touched.par_iter().copied().filter(|&c| critical(set, c)).collect::<Vec<_>>() {
+                next.insert(c);
             }
         }
         cells = next;
@@ -408,6 +440,25 @@ fn copy_domain_around(set: &mut VoxelSet, domain: &VoxelSet, cells: &[Coord]) ->
 mod tests {
     use super::*;
     use crate::test_util::{ball, raster, Rng};
+
+    #[test]
+    fn a_cells_surroundings_give_its_configuration_and_its_corners_neighbourhoods() {
+        let mut rng = Rng::new(12);
+        let set = VoxelSet::from_fn([-12, -12, -12], [11, 11, 11], |_| rng.unit() < 0.5);
+        for x in -13..12 {
+            for y in -13..12 {
+                for z in -13..12 {
+                    let cell = [x, y, z];
+                    let around = Surroundings::of(&set, cell);
+                    assert_eq!(around.config(), topology::cell_config(&set, cell), "cell {cell:?}");
+                    for i in 0..8 {
+                        let v = [x + (i >> 2 & 1) as i32, y + (i >> 1 & 1) as i32, z + (i & 1) as i32];
+                        assert_eq!(around.corner_neighbourhood(i), set.neighbourhood(v), "cell {cell:?}, corner {i}");
+                    }
+                }
+            }
+        }
+    }
 
     fn dense_dilate(s: &VoxelSet) -> VoxelSet {
         let mut out = VoxelSet::new();

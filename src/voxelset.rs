@@ -196,6 +196,36 @@ impl VoxelSet {
         m
     }
 
+    /// The 4³ voxels from `lo` up: bit `x·16 + y·4 + z` set when
+    /// `lo + (x, y, z)` is in the set. One lookup per block the box meets
+    /// (one to eight), and a row of four voxels along z at a time.
+    #[inline]
+    pub fn cube4(&self, lo: Coord) -> u64 {
+        let o = align(lo, LEAF_DIM);
+        let l = [0, 1, 2].map(|a| (lo[a] - o[a]) as usize);
+        // A second block along an axis where the box crosses into it.
+        let mut blocks: [[[Option<&BitMask<8>>; 2]; 2]; 2] = [[[None; 2]; 2]; 2];
+        for (i, plane) in blocks.iter_mut().enumerate().take(1 + (l[0] > 4) as usize) {
+            for (j, row) in plane.iter_mut().enumerate().take(1 + (l[1] > 4) as usize) {
+                for (k, b) in row.iter_mut().enumerate().take(1 + (l[2] > 4) as usize) {
+                    let d = LEAF_DIM;
+                    *b = self.find([o[0] + d * i as i32, o[1] + d * j as i32, o[2] + d * k as i32]);
+                }
+            }
+        }
+        let mut m = 0u64;
+        for x in 0..4 {
+            let (i, wx) = ((l[0] + x) >> 3, (l[0] + x) & 7);
+            for y in 0..4 {
+                let (j, wy) = ((l[1] + y) >> 3, (l[1] + y) & 7);
+                let byte = |k: usize| blocks[i][j][k].map_or(0, |b| b.words[wx] >> (wy * 8) & 0xFF);
+                let row = if l[2] <= 4 { byte(0) >> l[2] } else { byte(0) >> l[2] | byte(1) << (8 - l[2]) };
+                m |= (row & 0xF) << (x * 16 + y * 4);
+            }
+        }
+        m
+    }
+
     /// The 27-neighbourhood of `c`: bit `(dx+1)·9 + (dy+1)·3 + (dz+1)` set
     /// when `c + (dx, dy, dz)` is in the set (the layout of thinning's
     /// simple-point test).
@@ -844,6 +874,29 @@ mod tests {
             inner += interior.len();
         }
         assert!(inner > 0, "no interior blocks in the sample");
+    }
+
+    #[test]
+    fn a_cube_of_four_holds_the_voxels_it_covers() {
+        // Random voxels, a full run of blocks and negative coordinates, so
+        // that boxes meet one to eight blocks, full and partial.
+        let mut rng = crate::test_util::Rng::new(4);
+        let mut s = VoxelSet::from_fn([-20, -20, -20], [19, 19, 19], |_| rng.unit() < 0.3);
+        s.extend_from(&VoxelSet::from_fn([0, 0, -16], [7, 7, 15], |_| true));
+        let mut seen = 0;
+        for x in -22..20 {
+            for y in -22..20 {
+                for z in (-22..20).step_by(3) {
+                    let m = s.cube4([x, y, z]);
+                    for n in 0..64 {
+                        let p = [x + n / 16, y + n / 4 % 4, z + n % 4];
+                        assert_eq!(m >> n & 1 == 1, s.contains(p), "box at {:?}, voxel {p:?}", [x, y, z]);
+                    }
+                    seen += m.count_ones();
+                }
+            }
+        }
+        assert!(seen > 0);
     }
 
     #[test]
