@@ -309,6 +309,14 @@ impl VoxelSet {
         self.blocks().flat_map(|(o, b)| b.iter_ones().map(move |n| crate::tree::leaf_voxel(o, n)))
     }
 
+    /// The voxels for which `keep` holds, in [`VoxelSet::iter`]'s order,
+    /// tested block by block in parallel.
+    pub fn par_filter(&self, keep: impl Fn(Coord) -> bool + Sync) -> Vec<Coord> {
+        use rayon::prelude::*;
+        let blocks: Vec<(Coord, &BitMask<8>)> = self.blocks().collect();
+        blocks.par_iter().flat_map_iter(|&(o, b)| b.iter_ones().map(move |n| crate::tree::leaf_voxel(o, n)).filter(|&c| keep(c))).collect()
+    }
+
     /// Inclusive bounding box, `None` when empty. Visits the voxels of
     /// partial blocks only; a full block is its corners.
     pub fn bbox(&self) -> Option<(Coord, Coord)> {
@@ -897,6 +905,18 @@ mod tests {
             }
         }
         assert!(seen > 0);
+    }
+
+    #[test]
+    fn a_parallel_filter_keeps_the_order_of_iter() {
+        let mut rng = crate::test_util::Rng::new(5);
+        let mut s = VoxelSet::from_fn([-30, -9, -30], [29, 9, 29], |_| rng.unit() < 0.2);
+        s.extend_from(&VoxelSet::from_fn([0, 0, 0], [15, 15, 31], |_| true));
+        let keep = |c: Coord| (c[0] * 7 + c[1] * 3 - c[2]).rem_euclid(5) == 0;
+        let want: Vec<Coord> = s.iter().filter(|&c| keep(c)).collect();
+        assert!(want.len() > 1000);
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap();
+        assert_eq!(pool.install(|| s.par_filter(keep)), want);
     }
 
     #[test]

@@ -127,16 +127,19 @@ pub struct PruneStats {
 /// end inwards and deletes simple points only, so the topology is kept.
 /// Coordinates, `df` and `slack` are in voxels. One pass; callers repeat it
 /// while it removes something.
-pub fn prune_spurs(set: &VoxelSet, df: &dyn Fn(Coord) -> f32, slack: f64) -> (VoxelSet, PruneStats) {
+pub fn prune_spurs(set: &VoxelSet, df: &(dyn Fn(Coord) -> f32 + Sync), slack: f64) -> (VoxelSet, PruneStats) {
     prune_spurs_indexed(set, df, slack, true)
 }
 
 /// [`prune_spurs`], its covering balls indexed over only the voxels that
 /// can cover a branch (`near`) or over the whole set (the reference).
-pub(super) fn prune_spurs_indexed(set: &VoxelSet, df: &dyn Fn(Coord) -> f32, slack: f64, near: bool) -> (VoxelSet, PruneStats) {
+/// What reads `set` alone runs in parallel (the ends, their walks, the
+/// covering tests), in the order the removals are then made one by one.
+pub(super) fn prune_spurs_indexed(set: &VoxelSet, df: &(dyn Fn(Coord) -> f32 + Sync), slack: f64, near: bool) -> (VoxelSet, PruneStats) {
     let mut out = set.clone();
     let mut stats = PruneStats::default();
-    let ends: Vec<Coord> = set.iter().filter(|&c| is_branch_end(set.neighbourhood(c))).collect();
+    let ends = set.par_filter(|c| is_branch_end(set.neighbourhood(c)));
+    stats.ends = ends.len() as u64;
     let nbrs = |c: Coord| {
         let n = set.neighbourhood(c) & N26_STAR;
         (0..27u32).filter(move |j| n >> j & 1 == 1).map(move |j| [c[0] + (j / 9) as i32 - 1, c[1] + ((j / 3) % 3) as i32 - 1, c[2] + (j % 3) as i32 - 1])
@@ -144,9 +147,7 @@ pub(super) fn prune_spurs_indexed(set: &VoxelSet, df: &dyn Fn(Coord) -> f32, sla
     let adjacent = |a: Coord, b: Coord| (0..3).all(|k| (a[k] - b[k]).abs() <= 1);
     // A layer continues a curve when it is one voxel or two adjacent ones.
     let curve_like = |l: &[Coord]| l.len() == 1 || (l.len() == 2 && adjacent(l[0], l[1]));
-    let mut branches = Vec::new();
-    for e in ends {
-        stats.ends += 1;
+    let branch = |e: Coord| -> Option<Vec<Coord>> {
         // Walk from the end by geodesic layers while they stay curve-like.
         let mut on_path: std::collections::HashSet<Coord> = std::collections::HashSet::from([e]);
         let mut path = vec![e];
@@ -170,19 +171,18 @@ pub(super) fn prune_spurs_indexed(set: &VoxelSet, df: &dyn Fn(Coord) -> f32, sla
             layer = next;
         }
         if !junction {
-            continue;
+            return None;
         }
         // The last layer touches the junction and may be part of the curve
         // the branch hangs from: it stays, and covers (unless it is the end
         // itself, a twig of one voxel).
         if path.len() > layer.len() {
-            for q in layer.iter() {
-                on_path.remove(q);
-            }
             path.truncate(path.len() - layer.len());
         }
-        branches.push(path);
-    }
+        Some(path)
+    };
+    let branches: Vec<Vec<Coord>> = ends.par_iter().filter_map(|&e| branch(e)).collect();
+    drop(ends);
     // Only a voxel m whose ball reaches far enough can cover a branch voxel
     // v: w_m − |v − m| ≥ w_v − slack, that is max_v ((slack − w_v) − |m − v|)
     // ≥ −w_m. The index holds those voxels alone, not the whole set (a
@@ -197,18 +197,24 @@ pub(super) fn prune_spurs_indexed(set: &VoxelSet, df: &dyn Fn(Coord) -> f32, sla
         let reach = on_branches.iter().map(|&v| slack - df(v) as f64).collect();
         // Coordinates in voxels: a lattice of spacing 1.
         let probe = crate::spatial::BallTree::new(crate::spatial::Lattice::new(on_branches, 1.0), reach);
-        let coverers: Vec<Coord> = set.iter().filter(|&m| !near || probe.max_reach(at(m)) >= -(df(m) as f64) - 1e-6).collect();
+        let coverers = set.par_filter(|m| !near || probe.max_reach(at(m)) >= -(df(m) as f64) - 1e-6);
         let weights = coverers.iter().map(|&c| df(c) as f64).collect();
         crate::spatial::BallTree::new(crate::spatial::Lattice::new(coverers, 1.0), weights)
     };
-    for path in branches {
-        let on_path: std::collections::HashSet<Coord> = path.iter().copied().collect();
-        let covered = |v: Coord| balls.reaching(at(v), df(v) as f64 - slack).iter().any(|(m, _)| !on_path.contains(&[m.x as i32, m.y as i32, m.z as i32]));
-        if !path.iter().all(|&v| covered(v)) {
+    let covered: Vec<bool> = branches
+        .par_iter()
+        .map(|path| {
+            let on_path: std::collections::HashSet<Coord> = path.iter().copied().collect();
+            let covered = |v: Coord| balls.reaching(at(v), df(v) as f64 - slack).iter().any(|(m, _)| !on_path.contains(&[m.x as i32, m.y as i32, m.z as i32]));
+            path.iter().all(|&v| covered(v))
+        })
+        .collect();
+    for (path, covered) in branches.iter().zip(covered) {
+        if !covered {
             continue;
         }
         let mut removed = 0;
-        for &v in &path {
+        for &v in path {
             if !out.contains(v) || !is_simple(out.neighbourhood(v)) {
                 break;
             }
