@@ -165,8 +165,29 @@ impl Grid {
     /// other tiles on those tiles' heaps. With one tile this is exactly the
     /// sequential distance order. After each round the pages of the tiles
     /// that ran are freed if they hold nothing.
+    ///
+    /// The whole loop runs on a worker of the pool (`rayon::scope`): a
+    /// parallel loop started from a thread outside the pool hands its work
+    /// over and sleeps until the workers are done, a pair of wake-ups that
+    /// a loop per colour per bucket would pay thousands of times.
     #[allow(clippy::too_many_arguments)]
     pub(super) fn run(
+        &mut self,
+        initial: Vec<Vec<u64>>,
+        df: &(dyn Fn([i32; 3]) -> f32 + Sync),
+        sheet: &(dyn Fn([i32; 3]) -> bool + Sync),
+        mode: Mode,
+        stats: &mut ThinStats,
+        phase: u32,
+        snap: Option<&mut Snapshotter>,
+        front: Option<&(dyn Fn(f32) + Sync)>,
+    ) {
+        rayon::scope(|_| self.run_buckets(initial, df, sheet, mode, stats, phase, snap, front));
+    }
+
+    /// [`Grid::run`]'s loop over the distance buckets.
+    #[allow(clippy::too_many_arguments)]
+    fn run_buckets(
         &mut self,
         initial: Vec<Vec<u64>>,
         df: &(dyn Fn([i32; 3]) -> f32 + Sync),

@@ -208,48 +208,35 @@ fn run(cli: Cli) -> Result<()> {
     medzone::memory::on_over_limit(stop_over_limit);
     medzone::memory::start_sampler();
     let ui = Ui::new(cli.quiet);
-    // The command runs on a worker of its own pool, not beside it: a
-    // parallel loop started from a thread outside the pool hands its work
-    // over and sleeps until the workers are done, a pair of wake-ups that
-    // thinning, with a parallel loop per colour of tiles per distance
-    // bucket, pays thousands of times.
-    let threads = match cli.threads {
-        Some(0) => bail!("--threads must be at least 1"),
-        Some(n) => {
-            let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
-            let cap = (THREADS_PER_CORE * cores).max(MIN_THREAD_CAP);
-            if n > cap {
-                ui.warn(&format!("--threads {n} is more than {THREADS_PER_CORE} per core ({cores} cores); using {cap}"));
-            }
-            n.min(cap)
+    if let Some(n) = cli.threads {
+        if n == 0 {
+            bail!("--threads must be at least 1");
         }
-        // rayon's default: RAYON_NUM_THREADS, or one thread per core.
-        None => 0,
-    };
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().context("setting up the thread pool")?;
-    pool.install(|| command(&ui, cli.command))
-}
-
-/// Runs one command.
-fn command(ui: &Ui, command: Command) -> Result<()> {
-    match command {
-        Command::Sdf(args) => sdf::sdf(ui, &args),
-        Command::Run(args) => run::run(ui, &args),
-        Command::Plan(args) => plan::plan(ui, &args),
-        Command::Task { dir, phase, index } => plan::task(ui, &dir, phase.phase(), index),
-        Command::Slurm(args) => plan::slurm(ui, &args),
+        let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
+        let cap = (THREADS_PER_CORE * cores).max(MIN_THREAD_CAP);
+        if n > cap {
+            ui.warn(&format!("--threads {n} is more than {THREADS_PER_CORE} per core ({cores} cores); using {cap}"));
+        }
+        rayon::ThreadPoolBuilder::new().num_threads(n.min(cap)).build_global().context("setting up the thread pool")?;
+    }
+    match cli.command {
+        Command::Sdf(args) => sdf::sdf(&ui, &args),
+        Command::Run(args) => run::run(&ui, &args),
+        Command::Plan(args) => plan::plan(&ui, &args),
+        Command::Task { dir, phase, index } => plan::task(&ui, &dir, phase.phase(), index),
+        Command::Slurm(args) => plan::slurm(&ui, &args),
         Command::K8s(args) => plan::k8s(&args),
         Command::Topology { file, grid } => inspect::topology(&file, &grid),
         Command::Inspect { file } => inspect::inspect(&file),
-        Command::Mesh { input, output, resolution, noise, seed, solid } => mesh::write_mesh(ui, &input, &output, resolution, (noise, seed), &solid),
+        Command::Mesh { input, output, resolution, noise, seed, solid } => mesh::write_mesh(&ui, &input, &output, resolution, (noise, seed), &solid),
         Command::Builtins => {
             for b in medzone::builtin::catalog() {
                 println!("{:<14} betti {:?}  {}", b.name, b.betti, b.description);
             }
             Ok(())
         }
-        Command::Preview(args) => preview::preview(ui, &args),
-        Command::Demo { output } => demo::demo(ui, &output),
+        Command::Preview(args) => preview::preview(&ui, &args),
+        Command::Demo { output } => demo::demo(&ui, &output),
     }
 }
 
