@@ -310,11 +310,22 @@ impl VoxelSet {
     }
 
     /// The voxels for which `keep` holds, in [`VoxelSet::iter`]'s order,
-    /// tested block by block in parallel.
+    /// tested entry by entry in parallel (a run of full blocks is one
+    /// entry, so what is held besides the result follows the surface).
     pub fn par_filter(&self, keep: impl Fn(Coord) -> bool + Sync) -> Vec<Coord> {
         use rayon::prelude::*;
-        let blocks: Vec<(Coord, &BitMask<8>)> = self.blocks().collect();
-        blocks.par_iter().flat_map_iter(|&(o, b)| b.iter_ones().map(move |n| crate::tree::leaf_voxel(o, n)).filter(|&c| keep(c))).collect()
+        let entries: Vec<(Coord, &Block)> = self.blocks.iter().map(|(o, b)| (*o, b)).collect();
+        let keep = &keep;
+        entries
+            .par_iter()
+            .flat_map_iter(|&(o, b)| {
+                let (n, bits) = match b {
+                    Block::Full(n) => (*n, &FULL),
+                    Block::Bits(b) => (1, &**b),
+                };
+                (0..n).flat_map(move |k| bits.iter_ones().map(move |i| crate::tree::leaf_voxel(along(o, k), i))).filter(move |&c| keep(c))
+            })
+            .collect()
     }
 
     /// Inclusive bounding box, `None` when empty. Visits the voxels of
@@ -912,6 +923,7 @@ mod tests {
         let mut rng = crate::test_util::Rng::new(5);
         let mut s = VoxelSet::from_fn([-30, -9, -30], [29, 9, 29], |_| rng.unit() < 0.2);
         s.extend_from(&VoxelSet::from_fn([0, 0, 0], [15, 15, 31], |_| true));
+        assert!(s.entries().any(|(_, e)| matches!(e, Entry::Full(n) if n > 1)), "no run of full blocks in the sample");
         let keep = |c: Coord| (c[0] * 7 + c[1] * 3 - c[2]).rem_euclid(5) == 0;
         let want: Vec<Coord> = s.iter().filter(|&c| keep(c)).collect();
         assert!(want.len() > 1000);
