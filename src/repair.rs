@@ -263,8 +263,7 @@ fn critical(set: &VoxelSet, c: Coord) -> bool {
 
 /// The cells of `cells` that are critical in `set`.
 fn still_critical(set: &VoxelSet, cells: &VoxelSet) -> VoxelSet {
-    let cells: Vec<Coord> = cells.iter().collect();
-    cells.par_iter().copied().filter(|&c| critical(set, c)).collect::<Vec<_>>().into_iter().collect()
+    cells.par_filter(|c| critical(set, c)).into_iter().collect()
 }
 
 /// The 4³ voxels of a set around a cell, from one below its lowest voxel to

@@ -182,106 +182,93 @@ impl Grid {
         snap: Option<&mut Snapshotter>,
         front: Option<&(dyn Fn(f32) + Sync)>,
     ) {
-        rayon::scope(|_| self.run_buckets(initial, df, sheet, mode, stats, phase, snap, front));
-    }
-
-    /// [`Grid::run`]'s loop over the distance buckets.
-    #[allow(clippy::too_many_arguments)]
-    fn run_buckets(
-        &mut self,
-        initial: Vec<Vec<u64>>,
-        df: &(dyn Fn([i32; 3]) -> f32 + Sync),
-        sheet: &(dyn Fn([i32; 3]) -> bool + Sync),
-        mode: Mode,
-        stats: &mut ThinStats,
-        phase: u32,
-        mut snap: Option<&mut Snapshotter>,
-        front: Option<&(dyn Fn(f32) + Sync)>,
-    ) {
-        let ntiles = self.tiles.iter().product::<usize>();
-        debug_assert_eq!(initial.len(), ntiles);
-        let queues: Vec<Mutex<BinaryHeap<u64>>> = initial.into_iter().map(|h| Mutex::new(BinaryHeap::from(h))).collect();
-        let top = |t: usize| queues[t].lock().expect("thinning heap").peek().map(|k| !k);
-        let [_, n1, n2] = self.tiles;
-        let colour = |t: usize| ((t / (n1 * n2)) & 1) << 2 | ((t / n2 % n1) & 1) << 1 | (t % n2 & 1);
-        // The tiles that may hold queued voxels, per colour: every tile
-        // whose heap is not empty is among them, because a heap fills only
-        // in a run of its own tile or of one of its 26 neighbours, whose
-        // neighbours join the list after the run. Scanning these finds what
-        // scanning every tile would, in work in proportion to the front.
-        let mut live: Vec<Vec<usize>> = vec![Vec::new(); 8];
-        let mut is_live = vec![false; ntiles];
-        for t in (0..ntiles).filter(|&t| top(t).is_some()) {
-            is_live[t] = true;
-            live[colour(t)].push(t);
-        }
-        let mut buckets = 0u64;
-        // Each bucket starts at the smallest queued distance; tiles found
-        // empty leave the lists.
-        loop {
-            let mut first = None;
-            for tiles in &mut live {
-                tiles.retain(|&t| match top(t) {
-                    Some(k) => {
-                        first = Some(first.map_or(k, |f: u64| f.min(k)));
-                        true
-                    }
-                    None => {
-                        is_live[t] = false;
-                        false
-                    }
-                });
+        rayon::scope(|_| {
+            let mut snap = snap;
+            let ntiles = self.tiles.iter().product::<usize>();
+            debug_assert_eq!(initial.len(), ntiles);
+            let queues: Vec<Mutex<BinaryHeap<u64>>> = initial.into_iter().map(|h| Mutex::new(BinaryHeap::from(h))).collect();
+            let top = |t: usize| queues[t].lock().expect("thinning heap").peek().map(|k| !k);
+            let [_, n1, n2] = self.tiles;
+            let colour = |t: usize| ((t / (n1 * n2)) & 1) << 2 | ((t / n2 % n1) & 1) << 1 | (t % n2 & 1);
+            // The tiles that may hold queued voxels, per colour: every tile
+            // whose heap is not empty is among them, because a heap fills only
+            // in a run of its own tile or of one of its 26 neighbours, whose
+            // neighbours join the list after the run. Scanning these finds what
+            // scanning every tile would, in work in proportion to the front.
+            let mut live: Vec<Vec<usize>> = vec![Vec::new(); 8];
+            let mut is_live = vec![false; ntiles];
+            for t in (0..ntiles).filter(|&t| top(t).is_some()) {
+                is_live[t] = true;
+                live[colour(t)].push(t);
             }
-            let Some(first) = first else { break };
-            // Pages, layers, heap capacity and cached DF blocks come and go
-            // as the front moves; the allocator keeps what is freed unless
-            // told.
-            buckets += 1;
-            if buckets % TRIM_EVERY == 0 {
-                if let Some(front) = front {
-                    front(key_distance(first));
-                }
-                crate::memory::release_free();
-            }
-            if let Some(s) = snap.as_deref_mut() {
-                if s.last.elapsed() >= s.to.interval() {
-                    Snapshot::save(self, s.to, stats, phase, &queues);
-                    s.last = std::time::Instant::now();
-                }
-            }
-            let bound = key(key_distance(first) + self.step, u32::MAX as usize);
+            let mut buckets = 0u64;
+            // Each bucket starts at the smallest queued distance; tiles found
+            // empty leave the lists.
             loop {
-                let mut ran = false;
-                for c in 0..8 {
-                    live[c].sort_unstable();
-                    let active: Vec<usize> = live[c].iter().copied().filter(|&t| top(t).is_some_and(|k| k <= bound)).collect();
-                    if active.is_empty() {
-                        continue;
+                let mut first = None;
+                for tiles in &mut live {
+                    tiles.retain(|&t| match top(t) {
+                        Some(k) => {
+                            first = Some(first.map_or(k, |f: u64| f.min(k)));
+                            true
+                        }
+                        None => {
+                            is_live[t] = false;
+                            false
+                        }
+                    });
+                }
+                let Some(first) = first else { break };
+                // Pages, layers, heap capacity and cached DF blocks come and go
+                // as the front moves; the allocator keeps what is freed unless
+                // told.
+                buckets += 1;
+                if buckets % TRIM_EVERY == 0 {
+                    if let Some(front) = front {
+                        front(key_distance(first));
                     }
-                    ran = true;
-                    let grid: &Grid = self;
-                    let (d, p, f) = active
-                        .par_iter()
-                        .map(|&t| grid.run_tile(t, &queues, bound, df, sheet, mode))
-                        .reduce(|| (0, 0, 0), |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2));
-                    *if phase == 1 { &mut stats.deleted } else { &mut stats.deleted_second } += d;
-                    stats.pops += p;
-                    stats.frozen += f;
-                    for &t in &active {
-                        for n in self.tile_neighbours(t) {
-                            if !is_live[n] {
-                                is_live[n] = true;
-                                live[colour(n)].push(n);
+                    crate::memory::release_free();
+                }
+                if let Some(s) = snap.as_deref_mut() {
+                    if s.last.elapsed() >= s.to.interval() {
+                        Snapshot::save(self, s.to, stats, phase, &queues);
+                        s.last = std::time::Instant::now();
+                    }
+                }
+                let bound = key(key_distance(first) + self.step, u32::MAX as usize);
+                loop {
+                    let mut ran = false;
+                    for c in 0..8 {
+                        live[c].sort_unstable();
+                        let active: Vec<usize> = live[c].iter().copied().filter(|&t| top(t).is_some_and(|k| k <= bound)).collect();
+                        if active.is_empty() {
+                            continue;
+                        }
+                        ran = true;
+                        let grid: &Grid = self;
+                        let (d, p, f) = active
+                            .par_iter()
+                            .map(|&t| grid.run_tile(t, &queues, bound, df, sheet, mode))
+                            .reduce(|| (0, 0, 0), |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2));
+                        *if phase == 1 { &mut stats.deleted } else { &mut stats.deleted_second } += d;
+                        stats.pops += p;
+                        stats.frozen += f;
+                        for &t in &active {
+                            for n in self.tile_neighbours(t) {
+                                if !is_live[n] {
+                                    is_live[n] = true;
+                                    live[colour(n)].push(n);
+                                }
                             }
                         }
+                        self.free_empty(&active);
                     }
-                    self.free_empty(&active);
-                }
-                if !ran {
-                    break;
+                    if !ran {
+                        break;
+                    }
                 }
             }
-        }
+        });
     }
 
     /// The tiles next to tile `t` (faces, edges and corners).
