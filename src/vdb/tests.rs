@@ -500,3 +500,46 @@ fn spilled_trees_write_the_same_bytes() {
         assert!(c.into_inner() == want, "{opts:?}: spilled and in-memory files differ");
     }
 }
+
+#[test]
+fn leaves_written_in_batches_keep_their_order_and_a_damaged_spill_is_an_error() {
+    // Three lower nodes of 2,000 leaves each: more than one batch of the
+    // buffer pass, the first of two nodes, the second of one.
+    let bg = 0.5;
+    let mut rng = Rng(11);
+    let lowers: Vec<LowerNode> = [[0, 0, 0], [128, 0, 0], [0, 0, -128]]
+        .iter()
+        .enumerate()
+        .map(|(li, &lo)| {
+            let leaves: Vec<Leaf> = (0..2000usize)
+                .map(|s| {
+                    let s = s * 2 + li % 2;
+                    leaf([lo[0] + ((s >> 8) & 15) as i32 * 8, lo[1] + ((s >> 4) & 15) as i32 * 8, lo[2] + (s & 15) as i32 * 8], bg, (s % 7) as u32, &mut rng)
+                })
+                .collect();
+            LowerNode::from_parts(lo, Box::new([bg; LOWER_SLOTS]), BitMask::<64>::new(), leaves)
+        })
+        .collect();
+    let tree = Tree::from_lowers(bg, lowers, &[]);
+    tree.validate().unwrap();
+    assert!(tree.leaf_count() > super::write::WRITE_BATCH_LEAVES && 2 * 2000 <= super::write::WRITE_BATCH_LEAVES);
+    let g = grid("df", tree);
+    let dir = tempfile::tempdir().unwrap();
+    let spill = std::sync::Arc::new(crate::store::Spill::create_in(dir.path()).unwrap());
+    let spilled = crate::store::SpilledTree::new(g.tree.clone(), spill.clone()).unwrap();
+    let opts = WriteOptions { codec: Codec::Zip, active_mask: true, file_metadata: vec![], half_float: false };
+    let bytes = write_bytes(&[&g], &opts);
+    let mut view = GridView::from(&g);
+    view.values = &spilled;
+    let mut c = Cursor::new(Vec::new());
+    write_views_to(&mut c, &[view], &opts).unwrap();
+    assert!(c.into_inner() == bytes, "spilled and in-memory files differ");
+    assert_trees_equal(read_from(&mut Cursor::new(&bytes)).unwrap().grids[0].tree.as_ref().unwrap(), &g.tree);
+    // Every record damaged: the write fails with the spill's error.
+    for at in (0..spill.len()).step_by(4096) {
+        spill.damage(at);
+    }
+    let mut view = GridView::from(&g);
+    view.values = &spilled;
+    assert!(matches!(write_views_to(&mut Cursor::new(Vec::new()), &[view], &opts), Err(VdbError::Spill(_))));
+}

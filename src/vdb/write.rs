@@ -440,9 +440,17 @@ pub(super) fn write_archive<W: Write + Seek>(w: &mut W, grids: &[GridView<'_>], 
 
         if write_topology(&mut s, g.values, &mut enc)? {
             let block_pos = s.abs();
-            for (i, lower) in skeleton.lowers().enumerate() {
-                let leaves = g.values.leaves(lower, i).map_err(|e| VdbError::Spill(e.to_string()))?;
-                write_leaf_buffers(&mut s, &leaves, skeleton.background, &enc)?;
+            let lowers: Vec<&LowerNode> = skeleton.lowers().collect();
+            let mut at = 0;
+            while at < lowers.len() {
+                let mut end = at + 1;
+                let mut leaves = lowers[at].child_mask.count_ones();
+                while end < lowers.len() && leaves + lowers[end].child_mask.count_ones() <= WRITE_BATCH_LEAVES {
+                    leaves += lowers[end].child_mask.count_ones();
+                    end += 1;
+                }
+                write_leaf_buffers(&mut s, g.values, &lowers, at..end, skeleton.background, &enc)?;
+                at = end;
             }
             let end_pos = s.abs();
             let mut off = [0u8; 24];
@@ -566,20 +574,38 @@ fn write_lower<W: Write + Seek>(
     Ok(())
 }
 
-/// Buffer pass (`LeafNode::writeBuffers` in depth-first order): for each
-/// leaf its value mask again, then its compressed values. `leaves` must be
-/// in the topology's order. The leaves are encoded side by side, each
-/// thread with an encoder of its own, and written in order: the bytes do
-/// not depend on the thread count.
-fn write_leaf_buffers<W: Write + Seek>(s: &mut Sink<'_, W>, leaves: &[Leaf], bg: f32, enc: &Encoder) -> Result<(), VdbError> {
+/// Leaves read back and encoded at once, at most (but for a lower node
+/// that holds more): about 2 KiB each in memory, 8.5 MiB in all.
+pub(super) const WRITE_BATCH_LEAVES: usize = 4096;
+
+/// Buffer pass (`LeafNode::writeBuffers` in depth-first order) over the
+/// lower nodes `range` of `lowers` (tree order): for each leaf its value
+/// mask again, then its compressed values. The nodes' leaves are read back
+/// side by side, then encoded side by side, each thread with an encoder of
+/// its own, and written in order: the bytes do not depend on the thread
+/// count, and the first failure in the file's order is the one reported.
+fn write_leaf_buffers<W: Write + Seek>(
+    s: &mut Sink<'_, W>,
+    values: &dyn LeafSource,
+    lowers: &[&LowerNode],
+    range: std::ops::Range<usize>,
+    bg: f32,
+    enc: &Encoder,
+) -> Result<(), VdbError> {
     use rayon::prelude::*;
+    let read: Vec<_> = range.into_par_iter().map(|i| values.leaves(lowers[i], i)).collect();
+    // The leaves before the first node that could not be read.
+    let failed = read.iter().position(Result::is_err);
+    let leaves: Vec<&Leaf> = read.iter().take(failed.unwrap_or(read.len())).flat_map(|r| r.as_deref().expect("read before the failure").iter()).collect();
     let fresh = || Encoder { flags: enc.flags, half: enc.half, ..Default::default() };
     let encoded: Vec<Result<Vec<u8>, VdbError>> =
         leaves.par_iter().with_min_len(64).map_init(fresh, |e, leaf| e.encode(&leaf.values[..], &leaf.active.words, None, bg).map(<[u8]>::to_vec)).collect();
-    // The first failure in the file's order, whatever the threads did.
     for (leaf, bytes) in leaves.iter().zip(encoded) {
         s.words(&leaf.active.words)?;
         s.put(&bytes?)?;
     }
-    Ok(())
+    match failed {
+        Some(k) => Err(VdbError::Spill(read.into_iter().nth(k).expect("the failed node").err().expect("a failure").to_string())),
+        None => Ok(()),
+    }
 }
