@@ -246,27 +246,46 @@ fn initial_state(g: &mut Grid, stats: &mut ThinStats, domain: &VoxelSet, anchors
     load(g, stats, domain, anchors);
     // Phase 1: anchored thinning. Keys go straight to their tile's heap
     // (one list of Ω's whole border at a time would be held twice). A full
-    // block whose six face neighbours are full has no border voxel.
+    // block whose six face neighbours are full has no border voxel. The
+    // blocks are looked at in parallel, a chunk at a time in block order,
+    // and their keys pushed in that order: the lists do not depend on the
+    // threads.
     let mut heap = g.tile_lists();
-    for (o, b) in domain.blocks() {
-        let d = LEAF_DIM;
-        if b.is_full()
-            && [[d, 0, 0], [-d, 0, 0], [0, d, 0], [0, -d, 0], [0, 0, d], [0, 0, -d]]
-                .iter()
-                .all(|s| domain.block([o[0] + s[0], o[1] + s[1], o[2] + s[2]]).is_full())
-        {
-            continue;
-        }
-        for n in b.iter_ones() {
-            let c = crate::tree::leaf_voxel(o, n);
-            let i = g.index(c);
-            if !g.get(Layer::Anchor, i) && g.is_border(i) {
-                g.queue_initial(&mut heap, i, df(c));
-            }
+    let g: &Grid = g;
+    let mut blocks = domain.blocks().peekable();
+    let mut chunk = Vec::with_capacity(QUEUE_CHUNK);
+    while blocks.peek().is_some() {
+        chunk.clear();
+        chunk.extend(blocks.by_ref().take(QUEUE_CHUNK));
+        let keys: Vec<Vec<(usize, u64)>> = chunk
+            .par_iter()
+            .map(|&(o, b)| {
+                let d = LEAF_DIM;
+                if b.is_full()
+                    && [[d, 0, 0], [-d, 0, 0], [0, d, 0], [0, -d, 0], [0, 0, d], [0, 0, -d]]
+                        .iter()
+                        .all(|s| domain.block([o[0] + s[0], o[1] + s[1], o[2] + s[2]]).is_full())
+                {
+                    return Vec::new();
+                }
+                b.iter_ones()
+                    .filter_map(|n| {
+                        let c = crate::tree::leaf_voxel(o, n);
+                        let i = g.index(c);
+                        (!g.get(Layer::Anchor, i) && g.is_border(i)).then(|| g.queued_key(i, df(c)))
+                    })
+                    .collect()
+            })
+            .collect();
+        for (t, k) in keys.into_iter().flatten() {
+            heap[t].push(k);
         }
     }
     heap
 }
+
+/// Blocks of Ω looked at together for the first phase's queue.
+const QUEUE_CHUNK: usize = 4096;
 
 /// The start of the second phase on a grid holding its set: under
 /// [`Mode::EndsAndSurfaces`] every surface-interior point (where `sheet`

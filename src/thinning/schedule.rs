@@ -124,12 +124,6 @@ impl Grid {
         x * SX + y * SY + z
     }
 
-    /// Queues voxel `i` (with distance `d`) on its tile's list.
-    pub(super) fn queue_initial(&self, lists: &mut [Vec<u64>], i: usize, d: f32) {
-        let (t, k) = self.queued_key(i, d);
-        lists[t].push(k);
-    }
-
     /// Marks voxel `i` (with distance `d`) queued; returns its tile and the
     /// key for that tile's list.
     pub(super) fn queued_key(&self, i: usize, d: f32) -> (usize, u64) {
