@@ -60,11 +60,11 @@ const KIND_MEDIAL_TILE: u16 = 6;
 const KIND_THIN: u16 = 7;
 const KIND_DISTANCE_TILE: u16 = 8;
 /// Finished tiles between two commits of a [`Checkpoint`] at most.
-const COMMIT_EVERY: usize = 32;
+pub const COMMIT_EVERY: usize = 32;
 /// Time after a commit of a [`Checkpoint`] from which the next saved tile
 /// is committed at once: a run killed loses the tiles saved in at most this
 /// time (and at most [`COMMIT_EVERY`] of them), however long a tile takes.
-const COMMIT_INTERVAL: std::time::Duration = std::time::Duration::from_secs(10);
+pub const COMMIT_INTERVAL: std::time::Duration = std::time::Duration::from_secs(10);
 
 /// One value of a [`CacheKey`], fed to the hash with a tag of its kind.
 #[derive(Clone, Debug, PartialEq)]

@@ -116,7 +116,7 @@ impl Source {
                 return Err(crate::error::Error::Invalid("--grid picks a grid of a .vdb input, not of a builtin".into()));
             }
             let solid = builtin::builtin(name, &opts.builtin)?;
-            return Ok(Source::Builtin { name: name.to_string(), params: opts.builtin.clone(), solid });
+            return Ok(Source::Builtin { name: name.to_string(), params: opts.builtin, solid });
         }
         let path = PathBuf::from(spec);
         let start = std::time::Instant::now();

@@ -304,7 +304,7 @@ fn is_stale(pid: u32, modified: SystemTime) -> bool {
 
 /// Removes from `dir` the temporaries of this naming scheme (an output's,
 /// or a scratch file's) left by processes that are gone
-/// ([`temporary_pid`], [`is_stale`]); gives the paths removed. Only
+/// ([`temporary_pid`], `is_stale`); gives the paths removed. Only
 /// regular files are removed; a file of a running process is kept.
 pub fn remove_stale(dir: &Path) -> io::Result<Vec<PathBuf>> {
     let mut removed = Vec::new();

@@ -1,5 +1,5 @@
 //! Pictures of VDB files, for a look without Blender or Houdini: a slice
-//! through a file's solid, zone and medial axis ([`slice`]), a shaded view
+//! through a file's solid, zone and medial axis ([`mod@slice`]), a shaded view
 //! of a level set's surface ([`shade`]), and a contact sheet of a family's
 //! pictures ([`sheet`]), as 8-bit RGB [`Image`]s written as PNG.
 //!
@@ -238,7 +238,7 @@ impl<'a> Accessor<'a> {
 /// What picture is made of each file.
 #[derive(Clone, Copy, PartialEq, Debug)]
 pub enum View {
-    /// A slice ([`slice`]).
+    /// A slice ([`mod@slice`]).
     Slice(slice::SliceSpec),
     /// A shaded view of a level set's surface ([`shade`]).
     Shade(shade::Camera),

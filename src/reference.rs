@@ -102,11 +102,11 @@ fn circle(rho: f64, z: f64, spacing: f64, out: &mut impl FnMut(DVec3)) {
 fn box_samples(half: DVec3, spacing: f64, out: &mut impl FnMut(Sample)) {
     // Face k: axis k / 2, outward sign ±1; distance half[a] − sign·p[a].
     let dist = |p: DVec3, k: usize| {
-        let (a, s) = (k / 2, if k % 2 == 0 { 1.0 } else { -1.0 });
+        let (a, s) = (k / 2, if k.is_multiple_of(2) { 1.0 } else { -1.0 });
         half[a] - s * p[a]
     };
     let foot = |p: DVec3, k: usize| {
-        let (a, s) = (k / 2, if k % 2 == 0 { 1.0 } else { -1.0 });
+        let (a, s) = (k / 2, if k.is_multiple_of(2) { 1.0 } else { -1.0 });
         let mut f = p;
         f[a] = s * half[a];
         f

@@ -1228,7 +1228,7 @@ mod tests {
     fn far_apart_parts_cost_their_own_size() {
         // Two hollow cubes 2³¹ voxels apart along every axis: a box over
         // both would hold ~10²⁵ blocks; the columns hold a few dozen.
-        let shell = |o: Coord| raster(o, [o[0] + 11, o[1] + 11, o[2] + 11], |x, y, z| [x - o[0], y - o[1], z - o[2]].iter().any(|&v| v < 2 || v > 9));
+        let shell = |o: Coord| raster(o, [o[0] + 11, o[1] + 11, o[2] + 11], |x, y, z| [x - o[0], y - o[1], z - o[2]].iter().any(|&v| !(2..=9).contains(&v)));
         let mut s = shell([-1 << 30; 3]);
         for c in shell([(1 << 30) - 16; 3]).iter() {
             s.insert(c);

@@ -696,7 +696,7 @@ mod tests {
         // at most b.
         let mut s = Rng::new(11);
         for i in 0..200_000 {
-            let r = s.range(0.0, 2.0) * 10f64.powi((i % 7) as i32 - 3);
+            let r = s.range(0.0, 2.0) * 10f64.powi((i % 7) - 3);
             let b = if i % 3 == 0 { r - s.unit() * 1e-9 } else { s.range(-1.0, 1.0) * r };
             let t = r - b;
             let d2 = match i % 4 {
@@ -811,7 +811,6 @@ mod tests {
                 total += 1;
                 if d <= brute + 1e-9 && d >= brute - 0.03 {
                     exact += 1;
-                } else {
                 }
             }
         }

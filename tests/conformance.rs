@@ -78,7 +78,7 @@ fn conform<T: PartialEq + Debug>(name: &str, resumable: bool, tiled: bool, stage
     let memory = stage(&Storage::MEMORY);
     let s = spill();
     assert_eq!(stage(&Storage::spilled(&s, None)), memory, "{name}: spilled");
-    assert!(s.len() > 0, "{name}: nothing was spilled");
+    assert!(!s.is_empty(), "{name}: nothing was spilled");
     if !resumable {
         return;
     }

@@ -485,7 +485,7 @@ fn gltf_texts() -> Vec<Vec<u8>> {
 }
 
 fn pad4(mut b: Vec<u8>, fill: u8) -> Vec<u8> {
-    while b.len() % 4 != 0 {
+    while !b.len().is_multiple_of(4) {
         b.push(fill);
     }
     b

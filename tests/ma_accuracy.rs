@@ -272,7 +272,7 @@ fn tiled_medial_stage_matches_the_whole_field() {
             let dir = tempfile::tempdir().unwrap();
             let spill = std::sync::Arc::new(medzone::store::Spill::create_in(dir.path()).unwrap());
             let spilled = medial::extract_tiled(&source, &domain, &spec, Some(&tree), method, &Storage::spilled(&spill, None), &NoProgress).unwrap();
-            assert!(spilled.depth.blocks().is_none() && spill.len() > 0);
+            assert!(spilled.depth.blocks().is_none() && !spill.is_empty());
             assert_eq!(&spilled.marked, &tiled.marked, "{input}: spilled marks");
             for c in domain.iter() {
                 assert_eq!(spilled.depth.get(c), tiled.depth.get(c), "{input} at {c:?}: spilled DF");

@@ -83,7 +83,7 @@ pub fn extract(field: &InteriorField, level_set: &Tree, method: MaMethod) -> Vec
             MaPoint { coord: c, df }
         })
         .collect();
-    pts.sort_by(|a, b| a.coord.cmp(&b.coord));
+    pts.sort_by_key(|a| a.coord);
     pts
 }
 

@@ -24,7 +24,7 @@ pub(super) fn sheet_layers(method: MaMethod) -> bool {
     method.noise() == 0.0
 }
 
-/// [`sheet_at`] at voxel `c`, its feet searched in `source` voxel by voxel
+/// `sheet_at` at voxel `c`, its feet searched in `source` voxel by voxel
 /// (outside `domain` there are none): for a voxel whose medial tile is
 /// gone. They are the feet the tile held, bit for bit, since the tile's
 /// refinement gives what a search at every voxel gives.
@@ -93,7 +93,7 @@ pub fn spoke_spread(source: &dyn ClosestPoint, domain: &VoxelSet, spec: &GridSpe
 
 /// Most clusters of feet a sheet-like voxel sees: two on a sheet, three or
 /// four where sheets meet.
-const MAX_SHEET_CLUSTERS: usize = 4;
+pub const MAX_SHEET_CLUSTERS: usize = 4;
 
 /// Whether the medial axis is sheet-like at a voxel, from the closest
 /// points (feet) of its 26-neighbourhood. On a sheet the feet fall into two

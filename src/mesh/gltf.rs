@@ -122,7 +122,7 @@ impl<'a> Elements<'a> {
             0 => start,
             n => start.and_then(|s| s.checked_add((n - 1).checked_mul(stride)?)?.checked_add(size)),
         };
-        if !end.is_some_and(|e| e <= view_end) {
+        if end.is_none_or(|e| e > view_end) {
             return Err(Bad::Truncated(format!("accessor {i} ({count} elements) runs past the end of buffer view {}", view.index())));
         }
         Ok(Elements { data: buffer, start: start.unwrap_or(0), stride, size, count })

@@ -360,7 +360,7 @@ fn finish(path: &Path, format: MeshFormat, parsed: Parsed) -> Result<LoadedMesh,
 /// Solid angles summed past this many (triangles of a component times the
 /// points they are evaluated at) make [`orient_closed_components`] decide
 /// from the total volume instead of each component's nesting.
-const NESTING_WORK: u64 = 50_000_000;
+pub const NESTING_WORK: u64 = 50_000_000;
 
 /// Flips the closed components of `mesh` that are wound inward; returns
 /// how many.
@@ -580,7 +580,7 @@ thread_local! {
     static GUARDED: std::cell::Cell<u32> = const { std::cell::Cell::new(0) };
 }
 
-/// Whether this thread runs a third-party parser under [`guard`], whose
+/// Whether this thread runs a third-party parser under `guard`, whose
 /// panic becomes an input error: a panic hook stays quiet then, so the
 /// error's one line is all a user sees.
 pub fn in_guarded_parser() -> bool {

@@ -698,7 +698,7 @@ fn stl_files_read_in_chunks_as_parsed_whole() {
 #[test]
 fn a_guarded_parser_is_known_while_it_runs_and_after_its_panic_no_longer() {
     assert!(!in_guarded_parser());
-    assert_eq!(guard(|| in_guarded_parser()).ok(), Some(true));
+    assert_eq!(guard(in_guarded_parser).ok(), Some(true));
     let nested = guard(|| guard(|| 0).map(|_| in_guarded_parser()));
     assert!(matches!(nested, Ok(Ok(true))), "still inside the outer guard");
     assert!(!in_guarded_parser());

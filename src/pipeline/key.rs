@@ -68,7 +68,7 @@ impl StageKey {
     /// opened with `opts`) on lattice `spec`.
     ///
     /// # Errors
-    /// [`crate::Error::Step`] when a mesh file cannot be read to hash it.
+    /// [`crate::error::Error::Step`] when a mesh file cannot be read to hash it.
     pub fn of(input: &str, opts: &InputOptions, spec: &GridSpec, half_width: f64, ma: MaMethod, thinning: Thinning, shard_size: Option<u32>) -> Result<Self> {
         let input = match input.strip_prefix(BUILTIN_PREFIX) {
             Some(name) => InputKey::Builtin { name: name.to_string(), alpha: opts.builtin.alpha, fin_thickness: opts.builtin.fin_thickness },

@@ -85,7 +85,7 @@ pub struct FamilyReport {
     pub cache: Option<CacheReport>,
     /// Every family member, in γ order.
     pub zones: Vec<ZoneReport>,
-    /// The run's phases ([`crate::pipeline::plan::Phase`]) in order: the
+    /// The run's phases ([`crate::pipeline::family::Phase`]) in order: the
     /// tasks of a plan, or the same parts of a run in one process.
     pub phases: Vec<PhaseReport>,
 }

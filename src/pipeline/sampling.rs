@@ -86,7 +86,7 @@ impl Sampling {
 /// # Errors
 /// [`Error::Invalid`] naming `--half-width` when it is outside.
 pub fn check_half_width(half_width: f64) -> Result<()> {
-    if !(half_width >= 1.0 && half_width <= 64.0) {
+    if !(1.0..=64.0).contains(&half_width) {
         return Err(invalid(format!("--half-width must be between 1 and 64 voxels, got {half_width}")));
     }
     Ok(())

@@ -427,7 +427,7 @@ impl Grid {
     /// `(dx+1)*9 + (dy+1)*3 + (dz+1)`, as [`super::simple`] reads it).
     #[inline]
     pub(super) fn layer_neighbourhood(&self, l: Layer, i: usize) -> u32 {
-        let inner = |v: usize| v % PAGE != 0 && v % PAGE != PAGE - 1;
+        let inner = |v: usize| !v.is_multiple_of(PAGE) && v % PAGE != PAGE - 1;
         if inner(i >> (2 * AXIS_BITS)) && inner(i >> AXIS_BITS) && inner(i) {
             // All 27 voxels in one page.
             let (p, b) = self.page_of(i);
@@ -516,4 +516,4 @@ pub(super) const LAYERS: [Layer; 4] = [Layer::X, Layer::Anchor, Layer::Queued, L
 
 // Block layout sanity: the loader relies on 8-voxel z rows, and a block
 // must lie in one page and a page row in one word.
-const _: () = assert!(LEAF_DIM == 8 && PAGE % LEAF_DIM as usize == 0 && 64 % PAGE == 0 && TILE % PAGE == 0);
+const _: () = assert!(LEAF_DIM == 8 && PAGE.is_multiple_of(LEAF_DIM as usize) && 64 % PAGE == 0 && TILE.is_multiple_of(PAGE));

@@ -116,8 +116,9 @@ pub struct PruneStats {
 /// it stops at the first layer that is not (a junction, or a sheet). The
 /// last curve-like layer touches the junction and stays, unless it is the
 /// end itself (a twig of one voxel). The branch is
-/// removed when every voxel `v` on it has `df(v) ≤ max_m (df(m) − |v − m|)
-/// + slack` over the voxels `m` of the set off the branch, that is when its
+/// removed when every voxel `v` on it has
+/// `df(v) ≤ max_m (df(m) − |v − m|) + slack` over the voxels `m` of the set
+/// off the branch, that is when its
 /// ball `B(v, df(v))` lies in the union of the other balls grown by `slack`:
 /// the branch adds next to nothing to the shape the medial balls describe.
 /// Such spurs are what a boundary bump grows (the ball of a bump's branch

@@ -183,7 +183,7 @@ impl Grid {
             let queues: Vec<Mutex<BinaryHeap<u64>>> = initial.into_iter().map(|h| Mutex::new(BinaryHeap::from(h))).collect();
             let top = |t: usize| queues[t].lock().expect("thinning heap").peek().map(|k| !k);
             let [_, n1, n2] = self.tiles;
-            let colour = |t: usize| ((t / (n1 * n2)) & 1) << 2 | ((t / n2 % n1) & 1) << 1 | (t % n2 & 1);
+            let colour = |t: usize| ((t / (n1 * n2)) & 1) << 2 | ((t / n2 % n1) & 1) << 1 | ((t % n2) & 1);
             // The tiles that may hold queued voxels, per colour: every tile
             // whose heap is not empty is among them, because a heap fills only
             // in a run of its own tile or of one of its 26 neighbours, whose
@@ -217,7 +217,7 @@ impl Grid {
                 // as the front moves; the allocator keeps what is freed unless
                 // told.
                 buckets += 1;
-                if buckets % TRIM_EVERY == 0 {
+                if buckets.is_multiple_of(TRIM_EVERY) {
                     if let Some(front) = front {
                         front(key_distance(first));
                     }

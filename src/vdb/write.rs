@@ -605,7 +605,7 @@ fn write_leaf_buffers<W: Write + Seek>(
         s.put(&bytes?)?;
     }
     match failed {
-        Some(k) => Err(VdbError::Spill(read.into_iter().nth(k).expect("the failed node").err().expect("a failure").to_string())),
+        Some(k) => Err(VdbError::Spill(read.into_iter().nth(k).expect("the failed node").expect_err("a failure").to_string())),
         None => Ok(()),
     }
 }

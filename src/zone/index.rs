@@ -75,7 +75,7 @@ impl KernelIndex {
         Self::build_with(points.len(), |s, e| Ok(points[s..e].to_vec()), voxel_size, dir)
     }
 
-    /// [`Self::build`] over the MA's points, read [`CHUNK`] at a time, each
+    /// [`Self::build`] over the MA's points, read a chunk of `CHUNK` at a time, each
     /// chunk through a view of its own: the points' scratch file is never
     /// resident as a whole beside the copy the build makes (their voxels
     /// and DF, 16 bytes a point; 250 MiB for the soccer ball at 2048³).
