@@ -27,6 +27,17 @@ enum Block {
     Bits(Box<BitMask<8>>),
 }
 
+impl Block {
+    /// The blocks this entry stands for, and the bits each of them holds.
+    #[inline]
+    fn run(&self) -> (u32, &BitMask<8>) {
+        match self {
+            Block::Full(n) => (*n, &FULL),
+            Block::Bits(b) => (1, b),
+        }
+    }
+}
+
 /// One entry of [`VoxelSet::entries`].
 #[derive(Clone, Copy, Debug)]
 pub enum Entry<'a> {
@@ -267,10 +278,7 @@ impl VoxelSet {
     /// Non-empty blocks, ascending by origin.
     pub fn blocks(&self) -> impl Iterator<Item = (Coord, &BitMask<8>)> + '_ {
         self.blocks.iter().flat_map(|(o, b)| {
-            let (n, bits) = match b {
-                Block::Full(n) => (*n, &FULL),
-                Block::Bits(b) => (1, &**b),
-            };
+            let (n, bits) = b.run();
             (0..n).map(move |k| (along(*o, k), bits))
         })
     }
@@ -319,10 +327,7 @@ impl VoxelSet {
         entries
             .par_iter()
             .flat_map_iter(|&(o, b)| {
-                let (n, bits) = match b {
-                    Block::Full(n) => (*n, &FULL),
-                    Block::Bits(b) => (1, &**b),
-                };
+                let (n, bits) = b.run();
                 (0..n).flat_map(move |k| bits.iter_ones().map(move |i| crate::tree::leaf_voxel(along(o, k), i))).filter(move |&c| keep(c))
             })
             .collect()

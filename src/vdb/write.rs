@@ -443,10 +443,14 @@ pub(super) fn write_archive<W: Write + Seek>(w: &mut W, grids: &[GridView<'_>], 
             let lowers: Vec<&LowerNode> = skeleton.lowers().collect();
             let mut at = 0;
             while at < lowers.len() {
-                let mut end = at + 1;
-                let mut leaves = lowers[at].child_mask.count_ones();
-                while end < lowers.len() && leaves + lowers[end].child_mask.count_ones() <= WRITE_BATCH_LEAVES {
-                    leaves += lowers[end].child_mask.count_ones();
+                // Whole nodes while they fit, and at least one.
+                let (mut end, mut leaves) = (at, 0);
+                while let Some(node) = lowers.get(end) {
+                    let n = node.child_mask.count_ones();
+                    if end > at && leaves + n > WRITE_BATCH_LEAVES {
+                        break;
+                    }
+                    leaves += n;
                     end += 1;
                 }
                 write_leaf_buffers(&mut s, g.values, &lowers, at..end, skeleton.background, &enc)?;
